@@ -1,0 +1,1 @@
+"""ONNX export of trained Graph-SIM models (extra ``train``)."""

@@ -1,0 +1,92 @@
+"""The ``graphsim`` command: a thin dispatcher over library functions.
+
+Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
+``run(args) -> int``; the module is imported only when its subcommand runs, so
+``graphsim --help`` works on the base install without torch or SUMO.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from graphsim.runtime import __version__
+from graphsim.runtime.errors import GraphsimInputError, MissingExtraError
+
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("graphsim.tools.sim.cli", "simulate a labelled pedestrian-crossing benchmark with SUMO"),
+    "convert": ("graphsim.tools.convert.cli", "convert nuScenes / Argoverse 2 data to graphsim logs"),
+    "train": ("graphsim.train.cli", "train Graph-SIM or a baseline on labelled logs"),
+    "eval": ("graphsim.train.eval_cli", "evaluate a run or an ONNX model; reproduce the paper's tables"),
+    "export": ("graphsim.export.cli", "export a training run to ONNX"),
+    "annotate": ("graphsim.runtime.annotate_cli", "write crossing predictions into mcap logs"),
+    "replay": ("graphsim.runtime.replay_cli", "publish a log's tracks over zenoh"),
+    "bench": ("graphsim.tools.bench.cli", "CPU latency and throughput benchmarks"),
+    "demo": ("graphsim.runtime.demo_cli", "simulate, annotate and summarise a short scene"),
+}
+
+
+def _overview() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="graphsim",
+        description="Graph-SIM pedestrian crossing prediction.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="subcommands:\n"
+        + "\n".join(f"  {name:<10} {help_}" for name, (_, help_) in SUBCOMMANDS.items())
+        + "\n\nRun 'graphsim <subcommand> --help' for its options. The live subscriber is 'graphsim-stream'.",
+    )
+    parser.add_argument("--version", action="version", version=f"graphsim {__version__}")
+    parser.add_argument("subcommand", nargs="?", choices=sorted(SUBCOMMANDS), metavar="subcommand")
+    return parser
+
+
+def run_module(prog: str, module_name: str, description: str, argv: Sequence[str]) -> int:
+    """Parse ``argv`` with a subcommand module's arguments and run it, mapping errors to exit codes.
+
+    Exit codes: 0 success, 1 the command itself failed, 2 bad input or usage, 3 a missing extra.
+    """
+    try:
+        module = importlib.import_module(module_name)
+    except MissingExtraError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 3
+    except ImportError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 3
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    module.add_arguments(parser)
+    args = parser.parse_args(list(argv))
+    try:
+        return int(module.run(args))
+    except GraphsimInputError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except MissingExtraError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``graphsim``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0].startswith("-"):
+        parser = _overview()
+        args = parser.parse_args(argv)
+        if args.subcommand is None:
+            parser.print_help()
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in SUBCOMMANDS:
+        _overview().parse_args([name])  # prints the usage error and exits 2
+        return 2
+    module_name, help_ = SUBCOMMANDS[name]
+    return run_module(f"graphsim {name}", module_name, help_, rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,224 @@
+"""Tracks as numpy arrays: one perception frame, and a window of frames aligned by track id.
+
+The protobuf messages are the wire format; these frozen dataclasses are what the
+preprocessing computes on. Converting validates every field once, so everything downstream
+may assume finite coordinates, known categories and unique track ids.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.proto import pb
+
+EGO_TRACK_ID = "ego"
+
+
+class Category(enum.IntEnum):
+    """Road-user class; values equal the ``graphsim.v1.Category`` protobuf enum."""
+
+    UNSPECIFIED = 0
+    PEDESTRIAN = 1
+    VEHICLE = 2
+    BICYCLE = 3
+    OTHER = 4
+
+
+_KNOWN_CATEGORIES = frozenset(int(c) for c in Category if c != Category.UNSPECIFIED)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One frame of tracked objects; row 0 is always the ego vehicle.
+
+    Attributes:
+        timestamp_ns: Frame time, ns.
+        track_ids: (N,) unique track ids; ``track_ids[0]`` is the ego's.
+        category: (N,) int8 :class:`Category` values; the ego is ``VEHICLE``.
+        xy_m: (N, 2) float64 box centres in the map frame, m.
+        yaw_rad: (N,) float64 heading, rad counter-clockwise from +x.
+        size_m: (N, 2) float64 [length, width], m.
+    """
+
+    timestamp_ns: int
+    track_ids: tuple[str, ...]
+    category: np.ndarray
+    xy_m: np.ndarray
+    yaw_rad: np.ndarray
+    size_m: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.track_ids)
+        if n < 1:
+            raise GraphsimInputError("frame has no ego row")
+        for name, shape in (
+            ("category", (n,)),
+            ("xy_m", (n, 2)),
+            ("yaw_rad", (n,)),
+            ("size_m", (n, 2)),
+        ):
+            if getattr(self, name).shape != shape:
+                raise GraphsimInputError(
+                    f"frame {self.timestamp_ns}: field '{name}' has shape {getattr(self, name).shape}, "
+                    f"expected {shape}"
+                )
+
+    @property
+    def num_objects(self) -> int:
+        """Number of rows including the ego."""
+        return len(self.track_ids)
+
+
+def frame_from_proto(msg: pb.TrackedObjects, max_objects: int | None = None) -> Frame:
+    """Validate a ``TrackedObjects`` message and convert it to a :class:`Frame`.
+
+    Args:
+        msg: The message. The ego's category is forced to ``VEHICLE`` and its track id
+            defaults to ``"ego"`` when empty.
+        max_objects: Refuse frames with more objects than this (``None``: no cap).
+
+    Raises:
+        GraphsimInputError: Naming the frame, track and field for non-finite coordinates,
+            unknown or unspecified categories, duplicate track ids or too many objects.
+    """
+    timestamp_ns = int(msg.timestamp_ns)
+    objects = msg.objects
+    if max_objects is not None and len(objects) > max_objects:
+        raise GraphsimInputError(
+            f"frame {timestamp_ns}: {len(objects)} objects exceed the cap of {max_objects} (field 'objects')"
+        )
+    if not msg.HasField("ego"):
+        raise GraphsimInputError(f"frame {timestamp_ns}: field 'ego' is missing")
+    ego_id = msg.ego.track_id or EGO_TRACK_ID
+    n = len(objects) + 1
+    track_ids = [ego_id]
+    category = np.empty(n, dtype=np.int8)
+    values = np.empty((n, 5), dtype=np.float64)
+    category[0] = Category.VEHICLE
+    e = msg.ego
+    values[0] = (e.x, e.y, e.yaw, e.length, e.width)
+    for i, obj in enumerate(objects, start=1):
+        if obj.category not in _KNOWN_CATEGORIES:
+            raise GraphsimInputError(
+                f"frame {timestamp_ns}: track '{obj.track_id}' has unknown field 'category' ({obj.category})"
+            )
+        category[i] = obj.category
+        values[i] = (obj.x, obj.y, obj.yaw, obj.length, obj.width)
+        track_ids.append(obj.track_id)
+    if not np.isfinite(values).all():
+        bad_row, bad_col = np.argwhere(~np.isfinite(values))[0]
+        field = ("x", "y", "yaw", "length", "width")[bad_col]
+        raise GraphsimInputError(
+            f"frame {timestamp_ns}: track '{track_ids[bad_row]}' has non-finite field '{field}'"
+        )
+    if (values[:, 3:5] < 0).any():
+        bad_row = int(np.argwhere(values[:, 3:5] < 0)[0][0])
+        raise GraphsimInputError(
+            f"frame {timestamp_ns}: track '{track_ids[bad_row]}' has a negative 'length' or 'width'"
+        )
+    if len(set(track_ids)) != n:
+        seen: set[str] = set()
+        dup = next(t for t in track_ids if t in seen or seen.add(t))
+        raise GraphsimInputError(f"frame {timestamp_ns}: duplicate field 'track_id' '{dup}'")
+    return Frame(
+        timestamp_ns=timestamp_ns,
+        track_ids=tuple(track_ids),
+        category=category,
+        xy_m=values[:, 0:2].copy(),
+        yaw_rad=values[:, 2].copy(),
+        size_m=values[:, 3:5].copy(),
+    )
+
+
+@dataclass(frozen=True)
+class Window:
+    """T consecutive frames aligned on the union of their track ids; column 0 is the ego.
+
+    Attributes:
+        timestamps_ns: (T,) int64 strictly increasing frame times, ns.
+        track_ids: (U,) unique ids over the window, ego first, then in first-seen order.
+        category: (U,) int8 :class:`Category` of each track (its latest value).
+        present: (T, U) bool, whether the track is observed in frame t.
+        xy_m: (T, U, 2) float64 positions, m; 0 where absent.
+        yaw_rad: (T, U) float64 heading, rad; 0 where absent.
+        size_m: (T, U, 2) float64 [length, width], m; 0 where absent.
+    """
+
+    timestamps_ns: np.ndarray
+    track_ids: tuple[str, ...]
+    category: np.ndarray
+    present: np.ndarray
+    xy_m: np.ndarray
+    yaw_rad: np.ndarray
+    size_m: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = self.timestamps_ns.shape[0]
+        u = len(self.track_ids)
+        if self.present.shape != (t, u) or self.xy_m.shape != (t, u, 2):
+            raise GraphsimInputError(f"window arrays disagree with (T, U) = ({t}, {u})")
+        if t > 1 and not (np.diff(self.timestamps_ns) > 0).all():
+            raise GraphsimInputError(
+                f"window field 'timestamp_ns' is not strictly increasing: {self.timestamps_ns.tolist()}"
+            )
+
+    @property
+    def num_frames(self) -> int:
+        """T."""
+        return int(self.timestamps_ns.shape[0])
+
+
+def window_from_frames(frames: Sequence[Frame], min_frames: int = 1) -> Window:
+    """Align frames on the union of their track ids.
+
+    Args:
+        frames: Frames in time order; all must have the same ego track id.
+        min_frames: Refuse shorter windows.
+
+    Raises:
+        GraphsimInputError: Too few frames, non-increasing timestamps, an ego id that changes.
+    """
+    if len(frames) < min_frames:
+        raise GraphsimInputError(f"window has {len(frames)} frames, needs at least {min_frames}")
+    timestamps = np.array([f.timestamp_ns for f in frames], dtype=np.int64)
+    if len(frames) > 1 and not (np.diff(timestamps) > 0).all():
+        raise GraphsimInputError(
+            f"window field 'timestamp_ns' is not strictly increasing: {timestamps.tolist()}"
+        )
+    ego_id = frames[0].track_ids[0]
+    column: dict[str, int] = {ego_id: 0}
+    for f in frames:
+        if f.track_ids[0] != ego_id:
+            raise GraphsimInputError(
+                f"frame {f.timestamp_ns}: ego track id '{f.track_ids[0]}' differs from '{ego_id}'"
+            )
+        for tid in f.track_ids[1:]:
+            if tid not in column:
+                column[tid] = len(column)
+    t, u = len(frames), len(column)
+    present = np.zeros((t, u), dtype=bool)
+    xy = np.zeros((t, u, 2))
+    yaw = np.zeros((t, u))
+    size = np.zeros((t, u, 2))
+    category = np.zeros(u, dtype=np.int8)
+    for ti, f in enumerate(frames):
+        cols = np.fromiter((column[tid] for tid in f.track_ids), dtype=np.int64, count=f.num_objects)
+        present[ti, cols] = True
+        xy[ti, cols] = f.xy_m
+        yaw[ti, cols] = f.yaw_rad
+        size[ti, cols] = f.size_m
+        category[cols] = f.category
+    return Window(
+        timestamps_ns=timestamps,
+        track_ids=tuple(column),
+        category=category,
+        present=present,
+        xy_m=xy,
+        yaw_rad=yaw,
+        size_m=size,
+    )

@@ -1,0 +1,1 @@
+"""Data tooling: SUMO simulator, dataset converters, benchmarks."""

@@ -1,0 +1,1 @@
+"""SUMO-based simulated pedestrian-crossing benchmark (extra ``sim``)."""

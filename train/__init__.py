@@ -1,0 +1,1 @@
+"""Torch training of Graph-SIM and its baselines (extra ``train``)."""
