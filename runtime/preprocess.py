@@ -1,0 +1,373 @@
+"""Graph-SIM preprocessing (Sections III-C to III-F): a T-frame window to model inputs.
+
+One call prepares every target pedestrian of a window: clustering runs once per window and is
+shared, lane projections for all targets go through one batched query, and the per-target
+graphs are padded to a common node count with a mask. The same code runs in training and in
+the runtime, so a deployed model sees exactly the inputs it was trained on.
+
+Choices the paper leaves open are fields of :class:`~graphsim.runtime.config.PreprocessConfig`;
+the ones made here, in code, are:
+
+- Nodes (NOTES item 11): the target (node 0), the ego (node 1, with ``ego_always_node``), then
+  every pedestrian, vehicle or bicycle within ``node_radius_m`` of the target in any frame,
+  nearest first (minimum distance over the window, ties broken by track id so input order never
+  matters), at most ``max_nodes`` in all. ``OTHER`` objects (static clutter) are not nodes: the
+  paper's five feature sections have no place for them.
+- Speeds use the window's nominal frame rate (the runtime resamples input onto that grid); an
+  object absent in the previous frame has speed 0, like the paper's first frame.
+- An object absent in a frame has zero features and is isolated (1 on the diagonal).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from graphsim.runtime.clustering import cluster_window
+from graphsim.runtime.config import (
+    AdjacencyNorm,
+    DynamicsFrame,
+    EdgeWeights,
+    ImportanceSign,
+    NodeFeatures,
+    PreprocessConfig,
+    RelativeXY,
+    SpeedMode,
+    TargetEdgeRule,
+)
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.inputs import GraphInputs
+from graphsim.runtime.lanes import LaneIndex
+from graphsim.runtime.proto import pb
+from graphsim.runtime.tracks import Category, Frame, Window, window_from_frames
+
+FEATURES_PER_SECTION = 7
+SECTION_TARGET, SECTION_EGO, SECTION_PEDESTRIAN, SECTION_VEHICLE, SECTION_BICYCLE = range(5)
+_SECTION_OF_CATEGORY = np.array([-1, SECTION_PEDESTRIAN, SECTION_VEHICLE, SECTION_BICYCLE, -1], dtype=np.int64)
+
+
+def speeds_mps(xy_m: np.ndarray, present: np.ndarray, config: PreprocessConfig) -> np.ndarray:
+    """Eq. 1 speeds.
+
+    Args:
+        xy_m: (T, U, 2) positions, m.
+        present: (T, U) bool.
+        config: ``speed_mode`` and ``frame_rate_hz``.
+
+    Returns:
+        (T, U) speeds; 0 in the first frame and wherever the previous frame is missing.
+        ``SpeedMode.MPS``: displacement × frame rate (m/s); ``PAPER``: displacement / frame rate.
+    """
+    speed = np.zeros(present.shape)
+    disp_m = np.linalg.norm(xy_m[1:] - xy_m[:-1], axis=-1)
+    both = present[1:] & present[:-1]
+    factor = config.frame_rate_hz if config.speed_mode is SpeedMode.MPS else 1.0 / config.frame_rate_hz
+    speed[1:] = np.where(both, disp_m * factor, 0.0)
+    return speed
+
+
+def scale_relative_xy(dxy_m: np.ndarray, config: PreprocessConfig) -> np.ndarray:
+    """Eq. 7 applied to signed x, y offsets from the target (NOTES item 6)."""
+    d = config.d_thresh_m
+    if config.relative_xy is RelativeXY.SIGNED:
+        return np.clip(dxy_m, -d, d) / d
+    if config.relative_xy is RelativeXY.UNIT:
+        return (np.clip(dxy_m, -d, d) + d) / (2 * d)
+    return np.minimum(dxy_m, d) / d
+
+
+def importance_from_along_lane(d_m: np.ndarray, config: PreprocessConfig) -> np.ndarray:
+    """B[0, i] from the along-lane distance, d > 0 for approaching objects (Section III-E).
+
+    ``ImportanceSign.PAPER`` is the literal formula; ``FLIPPED`` negates d (NOTES item 7).
+    """
+    d = config.d_thresh_m
+    signed = d_m if config.importance_sign is ImportanceSign.PAPER else -d_m
+    return (np.clip(signed, -d, d) + d) / (2 * d)
+
+
+def normalise_adjacency(adj: np.ndarray, norm: AdjacencyNorm) -> np.ndarray:
+    """NOTES item 10 on a stack of square matrices (..., N, N).
+
+    ``SYMMETRIC``: D^-1/2 A D^-1/2 on A as given (Graph-SIM's A has ones on its diagonal).
+    ``LAPLACIAN``: I - D^-1/2 A' D^-1/2 with A' = A without self loops, as networkx's
+    ``normalized_laplacian_matrix`` (Social-STGCNN); isolated nodes keep their diagonal of A.
+    """
+    if norm is AdjacencyNorm.NONE:
+        return adj
+    n = adj.shape[-1]
+    eye = np.eye(n, dtype=bool)
+    if norm is AdjacencyNorm.LAPLACIAN:
+        off = np.where(eye, 0.0, adj)
+        deg = off.sum(-1)
+        inv = np.where(deg > 0, 1.0 / np.sqrt(np.where(deg > 0, deg, 1.0)), 0.0)
+        lap = -off * inv[..., :, None] * inv[..., None, :]
+        diag = np.where(deg > 0, 1.0, np.diagonal(adj, axis1=-2, axis2=-1))
+        return lap + eye * diag[..., :, None]
+    deg = adj.sum(-1)
+    inv = np.where(deg > 0, 1.0 / np.sqrt(np.where(deg > 0, deg, 1.0)), 0.0)
+    return adj * inv[..., :, None] * inv[..., None, :]
+
+
+def _track_rank(track_ids: Sequence[str]) -> np.ndarray:
+    """(U,) rank of each track id in sorted order: an input-order-free tie breaker."""
+    order = np.argsort(np.asarray(track_ids, dtype=object), kind="stable")
+    rank = np.empty(len(track_ids), dtype=np.int64)
+    rank[order] = np.arange(len(track_ids))
+    return rank
+
+
+class Preprocessor:
+    """Prepares Graph-SIM model inputs for the target pedestrians of a window.
+
+    Args:
+        lane_map: The lane map; its spatial index is built once here.
+        config: Preprocessing parameters.
+    """
+
+    def __init__(self, lane_map: pb.LaneMap, config: PreprocessConfig | None = None) -> None:
+        self.config = config or PreprocessConfig()
+        self.lanes = LaneIndex.from_proto(lane_map)
+
+    def prepare_frames(self, frames: Sequence[Frame], targets: Sequence[str] | None = None) -> GraphInputs:
+        """Align ``frames`` (exactly T, in time order) and :meth:`prepare` them."""
+        return self.prepare(window_from_frames(frames, min_frames=self.config.window_frames), targets)
+
+    def select_targets(self, window: Window, targets: Sequence[str] | None) -> np.ndarray:
+        """Column indices of the target pedestrians.
+
+        ``None`` selects every pedestrian observed in all T frames, in track-id order.
+
+        Raises:
+            GraphsimInputError: A requested target is unknown, not a pedestrian, or not observed
+                in every frame of the window.
+        """
+        is_ped = window.category == Category.PEDESTRIAN
+        full = window.present.all(axis=0)
+        if targets is None:
+            cols = np.flatnonzero(is_ped & full)
+            cols = cols[cols > 0]
+            return cols[np.argsort(np.asarray(window.track_ids, dtype=object)[cols], kind="stable")]
+        column = {tid: i for i, tid in enumerate(window.track_ids)}
+        out = []
+        for tid in targets:
+            col = column.get(tid)
+            if col is None or col == 0:
+                raise GraphsimInputError(f"target track '{tid}' is not in the window")
+            if not is_ped[col]:
+                raise GraphsimInputError(f"target track '{tid}' is not a pedestrian (category {window.category[col]})")
+            if not full[col]:
+                raise GraphsimInputError(
+                    f"target track '{tid}' is observed in {int(window.present[:, col].sum())} of "
+                    f"{window.num_frames} frames; a target needs all of them"
+                )
+            out.append(col)
+        return np.asarray(out, dtype=np.int64)
+
+    def prepare(self, window: Window, targets: Sequence[str] | None = None) -> GraphInputs:
+        """Model inputs for the targets of ``window``.
+
+        Args:
+            window: Exactly ``config.window_frames`` frames (column 0 the ego).
+            targets: Target pedestrian track ids; ``None`` for every pedestrian observed in all
+                frames. A window without such pedestrians gives zero targets.
+
+        Returns:
+            The padded arrays of :class:`~graphsim.runtime.inputs.GraphInputs`.
+        """
+        cfg = self.config
+        t_frames = cfg.window_frames
+        if window.num_frames != t_frames:
+            raise GraphsimInputError(f"window has {window.num_frames} frames, the model needs {t_frames}")
+        tgt = self.select_targets(window, targets)
+        p = len(tgt)
+        if p == 0:
+            return _empty_inputs(cfg)
+
+        speed = speeds_mps(window.xy_m, window.present, cfg)
+        labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)
+        idx, valid = self._select_nodes(window, tgt)  # (P, N)
+        n = idx.shape[1]
+        safe = np.where(valid, idx, 0)
+
+        present = window.present[:, safe] & valid[None]  # (T, P, N)
+        xy = window.xy_m[:, safe]  # (T, P, N, 2)
+        target_xy = window.xy_m[:, tgt]  # (T, P, 2)
+        rel = xy - target_xy[:, :, None, :]
+        dist = np.linalg.norm(rel, axis=-1)  # (T, P, N)
+
+        nodes = self._node_features(window, speed, safe, present, rel, tgt)
+        if cfg.edge_weights is EdgeWeights.IMPORTANCE:
+            adj = self._importance_adjacency(labels, safe, present, xy, target_xy, dist)
+        else:
+            adj = self._inverse_distance_adjacency(present, dist)
+        # absent and padded nodes: isolated, 1 on the diagonal (Section III-E)
+        absent = ~present
+        adj = np.where(absent[..., :, None] | absent[..., None, :], 0.0, adj)
+        eye = np.eye(n, dtype=bool)
+        adj = np.where(eye & absent[..., :, None], 1.0, adj)
+        adj = normalise_adjacency(adj, cfg.adjacency_norm)
+
+        ped_dyn, ego_dyn = self._dynamics(window, tgt)
+        tids = window.track_ids
+        return GraphInputs(
+            target_track_ids=tuple(tids[c] for c in tgt),
+            nodes=np.ascontiguousarray(nodes.transpose(1, 0, 2, 3), dtype=np.float32),
+            adjacency=np.ascontiguousarray(adj.transpose(1, 0, 2, 3), dtype=np.float32),
+            node_mask=valid.astype(np.float32),
+            ped_dynamics=ped_dyn.astype(np.float32),
+            ego_dynamics=ego_dyn.astype(np.float32),
+            node_track_ids=tuple(tuple(tids[c] for c in row[v]) for row, v in zip(idx, valid, strict=True)),
+        )
+
+    def _select_nodes(self, window: Window, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Node columns per target, (P, N) int64, and their validity mask (P, N) bool."""
+        cfg = self.config
+        p, u = len(tgt), len(window.track_ids)
+        d = np.linalg.norm(window.xy_m[:, None, :, :] - window.xy_m[:, tgt, None, :], axis=-1)  # (T, P, U)
+        d = np.where(window.present[:, None, :], d, np.inf).min(axis=0)  # (P, U)
+        eligible = _SECTION_OF_CATEGORY[window.category] >= 0
+        key = np.where(eligible[None, :] & (d <= cfg.node_radius_m), d, np.inf)
+        if cfg.ego_always_node:
+            key[:, 0] = -1.0
+        key[np.arange(p), tgt] = -2.0
+        rank = np.broadcast_to(_track_rank(window.track_ids), (p, u))
+        order = np.lexsort((rank, key), axis=-1)
+        n = int(min(cfg.max_nodes, np.isfinite(key).sum(axis=1).max()))
+        idx = order[:, :n]
+        valid = np.isfinite(np.take_along_axis(key, idx, axis=1))
+        return idx, valid
+
+    def _node_features(
+        self,
+        window: Window,
+        speed: np.ndarray,
+        safe: np.ndarray,
+        present: np.ndarray,
+        rel: np.ndarray,
+        tgt: np.ndarray,
+    ) -> np.ndarray:
+        """(T, P, N, Q) node features (Section III-D); zero where absent or padded."""
+        cfg = self.config
+        t_frames, p, n = present.shape
+        rel_s = scale_relative_xy(rel, cfg)
+        if cfg.node_features is NodeFeatures.LOCATION:
+            return np.where(present[..., None], rel_s, 0.0)
+        category = window.category[safe]  # (P, N)
+        section = _SECTION_OF_CATEGORY[category].copy()
+        section[safe == 0] = SECTION_EGO
+        section[:, 0] = SECTION_TARGET
+        thr = cfg.speed_threshold_mps
+        class_thr = np.array([np.inf, thr.pedestrian, thr.vehicle, thr.bicycle, np.inf])[category]
+        spd = speed[:, safe]  # (T, P, N)
+        moving = spd >= class_thr[None]
+        size = window.size_m[:, safe]  # (T, P, N, 2)
+        sc = cfg.scales
+        values = np.concatenate(
+            [
+                (~moving)[..., None],
+                moving[..., None],
+                rel_s,
+                (spd / sc.speed_mps)[..., None],
+                (size[..., 0] / sc.length_m)[..., None],
+                (size[..., 1] / sc.width_m)[..., None],
+            ],
+            axis=-1,
+        )
+        values = np.where(present[..., None], values, 0.0)
+        q = cfg.num_node_features
+        out = np.zeros((t_frames, p, n, q))
+        cols = section[..., None] * FEATURES_PER_SECTION + np.arange(FEATURES_PER_SECTION)  # (P, N, 7)
+        np.put_along_axis(out, np.broadcast_to(cols, (t_frames, p, n, FEATURES_PER_SECTION)), values, axis=-1)
+        return out
+
+    def _importance_adjacency(
+        self,
+        labels: np.ndarray,
+        safe: np.ndarray,
+        present: np.ndarray,
+        xy: np.ndarray,
+        target_xy: np.ndarray,
+        dist: np.ndarray,
+    ) -> np.ndarray:
+        """(T, P, N, N) A = (1 - B) ⊙ (1 - D) before absent-node handling and normalisation."""
+        cfg = self.config
+        t_frames, p, n = present.shape
+        lab = labels[:, safe]  # (T, P, N)
+        same = (lab[..., :, None] == lab[..., None, :]) & present[..., :, None] & present[..., None, :]
+        eye = np.eye(n, dtype=bool)
+        b = np.where(same | eye, 0.0, 1.0)
+        dmat = b.copy()
+
+        b0 = self._target_importance(xy, target_xy)  # (T, P, N)
+        d0 = np.minimum(dist, cfg.d_thresh_m) / cfg.d_thresh_m
+        if cfg.target_edge_rule is TargetEdgeRule.CLUSTER:
+            in_cluster = same[..., 0, :]
+            b0 = np.where(in_cluster, 0.0, b0)
+            d0 = np.where(in_cluster, 0.0, d0)
+        b0[..., 0] = 0.0
+        d0[..., 0] = 0.0
+        b[..., 0, :] = b0
+        b[..., :, 0] = b0
+        dmat[..., 0, :] = d0
+        dmat[..., :, 0] = d0
+        return (1.0 - b) * (1.0 - dmat)
+
+    def _target_importance(self, xy: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
+        """(T, P, N) B[0, i]: along-lane importance on the target's nearest lane (NOTES item 8)."""
+        cfg = self.config
+        t_frames, p, n, _ = xy.shape
+        ref = target_xy.reshape(-1, 2)
+        lane, _ = self.lanes.nearest_lane(ref, cfg.lane_search_radius_m)
+        out = np.full((t_frames * p, n), cfg.off_road_importance)
+        has_lane = lane >= 0
+        if has_lane.any():
+            q = xy.reshape(-1, n, 2)[has_lane]
+            downstream_m = self.lanes.along_lane_m(lane[has_lane], ref[has_lane], q, cfg.d_thresh_m)
+            # approaching (upstream of the target) is positive in the paper's convention
+            b = importance_from_along_lane(-downstream_m, cfg)
+            on_road = self.lanes.is_drivable(q.reshape(-1, 2)).reshape(q.shape[:2])
+            out[has_lane] = np.where(on_road & np.isfinite(b), b, cfg.off_road_importance)
+        return out.reshape(t_frames, p, n)
+
+    def _inverse_distance_adjacency(self, present: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """(T, P, N, N) Social-STGCNN star graph: 1 / ||l_0 - l_i|| on the target's edges."""
+        t_frames, p, n = present.shape
+        w = np.where(dist > 0, 1.0 / np.where(dist > 0, dist, 1.0), 0.0)
+        w[..., 0] = 0.0
+        adj = np.zeros((t_frames, p, n, n))
+        adj[..., 0, :] = w
+        adj[..., :, 0] = w
+        return adj
+
+    def _dynamics(self, window: Window, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(P, T, 4) target and ego [x, y, vx, vy] (Section III-F, NOTES item 9)."""
+        cfg = self.config
+        ped = window.xy_m[:, tgt].transpose(1, 0, 2)  # (P, T, 2)
+        ego = np.broadcast_to(window.xy_m[:, 0][None], ped.shape)
+        if cfg.dynamics_frame is DynamicsFrame.GLOBAL:
+            origin = np.zeros((len(tgt), 1, 2))
+            vscale = cfg.velocity_scale
+        else:
+            origin = ped[:, -1:, :]
+            vscale = cfg.frame_rate_hz
+        out = []
+        for pos in (ped, ego):
+            vel = np.zeros_like(pos)
+            vel[:, 1:] = (pos[:, 1:] - pos[:, :-1]) * vscale
+            out.append(np.concatenate([pos - origin, vel], axis=-1))
+        return out[0], out[1]
+
+
+def _empty_inputs(cfg: PreprocessConfig) -> GraphInputs:
+    t, q = cfg.window_frames, cfg.num_node_features
+    z = np.zeros
+    return GraphInputs(
+        target_track_ids=(),
+        nodes=z((0, t, 0, q), np.float32),
+        adjacency=z((0, t, 0, 0), np.float32),
+        node_mask=z((0, 0), np.float32),
+        ped_dynamics=z((0, t, 4), np.float32),
+        ego_dynamics=z((0, t, 4), np.float32),
+    )

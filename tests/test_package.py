@@ -1,0 +1,69 @@
+"""Packaging: the wheel's contents, the runtime's import footprint, the CLI on the base install."""
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+BLOCK_HEAVY = """
+import sys
+class _Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in {'torch', 'sklearn', 'libsumo', 'sumolib', 'onnx', 'pyarrow', 'matplotlib'}:
+            raise ImportError('blocked for this test: ' + name)
+        return None
+sys.meta_path.insert(0, _Block())
+"""
+
+
+@pytest.mark.parametrize(
+    "module",
+    [
+        "graphsim.runtime",
+        "graphsim.runtime.preprocess",
+        "graphsim.runtime.logio",
+        "graphsim.runtime.cli",
+    ],
+)
+def test_runtime_imports_without_heavy_dependencies(module):
+    code = BLOCK_HEAVY + f"import {module}\nprint('ok')"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "ok"
+
+
+def test_cli_help_works_without_heavy_dependencies():
+    code = BLOCK_HEAVY + "from graphsim.runtime.cli import main\nraise SystemExit(main(['--help']))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    for sub in ("sim", "convert", "train", "eval", "export", "annotate", "replay", "bench", "demo"):
+        assert f"  {sub} " in result.stdout
+
+
+def test_cli_rejects_unknown_subcommand():
+    result = subprocess.run(
+        [sys.executable, "-m", "graphsim.runtime.cli", "frobnicate"], capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 2
+    assert "frobnicate" in result.stderr
+
+
+def test_wheel_contains_all_four_packages(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w", str(tmp_path), str(REPO)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    (wheel,) = tmp_path.glob("graphsim-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for package in ("runtime", "train", "export", "tools"):
+        assert f"graphsim/{package}/__init__.py" in names
+    assert "graphsim/runtime/proto/graphsim_pb2.py" in names
+    assert "graphsim/runtime/proto/graphsim.proto" in names
+    assert not any(name.startswith("tests/") for name in names)
