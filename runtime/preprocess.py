@@ -88,26 +88,29 @@ def importance_from_along_lane(d_m: np.ndarray, config: PreprocessConfig) -> np.
 
 
 def normalise_adjacency(adj: np.ndarray, norm: AdjacencyNorm) -> np.ndarray:
-    """NOTES item 10 on a stack of square matrices (..., N, N).
+    """NOTES item 10 on a stack of square matrices (..., N, N); float32 in, float32 out.
 
     ``SYMMETRIC``: D^-1/2 A D^-1/2 on A as given (Graph-SIM's A has ones on its diagonal).
     ``LAPLACIAN``: I - D^-1/2 A' D^-1/2 with A' = A without self loops, as networkx's
     ``normalized_laplacian_matrix`` (Social-STGCNN); isolated nodes keep their diagonal of A.
     """
+    adj = np.asarray(adj, dtype=np.float32)
     if norm is AdjacencyNorm.NONE:
         return adj
     n = adj.shape[-1]
-    eye = np.eye(n, dtype=bool)
     if norm is AdjacencyNorm.LAPLACIAN:
-        off = np.where(eye, 0.0, adj)
+        eye = np.eye(n, dtype=bool)
+        off = np.where(eye, np.float32(0), adj)
         deg = off.sum(-1)
-        inv = np.where(deg > 0, 1.0 / np.sqrt(np.where(deg > 0, deg, 1.0)), 0.0)
+        inv = np.where(deg > 0, 1.0 / np.sqrt(np.where(deg > 0, deg, 1.0)), 0.0).astype(np.float32)
         lap = -off * inv[..., :, None] * inv[..., None, :]
         diag = np.where(deg > 0, 1.0, np.diagonal(adj, axis1=-2, axis2=-1))
-        return lap + eye * diag[..., :, None]
-    deg = adj.sum(-1)
-    inv = np.where(deg > 0, 1.0 / np.sqrt(np.where(deg > 0, deg, 1.0)), 0.0)
-    return adj * inv[..., :, None] * inv[..., None, :]
+        return (lap + eye * diag[..., :, None]).astype(np.float32)
+    deg = adj @ np.ones(n, dtype=np.float32)  # a matmul beats sum(-1) on short rows
+    inv = np.where(deg > 0, 1.0 / np.sqrt(np.where(deg > 0, deg, 1.0)), 0.0).astype(np.float32)
+    out = adj * inv[..., :, None]
+    out *= inv[..., None, :]
+    return out
 
 
 def _track_rank(track_ids: Sequence[str]) -> np.ndarray:
@@ -181,40 +184,32 @@ class Preprocessor:
         if window.num_frames != t_frames:
             raise GraphsimInputError(f"window has {window.num_frames} frames, the model needs {t_frames}")
         tgt = self.select_targets(window, targets)
-        p = len(tgt)
-        if p == 0:
+        if len(tgt) == 0:
             return _empty_inputs(cfg)
 
         speed = speeds_mps(window.xy_m, window.present, cfg)
-        labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)
         idx, valid = self._select_nodes(window, tgt)  # (P, N)
-        n = idx.shape[1]
         safe = np.where(valid, idx, 0)
+        # (P, T, N) layout throughout, so the outputs need no transpose
+        present = window.present.T[safe].transpose(0, 2, 1) & valid[:, None, :]
+        xy = window.xy_m.transpose(1, 0, 2)[safe].transpose(0, 2, 1, 3)  # (P, T, N, 2)
+        rel = xy - xy[:, :, :1, :]
+        dist = np.sqrt((rel**2).sum(-1))  # (P, T, N)
 
-        present = window.present[:, safe] & valid[None]  # (T, P, N)
-        xy = window.xy_m[:, safe]  # (T, P, N, 2)
-        target_xy = window.xy_m[:, tgt]  # (T, P, 2)
-        rel = xy - target_xy[:, :, None, :]
-        dist = np.linalg.norm(rel, axis=-1)  # (T, P, N)
-
-        nodes = self._node_features(window, speed, safe, present, rel, tgt)
+        nodes = self._node_features(window, speed, safe, present, rel)
         if cfg.edge_weights is EdgeWeights.IMPORTANCE:
-            adj = self._importance_adjacency(labels, safe, present, xy, target_xy, dist)
+            labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)
+            adj = self._importance_adjacency(window, labels, tgt, safe, present, dist)
         else:
             adj = self._inverse_distance_adjacency(present, dist)
-        # absent and padded nodes: isolated, 1 on the diagonal (Section III-E)
-        absent = ~present
-        adj = np.where(absent[..., :, None] | absent[..., None, :], 0.0, adj)
-        eye = np.eye(n, dtype=bool)
-        adj = np.where(eye & absent[..., :, None], 1.0, adj)
         adj = normalise_adjacency(adj, cfg.adjacency_norm)
 
         ped_dyn, ego_dyn = self._dynamics(window, tgt)
         tids = window.track_ids
         return GraphInputs(
             target_track_ids=tuple(tids[c] for c in tgt),
-            nodes=np.ascontiguousarray(nodes.transpose(1, 0, 2, 3), dtype=np.float32),
-            adjacency=np.ascontiguousarray(adj.transpose(1, 0, 2, 3), dtype=np.float32),
+            nodes=nodes,
+            adjacency=adj,
             node_mask=valid.astype(np.float32),
             ped_dynamics=ped_dyn.astype(np.float32),
             ego_dynamics=ego_dyn.astype(np.float32),
@@ -246,99 +241,112 @@ class Preprocessor:
         safe: np.ndarray,
         present: np.ndarray,
         rel: np.ndarray,
-        tgt: np.ndarray,
     ) -> np.ndarray:
-        """(T, P, N, Q) node features (Section III-D); zero where absent or padded."""
+        """(P, T, N, Q) float32 node features (Section III-D); zero where absent or padded."""
         cfg = self.config
-        t_frames, p, n = present.shape
-        rel_s = scale_relative_xy(rel, cfg)
+        rel_s = scale_relative_xy(rel, cfg).astype(np.float32)
         if cfg.node_features is NodeFeatures.LOCATION:
-            return np.where(present[..., None], rel_s, 0.0)
+            return rel_s * present[..., None]
         category = window.category[safe]  # (P, N)
         section = _SECTION_OF_CATEGORY[category].copy()
         section[safe == 0] = SECTION_EGO
         section[:, 0] = SECTION_TARGET
         thr = cfg.speed_threshold_mps
         class_thr = np.array([np.inf, thr.pedestrian, thr.vehicle, thr.bicycle, np.inf])[category]
-        spd = speed[:, safe]  # (T, P, N)
-        moving = spd >= class_thr[None]
-        size = window.size_m[:, safe]  # (T, P, N, 2)
+        spd = speed.T[safe].transpose(0, 2, 1)  # (P, T, N)
+        moving = spd >= class_thr[:, None, :]
+        size = window.size_m.transpose(1, 0, 2)[safe].transpose(0, 2, 1, 3)  # (P, T, N, 2)
         sc = cfg.scales
-        values = np.concatenate(
-            [
-                (~moving)[..., None],
-                moving[..., None],
-                rel_s,
-                (spd / sc.speed_mps)[..., None],
-                (size[..., 0] / sc.length_m)[..., None],
-                (size[..., 1] / sc.width_m)[..., None],
-            ],
-            axis=-1,
-        )
-        values = np.where(present[..., None], values, 0.0)
-        q = cfg.num_node_features
-        out = np.zeros((t_frames, p, n, q))
-        cols = section[..., None] * FEATURES_PER_SECTION + np.arange(FEATURES_PER_SECTION)  # (P, N, 7)
-        np.put_along_axis(out, np.broadcast_to(cols, (t_frames, p, n, FEATURES_PER_SECTION)), values, axis=-1)
-        return out
+        values = np.empty((*present.shape, FEATURES_PER_SECTION), dtype=np.float32)
+        values[..., 0] = ~moving
+        values[..., 1] = moving
+        values[..., 2:4] = rel_s
+        values[..., 4] = spd / sc.speed_mps
+        values[..., 5] = size[..., 0] / sc.length_m
+        values[..., 6] = size[..., 1] / sc.width_m
+        values *= present[..., None]
+        # sparsify into the object type's section: (P, T, N, 5, 7) -> (P, T, N, 35)
+        onehot = (section[:, None, :, None] == np.arange(5)).astype(np.float32)  # (P, 1, N, 5)
+        out = values[..., None, :] * onehot[..., None]
+        return out.reshape(*present.shape, cfg.num_node_features)
 
     def _importance_adjacency(
         self,
+        window: Window,
         labels: np.ndarray,
+        tgt: np.ndarray,
         safe: np.ndarray,
         present: np.ndarray,
-        xy: np.ndarray,
-        target_xy: np.ndarray,
         dist: np.ndarray,
     ) -> np.ndarray:
-        """(T, P, N, N) A = (1 - B) ⊙ (1 - D) before absent-node handling and normalisation."""
-        cfg = self.config
-        t_frames, p, n = present.shape
-        lab = labels[:, safe]  # (T, P, N)
-        same = (lab[..., :, None] == lab[..., None, :]) & present[..., :, None] & present[..., None, :]
-        eye = np.eye(n, dtype=bool)
-        b = np.where(same | eye, 0.0, 1.0)
-        dmat = b.copy()
+        """(P, T, N, N) float32 A = (1 - B) ⊙ (1 - D) with absent and padded nodes isolated.
 
-        b0 = self._target_importance(xy, target_xy)  # (T, P, N)
-        d0 = np.minimum(dist, cfg.d_thresh_m) / cfg.d_thresh_m
+        Between non-target nodes A is 1 within a cluster and 0 otherwise; the diagonal is 1.
+        """
+        cfg = self.config
+        n = present.shape[-1]
+        # narrow labels: the (P, T, N, N) comparison below is memory-bound
+        dtype = np.int16 if len(window.track_ids) + n < np.iinfo(np.int16).max else np.int32
+        lab = labels.T[safe].transpose(0, 2, 1).astype(dtype)  # (P, T, N)
+        # absent / padded nodes get a label of their own, so they only match themselves
+        lab = np.where(present, lab, (-1 - np.arange(n)).astype(dtype))
+        adj = (lab[..., :, None] == lab[..., None, :]).astype(np.float32)
+
+        b0 = self._target_importance(window, tgt, safe)  # (P, T, N)
+        w0 = (1.0 - b0) * (1.0 - np.minimum(dist, cfg.d_thresh_m) / cfg.d_thresh_m)
         if cfg.target_edge_rule is TargetEdgeRule.CLUSTER:
-            in_cluster = same[..., 0, :]
-            b0 = np.where(in_cluster, 0.0, b0)
-            d0 = np.where(in_cluster, 0.0, d0)
-        b0[..., 0] = 0.0
-        d0[..., 0] = 0.0
-        b[..., 0, :] = b0
-        b[..., :, 0] = b0
-        dmat[..., 0, :] = d0
-        dmat[..., :, 0] = d0
-        return (1.0 - b) * (1.0 - dmat)
+            w0 = np.where(adj[..., 0, :] > 0, 1.0, w0)
+        w0 = np.where(present, w0, 0.0).astype(np.float32)
+        w0[..., 0] = 1.0
+        adj[..., 0, :] = w0
+        adj[..., :, 0] = w0
+        return adj
 
-    def _target_importance(self, xy: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
-        """(T, P, N) B[0, i]: along-lane importance on the target's nearest lane (NOTES item 8)."""
+    def _target_importance(self, window: Window, tgt: np.ndarray, safe: np.ndarray) -> np.ndarray:
+        """(P, T, N) B[0, i]: along-lane importance on the target's nearest lane (NOTES item 8).
+
+        Lane projections are shared: every object of a frame is projected once onto each
+        distinct reference lane of that frame's targets.
+        """
         cfg = self.config
-        t_frames, p, n, _ = xy.shape
-        ref = target_xy.reshape(-1, 2)
-        lane, _ = self.lanes.nearest_lane(ref, cfg.lane_search_radius_m)
-        out = np.full((t_frames * p, n), cfg.off_road_importance)
+        t_frames = window.num_frames
+        p, n = safe.shape
+        target_xy = window.xy_m[:, tgt]  # (T, P, 2)
+        lane, _ = self.lanes.nearest_lane(target_xy.reshape(-1, 2), cfg.lane_search_radius_m)
+        lane = lane.reshape(t_frames, p)
+        out = np.full((t_frames, p, n), cfg.off_road_importance)
         has_lane = lane >= 0
         if has_lane.any():
-            q = xy.reshape(-1, n, 2)[has_lane]
-            downstream_m = self.lanes.along_lane_m(lane[has_lane], ref[has_lane], q, cfg.d_thresh_m)
+            frame_of, target_of = np.nonzero(has_lane)
+            pairs, row = np.unique(np.stack([frame_of, lane[frame_of, target_of]], axis=1), axis=0, return_inverse=True)
+            row = row.reshape(-1)
+            starts = np.stack([self.lanes.centerline(int(k))[0] for k in pairs[:, 1]])
+            # arc length from each reference lane's start: of every object, and of each target
+            s_obj = self.lanes.along_lane_m(pairs[:, 1], starts, window.xy_m[pairs[:, 0]], cfg.d_thresh_m)
+            s_tgt = self.lanes.along_lane_m(
+                pairs[row, 1], starts[row], target_xy[frame_of, target_of][:, None, :], cfg.d_thresh_m
+            )[:, 0]
+            downstream_m = s_obj[row[:, None], safe[target_of]] - s_tgt[:, None]
             # approaching (upstream of the target) is positive in the paper's convention
             b = importance_from_along_lane(-downstream_m, cfg)
-            on_road = self.lanes.is_drivable(q.reshape(-1, 2)).reshape(q.shape[:2])
-            out[has_lane] = np.where(on_road & np.isfinite(b), b, cfg.off_road_importance)
-        return out.reshape(t_frames, p, n)
+            on_road = self.lanes.is_drivable(window.xy_m.reshape(-1, 2)).reshape(window.present.shape)
+            on_road_nodes = on_road[frame_of[:, None], safe[target_of]]
+            out[frame_of, target_of] = np.where(on_road_nodes & np.isfinite(b), b, cfg.off_road_importance)
+        return out.transpose(1, 0, 2)
 
     def _inverse_distance_adjacency(self, present: np.ndarray, dist: np.ndarray) -> np.ndarray:
-        """(T, P, N, N) Social-STGCNN star graph: 1 / ||l_0 - l_i|| on the target's edges."""
-        t_frames, p, n = present.shape
-        w = np.where(dist > 0, 1.0 / np.where(dist > 0, dist, 1.0), 0.0)
+        """(P, T, N, N) float32 Social-STGCNN star graph: 1 / ||l_0 - l_i|| on the target's edges.
+
+        No self loops, except the paper's 1 on the diagonal of absent and padded nodes.
+        """
+        p, t_frames, n = present.shape
+        w = np.where(present & (dist > 0), 1.0 / np.where(dist > 0, dist, 1.0), 0.0).astype(np.float32)
         w[..., 0] = 0.0
-        adj = np.zeros((t_frames, p, n, n))
+        adj = np.zeros((p, t_frames, n, n), dtype=np.float32)
         adj[..., 0, :] = w
         adj[..., :, 0] = w
+        diag = np.einsum("...ii->...i", adj)
+        diag[...] = ~present
         return adj
 
     def _dynamics(self, window: Window, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -55,5 +55,5 @@ def test_load_config_from_file(tmp_path, suffix):
 def test_load_config_names_the_file(tmp_path):
     path = tmp_path / "broken.json"
     path.write_text('{"unknown": 1}')
-    with pytest.raises(GraphsimInputError, match="broken.json"):
+    with pytest.raises(GraphsimInputError, match=r"broken\.json"):
         load_config(PreprocessConfig, path)

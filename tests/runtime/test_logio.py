@@ -84,12 +84,12 @@ def test_truncated_log_raises_naming_the_file(tmp_path):
     data = path.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
-    with pytest.raises(GraphsimInputError, match="cut.mcap"):
+    with pytest.raises(GraphsimInputError, match=r"cut\.mcap"):
         list(iter_tracks(cut))
 
 
 def test_missing_file_is_a_clear_error(tmp_path):
-    with pytest.raises(GraphsimInputError, match="nope.mcap"):
+    with pytest.raises(GraphsimInputError, match=r"nope\.mcap"):
         list(iter_tracks(tmp_path / "nope.mcap"))
 
 
