@@ -1,0 +1,169 @@
+"""Dataset folder -> output folder of labelled logs plus ``manifest.json`` (what the CLI runs).
+
+Inputs are read and validated (tables, maps, label file) before the first log is written;
+a failure later removes what this run wrote, and the manifest comes last.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from graphsim.runtime.configio import to_dict
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.lanes import LaneIndex
+from graphsim.runtime.proto import pb
+from graphsim.runtime.protocol import ProtocolConfig
+from graphsim.tools.convert.av2 import Av2Config, find_logs, log_tracks
+from graphsim.tools.convert.av2_map import find_map_file, read_av2_map
+from graphsim.tools.convert.labelfile import FileLabel, apply_file_labels, read_label_file
+from graphsim.tools.convert.logdata import LogTracks
+from graphsim.tools.convert.manifest import CONVERTER_VERSION, build_manifest, check_split_fractions, write_manifest
+from graphsim.tools.convert.nuscenes import NuScenesConfig, index_scenes, scene_tracks
+from graphsim.tools.convert.nuscenes_map import lane_map_from_expansion, read_map_expansion
+from graphsim.tools.convert.nuscenes_tables import load_tables
+from graphsim.tools.convert.output import ConvertedLog, convert_all
+from graphsim.tools.labeling import LabelConfig, derive_labels
+
+# train / val / test shares of the logs in the manifest's "splits" (the simulator's default)
+DEFAULT_SPLIT = (0.7, 0.15, 0.15)
+
+
+def label_log(tracks: LogTracks, lane_map: pb.LaneMap, config: LabelConfig) -> list[pb.PedestrianLabel]:
+    """Derived labels of every pedestrian of a log."""
+    ids, present, xy = tracks.pedestrians()
+    ego = tracks.ego
+    lanes = LaneIndex.from_proto(lane_map)
+    return derive_labels(
+        ego.timestamps_ns, ego.xyz_m[:, :2], ego.yaw_rad, float(ego.size_m[0]), ids, present, xy, lanes, config
+    )
+
+
+def _labels(
+    tracks: LogTracks, lane_map: pb.LaneMap, config: LabelConfig, file_labels: dict[str, FileLabel] | None
+) -> pb.CrossingLabels:
+    derived = label_log(tracks, lane_map, config)
+    if file_labels is None:
+        return pb.CrossingLabels(pedestrians=derived)
+    ped_ids = tracks.pedestrians()[0]
+    return pb.CrossingLabels(pedestrians=apply_file_labels(ped_ids, derived, file_labels, tracks.ego.timestamps_ns))
+
+
+def find_version_dir(src: Path, version: str | None) -> Path:
+    """``src/<version>``, or the only ``v1.0-*`` folder of ``src`` when no version is given."""
+    if version is not None:
+        return src / version
+    candidates = sorted(p for p in src.glob("v1.0-*") if p.is_dir()) if src.is_dir() else []
+    if len(candidates) != 1:
+        raise GraphsimInputError(
+            f"{src}: expected one v1.0-* table folder, found {[p.name for p in candidates]}; pass --version"
+        )
+    return candidates[0]
+
+
+def _metadata(dataset: str) -> dict[str, str]:
+    return {"generator": f"graphsim convert {dataset}", "converter_version": str(CONVERTER_VERSION)}
+
+
+def convert_nuscenes(
+    src: Path,
+    out_dir: Path,
+    config: NuScenesConfig,
+    label_config: LabelConfig,
+    protocol: ProtocolConfig,
+    version: str | None = None,
+    scene_names: Sequence[str] | None = None,
+    label_file: Path | None = None,
+    split_fractions: tuple[float, float, float] = DEFAULT_SPLIT,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Convert nuScenes scenes (all, or the named ones) to ``out_dir``; returns the manifest."""
+    check_split_fractions(split_fractions)
+    tables = load_tables(find_version_dir(src, version))
+    scenes = sorted(tables.tables["scene"].values(), key=lambda s: s["name"])
+    if scene_names:
+        by_name = {s["name"]: s for s in scenes}
+        unknown = [n for n in scene_names if n not in by_name]
+        if unknown:
+            raise GraphsimInputError(f"{tables.file('scene')}: no scene named {', '.join(unknown)}")
+        scenes = [by_name[n] for n in scene_names]
+    index = index_scenes(tables)
+    maps: dict[str, tuple[Path, dict[str, Any]]] = {}
+    for scene in scenes:
+        location = tables.tables["log"][scene["log_token"]]["location"]
+        if location not in maps:
+            path = src / "maps" / "expansion" / f"{location}.json"
+            maps[location] = (path, read_map_expansion(path))
+    file_labels = read_label_file(label_file) if label_file is not None else None
+    label_source = str(label_file) if label_file is not None else "derived"
+
+    def one(scene: dict[str, Any]) -> ConvertedLog:
+        tracks = scene_tracks(tables, scene, index, config)
+        location = tables.tables["log"][scene["log_token"]]["location"]
+        map_path, map_data = maps[location]
+        xy = tracks.ego.xyz_m[:, :2]
+        margin = config.map.crop_margin_m
+        bbox = (xy[:, 0].min() - margin, xy[:, 1].min() - margin, xy[:, 0].max() + margin, xy[:, 1].max() + margin)
+        lane_map = lane_map_from_expansion(map_data, map_path, location, config.map, bbox)
+        return ConvertedLog(
+            name=scene["name"],
+            source=f"scene {scene['token']}",
+            tracks=tracks,
+            lane_map=lane_map,
+            labels=_labels(tracks, lane_map, label_config, file_labels),
+            label_source=label_source,
+        )
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    logs = convert_all(scenes, one, out_dir, protocol, _metadata("nuscenes"), "nuScenes scenes", progress)
+    options = {
+        "version": tables.root.name,
+        "nuscenes": to_dict(config),
+        "labels": to_dict(label_config),
+        "label_file": label_source,
+        "protocol": to_dict(protocol),
+        "split_fractions": list(split_fractions),
+    }
+    manifest = build_manifest("nuscenes", str(src), options, logs, split_fractions)
+    write_manifest(out_dir, manifest)
+    return manifest
+
+
+def convert_av2(
+    src: Path,
+    out_dir: Path,
+    config: Av2Config,
+    label_config: LabelConfig,
+    protocol: ProtocolConfig,
+    split_fractions: tuple[float, float, float] = DEFAULT_SPLIT,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Convert one Argoverse 2 log folder, or every log folder under ``src``; returns the manifest."""
+    check_split_fractions(split_fractions)
+    log_dirs = find_logs(src)
+    map_files = {d: find_map_file(d) for d in log_dirs}
+
+    def one(log_dir: Path) -> ConvertedLog:
+        tracks = log_tracks(log_dir, config)
+        lane_map = read_av2_map(map_files[log_dir], config.map_resolution_m)
+        return ConvertedLog(
+            name=log_dir.name,
+            source=f"log {log_dir.name}",
+            tracks=tracks,
+            lane_map=lane_map,
+            labels=_labels(tracks, lane_map, label_config, None),
+            label_source="derived",
+        )
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    logs = convert_all(log_dirs, one, out_dir, protocol, _metadata("av2"), "AV2 logs", progress)
+    options = {
+        "av2": to_dict(config),
+        "labels": to_dict(label_config),
+        "protocol": to_dict(protocol),
+        "split_fractions": list(split_fractions),
+    }
+    manifest = build_manifest("av2", str(src), options, logs, split_fractions)
+    write_manifest(out_dir, manifest)
+    return manifest
