@@ -1,0 +1,87 @@
+"""``graphsim sim``: generate the simulated benchmark, or record a bring-your-own SUMO scenario."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from graphsim.runtime.configio import load_config
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.tools.sim.config import SimConfig
+from graphsim.tools.sim.manifest import LOG_SUBDIR, prepare_output_dir
+from graphsim.tools.sim.runner import load_libsumo
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register ``graphsim sim``'s options."""
+    parser.add_argument("--out", required=True, type=Path, help="output directory (logs/ and manifest.json)")
+    parser.add_argument("--scenes", type=int, default=None, help="number of generated scenes (default: config)")
+    parser.add_argument("--seed", type=int, default=None, help="master seed (default: config, 0)")
+    parser.add_argument("--config", type=Path, default=None, help="SimConfig as JSON / YAML (unknown keys rejected)")
+    parser.add_argument("--sumocfg", type=Path, default=None, help="record an existing SUMO scenario instead")
+    parser.add_argument("--duration", type=float, default=None, help="recorded simulated seconds per scene")
+    parser.add_argument("--egos", type=int, default=None, help="most ego vehicles per scene")
+    parser.add_argument("--no-noise", action="store_true", help="no Gaussian position noise (ground-truth positions)")
+    parser.add_argument("--no-dropouts", action="store_true", help="no track dropouts")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--overwrite", action="store_true", help="replace the logs and manifest already in --out")
+    parser.add_argument(
+        "--plot", action="store_true", help="also draw each scene's first log to DIR/plots/*.png (needs matplotlib)"
+    )
+
+
+def config_from_args(args: argparse.Namespace) -> SimConfig:
+    """The run's :class:`SimConfig`: the config file (or defaults) with command-line overrides."""
+    config = load_config(SimConfig, args.config) if args.config is not None else SimConfig()
+    overrides = {
+        "scenes": args.scenes,
+        "seed": args.seed,
+        "duration_s": args.duration,
+        "egos_per_scene": args.egos,
+    }
+    config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if v is not None})
+    perception = config.perception
+    if args.no_noise:
+        perception = dataclasses.replace(perception, position_noise=False)
+    if args.no_dropouts:
+        perception = dataclasses.replace(perception, dropouts=False)
+    return dataclasses.replace(config, perception=perception)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``graphsim sim``; prints the manifest's totals as JSON. Exit 1 when no ego log was written."""
+    load_libsumo()
+    config = config_from_args(args)
+    prepare_output_dir(args.out, LOG_SUBDIR, args.overwrite)
+    if args.sumocfg is not None:
+        from graphsim.tools.sim.scenario import record_scenario
+
+        if args.scenes is not None:
+            raise GraphsimInputError("--scenes does not apply to --sumocfg (a scenario is one scene)")
+        manifest = record_scenario(args.sumocfg, config, args.out, show_progress=not args.no_progress)
+        for note in manifest["overrides"]:
+            print(f"graphsim sim: {note}", file=sys.stderr)
+    else:
+        from graphsim.tools.sim.benchmark import generate_benchmark
+
+        manifest = generate_benchmark(config, args.out, show_progress=not args.no_progress)
+    if args.plot:
+        from graphsim.tools.sim.plot import plot_log
+
+        for scene in manifest["scenes"]:
+            if scene["logs"]:
+                log = Path(scene["logs"][0]["file"])
+                plot_log(args.out / log, args.out / "plots" / log.with_suffix(".png").name)
+    totals = manifest["totals"]
+    print(json.dumps(totals, sort_keys=True))
+    if totals["logs"] == 0:
+        print(
+            f"graphsim sim: error: no ego log was written ({totals['discarded_short_logs']} shorter than "
+            "ego_min_frames were discarded); record longer or lower ego_min_route_m / ego_min_frames",
+            file=sys.stderr,
+        )
+        return 1
+    return 0

@@ -1,0 +1,455 @@
+"""Step one SUMO scenario in-process with libsumo at 0.1 s and stream one log per ego vehicle.
+
+Every step reads all road users through libsumo subscriptions, converts them to graphsim's
+conventions (box centre, yaw), and hands each active ego what it perceives; each ego's
+:class:`EgoRecorder` writes its frame to its own :class:`~graphsim.runtime.logio.LogWriter` at
+once, so memory depends on the number of road users, not on simulated time. Teleported
+vehicles are dropped from then on (an ego that teleports ends its log); collisions are counted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+
+from graphsim.runtime.errors import GraphsimInputError, require_extra
+from graphsim.runtime.logio import LogWriter
+from graphsim.runtime.proto import pb
+from graphsim.runtime.protocol import ProtocolConfig, sample_windows
+from graphsim.tools.sim.config import STEP_LENGTH_S, LabelConfig, PerceptionConfig
+from graphsim.tools.sim.conventions import box_centre, yaw_from_compass
+from graphsim.tools.sim.labels import CrossingLabeler, in_front_view
+from graphsim.tools.sim.perception import Perception
+from graphsim.tools.sim.sumonet import SumoNet
+
+# SUMO options every recording sets (besides step length, seed and end time): collisions are
+# warned about and counted instead of teleporting the colliders, and checked at junctions too
+RECORDING_OPTIONS = ("--collision.action", "warn", "--collision.check-junctions", "true")
+_CATEGORY_OF_CLASS = {"pedestrian": pb.PEDESTRIAN, "bicycle": pb.BICYCLE}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One SUMO run.
+
+    Attributes:
+        sumo_args: Arguments after the binary name (network, routes, additional files, ...).
+        begin_s: Simulation time when recording starts (egos depart at or after it).
+        end_s: Simulation time when recording stops.
+        max_egos: Most egos recorded.
+        ego_min_route_m: Shortest route an ego may have.
+        ego_min_frames: Logs shorter than this are discarded (counted in the result).
+        seed: Seeds SUMO and the per-ego perception generators.
+        log_dir: Where ego logs go.
+        log_prefix: File name prefix of this run's logs.
+        perception: Perception options.
+        labels: Label options.
+    """
+
+    sumo_args: tuple[str, ...]
+    begin_s: float
+    end_s: float
+    max_egos: int
+    ego_min_route_m: float
+    ego_min_frames: int
+    seed: int
+    log_dir: Path
+    log_prefix: str
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    labels: LabelConfig = field(default_factory=LabelConfig)
+
+    def __post_init__(self) -> None:
+        if not self.end_s > self.begin_s >= 0 or self.max_egos < 1:
+            raise GraphsimInputError(f"invalid run: begin {self.begin_s} s, end {self.end_s} s, {self.max_egos} egos")
+
+
+@dataclass(frozen=True)
+class LogSummary:
+    """Counts of one written ego log (the manifest's per-log record)."""
+
+    file: str
+    ego_id: str
+    frames: int
+    start_ns: int
+    end_ns: int
+    pedestrians: int
+    crossing_pedestrians: int
+    positive_windows: int
+    negative_windows: int
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What one run produced."""
+
+    logs: tuple[LogSummary, ...]
+    collisions: int
+    teleports: int
+    discarded_short_logs: int
+
+
+@dataclass
+class World:
+    """All road users of one step, in graphsim conventions, sorted by track id.
+
+    Attributes:
+        timestamp_ns: Step time, ns.
+        track_ids: (N,) ``veh:<id>`` / ``ped:<id>``.
+        category: (N,) ``pb.Category`` values.
+        xy_m: (N, 2) box centres, m.
+        yaw_rad: (N,) headings, rad.
+        speed_mps: (N,) speeds, m/s.
+        size_m: (N, 3) length, width, height, m.
+        road_id: (N,) SUMO edge the user is on ("" for vehicles).
+        lane_pos_m: (N,) position along that edge, m (pedestrians only).
+        yaw_rounded: (N,) yaw rounded as written, rad.
+        vx_rounded: (N,) velocity x as written, m/s.
+        vy_rounded: (N,) velocity y as written, m/s.
+    """
+
+    timestamp_ns: int
+    track_ids: list[str]
+    category: np.ndarray
+    xy_m: np.ndarray
+    yaw_rad: np.ndarray
+    speed_mps: np.ndarray
+    size_m: np.ndarray
+    road_id: list[str]
+    lane_pos_m: np.ndarray
+    yaw_rounded: np.ndarray = field(init=False)
+    vx_rounded: np.ndarray = field(init=False)
+    vy_rounded: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.yaw_rounded = np.round(self.yaw_rad, 4)
+        self.vx_rounded = np.round(self.speed_mps * np.cos(self.yaw_rad), 3)
+        self.vy_rounded = np.round(self.speed_mps * np.sin(self.yaw_rad), 3)
+
+
+def _objects(world: World, rows: np.ndarray, xy_m: np.ndarray) -> list[pb.TrackedObject]:
+    """Messages of world rows ``rows`` placed at ``xy_m`` ((K, 2), m); values rounded to mm / 0.1 mrad."""
+    xy = np.round(xy_m, 3).tolist()
+    yaw = world.yaw_rounded[rows].tolist()
+    vx = world.vx_rounded[rows].tolist()
+    vy = world.vy_rounded[rows].tolist()
+    cat = world.category[rows].tolist()
+    size = world.size_m[rows].tolist()
+    ids = world.track_ids
+    return [
+        pb.TrackedObject(
+            track_id=ids[r], category=cat[k], x=xy[k][0], y=xy[k][1], yaw=yaw[k], vx=vx[k], vy=vy[k],
+            length=size[k][0], width=size[k][1], height=size[k][2],
+        )
+        for k, r in enumerate(rows.tolist())
+    ]  # fmt: skip
+
+
+# (ego sumo id, sumo edge, position on it) -> driving distance along the ego's route, m (< 0: not on it)
+DistanceFn = Callable[[str, str, float], float]
+
+
+class EgoRecorder:
+    """Streams one ego's perceived frames to its log and accumulates its labels."""
+
+    def __init__(
+        self, path: Path, ego_sumo_id: str, lane_map: pb.LaneMap, net: SumoNet, spec: RunSpec, ego_index: int
+    ) -> None:
+        self.path = path
+        self.ego_sumo_id = ego_sumo_id
+        self.ego_track_id = f"veh:{ego_sumo_id}"
+        self._net = net
+        self._spec = spec
+        self._lane_map = lane_map
+        self._writer = LogWriter(path, metadata={"ego": self.ego_track_id, "generator": "graphsim sim"})
+        self._perception = Perception(spec.perception, np.random.default_rng([spec.seed, ego_index, 7]))
+        self._labeler = CrossingLabeler()
+        self._timestamps_ns: list[int] = []
+        self._present: dict[str, list[int]] = {}
+
+    def _on_route_ahead(self, road: str, lane_pos_m: float, distance: DistanceFn) -> bool:
+        """Whether the carriageway edge or crossing ``road`` lies on the ego's route 0–50 m ahead."""
+        edge = self._net.edges[road]
+        limit = self._spec.labels.route_ahead_m
+        if edge.function == "normal":
+            return 0.0 <= distance(self.ego_sumo_id, road, lane_pos_m) <= limit
+        junction = self._net.crossing_junction(road)
+        for crossed in edge.crossing_edges:
+            e = self._net.edges.get(crossed)
+            if e is None:
+                continue
+            # the crossing lies at the end of an edge entering its junction, at the start of one leaving it
+            pos = self._net.lanes[e.lane_ids[0]].length_m if e.to_node == junction else 0.0
+            if 0.0 <= distance(self.ego_sumo_id, crossed, pos) <= limit:
+                return True
+        return False
+
+    def record(self, world: World, ego_row: int, distance: DistanceFn) -> None:
+        """Perceive, write and label one frame."""
+        t_ns = world.timestamp_ns
+        if not self._timestamps_ns:
+            self._writer.write_map(self._lane_map, t_ns)
+        frame_index = len(self._timestamps_ns)
+        self._timestamps_ns.append(t_ns)
+        ego_xy = world.xy_m[ego_row]
+        others = self._perception.in_range(ego_xy, world.xy_m)
+        others[ego_row] = False
+        idx = np.flatnonzero(others)
+        kept, observed = self._perception.observe([world.track_ids[i] for i in idx], world.xy_m[idx])
+        msg = pb.TrackedObjects(timestamp_ns=t_ns, frame_id="map")
+        ego_rows = np.array([ego_row])
+        msg.ego.CopyFrom(_objects(world, ego_rows, world.xy_m[ego_rows])[0])
+        shown = idx[kept]
+        msg.objects.extend(_objects(world, shown, observed[kept]))
+        for i in shown[world.category[shown] == pb.PEDESTRIAN].tolist():
+            self._present.setdefault(world.track_ids[i], []).append(frame_index)
+        self._writer.write_tracks(msg)
+        peds = idx[world.category[idx] == pb.PEDESTRIAN]
+        if len(peds):
+            fv = in_front_view(ego_xy, float(world.yaw_rad[ego_row]), world.xy_m[peds], self._spec.labels)
+            road_edges = self._net.pedestrian_road_edges
+            for k, i in enumerate(peds):
+                road = world.road_id[i]
+                on_road = road in road_edges
+                ahead = bool(fv[k]) and on_road and self._on_route_ahead(road, float(world.lane_pos_m[i]), distance)
+                self._labeler.update(t_ns, world.track_ids[i], bool(fv[k]), on_road, ahead)
+
+    def finish(self, protocol: ProtocolConfig) -> LogSummary | None:
+        """Write the labels (at the last frame's time), close the log and count its windows.
+
+        Returns ``None`` (and deletes the log) when it is shorter than ``ego_min_frames``.
+        """
+        if len(self._timestamps_ns) < self._spec.ego_min_frames:
+            self._writer.abort()
+            return None
+        labels = self._labeler.labels()
+        self._writer.write_labels(labels, self._timestamps_ns[-1])
+        self._writer.close()
+        ts = np.asarray(self._timestamps_ns, dtype=np.int64)
+        positive = negative = 0
+        for label in labels.pedestrians:
+            present = np.zeros(len(ts), dtype=bool)
+            present[self._present.get(label.track_id, [])] = True
+            windows = sample_windows(ts, present, label, protocol)
+            if label.crossing:
+                positive += len(windows)
+            else:
+                negative += len(windows)
+        return LogSummary(
+            file=self.path.name,
+            ego_id=self.ego_track_id,
+            frames=len(ts),
+            start_ns=int(ts[0]),
+            end_ns=int(ts[-1]),
+            pedestrians=len(labels.pedestrians),
+            crossing_pedestrians=sum(1 for p in labels.pedestrians if p.crossing),
+            positive_windows=positive,
+            negative_windows=negative,
+        )
+
+    def abort(self) -> None:
+        """Discard the partial log (on an error)."""
+        self._writer.abort()
+
+
+class _Catalogue:
+    """Per-type sizes and classes, read once from libsumo."""
+
+    def __init__(self, traci: ModuleType) -> None:
+        self._traci = traci
+        self._types: dict[str, tuple[int, float, float, float]] = {}
+
+    def of(self, type_id: str) -> tuple[int, float, float, float]:
+        if type_id not in self._types:
+            vt = self._traci.vehicletype
+            category = _CATEGORY_OF_CLASS.get(vt.getVehicleClass(type_id), pb.VEHICLE)
+            self._types[type_id] = (category, vt.getLength(type_id), vt.getWidth(type_id), vt.getHeight(type_id))
+        return self._types[type_id]
+
+
+def load_libsumo() -> ModuleType:
+    """Import libsumo (extra ``sim``); its import-time notices go to stderr so stdout stays machine-readable."""
+    require_extra("libsumo", "sim")
+    with contextlib.redirect_stdout(sys.stderr):
+        import libsumo
+    return libsumo
+
+
+def _ego_slots(spec: RunSpec) -> list[float]:
+    """Times from which the k-th ego may be chosen: spread over the first 60 % of the recording."""
+    span = 0.6 * (spec.end_s - spec.begin_s)
+    return [spec.begin_s + k * span / spec.max_egos for k in range(spec.max_egos)]
+
+
+def run_scenario(
+    spec: RunSpec,
+    net: SumoNet,
+    lane_map: pb.LaneMap,
+    protocol: ProtocolConfig | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> RunResult:
+    """Run one SUMO scenario and write its ego logs.
+
+    Args:
+        spec: The run.
+        net: The parsed simulation network (for lane kinds and crossings).
+        lane_map: The map written at the start of every log.
+        protocol: Window protocol for the per-log counts (default: the paper's).
+        progress: Called with 1 after every simulation step.
+
+    Raises:
+        GraphsimInputError: SUMO refused the scenario (the message carries its error).
+    """
+    traci = load_libsumo()
+    from libsumo import constants as tc
+
+    protocol = protocol or ProtocolConfig()
+    args = [
+        "sumo",
+        *spec.sumo_args,
+        "--step-length", f"{STEP_LENGTH_S}",
+        "--seed", str(spec.seed),
+        "--end", f"{spec.end_s}",
+        "--no-step-log", "true",
+        "--no-warnings", "true",
+        *RECORDING_OPTIONS,
+    ]  # fmt: skip
+    try:
+        traci.start(args)
+    except traci.TraCIException as exc:
+        raise GraphsimInputError(f"SUMO refused the scenario ({' '.join(spec.sumo_args)}): {exc}") from exc
+    veh_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
+    ped_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_VEHICLE]
+    catalogue = _Catalogue(traci)
+    static: dict[str, tuple[int, float, float, float]] = {}
+    dropped: set[str] = set()
+    egos: dict[str, EgoRecorder] = {}
+    slots = _ego_slots(spec)
+    chosen = 0
+    summaries: list[LogSummary] = []
+    teleports = discarded = 0
+    collided: set[tuple[str, str]] = set()
+    edge_length = {eid: net.lanes[e.lane_ids[0]].length_m for eid, e in net.edges.items() if e.lane_ids}
+
+    def distance(ego: str, edge: str, pos: float) -> float:
+        return float(traci.vehicle.getDrivingDistance(ego, edge, pos))
+
+    def close(vid: str) -> None:
+        nonlocal discarded
+        summary = egos.pop(vid).finish(protocol)
+        if summary is None:
+            discarded += 1
+        else:
+            summaries.append(summary)
+
+    try:
+        while True:
+            traci.simulationStep()
+            now_s = round(traci.simulation.getTime(), 3)
+            for vid in traci.simulation.getDepartedIDList():
+                traci.vehicle.subscribe(vid, veh_vars)
+                static[f"veh:{vid}"] = catalogue.of(traci.vehicle.getTypeID(vid))
+                eligible = (
+                    chosen < spec.max_egos
+                    and now_s >= slots[chosen]
+                    and traci.vehicle.getVehicleClass(vid) == "passenger"
+                    and sum(edge_length.get(e, 0.0) for e in traci.vehicle.getRoute(vid)) >= spec.ego_min_route_m
+                )
+                if eligible:
+                    path = spec.log_dir / f"{spec.log_prefix}_ego{chosen:02d}.mcap"
+                    egos[vid] = EgoRecorder(path, vid, lane_map, net, spec, chosen)
+                    chosen += 1
+            for pid in traci.simulation.getDepartedPersonIDList():
+                traci.person.subscribe(pid, ped_vars)
+                static[f"ped:{pid}"] = catalogue.of(traci.person.getTypeID(pid))
+            for vid in traci.simulation.getStartingTeleportIDList():
+                teleports += 1
+                dropped.add(f"veh:{vid}")
+                if vid in egos:
+                    close(vid)
+            # a collision persists over steps; count each pair once (person-person contacts are not collisions)
+            collided.update(
+                (c.collider, c.victim) for c in traci.simulation.getCollisions() if c.colliderType != "pedestrian"
+            )
+            for vid in traci.simulation.getArrivedIDList():
+                static.pop(f"veh:{vid}", None)
+                if vid in egos:
+                    close(vid)
+            if now_s >= spec.begin_s and egos:
+                world = _world(traci, tc, now_s, static, dropped)
+                rows = {tid: i for i, tid in enumerate(world.track_ids)}
+                for vid in sorted(egos):
+                    row = rows.get(f"veh:{vid}")
+                    if row is not None:
+                        egos[vid].record(world, row, distance)
+            if progress is not None:
+                progress(1)
+            if now_s >= spec.end_s - 1e-6 or traci.simulation.getMinExpectedNumber() <= 0:
+                break
+        for vid in sorted(egos):
+            close(vid)
+    except BaseException:
+        for rec in egos.values():
+            rec.abort()
+        raise
+    finally:
+        traci.close()
+    summaries.sort(key=lambda s: s.file)
+    return RunResult(tuple(summaries), len(collided), teleports, discarded)
+
+
+def _world(traci: ModuleType, tc: ModuleType, now_s: float, static: dict, dropped: set[str]) -> World:
+    """Snapshot every subscribed road user (teleported vehicles and riding persons left out)."""
+    rows: list[tuple] = []
+    for vid, r in traci.vehicle.getAllSubscriptionResults().items():
+        tid = f"veh:{vid}"
+        if tid in dropped or tid not in static:
+            continue
+        rows.append((tid, r[tc.VAR_POSITION], r[tc.VAR_ANGLE], r[tc.VAR_SPEED], "", 0.0))
+    for pid, r in traci.person.getAllSubscriptionResults().items():
+        if r[tc.VAR_VEHICLE]:
+            continue
+        rows.append(
+            (
+                f"ped:{pid}",
+                r[tc.VAR_POSITION],
+                r[tc.VAR_ANGLE],
+                r[tc.VAR_SPEED],
+                r[tc.VAR_ROAD_ID],
+                r[tc.VAR_LANEPOSITION],
+            )
+        )
+    rows.sort(key=lambda row: row[0])
+    n = len(rows)
+    meta = np.array([static[row[0]] for row in rows], dtype=np.float64).reshape(n, 4)
+    front = np.array([row[1][:2] for row in rows], dtype=np.float64).reshape(n, 2)
+    yaw = yaw_from_compass(np.array([row[2] for row in rows], dtype=np.float64))
+    category = meta[:, 0].astype(np.int64)
+    # vehicles: SUMO's position is the front bumper; persons: their centre
+    length = np.where(category == pb.PEDESTRIAN, 0.0, meta[:, 1])
+    return World(
+        timestamp_ns=round(now_s * 1e9),
+        track_ids=[row[0] for row in rows],
+        category=category,
+        xy_m=box_centre(front, yaw, length),
+        yaw_rad=yaw,
+        speed_mps=np.array([row[3] for row in rows], dtype=np.float64),
+        size_m=meta[:, 1:4],
+        road_id=[row[4] for row in rows],
+        lane_pos_m=np.array([row[5] for row in rows], dtype=np.float64),
+    )
+
+
+def sumo_file_args(net: Path, routes: Sequence[Path], additional: Sequence[Path]) -> tuple[str, ...]:
+    """SUMO arguments naming a network, route files and additional files."""
+    args = ["--net-file", str(net)]
+    if routes:
+        args += ["--route-files", ",".join(str(p) for p in routes)]
+    if additional:
+        args += ["--additional-files", ",".join(str(p) for p in additional)]
+    return tuple(args)
