@@ -1,0 +1,200 @@
+"""Export round trip on real preprocessed windows.
+
+The windows come from a short SUMO log simulated inside the test (``graphsim sim``, when the
+``sim`` extra is installed) or, without SUMO, from a synthetic street scene
+(``tests/export/scene.py``: protobuf frames built in the test); either way they go through the
+runtime's real ``Preprocessor``, the code the deployed predictor runs.
+"""
+
+import importlib.util
+import json
+from collections import defaultdict
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from graphsim.export.onnx_export import EXPORT_CHECK_ATOL, export_onnx, load_checkpoint, save_checkpoint
+from graphsim.runtime import cli
+from graphsim.runtime.config import PreprocessConfig
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
+from graphsim.runtime.logio import iter_tracks, read_map
+from graphsim.runtime.preprocess import Preprocessor
+from graphsim.runtime.tracks import frame_from_proto
+from graphsim.train.model_config import ModelConfig, ModelKind
+from graphsim.train.models import build_model, fit_input_normalization
+
+from . import scene
+
+torch.set_num_threads(1)
+
+
+HAS_SUMO = importlib.util.find_spec("libsumo") is not None
+
+
+def _sumo_log(out_dir):
+    """One 20 s SUMO scene with one ego, through the real simulator CLI."""
+    args = ["sim", "--out", str(out_dir), "--scenes", "1", "--duration", "20", "--egos", "1", "--seed", "0"]
+    assert cli.main([*args, "--no-progress"]) == 0
+    (log,) = sorted((out_dir / "logs").glob("*.mcap"))
+    return read_map(log), list(iter_tracks(log))
+
+
+@pytest.fixture(scope="module")
+def windows(tmp_path_factory):
+    if HAS_SUMO:
+        lane_map, messages = _sumo_log(tmp_path_factory.mktemp("sim"))
+        stride = 3  # ~1400 target windows from the 20 s log
+    else:
+        lane_map, messages = scene.lane_map(), scene.frames(num_frames=60, seed=3)
+        stride = 1
+    frames = [frame_from_proto(m) for m in messages]
+    pre = Preprocessor(lane_map, PreprocessConfig())
+    out = [pre.prepare_frames(frames[i : i + 5]) for i in range(0, len(frames) - 4, stride)]
+    return [w for w in out if w.num_targets > 0]
+
+
+def _trained_like(model, windows):
+    """Realistic buffers: fitted input normalisation and BatchNorm running statistics from real
+    windows, and a classifier rescaled so probabilities spread over (0, 1)."""
+    fit_input_normalization(model, windows)
+    batches = [[torch.from_numpy(x) for x in w.feeds().values()] for w in windows[:20]]
+    model.train()
+    with torch.no_grad():
+        for batch in batches:
+            model(*batch)
+        model.eval()
+        logits = torch.cat([model.logits(*batch) for batch in batches])
+        gain = 2.0 / logits.std()  # logits ~ N(0, 2²) on these windows
+        model.classifier.weight.mul_(gain)
+        model.classifier.bias.copy_((model.classifier.bias - logits.mean()) * gain)
+    return model
+
+
+@pytest.fixture(scope="module")
+def exported(windows, tmp_path_factory):
+    torch.manual_seed(0)
+    run = tmp_path_factory.mktemp("run")
+    model = _trained_like(build_model(ModelConfig()), windows)
+    save_checkpoint(run, model, ModelConfig(), PreprocessConfig(), 0.42, "hash123", "graphsim-test", {"f1": 0.5})
+    out = run / "model.onnx"
+    assert cli.main(["export", str(run), "-o", str(out)]) == 0
+    return run, out
+
+
+def test_cli_writes_a_checked_onnx_model_with_metadata(exported, capsys):
+    run, path = exported
+    proto = onnx.load(str(path))
+    onnx.checker.check_model(proto, full_check=True)
+    assert max(o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")) >= 17
+    assert [i.name for i in proto.graph.input] == list(INPUT_NAMES)
+    assert [o.name for o in proto.graph.output] == [OUTPUT_NAME]
+    dims = {i.name: [d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim] for i in proto.graph.input}
+    assert dims == {
+        "nodes": ["P", 5, "N", 35],
+        "adjacency": ["P", 5, "N", "N"],
+        "node_mask": ["P", "N"],
+        "ped_dynamics": ["P", 5, 4],
+        "ego_dynamics": ["P", 5, 4],
+    }
+    props = {p.key: p.value for p in proto.metadata_props}
+    meta = ModelMetadata.from_props(props, str(path))
+    _, expected = load_checkpoint(run)
+    assert meta == expected
+    assert meta.threshold == pytest.approx(0.42) and meta.training_data_hash == "hash123"
+    assert json.loads(props["graphsim.inputs"])["nodes"] == ["P", 5, "N", 35]
+    assert json.loads(props["graphsim.model_config"])["kind"] == "graphsim"
+
+
+def test_onnxruntime_agrees_with_torch_on_real_windows_padded_and_unpadded(windows, exported):
+    run, path = exported
+    model, _ = load_checkpoint(run)
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    padded_targets = 0
+    by_real_nodes = defaultdict(list)  # real node count -> [(feeds of one unpadded target, padded prob)]
+    probs = []
+    for w in windows:
+        feeds = w.feeds()
+        got = session.run([OUTPUT_NAME], feeds)[0]
+        with torch.no_grad():
+            want = model(*(torch.from_numpy(x) for x in feeds.values())).numpy()
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+        probs.append(want)
+        real = w.node_mask.sum(axis=1).astype(int)
+        padded_targets += int((real < w.node_mask.shape[1]).sum())
+        for i, n in enumerate(real):
+            assert np.all(w.node_mask[i, :n] == 1)  # real nodes come first: unpadding is a prefix
+            one = {
+                "nodes": w.nodes[i : i + 1, :, :n],
+                "adjacency": w.adjacency[i : i + 1, :, :n, :n],
+                "node_mask": w.node_mask[i : i + 1, :n],
+                "ped_dynamics": w.ped_dynamics[i : i + 1],
+                "ego_dynamics": w.ego_dynamics[i : i + 1],
+            }
+            by_real_nodes[n].append((one, got[i]))
+    probs = np.concatenate(probs)
+    assert len(probs) >= 1000 and padded_targets >= 500
+    assert probs.std() > 0.05  # the comparison is not between near-constant outputs
+    unpadded = 0
+    for items in by_real_nodes.values():
+        feeds = {k: np.concatenate([one[k] for one, _ in items]) for k in INPUT_NAMES}
+        got = session.run([OUTPUT_NAME], feeds)[0]
+        with torch.no_grad():
+            want = model(*(torch.from_numpy(feeds[k]) for k in INPUT_NAMES)).numpy()
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+        np.testing.assert_allclose(got, [p for _, p in items], rtol=0, atol=1e-5)  # padding changed nothing
+        unpadded += len(items)
+    assert unpadded >= 1000
+
+
+def test_sf_gru_export_keeps_every_input(windows, tmp_path):
+    config = ModelConfig(kind=ModelKind.SF_GRU, gru_hidden_size=16)
+    model = _trained_like(build_model(config), windows)
+    meta = ModelMetadata(model_id="sfgru", preprocess=PreprocessConfig(), model_config={"kind": "sf_gru"})
+    path = export_onnx(model, meta, tmp_path / "sf.onnx")
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == list(INPUT_NAMES)
+    w = windows[5]
+    with torch.no_grad():
+        want = model(*(torch.from_numpy(x) for x in w.feeds().values())).numpy()
+    np.testing.assert_allclose(session.run(None, w.feeds())[0], want, rtol=0, atol=EXPORT_CHECK_ATOL)
+
+
+def test_bad_runs_are_refused_with_the_file_named(tmp_path, capsys):
+    assert cli.main(["export", str(tmp_path), "-o", str(tmp_path / "m.onnx")]) == 2
+    assert "checkpoint" in capsys.readouterr().err
+    bad = tmp_path / "checkpoint.pt"
+    torch.save({"model_config": {}, "state_dict": {}}, bad)
+    with pytest.raises(GraphsimInputError, match="preprocess_config"):
+        load_checkpoint(tmp_path)
+    model = build_model(ModelConfig(lstm_hidden_size=8))
+    save_checkpoint(tmp_path, model, ModelConfig(), PreprocessConfig(), 0.5, "h", "m")
+    with pytest.raises(GraphsimInputError, match="state_dict does not match"):
+        load_checkpoint(bad)
+    save_checkpoint(
+        tmp_path, model, ModelConfig(lstm_hidden_size=8, num_node_features=2), PreprocessConfig(), 0.5, "h", "m"
+    )
+    with pytest.raises(GraphsimInputError, match="num_node_features"):
+        load_checkpoint(bad)
+    assert not (tmp_path / "m.onnx").exists()
+    meta = ModelMetadata(model_id="m", preprocess=PreprocessConfig())
+    with pytest.raises(GraphsimInputError, match="opset"):
+        export_onnx(model, meta, tmp_path / "m.onnx", opset=16)
+
+
+def test_bench_inference_reports_both_backends(exported):
+    from graphsim.train.bench import bench_inference
+
+    run, path = exported
+    model, meta = load_checkpoint(run)
+    report = bench_inference(model, meta, path, batch_sizes=(1, 3), nodes=6, repeats=3)
+    assert report["onnx_file_bytes"] == path.stat().st_size
+    assert set(report["latency"]) == {"1", "3"}
+    for row in report["latency"].values():
+        for backend in ("torch", "onnxruntime"):
+            assert 0 < row[backend]["median_ms"] <= row[backend]["p99_ms"]
+    assert report["max_abs_diff"] <= 1e-5
+    json.dumps(report)

@@ -1,0 +1,127 @@
+import pytest
+import torch
+from torch import nn
+
+from graphsim.train.gcn import StGcnBlock, graph_aggregate, graph_conv
+from graphsim.train.model_config import GraphNorm
+from graphsim.train.normalization import MaskedBatchNorm
+
+torch.set_num_threads(1)
+
+
+def _randomise_running_stats(module: nn.Module, seed: int = 0) -> None:
+    gen = torch.Generator().manual_seed(seed)
+    for sub in module.modules():
+        if isinstance(sub, MaskedBatchNorm):
+            sub.running_mean.copy_(torch.randn(sub.running_mean.shape, generator=gen))
+            sub.running_var.copy_(torch.rand(sub.running_var.shape, generator=gen) + 0.5)
+            with torch.no_grad():
+                sub.weight.copy_(torch.randn(sub.weight.shape, generator=gen))
+                sub.bias.copy_(torch.randn(sub.bias.shape, generator=gen))
+
+
+def _pad(x, adjacency, mask, extra, junk=True):
+    """Append ``extra`` padded nodes: junk (or zero) features, isolated with 1 on the diagonal, mask 0."""
+    b, c, t, n = x.shape
+    pad_x = torch.randn(b, c, t, extra) * 100 if junk else torch.zeros(b, c, t, extra)
+    x2 = torch.cat([x, pad_x], dim=3)
+    adj2 = torch.zeros(b, t, n + extra, n + extra)
+    adj2[:, :, :n, :n] = adjacency
+    idx = torch.arange(n, n + extra)
+    adj2[:, :, idx, idx] = 1.0
+    mask2 = torch.cat([mask, torch.zeros(b, extra)], dim=1)
+    return x2, adj2, mask2
+
+
+def test_graph_aggregate_is_a_times_v():
+    x = torch.tensor([[1.0, 2.0, 3.0]]).reshape(1, 1, 1, 3)  # (B, C, T, N)
+    a = torch.tensor([[1.0, 0.5, 0.0], [0.5, 1.0, 0.0], [0.0, 0.0, 1.0]]).reshape(1, 1, 3, 3)
+    out = graph_aggregate(x, a)
+    assert torch.allclose(out.flatten(), torch.tensor([2.0, 2.5, 3.0]))
+    # row 0 only
+    assert torch.allclose(graph_aggregate(x, a[:, :, :1, :]).flatten(), torch.tensor([2.0]))
+
+
+def test_graph_conv_with_identity_adjacency_equals_1x1_conv():
+    torch.manual_seed(0)
+    block = StGcnBlock(6, 8)
+    x = torch.randn(2, 6, 5, 4)
+    eye = torch.eye(4).expand(2, 5, 4, 4)
+    assert torch.allclose(graph_aggregate(block.spatial(x), eye), block.spatial(x), atol=1e-6)
+    # and the conv is Z = V W + b: a per-node linear map
+    w = block.spatial.weight[:, :, 0, 0]
+    manual = torch.einsum("oc,bctn->botn", w, x) + block.spatial.bias[None, :, None, None]
+    assert torch.allclose(block.spatial(x), manual, atol=1e-5)
+
+
+@pytest.mark.parametrize(("c_in", "c_out"), [(3, 8), (8, 3)])
+def test_graph_conv_orders_agree(c_in, c_out):
+    torch.manual_seed(4)
+    conv = nn.Conv2d(c_in, c_out, 1)
+    x = torch.randn(2, c_in, 5, 6)
+    adj = torch.rand(2, 5, 6, 6)
+    reference = graph_aggregate(conv(x), adj)
+    assert torch.allclose(graph_conv(x, adj, conv, aggregate_first=False), reference)
+    assert torch.allclose(graph_conv(x, adj, conv, aggregate_first=True), reference, atol=1e-5)
+    # only row 0
+    assert torch.allclose(graph_conv(x, adj[:, :, :1], conv, aggregate_first=True), reference[..., :1], atol=1e-5)
+
+
+@pytest.mark.parametrize("norm", [GraphNorm.MASKED_BATCH, GraphNorm.LAYER])
+def test_target_only_block_equals_row_0_of_full_block(norm):
+    torch.manual_seed(1)
+    full = StGcnBlock(6, 10, norm=norm)
+    _randomise_running_stats(full)
+    target = StGcnBlock(6, 10, norm=norm, target_only=True)
+    target.load_state_dict(full.state_dict())
+    full.eval()
+    target.eval()
+    x = torch.randn(3, 6, 5, 7)
+    adj = torch.rand(3, 5, 7, 7)
+    mask = torch.ones(3, 7)
+    mask[1, 5:] = 0
+    out_full = full(x, adj, mask)
+    out_target = target(x, adj, mask)
+    assert out_target.shape == (3, 10, 5, 1)
+    assert torch.allclose(out_target[..., 0], out_full[..., 0], atol=1e-5)
+
+
+@pytest.mark.parametrize("target_only", [False, True])
+@pytest.mark.parametrize("norm", [GraphNorm.MASKED_BATCH, GraphNorm.LAYER])
+@pytest.mark.parametrize("training", [False, True])
+def test_padded_nodes_change_nothing_in_block(target_only, norm, training):
+    torch.manual_seed(2)
+    block = StGcnBlock(4, 6, norm=norm, target_only=target_only)
+    _randomise_running_stats(block)
+    twin = StGcnBlock(4, 6, norm=norm, target_only=target_only)
+    twin.load_state_dict(block.state_dict())
+    block.train(training)
+    twin.train(training)
+    x = torch.randn(2, 4, 5, 3)
+    adj = torch.rand(2, 5, 3, 3)
+    mask = torch.ones(2, 3)
+    out = block(x, adj, mask)
+    x2, adj2, mask2 = _pad(x, adj, mask, extra=4)
+    out2 = twin(x2, adj2, mask2)
+    n_out = out.shape[3]
+    assert torch.allclose(out, out2[..., :n_out], atol=1e-6)
+    assert torch.all(out2[..., n_out:] == 0)
+    # batch statistics (and hence running statistics) ignore padded nodes
+    for name, buf in block.state_dict().items():
+        assert torch.allclose(buf.float(), twin.state_dict()[name].float(), atol=1e-6), name
+
+
+def test_masked_batch_norm_without_padding_equals_batchnorm2d():
+    torch.manual_seed(3)
+    ours, ref = MaskedBatchNorm(5), nn.BatchNorm2d(5)
+    ours.train()
+    ref.train()
+    for _ in range(3):
+        x = torch.randn(4, 5, 6, 7) * 3 + 1
+        assert torch.allclose(ours(x, torch.ones(4, 7)), ref(x), atol=1e-5)
+    assert torch.allclose(ours.running_mean, ref.running_mean, atol=1e-6)
+    assert torch.allclose(ours.running_var, ref.running_var, atol=1e-5)
+    ours.eval()
+    ref.eval()
+    x = torch.randn(2, 5, 3, 4)
+    assert torch.allclose(ours(x, torch.ones(2, 4)), ref(x), atol=1e-5)

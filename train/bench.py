@@ -1,0 +1,140 @@
+"""Inference latency of an exported model: onnxruntime vs torch eager, side by side.
+
+``python -m graphsim.train.bench [--run RUN] [--nodes 24] [--threads 1]`` prints JSON: the ONNX
+file size and, for batch sizes 1 / 16 / 64 (targets per call), median and p99 latency of both
+backends on the same inputs. Without ``--run`` the default Graph-SIM architecture with
+untrained weights is measured (latency does not depend on the weight values).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from graphsim.export.onnx_export import example_inputs, export_onnx, load_checkpoint
+from graphsim.runtime.config import PreprocessConfig
+from graphsim.runtime.configio import to_dict
+from graphsim.runtime.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
+from graphsim.train.model_config import ModelConfig
+from graphsim.train.models import build_model
+
+BATCH_SIZES = (1, 16, 64)
+
+
+def _latencies_ms(call: Callable[[], object], repeats: int, warmup: int = 5) -> np.ndarray:
+    for _ in range(warmup):
+        call()
+    out = np.empty(repeats)
+    for i in range(repeats):
+        start = time.perf_counter_ns()
+        call()
+        out[i] = (time.perf_counter_ns() - start) / 1e6
+    return out
+
+
+def _summary(latencies_ms: np.ndarray, batch: int) -> dict[str, float]:
+    median = float(np.median(latencies_ms))
+    return {
+        "median_ms": round(median, 4),
+        "p99_ms": round(float(np.percentile(latencies_ms, 99)), 4),
+        "windows_per_s": round(batch / median * 1e3, 1),
+    }
+
+
+def bench_inference(
+    model: nn.Module,
+    metadata: ModelMetadata,
+    onnx_path: str | Path,
+    batch_sizes: Sequence[int] = BATCH_SIZES,
+    nodes: int = 24,
+    threads: int = 1,
+    repeats: int = 100,
+) -> dict:
+    """Median / p99 latency of torch eager and onnxruntime on identical random inputs.
+
+    Args:
+        model: The torch model (eval mode).
+        metadata: Its metadata (input sizes).
+        onnx_path: Its ONNX export.
+        batch_sizes: Targets per call.
+        nodes: N, nodes per target graph (padded size).
+        threads: Intra-op threads for both backends.
+        repeats: Timed calls per backend and batch size (after 5 warm-up calls).
+
+    Returns:
+        JSON-ready dict: file size, settings, and per batch size ``{"torch": {...}, "onnxruntime": {...}}``
+        with ``median_ms``, ``p99_ms`` and ``windows_per_s``; plus the max |Δp| between backends.
+    """
+    torch.set_num_threads(threads)
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    session = ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
+    model = model.eval()
+    results: dict[str, dict] = {}
+    max_diff = 0.0
+    for batch in tqdm(batch_sizes, desc="batch sizes"):
+        tensors = example_inputs(metadata, targets=batch, nodes=nodes, seed=batch)
+        feeds = {name: t.numpy() for name, t in zip(INPUT_NAMES, tensors, strict=True)}
+
+        def run_torch(tensors: tuple[torch.Tensor, ...] = tensors) -> np.ndarray:
+            with torch.inference_mode():
+                return model(*tensors).numpy()
+
+        def run_ort(feeds: dict[str, np.ndarray] = feeds) -> np.ndarray:
+            return session.run([OUTPUT_NAME], feeds)[0]
+
+        max_diff = max(max_diff, float(np.max(np.abs(run_torch() - run_ort()))))
+        results[str(batch)] = {
+            "torch": _summary(_latencies_ms(run_torch, repeats), batch),
+            "onnxruntime": _summary(_latencies_ms(run_ort, repeats), batch),
+        }
+    return {
+        "onnx_file_bytes": Path(onnx_path).stat().st_size,
+        "nodes": nodes,
+        "threads": threads,
+        "repeats": repeats,
+        "torch_version": torch.__version__,
+        "onnxruntime_version": ort.__version__,
+        "model_config": metadata.model_config,
+        "max_abs_diff": max_diff,
+        "latency": results,
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: print :func:`bench_inference`'s JSON."""
+    parser = argparse.ArgumentParser(prog="python -m graphsim.train.bench", description=__doc__)
+    parser.add_argument("--run", help="training run folder or checkpoint (default: untrained default model)")
+    parser.add_argument("--nodes", type=int, default=24, help="nodes per target graph N (default 24)")
+    parser.add_argument("--threads", type=int, default=1, help="intra-op threads for both backends (default 1)")
+    parser.add_argument("--repeats", type=int, default=100, help="timed calls per backend and batch size")
+    args = parser.parse_args(argv)
+    if args.run:
+        model, metadata = load_checkpoint(args.run)
+    else:
+        torch.manual_seed(0)
+        config = ModelConfig()
+        model = build_model(config).eval()
+        metadata = ModelMetadata(
+            model_id="untrained-default", preprocess=PreprocessConfig(), model_config=to_dict(config)
+        )
+    with tempfile.TemporaryDirectory() as tmp:
+        path = export_onnx(model, metadata, Path(tmp) / "model.onnx")
+        report = bench_inference(model, metadata, path, nodes=args.nodes, threads=args.threads, repeats=args.repeats)
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,76 @@
+"""Model construction and input-normalisation fitting for every model kind."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from graphsim.runtime.config import PreprocessConfig
+from graphsim.runtime.inputs import GraphInputs
+from graphsim.train.baselines import SfGruModel
+from graphsim.train.graphsim_model import GraphSimModel
+from graphsim.train.model_config import ModelConfig, ModelKind
+from graphsim.train.normalization import DynamicsNormalizer
+
+
+def build_model(config: ModelConfig) -> nn.Module:
+    """The network for ``config.kind``; ``forward(nodes, adjacency, node_mask, ped_dynamics,
+    ego_dynamics) -> (P,) probability`` and ``logits(...)`` for every kind."""
+    if config.kind is ModelKind.SF_GRU:
+        return SfGruModel(config)
+    # Social-STGCNN is Graph-SIM's network on location-only nodes (the paper's adaptation).
+    return GraphSimModel(config)
+
+
+def model_config_for(kind: ModelKind, preprocess: PreprocessConfig, **overrides: Any) -> ModelConfig:
+    """A ``ModelConfig`` whose input sizes match ``preprocess`` (Q and T), plus ``overrides``."""
+    base = ModelConfig(
+        kind=kind, num_node_features=preprocess.num_node_features, window_frames=preprocess.window_frames
+    )
+    return dataclasses.replace(base, **overrides)
+
+
+def _dynamics_arrays(batch: GraphInputs | Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(batch, GraphInputs):
+        ped, ego = batch.ped_dynamics, batch.ego_dynamics
+    else:
+        ped, ego = batch["ped_dynamics"], batch["ego_dynamics"]
+    as_np = [x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x) for x in (ped, ego)]
+    return as_np[0].reshape(-1, as_np[0].shape[-1]), as_np[1].reshape(-1, as_np[1].shape[-1])
+
+
+def fit_input_normalization(model: nn.Module, batches: Iterable[GraphInputs | Mapping[str, Any]]) -> None:
+    """Fit the dynamics normalisers (per-feature mean / std over all windows and frames).
+
+    Call once on the training windows before training; the statistics are buffers, so they
+    are saved with the state dict and baked into the exported ONNX graph.
+
+    Args:
+        model: A model from :func:`build_model`.
+        batches: Training batches: ``GraphInputs`` or mappings with ``ped_dynamics`` and
+            ``ego_dynamics`` ((P, T, 4) arrays or tensors).
+
+    Raises:
+        ValueError: ``batches`` is empty.
+    """
+    sums = np.zeros((2, 4))
+    squares = np.zeros((2, 4))
+    count = 0
+    for batch in batches:
+        for k, arr in enumerate(_dynamics_arrays(batch)):
+            arr = arr.astype(np.float64)
+            sums[k] += arr.sum(axis=0)
+            squares[k] += (arr**2).sum(axis=0)
+        count += arr.shape[0]
+    if count == 0:
+        raise ValueError("fit_input_normalization: no training windows")
+    mean = sums / count
+    std = np.sqrt(np.maximum(squares / count - mean**2, 0.0))
+    normalizers: list[DynamicsNormalizer] = [model.ped_normalizer, model.ego_normalizer]
+    for k, normalizer in enumerate(normalizers):
+        normalizer.set_statistics(torch.from_numpy(mean[k]), torch.from_numpy(std[k]))
