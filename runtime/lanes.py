@@ -1,0 +1,871 @@
+"""Lane-map geometry for Graph-SIM's relative-importance matrix B (Section III-E, NOTES item 8).
+
+B[0, i] needs "the distance along the road closest to the pedestrian, in the direction of
+traffic" and whether object i stands on the drivable area. :class:`LaneIndex` answers the four
+queries this takes, on batched arrays, with every index built once per map:
+
+* :meth:`LaneIndex.nearest_lane`: nearest lane centreline (Euclidean distance to its polyline).
+  A uniform grid lists, per cell, every segment within ``cell diagonal / 2 + search_radius_m``
+  of the cell centre, so a candidate found within ``search_radius_m`` is provably the nearest.
+  Points with no such candidate (far from every lane, or outside the grid) go to coarser grid
+  levels (4x the cell and the radius each) and finally to a brute-force search over all
+  segments. Results are exact either way.
+* :meth:`LaneIndex.along_lane_m`: signed arc length along a lane's *corridor* (the lane plus its
+  predecessor / successor chains), cached per lane and ``reach_m``.
+* :meth:`LaneIndex.is_drivable` and :meth:`LaneIndex.in_crosswalk`: even-odd point-in-polygon
+  tests through :class:`PolygonIndex`, whose horizontal bands list the edges a ray from a point
+  can cross. :func:`point_in_polygons` is the same test for callers with bare vertex arrays.
+
+Ties (a point equally far from two segments) go to the lowest segment index: lanes in map
+order, segments in traffic order; in a corridor, the reference lane first, then lanes in map
+order. Queries are a fixed handful of numpy operations on candidate arrays (flat point-segment
+pairs for the grid, padded blocks for corridors and polygon bands); Python loops run only while
+building an index (and, in :meth:`LaneIndex.nearest_lane`, over at most four grid levels).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.proto import pb
+
+# Padding entries point at a sentinel segment / edge this far away: finite, so no inf - inf = nan
+# reaches an argmin, and its squared distance (~1e60) stays far below float64 overflow.
+_FAR_M = 1e30
+# Candidate lists are built with this much slack so that rounding in the cell lookup of a query
+# point (~1e-12 m at city-scale coordinates) can never drop a segment or edge it needs.
+_SLACK_M = 1e-6
+# Grids are coarsened to at most this many cells (a stray far-away vertex must not allocate GBs).
+_MAX_CELLS = 1 << 22
+# At most this many grid levels for the nearest-segment search (radii grow 4x per level).
+_MAX_GRID_LEVELS = 4
+# Brute-force fallbacks work in chunks of about this many point-segment pairs.
+_CHUNK_PAIRS = 1 << 20
+
+
+def _as_points(xy_m: np.ndarray, name: str, shape: str) -> np.ndarray:
+    """Validate a finite point array of the given ``shape`` text, e.g. ``"(M, 2)"``; returns float64."""
+    arr = np.asarray(xy_m, dtype=np.float64)
+    if arr.ndim != shape.count(",") + 1 or arr.shape[-1] != 2:
+        raise GraphsimInputError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise GraphsimInputError(f"{name} contains non-finite coordinates")
+    return arr
+
+
+def _ring_array(points: Sequence[pb.Point2], where: str, min_points: int) -> np.ndarray:
+    """(n, 2) float64 vertices of a protobuf point list, validated for count and finiteness."""
+    if len(points) < min_points:
+        raise GraphsimInputError(f"{where}: has {len(points)} points, needs >= {min_points}")
+    arr = np.array([(p.x, p.y) for p in points], dtype=np.float64)
+    bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
+    if bad.size:
+        raise GraphsimInputError(f"{where}[{bad[0]}] has non-finite coordinates {tuple(arr[bad[0]])}")
+    return arr
+
+
+def _seg_dist2(
+    qx: np.ndarray,
+    qy: np.ndarray,
+    ax: np.ndarray,
+    ay: np.ndarray,
+    ex: np.ndarray,
+    ey: np.ndarray,
+    inv_len2: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Squared distance from points to segments a + t·e, t ∈ [0, 1], and the clamped t.
+
+    All arguments broadcast against each other. ``inv_len2`` is 1 / |e|² (0 for a zero-length
+    segment, which then behaves as the point a). Every code path uses this one function, so the
+    grid and brute-force searches compute bit-identical distances and agree on ties.
+    """
+    dx = qx - ax
+    dy = qy - ay
+    t = (dx * ex + dy * ey) * inv_len2
+    np.clip(t, 0.0, 1.0, out=t)
+    dx -= t * ex
+    dy -= t * ey
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return dx, t
+
+
+def _grid_shape(lo: np.ndarray, hi: np.ndarray, cell_m: float) -> tuple[float, int, int]:
+    """Cell size (coarsened to at most ``_MAX_CELLS`` cells) and cell counts covering [lo, hi]."""
+    extent = np.maximum(hi - lo, 0.0)
+    cell_m = max(cell_m, math.sqrt(float(extent[0] * extent[1]) / _MAX_CELLS), float(extent.max()) / _MAX_CELLS)
+    nx, ny = (int(e // cell_m) + 1 for e in extent)
+    return cell_m, nx, ny
+
+
+def _repeat_arange(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For items with ``counts[i]`` entries each: the item index and 0-based entry index of every entry."""
+    item = np.repeat(np.arange(counts.size), counts)
+    k = np.arange(item.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    return item, k
+
+
+def _pad_groups(
+    group: np.ndarray, member: np.ndarray, num_groups: int, pad: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Padded member table of non-empty groups, members ascending.
+
+    Returns ``row_of`` (num_groups,) int64, the table row of each group (0 = the all-padding row
+    shared by empty groups), ``table`` (rows, width) int64 padded with ``pad``, and ``row_count``
+    (rows,) int64, the members in each row.
+    """
+    order = np.lexsort((member, group))
+    group, member = group[order], member[order]
+    counts = np.bincount(group, minlength=num_groups)
+    nonempty = counts > 0
+    row_of = np.zeros(num_groups, dtype=np.int64)
+    row_of[nonempty] = np.arange(1, int(nonempty.sum()) + 1)
+    table = np.full((int(nonempty.sum()) + 1, max(int(counts.max(initial=0)), 1)), pad, dtype=np.int64)
+    start = np.cumsum(counts) - counts
+    table[row_of[group], np.arange(group.size) - start[group]] = member
+    return row_of, table, np.concatenate([[0], counts[nonempty]])
+
+
+def _gather_rows(table: np.ndarray, row_count: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``table[rows]`` cut to the widest of those rows (>= 1 column), so one crowded row elsewhere
+    in the map (a big junction) does not widen every query."""
+    width = max(int(row_count[rows].max(initial=0)), 1)
+    return table[:, :width][rows]
+
+
+@dataclass(frozen=True)
+class _Segments:
+    """All centreline segments of a map, lane by lane in traffic order, plus one far sentinel.
+
+    Attributes:
+        ax, ay: (S + 1,) segment start, m.
+        ex, ey: (S + 1,) segment vector end - start, m.
+        inv_len2: (S + 1,) 1 / squared length, 1/m² (0 for zero-length segments).
+        len_m: (S + 1,) segment length, m.
+        s0_m: (S + 1,) arc length of the segment start along its lane, m.
+        lane: (S + 1,) lane index; -1 for the sentinel at index S.
+    """
+
+    ax: np.ndarray
+    ay: np.ndarray
+    ex: np.ndarray
+    ey: np.ndarray
+    inv_len2: np.ndarray
+    len_m: np.ndarray
+    s0_m: np.ndarray
+    lane: np.ndarray
+
+    @property
+    def count(self) -> int:
+        """S, the number of real segments (the sentinel excluded)."""
+        return self.lane.size - 1
+
+    @classmethod
+    def from_centerlines(cls, centerlines: Sequence[np.ndarray]) -> _Segments:
+        """Segments of each (n_i, 2) polyline, with the sentinel appended."""
+        a = [c[:-1] for c in centerlines] + [np.full((1, 2), _FAR_M)]
+        b = [c[1:] for c in centerlines] + [np.full((1, 2), _FAR_M)]
+        a_m, e_m = np.concatenate(a), np.concatenate(b) - np.concatenate(a)
+        len_m = np.hypot(e_m[:, 0], e_m[:, 1])
+        len2 = len_m * len_m
+        # Below 1e-300 m² (1/len² would overflow) a segment is a point: its distances change by < 1e-150 m.
+        inv_len2 = np.divide(1.0, len2, out=np.zeros_like(len2), where=len2 > 1e-300)
+        counts = np.array([c.shape[0] - 1 for c in centerlines] + [1], dtype=np.int64)
+        lane = np.repeat(np.arange(counts.size, dtype=np.int64), counts)
+        lane[-1] = -1
+        cum = np.cumsum(len_m) - len_m  # arc length from the first lane's start
+        first = np.cumsum(counts) - counts
+        s0_m = cum - np.repeat(cum[first], counts)
+        return cls(a_m[:, 0], a_m[:, 1], e_m[:, 0], e_m[:, 1], inv_len2, len_m, s0_m, lane)
+
+    def dist2(self, qx: np.ndarray, qy: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`_seg_dist2` from points (qx, qy) to the segments ``seg`` (broadcast)."""
+        return _seg_dist2(qx, qy, self.ax[seg], self.ay[seg], self.ex[seg], self.ey[seg], self.inv_len2[seg])
+
+    def brute_nearest(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest real segment (lowest index on ties) and its squared distance, by full search."""
+        m, s = xy_m.shape[0], self.count
+        best = np.empty(m, dtype=np.int64)
+        best_d2 = np.empty(m, dtype=np.float64)
+        step = max(1, _CHUNK_PAIRS // max(s, 1))
+        seg = np.arange(s)
+        for i in range(0, m, step):
+            q = xy_m[i : i + step]
+            d2, _ = self.dist2(q[:, :1], q[:, 1:], seg[None, :])
+            best[i : i + step] = np.argmin(d2, axis=1)
+            best_d2[i : i + step] = d2[np.arange(q.shape[0]), best[i : i + step]]
+        return best, best_d2
+
+
+@dataclass(frozen=True)
+class _SegmentGrid:
+    """Uniform grid: per cell, every segment within ``radius_m`` of any point of the cell.
+
+    Attributes:
+        x0_m, y0_m: Lower-left corner of cell (0, 0), m.
+        cell_m: Cell side, m.
+        nx, ny: Cell counts along x, y.
+        radius_m: A candidate within this distance of a point in the cell is the true nearest.
+        row_of_cell: (nx * ny,) row of ``table`` per cell (cell id = ix * ny + iy).
+        table: (rows, C) candidate segment ids ascending, padded with the sentinel id S.
+        row_count: (rows,) candidates in each row of ``table``.
+    """
+
+    x0_m: float
+    y0_m: float
+    cell_m: float
+    nx: int
+    ny: int
+    radius_m: float
+    row_of_cell: np.ndarray
+    table: np.ndarray
+    row_count: np.ndarray
+
+    @classmethod
+    def build(cls, segs: _Segments, cell_m: float, radius_m: float) -> _SegmentGrid:
+        s = segs.count
+        ax, ay, ex, ey = segs.ax[:s], segs.ay[:s], segs.ex[:s], segs.ey[:s]
+        if s == 0:
+            return cls(
+                0.0,
+                0.0,
+                cell_m,
+                1,
+                1,
+                radius_m,
+                np.zeros(1, np.int64),
+                np.zeros((1, 1), np.int64),
+                np.zeros(1, np.int64),
+            )
+        lo = np.array([np.minimum(ax, ax + ex).min(), np.minimum(ay, ay + ey).min()]) - radius_m
+        hi = np.array([np.maximum(ax, ax + ex).max(), np.maximum(ay, ay + ey).max()]) + radius_m
+        cell_m, nx, ny = _grid_shape(lo, hi, cell_m)
+        # A point of a cell is within radius_m of a segment only if the cell centre is within
+        # radius_m + half the diagonal: a superset, which keeps the candidate lists exact.
+        reach = radius_m + cell_m * math.sqrt(0.5) + _SLACK_M
+        ix_lo = np.floor((np.minimum(ax, ax + ex) - reach - lo[0]) / cell_m).clip(0, nx - 1).astype(np.int64)
+        ix_hi = np.floor((np.maximum(ax, ax + ex) + reach - lo[0]) / cell_m).clip(0, nx - 1).astype(np.int64)
+        iy_lo = np.floor((np.minimum(ay, ay + ey) - reach - lo[1]) / cell_m).clip(0, ny - 1).astype(np.int64)
+        iy_hi = np.floor((np.maximum(ay, ay + ey) + reach - lo[1]) / cell_m).clip(0, ny - 1).astype(np.int64)
+        wx = ix_hi - ix_lo + 1
+        seg, k = _repeat_arange(wx * (iy_hi - iy_lo + 1))
+        ix = ix_lo[seg] + k % wx[seg]
+        iy = iy_lo[seg] + k // wx[seg]
+        d2, _ = segs.dist2(lo[0] + (ix + 0.5) * cell_m, lo[1] + (iy + 0.5) * cell_m, seg)
+        keep = d2 <= reach * reach
+        row_of_cell, table, row_count = _pad_groups(ix[keep] * ny + iy[keep], seg[keep], nx * ny, s)
+        return cls(float(lo[0]), float(lo[1]), cell_m, nx, ny, radius_m, row_of_cell, table, row_count)
+
+    def candidate_pairs(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Flat (point, candidate segment) pairs of each point's cell, grouped by point, segments
+        ascending within a point (none outside the grid).
+
+        Flat rather than padded: cell lists vary from a few segments to hundreds at a big junction,
+        and a padded (M, C) block would make every point pay for the most crowded cell.
+        """
+        fx = np.floor(np.clip((xy_m[:, 0] - self.x0_m) / self.cell_m, -1.0, self.nx))
+        fy = np.floor(np.clip((xy_m[:, 1] - self.y0_m) / self.cell_m, -1.0, self.ny))
+        inside = (fx >= 0) & (fx < self.nx) & (fy >= 0) & (fy < self.ny)
+        cell = np.where(inside, fx * self.ny + fy, 0).astype(np.int64)
+        row = np.where(inside, self.row_of_cell[cell], 0)
+        point, k = _repeat_arange(self.row_count[row])
+        return point, self.table[row[point], k]
+
+
+class PolygonIndex:
+    """Even-odd point-in-polygon tests against many polygons, built once.
+
+    Each polygon is an exterior ring (not closed; concave and self-intersecting rings follow
+    the even-odd rule); a point is inside a set of polygons if it is inside any of them (union,
+    so overlapping polygons do not cancel). A point inside a polygon has an odd number of edge
+    crossings on the ray towards +x; only edges whose half-open y-range [y_min, y_max) contains
+    the point's y can cross, and horizontal bands of the plane list exactly those edges, so a
+    query gathers a padded (M, C) candidate block and counts crossings per polygon. Points on
+    an edge may fall either side.
+
+    Args:
+        polygons: (n_i, 2) vertex arrays, m, n_i >= 3.
+        ids: Polygon ids for messages and :attr:`ids` ("" if unnamed); default the indices.
+        band_m: Height of the index bands, m.
+        where: Names the polygons in error messages, e.g. ``"lane_map.crosswalks"``.
+
+    Raises:
+        GraphsimInputError: A polygon with fewer than 3 vertices or non-finite coordinates.
+    """
+
+    def __init__(
+        self,
+        polygons: Sequence[np.ndarray],
+        ids: Sequence[str] | None = None,
+        band_m: float = 10.0,
+        where: str = "polygons",
+    ) -> None:
+        if not band_m > 0 or not math.isfinite(band_m):
+            raise GraphsimInputError(f"band_m must be finite and > 0, got {band_m}")
+        ids = tuple(str(i) for i in range(len(polygons))) if ids is None else tuple(ids)
+        if len(ids) != len(polygons):
+            raise GraphsimInputError(f"{where}: {len(ids)} ids for {len(polygons)} polygons")
+        rings = []
+        for i, poly in enumerate(polygons):
+            ring = np.array(poly, dtype=np.float64)  # a private copy: the index must not change under us
+            name = f"{where}[{i}] (id '{ids[i]}')"
+            if ring.ndim != 2 or ring.shape[1] != 2 or ring.shape[0] < 3:
+                raise GraphsimInputError(f"{name}: needs an (n >= 3, 2) vertex array, got shape {ring.shape}")
+            if not np.isfinite(ring).all():
+                raise GraphsimInputError(f"{name}: vertices have non-finite coordinates")
+            ring.flags.writeable = False
+            rings.append(ring)
+        self.ids: tuple[str, ...] = ids
+        self.polygons: tuple[np.ndarray, ...] = tuple(rings)
+        self._build(band_m)
+
+    @classmethod
+    def from_proto(cls, polygons: Sequence[pb.Polygon], where: str, band_m: float = 10.0) -> PolygonIndex:
+        """Index protobuf polygons; ``where`` (e.g. ``"lane_map.drivable_areas"``) names them in errors."""
+        rings = [_ring_array(p.points, f"{where}[{i}] (id '{p.id}') field 'points'", 3) for i, p in enumerate(polygons)]
+        return cls(rings, [p.id for p in polygons], band_m, where)
+
+    @property
+    def num_polygons(self) -> int:
+        """Number of polygons."""
+        return len(self.polygons)
+
+    def _build(self, band_m: float) -> None:
+        nxt = [np.roll(r, -1, axis=0) for r in self.polygons]
+        p1 = np.concatenate([*self.polygons, np.zeros((0, 2))])
+        p2 = np.concatenate([*nxt, np.zeros((0, 2))])
+        poly = np.repeat(np.arange(self.num_polygons, dtype=np.int64), [r.shape[0] for r in self.polygons])
+        sloped = p1[:, 1] != p2[:, 1]  # horizontal edges never cross a horizontal ray
+        p1, p2, poly = p1[sloped], p2[sloped], poly[sloped]
+        e = poly.size
+        # Edge arrays with a sentinel at index e whose y-range holds no finite query point.
+        self._x1 = np.append(p1[:, 0], 0.0)
+        self._y1 = np.append(p1[:, 1], _FAR_M)
+        self._y2 = np.append(p2[:, 1], _FAR_M)
+        self._dx = np.append(p2[:, 0] - p1[:, 0], 0.0)
+        self._dy = np.append(p2[:, 1] - p1[:, 1], 1.0)
+        self._poly = np.append(poly, 0)
+        y_lo, y_hi = np.minimum(p1[:, 1], p2[:, 1]), np.maximum(p1[:, 1], p2[:, 1])
+        self._y0_m = float(y_lo.min()) if e else 0.0
+        extent = float(y_hi.max()) - self._y0_m if e else 0.0
+        self._band_m = max(band_m, extent / _MAX_CELLS)
+        self._num_bands = int(extent // self._band_m) + 1
+        b_lo = np.floor((y_lo - _SLACK_M - self._y0_m) / self._band_m).clip(0, self._num_bands - 1).astype(np.int64)
+        b_hi = np.floor((y_hi + _SLACK_M - self._y0_m) / self._band_m).clip(0, self._num_bands - 1).astype(np.int64)
+        edge, k = _repeat_arange(b_hi - b_lo + 1)
+        self._row_of_band, self._table, self._row_count = _pad_groups(b_lo[edge] + k, edge, self._num_bands, e)
+
+    def mask(self, xy_m: np.ndarray) -> np.ndarray:
+        """Per-polygon membership.
+
+        Args:
+            xy_m: (M, 2) points, m.
+
+        Returns:
+            (M, num_polygons) bool: ``[m, j]`` is True if point m is inside polygon j.
+        """
+        q = _as_points(xy_m, "xy_m", "(M, 2)")
+        m, n = q.shape[0], self.num_polygons
+        if n == 0 or m == 0:
+            return np.zeros((m, n), dtype=bool)
+        fb = np.floor(np.clip((q[:, 1] - self._y0_m) / self._band_m, -1.0, self._num_bands))
+        inside = (fb >= 0) & (fb < self._num_bands)
+        row = np.where(inside, self._row_of_band[np.where(inside, fb, 0).astype(np.int64)], 0)
+        cand = _gather_rows(self._table, self._row_count, row)
+        px, py = q[:, :1], q[:, 1:]
+        y1 = self._y1[cand]
+        straddles = (y1 > py) != (self._y2[cand] > py)
+        # (py - y1) / dy lies in [0, 1] where the edge straddles py, so the crossing x is exact even
+        # for nearly horizontal edges; elsewhere it may overflow, but those entries are masked.
+        with np.errstate(over="ignore", invalid="ignore"):
+            cross = straddles & (px < self._x1[cand] + (py - y1) / self._dy[cand] * self._dx[cand])
+        key = (np.arange(m)[:, None] * n + self._poly[cand]).ravel()
+        counts = np.bincount(key, weights=cross.ravel(), minlength=m * n).reshape(m, n)
+        return counts % 2 == 1
+
+    def contains(self, xy_m: np.ndarray) -> np.ndarray:
+        """(M, 2) points, m -> (M,) bool: inside any polygon."""
+        return self.mask(xy_m).any(axis=1)
+
+
+def point_in_polygons(xy_m: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:
+    """One-off even-odd test: is each point inside any of ``polygons``?
+
+    Builds a :class:`PolygonIndex` per call; build one yourself to test many batches.
+
+    Args:
+        xy_m: (M, 2) points, m.
+        polygons: (n_i, 2) vertex arrays (exterior rings, not closed), m.
+
+    Returns:
+        (M,) bool.
+    """
+    return PolygonIndex(polygons).contains(xy_m)
+
+
+@dataclass(frozen=True)
+class _CorridorTable:
+    """Per reference lane, its corridor's segments as padded (L, C) arrays.
+
+    ``ax .. len_m`` are the segment geometry of :class:`_Segments` (padding: the sentinel);
+    ``s0_m`` is the arc length of each segment start from the reference lane's start along the
+    corridor (negative on predecessors); ``count`` (L,) the real segments of each row.
+    """
+
+    ax: np.ndarray
+    ay: np.ndarray
+    ex: np.ndarray
+    ey: np.ndarray
+    inv_len2: np.ndarray
+    len_m: np.ndarray
+    s0_m: np.ndarray
+    count: np.ndarray
+
+
+def _chain_gaps(start: int, links: Sequence[Sequence[int]], length_m: np.ndarray, reach_m: float) -> dict[int, float]:
+    """Lanes reached from ``start`` through ``links`` within ``reach_m``, with their gap, m.
+
+    The gap of a lane is the shortest arc length between ``start`` and it (0 for a direct link);
+    a lane is kept while its gap is < ``reach_m``, so every branch covers at least ``reach_m``
+    beyond ``start`` or ends. Dijkstra order makes cycles and diamonds terminate with each lane
+    once, at its shortest gap.
+    """
+    gaps: dict[int, float] = {}
+    heap = [(0.0, j) for j in links[start]]
+    while heap:
+        gap, j = heapq.heappop(heap)
+        if gap >= reach_m:
+            break
+        if j == start or j in gaps:
+            continue
+        gaps[j] = gap
+        for k in links[j]:
+            heapq.heappush(heap, (gap + float(length_m[j]), k))
+    return gaps
+
+
+def _corridor_offsets(
+    lane: int,
+    successors: Sequence[Sequence[int]],
+    predecessors: Sequence[Sequence[int]],
+    length_m: np.ndarray,
+    reach_m: float,
+) -> list[tuple[int, float]]:
+    """(lane index, arc length of its start from ``lane``'s start) of ``lane``'s corridor.
+
+    The reference lane comes first at offset 0, then the other lanes in index order. A lane
+    reachable both ways (a loop) is placed on the side with the smaller gap, ahead on a tie.
+    """
+    ahead = _chain_gaps(lane, successors, length_m, reach_m)
+    behind = _chain_gaps(lane, predecessors, length_m, reach_m)
+    offsets = {j: float(length_m[lane]) + g for j, g in ahead.items() if g <= behind.get(j, math.inf)}
+    offsets.update({j: -(g + float(length_m[j])) for j, g in behind.items() if g < ahead.get(j, math.inf)})
+    return [(lane, 0.0), *sorted(offsets.items())]
+
+
+class LaneIndex:
+    """Vectorised lane-map geometry, built once per map with :meth:`from_proto`.
+
+    Attributes:
+        lane_ids: (L,) lane ids in map order; lane indices below index this tuple.
+        lane_length_m: (L,) centreline arc length, m.
+        lane_width_m: (L,) lane width, m.
+        successors: Per lane, indices of its successor lanes: the lane's ``successors`` plus every
+            lane naming it as a predecessor (maps that fill one side only still link up).
+        predecessors: Per lane, the symmetric counterpart of ``successors``.
+        dangling_references: (lane id, field, missing id) for every successor / predecessor id
+            that names no lane of the map; dropped (a map excerpt references lanes outside it).
+        drivable_areas: Index of the drivable-area polygons.
+        crosswalks: Index of the crosswalk polygons.
+        search_radius_m: Exactness radius of the nearest-segment grid (see the module docstring).
+    """
+
+    def __init__(
+        self,
+        lane_ids: Sequence[str],
+        centerlines_m: Sequence[np.ndarray],
+        widths_m: Sequence[float],
+        successors: Sequence[Sequence[int]],
+        drivable_areas: PolygonIndex,
+        crosswalks: PolygonIndex,
+        cell_size_m: float = 10.0,
+        search_radius_m: float | None = None,
+        dangling_references: Sequence[tuple[str, str, str]] = (),
+    ) -> None:
+        """Index validated lanes; prefer :meth:`from_proto`.
+
+        Args:
+            lane_ids: L unique lane ids.
+            centerlines_m: L (n_i >= 2, 2) centreline polylines in traffic direction, m.
+            widths_m: L lane widths, m (finite, >= 0).
+            successors: Per lane, successor lane indices (predecessors are derived from these).
+            drivable_areas: Drivable-area polygons.
+            crosswalks: Crosswalk polygons.
+            cell_size_m: Side of the nearest-segment grid cells, m.
+            search_radius_m: Exactness radius of the grid (default ``cell_size_m``): queries farther
+                than this from every lane fall back to brute force.
+            dangling_references: Recorded in :attr:`dangling_references`.
+
+        Raises:
+            GraphsimInputError: Naming the lane and field at fault.
+        """
+        n = len(lane_ids)
+        if not (len(centerlines_m) == len(widths_m) == len(successors) == n):
+            raise GraphsimInputError("lane_ids, centerlines_m, widths_m and successors differ in length")
+        radius_m = cell_size_m if search_radius_m is None else search_radius_m
+        for name, value in (("cell_size_m", cell_size_m), ("search_radius_m", radius_m)):
+            if not (math.isfinite(value) and value > 0):
+                raise GraphsimInputError(f"{name} must be finite and > 0, got {value}")
+        lines = []
+        for i, line in enumerate(centerlines_m):
+            c = np.array(line, dtype=np.float64)
+            where = f"lane '{lane_ids[i]}' (lanes[{i}]) field 'centerline'"
+            if c.ndim != 2 or c.shape[1] != 2 or c.shape[0] < 2:
+                raise GraphsimInputError(f"{where}: needs >= 2 points, got shape {c.shape}")
+            bad = np.flatnonzero(~np.isfinite(c).all(axis=1))
+            if bad.size:
+                raise GraphsimInputError(f"{where}[{bad[0]}] has non-finite coordinates {tuple(c[bad[0]])}")
+            c.flags.writeable = False
+            lines.append(c)
+        width = np.array(widths_m, dtype=np.float64).reshape(n)
+        for i in np.flatnonzero(~(np.isfinite(width) & (width >= 0))):
+            raise GraphsimInputError(
+                f"lane '{lane_ids[i]}' (lanes[{i}]) field 'width' must be finite and >= 0, got {width[i]}"
+            )
+        succ: list[set[int]] = [set() for _ in range(n)]
+        pred: list[set[int]] = [set() for _ in range(n)]
+        for i, links in enumerate(successors):
+            for j in links:
+                if not 0 <= j < n:
+                    raise GraphsimInputError(f"lane '{lane_ids[i]}' (lanes[{i}]) field 'successors': no lane index {j}")
+                succ[i].add(int(j))
+                pred[int(j)].add(i)
+        self.lane_ids: tuple[str, ...] = tuple(lane_ids)
+        self.successors: tuple[tuple[int, ...], ...] = tuple(tuple(sorted(s)) for s in succ)
+        self.predecessors: tuple[tuple[int, ...], ...] = tuple(tuple(sorted(p)) for p in pred)
+        self.dangling_references: tuple[tuple[str, str, str], ...] = tuple(dangling_references)
+        self.drivable_areas = drivable_areas
+        self.crosswalks = crosswalks
+        self.search_radius_m = float(radius_m)
+        self._centerlines = tuple(lines)
+        self._segs = _Segments.from_centerlines(lines)
+        self.lane_width_m = width
+        self.lane_length_m = np.bincount(self._segs.lane[:-1], weights=self._segs.len_m[:-1], minlength=n)
+        for arr in (self.lane_width_m, self.lane_length_m):
+            arr.flags.writeable = False
+        half = np.append(width / 2.0, -1.0)[self._segs.lane]  # sentinel lane -1 picks the -1 entry
+        self._half_width2 = np.where(half >= 0, half * half, -1.0)
+        self._grids = self._build_grids(float(cell_size_m), self.search_radius_m)
+        self._corridor_cache: dict[float, _CorridorTable] = {}
+
+    def _build_grids(self, cell_m: float, radius_m: float) -> tuple[_SegmentGrid, ...]:
+        """Grid levels, each 4x coarser with a 4x larger exactness radius than the one before, up to
+        the map's size; points beyond the last level's radius are searched by brute force."""
+        segs, n = self._segs, self._segs.count
+        xs = np.concatenate([segs.ax[:n], segs.ax[:n] + segs.ex[:n], [0.0]])
+        ys = np.concatenate([segs.ay[:n], segs.ay[:n] + segs.ey[:n], [0.0]])
+        diag_m = float(np.hypot(np.ptp(xs[:-1] if n else xs), np.ptp(ys[:-1] if n else ys)))
+        grids = [_SegmentGrid.build(segs, cell_m, radius_m)]
+        while grids[-1].radius_m < diag_m and len(grids) < _MAX_GRID_LEVELS:
+            coarser = _SegmentGrid.build(segs, grids[-1].cell_m * 4.0, grids[-1].radius_m * 4.0)
+            if 2 * coarser.table.shape[1] > n:  # about as wide as a brute-force search: use that
+                break
+            grids.append(coarser)
+        return tuple(grids)
+
+    @classmethod
+    def from_proto(
+        cls,
+        lane_map: pb.LaneMap,
+        cell_size_m: float = 10.0,
+        search_radius_m: float | None = None,
+        strict: bool = False,
+    ) -> LaneIndex:
+        """Validate and index a :class:`pb.LaneMap`.
+
+        Args:
+            lane_map: The map.
+            cell_size_m: Side of the spatial-index cells and polygon bands, m.
+            search_radius_m: Exactness radius of the nearest-segment grid (default ``cell_size_m``).
+            strict: Raise on successor / predecessor ids naming no lane of the map. By default they
+                are dropped with a warning and listed in :attr:`dangling_references`, because a map
+                excerpt (AV2 log maps) references lanes outside it.
+
+        Raises:
+            GraphsimInputError: Naming the lane (or polygon) id and field: an empty or duplicate lane
+                id, fewer than 2 centreline points, non-finite coordinates, a negative or non-finite
+                width, a polygon with fewer than 3 points, and (``strict``) an unknown lane reference.
+        """
+        index_of: dict[str, int] = {}
+        for i, lane in enumerate(lane_map.lanes):
+            if not lane.id:
+                raise GraphsimInputError(f"lane_map.lanes[{i}] field 'id' is empty")
+            if lane.id in index_of:
+                raise GraphsimInputError(
+                    f"lane_map.lanes[{i}] field 'id': duplicate lane id '{lane.id}' (also lanes[{index_of[lane.id]}])"
+                )
+            index_of[lane.id] = i
+        lines = [
+            _ring_array(lane.centerline, f"lane '{lane.id}' (lanes[{i}]) field 'centerline'", 2)
+            for i, lane in enumerate(lane_map.lanes)
+        ]
+        succ: list[list[int]] = [[] for _ in lane_map.lanes]
+        dangling = []
+        for i, lane in enumerate(lane_map.lanes):
+            for field_name, refs in (("successors", lane.successors), ("predecessors", lane.predecessors)):
+                for ref in refs:
+                    j = index_of.get(ref)
+                    if j is None:
+                        if strict:
+                            raise GraphsimInputError(f"lane '{lane.id}' field '{field_name}': no lane with id '{ref}'")
+                        dangling.append((lane.id, field_name, ref))
+                    elif field_name == "successors":
+                        succ[i].append(j)
+                    else:
+                        succ[j].append(i)
+        if dangling:
+            warnings.warn(
+                f"lane map: dropped {len(dangling)} successor/predecessor reference(s) to lanes not in the map, "
+                f"e.g. lane '{dangling[0][0]}' field '{dangling[0][1]}' -> '{dangling[0][2]}'",
+                stacklevel=2,
+            )
+        return cls(
+            lane_ids=[lane.id for lane in lane_map.lanes],
+            centerlines_m=lines,
+            widths_m=[lane.width for lane in lane_map.lanes],
+            successors=succ,
+            drivable_areas=PolygonIndex.from_proto(lane_map.drivable_areas, "lane_map.drivable_areas", cell_size_m),
+            crosswalks=PolygonIndex.from_proto(lane_map.crosswalks, "lane_map.crosswalks", cell_size_m),
+            cell_size_m=cell_size_m,
+            search_radius_m=search_radius_m,
+            dangling_references=dangling,
+        )
+
+    @property
+    def num_lanes(self) -> int:
+        """L, the number of lanes."""
+        return len(self.lane_ids)
+
+    def centerline(self, lane: int) -> np.ndarray:
+        """(n, 2) read-only centreline of lane index ``lane`` in traffic direction, m."""
+        return self._centerlines[lane]
+
+    def nearest_lane(self, xy_m: np.ndarray, max_dist_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest lane centreline of each point.
+
+        Args:
+            xy_m: (M, 2) points, m.
+            max_dist_m: Lanes farther than this (Euclidean distance to the centreline polyline) do
+                not count, m; may be ``inf``.
+
+        Returns:
+            ``lane_idx`` (M,) int64, -1 where no centreline is within ``max_dist_m``, and ``dist_m``
+            (M,) float64 distance to it, ``inf`` where none. Ties go to the lowest lane index.
+        """
+        q = _as_points(xy_m, "xy_m", "(M, 2)")
+        if not max_dist_m >= 0:
+            raise GraphsimInputError(f"max_dist_m must be >= 0, got {max_dist_m}")
+        m = q.shape[0]
+        if self.num_lanes == 0 or m == 0:
+            return np.full(m, -1, dtype=np.int64), np.full(m, np.inf)
+        seg = np.empty(m, dtype=np.int64)
+        d2 = np.empty(m)
+        todo = np.arange(m)
+        # A grid level proves the nearest segment only within its radius; the points it cannot
+        # decide (and that may still have a lane within max_dist_m) go to the next, coarser level.
+        for grid in self._grids:
+            seg[todo], d2[todo] = self._grid_nearest(grid, q[todo])
+            if max_dist_m <= grid.radius_m:
+                break
+            todo = todo[d2[todo] > grid.radius_m**2]
+            if not todo.size:
+                break
+        else:
+            seg[todo], d2[todo] = self._segs.brute_nearest(q[todo])
+        dist = np.sqrt(d2)
+        ok = dist <= max_dist_m
+        return np.where(ok, self._segs.lane[seg], -1), np.where(ok, dist, np.inf)
+
+    def _grid_nearest(self, grid: _SegmentGrid, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest candidate segment of each (M, 2) point in ``grid`` (lowest id on ties) and its
+        squared distance; the sentinel and ``inf`` for points without candidates."""
+        m = q.shape[0]
+        seg = np.full(m, self._segs.count, dtype=np.int64)
+        best_d2 = np.full(m, np.inf)
+        point, cand = grid.candidate_pairs(q)
+        if point.size:
+            d2c, _ = self._segs.dist2(q[point, 0], q[point, 1], cand)
+            counts = np.bincount(point, minlength=m)
+            has = counts > 0
+            best_d2[has] = np.minimum.reduceat(d2c, (np.cumsum(counts) - counts)[has])
+            hit = np.flatnonzero(d2c == best_d2[point])  # ascending: the first per point is the lowest id
+            first = hit[np.concatenate([[True], point[hit[1:]] != point[hit[:-1]]])]
+            seg[point[first]] = cand[first]
+        return seg, best_d2
+
+    def is_drivable(self, xy_m: np.ndarray) -> np.ndarray:
+        """Whether each point lies on the drivable area.
+
+        Inside any drivable-area polygon (even-odd rule). A map without drivable areas falls back
+        to lane corridors: within ``width / 2`` of some lane's centreline (lanes of width 0 then
+        count only on their centreline).
+
+        Args:
+            xy_m: (M, 2) points, m.
+
+        Returns:
+            (M,) bool.
+        """
+        if self.drivable_areas.num_polygons:
+            return self.drivable_areas.contains(xy_m)
+        q = _as_points(xy_m, "xy_m", "(M, 2)")
+        if self.num_lanes == 0:
+            return np.zeros(q.shape[0], dtype=bool)
+        point, cand = self._grids[0].candidate_pairs(q)
+        d2c, _ = self._segs.dist2(q[point, 0], q[point, 1], cand)
+        on = np.zeros(q.shape[0], dtype=bool)
+        on[point[d2c <= self._half_width2[cand]]] = True
+        if self.lane_width_m.max() / 2.0 > self.search_radius_m:
+            # Lanes wider than the grid's exactness radius: check the undecided points against all.
+            rest = np.flatnonzero(~on)
+            segs = np.arange(self._segs.count)
+            step = max(1, _CHUNK_PAIRS // max(segs.size, 1))
+            for i in range(0, rest.size, step):
+                q_rest = q[rest[i : i + step]]
+                d2, _ = self._segs.dist2(q_rest[:, :1], q_rest[:, 1:], segs[None, :])
+                on[rest[i : i + step]] = (d2 <= self._half_width2[segs]).any(axis=1)
+        return on
+
+    def in_crosswalk(self, xy_m: np.ndarray) -> np.ndarray:
+        """(M, 2) points, m -> (M,) bool: inside any crosswalk polygon (even-odd rule)."""
+        return self.crosswalks.contains(xy_m)
+
+    def prepare_corridors(self, reach_m: float) -> None:
+        """Build the corridor cache for ``reach_m`` now rather than on the first query using it."""
+        self._corridors(reach_m)
+
+    def _corridors(self, reach_m: float) -> _CorridorTable:
+        if not reach_m >= 0:
+            raise GraphsimInputError(f"reach_m must be >= 0, got {reach_m}")
+        key = float(reach_m)
+        table = self._corridor_cache.get(key)
+        if table is None:
+            table = self._build_corridors(key)
+            self._corridor_cache[key] = table
+        return table
+
+    def _build_corridors(self, reach_m: float) -> _CorridorTable:
+        segs = self._segs
+        first = np.searchsorted(segs.lane[:-1], np.arange(self.num_lanes))
+        count = np.bincount(segs.lane[:-1], minlength=self.num_lanes)
+        per_lane = []
+        for lane in range(self.num_lanes):
+            parts = _corridor_offsets(lane, self.successors, self.predecessors, self.lane_length_m, reach_m)
+            ids = np.concatenate([np.arange(first[j], first[j] + count[j]) for j, _ in parts])
+            offsets = np.concatenate([np.full(count[j], off) for j, off in parts])
+            per_lane.append((ids, offsets + segs.s0_m[ids]))
+        width = max((ids.size for ids, _ in per_lane), default=1)
+        seg = np.full((self.num_lanes, width), segs.count, dtype=np.int64)
+        s0 = np.zeros((self.num_lanes, width))
+        for lane, (ids, s0_m) in enumerate(per_lane):
+            seg[lane, : ids.size] = ids
+            s0[lane, : ids.size] = s0_m
+        count = np.array([ids.size for ids, _ in per_lane], dtype=np.int64)
+        return _CorridorTable(
+            segs.ax[seg], segs.ay[seg], segs.ex[seg], segs.ey[seg], segs.inv_len2[seg], segs.len_m[seg], s0, count
+        )
+
+    def _validated_lanes(self, lane_idx: np.ndarray) -> np.ndarray:
+        idx = np.asarray(lane_idx)
+        if idx.ndim != 1 or not (np.issubdtype(idx.dtype, np.integer) or idx.size == 0):
+            raise GraphsimInputError(f"lane_idx must be a 1-D integer array, got {idx.dtype} {idx.shape}")
+        if idx.size and (idx.min() < 0 or idx.max() >= self.num_lanes):
+            raise GraphsimInputError(f"lane_idx must lie in [0, {self.num_lanes}), got {idx.min()}..{idx.max()}")
+        return idx.astype(np.int64, copy=False)
+
+    @staticmethod
+    def _project(table: _CorridorTable, lane: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Arc length and squared distance of (P, K, 2) points projected onto corridors of (P,) lanes."""
+        rows = lane[:, None]
+        width = max(int(table.count[lane].max(initial=0)), 1)  # the widest requested corridor
+        cut = slice(0, width)
+        d2c, t = _seg_dist2(
+            q[:, :, :1],
+            q[:, :, 1:],
+            table.ax[:, cut][rows],
+            table.ay[:, cut][rows],
+            table.ex[:, cut][rows],
+            table.ey[:, cut][rows],
+            table.inv_len2[:, cut][rows],
+        )
+        col = np.argmin(d2c, axis=2)[..., None]
+        t = np.take_along_axis(t, col, axis=2)[..., 0]
+        col = col[..., 0]
+        s_m = table.s0_m[rows, col] + t * table.len_m[rows, col]
+        return s_m, np.take_along_axis(d2c, col[..., None], axis=2)[..., 0]
+
+    def project_to_corridor(
+        self, lane_idx: np.ndarray, query_xy_m: np.ndarray, reach_m: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Project points onto the nearest point of each reference lane's corridor.
+
+        The corridor of a lane is the lane plus its predecessors chained backwards and successors
+        chained forwards, every branch, until each covers at least ``reach_m`` of arc length beyond
+        the lane's ends (or the map ends); each lane appears once, at its shortest-path offset.
+
+        Args:
+            lane_idx: (P,) reference lane indices.
+            query_xy_m: (P, K, 2) points, m; row p is projected onto the corridor of ``lane_idx[p]``.
+            reach_m: Corridor reach, m (>= 0, may be ``inf``); corridors are cached per value.
+
+        Returns:
+            ``s_m`` (P, K): arc length of the projection from the reference lane's start in traffic
+            direction (negative on predecessors), m; ``dist_m`` (P, K): distance to it, m.
+        """
+        lane = self._validated_lanes(lane_idx)
+        q = _as_points(query_xy_m, "query_xy_m", "(P, K, 2)")
+        if q.shape[0] != lane.shape[0]:
+            raise GraphsimInputError(f"query_xy_m has {q.shape[0]} rows for {lane.shape[0]} lanes")
+        s_m, d2 = self._project(self._corridors(reach_m), lane, q)
+        return s_m, np.sqrt(d2)
+
+    def along_lane_m(
+        self, lane_idx: np.ndarray, ref_xy_m: np.ndarray, query_xy_m: np.ndarray, reach_m: float
+    ) -> np.ndarray:
+        """Signed distance along the reference lane's corridor in the direction of traffic.
+
+        The reference point is projected onto its lane itself, the queries onto the lane's corridor
+        (see :meth:`project_to_corridor`); the result is s(query) - s(ref).
+
+        Cost: P x K x (segments of the widest requested corridor) point-segment distances, exact.
+        To evaluate only some (row, query) pairs, pass them flat as P = pairs, K = 1. The first
+        call with a new ``reach_m`` builds that corridor cache (:meth:`prepare_corridors`).
+
+        Args:
+            lane_idx: (P,) reference lane per row, e.g. the target pedestrian's nearest lane.
+            ref_xy_m: (P, 2) reference points (the pedestrians), m.
+            query_xy_m: (P, K, 2) query points (the other objects), m.
+            reach_m: Corridor reach, m.
+
+        Returns:
+            (P, K) float64, m: positive where the query is downstream of (ahead of, in traffic
+            direction) the reference, negative upstream.
+        """
+        lane = self._validated_lanes(lane_idx)
+        ref = _as_points(ref_xy_m, "ref_xy_m", "(P, 2)")
+        q = _as_points(query_xy_m, "query_xy_m", "(P, K, 2)")
+        if not ref.shape[0] == q.shape[0] == lane.shape[0]:
+            raise GraphsimInputError(
+                f"lane_idx, ref_xy_m and query_xy_m disagree on P: {lane.shape[0]}, {ref.shape[0]}, {q.shape[0]}"
+            )
+        s_ref, _ = self._project(self._corridors(0.0), lane, ref[:, None, :])
+        s_q, _ = self._project(self._corridors(reach_m), lane, q)
+        return s_q - s_ref
