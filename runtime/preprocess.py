@@ -132,6 +132,8 @@ class Preprocessor:
     def __init__(self, lane_map: pb.LaneMap, config: PreprocessConfig | None = None) -> None:
         self.config = config or PreprocessConfig()
         self.lanes = LaneIndex.from_proto(lane_map)
+        self.lanes.prepare_corridors(self.config.d_thresh_m)
+        self.lanes.prepare_corridors(0.0)
 
     def prepare_frames(self, frames: Sequence[Frame], targets: Sequence[str] | None = None) -> GraphInputs:
         """Align ``frames`` (exactly T, in time order) and :meth:`prepare` them."""
@@ -305,33 +307,32 @@ class Preprocessor:
     def _target_importance(self, window: Window, tgt: np.ndarray, safe: np.ndarray) -> np.ndarray:
         """(P, T, N) B[0, i]: along-lane importance on the target's nearest lane (NOTES item 8).
 
-        Lane projections are shared: every object of a frame is projected once onto each
-        distinct reference lane of that frame's targets.
+        Only objects on the drivable area are projected (the others get ``off_road_importance``),
+        and each (frame, reference lane, object) triple once, however many targets share it.
         """
         cfg = self.config
-        t_frames = window.num_frames
+        t_frames, u = window.present.shape
         p, n = safe.shape
+        out = np.full((t_frames, p, n), cfg.off_road_importance)
         target_xy = window.xy_m[:, tgt]  # (T, P, 2)
         lane, _ = self.lanes.nearest_lane(target_xy.reshape(-1, 2), cfg.lane_search_radius_m)
         lane = lane.reshape(t_frames, p)
-        out = np.full((t_frames, p, n), cfg.off_road_importance)
-        has_lane = lane >= 0
-        if has_lane.any():
-            frame_of, target_of = np.nonzero(has_lane)
-            pairs, row = np.unique(np.stack([frame_of, lane[frame_of, target_of]], axis=1), axis=0, return_inverse=True)
-            row = row.reshape(-1)
-            starts = np.stack([self.lanes.centerline(int(k))[0] for k in pairs[:, 1]])
-            # arc length from each reference lane's start: of every object, and of each target
-            s_obj = self.lanes.along_lane_m(pairs[:, 1], starts, window.xy_m[pairs[:, 0]], cfg.d_thresh_m)
-            s_tgt = self.lanes.along_lane_m(
-                pairs[row, 1], starts[row], target_xy[frame_of, target_of][:, None, :], cfg.d_thresh_m
-            )[:, 0]
-            downstream_m = s_obj[row[:, None], safe[target_of]] - s_tgt[:, None]
-            # approaching (upstream of the target) is positive in the paper's convention
-            b = importance_from_along_lane(-downstream_m, cfg)
-            on_road = self.lanes.is_drivable(window.xy_m.reshape(-1, 2)).reshape(window.present.shape)
-            on_road_nodes = on_road[frame_of[:, None], safe[target_of]]
-            out[frame_of, target_of] = np.where(on_road_nodes & np.isfinite(b), b, cfg.off_road_importance)
+        on_road = window.present & self.lanes.is_drivable(window.xy_m.reshape(-1, 2)).reshape(t_frames, u)
+        node_on_road = on_road[:, safe] & (lane >= 0)[..., None]  # (T, P, N)
+        node_on_road[..., 0] = False
+        tt, pp, jj = np.nonzero(node_on_road)
+        if tt.size == 0:
+            return out.transpose(1, 0, 2)
+        ll, uu = lane[tt, pp], safe[pp, jj]
+        # arc lengths from each reference lane's start: objects on its corridor, targets on the lane
+        key, row = np.unique((tt * self.lanes.num_lanes + ll) * u + uu, return_inverse=True)
+        key_lane = (key // u) % self.lanes.num_lanes
+        key_xy = window.xy_m[key // u // self.lanes.num_lanes, key % u]
+        s_obj, _ = self.lanes.project_to_corridor(key_lane, key_xy[:, None, :], cfg.d_thresh_m)
+        s_tgt, _ = self.lanes.project_to_corridor(ll, target_xy[tt, pp][:, None, :], 0.0)
+        downstream_m = s_obj[row.reshape(-1), 0] - s_tgt[:, 0]
+        # approaching (upstream of the target) is positive in the paper's convention
+        out[tt, pp, jj] = importance_from_along_lane(-downstream_m, cfg)
         return out.transpose(1, 0, 2)
 
     def _inverse_distance_adjacency(self, present: np.ndarray, dist: np.ndarray) -> np.ndarray:
