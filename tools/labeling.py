@@ -144,13 +144,26 @@ def _resample(line_m: np.ndarray, spacing_m: float) -> tuple[np.ndarray, np.ndar
     return np.column_stack([np.interp(arcs, cum, line_m[:, 0]), np.interp(arcs, cum, line_m[:, 1])]), arcs
 
 
-def in_front_view(ego_xy_m: np.ndarray, ego_yaw_rad: float, xy_m: np.ndarray, config: LabelConfig) -> np.ndarray:
-    """(N, 2) points -> (N,) bool inside the ego's front-view sector (from its box centre)."""
-    rel = xy_m - ego_xy_m[None, :]
-    dist = np.linalg.norm(rel, axis=1)
-    bearing = np.arctan2(rel[:, 1], rel[:, 0]) - ego_yaw_rad
-    bearing = (bearing + np.pi) % (2.0 * np.pi) - np.pi
-    return (dist <= config.front_view_range_m) & (np.abs(bearing) <= np.deg2rad(config.front_view_half_angle_deg))
+def in_front_view(
+    ego_xy_m: np.ndarray, ego_yaw_rad: float, xy_m: np.ndarray, half_angle_deg: float, range_m: float
+) -> np.ndarray:
+    """Points inside the ego's front-view sector (the simulator's labels use this too).
+
+    Args:
+        ego_xy_m: (2,) ego box centre, m.
+        ego_yaw_rad: Ego heading, rad.
+        xy_m: (N, 2) points, m.
+        half_angle_deg: Half opening of the sector around the heading, deg.
+        range_m: Sector radius from the ego's box centre, m.
+
+    Returns:
+        (N,) bool.
+    """
+    d = np.asarray(xy_m, dtype=np.float64) - ego_xy_m
+    dist = np.hypot(d[:, 0], d[:, 1])
+    bearing = np.arctan2(d[:, 1], d[:, 0]) - ego_yaw_rad
+    bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
+    return (dist <= range_m) & (np.abs(bearing) <= np.radians(half_angle_deg))
 
 
 def _crossing_end(on_road: np.ndarray, present: np.ndarray, start: int) -> int:
@@ -206,7 +219,9 @@ def derive_labels(
     for f in np.unique(f_idx):
         sel = np.flatnonzero(f_idx == f)
         pts = points[sel]
-        fv = in_front_view(ego_xy_m[f], float(ego_yaw_rad[f]), pts, config)
+        fv = in_front_view(
+            ego_xy_m[f], float(ego_yaw_rad[f]), pts, config.front_view_half_angle_deg, config.front_view_range_m
+        )
         # one corridor half-width past the far end, so points beyond it project past arc_max
         # instead of onto the path's end point
         path = ego_path(

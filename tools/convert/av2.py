@@ -36,6 +36,7 @@ ANNOTATION_COLUMNS = (
     "tz_m",
 )
 POSE_COLUMNS = ("timestamp_ns", "qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")
+TEXT_COLUMNS = frozenset({"track_uuid", "category"})  # every other column is numeric
 
 
 @dataclass(frozen=True)
@@ -78,7 +79,8 @@ def read_feather(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
     """The named columns of a feather file as numpy arrays.
 
     Raises:
-        GraphsimInputError: Missing or unreadable file, or a missing column.
+        GraphsimInputError: Missing or unreadable file, a missing column, a null value, or a
+            non-numeric column other than ``track_uuid`` / ``category``.
     """
     require_extra("pyarrow", "convert")
     import pyarrow as pa
@@ -96,6 +98,9 @@ def read_feather(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
     out = {}
     for c in columns:
         col = table.column(c)
+        numeric = pa.types.is_integer(col.type) or pa.types.is_floating(col.type)
+        if c not in TEXT_COLUMNS and not numeric:
+            raise GraphsimInputError(f"{path}: field '{c}' must be numeric, is {col.type}")
         if col.null_count:
             row = int(np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False))[0])
             raise GraphsimInputError(f"{path}: record {row}: field '{c}' is null")

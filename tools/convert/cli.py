@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from graphsim.runtime.configio import load_config
@@ -41,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             help="shares of whole logs in the manifest's train/val/test splits (default: 0.7 0.15 0.15)",
         )
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        p.add_argument("--overwrite", action="store_true", help="replace the logs and manifest already in --out")
         if name == "nuscenes":
             p.add_argument("--version", help="table folder under SRC, e.g. v1.0-mini (default: the only v1.0-*)")
             p.add_argument("--scene", action="append", dest="scenes", help="convert only this scene (repeatable)")
@@ -71,10 +73,20 @@ def run(args: argparse.Namespace) -> int:
             label_file=args.labels,
             split_fractions=split,
             progress=progress,
+            overwrite=args.overwrite,
         )
     else:
         manifest = convert_av2(
-            args.src, args.out, Av2Config(clutter=clutter), label_config, ProtocolConfig(), split, progress
+            args.src,
+            args.out,
+            Av2Config(clutter=clutter),
+            label_config,
+            ProtocolConfig(),
+            split,
+            progress,
+            args.overwrite,
         )
+    for note in manifest["notes"]:
+        print(f"graphsim convert: note: {note}", file=sys.stderr)
     print(json.dumps(manifest["totals"]))
     return 0

@@ -103,7 +103,7 @@ def read_label_file(path: str | Path) -> dict[str, FileLabel]:
         raise GraphsimInputError(f"{path}: label file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise GraphsimInputError(f"{path}: unreadable label file: {exc}") from exc
-    rows: list[tuple[str, dict[str, Any]]]
+    rows: list[tuple[str, Any]]
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)
@@ -111,11 +111,11 @@ def read_label_file(path: str | Path) -> dict[str, FileLabel]:
             raise GraphsimInputError(f"{path}: unreadable label file: {exc}") from exc
         if isinstance(data, dict):
             rows = [
-                (f"{path}: record '{k}'", {"instance_token": k, **v} if isinstance(v, dict) else {})
+                (f"{path}: record '{k}'", {"instance_token": k, **v} if isinstance(v, dict) else v)
                 for k, v in data.items()
             ]
         elif isinstance(data, list):
-            rows = [(f"{path}: record {i}", r if isinstance(r, dict) else {}) for i, r in enumerate(data)]
+            rows = [(f"{path}: record {i}", r) for i, r in enumerate(data)]
         else:
             raise GraphsimInputError(f"{path}: a JSON label file is a list of records or an object of records")
     elif path.suffix.lower() == ".csv":
@@ -125,6 +125,8 @@ def read_label_file(path: str | Path) -> dict[str, FileLabel]:
         raise GraphsimInputError(f"{path}: label files must end in .csv or .json")
     labels: dict[str, FileLabel] = {}
     for where, row in rows:
+        if not isinstance(row, dict):
+            raise GraphsimInputError(f"{where}: not a JSON object of label fields, got {row!r}")
         label = _record(row, where)
         if label.track_id in labels:
             raise GraphsimInputError(f"{where}: pedestrian '{label.track_id}' is listed twice")

@@ -2,7 +2,7 @@
 
 Each log goes through ``LogWriter`` (``.partial`` then rename); when any log of a run fails,
 the logs this run already wrote are removed too, so a failed conversion leaves no output
-that looks complete (the manifest is written last, see :mod:`manifest`).
+that looks complete (the manifest is written last, see :mod:`graphsim.tools.manifest`).
 """
 
 from __future__ import annotations
@@ -16,8 +16,9 @@ from tqdm import tqdm
 
 from graphsim.runtime.logio import LogWriter
 from graphsim.runtime.proto import pb
-from graphsim.runtime.protocol import ProtocolConfig, sample_windows
+from graphsim.runtime.protocol import ProtocolConfig
 from graphsim.tools.convert.logdata import LogTracks
+from graphsim.tools.manifest import count_windows, removing_new_logs_on_failure
 
 T = TypeVar("T")
 
@@ -58,11 +59,7 @@ def log_counts(log: ConvertedLog, protocol: ProtocolConfig) -> dict[str, int]:
     ids, present, _ = log.tracks.pedestrians()
     row = {track_id: i for i, track_id in enumerate(ids)}
     timestamps = log.tracks.ego.timestamps_ns
-    positive = negative = 0
-    for label in log.labels.pedestrians:
-        windows = sample_windows(timestamps, present[row[label.track_id]], label, protocol)
-        positive += sum(w.crossing for w in windows)
-        negative += sum(not w.crossing for w in windows)
+    positive, negative = count_windows(timestamps, log.labels.pedestrians, lambda tid: present[row[tid]], protocol)
     return {
         "frames": int(timestamps.size),
         "objects": len(log.tracks.objects.track_ids),
@@ -91,19 +88,13 @@ def convert_all(
     Returns:
         Per-log manifest entries (file, source, label source, counts), in item order.
     """
-    written: list[Path] = []
     entries: list[dict[str, Any]] = []
-    try:
+    with removing_new_logs_on_failure(out_dir):
         for item in tqdm(items, desc=desc, unit="log", disable=not progress):
             log = convert_one(item)
             path = out_dir / f"{log.name}.mcap"
             write_log(path, log, {**metadata, "source": log.source, "labels": log.label_source})
-            written.append(path)
             entries.append(
                 {"file": path.name, "source": log.source, "labels": log.label_source, **log_counts(log, protocol)}
             )
-    except BaseException:
-        for path in written:
-            path.unlink(missing_ok=True)
-        raise
     return entries

@@ -1,7 +1,8 @@
 """Dataset folder -> output folder of labelled logs plus ``manifest.json`` (what the CLI runs).
 
 Inputs are read and validated (tables, maps, label file) before the first log is written;
-a failure later removes what this run wrote, and the manifest comes last.
+an output folder that already holds a dataset is refused unless ``overwrite``; a failure later
+removes what this run wrote, and the manifest comes last.
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ from graphsim.tools.convert.av2 import Av2Config, find_logs, log_tracks
 from graphsim.tools.convert.av2_map import find_map_file, read_av2_map
 from graphsim.tools.convert.labelfile import FileLabel, apply_file_labels, read_label_file
 from graphsim.tools.convert.logdata import LogTracks
-from graphsim.tools.convert.manifest import CONVERTER_VERSION, build_manifest, check_split_fractions, write_manifest
+from graphsim.tools.convert.manifest import CONVERTER_VERSION, build_manifest
 from graphsim.tools.convert.nuscenes import NuScenesConfig, index_scenes, scene_tracks
 from graphsim.tools.convert.nuscenes_map import lane_map_from_expansion, read_map_expansion
 from graphsim.tools.convert.nuscenes_tables import load_tables
 from graphsim.tools.convert.output import ConvertedLog, convert_all
 from graphsim.tools.labeling import LabelConfig, derive_labels
+from graphsim.tools.manifest import check_split_fractions, prepare_output_dir, write_manifest
 
 # train / val / test shares of the logs in the manifest's "splits" (the simulator's default)
 DEFAULT_SPLIT = (0.7, 0.15, 0.15)
@@ -77,8 +79,14 @@ def convert_nuscenes(
     label_file: Path | None = None,
     split_fractions: tuple[float, float, float] = DEFAULT_SPLIT,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
-    """Convert nuScenes scenes (all, or the named ones) to ``out_dir``; returns the manifest."""
+    """Convert nuScenes scenes (all, or the named ones) to ``out_dir``; returns the manifest.
+
+    Raises:
+        GraphsimInputError: Bad input (named file and record), or ``out_dir`` already holds a
+            dataset and ``overwrite`` is false.
+    """
     check_split_fractions(split_fractions)
     tables = load_tables(find_version_dir(src, version))
     scenes = sorted(tables.tables["scene"].values(), key=lambda s: s["name"])
@@ -115,7 +123,7 @@ def convert_nuscenes(
             label_source=label_source,
         )
 
-    out_dir.mkdir(parents=True, exist_ok=True)
+    prepare_output_dir(out_dir, out_dir, overwrite)
     logs = convert_all(scenes, one, out_dir, protocol, _metadata("nuscenes"), "nuScenes scenes", progress)
     options = {
         "version": tables.root.name,
@@ -138,8 +146,14 @@ def convert_av2(
     protocol: ProtocolConfig,
     split_fractions: tuple[float, float, float] = DEFAULT_SPLIT,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
-    """Convert one Argoverse 2 log folder, or every log folder under ``src``; returns the manifest."""
+    """Convert one Argoverse 2 log folder, or every log folder under ``src``; returns the manifest.
+
+    Raises:
+        GraphsimInputError: Bad input (named file and record), or ``out_dir`` already holds a
+            dataset and ``overwrite`` is false.
+    """
     check_split_fractions(split_fractions)
     log_dirs = find_logs(src)
     map_files = {d: find_map_file(d) for d in log_dirs}
@@ -156,7 +170,7 @@ def convert_av2(
             label_source="derived",
         )
 
-    out_dir.mkdir(parents=True, exist_ok=True)
+    prepare_output_dir(out_dir, out_dir, overwrite)
     logs = convert_all(log_dirs, one, out_dir, protocol, _metadata("av2"), "AV2 logs", progress)
     options = {
         "av2": to_dict(config),

@@ -15,9 +15,10 @@ import numpy as np
 from tqdm import tqdm
 
 from graphsim.runtime.protocol import ProtocolConfig
+from graphsim.tools.manifest import removing_new_logs_on_failure, split_of_index, write_manifest
 from graphsim.tools.sim.config import SimConfig, steps_of
 from graphsim.tools.sim.demand import write_demand
-from graphsim.tools.sim.manifest import LOG_SUBDIR, SceneRecord, build_manifest, split_of_scene, write_manifest
+from graphsim.tools.sim.manifest import LOG_SUBDIR, SceneRecord, build_manifest
 from graphsim.tools.sim.mapexport import export_lane_map
 from graphsim.tools.sim.network import build_networks, draw_network
 from graphsim.tools.sim.runner import RunSpec, run_scenario, sumo_file_args
@@ -62,7 +63,7 @@ def simulate_scene(
     )
     return SceneRecord(
         scene=scene,
-        split=split_of_scene(scene, config.scenes, config.split),
+        split=split_of_index(scene, config.scenes, config.split),
         seed=config.seed,
         sumo_seed=s_seed,
         result=result,
@@ -73,6 +74,8 @@ def simulate_scene(
 def generate_benchmark(config: SimConfig, out_dir: Path, show_progress: bool = True) -> dict:
     """Generate the whole benchmark into ``out_dir`` (logs under ``logs/``, ``manifest.json``).
 
+    A failure removes the logs this run wrote; the manifest is written last.
+
     Returns:
         The manifest.
     """
@@ -80,7 +83,11 @@ def generate_benchmark(config: SimConfig, out_dir: Path, show_progress: bool = T
     log_dir = out_dir / LOG_SUBDIR
     records = []
     total_steps = config.scenes * steps_of(config.warmup_s + config.duration_s)
-    with tqdm(total=total_steps, unit="step", disable=not show_progress, desc="graphsim sim") as bar:
+    log_dir.mkdir(parents=True, exist_ok=True)
+    with (
+        removing_new_logs_on_failure(log_dir),
+        tqdm(total=total_steps, unit="step", disable=not show_progress, desc="graphsim sim") as bar,
+    ):
         for scene in range(config.scenes):
             bar.set_postfix_str(f"scene {scene + 1}/{config.scenes}")
             with tempfile.TemporaryDirectory(prefix="graphsim-sim-") as tmp:

@@ -10,8 +10,9 @@ from pathlib import Path
 
 from graphsim.runtime.configio import load_config
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.tools.manifest import prepare_output_dir
 from graphsim.tools.sim.config import SimConfig
-from graphsim.tools.sim.manifest import LOG_SUBDIR, prepare_output_dir
+from graphsim.tools.sim.manifest import LOG_SUBDIR
 from graphsim.tools.sim.runner import load_libsumo
 
 
@@ -53,23 +54,25 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``graphsim sim``; prints the manifest's totals as JSON. Exit 1 when no ego log was written."""
+    if args.sumocfg is not None and args.scenes is not None:
+        raise GraphsimInputError("--scenes does not apply to --sumocfg (a scenario is one scene)")
     load_libsumo()
     config = config_from_args(args)
-    prepare_output_dir(args.out, LOG_SUBDIR, args.overwrite)
     if args.sumocfg is not None:
         from graphsim.tools.sim.scenario import record_scenario
 
-        if args.scenes is not None:
-            raise GraphsimInputError("--scenes does not apply to --sumocfg (a scenario is one scene)")
-        manifest = record_scenario(args.sumocfg, config, args.out, show_progress=not args.no_progress)
+        manifest = record_scenario(
+            args.sumocfg, config, args.out, show_progress=not args.no_progress, overwrite=args.overwrite
+        )
         for note in manifest["overrides"]:
             print(f"graphsim sim: {note}", file=sys.stderr)
     else:
         from graphsim.tools.sim.benchmark import generate_benchmark
 
+        prepare_output_dir(args.out, args.out / LOG_SUBDIR, args.overwrite)
         manifest = generate_benchmark(config, args.out, show_progress=not args.no_progress)
     if args.plot:
-        from graphsim.tools.sim.plot import plot_log
+        from graphsim.tools.logplot import plot_log
 
         for scene in manifest["scenes"]:
             if scene["logs"]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.tools.manifest import check_split_fractions
 
 STEP_LENGTH_S = 0.1  # 10 Hz: the paper's frame rate; SUMO is stepped at exactly this
 
@@ -184,7 +185,8 @@ class SimConfig:
         egos_per_scene: Most ego vehicles recorded per scene.
         ego_min_route_m: An ego's route must be at least this long.
         ego_min_frames: Logs of egos that leave sooner are dropped (and counted in the manifest).
-        split: Fractions of scenes for train / val / test (fixed by scene index).
+        split: Fractions of scenes for train / val / test (fixed by scene index; a bring-your-own
+            scenario splits its ego logs instead), see :func:`graphsim.tools.manifest.split_sizes`.
         network: Network generation.
         demand: Traffic demand.
         perception: What each ego perceives.
@@ -211,5 +213,4 @@ class SimConfig:
             raise GraphsimInputError("sim config: duration_s must be > 0, warmup_s >= 0, ego_min_frames >= 1")
         if self.seed < 0:
             raise GraphsimInputError(f"sim config 'seed' must be >= 0, got {self.seed}")
-        if min(self.split) < 0 or abs(sum(self.split) - 1.0) > 1e-9:
-            raise GraphsimInputError(f"sim config 'split' must be three fractions summing to 1, got {self.split}")
+        check_split_fractions(self.split, "sim config 'split'")

@@ -7,33 +7,15 @@ centre). ``crossing_start_ns`` is the first such frame; ``crossing_end_ns`` the 
 that stay on the carriageway (the frame it leaves it). The front-view span runs from the first
 to the last frame inside the sector. Only pedestrians that enter the front view get a label;
 the others have no event under the window protocol. Positions are ground truth (perception
-noise does not move labels).
+noise does not move labels). The front-view sector test is shared with the converters' derived
+labels (:func:`graphsim.tools.labeling.in_front_view`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from graphsim.runtime.proto import pb
-from graphsim.tools.sim.config import LabelConfig
-
-
-def in_front_view(ego_xy_m: np.ndarray, ego_yaw_rad: float, xy_m: np.ndarray, config: LabelConfig) -> np.ndarray:
-    """(N,) bool: points inside the ego's front-view sector.
-
-    Args:
-        ego_xy_m: (2,) ego box centre, m.
-        ego_yaw_rad: Ego heading, rad.
-        xy_m: (N, 2) points, m.
-        config: Sector size.
-    """
-    d = np.asarray(xy_m, dtype=np.float64) - ego_xy_m
-    dist = np.hypot(d[:, 0], d[:, 1])
-    bearing = np.arctan2(d[:, 1], d[:, 0]) - ego_yaw_rad
-    bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
-    return (dist <= config.front_view_range_m) & (np.abs(bearing) <= np.radians(config.front_view_half_angle_deg))
 
 
 @dataclass

@@ -1,54 +1,55 @@
 """``manifest.json`` of a simulated dataset: files, seeds, per-log counts, split, generator version.
 
 Written with sorted keys and no wall-clock values, so the same arguments give the same bytes.
+The split rule, window counts, output-folder checks and the atomic write are shared with the
+converters (:mod:`graphsim.tools.manifest`).
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 from graphsim.runtime import __version__
 from graphsim.runtime.configio import to_dict
-from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.protocol import ProtocolConfig
+from graphsim.tools.manifest import SPLITS, split_files
 from graphsim.tools.sim.runner import RunResult, load_libsumo
 
-MANIFEST_NAME = "manifest.json"
 LOG_SUBDIR = "logs"
-MANIFEST_FORMAT = "graphsim-sim-manifest/1"
+# 2: "pedestrians" counts every pedestrian track, "labelled_pedestrians" the labelled ones (as the converters)
+MANIFEST_FORMAT = "graphsim-sim-manifest/2"
+COUNT_KEYS = (
+    "frames",
+    "pedestrians",
+    "labelled_pedestrians",
+    "crossing_pedestrians",
+    "positive_windows",
+    "negative_windows",
+)
 # bumped whenever the same arguments would produce different logs
 SIM_GENERATOR_VERSION = 1
-SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
 class SceneRecord:
-    """One scene (or one bring-your-own scenario) of a dataset."""
+    """One scene (or one bring-your-own scenario) of a dataset.
+
+    Attributes:
+        scene: Scene index.
+        split: The scene's split, or ``None`` when its logs are split one by one (a scenario).
+        seed: Master seed.
+        sumo_seed: SUMO's seed of the scene.
+        result: What the run wrote.
+        log_subdir: Folder of its logs, relative to the dataset folder.
+    """
 
     scene: int
-    split: str
+    split: str | None
     seed: int
     sumo_seed: int
     result: RunResult
     log_subdir: str
-
-
-def split_of_scene(index: int, scenes: int, fractions: tuple[float, float, float]) -> str:
-    """Fixed split by scene index: the first scenes train, then val, then test.
-
-    With three or more scenes val and test get at least one scene each.
-    """
-    n_test = round(fractions[2] * scenes)
-    n_val = round(fractions[1] * scenes)
-    if scenes >= 3:
-        n_test, n_val = max(n_test, 1), max(n_val, 1)
-    n_train = scenes - n_val - n_test
-    if index < n_train:
-        return "train"
-    return "val" if index < n_train + n_val else "test"
 
 
 def sumo_version() -> str:
@@ -57,23 +58,40 @@ def sumo_version() -> str:
 
 
 def build_manifest(
-    scenes: list[SceneRecord], config: Any, protocol: ProtocolConfig, overrides: list[str] | None = None
+    scenes: list[SceneRecord],
+    config: Any,
+    protocol: ProtocolConfig,
+    overrides: list[str] | None = None,
+    log_split: tuple[float, float, float] | None = None,
 ) -> dict[str, Any]:
-    """The manifest as plain JSON values (see ``docs/data.md`` for the fields)."""
+    """The manifest as plain JSON values (see ``docs/data.md`` for the fields).
+
+    Args:
+        scenes: The dataset's scenes.
+        config: The run's :class:`~graphsim.tools.sim.config.SimConfig`.
+        protocol: The protocol of the window counts.
+        overrides: Scenario settings recording changed (sentences).
+        log_split: Split the logs one by one with these (train, val, test) shares, in file
+            order, instead of by scene (a bring-your-own scenario is a single scene).
+    """
     scene_items = []
     totals = dict.fromkeys(
-        ("logs", "frames", "pedestrians", "crossing_pedestrians", "positive_windows", "negative_windows",
+        ("logs", "frames", "pedestrians", "labelled_pedestrians", "crossing_pedestrians", "positive_windows",
+         "negative_windows",
          "collisions", "teleports", "discarded_short_logs"), 0,
     )  # fmt: skip
-    split_files: dict[str, list[str]] = {s: [] for s in SPLITS}
+    files: list[str] = []
+    by_file: dict[str, str] = {}
     for sc in scenes:
         logs = []
         for log in sc.result.logs:
             item = asdict(log)
             item["file"] = f"{sc.log_subdir}/{log.file}" if sc.log_subdir else log.file
             logs.append(item)
-            split_files[sc.split].append(item["file"])
-            for key in ("frames", "pedestrians", "crossing_pedestrians", "positive_windows", "negative_windows"):
+            files.append(item["file"])
+            if sc.split is not None:
+                by_file[item["file"]] = sc.split
+            for key in COUNT_KEYS:
                 totals[key] += item[key]
         totals["logs"] += len(logs)
         totals["collisions"] += sc.result.collisions
@@ -91,6 +109,14 @@ def build_manifest(
                 "logs": logs,
             }
         )
+    if log_split is not None:
+        splits = split_files(files, log_split)
+    else:
+        splits = {s: [f for f in files if by_file[f] == s] for s in SPLITS}
+    split_of = {f: s for s, names in splits.items() for f in names}
+    for item in scene_items:
+        for log in item["logs"]:
+            log["split"] = split_of[log["file"]]
     windows = totals["positive_windows"] + totals["negative_windows"]
     totals["positive_window_rate"] = round(totals["positive_windows"] / windows, 4) if windows else 0.0
     return {
@@ -104,35 +130,9 @@ def build_manifest(
         "config": to_dict(config),
         "protocol": to_dict(protocol),
         "overrides": list(overrides or []),
-        "splits": split_files,
+        "files": files,
+        "split_unit": "log" if log_split is not None else "scene",
+        "splits": splits,
         "scenes": scene_items,
         "totals": totals,
     }
-
-
-def prepare_output_dir(out_dir: Path, log_subdir: str, overwrite: bool) -> None:
-    """Make sure a dataset directory holds nothing a new run would leave stale.
-
-    Raises:
-        GraphsimInputError: It already holds a manifest or logs and ``overwrite`` is false.
-    """
-    logs = out_dir / log_subdir
-    existing = sorted(logs.glob("*.mcap")) if logs.is_dir() else []
-    manifest = out_dir / MANIFEST_NAME
-    if not (existing or manifest.exists()):
-        return
-    if not overwrite:
-        held = f"{len(existing)} logs" + (", manifest.json" if manifest.exists() else "")
-        raise GraphsimInputError(
-            f"{out_dir}: already holds a dataset ({held}); choose another --out or pass --overwrite"
-        )
-    for path in existing:
-        path.unlink()
-    manifest.unlink(missing_ok=True)
-
-
-def write_manifest(out_dir: Path, manifest: dict[str, Any]) -> Path:
-    """Write ``manifest.json`` (sorted keys, trailing newline)."""
-    path = out_dir / MANIFEST_NAME
-    path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-    return path

@@ -21,10 +21,12 @@ import numpy as np
 from graphsim.runtime.errors import GraphsimInputError, require_extra
 from graphsim.runtime.logio import LogWriter
 from graphsim.runtime.proto import pb
-from graphsim.runtime.protocol import ProtocolConfig, sample_windows
+from graphsim.runtime.protocol import ProtocolConfig
+from graphsim.tools.labeling import in_front_view
+from graphsim.tools.manifest import count_windows
 from graphsim.tools.sim.config import STEP_LENGTH_S, LabelConfig, PerceptionConfig
 from graphsim.tools.sim.conventions import box_centre, yaw_from_compass
-from graphsim.tools.sim.labels import CrossingLabeler, in_front_view
+from graphsim.tools.sim.labels import CrossingLabeler
 from graphsim.tools.sim.perception import Perception
 from graphsim.tools.sim.sumonet import SumoNet
 
@@ -71,7 +73,20 @@ class RunSpec:
 
 @dataclass(frozen=True)
 class LogSummary:
-    """Counts of one written ego log (the manifest's per-log record)."""
+    """Counts of one written ego log (the manifest's per-log record; the converters' count names).
+
+    Attributes:
+        file: Log file name.
+        ego_id: The ego's track id.
+        frames: Tracks frames.
+        start_ns: First frame's time, ns.
+        end_ns: Last frame's time, ns.
+        pedestrians: Pedestrian tracks reported in the log.
+        labelled_pedestrians: Those with a label (they entered the front view).
+        crossing_pedestrians: Labelled crossing.
+        positive_windows: Windows of crossing pedestrians under the protocol.
+        negative_windows: Windows of the other labelled pedestrians.
+    """
 
     file: str
     ego_id: str
@@ -79,6 +94,7 @@ class LogSummary:
     start_ns: int
     end_ns: int
     pedestrians: int
+    labelled_pedestrians: int
     crossing_pedestrians: int
     positive_windows: int
     negative_windows: int
@@ -170,7 +186,8 @@ class EgoRecorder:
         self._perception = Perception(spec.perception, np.random.default_rng([spec.seed, ego_index, 7]))
         self._labeler = CrossingLabeler()
         self._timestamps_ns: list[int] = []
-        self._present: dict[str, list[int]] = {}
+        # per pedestrian, the frame runs [first, last] it was reported in: grows with dropouts, not with time
+        self._present: dict[str, list[list[int]]] = {}
 
     def _on_route_ahead(self, road: str, lane_pos_m: float, distance: DistanceFn) -> bool:
         """Whether the carriageway edge or crossing ``road`` lies on the ego's route 0–50 m ahead."""
@@ -207,11 +224,19 @@ class EgoRecorder:
         shown = idx[kept]
         msg.objects.extend(_objects(world, shown, observed[kept]))
         for i in shown[world.category[shown] == pb.PEDESTRIAN].tolist():
-            self._present.setdefault(world.track_ids[i], []).append(frame_index)
+            runs = self._present.setdefault(world.track_ids[i], [])
+            if runs and runs[-1][1] == frame_index - 1:
+                runs[-1][1] = frame_index
+            else:
+                runs.append([frame_index, frame_index])
         self._writer.write_tracks(msg)
         peds = idx[world.category[idx] == pb.PEDESTRIAN]
         if len(peds):
-            fv = in_front_view(ego_xy, float(world.yaw_rad[ego_row]), world.xy_m[peds], self._spec.labels)
+            view = self._spec.labels
+            fv = in_front_view(
+                ego_xy, float(world.yaw_rad[ego_row]), world.xy_m[peds], view.front_view_half_angle_deg,
+                view.front_view_range_m,
+            )  # fmt: skip
             road_edges = self._net.pedestrian_road_edges
             for k, i in enumerate(peds):
                 road = world.road_id[i]
@@ -231,26 +256,26 @@ class EgoRecorder:
         self._writer.write_labels(labels, self._timestamps_ns[-1])
         self._writer.close()
         ts = np.asarray(self._timestamps_ns, dtype=np.int64)
-        positive = negative = 0
-        for label in labels.pedestrians:
-            present = np.zeros(len(ts), dtype=bool)
-            present[self._present.get(label.track_id, [])] = True
-            windows = sample_windows(ts, present, label, protocol)
-            if label.crossing:
-                positive += len(windows)
-            else:
-                negative += len(windows)
+        positive, negative = count_windows(ts, labels.pedestrians, self._presence, protocol)
         return LogSummary(
             file=self.path.name,
             ego_id=self.ego_track_id,
             frames=len(ts),
             start_ns=int(ts[0]),
             end_ns=int(ts[-1]),
-            pedestrians=len(labels.pedestrians),
+            pedestrians=len(self._present),
+            labelled_pedestrians=len(labels.pedestrians),
             crossing_pedestrians=sum(1 for p in labels.pedestrians if p.crossing),
             positive_windows=positive,
             negative_windows=negative,
         )
+
+    def _presence(self, track_id: str) -> np.ndarray:
+        """(F,) bool: frames of this log in which ``track_id`` was reported."""
+        present = np.zeros(len(self._timestamps_ns), dtype=bool)
+        for first, last in self._present.get(track_id, []):
+            present[first : last + 1] = True
+        return present
 
     def abort(self) -> None:
         """Discard the partial log (on an error)."""

@@ -19,8 +19,9 @@ from tqdm import tqdm
 
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.protocol import ProtocolConfig
+from graphsim.tools.manifest import prepare_output_dir, removing_new_logs_on_failure, write_manifest
 from graphsim.tools.sim.config import STEP_LENGTH_S, SimConfig, steps_of
-from graphsim.tools.sim.manifest import LOG_SUBDIR, SceneRecord, build_manifest, write_manifest
+from graphsim.tools.sim.manifest import LOG_SUBDIR, SceneRecord, build_manifest
 from graphsim.tools.sim.mapexport import export_lane_map
 from graphsim.tools.sim.runner import RECORDING_OPTIONS, RunSpec, run_scenario
 from graphsim.tools.sim.sumonet import read_net
@@ -120,11 +121,18 @@ def overrides_of(files: ScenarioFiles, config: SimConfig, end_s: float) -> list[
     return notes
 
 
-def record_scenario(path: str | Path, config: SimConfig, out_dir: Path, show_progress: bool = True) -> dict[str, Any]:
+def record_scenario(
+    path: str | Path, config: SimConfig, out_dir: Path, show_progress: bool = True, overwrite: bool = False
+) -> dict[str, Any]:
     """Record a ``.sumocfg`` scenario into ``out_dir`` (logs under ``logs/``, ``manifest.json``).
 
-    The scenario is one scene, in split ``test``; egos are the first passenger cars with long
-    enough routes departing from ``begin + warmup_s`` on, as in generated scenes.
+    The configuration and its network are checked before ``out_dir`` is touched; a folder that
+    already holds a dataset is refused unless ``overwrite``.
+
+    The scenario is one scene whose ego logs are split one by one with ``config.split`` (in
+    file order; its egos see some of the same pedestrians, see ``docs/data.md``); egos are the
+    first passenger cars with long enough routes departing from ``begin + warmup_s`` on, as in
+    generated scenes. A failure removes the logs this run wrote.
 
     Returns:
         The manifest.
@@ -138,7 +146,8 @@ def record_scenario(path: str | Path, config: SimConfig, out_dir: Path, show_pro
         )
     overrides = overrides_of(files, config, end_s)
     net = read_net(files.net)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    log_dir = out_dir / LOG_SUBDIR
+    prepare_output_dir(out_dir, log_dir, overwrite)
     spec = RunSpec(
         sumo_args=("-c", str(files.config_path.resolve())),
         begin_s=begin_s,
@@ -147,19 +156,20 @@ def record_scenario(path: str | Path, config: SimConfig, out_dir: Path, show_pro
         ego_min_route_m=config.ego_min_route_m,
         ego_min_frames=config.ego_min_frames,
         seed=config.seed,
-        log_dir=out_dir / LOG_SUBDIR,
+        log_dir=log_dir,
         log_prefix="scenario",
         perception=config.perception,
         labels=config.labels,
     )
-    with tqdm(
-        total=steps_of(end_s - files.begin_s), unit="step", disable=not show_progress, desc="graphsim sim"
-    ) as bar:
+    with (
+        removing_new_logs_on_failure(log_dir),
+        tqdm(total=steps_of(end_s - files.begin_s), unit="step", disable=not show_progress, desc="graphsim sim") as bar,
+    ):
         result = run_scenario(spec, net, export_lane_map(net), progress=bar.update)
     record = SceneRecord(
-        scene=0, split="test", seed=config.seed, sumo_seed=config.seed, result=result, log_subdir=LOG_SUBDIR
+        scene=0, split=None, seed=config.seed, sumo_seed=config.seed, result=result, log_subdir=LOG_SUBDIR
     )
-    manifest = build_manifest([record], config, ProtocolConfig(), overrides)
+    manifest = build_manifest([record], config, ProtocolConfig(), overrides, log_split=config.split)
     manifest["scenario"] = files.config_path.name
     write_manifest(out_dir, manifest)
     return manifest

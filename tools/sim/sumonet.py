@@ -148,11 +148,30 @@ def _lane_kind(function: str, allowed: frozenset[str]) -> LaneKind:
 _ALL_CLASSES = CARRIAGEWAY_CLASSES | {"pedestrian", "bicycle", "moped", "motorcycle", "emergency", "authority"}
 
 
+def _attr(el: ET.Element, name: str, where: str) -> str:
+    value = el.get(name)
+    if value is None:
+        raise GraphsimInputError(f"{where}: missing attribute '{name}'")
+    return value
+
+
+def _number(el: ET.Element, name: str, where: str, default: str | None = None) -> float:
+    text = el.get(name, default) if default is not None else _attr(el, name, where)
+    try:
+        return float(text)
+    except ValueError:
+        raise GraphsimInputError(f"{where}: attribute '{name}' is not a number: {text!r}") from None
+
+
 def read_net(path: str | Path) -> SumoNet:
     """Parse a ``.net.xml``.
 
+    Checked before SUMO sees the file (SUMO 1.28 crashes on some malformed networks, e.g. an
+    edge without ``from`` / ``to``).
+
     Raises:
-        GraphsimInputError: The file is missing or not a SUMO network.
+        GraphsimInputError: The file is missing or not a SUMO network, or an element lacks an
+            attribute it needs (the message names the file, element and attribute).
     """
     path = Path(path)
     try:
@@ -165,20 +184,26 @@ def read_net(path: str | Path) -> SumoNet:
     edges: dict[str, EdgeInfo] = {}
     for e in root.iter("edge"):
         function = e.get("function", "normal")
-        edge_id = e.attrib["id"]
+        edge_id = _attr(e, "id", f"{path}: an edge")
+        where_edge = f"{path}: edge '{edge_id}'"
+        if function == "normal":
+            _attr(e, "from", where_edge)
+            _attr(e, "to", where_edge)
         lane_ids = []
         for ln in e.iter("lane"):
-            lane_id = ln.attrib["id"]
+            lane_id = _attr(ln, "id", f"{where_edge}: a lane")
             where = f"{path}: lane '{lane_id}'"
             lanes[lane_id] = LaneInfo(
                 lane_id=lane_id,
                 edge_id=edge_id,
                 kind=_lane_kind(function, _allowed(ln, _ALL_CLASSES)),
-                shape_m=parse_shape(ln.attrib.get("shape", ""), where),
-                width_m=float(ln.get("width", "3.2")),
-                length_m=float(ln.attrib["length"]),
+                shape_m=parse_shape(_attr(ln, "shape", where), where),
+                width_m=_number(ln, "width", where, default="3.2"),
+                length_m=_number(ln, "length", where),
             )
             lane_ids.append(lane_id)
+        if not lane_ids:
+            raise GraphsimInputError(f"{where_edge}: has no lane")
         edges[edge_id] = EdgeInfo(
             edge_id=edge_id,
             function=function,
@@ -189,20 +214,29 @@ def read_net(path: str | Path) -> SumoNet:
         )
     junctions = {}
     for j in root.iter("junction"):
+        junction_id = _attr(j, "id", f"{path}: a junction")
         if j.get("type") == "internal":
             continue
         shape = j.get("shape")
-        junctions[j.attrib["id"]] = JunctionInfo(
-            junction_id=j.attrib["id"],
+        junctions[junction_id] = JunctionInfo(
+            junction_id=junction_id,
             junction_type=j.get("type", ""),
-            shape_m=parse_shape(shape, f"{path}: junction '{j.attrib['id']}'") if shape else np.zeros((0, 2)),
+            shape_m=parse_shape(shape, f"{path}: junction '{junction_id}'") if shape else np.zeros((0, 2)),
         )
-    connections = tuple(
-        Connection(
-            from_lane=f"{c.attrib['from']}_{c.attrib['fromLane']}",
-            to_lane=f"{c.attrib['to']}_{c.attrib['toLane']}",
-            via=c.get("via", ""),
+    for edge in edges.values():
+        for node in (edge.from_node, edge.to_node) if edge.function == "normal" else ():
+            if node not in junctions:
+                raise GraphsimInputError(f"{path}: edge '{edge.edge_id}' names junction '{node}', which is not in it")
+    connections = []
+    for k, c in enumerate(root.iter("connection")):
+        where = f"{path}: connection {k}"
+        connections.append(
+            Connection(
+                from_lane=f"{_attr(c, 'from', where)}_{_attr(c, 'fromLane', where)}",
+                to_lane=f"{_attr(c, 'to', where)}_{_attr(c, 'toLane', where)}",
+                via=c.get("via", ""),
+            )
         )
-        for c in root.iter("connection")
-    )
-    return SumoNet(lanes=lanes, edges=edges, junctions=junctions, connections=connections)
+    if not edges:
+        raise GraphsimInputError(f"{path}: a SUMO network without edges")
+    return SumoNet(lanes=lanes, edges=edges, junctions=junctions, connections=tuple(connections))

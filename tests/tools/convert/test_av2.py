@@ -224,6 +224,8 @@ def test_synthetic_log_exact_transform_and_map(tmp_path):
         ("ann_order", r"annotations\.feather: record 2: field 'timestamp_ns' .* out of order"),
         ("pose_order", r"city_SE3_egovehicle\.feather: record 2: .* out of order"),
         ("map", r"log_map_archive_synthetic-log____PIT_city_1\.json: unreadable map"),
+        ("broken_feather", r"annotations\.feather: unreadable feather file"),
+        ("text_column", r"city_SE3_egovehicle\.feather: field 'tx_m' must be numeric"),
     ],
 )
 def test_bad_input_fails_cleanly(tmp_path, capsys, case, match):
@@ -238,8 +240,32 @@ def test_bad_input_fails_cleanly(tmp_path, capsys, case, match):
     log = _write_log(tmp_path / "src", **kwargs)
     if case == "missing_pose_file":
         (log / "city_SE3_egovehicle.feather").unlink()
+    if case == "broken_feather":  # truncated mid-file, as by an interrupted copy
+        ann = log / "annotations.feather"
+        ann.write_bytes(ann.read_bytes()[:400])
+    if case == "text_column":
+        pose = feather.read_table(log / "city_SE3_egovehicle.feather")
+        i = pose.column_names.index("tx_m")
+        feather.write_feather(
+            pose.set_column(i, "tx_m", pa.array([str(v) for v in pose.column(i).to_pylist()])),
+            log / "city_SE3_egovehicle.feather",
+        )
     out = tmp_path / "out"
     assert _convert(log, out) == 2
     err = capsys.readouterr().err
     assert re.search(match, err), err
     assert not out.exists() or list(out.iterdir()) == []
+
+
+def test_an_existing_dataset_is_refused_unless_overwriting(tmp_path, capsys):
+    _write_log(tmp_path / "src")
+    out = tmp_path / "out"
+    assert _convert(tmp_path / "src", out) == 0
+    before = (out / "manifest.json").read_bytes()
+    assert _convert(tmp_path / "src", out) == 2
+    assert "already holds a dataset" in capsys.readouterr().err
+    assert (out / "manifest.json").read_bytes() == before  # untouched
+    # a failed --overwrite run leaves neither the old manifest nor logs behind (nothing looks complete)
+    (tmp_path / "src" / "synthetic-log" / "city_SE3_egovehicle.feather").unlink()
+    assert _convert(tmp_path / "src", out, "--overwrite") == 2
+    assert list(out.iterdir()) == []

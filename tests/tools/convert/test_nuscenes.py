@@ -10,14 +10,16 @@ from graphsim.runtime.logio import TOPIC_LABELS, TOPIC_MAP, TOPIC_TRACKS, iter_l
 from graphsim.runtime.proto import pb
 from graphsim.runtime.protocol import ProtocolConfig
 from graphsim.runtime.tracks import Category, frame_from_proto
-from graphsim.tools.convert.manifest import split_logs
+from graphsim.tools.convert.labelfile import read_label_file
 from graphsim.tools.convert.nuscenes import NuScenesConfig, index_scenes, scene_tracks
 from graphsim.tools.convert.nuscenes_map import MapConfig, lane_map_from_expansion, read_map_expansion
 from graphsim.tools.convert.nuscenes_tables import load_tables
 from graphsim.tools.convert.output import ConvertedLog, convert_all
 from graphsim.tools.convert.pipeline import label_log
 from graphsim.tools.labeling import LabelConfig
+from graphsim.train.data import Split
 
+from ..test_manifest import assert_trainer_reads_manifest
 from . import nuscenes_fixture as fx
 
 TOK = fx._tok
@@ -53,6 +55,9 @@ def test_convert_nuscenes_end_to_end(tmp_path, capsys):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["files"] == ["scene-0001.mcap"]
     assert manifest["splits"] == {"train": ["scene-0001.mcap"], "val": [], "test": []}
+    assert manifest["split_unit"] == "log" and manifest["logs"][0]["split"] == "train"
+    assert "--ignore-manifest" in manifest["notes"][0]  # a single log cannot be split by log: say so
+    assert assert_trainer_reads_manifest(out) == {"scene-0001.mcap": Split.TRAIN}
     assert manifest["totals"]["frames"] == 21 and manifest["totals"]["crossing_pedestrians"] == 1
     assert manifest["logs"][0]["pedestrians"] == 3 and manifest["converter_version"] >= 1
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["logs"] == 1
@@ -138,25 +143,15 @@ def test_label_file_csv_and_json(tmp_path):
     assert behind.crossing and behind.crossing_start_ns == times[3] and behind.crossing_end_ns == 0
     assert behind.front_view_start_ns == 0  # listed in the file though never in the front view
 
+    not_records = tmp_path / "not_records.json"
+    not_records.write_text(json.dumps({TOK("ped-cross"): True}))
+    with pytest.raises(GraphsimInputError, match=r"not_records\.json: record '[^']+': not a JSON object"):
+        read_label_file(not_records)
+
     bad = tmp_path / "bad.csv"
     bad.write_text(f"instance_token,crossing,crossing_start_frame,crossing_end_frame\n{TOK('ped-cross')},1,99,\n")
     assert _convert(src, tmp_path / "c", "--labels", str(bad)) == 2
     assert not (tmp_path / "c" / "manifest.json").exists() and not (tmp_path / "c" / "scene-0001.mcap").exists()
-
-
-def test_split_logs_by_name_like_the_simulator():
-    files = [f"scene-{i:04d}.mcap" for i in range(10, 0, -1)]
-    splits = split_logs(files, (0.7, 0.15, 0.15))
-    # round(1.5) == 2 for val and test, so 6 train
-    assert [len(splits[k]) for k in ("train", "val", "test")] == [6, 2, 2]
-    assert splits["train"] + splits["val"] + splits["test"] == sorted(files)
-    assert split_logs(files[-3:], (0.8, 0.1, 0.1)) == {
-        "train": ["scene-0001.mcap"],
-        "val": ["scene-0002.mcap"],
-        "test": ["scene-0003.mcap"],
-    }
-    with pytest.raises(GraphsimInputError, match="sum to 1"):
-        split_logs(files, (0.7, 0.2, 0.2))
 
 
 def test_bad_split_fails_before_writing(tmp_path, capsys):

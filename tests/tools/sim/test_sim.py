@@ -17,8 +17,11 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from graphsim.runtime.cli import main as graphsim_main
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.lanes import LaneIndex
 from graphsim.runtime.logio import TOPIC_LABELS, TOPIC_MAP, TOPIC_TRACKS, iter_log, iter_tracks, read_labels, read_map
+from graphsim.runtime.proto import pb
 from graphsim.runtime.tracks import frame_from_proto
+from graphsim.tools.labeling import derive_labels
 from graphsim.tools.sim.benchmark import generate_benchmark
 from graphsim.tools.sim.config import NetworkConfig, PerceptionConfig, SimConfig
 from graphsim.tools.sim.conventions import box_centre, yaw_from_compass
@@ -27,7 +30,9 @@ from graphsim.tools.sim.network import build_networks, draw_network
 from graphsim.tools.sim.runner import RunSpec, run_scenario, sumo_file_args
 from graphsim.tools.sim.scenario import read_sumocfg
 from graphsim.tools.sim.sumonet import LaneKind, read_net
+from graphsim.train.data import Split
 
+from ..test_manifest import assert_trainer_reads_manifest
 from .scenes import build_junction, write_sumocfg
 
 GROUND_TRUTH = PerceptionConfig(position_noise=False, dropouts=False)
@@ -97,9 +102,51 @@ def test_curb_stander_is_negative(junction):
 
 def test_manifest_counts_match_the_labels(junction):
     summary = junction["result"].logs[0]
-    assert summary.pedestrians == len(junction["labels"]) == 4
+    assert summary.labelled_pedestrians == len(junction["labels"]) == 4
+    assert summary.pedestrians == len({o.track_id for f in iter_tracks(junction["log"]) for o in f.objects
+                                       if o.category == pb.PEDESTRIAN}) >= 4  # fmt: skip
     assert summary.crossing_pedestrians == 1
     assert summary.positive_windows > 0 and summary.negative_windows > 0
+
+
+def test_converters_geometric_rule_agrees_with_the_sumo_rule(junction):
+    """The converters' label rule (geometry, future trajectory as route) on the simulated log gives the same flags."""
+    log = junction["log"]
+    frames = list(iter_tracks(log))
+    stamps = np.array([f.timestamp_ns for f in frames], dtype=np.int64)
+    ids = sorted({o.track_id for f in frames for o in f.objects if o.category == pb.PEDESTRIAN})
+    row = {tid: i for i, tid in enumerate(ids)}
+    present = np.zeros((len(ids), len(frames)), dtype=bool)
+    xy = np.zeros((len(ids), len(frames), 2))
+    for k, f in enumerate(frames):
+        for o in f.objects:
+            if o.track_id in row:
+                present[row[o.track_id], k] = True
+                xy[row[o.track_id], k] = (o.x, o.y)
+    derived = derive_labels(
+        stamps,
+        np.array([(f.ego.x, f.ego.y) for f in frames]),
+        np.array([f.ego.yaw for f in frames]),
+        frames[0].ego.length,
+        ids,
+        present,
+        xy,
+        LaneIndex.from_proto(read_map(log)),
+    )
+    geometric = {p.track_id: p for p in derived}
+    assert {tid: p.crossing for tid, p in geometric.items()} == {
+        tid: p.crossing for tid, p in junction["labels"].items()
+    }
+    # the same front-view sector code, so the same front-view spans
+    for tid, label in junction["labels"].items():
+        assert (geometric[tid].front_view_start_ns, geometric[tid].front_view_end_ns) == (
+            label.front_view_start_ns,
+            label.front_view_end_ns,
+        )
+    # SUMO's junction outline (the exported drivable area) includes the corner walking areas, so the
+    # geometric crossing starts earlier, when the pedestrian reaches the corner (see docs/data.md)
+    sumo, geo = junction["labels"]["ped:cross_front"], geometric["ped:cross_front"]
+    assert geo.crossing_start_ns <= sumo.crossing_start_ns <= sumo.crossing_end_ns <= geo.crossing_end_ns
 
 
 def _first_time_on(junction: dict, person: str, predicate) -> int | None:
@@ -235,6 +282,9 @@ def test_same_arguments_give_byte_identical_files(tmp_path):
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
     manifest = json.loads((tmp_path / "a" / "manifest.json").read_text())
     assert manifest["totals"]["logs"] == len(files_a) - 1
+    splits = assert_trainer_reads_manifest(tmp_path / "a")
+    assert set(splits.values()) == {Split.TRAIN}  # a single scene trains (split by scene)
+    assert manifest["files"] == sorted(splits) and manifest["split_unit"] == "scene"
     # and the logs decode through the foundation's reader and mcap-protobuf-support's decoder
     for rel in files_a:
         if rel.suffix == ".mcap":
@@ -275,6 +325,9 @@ def test_sumocfg_scenario_is_recorded_with_stated_overrides(tmp_path, capsys):
     manifest = json.loads((out / "manifest.json").read_text())
     assert any("step-length 0.2 s overridden" in note for note in manifest["overrides"])
     (log,) = manifest["scenes"][0]["logs"]
+    # a scenario is one scene: its ego logs are split one by one (a single one trains)
+    assert manifest["split_unit"] == "log" and log["split"] == "train"
+    assert assert_trainer_reads_manifest(out) == {log["file"]: Split.TRAIN}
     labels = {p.track_id: p.crossing for p in read_labels(out / log["file"]).pedestrians}
     assert labels["ped:cross_front"] and not labels["ped:cross_side"]
     _check_decodes(out / log["file"])
@@ -286,6 +339,21 @@ def test_sumocfg_missing_file_is_a_clear_error(tmp_path):
     with pytest.raises(GraphsimInputError, match=r"route-files.*routes\.rou\.xml.*does not exist"):
         read_sumocfg(cfg)
     assert graphsim_main(["sim", "--sumocfg", str(cfg), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+
+
+def test_malformed_network_is_a_clear_error_before_sumo_sees_it(tmp_path):
+    cfg = write_sumocfg(tmp_path)
+    net = tmp_path / "junction.net.xml"
+    text = net.read_text()
+    # SUMO itself crashes (segfault) on a normal edge without from / to
+    net.write_text(text.replace(' from="W"', "", 1))
+    with pytest.raises(GraphsimInputError, match=r"junction\.net\.xml: edge '[^']+': missing attribute 'from'"):
+        read_net(net)
+    assert graphsim_main(["sim", "--sumocfg", str(cfg), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+    assert not (tmp_path / "out").exists()  # checked before the output folder is touched
+    net.write_text(text.replace('length="', 'length="x', 1))
+    with pytest.raises(GraphsimInputError, match=r"lane '[^']+': attribute 'length' is not a number"):
+        read_net(net)
 
 
 def test_bundled_demo_log_is_reproduced_by_the_demo_generator(tmp_path):
@@ -304,7 +372,7 @@ def test_bundled_demo_log_is_reproduced_by_the_demo_generator(tmp_path):
 
 def test_plot_draws_a_png_of_a_log(junction, tmp_path):
     pytest.importorskip("matplotlib")
-    from graphsim.tools.sim.plot import plot_log
+    from graphsim.tools.logplot import plot_log
 
     png = plot_log(junction["log"], tmp_path / "junction.png")
     data = png.read_bytes()
