@@ -1,0 +1,506 @@
+"""Annotate mcap logs with crossing predictions (``graphsim annotate``).
+
+Each input is read as a stream of raw mcap records (memory bounded by one chunk whatever the
+log length) and copied to a new log: every schema, channel, message (same bytes, log time,
+publish time and sequence), attachment and metadata record, in input order. After each tracks
+message the log gains one ``CrossingPredictions`` on ``/graphsim/crossing`` (and with
+``foxglove`` a ``foxglove.SceneUpdate`` on ``/graphsim/scene``), stamped with the tracks
+message's log and publish times so players show them together.
+
+The output is written to ``<out>.partial`` and renamed only when the whole input was read and
+the log finished, so a truncated or corrupt input never leaves an output that looks complete.
+Several inputs run in a spawn-safe process pool; one failing input does not stop the others.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import enum
+import multiprocessing
+import os
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import IO, Any
+
+from google.protobuf.message import DecodeError
+from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.foxglove_scene import TOPIC_SCENE, map_scene, pedestrian_scene
+from graphsim.runtime.logio import TOPIC_CROSSING, TOPIC_MAP, TOPIC_TRACKS, file_descriptor_set, partial_path
+from graphsim.runtime.predictor import FrameRejectedError, Predictor, StateConfig, VehicleState
+from graphsim.runtime.proto import pb
+from graphsim.runtime.timing import TimingStats
+
+TRACKS_SCHEMA = "graphsim.v1.TrackedObjects"
+MAP_SCHEMA = "graphsim.v1.LaneMap"
+
+
+class BadFramePolicy(enum.Enum):
+    """What a tracks frame the predictor refuses (malformed, duplicate, ...) does to a log."""
+
+    FAIL = "fail"  # the input fails with an error naming the message (default: no silent gaps)
+    SKIP = "skip"  # the frame gets no prediction and is counted by reason in the summary
+
+
+@dataclass(frozen=True)
+class AnnotateOptions:
+    """How to annotate a log.
+
+    Attributes:
+        model_path: ONNX model; ``None`` for the shipped default.
+        tracks_topic: Channel holding ``graphsim.v1.TrackedObjects``.
+        map_topic: Channel holding the ``graphsim.v1.LaneMap``.
+        foxglove: Also write a ``foxglove.SceneUpdate`` channel drawing the predictions.
+        bad_frames: :class:`BadFramePolicy`.
+        intra_op_threads: onnxruntime threads per process.
+        state: The predictor's history bounds.
+        chunk_size: Output mcap chunk size, bytes.
+    """
+
+    model_path: str | None = None
+    tracks_topic: str = TOPIC_TRACKS
+    map_topic: str = TOPIC_MAP
+    foxglove: bool = False
+    bad_frames: BadFramePolicy = BadFramePolicy.FAIL
+    intra_op_threads: int = 1
+    state: StateConfig = field(default_factory=StateConfig)
+    chunk_size: int = 1 << 20
+
+    def __post_init__(self) -> None:
+        if self.chunk_size < 1024:
+            raise GraphsimInputError(f"chunk_size must be >= 1024, got {self.chunk_size}")
+
+
+@dataclass
+class AnnotateSummary:
+    """What annotating one or several logs did.
+
+    Attributes:
+        inputs: Input logs.
+        outputs: Written logs (complete ones only).
+        frames: Tracks frames answered with a prediction message.
+        pedestrians: Distinct pedestrian track ids, summed over logs.
+        predictions: Pedestrian predictions written.
+        positives: Of which ``crossing`` is true.
+        dropped: Refused tracks frames by reason (``BadFramePolicy.SKIP``).
+        timing: Per-frame stage times.
+        wall_s: Wall time of the annotation, s.
+    """
+
+    inputs: list[str] = field(default_factory=list)
+    outputs: list[str] = field(default_factory=list)
+    frames: int = 0
+    pedestrians: int = 0
+    predictions: int = 0
+    positives: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    timing: TimingStats = field(default_factory=TimingStats)
+    wall_s: float = 0.0
+
+    def merge(self, other: AnnotateSummary) -> None:
+        """Add another log's summary (wall time is not summed: logs may run in parallel)."""
+        self.inputs += other.inputs
+        self.outputs += other.outputs
+        self.frames += other.frames
+        self.pedestrians += other.pedestrians
+        self.predictions += other.predictions
+        self.positives += other.positives
+        self.dropped = dict(Counter(self.dropped) + Counter(other.dropped))
+        self.timing.extend(other.timing)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary with latency percentiles (ms)."""
+        return {
+            "inputs": self.inputs,
+            "outputs": self.outputs,
+            "frames": self.frames,
+            "pedestrians": self.pedestrians,
+            "predictions": self.predictions,
+            "positives": self.positives,
+            "dropped": self.dropped,
+            "latency": self.timing.summary(),
+            "wall_s": self.wall_s,
+            "frames_per_s": self.frames / self.wall_s if self.wall_s > 0 else float("nan"),
+        }
+
+
+@dataclass(frozen=True)
+class AnnotateFailure:
+    """An input that could not be annotated; no output was left for it."""
+
+    input: str
+    error: str
+
+
+def _records(f: IO[bytes], path: Path) -> Iterator[Any]:
+    """Raw mcap records of a file in order, any reader failure as a :class:`GraphsimInputError`."""
+    reader = StreamReader(f, validate_crcs=True)
+    records = reader.records
+    index = 0
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return
+        except Exception as exc:  # the mcap reader, zstd and struct raise many types on bad bytes
+            raise GraphsimInputError(
+                f"{path}: corrupt or truncated mcap at byte {f.tell()} after {index} records: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
+        index += 1
+        yield record
+
+
+def find_map(path: Path, map_topic: str) -> pb.LaneMap | None:
+    """The first ``LaneMap`` on ``map_topic``, read as a stream (stops at the first)."""
+    with open(path, "rb") as f:
+        schemas: dict[int, str] = {}
+        map_channels: set[int] = set()
+        for record in _records(f, path):
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                if record.topic == map_topic and schemas.get(record.schema_id) == MAP_SCHEMA:
+                    map_channels.add(record.id)
+            elif isinstance(record, Message) and record.channel_id in map_channels:
+                lane_map = pb.LaneMap()
+                try:
+                    lane_map.ParseFromString(record.data)
+                except DecodeError as exc:
+                    raise GraphsimInputError(f"{path}: LaneMap on '{map_topic}' does not decode: {exc}") from exc
+                return lane_map
+    return None
+
+
+class _Output:
+    """An mcap writer on ``<path>.partial``, renamed into place by :meth:`close`."""
+
+    def __init__(self, path: Path, profile: str, chunk_size: int) -> None:
+        self.path = path
+        self._tmp = partial_path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self._tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
+        self.writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.writer.start(profile=profile)
+
+    def close(self) -> None:
+        self.writer.finish()
+        self._file.close()
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        self._file.close()
+        self._tmp.unlink(missing_ok=True)
+
+
+class _LogAnnotator:
+    """Copies one log record by record and adds the prediction channels."""
+
+    def __init__(
+        self, path: Path, out: _Output, predictor: Predictor, options: AnnotateOptions, lane_map: pb.LaneMap
+    ) -> None:
+        self.path = path
+        self.out = out
+        self.options = options
+        self.state = VehicleState(predictor, lane_map, options.state)
+        self.lane_map = lane_map
+        self.schema_ids: dict[int, int] = {}  # input schema id -> output
+        self.channel_ids: dict[int, int] = {}  # input channel id -> output
+        self.tracks_channels: set[int] = set()
+        self.schema_names: dict[int, str] = {}
+        self.extra_channels: dict[str, int] = {}
+        self.sequence: Counter[int] = Counter()
+        self.summary = AnnotateSummary(inputs=[str(path)])
+        self.pedestrian_ids: set[str] = set()
+        self.index = 0
+        self.map_drawn = False
+
+    def _extra_channel(self, topic: str, descriptor: Any) -> int:
+        if topic not in self.extra_channels:
+            schema = self.out.writer.register_schema(
+                name=descriptor.full_name, encoding="protobuf", data=file_descriptor_set(descriptor)
+            )
+            self.extra_channels[topic] = self.out.writer.register_channel(
+                topic=topic, message_encoding="protobuf", schema_id=schema
+            )
+        return self.extra_channels[topic]
+
+    def _write_extra(self, topic: str, message: Any, log_time: int, publish_time: int) -> None:
+        channel = self._extra_channel(topic, message.DESCRIPTOR)
+        self.out.writer.add_message(
+            channel_id=channel,
+            log_time=log_time,
+            data=message.SerializeToString(deterministic=True),
+            publish_time=publish_time,
+            sequence=self.sequence[channel],
+        )
+        self.sequence[channel] += 1
+
+    def copy(self, record: Any) -> None:
+        """Copy one input record; answer it if it is a tracks message."""
+        w = self.out.writer
+        if isinstance(record, Schema):
+            if record.id not in self.schema_ids:  # schemas repeat in the summary section
+                self.schema_ids[record.id] = w.register_schema(record.name, record.encoding, record.data)
+                self.schema_names[record.id] = record.name
+        elif isinstance(record, Channel):
+            if record.id in self.channel_ids:
+                return
+            reserved = {TOPIC_CROSSING} | ({TOPIC_SCENE} if self.options.foxglove else set())
+            if record.topic in reserved:
+                raise GraphsimInputError(
+                    f"{self.path}: already has a channel '{record.topic}'; annotate the original log"
+                )
+            self.channel_ids[record.id] = w.register_channel(
+                topic=record.topic,
+                message_encoding=record.message_encoding,
+                schema_id=self.schema_ids.get(record.schema_id, 0),
+                metadata=dict(record.metadata),
+            )
+            if record.topic == self.options.tracks_topic:
+                if self.schema_names.get(record.schema_id) != TRACKS_SCHEMA:
+                    raise GraphsimInputError(
+                        f"{self.path}: channel '{record.topic}' has schema "
+                        f"'{self.schema_names.get(record.schema_id)}', expected '{TRACKS_SCHEMA}'"
+                    )
+                self.tracks_channels.add(record.id)
+        elif isinstance(record, Message):
+            self.index += 1
+            if record.channel_id not in self.channel_ids:
+                raise GraphsimInputError(
+                    f"{self.path}: message {self.index} refers to unknown channel {record.channel_id}"
+                )
+            w.add_message(
+                channel_id=self.channel_ids[record.channel_id],
+                log_time=record.log_time,
+                data=record.data,
+                publish_time=record.publish_time,
+                sequence=record.sequence,
+            )
+            if record.channel_id in self.tracks_channels:
+                self._answer(record)
+        elif isinstance(record, Attachment):
+            w.add_attachment(record.create_time, record.log_time, record.name, record.media_type, record.data)
+        elif isinstance(record, Metadata):
+            w.add_metadata(record.name, dict(record.metadata))
+        # Header, indexes, statistics, data end and footer are regenerated by the writer.
+
+    def _answer(self, record: Message) -> None:
+        start = time.perf_counter()
+        msg = pb.TrackedObjects()
+        where = f"{self.path}: message {self.index} on '{self.options.tracks_topic}' at log time {record.log_time}"
+        try:
+            msg.ParseFromString(record.data)
+        except DecodeError as exc:
+            self._refuse(f"{where}: does not decode: {exc}", "malformed")
+            return
+        parse_ms = (time.perf_counter() - start) * 1e3
+        try:
+            predictions = self.state.update(msg)
+        except FrameRejectedError as exc:
+            self._refuse(f"{where}: {exc}", exc.reason.value)
+            return
+        t0 = time.perf_counter()
+        self._write_extra(TOPIC_CROSSING, predictions, record.log_time, record.publish_time)
+        encode_ms = (time.perf_counter() - t0) * 1e3
+        if self.options.foxglove:
+            self._draw(msg, predictions, record)
+        timing = self.state.last_timing
+        self.summary.timing.add(
+            replace(timing, decode_ms=timing.decode_ms + parse_ms, encode_ms=timing.encode_ms + encode_ms)
+        )
+        self.summary.frames += 1
+        self.summary.predictions += len(predictions.pedestrians)
+        self.summary.positives += sum(1 for p in predictions.pedestrians if p.crossing)
+        self.pedestrian_ids.update(o.track_id for o in msg.objects if o.category == pb.PEDESTRIAN)
+
+    def _draw(self, msg: pb.TrackedObjects, predictions: pb.CrossingPredictions, record: Message) -> None:
+        if not self.map_drawn:
+            self._write_extra(
+                TOPIC_SCENE, map_scene(self.lane_map, msg.timestamp_ns), record.log_time, record.publish_time
+            )
+            self.map_drawn = True
+        self._write_extra(TOPIC_SCENE, pedestrian_scene(msg, predictions), record.log_time, record.publish_time)
+
+    def _refuse(self, message: str, reason: str) -> None:
+        if self.options.bad_frames is BadFramePolicy.FAIL:
+            raise GraphsimInputError(message)
+        self.summary.dropped[reason] = self.summary.dropped.get(reason, 0) + 1
+
+
+def annotate_file(
+    input_path: str | Path,
+    output_path: str | Path,
+    options: AnnotateOptions | None = None,
+    predictor: Predictor | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> AnnotateSummary:
+    """Annotate one log.
+
+    Args:
+        input_path: The input ``.mcap``.
+        output_path: The output ``.mcap`` (written via ``<output>.partial``).
+        options: Annotation options (defaults: shipped model, ``/graphsim/tracks``).
+        predictor: A loaded model to reuse (else loaded from ``options.model_path``).
+        progress: Called with the number of input bytes read since the last call.
+
+    Raises:
+        GraphsimInputError: Unreadable, truncated or corrupt input, no lane map, a refused
+            frame under ``BadFramePolicy.FAIL``; no output file is left behind.
+    """
+    options = options or AnnotateOptions()
+    src, dst = Path(input_path), Path(output_path)
+    if not src.is_file():
+        raise GraphsimInputError(f"{src}: no such file")
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise GraphsimInputError(f"{src}: output path is the input itself")
+    start = time.perf_counter()
+    predictor = predictor or Predictor(options.model_path, intra_op_threads=options.intra_op_threads)
+    lane_map = find_map(src, options.map_topic)
+    if lane_map is None:
+        raise GraphsimInputError(f"{src}: no graphsim.v1.LaneMap on '{options.map_topic}'; predictions need the map")
+    with open(src, "rb") as f:
+        records = _records(f, src)
+        header = next(records, None)
+        if not isinstance(header, Header):
+            raise GraphsimInputError(f"{src}: mcap has no header record")
+        out = _Output(dst, header.profile, options.chunk_size)
+        try:
+            annotator = _LogAnnotator(src, out, predictor, options, lane_map)
+            position = f.tell()
+            for record in records:
+                annotator.copy(record)
+                if progress is not None and f.tell() != position:
+                    progress(f.tell() - position)
+                    position = f.tell()
+            if not annotator.tracks_channels:
+                raise GraphsimInputError(f"{src}: no channel '{options.tracks_topic}' with {TRACKS_SCHEMA} messages")
+            out.close()
+        except BaseException:
+            out.abort()
+            raise
+    summary = annotator.summary
+    summary.pedestrians = len(annotator.pedestrian_ids)
+    summary.outputs = [str(dst)]
+    summary.wall_s = time.perf_counter() - start
+    return summary
+
+
+def output_paths(inputs: Sequence[str | Path], out: str | Path) -> list[Path]:
+    """Where each input's annotated log goes.
+
+    One input: ``out`` is the output file, or a directory (existing, or ending in a separator)
+    that receives a file of the input's name. Several inputs: ``out`` is a directory.
+
+    Raises:
+        GraphsimInputError: Two inputs with the same name, or an output equal to its input.
+    """
+    out_s = str(out)
+    out = Path(out)
+    srcs = [Path(p) for p in inputs]
+    if not srcs:
+        raise GraphsimInputError("no input logs given")
+    as_dir = len(srcs) > 1 or out.is_dir() or out_s.endswith(os.sep)
+    if len(srcs) > 1 and out.exists() and not out.is_dir():
+        raise GraphsimInputError(f"{out}: several inputs need an output directory, not a file")
+    dsts = [out / s.name for s in srcs] if as_dir else [out]
+    names = [d.resolve() for d in dsts]
+    if len(set(names)) != len(names):
+        raise GraphsimInputError("two inputs share a file name; annotate them into different directories")
+    for s, d in zip(srcs, dsts, strict=True):
+        if s.resolve() == d.resolve():
+            raise GraphsimInputError(f"{s}: output path is the input itself; choose another -o")
+    return dsts
+
+
+def _annotate_worker(src: str, dst: str, options: AnnotateOptions) -> AnnotateSummary | AnnotateFailure:
+    """Process-pool entry point: failures come back as values so other inputs go on."""
+    try:
+        return annotate_file(src, dst, options)
+    except GraphsimInputError as exc:
+        return AnnotateFailure(input=src, error=str(exc))
+
+
+def annotate_many(
+    inputs: Sequence[str | Path],
+    out: str | Path,
+    options: AnnotateOptions | None = None,
+    workers: int | None = None,
+    show_progress: bool = True,
+) -> tuple[AnnotateSummary, list[AnnotateFailure]]:
+    """Annotate several logs (a spawn process pool when more than one worker is useful).
+
+    Args:
+        inputs: Input logs.
+        out: See :func:`output_paths`.
+        options: Annotation options.
+        workers: Pool size; ``None``: min(inputs, CPU count). 1 runs in this process.
+        show_progress: A tqdm bar (bytes for one input, logs for several).
+
+    Returns:
+        The merged summary of the logs that succeeded, and the failures.
+
+    Raises:
+        GraphsimInputError: The model cannot be loaded or the output paths are invalid (before
+            any log is touched).
+    """
+    from tqdm import tqdm
+
+    options = options or AnnotateOptions()
+    dsts = output_paths(inputs, out)
+    predictor = Predictor(options.model_path, intra_op_threads=options.intra_op_threads)  # fail fast
+    workers = min(len(dsts), os.cpu_count() or 1) if workers is None else max(1, workers)
+    start = time.perf_counter()
+    total = AnnotateSummary()
+    failures: list[AnnotateFailure] = []
+    if workers == 1 or len(dsts) == 1:
+        for src, dst in zip(inputs, dsts, strict=True):
+            size = Path(src).stat().st_size if Path(src).is_file() else 0
+            with tqdm(total=size, unit="B", unit_scale=True, desc=Path(src).name, disable=not show_progress) as bar:
+                try:
+                    total.merge(annotate_file(src, dst, options, predictor=predictor, progress=bar.update))
+                except GraphsimInputError as exc:
+                    failures.append(AnnotateFailure(input=str(src), error=str(exc)))
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with (
+            concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool,
+            tqdm(total=len(dsts), unit="log", desc="annotate", disable=not show_progress) as bar,
+        ):
+            futures = [
+                pool.submit(_annotate_worker, str(s), str(d), options) for s, d in zip(inputs, dsts, strict=True)
+            ]
+            for future in concurrent.futures.as_completed(futures):
+                result = future.result()
+                if isinstance(result, AnnotateFailure):
+                    failures.append(result)
+                else:
+                    total.merge(result)
+                bar.update(1)
+    total.wall_s = time.perf_counter() - start
+    return total, failures
+
+
+def format_summary(summary: AnnotateSummary, failures: Sequence[AnnotateFailure]) -> str:
+    """Human-readable summary lines."""
+    lat = summary.timing.summary()
+    lines = [
+        f"logs: {len(summary.outputs)} annotated, {len(failures)} failed",
+        f"frames: {summary.frames}  pedestrians: {summary.pedestrians}  predictions: {summary.predictions}  "
+        f"positives: {summary.positives}",
+        "latency per frame (ms, median / p99): "
+        + "  ".join(f"{k[:-3]} {v['median']:.3f} / {v['p99']:.3f}" for k, v in lat.items()),
+    ]
+    if summary.wall_s > 0:
+        lines.append(f"throughput: {summary.frames / summary.wall_s:.1f} frames/s over {summary.wall_s:.2f} s")
+    if summary.dropped:
+        lines.append("dropped frames: " + ", ".join(f"{k} {v}" for k, v in sorted(summary.dropped.items())))
+    lines += [f"  -> {o}" for o in summary.outputs]
+    lines += [f"FAILED {f.input}: {f.error}" for f in failures]
+    return "\n".join(lines)

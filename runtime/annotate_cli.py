@@ -1,0 +1,56 @@
+"""``graphsim annotate IN.mcap... -o OUT``: a thin wrapper over :mod:`graphsim.runtime.annotate`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from graphsim.runtime.annotate import AnnotateOptions, BadFramePolicy, annotate_many, format_summary
+from graphsim.runtime.logio import TOPIC_MAP, TOPIC_TRACKS
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the options of ``graphsim annotate``."""
+    parser.add_argument("inputs", nargs="+", metavar="IN.mcap", help="logs to annotate")
+    parser.add_argument(
+        "-o", "--out", required=True, help="output file (one input) or directory (one or several inputs)"
+    )
+    parser.add_argument("--model", default=None, help="ONNX model (default: the shipped model)")
+    parser.add_argument("--tracks-topic", default=TOPIC_TRACKS, help=f"tracks channel (default {TOPIC_TRACKS})")
+    parser.add_argument("--map-topic", default=TOPIC_MAP, help=f"lane map channel (default {TOPIC_MAP})")
+    parser.add_argument(
+        "--foxglove", action="store_true", help="also write a foxglove.SceneUpdate channel drawing the predictions"
+    )
+    parser.add_argument(
+        "--skip-bad-frames",
+        action="store_true",
+        help="give refused tracks frames no prediction and count them, instead of failing the log",
+    )
+    parser.add_argument("--workers", type=int, default=None, help="process pool size (default: one per input, ≤ CPUs)")
+    parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads per process")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Annotate; exit 1 when any input failed (the others are still written)."""
+    options = AnnotateOptions(
+        model_path=args.model,
+        tracks_topic=args.tracks_topic,
+        map_topic=args.map_topic,
+        foxglove=args.foxglove,
+        bad_frames=BadFramePolicy.SKIP if args.skip_bad_frames else BadFramePolicy.FAIL,
+        intra_op_threads=args.threads,
+    )
+    summary, failures = annotate_many(
+        args.inputs, args.out, options, workers=args.workers, show_progress=not args.no_progress
+    )
+    if args.json:
+        report = summary.to_dict() | {"failures": [{"input": f.input, "error": f.error} for f in failures]}
+        print(json.dumps(report, indent=2))
+    else:
+        print(format_summary(summary, failures))
+    for f in failures:
+        print(f"graphsim annotate: error: {f.error}", file=sys.stderr)
+    return 1 if failures else 0

@@ -1,0 +1,556 @@
+"""``graphsim-stream``: crossing predictions over zenoh, live, one predictor state per vehicle.
+
+The server subscribes to ``<prefix>/*/tracks`` and ``<prefix>/*/map`` (key layout in
+:mod:`graphsim.runtime.zenohio`) and answers every tracks frame it accepts with one
+``CrossingPredictions`` on ``<prefix>/<vehicle>/crossing``, stamped with the frame's time.
+
+Threading: zenoh delivers samples on its own threads. The callbacks only check the payload
+size and put the raw bytes on one bounded FIFO queue; a single worker thread decodes, runs
+the :class:`~graphsim.runtime.predictor.VehicleState` of the sample's vehicle and publishes.
+So inference never blocks zenoh, per-vehicle order is kept (one FIFO, one consumer), and
+when the worker falls behind by ``queue_size`` messages the newest are dropped and counted
+as ``queue_full`` rather than growing memory. One worker is deliberate: the deployment
+target is one core per stream; ``intra_op_threads`` parallelises inside inference.
+
+Bad input never stops the process: every refused message is counted under a
+:class:`DropReason` (per vehicle and process-wide, readable from the status queryables) and
+the last error text is kept. Memory is bounded: payload bytes, queue length, objects per
+frame, tracks per vehicle and vehicles are capped, and a vehicle silent for
+``idle_eviction_s`` is forgotten (its state, map and counters; process totals keep them).
+
+Frames that arrive before any map is known (no ``--map``, no ``<prefix>/<vehicle>/map`` yet)
+are accepted and answered with an empty prediction: the vehicle's history builds up so that
+predictions start with the first frame after the map arrives. They are counted as
+``frames_without_map``, and meanwhile the server asks ``<prefix>/<vehicle>/map`` for the map
+with a zenoh query, since a map published once before this process started is gone. A map
+message identical to the held one is ignored (publishers may repeat it); a different one
+replaces it from the next frame on, keeping the track history.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+from google.protobuf.message import DecodeError
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.logio import TOPIC_MAP, read_map
+from graphsim.runtime.predictor import FrameRejectedError, Predictor, StateConfig, VehicleState
+from graphsim.runtime.proto import pb
+from graphsim.runtime.timing import STAGES, StageTimes
+from graphsim.runtime.zenohio import (
+    CROSSING,
+    MAP,
+    STATUS,
+    TRACKS,
+    ZenohSettings,
+    check_prefix,
+    declare_publisher,
+    open_session,
+    vehicle_key,
+    vehicle_of,
+)
+
+log = logging.getLogger(__name__)
+
+
+class DropReason(enum.Enum):
+    """Why the stream dropped a message (keys of the status ``dropped`` mapping)."""
+
+    QUEUE_FULL = "queue_full"  # the worker was ``queue_size`` messages behind
+    PAYLOAD_TOO_LARGE = "payload_too_large"  # more than ``max_payload_bytes``
+    VEHICLE_CAP = "vehicle_cap"  # a new vehicle while ``max_vehicles`` are held
+    MALFORMED = "malformed"  # undecodable, or a field fails validation (NaN, missing ego, ...)
+    OVERSIZED = "oversized"  # more than ``max_objects_per_frame`` objects
+    OUT_OF_ORDER = "out_of_order"  # timestamp before the vehicle's last accepted frame
+    DUPLICATE = "duplicate"  # timestamp equal to the vehicle's last accepted frame
+    BAD_MAP = "bad_map"  # a map message that does not decode or fails validation
+    INTERNAL_ERROR = "internal_error"  # an unexpected exception (logged with its traceback)
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """Settings of :class:`StreamServer` (load from JSON / YAML with ``configio.load_config``).
+
+    Attributes:
+        prefix: Key prefix; the server listens on ``<prefix>/*/tracks`` and ``<prefix>/*/map``.
+        zenoh: How to open the zenoh session.
+        max_payload_bytes: Larger samples are dropped in the zenoh callback, before any copy.
+        max_objects_per_frame: Frames with more objects (ego excluded) are dropped.
+        max_tracks_per_vehicle: Tracks held per vehicle; the least recently seen go first.
+        max_vehicles: Vehicles held at once; messages of further vehicles are dropped.
+        idle_eviction_s: A vehicle without messages for this long (wall clock) is forgotten.
+        track_idle_timeout_s: A track unseen for this long (frame time) is forgotten.
+        restart_after_backward_s: A frame this much older than the vehicle's last one means
+            its publisher restarted (e.g. a replay started again): history is cleared and the
+            frame accepted. Smaller backward steps are dropped as ``out_of_order``.
+        map_query_interval_s: While a vehicle has no map, ask ``<prefix>/<vehicle>/map`` for one
+            (a zenoh get; ``graphsim replay`` answers it) at most this often. This recovers the
+            map a publisher sent once before this process (re)started.
+        queue_size: Messages waiting for the worker; more are dropped as ``queue_full``.
+        latency_samples: Recent latencies kept per vehicle and process for the percentiles.
+        intra_op_threads: onnxruntime intra-op threads.
+    """
+
+    prefix: str = "graphsim"
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    max_payload_bytes: int = 4 << 20
+    max_objects_per_frame: int = 2000
+    max_tracks_per_vehicle: int = 4096
+    max_vehicles: int = 64
+    idle_eviction_s: float = 30.0
+    track_idle_timeout_s: float = 2.0
+    restart_after_backward_s: float = 2.0
+    map_query_interval_s: float = 1.0
+    queue_size: int = 1024
+    latency_samples: int = 2048
+    intra_op_threads: int = 1
+
+    def __post_init__(self) -> None:
+        check_prefix(self.prefix)
+        for name in ("max_payload_bytes", "max_vehicles", "queue_size", "latency_samples", "intra_op_threads"):
+            if getattr(self, name) < 1:
+                raise GraphsimInputError(f"stream config field '{name}' must be >= 1, got {getattr(self, name)}")
+        for name in ("idle_eviction_s", "track_idle_timeout_s", "restart_after_backward_s", "map_query_interval_s"):
+            if not getattr(self, name) > 0:
+                raise GraphsimInputError(f"stream config field '{name}' must be > 0, got {getattr(self, name)}")
+        self.state_config()  # validates the per-vehicle caps
+
+    def state_config(self) -> StateConfig:
+        """The per-vehicle predictor state bounds."""
+        return StateConfig(
+            max_objects_per_frame=self.max_objects_per_frame,
+            max_tracks=self.max_tracks_per_vehicle,
+            idle_timeout_s=self.track_idle_timeout_s,
+            restart_after_backward_s=self.restart_after_backward_s,
+        )
+
+
+class Counters:
+    """Message counters and recent latencies of one vehicle or of the whole process."""
+
+    def __init__(self, latency_samples: int) -> None:
+        self.frames_received = 0
+        self.maps_received = 0
+        self.predictions_published = 0
+        self.frames_without_map = 0
+        self.restarts = 0
+        self.dropped: dict[DropReason, int] = {}
+        self.latency_ms: deque[float] = deque(maxlen=latency_samples)
+        self.stage_ms: dict[str, deque[float]] = {name: deque(maxlen=latency_samples) for name in STAGES}
+        self.last_error = ""
+
+    def drop(self, reason: DropReason, error: str = "") -> None:
+        """Count one dropped message."""
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
+        if error:
+            self.last_error = f"{reason.value}: {error}"
+
+    def record(self, latency_ms: float, times: StageTimes) -> None:
+        """Count one published prediction and its latency (arrival to publish) and stage times."""
+        self.predictions_published += 1
+        self.latency_ms.append(latency_ms)
+        for name in STAGES:
+            self.stage_ms[name].append(getattr(times, f"{name}_ms"))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready counters; latency percentiles are ``null`` before the first prediction."""
+        return {
+            "frames_received": self.frames_received,
+            "maps_received": self.maps_received,
+            "predictions_published": self.predictions_published,
+            "frames_without_map": self.frames_without_map,
+            "restarts": self.restarts,
+            "dropped": {r.value: n for r, n in sorted(self.dropped.items(), key=lambda kv: kv[0].value)},
+            "dropped_total": sum(self.dropped.values()),
+            "latency_ms": _percentiles(self.latency_ms),
+            "stage_ms": {name: _percentiles(samples) for name, samples in self.stage_ms.items()},
+            "last_error": self.last_error,
+        }
+
+
+def _percentiles(samples_ms: deque[float]) -> dict[str, float | int | None]:
+    lat = np.asarray(samples_ms, dtype=np.float64)
+    return {
+        "p50": float(np.percentile(lat, 50)) if lat.size else None,
+        "p99": float(np.percentile(lat, 99)) if lat.size else None,
+        "samples": int(lat.size),
+    }
+
+
+class _Vehicle:
+    """Everything held for one vehicle; created on its first message."""
+
+    def __init__(
+        self, name: str, state: VehicleState, publisher: zenoh.Publisher, latency_samples: int, now_s: float
+    ) -> None:
+        self.name = name
+        self.state = state
+        self.publisher = publisher
+        self.counters = Counters(latency_samples)
+        self.map_bytes: bytes | None = None
+        self.last_seen_s = now_s
+        self.map_query_s = -math.inf  # when the map was last asked for
+
+
+@dataclass(frozen=True)
+class _Item:
+    """One sample handed from a zenoh callback to the worker."""
+
+    leaf: str
+    vehicle: str
+    payload: bytes
+    received_ns: int
+
+
+class StreamServer:
+    """The zenoh subscriber / publisher around per-vehicle :class:`VehicleState`.
+
+    Use :meth:`start` / :meth:`stop` or the context manager; :func:`serve` runs one until a
+    stop event (the CLI sets it on SIGINT / SIGTERM).
+
+    Args:
+        config: Stream settings.
+        predictor: The model, shared by all vehicles.
+        default_map: Lane map for vehicles that have not published one (``--map``).
+    """
+
+    def __init__(self, config: StreamConfig, predictor: Predictor, default_map: pb.LaneMap | None = None) -> None:
+        self.config = config
+        self.predictor = predictor
+        self.default_map = default_map
+        self._default_map_bytes = None if default_map is None else default_map.SerializeToString(deterministic=True)
+        self._state_config = config.state_config()
+        self._queue: queue.Queue[_Item] = queue.Queue(maxsize=config.queue_size)
+        self._lock = threading.Lock()  # guards counters and the vehicle table
+        self._vehicles: dict[str, _Vehicle] = {}
+        self._totals = Counters(config.latency_samples)
+        self._evicted = 0
+        self._stop = threading.Event()
+        self._worker: threading.Thread | None = None
+        self._session: zenoh.Session | None = None
+        self._declared: list[Any] = []
+        self._started_s = time.monotonic()
+
+    # --- lifecycle ----------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Open the zenoh session, declare subscribers and queryables, start the worker.
+
+        Raises:
+            GraphsimInputError: The zenoh session cannot be opened.
+        """
+        if self._session is not None:
+            return
+        prefix = self.config.prefix
+        self._session = open_session(self.config.zenoh)
+        self._started_s = time.monotonic()
+        self._stop.clear()
+        self._worker = threading.Thread(target=self._work, name="graphsim-stream-worker", daemon=True)
+        self._worker.start()
+        s = self._session
+        self._declared = [
+            s.declare_subscriber(f"{prefix}/*/{TRACKS}", lambda sample: self._on_sample(sample, TRACKS)),
+            s.declare_subscriber(f"{prefix}/*/{MAP}", lambda sample: self._on_sample(sample, MAP)),
+            s.declare_queryable(f"{prefix}/{STATUS}", self._on_process_status),
+            s.declare_queryable(f"{prefix}/*/{STATUS}", self._on_vehicle_status),
+        ]
+        log.info("graphsim-stream listening on %s/*/%s (model %s)", prefix, TRACKS, self.predictor.model_id)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Undeclare everything, stop the worker (messages still queued are discarded), close."""
+        if self._session is None:
+            return
+        for entity in self._declared:
+            entity.undeclare()
+        self._declared = []
+        self._stop.set()
+        if self._worker is not None:
+            self._worker.join(timeout_s)
+            self._worker = None
+        if not self._queue.empty():
+            log.info("shutting down with %d queued messages unanswered", self._queue.qsize())
+        with self._lock:
+            for v in self._vehicles.values():
+                v.publisher.undeclare()
+            self._vehicles.clear()
+        self._session.close()
+        self._session = None
+
+    def __enter__(self) -> StreamServer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # --- status -------------------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        """Process-wide status (what ``<prefix>/status`` replies, as a dict)."""
+        with self._lock:
+            out = self._totals.to_dict()
+            out.update(
+                prefix=self.config.prefix,
+                model_id=self.predictor.model_id,
+                uptime_s=time.monotonic() - self._started_s,
+                vehicles=len(self._vehicles),
+                vehicle_ids=sorted(self._vehicles),
+                tracks=sum(v.state.num_tracks for v in self._vehicles.values()),
+                evicted_vehicles=self._evicted,
+                queue_depth=self._queue.qsize(),
+                queue_size=self.config.queue_size,
+            )
+        return out
+
+    def vehicle_status(self, vehicle: str) -> dict[str, Any] | None:
+        """One vehicle's status (what ``<prefix>/<vehicle>/status`` replies), ``None`` if not held."""
+        with self._lock:
+            v = self._vehicles.get(vehicle)
+            if v is None:
+                return None
+            out = v.counters.to_dict()
+            out.update(
+                vehicle=vehicle,
+                tracks=v.state.num_tracks,
+                has_map=v.state.has_map,
+                last_timestamp_ns=v.state.last_timestamp_ns,
+                idle_s=time.monotonic() - v.last_seen_s,
+            )
+        return out
+
+    def _on_process_status(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, json.dumps(self.status()))
+
+    def _on_vehicle_status(self, query: zenoh.Query) -> None:
+        asked = zenoh.KeyExpr(str(query.key_expr))
+        with self._lock:
+            names = sorted(self._vehicles)
+        answered = False
+        for name in names:
+            key = vehicle_key(self.config.prefix, name, STATUS)
+            if asked.intersects(zenoh.KeyExpr(key)):
+                status = self.vehicle_status(name)
+                if status is not None:
+                    query.reply(key, json.dumps(status))
+                    answered = True
+        if not answered and "*" not in str(asked):
+            query.reply_err(json.dumps({"error": f"vehicle not held: {asked}"}))
+
+    # --- zenoh callbacks (zenoh threads: no decoding, no inference) --------------------------
+
+    def _on_sample(self, sample: zenoh.Sample, leaf: str) -> None:
+        received_ns = time.perf_counter_ns()
+        vehicle = vehicle_of(self.config.prefix, str(sample.key_expr), leaf)
+        if vehicle is None:  # the subscription's wildcard guarantees the form; defensive only
+            return
+        size = len(sample.payload)
+        if size > self.config.max_payload_bytes:
+            self._count_early_drop(
+                vehicle,
+                leaf,
+                DropReason.PAYLOAD_TOO_LARGE,
+                f"{leaf} payload of {size} bytes exceeds max_payload_bytes {self.config.max_payload_bytes}",
+            )
+            return
+        try:
+            self._queue.put_nowait(_Item(leaf, vehicle, sample.payload.to_bytes(), received_ns))
+        except queue.Full:
+            self._count_early_drop(vehicle, leaf, DropReason.QUEUE_FULL, "worker queue full")
+
+    def _count_early_drop(self, vehicle: str, leaf: str, reason: DropReason, error: str) -> None:
+        with self._lock:
+            targets = [self._totals]
+            v = self._vehicles.get(vehicle)
+            if v is not None:
+                targets.append(v.counters)
+            for c in targets:
+                if leaf == TRACKS:
+                    c.frames_received += 1
+                else:
+                    c.maps_received += 1
+                c.drop(reason, error)
+
+    # --- worker -------------------------------------------------------------------------------
+
+    def _work(self) -> None:
+        next_eviction_s = time.monotonic() + 1.0
+        while not self._stop.is_set():
+            try:
+                item = self._queue.get(timeout=0.1)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                try:
+                    self._handle(item)
+                except Exception as exc:  # never let one message stop the stream
+                    log.exception("unexpected error on %s/%s", item.vehicle, item.leaf)
+                    self._count(item, DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
+            now_s = time.monotonic()
+            if now_s >= next_eviction_s:
+                self._evict_idle(now_s)
+                next_eviction_s = now_s + 1.0
+
+    def _count(self, item: _Item, reason: DropReason, error: str) -> None:
+        with self._lock:
+            v = self._vehicles.get(item.vehicle)
+            for c in (self._totals, *(() if v is None else (v.counters,))):
+                c.drop(reason, error)
+
+    def _vehicle(self, name: str) -> _Vehicle | None:
+        """The vehicle's entry, created on first use; ``None`` when the vehicle cap is reached."""
+        now_s = time.monotonic()
+        with self._lock:
+            v = self._vehicles.get(name)
+            if v is not None:
+                v.last_seen_s = now_s
+                return v
+            if len(self._vehicles) >= self.config.max_vehicles:
+                return None
+        # Building the state (map validation) and declaring the publisher happen unlocked.
+        state = VehicleState(self.predictor, self.default_map, self._state_config)
+        publisher = declare_publisher(self._session, vehicle_key(self.config.prefix, name, CROSSING))
+        v = _Vehicle(name, state, publisher, self.config.latency_samples, now_s)
+        v.map_bytes = self._default_map_bytes
+        with self._lock:
+            self._vehicles[name] = v
+        return v
+
+    def _handle(self, item: _Item) -> None:
+        v = self._vehicle(item.vehicle)
+        if v is None:
+            with self._lock:
+                if item.leaf == TRACKS:
+                    self._totals.frames_received += 1
+                else:
+                    self._totals.maps_received += 1
+                self._totals.drop(
+                    DropReason.VEHICLE_CAP, f"vehicle '{item.vehicle}': max_vehicles {self.config.max_vehicles} held"
+                )
+            return
+        if item.leaf == MAP:
+            self._handle_map(v, item)
+        else:
+            self._handle_tracks(v, item)
+
+    def _handle_map(self, v: _Vehicle, item: _Item) -> None:
+        with self._lock:
+            for c in (self._totals, v.counters):
+                c.maps_received += 1
+        if item.payload == v.map_bytes:
+            return
+        lane_map = pb.LaneMap()
+        try:
+            lane_map.ParseFromString(item.payload)
+            v.state.set_map(lane_map)
+        except (DecodeError, GraphsimInputError) as exc:
+            self._count(item, DropReason.BAD_MAP, f"vehicle '{v.name}' map of {len(item.payload)} bytes: {exc}")
+            return
+        v.map_bytes = item.payload
+
+    def _handle_tracks(self, v: _Vehicle, item: _Item) -> None:
+        with self._lock:
+            for c in (self._totals, v.counters):
+                c.frames_received += 1
+        restarts_before = v.state.restarts
+        try:
+            answer = v.state.update_bytes(item.payload)
+        except FrameRejectedError as exc:
+            self._count(item, DropReason(exc.reason.value), f"vehicle '{v.name}': {exc}")
+            return
+        v.publisher.put(answer)
+        latency_ms = (time.perf_counter_ns() - item.received_ns) / 1e6
+        if not v.state.has_map:
+            self._ask_for_map(v)
+        with self._lock:
+            for c in (self._totals, v.counters):
+                c.record(latency_ms, v.state.last_timing)
+                c.restarts += v.state.restarts - restarts_before
+                if not v.state.has_map:
+                    c.frames_without_map += 1
+
+    def _ask_for_map(self, v: _Vehicle) -> None:
+        """Query ``<prefix>/<vehicle>/map`` (non-blocking); a reply arrives like a map sample."""
+        now_s = time.monotonic()
+        if now_s - v.map_query_s < self.config.map_query_interval_s:
+            return
+        v.map_query_s = now_s
+        self._session.get(
+            vehicle_key(self.config.prefix, v.name, MAP),
+            lambda reply: None if reply.ok is None else self._on_sample(reply.ok, MAP),
+            timeout=self.config.map_query_interval_s,
+        )
+
+    def _evict_idle(self, now_s: float) -> None:
+        with self._lock:
+            idle = [name for name, v in self._vehicles.items() if now_s - v.last_seen_s > self.config.idle_eviction_s]
+            gone = [self._vehicles.pop(name) for name in idle]
+            self._evicted += len(gone)
+        for v in gone:
+            v.publisher.undeclare()
+            log.info("evicted idle vehicle '%s'", v.name)
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def load_map(path: str | Path) -> pb.LaneMap:
+    """Read a lane map from a serialised ``LaneMap`` protobuf file or an mcap log holding one.
+
+    Raises:
+        GraphsimInputError: The file is unreadable, does not decode, or holds no map / no lanes.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise GraphsimInputError(f"{path}: cannot open map ({exc.strerror})") from exc
+    if head == MCAP_MAGIC:
+        lane_map = read_map(path)
+        if lane_map is None:
+            raise GraphsimInputError(f"{path}: the log has no '{TOPIC_MAP}' LaneMap message")
+    else:
+        lane_map = pb.LaneMap()
+        try:
+            lane_map.ParseFromString(path.read_bytes())
+        except DecodeError as exc:
+            raise GraphsimInputError(f"{path}: neither an mcap log nor a LaneMap protobuf: {exc}") from exc
+    if not lane_map.lanes:
+        raise GraphsimInputError(f"{path}: the lane map has no lanes (field 'lanes')")
+    return lane_map
+
+
+def serve(server: StreamServer, stop: threading.Event, status_every_s: float = 0.0) -> None:
+    """Run ``server`` until ``stop`` is set, logging a status line every ``status_every_s`` (0: never)."""
+    server.start()
+    try:
+        while not stop.wait(status_every_s if status_every_s > 0 else 0.5):
+            if status_every_s > 0:
+                log.info("%s", status_line(server.status()))
+    finally:
+        server.stop()
+
+
+def status_line(status: dict[str, Any]) -> str:
+    """One human-readable line of a process status."""
+    lat = status["latency_ms"]
+    p50 = "-" if lat["p50"] is None else f"{lat['p50']:.2f}"
+    p99 = "-" if lat["p99"] is None else f"{lat['p99']:.2f}"
+    return (
+        f"vehicles={status['vehicles']} tracks={status['tracks']} frames={status['frames_received']} "
+        f"published={status['predictions_published']} dropped={status['dropped_total']} "
+        f"latency_ms p50={p50} p99={p99} queue={status['queue_depth']}/{status['queue_size']}"
+    )

@@ -1,0 +1,340 @@
+"""Zenoh end-to-end latency of ``graphsim-stream``: publish a tracks frame -> its prediction received.
+
+:func:`bench_zenoh_latency` starts ``graphsim-stream`` as a subprocess (as deployed: its own
+process, its own GIL) listening on a free loopback port, publishes synthetic frames at a fixed
+rate from this process and times, per frame, ``put`` to the matching ``CrossingPredictions``
+arriving on this process's subscriber (one clock, no synchronisation error). Every frame must
+be answered; the JSON says how many were not.
+
+The scenes are those of the other runtime benchmarks (``graphsim.tools.bench.scenes``: an ego on
+a road grid, pedestrians all visible in every frame, the other objects vehicles and bicycles), so
+every pedestrian gets a prediction once its window is full; the first 5 frames (no full window
+yet) are left out of the latency.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graphsim.runtime.errors import GraphsimInputError, require_extra
+from graphsim.runtime.proto import pb
+from graphsim.runtime.timing import percentiles
+from graphsim.runtime.zenohio import (
+    CROSSING,
+    STATUS,
+    TRACKS,
+    ZenohSettings,
+    declare_publisher,
+    open_session,
+    vehicle_key,
+    vehicle_of,
+    wait_for_subscriber,
+)
+from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def loopback_settings(port: int, *, listen: bool) -> ZenohSettings:
+    """Peer settings on ``tcp/127.0.0.1:<port>`` with multicast and gossip scouting off."""
+    endpoint = (f"tcp/127.0.0.1:{port}",)
+    return ZenohSettings(
+        listen=endpoint if listen else (),
+        connect=() if listen else endpoint,
+        multicast_scouting=False,
+        gossip_scouting=False,
+    )
+
+
+def query_status(session: Any, key: str, timeout_s: float = 2.0) -> dict[str, Any] | None:
+    """The JSON reply of a status queryable, ``None`` if nothing answered."""
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+    return None
+
+
+def wait_for_status(session: Any, key: str, timeout_s: float) -> dict[str, Any]:
+    """Poll a status queryable until it answers (the stream is up and routed).
+
+    Raises:
+        TimeoutError: Nothing answered within ``timeout_s``.
+    """
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        status = query_status(session, key, timeout_s=0.5)
+        if status is not None:
+            return status
+        time.sleep(0.1)
+    raise TimeoutError(f"no reply on '{key}' within {timeout_s} s")
+
+
+def stream_command(
+    port: int, prefix: str, map_path: Path, model_path: str | Path | None, intra_op_threads: int
+) -> list[str]:
+    """The ``graphsim-stream`` command line of the bench (listening on loopback)."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "graphsim.runtime.stream_cli",
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--no-multicast-scouting",
+        "--no-gossip",
+        "--prefix",
+        prefix,
+        "--map",
+        str(map_path),
+        "--intra-op-threads",
+        str(intra_op_threads),
+    ]
+    if model_path is not None:
+        cmd += ["--model", str(model_path)]
+    return cmd
+
+
+def bench_zenoh_latency(
+    model_path: str | Path | None = None,
+    *,
+    rate_hz: float = 10.0,
+    duration_s: float = 20.0,
+    vehicles: int = 1,
+    pedestrians: int = 20,
+    objects: int = 100,
+    intra_op_threads: int = 1,
+    prefix: str = "graphsim-bench",
+    answer_timeout_s: float = 5.0,
+    startup_timeout_s: float = 60.0,
+    return_samples: bool = False,
+) -> dict[str, Any]:
+    """Time publish -> prediction received through a ``graphsim-stream`` subprocess on loopback.
+
+    Args:
+        model_path: ONNX model (``None``: the shipped default).
+        rate_hz: Frames per second per vehicle.
+        duration_s: Length of the run.
+        vehicles: Vehicles publishing at once (each its own scene and key).
+        pedestrians: Pedestrians per frame (each gets a prediction once its window is full).
+        objects: Objects per frame, ego excluded.
+        intra_op_threads: onnxruntime threads of the stream.
+        prefix: Key prefix (distinct from a production one on the same network).
+        answer_timeout_s: How long to wait for the last answers after the last frame.
+        startup_timeout_s: How long the stream may take to answer its status queryable.
+        return_samples: Also return every timed latency, in send order, as ``"samples_ms"``.
+
+    Returns:
+        ``{"rate_hz", "vehicles", "pedestrians", "objects", "frames_sent", "frames_answered",
+        "frames_timed", "latency_ms": {"median", "p99", "max"}, "server_latency_ms": {"p50",
+        "p99"}, "server_stage_ms": {stage: {"p50", "p99"}}, "server_dropped", "stream_exit_code",
+        "command"}``; latencies in ms over the
+        frames after the first window.
+
+    Raises:
+        GraphsimInputError: The stream did not come up (its stderr is in the message).
+    """
+    num_frames = max(1, round(duration_s * rate_hz))
+    port = free_tcp_port()
+    names = [f"v{i}" for i in range(vehicles)]
+    with tempfile.TemporaryDirectory(prefix="graphsim-zbench-") as tmp:
+        map_path = Path(tmp) / "map.pb"
+        map_path.write_bytes(grid_lane_map().SerializeToString())
+        cmd = stream_command(port, prefix, map_path, model_path, intra_op_threads)
+        stderr_path = Path(tmp) / "stream.stderr"
+        with open(stderr_path, "wb") as stderr:
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, env={**os.environ})
+        try:
+            result = _run_publisher(
+                proc,
+                port,
+                prefix,
+                names,
+                num_frames,
+                rate_hz,
+                pedestrians,
+                objects,
+                answer_timeout_s,
+                startup_timeout_s,
+                stderr_path,
+            )
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+            try:
+                exit_code = proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                exit_code = proc.wait()
+    result.update(stream_exit_code=exit_code, command=" ".join(cmd[1:]))
+    if not return_samples:
+        del result["samples_ms"]
+    return result
+
+
+def _run_publisher(
+    proc: subprocess.Popen,
+    port: int,
+    prefix: str,
+    names: Sequence[str],
+    num_frames: int,
+    rate_hz: float,
+    pedestrians: int,
+    objects: int,
+    answer_timeout_s: float,
+    startup_timeout_s: float,
+    stderr_path: Path,
+) -> dict[str, Any]:
+    session = open_session(loopback_settings(port, listen=False))
+    sent_ns: dict[tuple[str, int], int] = {}
+    received_ns: dict[tuple[str, int], int] = {}
+    lock = threading.Lock()
+
+    def on_crossing(sample: Any) -> None:
+        now_ns = time.perf_counter_ns()
+        answer = pb.CrossingPredictions()
+        answer.ParseFromString(sample.payload.to_bytes())
+        vehicle = vehicle_of(prefix, str(sample.key_expr), CROSSING)
+        with lock:
+            received_ns[(vehicle, answer.timestamp_ns)] = now_ns
+
+    try:
+        deadline = time.monotonic() + startup_timeout_s
+        status = None
+        while status is None and time.monotonic() < deadline:
+            if proc.poll() is not None:
+                raise GraphsimInputError(f"graphsim-stream exited with {proc.returncode}: {stderr_path.read_text()}")
+            status = query_status(session, f"{prefix}/{STATUS}", timeout_s=0.5)
+        if status is None:
+            raise GraphsimInputError(f"graphsim-stream did not answer within {startup_timeout_s} s")
+        subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", on_crossing)
+        publishers = [declare_publisher(session, vehicle_key(prefix, v, TRACKS)) for v in names]
+        for p in publishers:
+            wait_for_subscriber(p, 10.0)
+        scenes = [
+            [m.SerializeToString() for m in synthetic_scene(pedestrians, objects, num_frames, rate_hz=rate_hz, seed=i)]
+            for i in range(len(names))
+        ]
+        timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
+        period_s = 1.0 / rate_hz
+        start_s = time.perf_counter()
+        for k in range(num_frames):
+            delay_s = start_s + k * period_s - time.perf_counter()
+            if delay_s > 0:
+                time.sleep(delay_s)
+            for v, p, scene in zip(names, publishers, scenes, strict=True):
+                with lock:
+                    sent_ns[(v, timestamps[k])] = time.perf_counter_ns()
+                p.put(scene[k])
+        wait_deadline = time.monotonic() + answer_timeout_s
+        while time.monotonic() < wait_deadline:
+            with lock:
+                if len(received_ns) >= len(sent_ns):
+                    break
+            time.sleep(0.01)
+        server = query_status(session, f"{prefix}/{STATUS}") or {}
+        subscriber.undeclare()
+    finally:
+        session.close()
+    warm = set(timestamps[5:])
+    latencies_ms = np.array(
+        [(received_ns[key] - t) / 1e6 for key, t in sent_ns.items() if key in received_ns and key[1] in warm]
+    )
+    pct = percentiles(latencies_ms)
+    return {
+        "rate_hz": rate_hz,
+        "vehicles": len(names),
+        "pedestrians": pedestrians,
+        "objects": objects,
+        "frames_sent": len(sent_ns),
+        "frames_answered": sum(1 for key in sent_ns if key in received_ns),
+        "frames_timed": int(latencies_ms.size),
+        "latency_ms": {**pct.to_dict(), "max": float(latencies_ms.max()) if latencies_ms.size else float("nan")},
+        "server_latency_ms": server.get("latency_ms", {}),
+        "server_stage_ms": server.get("stage_ms", {}),
+        "server_dropped": server.get("dropped", {}),
+        "samples_ms": latencies_ms.tolist(),
+    }
+
+
+def plot_latency(samples_ms: np.ndarray, result: dict[str, Any], path: str | Path) -> Path:
+    """Per-frame end-to-end latency over the run and its distribution, as a PNG.
+
+    Args:
+        samples_ms: (F,) latencies in send order, ms.
+        result: The bench result (for the title).
+        path: Output ``.png``.
+    """
+    require_extra("matplotlib", "train")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_t, ax_c) = plt.subplots(1, 2, figsize=(11, 4))
+    # Samples are in send order, all vehicles of a tick together; the first 5 ticks are untimed.
+    tick_s = np.arange(samples_ms.size) / result["vehicles"] / result["rate_hz"] + 5 / result["rate_hz"]
+    ax_t.plot(tick_s, samples_ms, lw=0.8)
+    ax_t.set(xlabel="time since the first frame, s", ylabel="publish → prediction, ms", yscale="log")
+    ordered = np.sort(samples_ms)
+    ax_c.plot(ordered, np.arange(1, ordered.size + 1) / max(ordered.size, 1))
+    ax_c.axvline(10.0, color="grey", ls="--", lw=0.8, label="10 ms goal (p99)")
+    ax_c.set(xlabel="publish → prediction, ms", ylabel="fraction of frames", xscale="log")
+    ax_c.legend()
+    lat = result["latency_ms"]
+    fig.suptitle(
+        f"graphsim-stream over zenoh, {result['pedestrians']} pedestrians / {result['objects']} objects at "
+        f"{result['rate_hz']:g} Hz: median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
+    )
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m graphsim.runtime.stream_bench``: print the JSON of :func:`bench_zenoh_latency`."""
+    parser = argparse.ArgumentParser(prog="python -m graphsim.runtime.stream_bench", description=__doc__)
+    parser.add_argument("--model", help="ONNX model (default: the shipped model)")
+    parser.add_argument("--rate-hz", type=float, default=10.0)
+    parser.add_argument("--duration-s", type=float, default=20.0)
+    parser.add_argument("--vehicles", type=int, default=1)
+    parser.add_argument("--pedestrians", type=int, default=20)
+    parser.add_argument("--objects", type=int, default=100)
+    parser.add_argument("--plot", metavar="PNG", help="also plot the latencies (needs matplotlib)")
+    args = parser.parse_args(argv)
+    result = bench_zenoh_latency(
+        args.model,
+        rate_hz=args.rate_hz,
+        duration_s=args.duration_s,
+        vehicles=args.vehicles,
+        pedestrians=args.pedestrians,
+        objects=args.objects,
+        return_samples=args.plot is not None,
+    )
+    if args.plot is not None:
+        plot_latency(np.asarray(result.pop("samples_ms")), result, args.plot)
+    print(json.dumps(result, indent=2))
+    return 0 if result["frames_answered"] == result["frames_sent"] and result["stream_exit_code"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,139 @@
+"""``graphsim-stream``: the live zenoh subscriber (a thin wrapper over :mod:`graphsim.runtime.stream`).
+
+Settings come from ``--config FILE`` (a :class:`~graphsim.runtime.stream.StreamConfig` as
+JSON / YAML) with any flag given on the command line taking precedence. SIGINT and SIGTERM
+stop the server cleanly (exit code 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from types import FrameType
+from typing import Any
+
+from graphsim.runtime.configio import from_dict, load_config, to_dict
+from graphsim.runtime.zenohio import ZenohMode
+
+# flag dest -> StreamConfig field (top level)
+_CONFIG_FLAGS = {
+    "max_payload_bytes": int,
+    "max_objects_per_frame": int,
+    "max_tracks_per_vehicle": int,
+    "max_vehicles": int,
+    "idle_eviction_s": float,
+    "track_idle_timeout_s": float,
+    "restart_after_backward_s": float,
+    "map_query_interval_s": float,
+    "queue_size": int,
+    "intra_op_threads": int,
+}
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """The zenoh session flags shared by ``graphsim-stream``, ``graphsim replay`` and the bench."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--prefix", help="key prefix (default graphsim)")
+    group.add_argument("--mode", choices=[m.value for m in ZenohMode], help="zenoh session mode (default peer)")
+    group.add_argument("--connect", action="append", metavar="ENDPOINT", help="endpoint to connect to (repeatable)")
+    group.add_argument("--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on (repeatable)")
+    group.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file")
+    group.add_argument(
+        "--no-multicast-scouting",
+        action="store_true",
+        help="do not discover peers by UDP multicast (use with --connect / --listen on loopback)",
+    )
+    group.add_argument("--no-gossip", action="store_true", help="do not learn peers from peers")
+
+
+def zenoh_overrides(args: argparse.Namespace, base: dict[str, Any]) -> dict[str, Any]:
+    """``base`` (a ``ZenohSettings`` dict) with the zenoh flags that were given applied."""
+    out = dict(base)
+    if args.mode is not None:
+        out["mode"] = args.mode
+    if args.connect:
+        out["connect"] = list(args.connect)
+    if args.listen:
+        out["listen"] = list(args.listen)
+    if args.zenoh_config is not None:
+        out["config_file"] = args.zenoh_config
+    if args.no_multicast_scouting:
+        out["multicast_scouting"] = False
+    if args.no_gossip:
+        out["gossip_scouting"] = False
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``graphsim-stream``."""
+    parser.add_argument("--config", metavar="FILE", help="StreamConfig JSON / YAML; flags override it")
+    parser.add_argument("--model", metavar="ONNX", help="exported model (default: the shipped model)")
+    parser.add_argument(
+        "--map", metavar="FILE", help="lane map for every vehicle: a LaneMap protobuf file or an mcap log holding one"
+    )
+    parser.add_argument(
+        "--status-every-s", type=float, default=0.0, metavar="S", help="log a status line every S seconds (0: never)"
+    )
+    add_zenoh_arguments(parser)
+    caps = parser.add_argument_group("caps and intervals (StreamConfig fields)")
+    for dest, kind in _CONFIG_FLAGS.items():
+        caps.add_argument(
+            "--" + dest.replace("_", "-"), dest=dest, type=kind, metavar="S" if dest.endswith("_s") else "N"
+        )
+
+
+def stream_config_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`StreamConfig` of a parsed command line."""
+    from graphsim.runtime.stream import StreamConfig
+
+    base = to_dict(load_config(StreamConfig, args.config) if args.config else StreamConfig())
+    base["zenoh"] = zenoh_overrides(args, base["zenoh"])
+    if args.prefix is not None:
+        base["prefix"] = args.prefix
+    for dest in _CONFIG_FLAGS:
+        if getattr(args, dest) is not None:
+            base[dest] = getattr(args, dest)
+    return from_dict(StreamConfig, base)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve until SIGINT / SIGTERM; 0 on a clean shutdown."""
+    from graphsim.runtime.predictor import Predictor
+    from graphsim.runtime.stream import StreamServer, load_map, serve
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s graphsim-stream %(levelname)s %(message)s")
+    config = stream_config_from_args(args)
+    predictor = Predictor(args.model, intra_op_threads=config.intra_op_threads)
+    default_map = None if args.map is None else load_map(args.map)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        logging.getLogger(__name__).info("received %s, shutting down", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    server = StreamServer(config, predictor, default_map)
+    serve(server, stop, status_every_s=args.status_every_s)
+    logging.getLogger(__name__).info("stopped cleanly")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``graphsim-stream``."""
+    from graphsim.runtime.cli import run_module
+
+    return run_module(
+        "graphsim-stream",
+        __name__,
+        "Crossing predictions over zenoh: subscribe <prefix>/*/tracks, publish <prefix>/<vehicle>/crossing.",
+        sys.argv[1:] if argv is None else argv,
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,160 @@
+"""Zenoh session settings and the graphsim key layout, shared by the stream, replay and bench.
+
+Key layout under a prefix (default ``graphsim``), one chunk per vehicle id::
+
+    <prefix>/<vehicle>/tracks     TrackedObjects (raw protobuf bytes), in
+    <prefix>/<vehicle>/map        LaneMap (raw protobuf bytes), in
+    <prefix>/<vehicle>/crossing   CrossingPredictions (raw protobuf bytes), out
+    <prefix>/<vehicle>/status     queryable: that vehicle's counters as JSON
+    <prefix>/status               queryable: the whole process's counters as JSON
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from graphsim.runtime.errors import GraphsimInputError
+
+TRACKS = "tracks"
+MAP = "map"
+CROSSING = "crossing"
+STATUS = "status"
+
+
+class ZenohMode(enum.Enum):
+    """Zenoh session mode: a peer talks to peers directly, a client only through a router."""
+
+    PEER = "peer"
+    CLIENT = "client"
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """How to open the zenoh session.
+
+    Attributes:
+        mode: Peer (default) or client.
+        connect: Endpoints to connect to, e.g. ``("tcp/127.0.0.1:7447",)``.
+        listen: Endpoints to listen on.
+        config_file: Optional zenoh JSON5 config file; the fields above override its values
+            only when set (non-empty), and the mode always.
+        multicast_scouting: Discover peers by UDP multicast (zenoh's default). Off for
+            loopback-only set-ups and tests.
+        gossip_scouting: Learn peers from peers (zenoh's default).
+    """
+
+    mode: ZenohMode = ZenohMode.PEER
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+    multicast_scouting: bool = True
+    gossip_scouting: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("connect", "listen"):
+            for endpoint in getattr(self, name):
+                if "/" not in endpoint:
+                    raise GraphsimInputError(
+                        f"zenoh field '{name}': endpoint '{endpoint}' is not of the form <proto>/<address>"
+                    )
+
+
+def check_prefix(prefix: str) -> str:
+    """Validate a key prefix (non-empty chunks, no wildcards) and return it."""
+    chunks = prefix.split("/")
+    if not prefix or any(not c or "*" in c or "$" in c or "?" in c or "#" in c for c in chunks):
+        raise GraphsimInputError(f"key prefix '{prefix}' must be '/'-separated non-empty chunks without wildcards")
+    return prefix
+
+
+def check_vehicle(vehicle: str) -> str:
+    """Validate a vehicle id (one key chunk) and return it."""
+    if not vehicle or any(c in vehicle for c in "/*$?#"):
+        raise GraphsimInputError(f"vehicle id '{vehicle}' must be one non-empty key chunk without '/' or wildcards")
+    return vehicle
+
+
+def vehicle_key(prefix: str, vehicle: str, leaf: str) -> str:
+    """``<prefix>/<vehicle>/<leaf>``."""
+    return f"{prefix}/{vehicle}/{leaf}"
+
+
+def vehicle_of(prefix: str, key: str, leaf: str) -> str | None:
+    """The vehicle chunk of ``<prefix>/<vehicle>/<leaf>``, or ``None`` if ``key`` is not of that form."""
+    head, tail = f"{prefix}/", f"/{leaf}"
+    if not (key.startswith(head) and key.endswith(tail)):
+        return None
+    vehicle = key[len(head) : len(key) - len(tail)]
+    return vehicle if vehicle and "/" not in vehicle else None
+
+
+def make_config(settings: ZenohSettings) -> zenoh.Config:
+    """Build a ``zenoh.Config`` from the settings."""
+    if settings.config_file is not None:
+        path = Path(settings.config_file)
+        if not path.is_file():
+            raise GraphsimInputError(f"{path}: zenoh config file not found")
+        try:
+            config = zenoh.Config.from_file(str(path))
+        except Exception as exc:  # zenoh raises its own ZError with the parse message
+            raise GraphsimInputError(f"{path}: invalid zenoh config: {exc}") from exc
+    else:
+        config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(settings.mode.value))
+    if settings.connect:
+        config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.listen:
+        config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    if not settings.multicast_scouting:
+        config.insert_json5("scouting/multicast/enabled", "false")
+    if not settings.gossip_scouting:
+        config.insert_json5("scouting/gossip/enabled", "false")
+    return config
+
+
+def open_session(settings: ZenohSettings) -> zenoh.Session:
+    """Open a zenoh session.
+
+    Raises:
+        GraphsimInputError: The config is invalid or an endpoint cannot be opened (e.g. the
+            listen port is taken).
+    """
+    import zenoh
+
+    config = make_config(settings)
+    try:
+        return zenoh.open(config)
+    except Exception as exc:
+        raise GraphsimInputError(f"cannot open zenoh session ({settings.mode.value}): {exc}") from exc
+
+
+def wait_for_subscriber(publisher: zenoh.Publisher, timeout_s: float, poll_s: float = 0.01) -> bool:
+    """Wait until a zenoh publisher has a matching subscriber; ``True`` if one appeared in time.
+
+    Zenoh does not keep samples for late subscribers, so a publisher that starts before its
+    subscriber is routed would lose its first messages (the map, for replay).
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if publisher.matching_status.matching:
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(poll_s)
+
+
+def declare_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher that never drops silently and does not wait for batching.
+
+    ``BLOCK`` congestion control: when the network cannot keep up the sender waits instead of
+    zenoh discarding the sample (the stream then counts ``queue_full`` upstream, visibly).
+    ``express``: each sample is sent at once rather than batched, which is what a 10 Hz
+    latency-bound stream wants.
+    """
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)

@@ -1,0 +1,36 @@
+"""Fixtures shared across the test suite (keep them generic; add yours below)."""
+
+from pathlib import Path
+
+import pytest
+
+from graphsim.runtime.predictor import default_model_path
+
+
+def _export_untrained_model(path: Path) -> Path:
+    """A real Graph-SIM network, untrained (seeded), exported with graphsim.export."""
+    import torch
+
+    from graphsim.export.onnx_export import export_onnx
+    from graphsim.runtime.config import PreprocessConfig
+    from graphsim.runtime.configio import to_dict
+    from graphsim.runtime.inputs import ModelMetadata
+    from graphsim.train.model_config import ModelKind
+    from graphsim.train.models import build_model, model_config_for
+
+    torch.set_num_threads(1)
+    pre = PreprocessConfig()
+    cfg = model_config_for(ModelKind.GRAPHSIM, pre)
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    metadata = ModelMetadata(model_id="graphsim-untrained-test", preprocess=pre, model_config=to_dict(cfg))
+    return export_onnx(model, metadata, path)
+
+
+@pytest.fixture(scope="session")
+def graphsim_model_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An exported ONNX model: the shipped default when present, else an untrained export."""
+    shipped = default_model_path()
+    if shipped.is_file():
+        return shipped
+    return _export_untrained_model(tmp_path_factory.mktemp("model") / "untrained.onnx")

@@ -1,0 +1,401 @@
+"""graphsim-stream over real zenoh on loopback: answers, drops, caps, restarts, shutdown."""
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from graphsim.runtime.annotate import AnnotateOptions, annotate_file
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.logio import TOPIC_CROSSING, iter_log
+from graphsim.runtime.predictor import Predictor, VehicleState
+from graphsim.runtime.proto import pb
+from graphsim.runtime.replay import ReplayConfig, replay
+from graphsim.runtime.stream import StreamConfig, StreamServer, load_map
+from graphsim.runtime.stream_cli import add_arguments, stream_config_from_args
+from graphsim.runtime.zenohio import ZenohSettings, declare_publisher, wait_for_subscriber
+from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+from tests.runtime.zenoh_helpers import (
+    Collector,
+    free_tcp_port,
+    loopback_settings,
+    status,
+    stream,
+    wait_until,
+    write_log,
+)
+
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture(scope="module")
+def model_path(graphsim_model_path):
+    return graphsim_model_path
+
+
+@pytest.fixture(scope="module")
+def predictor(model_path):
+    return Predictor(model_path)
+
+
+@pytest.fixture
+def port():
+    return free_tcp_port()
+
+
+def publisher(session, key):
+    pub = declare_publisher(session, key)
+    assert wait_for_subscriber(pub, 10.0), f"no subscriber matched {key}"
+    return pub
+
+
+def test_stream_and_annotate_give_identical_predictions(tmp_path, predictor, model_path, port):
+    log = write_log(tmp_path / "scene.mcap", frames=40, pedestrians=6, objects=16)
+    summary = annotate_file(log, tmp_path / "annotated.mcap", AnnotateOptions(model_path=str(model_path)))
+    annotated = [m.message for m in iter_log(tmp_path / "annotated.mcap", topics=[TOPIC_CROSSING])]
+    assert summary.frames == 40 and len(annotated) == 40
+    with stream(predictor, port) as (server, collector):
+        result = replay(log, ReplayConfig(vehicle="car", speed=20.0, zenoh=loopback_settings(port, listen=False)))
+        assert result.frames == 40 and result.map_published
+        streamed = collector.wait_for("car", 40)
+        assert server.status()["dropped_total"] == 0
+    assert len(streamed) == 40
+    assert sum(len(m.pedestrians) for m in streamed) > 100  # real predictions, not empty answers
+    for a, s in zip(annotated, streamed, strict=True):
+        assert a.SerializeToString(deterministic=True) == s.SerializeToString(deterministic=True)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_no_message_lost_8_vehicles_10hz_30s(predictor, port):
+    vehicles, frames = 8, 300
+    scenes = {
+        f"car{i}": [m.SerializeToString() for m in synthetic_scene(2, 6, frames, seed=i)] for i in range(vehicles)
+    }
+    with stream(predictor, port, default_map=grid_lane_map()) as (server, collector):
+        client = collector.session
+        pubs = {v: publisher(client, f"graphsim/{v}/tracks") for v in scenes}
+        start = time.perf_counter()
+        for k in range(frames):
+            delay = start + k * 0.1 - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            for v, pub in pubs.items():
+                pub.put(scenes[v][k])
+        for v in scenes:
+            collector.wait_for(v, frames, timeout_s=30.0)
+        total = server.status()
+        per_vehicle = [json.loads(r.ok.payload.to_bytes()) for r in client.get("graphsim/*/status", timeout=5.0)]
+    assert sorted(s["vehicle"] for s in per_vehicle) == sorted(scenes)
+    assert all(s["predictions_published"] == frames for s in per_vehicle)
+    expected_ts = [m.timestamp_ns for m in synthetic_scene(0, 0, frames)]
+    for v in scenes:
+        answers = collector.answers[v]
+        assert [a.timestamp_ns for a in answers] == expected_ts, v
+        assert sum(len(a.pedestrians) for a in answers) == 2 * (frames - 4)  # full window from frame 5 on
+    assert total["frames_received"] == vehicles * frames
+    assert total["predictions_published"] == vehicles * frames
+    assert total["dropped"] == {}
+
+
+def test_bad_messages_are_survived_and_counted(predictor, port):
+    good = list(synthetic_scene(3, 8, 12))
+    rng = np.random.default_rng(7)
+    random_blobs = [rng.bytes(64) for _ in range(5)]
+    whole = good[6].SerializeToString()
+    truncated = [whole[:-3], whole[: len(whole) // 2]]
+    nan_frame = pb.TrackedObjects()
+    nan_frame.CopyFrom(good[6])
+    nan_frame.objects[0].x = math.nan
+    huge = pb.TrackedObjects(timestamp_ns=good[6].timestamp_ns, ego=good[6].ego)
+    for i in range(100_000):
+        o = huge.objects.add()
+        o.CopyFrom(good[6].objects[i % 8])
+        o.track_id = f"h{i}"
+    too_many = synthetic_scene(0, 2500, 1, start_ns=good[6].timestamp_ns)[0]
+    assert huge.ByteSize() > StreamConfig().max_payload_bytes
+    assert too_many.ByteSize() < StreamConfig().max_payload_bytes
+
+    with stream(predictor, port, default_map=grid_lane_map()) as (server, collector):
+        client = collector.session
+        pub = publisher(client, "graphsim/bad/tracks")
+        for m in good[:6]:
+            pub.put(m.SerializeToString())
+        collector.wait_for("bad", 6)
+        for blob in [*random_blobs, *truncated, nan_frame.SerializeToString(), huge.SerializeToString()]:
+            pub.put(blob)
+        pub.put(good[5].SerializeToString())  # duplicate
+        pub.put(good[3].SerializeToString())  # out of order (0.2 s back)
+        pub.put(too_many.SerializeToString())
+        map_pub = publisher(client, "graphsim/bad/map")
+        map_pub.put(b"\x0a\xff\xff\xff\xff\x0f")  # a length prefix running past the end
+        for m in good[6:]:
+            pub.put(m.SerializeToString())
+        answers = collector.wait_for("bad", 12)
+        assert wait_until(lambda: server.status()["maps_received"] == 1)
+        vehicle = status(client, "graphsim/bad/status")
+        process = status(client, "graphsim/status")
+
+    expected_drops = {
+        "malformed": 8,
+        "payload_too_large": 1,
+        "duplicate": 1,
+        "out_of_order": 1,
+        "oversized": 1,
+        "bad_map": 1,
+    }
+    for s in (vehicle, process):
+        assert s["dropped"] == expected_drops
+        assert s["frames_received"] == 12 + 12
+        assert s["predictions_published"] == 12
+    assert vehicle["last_error"].split(":")[0] in expected_drops
+    assert process["vehicles"] == 1 and process["vehicle_ids"] == ["bad"]
+    # Bad frames leave the state untouched: answers equal a state fed only the good frames.
+    reference = VehicleState(predictor, grid_lane_map(), StreamConfig().state_config())
+    assert [a.SerializeToString() for a in answers] == [reference.update(m).SerializeToString() for m in good]
+
+
+def test_publisher_restart_is_picked_up(tmp_path, predictor, port):
+    log = write_log(tmp_path / "scene.mcap", frames=25)
+    config = ReplayConfig(vehicle="car", speed=20.0, zenoh=loopback_settings(port, listen=False))
+    with stream(predictor, port) as (server, collector):
+        assert replay(log, config).frames == 25
+        first = list(collector.wait_for("car", 25))
+        assert replay(log, config).frames == 25  # a new zenoh session, the log from its start
+        both = collector.wait_for("car", 50)
+        vehicle = server.vehicle_status("car")
+    assert len(first) == 25 and len(both) == 50
+    assert vehicle["restarts"] == 1 and vehicle["dropped"] == {}
+    assert [m.SerializeToString() for m in both[25:]] == [m.SerializeToString() for m in first]
+
+
+def test_queue_overflow_is_counted_not_buffered(predictor, port):
+    frames = [m.SerializeToString() for m in synthetic_scene(10, 40, 60)]
+    with stream(predictor, port, default_map=grid_lane_map(), queue_size=2) as (server, collector):
+        pub = publisher(collector.session, "graphsim/burst/tracks")
+        for data in frames:  # one burst, far faster than the worker
+            pub.put(data)
+        assert wait_until(lambda: server.status()["frames_received"] == 60 and server.status()["queue_depth"] == 0)
+        total = server.status()
+        answers = collector.wait_for("burst", total["predictions_published"])
+    assert total["dropped"].get("queue_full", 0) > 0
+    assert total["predictions_published"] + total["dropped"]["queue_full"] == 60
+    assert len(answers) == total["predictions_published"]
+
+
+def test_a_restarted_stream_recovers_the_map_from_a_running_replay(tmp_path, predictor, port):
+    log = write_log(tmp_path / "scene.mcap", frames=40)  # 4 s at the recorded rate
+    config = ReplayConfig(vehicle="car", zenoh=loopback_settings(port, listen=False))
+    with stream(predictor, port) as (first, collector):
+        runner = threading.Thread(target=replay, args=(log, config))
+        runner.start()
+        collector.wait_for("car", 5)
+        assert first.vehicle_status("car")["has_map"]
+    try:
+        with stream(predictor, port) as (second, collector):  # zenoh reconnects the replay by itself
+            answers = collector.wait_for("car", 10)
+            vehicle = second.vehicle_status("car")
+    finally:
+        runner.join(10)
+    assert vehicle["has_map"] and vehicle["maps_received"] == 1
+    assert any(a.pedestrians for a in answers)
+
+
+def test_frames_before_the_map_are_answered_and_history_kept(predictor, port):
+    frames = list(synthetic_scene(2, 4, 10))
+    with stream(predictor, port) as (server, collector):
+        client = collector.session
+        pub = publisher(client, "graphsim/late/tracks")
+        for m in frames[:3]:
+            pub.put(m.SerializeToString())
+        collector.wait_for("late", 3)
+        map_pub = publisher(client, "graphsim/late/map")
+        map_pub.put(grid_lane_map().SerializeToString())
+        assert wait_until(lambda: (server.vehicle_status("late") or {}).get("has_map"))
+        for m in frames[3:]:
+            pub.put(m.SerializeToString())
+        answers = collector.wait_for("late", 10)
+        vehicle = server.vehicle_status("late")
+    assert [len(a.pedestrians) for a in answers] == [0, 0, 0, 0, 2, 2, 2, 2, 2, 2]
+    assert vehicle["frames_without_map"] == 3 and vehicle["maps_received"] == 1
+
+
+def test_a_missing_map_is_fetched_from_the_map_queryable(predictor, port):
+    frames = list(synthetic_scene(2, 4, 10))
+    map_bytes = grid_lane_map().SerializeToString()
+    with stream(predictor, port) as (server, collector):
+        client = collector.session
+        queryable = client.declare_queryable("graphsim/q/map", lambda q: q.reply("graphsim/q/map", map_bytes))
+        pub = publisher(client, "graphsim/q/tracks")
+        pub.put(frames[0].SerializeToString())  # no map yet: answered empty, and the map is asked for
+        assert wait_until(lambda: (server.vehicle_status("q") or {}).get("has_map"))
+        for m in frames[1:]:
+            pub.put(m.SerializeToString())
+        answers = collector.wait_for("q", 10)
+        vehicle = server.vehicle_status("q")
+        queryable.undeclare()
+    assert [len(a.pedestrians) for a in answers] == [0, 0, 0, 0, 2, 2, 2, 2, 2, 2]
+    assert vehicle["frames_without_map"] == 1 and vehicle["maps_received"] == 1
+
+
+def test_vehicle_cap_idle_eviction_and_track_cap(predictor, port):
+    with stream(
+        predictor,
+        port,
+        default_map=grid_lane_map(),
+        max_vehicles=2,
+        idle_eviction_s=0.3,
+        max_objects_per_frame=10,
+        max_tracks_per_vehicle=11,
+    ) as (server, collector):
+        client = collector.session
+        for v in ("a", "b"):
+            pub = publisher(client, f"graphsim/{v}/tracks")
+            for k, m in enumerate(synthetic_scene(1, 10, 5)):
+                for i, o in enumerate(m.objects):
+                    o.track_id = f"{k}-{i}"  # ten fresh tracks every frame
+                pub.put(m.SerializeToString())
+            collector.wait_for(v, 5)
+        assert server.vehicle_status("a")["tracks"] <= 11
+        pub_c = publisher(client, "graphsim/c/tracks")
+        pub_c.put(synthetic_scene(1, 2, 1)[0].SerializeToString())
+        assert wait_until(lambda: server.status()["dropped"].get("vehicle_cap") == 1)
+        assert collector.count("c") == 0
+        assert wait_until(lambda: server.status()["vehicles"] == 0, timeout_s=10.0)
+        assert server.status()["evicted_vehicles"] == 2
+        pub_c.put(synthetic_scene(1, 2, 1)[0].SerializeToString())
+        assert len(collector.wait_for("c", 1)) == 1
+        assert server.status()["vehicle_ids"] == ["c"]
+
+
+def test_status_of_unknown_vehicle_is_an_error_reply(predictor, port):
+    with stream(predictor, port) as (_, collector):
+        replies = list(collector.session.get("graphsim/nobody/status", timeout=5.0))
+    assert len(replies) == 1 and replies[0].ok is None
+    assert "not held" in replies[0].err.payload.to_string()
+
+
+def test_load_map_from_protobuf_mcap_and_garbage(tmp_path):
+    pb_path = tmp_path / "map.pb"
+    pb_path.write_bytes(grid_lane_map().SerializeToString())
+    assert load_map(pb_path) == grid_lane_map()
+    assert load_map(write_log(tmp_path / "log.mcap", frames=2)) == grid_lane_map()
+    with pytest.raises(GraphsimInputError, match="no '/graphsim/map'"):
+        load_map(write_log(tmp_path / "nomap.mcap", frames=2, with_map=False))
+    (tmp_path / "junk").write_bytes(b"\x0a\xff\xff\xff\xff\x0f")
+    with pytest.raises(GraphsimInputError, match="junk"):
+        load_map(tmp_path / "junk")
+    with pytest.raises(GraphsimInputError, match="cannot open"):
+        load_map(tmp_path / "missing.pb")
+
+
+def test_cli_flags_override_config_file(tmp_path):
+    import argparse
+
+    cfg = tmp_path / "stream.json"
+    cfg.write_text(json.dumps({"prefix": "fleet", "max_vehicles": 3, "zenoh": {"listen": ["tcp/0.0.0.0:7447"]}}))
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    config = stream_config_from_args(
+        parser.parse_args(["--config", str(cfg), "--max-vehicles", "5", "--connect", "tcp/10.0.0.1:7447"])
+    )
+    assert config.prefix == "fleet" and config.max_vehicles == 5
+    assert config.zenoh.listen == ("tcp/0.0.0.0:7447",) and config.zenoh.connect == ("tcp/10.0.0.1:7447",)
+    cfg.write_text(json.dumps({"max_vehicle": 3}))
+    with pytest.raises(GraphsimInputError, match="max_vehicle"):
+        stream_config_from_args(parser.parse_args(["--config", str(cfg)]))
+    with pytest.raises(GraphsimInputError, match="max_tracks"):
+        StreamConfig(max_objects_per_frame=100, max_tracks_per_vehicle=50)
+
+
+def stream_executable() -> list[str]:
+    exe = shutil.which("graphsim-stream", path=os.path.dirname(sys.executable))
+    return [exe] if exe else [sys.executable, "-m", "graphsim.runtime.stream_cli"]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_signal_gives_clean_exit(tmp_path, model_path, port, signum):
+    map_path = tmp_path / "map.pb"
+    map_path.write_bytes(grid_lane_map().SerializeToString())
+    cmd = [
+        *stream_executable(),
+        *("--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--no-gossip"),
+        *("--model", str(model_path), "--map", str(map_path), "--status-every-s", "0.2"),
+    ]
+    log_path = tmp_path / "stream.log"
+    with open(log_path, "wb") as log_file:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log_file)
+    collector = None
+    try:
+        collector = Collector(port, connect_timeout_s=60.0)
+        pub = publisher(collector.session, "graphsim/sig/tracks")
+        for m in synthetic_scene(1, 3, 6):
+            pub.put(m.SerializeToString())
+        assert len(collector.wait_for("sig", 6)) == 6
+        # The periodic status line (every 0.2 s) reports the six answers.
+        assert wait_until(lambda: "vehicles=1 tracks=4 frames=6 published=6 dropped=0 " in log_path.read_text()), (
+            log_path.read_text()
+        )
+        proc.send_signal(signum)
+        proc.wait(timeout=20)
+        assert proc.returncode == 0, log_path.read_text()
+        assert "stopped cleanly" in log_path.read_text()
+    finally:
+        if collector is not None:
+            collector.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_a_zenoh_config_file_sets_the_endpoints(tmp_path, predictor, port):
+    cfg = tmp_path / "zenoh.json5"
+    cfg.write_text(
+        "{ // zenoh JSON5\n"
+        f'  listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }},\n'
+        "  scouting: { multicast: { enabled: false }, gossip: { enabled: false } },\n"
+        "}\n"
+    )
+    config = StreamConfig(zenoh=ZenohSettings(config_file=str(cfg)))
+    with StreamServer(config, predictor, grid_lane_map()):
+        collector = Collector(port)
+        try:
+            pub = publisher(collector.session, "graphsim/cfg/tracks")
+            pub.put(synthetic_scene(1, 2, 1)[0].SerializeToString())
+            assert len(collector.wait_for("cfg", 1)) == 1
+        finally:
+            collector.close()
+
+
+def test_bad_zenoh_config_is_a_clean_error(tmp_path, predictor):
+    bad = tmp_path / "zenoh.json5"
+    bad.write_text("{ mode: ")
+    server = StreamServer(StreamConfig(zenoh=ZenohSettings(config_file=str(bad))), predictor)
+    with pytest.raises(GraphsimInputError, match=r"zenoh\.json5"):
+        server.start()
+
+
+@pytest.mark.parametrize(
+    "module",
+    [
+        "graphsim.runtime.stream",
+        "graphsim.runtime.stream_cli",
+        "graphsim.runtime.replay_cli",
+        "graphsim.runtime.stream_bench",
+    ],
+)
+def test_stream_modules_import_without_heavy_dependencies(module):
+    from tests.test_package import BLOCK_HEAVY
+
+    code = BLOCK_HEAVY + f"import {module}\nprint('ok')"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "ok"

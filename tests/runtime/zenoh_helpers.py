@@ -1,0 +1,121 @@
+"""Loopback zenoh helpers for the stream and replay tests.
+
+Every session listens / connects on tcp/127.0.0.1:<free port> with multicast and gossip
+scouting off, so tests never talk to anything but themselves.
+"""
+
+import contextlib
+import json
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from graphsim.runtime.logio import LogWriter
+from graphsim.runtime.predictor import Predictor
+from graphsim.runtime.proto import pb
+from graphsim.runtime.stream import StreamConfig, StreamServer
+from graphsim.runtime.stream_bench import free_tcp_port, loopback_settings
+from graphsim.runtime.zenohio import open_session
+from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+
+__all__ = ["Collector", "free_tcp_port", "loopback_settings", "running_server", "status", "stream", "write_log"]
+
+
+def write_log(
+    path: Path, frames: int = 30, pedestrians: int = 4, objects: int = 12, with_map: bool = True, seed: int = 0
+) -> Path:
+    """A small synthetic graphsim log: the map (at the first frame's time) and ``frames`` tracks frames."""
+    with LogWriter(path) as w:
+        scene = list(synthetic_scene(pedestrians, objects, frames, seed=seed))
+        if with_map:
+            w.write_map(grid_lane_map(), scene[0].timestamp_ns)
+        for msg in scene:
+            w.write_tracks(msg)
+    return path
+
+
+@contextlib.contextmanager
+def running_server(
+    predictor: Predictor, port: int, default_map: pb.LaneMap | None = None, **overrides: object
+) -> Iterator[StreamServer]:
+    """A :class:`StreamServer` listening on the loopback port, stopped on exit."""
+    config = StreamConfig(zenoh=loopback_settings(port, listen=True), **overrides)
+    server = StreamServer(config, predictor, default_map)
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+@contextlib.contextmanager
+def stream(
+    predictor: Predictor, port: int, default_map: pb.LaneMap | None = None, **overrides: object
+) -> Iterator[tuple[StreamServer, "Collector"]]:
+    """A running server and a connected :class:`Collector` (whose session also publishes)."""
+    with running_server(predictor, port, default_map, **overrides) as server:
+        collector = Collector(port)
+        try:
+            yield server, collector
+        finally:
+            collector.close()
+
+
+class Collector:
+    """A client session subscribed to ``<prefix>/*/crossing``, collecting decoded answers per vehicle."""
+
+    def __init__(self, port: int, prefix: str = "graphsim", connect_timeout_s: float = 30.0) -> None:
+        self.prefix = prefix
+        self.session = open_session(loopback_settings(port, listen=False))
+        self.lock = threading.Lock()
+        self.answers: dict[str, list[pb.CrossingPredictions]] = {}
+        self.raw: dict[str, list[bytes]] = {}
+        self._sub = self.session.declare_subscriber(f"{prefix}/*/crossing", self._on)
+        # The status reply travels the same link after the subscriber declaration, so once the
+        # server answers it also routes its predictions here.
+        if not wait_until(lambda: _answers(self.session, f"{prefix}/status"), timeout_s=connect_timeout_s):
+            self.close()
+            raise AssertionError(f"no stream answered on {prefix}/status within {connect_timeout_s} s")
+
+    def _on(self, sample) -> None:
+        vehicle = str(sample.key_expr).split("/")[-2]
+        data = sample.payload.to_bytes()
+        with self.lock:
+            self.raw.setdefault(vehicle, []).append(data)
+            self.answers.setdefault(vehicle, []).append(pb.CrossingPredictions.FromString(data))
+
+    def count(self, vehicle: str) -> int:
+        with self.lock:
+            return len(self.answers.get(vehicle, []))
+
+    def wait_for(self, vehicle: str, n: int, timeout_s: float = 20.0) -> list[pb.CrossingPredictions]:
+        deadline = time.monotonic() + timeout_s
+        while self.count(vehicle) < n and time.monotonic() < deadline:
+            time.sleep(0.01)
+        with self.lock:
+            return list(self.answers.get(vehicle, []))
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.session.close()
+
+
+def status(session, key: str, timeout_s: float = 5.0) -> dict:
+    """The JSON reply of a status queryable (fails the test if none)."""
+    replies = [r.ok for r in session.get(key, timeout=timeout_s) if r.ok is not None]
+    assert replies, f"no status reply on {key}"
+    return json.loads(replies[0].payload.to_bytes())
+
+
+def _answers(session, key: str) -> bool:
+    return any(r.ok is not None for r in session.get(key, timeout=0.5))
+
+
+def wait_until(predicate, timeout_s: float = 20.0, poll_s: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return predicate()

@@ -1,0 +1,59 @@
+import json
+
+from graphsim.runtime.cli import main
+
+
+def test_bench_preprocess_json(capsys, tmp_path):
+    plot = tmp_path / "pre.png"
+    code = main(
+        [
+            "bench",
+            "preprocess",
+            "--json",
+            "--windows",
+            "3",
+            "--cases",
+            "1x10,4x20",
+            "--no-progress",
+            "--plot",
+            str(plot),
+        ]
+    )
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    assert [(c["targets"], c["objects"], c["windows"]) for c in result["cases"]] == [(1, 10, 3), (4, 20, 3)]
+    for case in result["cases"]:
+        assert 0 < case["preprocess_ms"]["median"] <= case["preprocess_ms"]["p99"]
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bench_runtime_json_with_torch_ratio(capsys, tmp_path, graphsim_model_path):
+    plot = tmp_path / "rt.png"
+    code = main(
+        [
+            "bench",
+            "runtime",
+            "--json",
+            "--windows",
+            "3",
+            "--cases",
+            "2x10",
+            "--model",
+            str(graphsim_model_path),
+            "--no-zenoh",
+            "--no-annotate",
+            "--no-progress",
+            "--plot",
+            str(plot),
+        ]
+    )
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    (case,) = result["cases"]
+    assert case["targets"] == 2 and case["objects"] == 10 and case["frames"] == 3
+    for stage in ("decode", "preprocess", "inference", "encode", "total"):
+        assert case[f"{stage}_ms"]["median"] > 0
+    assert case["torch"]["inference_ms"]["median"] > 0 and case["torch"]["speedup_total"] > 0
+    assert "random weights" in result["torch_model"]
+    assert result["zenoh"] is None and result["annotate"] is None
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,0 +1,70 @@
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from graphsim.runtime.config import PreprocessConfig
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.train.data import Split, prepare_dataset
+from graphsim.train.runs import ModelChoice, fit
+from graphsim.train.trainer import TRAIN_CONFIGS, TrainConfig, class_weights, resolve_train_config
+
+
+@pytest.fixture(scope="module")
+def prepared(synth_data):
+    return prepare_dataset(synth_data, PreprocessConfig(), progress=False)
+
+
+def test_paper_config_is_the_papers():
+    cfg = TRAIN_CONFIGS["paper"]
+    assert (cfg.learning_rate, cfg.batch_size, cfg.epochs, cfg.class_weighting) == (2e-6, 16, 10, True)
+    assert resolve_train_config("tuned") is TRAIN_CONFIGS["tuned"]
+    with pytest.raises(GraphsimInputError, match="unknown train config"):
+        resolve_train_config("fast")
+    with pytest.raises(GraphsimInputError):
+        TrainConfig(batch_size=0)
+
+
+def test_class_weights_balance_the_classes():
+    labels = np.array([1, 0, 0, 0], dtype=np.float32)
+    w_neg, w_pos = class_weights(labels, True)
+    assert (w_neg, w_pos) == pytest.approx((4 / 6, 2.0))
+    assert w_pos * 1 == pytest.approx(w_neg * 3)  # equal total weight per class
+    assert class_weights(labels, False) == (1.0, 1.0)
+
+
+def test_training_is_deterministic(prepared):
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tuned"], epochs=1, batch_size=16)
+    a = fit(ModelChoice.GRAPHSIM, prepared, cfg, progress=False)
+    b = fit(ModelChoice.GRAPHSIM, prepared, cfg, progress=False)
+    sa, sb = a.torch_model.state_dict(), b.torch_model.state_dict()
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        assert torch.equal(sa[k], sb[k]), k
+    c = fit(ModelChoice.GRAPHSIM, prepared, dataclasses.replace(cfg, seed=1), progress=False)
+    assert any(not torch.equal(sa[k], c.torch_model.state_dict()[k]) for k in sa)
+    init = fit(ModelChoice.GRAPHSIM, prepared, dataclasses.replace(cfg, learning_rate=1e-12), progress=False)
+    assert any(not torch.allclose(sa[k], init.torch_model.state_dict()[k]) for k in sa)  # training moved weights
+    assert len(a.result.history) == 1 and np.isfinite(a.result.history[0].loss)
+    assert a.result.history[0].val is not None  # shown on the test split: no val split here
+
+
+def test_tuned_training_learns_the_synthetic_task(prepared):
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tuned"], epochs=4)
+    model = fit(ModelChoice.SF_GRU, prepared, cfg, progress=False)
+    test = prepared.get(Split.TEST)
+    probs = model.predict(test)
+    assert probs.shape == (len(test),)
+    # crossing pedestrians walk towards the road, the others along it: separable from dynamics
+    from sklearn.metrics import roc_auc_score
+
+    assert roc_auc_score(test.labels, probs) > 0.9
+
+
+def test_logreg_floor(prepared):
+    model = fit(ModelChoice.LOGREG, prepared, TRAIN_CONFIGS["paper"], progress=False)
+    test = prepared.get(Split.TEST)
+    probs = model.predict(test)
+    assert ((probs >= 0) & (probs <= 1)).all()
+    assert ((probs >= 0.5) == (test.labels > 0.5)).mean() > 0.9

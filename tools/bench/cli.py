@@ -1,0 +1,121 @@
+"""``graphsim bench {preprocess,runtime}``: thin wrappers over :mod:`graphsim.tools.bench`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.tools.bench.preprocess_bench import CASES
+
+
+def _cases(text: str) -> list[tuple[int, int]]:
+    """``"1x10,20x100"`` → [(1, 10), (20, 100)]."""
+    try:
+        cases = [tuple(int(v) for v in item.split("x")) for item in text.split(",")]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"cases must look like 1x10,20x100: {exc}") from exc
+    if any(len(c) != 2 or not 0 < c[0] <= c[1] for c in cases):
+        raise argparse.ArgumentTypeError(f"each case is PxN with 0 < P <= N, got {text!r}")
+    return cases  # type: ignore[return-value]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register ``graphsim bench``'s benchmarks and options."""
+    parser.add_argument("benchmark", choices=("preprocess", "runtime"), help="what to measure")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument(
+        "--cases",
+        type=_cases,
+        default=list(CASES),
+        help="(targets x objects) cases, default " + ",".join(f"{p}x{n}" for p, n in CASES),
+    )
+    parser.add_argument("--windows", type=int, default=1000, help="windows (preprocess) or frames (runtime) per case")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic scenes")
+    parser.add_argument("--plot", default=None, help="write a PNG plot here")
+    parser.add_argument("--model", default=None, help="runtime: ONNX model (default: the shipped model)")
+    parser.add_argument("--checkpoint", default=None, help="runtime: the model's training run for torch eager")
+    parser.add_argument("--no-torch", action="store_true", help="runtime: skip the torch eager comparison")
+    parser.add_argument("--no-annotate", action="store_true", help="runtime: skip the annotate throughput")
+    parser.add_argument("--no-zenoh", action="store_true", help="runtime: skip the zenoh end-to-end latency")
+    parser.add_argument("--zenoh-duration", type=float, default=20.0, help="runtime: seconds of 10 Hz zenoh traffic")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _single_thread() -> Any:
+    """Limit BLAS / OpenMP pools to one thread when threadpoolctl is installed (it comes with scikit-learn)."""
+    import contextlib
+    import importlib.util
+
+    if importlib.util.find_spec("threadpoolctl") is None:
+        return contextlib.nullcontext()
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1)
+
+
+def _print_table(result: dict[str, Any], benchmark: str) -> None:
+    for case in result["cases"]:
+        head = f"P={case['targets']:>3} N={case['objects']:>4}"
+        if benchmark == "preprocess":
+            pm = case["preprocess_ms"]
+            print(f"{head}  preprocess {pm['median']:.3f} ms median, {pm['p99']:.3f} ms p99")
+        else:
+            stages = "  ".join(
+                f"{s} {case[f'{s}_ms']['median']:.3f}" for s in ("decode", "preprocess", "inference", "encode")
+            )
+            line = f"{head}  total {case['total_ms']['median']:.3f} / {case['total_ms']['p99']:.3f} ms  ({stages})"
+            if case.get("torch"):
+                t = case["torch"]
+                line += (
+                    f"  torch/onnx x{t['speedup_total']:.2f} total (CPU x{t['speedup_total_cpu']:.2f}), "
+                    f"x{t['speedup_inference']:.2f} inference (CPU x{t['speedup_inference_cpu']:.2f})"
+                )
+            line += f"  CPU total {case['total_cpu_ms']['median']:.3f} / {case['total_cpu_ms']['p99']:.3f} ms"
+            print(line)
+    if benchmark == "runtime":
+        if result.get("annotate"):
+            print(f"annotate: {result['annotate']['frames_per_s']:.1f} frames/s on {result['annotate']['log']}")
+        if result.get("zenoh"):
+            z = result["zenoh"]
+            print(
+                f"zenoh end to end: {z['latency_ms']['median']:.3f} ms median, {z['latency_ms']['p99']:.3f} ms p99 "
+                f"({z['frames_answered']}/{z['frames_sent']} frames answered)"
+            )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run one benchmark; exit 1 if the zenoh run lost frames."""
+    if args.windows < 1:
+        raise GraphsimInputError(f"--windows must be >= 1, got {args.windows}")
+    with _single_thread():
+        if args.benchmark == "preprocess":
+            from graphsim.tools.bench.preprocess_bench import bench_preprocess
+
+            result = bench_preprocess(args.cases, args.windows, args.seed, show_progress=not args.no_progress)
+        else:
+            from graphsim.tools.bench.runtime_bench import bench_runtime
+
+            result = bench_runtime(
+                args.model,
+                args.cases,
+                args.windows,
+                checkpoint=args.checkpoint,
+                torch_ratio=not args.no_torch,
+                annotate=not args.no_annotate,
+                zenoh=not args.no_zenoh,
+                zenoh_duration_s=args.zenoh_duration,
+                seed=args.seed,
+                show_progress=not args.no_progress,
+            )
+    if args.plot:
+        from graphsim.tools.bench.plots import plot_preprocess, plot_runtime
+
+        (plot_preprocess if args.benchmark == "preprocess" else plot_runtime)(result, args.plot)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        _print_table(result, args.benchmark)
+    zenoh = result.get("zenoh")
+    return 1 if zenoh and zenoh["frames_answered"] != zenoh["frames_sent"] else 0

@@ -1,0 +1,213 @@
+"""``graphsim bench runtime``: per-frame latency of the deployed runtime, single thread.
+
+Per (targets P, objects N) case, serialised ``TrackedObjects`` frames of short synthetic
+scenes (:mod:`graphsim.tools.bench.scenes`, 10 Hz) go through
+:meth:`~graphsim.runtime.predictor.VehicleState.update_bytes` exactly as ``graphsim-stream``
+runs them: decode (protobuf parse, validation, history), preprocess (resampling, window,
+graph features), inference (onnxruntime) and encode (``CrossingPredictions`` serialised).
+Frames before a pedestrian's first full window are not timed. The same inputs then run through
+the model in torch eager, for the ratio. Also measured: ``graphsim annotate`` throughput on the
+bundled demo log and, through ``graphsim-stream`` over zenoh on loopback, publish → prediction
+received latency at 10 Hz.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.inputs import GraphInputs
+from graphsim.runtime.predictor import Predictor, VehicleState
+from graphsim.runtime.timing import STAGES, StageTimes, TimingStats, percentiles
+from graphsim.tools.bench.preprocess_bench import CASES, SCENE_FRAMES
+from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+
+
+class TorchEager:
+    """The model in torch eager mode, one thread, for the ONNX-vs-torch ratio.
+
+    Args:
+        predictor: The ONNX model whose architecture is rebuilt (``model_config`` metadata).
+        checkpoint: A training run / checkpoint of the same model; without it the
+            architecture is built with seeded random weights (latency does not depend on the
+            weights' values).
+    """
+
+    def __init__(self, predictor: Predictor, checkpoint: str | Path | None = None) -> None:
+        from graphsim.runtime.errors import require_extra
+
+        require_extra("torch", "train")
+        import torch
+
+        torch.set_num_threads(1)
+        self._torch = torch
+        if checkpoint is not None:
+            from graphsim.export.onnx_export import load_checkpoint
+
+            self.model, _ = load_checkpoint(checkpoint)
+            self.source = f"checkpoint {checkpoint}"
+        else:
+            from graphsim.runtime.configio import from_dict
+            from graphsim.train.model_config import ModelConfig
+            from graphsim.train.models import build_model
+
+            if not predictor.metadata.model_config:
+                raise GraphsimInputError(f"{predictor.model_path}: no model_config metadata to rebuild the model")
+            torch.manual_seed(0)
+            self.model = build_model(from_dict(ModelConfig, predictor.metadata.model_config)).eval()
+            self.source = f"architecture of {predictor.model_path.name}, seeded random weights"
+
+    def predict_ms(self, feeds: dict[str, np.ndarray]) -> tuple[float, float]:
+        """Wall and thread CPU time of one forward pass on the given inputs, ms."""
+        torch = self._torch
+        tensors = {k: torch.from_numpy(v) for k, v in feeds.items()}
+        c0, t0 = time.thread_time(), time.perf_counter()
+        with torch.inference_mode():
+            self.model(**tensors)
+        return (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3
+
+
+def _onnx_cpu_ms(predictor: Predictor, inputs: GraphInputs) -> float:
+    """Thread CPU time of one onnxruntime run (intra-op threads 1: it runs on this thread), ms."""
+    c0 = time.thread_time()
+    predictor.predict(inputs)
+    return (time.thread_time() - c0) * 1e3
+
+
+def bench_case(
+    predictor: Predictor,
+    targets: int,
+    objects: int,
+    frames: int,
+    torch_model: TorchEager | None,
+    seed: int = 0,
+    show_progress: bool = True,
+) -> dict[str, Any]:
+    """Latency of ``frames`` timed frames of one case.
+
+    Returns:
+        ``{"targets", "objects", "frames", "<stage>_ms": {"median", "p99"}, "total_ms": {...},
+        "total_cpu_ms": {...} (this thread's CPU time per frame: less inflated by other processes
+        on a shared machine), "torch": {"inference_ms",
+        "inference_cpu_ms", "onnx_inference_cpu_ms", "total_ms", "total_cpu_ms", "speedup_inference",
+        "speedup_inference_cpu", "speedup_total", "speedup_total_cpu"} | None}``: speed-ups are
+        torch / onnxruntime medians on the same inputs.
+    """
+    lane_map = grid_lane_map()
+    window = predictor.metadata.preprocess.window_frames
+    stats = TimingStats()
+    cpu_ms: list[float] = []
+    # Per frame: torch wall, torch CPU, onnxruntime CPU (same inputs), totals with torch (wall, CPU).
+    torch_rows: list[tuple[float, float, float, float, float]] = []
+    scene = 0
+    with tqdm(total=frames, desc=f"runtime P={targets} N={objects}", disable=not show_progress) as bar:
+        while len(stats) < frames:
+            state = VehicleState(predictor, lane_map)
+            msgs = [m.SerializeToString() for m in synthetic_scene(targets, objects, SCENE_FRAMES, seed=seed + scene)]
+            for i, data in enumerate(msgs):
+                c0 = time.thread_time()
+                state.update_bytes(data)
+                c_ms = (time.thread_time() - c0) * 1e3
+                if i < window - 1 or len(stats) >= frames:
+                    continue
+                inputs = state.last_inputs
+                if inputs is None or inputs.num_targets != targets:
+                    raise GraphsimInputError(
+                        f"case ({targets}, {objects}): frame {i} predicted "
+                        f"{0 if inputs is None else inputs.num_targets} targets, expected {targets}"
+                    )
+                timing: StageTimes = state.last_timing
+                stats.add(timing)
+                cpu_ms.append(c_ms)
+                if torch_model is not None:
+                    t_ms, t_cpu = torch_model.predict_ms(inputs.feeds())
+                    o_cpu = _onnx_cpu_ms(predictor, inputs)
+                    torch_rows.append(
+                        (t_ms, t_cpu, o_cpu, timing.total_ms - timing.inference_ms + t_ms, c_ms - o_cpu + t_cpu)
+                    )
+                bar.update(1)
+            scene += 1
+    result: dict[str, Any] = {"targets": targets, "objects": objects, "frames": len(stats)}
+    result.update(stats.summary())
+    result["total_cpu_ms"] = percentiles(cpu_ms).to_dict()
+    if torch_model is not None:
+        t_ms, t_cpu, o_cpu, tot_ms, tot_cpu = (percentiles(col) for col in np.array(torch_rows).T)
+        result["torch"] = {
+            "inference_ms": t_ms.to_dict(),
+            "inference_cpu_ms": t_cpu.to_dict(),
+            "onnx_inference_cpu_ms": o_cpu.to_dict(),
+            "total_ms": tot_ms.to_dict(),
+            "total_cpu_ms": tot_cpu.to_dict(),
+            "speedup_inference": t_ms.median / result["inference_ms"]["median"],
+            "speedup_inference_cpu": t_cpu.median / o_cpu.median,
+            "speedup_total": tot_ms.median / result["total_ms"]["median"],
+            "speedup_total_cpu": tot_cpu.median / result["total_cpu_ms"]["median"],
+        }
+    else:
+        result["torch"] = None
+    return result
+
+
+def bench_annotate_throughput(model_path: str | None, log: Path | None = None) -> dict[str, Any]:
+    """``graphsim annotate`` on one log (default the bundled demo log) in this process, one thread."""
+    from graphsim.runtime.annotate import AnnotateOptions, annotate_file
+    from graphsim.runtime.demo import bundled_demo_log
+
+    log = log or bundled_demo_log()
+    with tempfile.TemporaryDirectory(prefix="graphsim-bench-") as tmp:
+        summary = annotate_file(log, Path(tmp) / "annotated.mcap", AnnotateOptions(model_path=model_path))
+    return {
+        "log": log.name,
+        "frames": summary.frames,
+        "predictions": summary.predictions,
+        "wall_s": summary.wall_s,
+        "frames_per_s": summary.frames / summary.wall_s,
+        "latency": summary.timing.summary(),
+    }
+
+
+def bench_runtime(
+    model_path: str | None = None,
+    cases: Sequence[tuple[int, int]] = CASES,
+    frames: int = 1000,
+    checkpoint: str | None = None,
+    torch_ratio: bool = True,
+    annotate: bool = True,
+    zenoh: bool = True,
+    zenoh_duration_s: float = 20.0,
+    seed: int = 0,
+    show_progress: bool = True,
+) -> dict[str, Any]:
+    """The full runtime benchmark (see the module docstring).
+
+    Returns:
+        ``{"model", "threads": 1, "torch_model", "cases": [...], "annotate": {...} | None,
+        "zenoh": {...} | None}``.
+    """
+    predictor = Predictor(model_path, intra_op_threads=1)
+    torch_model = TorchEager(predictor, checkpoint) if torch_ratio else None
+    out: dict[str, Any] = {
+        "model": str(predictor.model_path),
+        "model_id": predictor.model_id,
+        "threads": 1,
+        "stages": list(STAGES),
+        "torch_model": None if torch_model is None else torch_model.source,
+        "cases": [
+            bench_case(predictor, p, n, frames, torch_model, seed=seed, show_progress=show_progress) for p, n in cases
+        ],
+    }
+    out["annotate"] = bench_annotate_throughput(model_path) if annotate else None
+    if zenoh:
+        from graphsim.runtime.stream_bench import bench_zenoh_latency
+
+        out["zenoh"] = bench_zenoh_latency(model_path, rate_hz=10.0, duration_s=zenoh_duration_s)
+    else:
+        out["zenoh"] = None
+    return out

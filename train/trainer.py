@@ -1,0 +1,272 @@
+"""Training loop: class-weighted binary cross-entropy, Adam, seeded and deterministic on CPU.
+
+The paper (Section V-A) trains with Adam, lr 2e-6, batch 16, 10 epochs, classes weighted by
+the positive / negative ratio: that is the ``paper`` config. ``tuned`` is ours, measured on
+the simulated benchmark (``docs/results.md``). Class weights are the "balanced" ones,
+w_c = S / (2 · S_c) over the S training windows, so both classes carry equal total weight.
+No early stopping or checkpoint selection: the run keeps the last epoch, and the validation
+metrics on the progress bar are for watching only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import random
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from graphsim.runtime.configio import load_config
+from graphsim.runtime.errors import GraphsimInputError, require_extra
+from graphsim.runtime.inputs import GraphInputs
+from graphsim.train.data import WindowSet
+from graphsim.train.metrics import BinaryMetrics, binary_metrics
+
+require_extra("torch", "train")
+import torch  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation settings.
+
+    Attributes:
+        learning_rate: Adam learning rate.
+        batch_size: Windows per step.
+        epochs: Passes over the training windows.
+        weight_decay: Adam (L2) weight decay.
+        class_weighting: Balanced class weights in the BCE (the paper weights its classes).
+        grad_clip_norm: Clip the gradient's global norm to this (0 = no clipping).
+        seed: Seeds the weights' initialisation and the batch order.
+        num_threads: torch intra-op threads (fixed so results do not depend on the machine).
+        threshold: ``crossing = probability >= threshold`` for the metrics and the export.
+        eval_batch_size: Windows per forward pass when predicting.
+    """
+
+    learning_rate: float = 2e-6
+    batch_size: int = 16
+    epochs: int = 10
+    weight_decay: float = 0.0
+    class_weighting: bool = True
+    grad_clip_norm: float = 0.0
+    seed: int = 0
+    num_threads: int = 1
+    threshold: float = 0.5
+    eval_batch_size: int = 256
+
+    def __post_init__(self) -> None:
+        if not self.learning_rate > 0:
+            raise GraphsimInputError(f"train config 'learning_rate' must be > 0, got {self.learning_rate}")
+        for name in ("batch_size", "epochs", "num_threads", "eval_batch_size"):
+            if getattr(self, name) < 1:
+                raise GraphsimInputError(f"train config '{name}' must be >= 1, got {getattr(self, name)}")
+        if self.weight_decay < 0 or self.grad_clip_norm < 0:
+            raise GraphsimInputError("train config 'weight_decay' and 'grad_clip_norm' must be >= 0")
+        if not 0.0 < self.threshold < 1.0:
+            raise GraphsimInputError(f"train config 'threshold' must lie in (0, 1), got {self.threshold}")
+
+
+TRAIN_CONFIGS: dict[str, TrainConfig] = {
+    # Section V-A of the paper.
+    "paper": TrainConfig(learning_rate=2e-6, batch_size=16, epochs=10),
+    # Ours (docs/results.md): the paper's lr barely moves the weights in 10 epochs on a few thousand
+    # windows (sim-small, 1 epoch: test AUC (thr.) 0.59 vs 0.74 with lr 1e-3); batch 32 halves the steps.
+    "tuned": TrainConfig(learning_rate=1e-3, batch_size=32, epochs=3, weight_decay=1e-5, grad_clip_norm=1.0),
+}
+
+
+def resolve_train_config(name_or_path: str) -> TrainConfig:
+    """A named config of :data:`TRAIN_CONFIGS` or a JSON / YAML file of TrainConfig fields."""
+    if name_or_path in TRAIN_CONFIGS:
+        return TRAIN_CONFIGS[name_or_path]
+    if name_or_path.endswith((".json", ".yaml", ".yml")):
+        return load_config(TrainConfig, name_or_path)
+    raise GraphsimInputError(
+        f"unknown train config '{name_or_path}': use one of {', '.join(TRAIN_CONFIGS)} or a .json/.yaml file"
+    )
+
+
+def seed_everything(seed: int, num_threads: int) -> None:
+    """Seed python, numpy and torch and make torch deterministic with a fixed thread count."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    torch.set_num_threads(num_threads)
+    torch.use_deterministic_algorithms(True)
+
+
+def to_tensors(inputs: GraphInputs) -> dict[str, torch.Tensor]:
+    """The model's inputs as float32 tensors keyed by ONNX input name."""
+    return {name: torch.from_numpy(np.ascontiguousarray(arr)) for name, arr in inputs.feeds().items()}
+
+
+def class_weights(labels: np.ndarray, enabled: bool) -> tuple[float, float]:
+    """(negative, positive) weights: S / (2 · S_c), or (1, 1) when disabled or a class is missing."""
+    s = labels.size
+    pos = float(labels.sum())
+    neg = s - pos
+    if not enabled or pos == 0 or neg == 0:
+        return 1.0, 1.0
+    return s / (2.0 * neg), s / (2.0 * pos)
+
+
+def predict(model: torch.nn.Module, windows: WindowSet, batch_size: int = 256) -> np.ndarray:
+    """(W,) crossing probabilities of every window, in storage order."""
+    model.eval()
+    out = np.empty(len(windows), dtype=np.float64)
+    with torch.no_grad():
+        for idx, batch in windows.iter_batches(batch_size):
+            out[idx] = model(**to_tensors(batch)).double().numpy()
+    return out
+
+
+@dataclass(frozen=True)
+class EpochRecord:
+    """One epoch of training.
+
+    Attributes:
+        epoch: 1-based epoch number.
+        loss: Mean weighted BCE over the epoch's batches.
+        val: Validation metrics (None without a validation set).
+        wall_s: Wall time of the epoch (training and validation), s.
+    """
+
+    epoch: int
+    loss: float
+    val: BinaryMetrics | None
+    wall_s: float
+
+
+@dataclass
+class TrainResult:
+    """A trained model and how it got there.
+
+    Attributes:
+        model: The model after the last epoch, in eval mode.
+        history: One record per epoch.
+        train_windows: Training windows seen per epoch.
+        train_wall_s: Wall time of all optimisation steps (validation excluded), s.
+    """
+
+    model: torch.nn.Module
+    history: list[EpochRecord] = field(default_factory=list)
+    train_windows: int = 0
+    train_wall_s: float = 0.0
+
+    @property
+    def windows_per_s(self) -> float:
+        """Training throughput over all epochs."""
+        total = self.train_windows * len(self.history)
+        return total / self.train_wall_s if self.train_wall_s > 0 else math.nan
+
+
+def train_model(
+    model_factory: Callable[[], torch.nn.Module],
+    fit_normalization: Callable[[torch.nn.Module, list[GraphInputs]], None] | None,
+    train: WindowSet,
+    val: WindowSet | None,
+    config: TrainConfig,
+    progress: bool = True,
+    val_name: str = "val",
+) -> TrainResult:
+    """Train a model built by ``model_factory`` (called after seeding).
+
+    Args:
+        model_factory: Builds the untrained model; must expose ``logits(**inputs)``.
+        fit_normalization: Fits the model's input normalisation on the training batches, once.
+        train: Training windows.
+        val: Windows whose metrics are shown after each epoch (never used for selection).
+        config: Optimisation settings.
+        progress: Show the tqdm bar (loss and validation metrics in its postfix).
+        val_name: Label of the validation metrics on the bar.
+
+    Returns:
+        The model after the last epoch.
+    """
+    deterministic, threads = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
+    try:
+        return _train_seeded(model_factory, fit_normalization, train, val, config, progress, val_name)
+    finally:
+        # the process-wide torch settings go back to what the caller had
+        torch.use_deterministic_algorithms(deterministic)
+        torch.set_num_threads(threads)
+
+
+def _train_seeded(
+    model_factory: Callable[[], torch.nn.Module],
+    fit_normalization: Callable[[torch.nn.Module, list[GraphInputs]], None] | None,
+    train: WindowSet,
+    val: WindowSet | None,
+    config: TrainConfig,
+    progress: bool,
+    val_name: str,
+) -> TrainResult:
+    if len(train) == 0:
+        raise GraphsimInputError("no training windows")
+    seed_everything(config.seed, config.num_threads)
+    model = model_factory()
+    if fit_normalization is not None:
+        fit_normalization(model, [b for _, b in train.iter_batches(config.eval_batch_size)])
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    w_neg, w_pos = class_weights(train.labels, config.class_weighting)
+    rng = np.random.default_rng(config.seed)
+    n_batches = math.ceil(len(train) / config.batch_size)
+    result = TrainResult(model=model, train_windows=len(train))
+    bar = tqdm(total=n_batches * config.epochs, desc="train", unit="batch", disable=not progress)
+    postfix: dict[str, Any] = {}
+    for epoch in range(1, config.epochs + 1):
+        start = time.perf_counter()
+        model.train()
+        order = rng.permutation(len(train))
+        loss_sum = 0.0
+        for b in range(n_batches):
+            idx = order[b * config.batch_size : (b + 1) * config.batch_size]
+            y = torch.from_numpy(train.labels[idx].astype(np.float32))
+            weight = torch.where(y > 0.5, torch.tensor(w_pos), torch.tensor(w_neg)).float()
+            logits = model.logits(**to_tensors(train.batch(idx)))
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, y, weight=weight)
+            optimizer.zero_grad()
+            loss.backward()
+            if config.grad_clip_norm > 0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
+            optimizer.step()
+            loss_sum += float(loss.detach())
+            postfix["epoch"] = epoch
+            postfix["loss"] = f"{loss_sum / (b + 1):.4f}"
+            bar.set_postfix(postfix, refresh=False)
+            bar.update(1)
+        result.train_wall_s += time.perf_counter() - start
+        val_metrics = None
+        if val is not None and len(val) > 0:
+            val_metrics = binary_metrics(val.labels, predict(model, val, config.eval_batch_size), config.threshold)
+            postfix[f"{val_name}_acc"] = f"{val_metrics.accuracy:.3f}"
+            postfix[f"{val_name}_auc_thr"] = f"{val_metrics.auc_thresholded:.3f}"
+            postfix[f"{val_name}_f1"] = f"{val_metrics.f1:.3f}"
+            bar.set_postfix(postfix)
+        result.history.append(EpochRecord(epoch, loss_sum / n_batches, val_metrics, time.perf_counter() - start))
+    bar.close()
+    model.eval()
+    return result
+
+
+def history_to_json(history: list[EpochRecord]) -> list[dict[str, Any]]:
+    """Plain values for ``history.json``."""
+    return [
+        {
+            "epoch": r.epoch,
+            "loss": r.loss,
+            "val": None if r.val is None else r.val.to_json_dict(),
+            "wall_s": r.wall_s,
+        }
+        for r in history
+    ]
+
+
+def with_seed(config: TrainConfig, seed: int) -> TrainConfig:
+    """``config`` with another seed."""
+    return dataclasses.replace(config, seed=seed)
