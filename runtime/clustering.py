@@ -25,6 +25,7 @@ Choices the paper leaves open (``../shared/NOTES.md``):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,6 +77,7 @@ def cluster_window(
         columns[_VEHICLE] = columns[_VEHICLE][columns[_VEHICLE] != 0]
     planes_m = np.where(present, xy_m.transpose(2, 0, 1), np.nan)  # (2, T, U); absent: no neighbours
     eps, thr = config.dbscan_eps_m, config.speed_threshold_mps
+    # A class with fewer than two objects has no pairs: no block, its objects stay singletons.
     blocks = {
         c: _Block.build(cols, present, planes_m, speed_mps, threshold)
         for c, cols, threshold in (
@@ -83,18 +85,22 @@ def cluster_window(
             (_VEHICLE, columns[_VEHICLE], thr.vehicle),
             (_BICYCLE, columns[_BICYCLE], thr.bicycle),
         )
+        if cols.size >= 2
     }
-    ped = blocks[_PEDESTRIAN]
-    ped_t, ped_i, ped_j = ped.neighbours(eps.pedestrian)
-    split_peds = config.clustering is Clustering.FULL
+    ped = blocks.get(_PEDESTRIAN)
+    split_peds = config.clustering is Clustering.FULL and ped is not None
     components_closure = config.ped_orientation_closure is PedOrientationClosure.COMPONENTS
-    if split_peds and components_closure:
-        keep = ~ped.moving[ped_t, ped_i] | ped.together(ped_t, ped_i, ped_j, yaw_rad)
-        ped_t, ped_i, ped_j = ped_t[keep], ped_i[keep], ped_j[keep]
-    edges = [ped.node_edges(ped_t, ped_i, ped_j, u_objects)]
+    edges = []
+    if ped is not None:
+        ped_t, ped_i, ped_j = ped.neighbours(eps.pedestrian)
+        if split_peds and components_closure:
+            keep = ~ped.moving[ped_t, ped_i] | ped.together(ped_t, ped_i, ped_j, yaw_rad)
+            ped_t, ped_i, ped_j = ped_t[keep], ped_i[keep], ped_j[keep]
+        edges.append(ped.node_edges(ped_t, ped_i, ped_j, u_objects))
     edges += [
         blocks[c].node_edges(*blocks[c].neighbours(e), u_objects)
         for c, e in ((_VEHICLE, eps.vehicle), (_BICYCLE, eps.bicycle))
+        if c in blocks
     ]
     frame_offset = np.arange(t_frames)[:, None] * u_objects
     # Graph nodes are t * U + column, so a component's smallest node is a window-unique id.
@@ -165,18 +171,21 @@ class _Block:
     def neighbours(self, eps_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """DBSCAN neighbour pairs (t, i, j), i < j local indices: same group (moving or
         stationary) and distance <= eps."""
-        same_group = self.moving[:, :, None] == self.moving[:, None, :]
-        return self._upper_pairs((self.dist2_m2 <= eps_m * eps_m) & same_group)
+        mask = self.dist2_m2 <= eps_m * eps_m
+        mask &= self.moving[:, :, None] == self.moving[:, None, :]
+        return self._upper_pairs(mask)
 
     def _upper_pairs(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(t, i, j) with i < j where the (T, Uc, Uc) ``mask`` holds (flatnonzero is much faster
-        than a 3-D nonzero)."""
+        """(t, i, j) with i < j where the (T, Uc, Uc) ``mask`` holds; ``mask`` is overwritten.
+
+        The lower triangle is masked out before flatnonzero (much faster than a 3-D nonzero), so
+        only the pairs kept are split into indices.
+        """
         uc = self.cols.size
-        flat = np.flatnonzero(mask)
-        t, ij = np.divmod(flat, uc * uc)
+        mask &= _strict_upper(uc)
+        t, ij = np.divmod(np.flatnonzero(mask), uc * uc)
         i, j = np.divmod(ij, uc)
-        upper = i < j
-        return t[upper], i[upper], j[upper]
+        return t, i, j
 
     def together(self, t: np.ndarray, i: np.ndarray, j: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
         """The moving-pedestrian rule per pair: facing the same way, or not moving apart.
@@ -201,6 +210,14 @@ class _Block:
         return t * u_objects + self.cols[i], t * u_objects + self.cols[j]
 
 
+@functools.lru_cache(maxsize=64)
+def _strict_upper(n: int) -> np.ndarray:
+    """(n, n) read-only bool mask of i < j."""
+    mask = np.triu(np.ones((n, n), dtype=bool), 1)
+    mask.flags.writeable = False
+    return mask
+
+
 def _components(num_nodes: int, edges: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     """Connected components by min-label hooking with pointer jumping.
 
@@ -215,6 +232,8 @@ def _components(num_nodes: int, edges: list[tuple[np.ndarray, np.ndarray]]) -> n
     Returns:
         (num_nodes,) int64: each node's smallest node id in its component.
     """
+    if not edges:
+        return np.arange(num_nodes, dtype=np.int64)
     src = np.concatenate([e[0] for e in edges])
     dst = np.concatenate([e[1] for e in edges])
     labels = np.arange(num_nodes, dtype=np.int64)

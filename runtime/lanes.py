@@ -413,20 +413,15 @@ def point_in_polygons(xy_m: np.ndarray, polygons: Sequence[np.ndarray]) -> np.nd
 
 @dataclass(frozen=True)
 class _CorridorTable:
-    """Per reference lane, its corridor's segments as padded (L, C) arrays.
+    """Per reference lane, its corridor's segments as padded (L, C) planes.
 
-    ``ax .. len_m`` are the segment geometry of :class:`_Segments` (padding: the sentinel);
-    ``s0_m`` is the arc length of each segment start from the reference lane's start along the
-    corridor (negative on predecessors); ``count`` (L,) the real segments of each row.
+    ``planes`` (7, L, C) stacks ``ax, ay, ex, ey, inv_len2, len_m`` of :class:`_Segments`
+    (padding: the sentinel) and ``s0_m``, the arc length of each segment start from the reference
+    lane's start along the corridor (negative on predecessors), so a query gathers its rows of
+    all seven in one call; ``count`` (L,) the real segments of each row.
     """
 
-    ax: np.ndarray
-    ay: np.ndarray
-    ex: np.ndarray
-    ey: np.ndarray
-    inv_len2: np.ndarray
-    len_m: np.ndarray
-    s0_m: np.ndarray
+    planes: np.ndarray
     count: np.ndarray
 
 
@@ -779,9 +774,10 @@ class LaneIndex:
             seg[lane, : ids.size] = ids
             s0[lane, : ids.size] = s0_m
         count = np.array([ids.size for ids, _ in per_lane], dtype=np.int64)
-        return _CorridorTable(
-            segs.ax[seg], segs.ay[seg], segs.ex[seg], segs.ey[seg], segs.inv_len2[seg], segs.len_m[seg], s0, count
+        planes = np.stack(
+            [segs.ax[seg], segs.ay[seg], segs.ex[seg], segs.ey[seg], segs.inv_len2[seg], segs.len_m[seg], s0]
         )
+        return _CorridorTable(planes, count)
 
     def _validated_lanes(self, lane_idx: np.ndarray) -> np.ndarray:
         idx = np.asarray(lane_idx)
@@ -794,23 +790,18 @@ class LaneIndex:
     @staticmethod
     def _project(table: _CorridorTable, lane: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Arc length and squared distance of (P, K, 2) points projected onto corridors of (P,) lanes."""
-        rows = lane[:, None]
         width = max(int(table.count[lane].max(initial=0)), 1)  # the widest requested corridor
-        cut = slice(0, width)
+        ax, ay, ex, ey, inv_len2, len_m, s0_m = np.take(table.planes[:, :, :width], lane, axis=1)  # (P, C) each
         d2c, t = _seg_dist2(
-            q[:, :, :1],
-            q[:, :, 1:],
-            table.ax[:, cut][rows],
-            table.ay[:, cut][rows],
-            table.ex[:, cut][rows],
-            table.ey[:, cut][rows],
-            table.inv_len2[:, cut][rows],
+            q[:, :, :1], q[:, :, 1:], ax[:, None], ay[:, None], ex[:, None], ey[:, None], inv_len2[:, None]
         )
-        col = np.argmin(d2c, axis=2)[..., None]
-        t = np.take_along_axis(t, col, axis=2)[..., 0]
-        col = col[..., 0]
-        s_m = table.s0_m[rows, col] + t * table.len_m[rows, col]
-        return s_m, np.take_along_axis(d2c, col[..., None], axis=2)[..., 0]
+        col = np.argmin(d2c, axis=2)  # (P, K)
+        # flat gathers: take_along_axis builds index grids, which costs more than the projection here
+        p, k = col.shape
+        pick = np.arange(p * k).reshape(p, k) * width + col
+        seg = np.arange(p)[:, None] * width + col
+        s_m = np.take(s0_m, seg) + np.take(t, pick) * np.take(len_m, seg)
+        return s_m, np.take(d2c, pick)
 
     def project_to_corridor(
         self, lane_idx: np.ndarray, query_xy_m: np.ndarray, reach_m: float

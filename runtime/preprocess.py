@@ -60,7 +60,8 @@ def speeds_mps(xy_m: np.ndarray, present: np.ndarray, config: PreprocessConfig) 
         ``SpeedMode.MPS``: displacement × frame rate (m/s); ``PAPER``: displacement / frame rate.
     """
     speed = np.zeros(present.shape)
-    disp_m = np.linalg.norm(xy_m[1:] - xy_m[:-1], axis=-1)
+    dx, dy = np.diff(xy_m[..., 0], axis=0), np.diff(xy_m[..., 1], axis=0)
+    disp_m = np.sqrt(dx * dx + dy * dy)  # what np.linalg.norm computes, without its overhead
     both = present[1:] & present[:-1]
     factor = config.frame_rate_hz if config.speed_mode is SpeedMode.MPS else 1.0 / config.frame_rate_hz
     speed[1:] = np.where(both, disp_m * factor, 0.0)
@@ -115,7 +116,8 @@ def normalise_adjacency(adj: np.ndarray, norm: AdjacencyNorm) -> np.ndarray:
 
 def _track_rank(track_ids: Sequence[str]) -> np.ndarray:
     """(U,) rank of each track id in sorted order: an input-order-free tie breaker."""
-    order = np.argsort(np.asarray(track_ids, dtype=object), kind="stable")
+    # Python's sort of the ids beats an argsort of an object array (ids are unique: no ties)
+    order = sorted(range(len(track_ids)), key=track_ids.__getitem__)
     rank = np.empty(len(track_ids), dtype=np.int64)
     rank[order] = np.arange(len(track_ids))
     return rank
@@ -148,12 +150,17 @@ class Preprocessor:
             GraphsimInputError: A requested target is unknown, not a pedestrian, or not observed
                 in every frame of the window.
         """
+        return self._select_targets(window, targets, None)
+
+    def _select_targets(self, window: Window, targets: Sequence[str] | None, rank: np.ndarray | None) -> np.ndarray:
+        """:meth:`select_targets` given the window's :func:`_track_rank` (computed here if None)."""
         is_ped = window.category == Category.PEDESTRIAN
         full = window.present.all(axis=0)
         if targets is None:
             cols = np.flatnonzero(is_ped & full)
             cols = cols[cols > 0]
-            return cols[np.argsort(np.asarray(window.track_ids, dtype=object)[cols], kind="stable")]
+            rank = _track_rank(window.track_ids) if rank is None else rank
+            return cols[np.argsort(rank[cols])]
         column = {tid: i for i, tid in enumerate(window.track_ids)}
         out = []
         for tid in targets:
@@ -185,92 +192,112 @@ class Preprocessor:
         t_frames = cfg.window_frames
         if window.num_frames != t_frames:
             raise GraphsimInputError(f"window has {window.num_frames} frames, the model needs {t_frames}")
-        tgt = self.select_targets(window, targets)
+        rank = _track_rank(window.track_ids)  # shared by target and node ordering
+        tgt = self._select_targets(window, targets, rank)
         if len(tgt) == 0:
             return _empty_inputs(cfg)
 
         speed = speeds_mps(window.xy_m, window.present, cfg)
-        idx, valid = self._select_nodes(window, tgt)  # (P, N)
+        idx, valid = self._select_nodes(window, tgt, rank)  # (P, N)
         safe = np.where(valid, idx, 0)
-        # (P, T, N) layout throughout, so the outputs need no transpose
-        present = window.present.T[safe].transpose(0, 2, 1) & valid[:, None, :]
-        xy = window.xy_m.transpose(1, 0, 2)[safe].transpose(0, 2, 1, 3)  # (P, T, N, 2)
-        rel = xy - xy[:, :, :1, :]
-        dist = np.sqrt((rel**2).sum(-1))  # (P, T, N)
+        # (P, T, N) layout throughout, so the outputs need no transpose: every (T, U) array is
+        # gathered through one flat index into a C-contiguous block, and x, y are separate planes
+        # (a trailing axis of 2 makes every broadcast slow)
+        flat = np.arange(t_frames)[:, None] * len(window.track_ids) + safe[:, None, :]  # (P, T, N)
+        present = np.take(window.present, flat) & valid[:, None, :]
+        rel_x = np.take(window.xy_m[..., 0], flat)
+        rel_x -= rel_x[..., :1]
+        rel_y = np.take(window.xy_m[..., 1], flat)
+        rel_y -= rel_y[..., :1]
+        dist = np.sqrt(rel_x * rel_x + rel_y * rel_y)  # (P, T, N)
 
-        nodes = self._node_features(window, speed, safe, present, rel)
+        nodes = self._node_features(window, speed, safe, flat, present, rel_x, rel_y)
         if cfg.edge_weights is EdgeWeights.IMPORTANCE:
             labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)
-            adj = self._importance_adjacency(window, labels, tgt, safe, present, dist)
+            adj = self._importance_adjacency(window, labels, tgt, safe, flat, present, dist)
         else:
-            adj = self._inverse_distance_adjacency(present, dist)
-        adj = normalise_adjacency(adj, cfg.adjacency_norm)
+            adj = normalise_adjacency(self._inverse_distance_adjacency(present, dist), cfg.adjacency_norm)
 
         ped_dyn, ego_dyn = self._dynamics(window, tgt)
         tids = window.track_ids
+        counts = valid.sum(axis=1).tolist()  # valid is a prefix of each row (invalid keys sort last)
         return GraphInputs(
-            target_track_ids=tuple(tids[c] for c in tgt),
+            target_track_ids=tuple(tids[c] for c in tgt.tolist()),
             nodes=nodes,
             adjacency=adj,
             node_mask=valid.astype(np.float32),
             ped_dynamics=ped_dyn.astype(np.float32),
             ego_dynamics=ego_dyn.astype(np.float32),
-            node_track_ids=tuple(tuple(tids[c] for c in row[v]) for row, v in zip(idx, valid, strict=True)),
+            node_track_ids=tuple(
+                tuple(map(tids.__getitem__, row[:k])) for row, k in zip(idx.tolist(), counts, strict=True)
+            ),
         )
 
-    def _select_nodes(self, window: Window, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _select_nodes(self, window: Window, tgt: np.ndarray, rank: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Node columns per target, (P, N) int64, and their validity mask (P, N) bool."""
         cfg = self.config
-        p, u = len(tgt), len(window.track_ids)
-        d = np.linalg.norm(window.xy_m[:, None, :, :] - window.xy_m[:, tgt, None, :], axis=-1)  # (T, P, U)
+        p = len(tgt)
+        x, y = window.xy_m[..., 0], window.xy_m[..., 1]  # (T, U)
+        dx = x[:, None, :] - np.take(x, tgt, axis=1)[:, :, None]
+        dy = y[:, None, :] - np.take(y, tgt, axis=1)[:, :, None]
+        d = np.sqrt(dx * dx + dy * dy)  # (T, P, U)
         d = np.where(window.present[:, None, :], d, np.inf).min(axis=0)  # (P, U)
         eligible = _SECTION_OF_CATEGORY[window.category] >= 0
         key = np.where(eligible[None, :] & (d <= cfg.node_radius_m), d, np.inf)
         if cfg.ego_always_node:
             key[:, 0] = -1.0
         key[np.arange(p), tgt] = -2.0
-        rank = np.broadcast_to(_track_rank(window.track_ids), (p, u))
-        order = np.lexsort((rank, key), axis=-1)
-        n = int(min(cfg.max_nodes, np.isfinite(key).sum(axis=1).max()))
-        idx = order[:, :n]
-        valid = np.isfinite(np.take_along_axis(key, idx, axis=1))
-        return idx, valid
+        # key, then track id: a stable sort of the columns taken in track-id order
+        by_id = np.argsort(rank)
+        order = by_id[np.argsort(key[:, by_id], axis=-1, kind="stable")]
+        count = np.isfinite(key).sum(axis=1)  # finite keys sort first
+        n = int(min(cfg.max_nodes, count.max()))
+        return np.ascontiguousarray(order[:, :n]), np.arange(n) < count[:, None]
 
     def _node_features(
         self,
         window: Window,
         speed: np.ndarray,
         safe: np.ndarray,
+        flat: np.ndarray,
         present: np.ndarray,
-        rel: np.ndarray,
+        rel_x: np.ndarray,
+        rel_y: np.ndarray,
     ) -> np.ndarray:
-        """(P, T, N, Q) float32 node features (Section III-D); zero where absent or padded."""
+        """(P, T, N, Q) float32 node features (Section III-D); zero where absent or padded.
+
+        ``flat`` (P, T, N) indexes the flattened (T, U) arrays; ``rel_x``, ``rel_y`` are offsets
+        from the target, m.
+        """
         cfg = self.config
-        rel_s = scale_relative_xy(rel, cfg).astype(np.float32)
+        rel_sx = scale_relative_xy(rel_x, cfg).astype(np.float32)
+        rel_sy = scale_relative_xy(rel_y, cfg).astype(np.float32)
         if cfg.node_features is NodeFeatures.LOCATION:
-            return rel_s * present[..., None]
+            return np.stack([rel_sx, rel_sy], axis=-1) * present[..., None]
+        p, t_frames, n = present.shape
         category = window.category[safe]  # (P, N)
-        section = _SECTION_OF_CATEGORY[category].copy()
+        section = _SECTION_OF_CATEGORY[category]
         section[safe == 0] = SECTION_EGO
         section[:, 0] = SECTION_TARGET
         thr = cfg.speed_threshold_mps
         class_thr = np.array([np.inf, thr.pedestrian, thr.vehicle, thr.bicycle, np.inf])[category]
-        spd = speed.T[safe].transpose(0, 2, 1)  # (P, T, N)
+        spd = np.take(speed, flat)  # (P, T, N)
         moving = spd >= class_thr[:, None, :]
-        size = window.size_m.transpose(1, 0, 2)[safe].transpose(0, 2, 1, 3)  # (P, T, N, 2)
         sc = cfg.scales
-        values = np.empty((*present.shape, FEATURES_PER_SECTION), dtype=np.float32)
-        values[..., 0] = ~moving
-        values[..., 1] = moving
-        values[..., 2:4] = rel_s
-        values[..., 4] = spd / sc.speed_mps
-        values[..., 5] = size[..., 0] / sc.length_m
-        values[..., 6] = size[..., 1] / sc.width_m
-        values *= present[..., None]
-        # sparsify into the object type's section: (P, T, N, 5, 7) -> (P, T, N, 35)
-        onehot = (section[:, None, :, None] == np.arange(5)).astype(np.float32)  # (P, 1, N, 5)
-        out = values[..., None, :] * onehot[..., None]
-        return out.reshape(*present.shape, cfg.num_node_features)
+        # zero where absent: each (P, T, N) plane times ``present`` (a broadcast over the 7 is slower)
+        values = np.empty((p, t_frames, n, FEATURES_PER_SECTION), dtype=np.float32)
+        values[..., 0] = ~moving & present
+        values[..., 1] = moving & present
+        values[..., 2] = rel_sx * present
+        values[..., 3] = rel_sy * present
+        values[..., 4] = spd / sc.speed_mps * present
+        values[..., 5] = np.take(window.size_m[..., 0], flat) / sc.length_m * present
+        values[..., 6] = np.take(window.size_m[..., 1], flat) / sc.width_m * present
+        # sparse: each node's 7 values go into its object type's section of 5, the rest stay 0
+        rows = np.arange(p * t_frames * n).reshape(present.shape) * 5 + section[:, None, :]
+        out = np.zeros((p * t_frames * n * 5, FEATURES_PER_SECTION), dtype=np.float32)
+        out[rows.ravel()] = values.reshape(-1, FEATURES_PER_SECTION)
+        return out.reshape(p, t_frames, n, cfg.num_node_features)
 
     def _importance_adjacency(
         self,
@@ -278,59 +305,95 @@ class Preprocessor:
         labels: np.ndarray,
         tgt: np.ndarray,
         safe: np.ndarray,
+        flat: np.ndarray,
         present: np.ndarray,
         dist: np.ndarray,
     ) -> np.ndarray:
-        """(P, T, N, N) float32 A = (1 - B) ⊙ (1 - D) with absent and padded nodes isolated.
+        """(P, T, N, N) float32 A = (1 - B) ⊙ (1 - D), absent and padded nodes isolated, normalised
+        by ``config.adjacency_norm``.
 
         Between non-target nodes A is 1 within a cluster and 0 otherwise; the diagonal is 1.
         """
         cfg = self.config
         n = present.shape[-1]
-        # narrow labels: the (P, T, N, N) comparison below is memory-bound
-        dtype = np.int16 if len(window.track_ids) + n < np.iinfo(np.int16).max else np.int32
-        lab = labels.T[safe].transpose(0, 2, 1).astype(dtype)  # (P, T, N)
         # absent / padded nodes get a label of their own, so they only match themselves
-        lab = np.where(present, lab, (-1 - np.arange(n)).astype(dtype))
-        adj = (lab[..., :, None] == lab[..., None, :]).astype(np.float32)
+        lab = np.where(present, np.take(labels, flat), -1 - np.arange(n))  # (P, T, N) in [-N, 2U)
+        # narrow labels: the (P, T, N, N) comparison below is memory-bound
+        dtype = np.int16 if 2 * len(window.track_ids) + n < np.iinfo(np.int16).max else np.int32
+        narrow = lab.astype(dtype)
+        same = narrow[..., :, None] == narrow[..., None, :]  # (P, T, N, N) bool
 
         b0 = self._target_importance(window, tgt, safe)  # (P, T, N)
         w0 = (1.0 - b0) * (1.0 - np.minimum(dist, cfg.d_thresh_m) / cfg.d_thresh_m)
         if cfg.target_edge_rule is TargetEdgeRule.CLUSTER:
-            w0 = np.where(adj[..., 0, :] > 0, 1.0, w0)
+            w0 = np.where(same[..., 0, :], 1.0, w0)
         w0 = np.where(present, w0, 0.0).astype(np.float32)
         w0[..., 0] = 1.0
-        adj[..., 0, :] = w0
-        adj[..., :, 0] = w0
-        return adj
+        if cfg.adjacency_norm is not AdjacencyNorm.SYMMETRIC:
+            adj = same.astype(np.float32)
+            adj[..., 0, :] = w0
+            adj[..., :, 0] = w0
+            return normalise_adjacency(adj, cfg.adjacency_norm)
+        # D^-1/2 A D^-1/2 without materialising A: a non-target row's degree is its cluster size
+        # among nodes 1.. (itself included, so >= 1) plus its target edge; the target's is sum(w0).
+        p, t_frames = present.shape[:2]
+        lo = int(lab.min())
+        span = int(lab.max()) - lo + 1
+        key = np.arange(p * t_frames).reshape(p, t_frames, 1) * span + (lab - lo)  # (P, T, N)
+        size = np.bincount(key[..., 1:].ravel(), minlength=p * t_frames * span)[key]
+        deg = size.astype(np.float32) + w0
+        deg[..., 0] = w0.sum(-1)
+        inv = np.float32(1.0) / np.sqrt(deg)
+        out = same.astype(np.float32)  # in-place products beat an outer product times the mask
+        out *= inv[..., :, None]
+        out *= inv[..., None, :]
+        # the target's row and column: (w0 * inv_row) * inv_col, the order normalise_adjacency uses
+        out[..., 0, :] = (w0 * inv[..., :1]) * inv
+        out[..., :, 0] = (w0 * inv) * inv[..., :1]
+        return out
 
     def _target_importance(self, window: Window, tgt: np.ndarray, safe: np.ndarray) -> np.ndarray:
         """(P, T, N) B[0, i]: along-lane importance on the target's nearest lane (NOTES item 8).
 
         Only objects on the drivable area are projected (the others get ``off_road_importance``),
-        and each (frame, reference lane, object) triple once, however many targets share it.
+        and each (frame, reference lane, object) triple once, however many targets share it; each
+        target is projected onto its own lane once per frame.
         """
         cfg = self.config
         t_frames, u = window.present.shape
         p, n = safe.shape
         out = np.full((t_frames, p, n), cfg.off_road_importance)
-        target_xy = window.xy_m[:, tgt]  # (T, P, 2)
+        target_xy = np.take(window.xy_m, tgt, axis=1)  # (T, P, 2)
         lane, _ = self.lanes.nearest_lane(target_xy.reshape(-1, 2), cfg.lane_search_radius_m)
+        on_lane = lane >= 0
         lane = lane.reshape(t_frames, p)
         on_road = window.present & self.lanes.is_drivable(window.xy_m.reshape(-1, 2)).reshape(t_frames, u)
-        node_on_road = on_road[:, safe] & (lane >= 0)[..., None]  # (T, P, N)
+        node_on_road = np.take(on_road, safe, axis=1) & (lane >= 0)[..., None]  # (T, P, N)
         node_on_road[..., 0] = False
         tt, pp, jj = np.nonzero(node_on_road)
         if tt.size == 0:
             return out.transpose(1, 0, 2)
-        ll, uu = lane[tt, pp], safe[pp, jj]
-        # arc lengths from each reference lane's start: objects on its corridor, targets on the lane
-        key, row = np.unique((tt * self.lanes.num_lanes + ll) * u + uu, return_inverse=True)
-        key_lane = (key // u) % self.lanes.num_lanes
-        key_xy = window.xy_m[key // u // self.lanes.num_lanes, key % u]
+        # arc lengths from each reference lane's start: objects on its corridor, targets on the lane.
+        # Triples are deduplicated through a dense (T, lanes in use, U) table rather than np.unique.
+        used = np.zeros(self.lanes.num_lanes + 1, dtype=bool)
+        used[lane + 1] = True  # lane -1 (no lane) takes slot 0 and is never looked up
+        lanes_used = np.flatnonzero(used) - 1
+        lane_slot = np.cumsum(used)[lane + 1] - 1
+        slots = lanes_used.size
+        triple = (tt * slots + lane_slot.reshape(t_frames, p)[tt, pp]) * u + safe[pp, jj]
+        seen = np.zeros(t_frames * slots * u, dtype=bool)
+        seen[triple] = True
+        key = np.flatnonzero(seen)
+        row_of_key = np.empty(seen.size, dtype=np.int64)
+        row_of_key[key] = np.arange(key.size)
+        key_t, key_u = key // (slots * u), key % u
+        key_lane = lanes_used[(key // u) % slots]
+        key_xy = window.xy_m[key_t, key_u]
         s_obj, _ = self.lanes.project_to_corridor(key_lane, key_xy[:, None, :], cfg.d_thresh_m)
-        s_tgt, _ = self.lanes.project_to_corridor(ll, target_xy[tt, pp][:, None, :], 0.0)
-        downstream_m = s_obj[row.reshape(-1), 0] - s_tgt[:, 0]
+        s_tgt = np.zeros(t_frames * p)
+        s_on_lane, _ = self.lanes.project_to_corridor(lane.ravel()[on_lane], target_xy.reshape(-1, 1, 2)[on_lane], 0.0)
+        s_tgt[on_lane] = s_on_lane[:, 0]
+        downstream_m = s_obj[row_of_key[triple], 0] - s_tgt.reshape(t_frames, p)[tt, pp]
         # approaching (upstream of the target) is positive in the paper's convention
         out[tt, pp, jj] = importance_from_along_lane(-downstream_m, cfg)
         return out.transpose(1, 0, 2)

@@ -110,3 +110,14 @@ class ModelConfig:
             )
         if self.kind is ModelKind.SF_GRU and DynamicsFeatures.NONE in (self.ped_dynamics, self.ego_dynamics):
             raise GraphsimInputError("model config: sf_gru needs both ped_dynamics and ego_dynamics")
+
+
+# Named architectures. "paper" is Section III-F as written (512-dim target embedding). "compact"
+# deviates from the paper for the edge latency budget (issue 6: a (20 targets, 100 objects) frame
+# in <= 2 ms on one core): the 512x512x3 temporal conv of the second st-gcn layer and the
+# 512-input graph LSTM cost ~6 M MACs per target; 128 / 64 widths cut that ~6x
+# (measurements and accuracy: docs/results.md "Compact model").
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    "paper": ModelConfig(),
+    "compact": ModelConfig(gcn_hidden_channels=32, embedding_dim=128, lstm_hidden_size=64, attention_dim=64),
+}

@@ -12,6 +12,7 @@ from graphsim.runtime.config import (
     PreprocessConfig,
     RelativeXY,
     SpeedMode,
+    TargetEdgeRule,
 )
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.preprocess import Preprocessor, normalise_adjacency
@@ -254,6 +255,29 @@ def test_symmetric_normalisation_matches_the_formula():
     deg = a.sum(1)
     expected = a / np.sqrt(np.outer(deg, deg))
     np.testing.assert_allclose(normalise_adjacency(a, AdjacencyNorm.SYMMETRIC), expected)
+
+
+@pytest.mark.parametrize("cluster_rule", list(TargetEdgeRule), ids=lambda r: r.value)
+def test_symmetric_adjacency_equals_normalising_the_raw_one(cluster_rule):
+    """prepare builds D^-1/2 A D^-1/2 without materialising A: it must equal normalising the raw A,
+    with clusters, targets of different node counts (padding), absent objects and off-road objects."""
+    rng = np.random.default_rng(5)
+    others = [
+        obj(f"o{i}", int(rng.integers(1, 5)), *rng.uniform(-25, 25, 2), yaw=rng.uniform(-3, 3)) for i in range(40)
+    ]
+    peds = [obj(f"t{i}", pb.PEDESTRIAN, *rng.uniform(-20, 20, 2), yaw=rng.uniform(-3, 3)) for i in range(6)]
+    peds.append(obj("far", pb.PEDESTRIAN, 120.0, 4.0))
+    frames = _frames([[*peds, *(o for k, o in enumerate(others) if (k + t) % 7)] for t in range(5)])
+    raw = Preprocessor(
+        straight_lane_map(), PreprocessConfig(adjacency_norm=AdjacencyNorm.NONE, target_edge_rule=cluster_rule)
+    )
+    sym = Preprocessor(straight_lane_map(), PreprocessConfig(target_edge_rule=cluster_rule))
+    a, b = raw.prepare_frames(frames), sym.prepare_frames(frames)
+    assert a.num_targets >= 7 and len(set(map(len, a.node_track_ids))) > 1
+    np.testing.assert_allclose(
+        b.adjacency, normalise_adjacency(a.adjacency, AdjacencyNorm.SYMMETRIC), rtol=1e-6, atol=1e-7
+    )
+    np.testing.assert_array_equal(b.nodes, a.nodes)
 
 
 def test_laplacian_normalisation_matches_networkx_convention():

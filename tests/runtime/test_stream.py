@@ -389,7 +389,7 @@ def test_bad_zenoh_config_is_a_clean_error(tmp_path, predictor):
         "graphsim.runtime.stream",
         "graphsim.runtime.stream_cli",
         "graphsim.runtime.replay_cli",
-        "graphsim.runtime.stream_bench",
+        "graphsim.tools.bench.zenoh_bench",
     ],
 )
 def test_stream_modules_import_without_heavy_dependencies(module):

@@ -15,9 +15,9 @@ from graphsim.runtime.logio import LogWriter
 from graphsim.runtime.predictor import Predictor
 from graphsim.runtime.proto import pb
 from graphsim.runtime.stream import StreamConfig, StreamServer
-from graphsim.runtime.stream_bench import free_tcp_port, loopback_settings
 from graphsim.runtime.zenohio import open_session
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+from graphsim.tools.bench.zenoh_bench import free_tcp_port, loopback_settings
 
 __all__ = ["Collector", "free_tcp_port", "loopback_settings", "running_server", "status", "stream", "write_log"]
 

@@ -159,3 +159,12 @@ def test_logs_without_labels_or_map_are_refused_naming_the_file(tmp_path):
     empty.mkdir()
     with pytest.raises(GraphsimInputError, match=r"no \.mcap logs"):
         prepare_dataset(empty, PreprocessConfig(), progress=False)
+
+
+def test_preparing_one_split_gives_the_same_windows(synth_data):
+    full = prepare_dataset(synth_data, PreprocessConfig(), progress=False)
+    only = prepare_dataset(synth_data, PreprocessConfig(), progress=False, splits=[Split.TEST])
+    assert set(only.splits) == {Split.TEST} and only.preprocess == full.preprocess
+    assert only.cache_key != full.cache_key
+    np.testing.assert_array_equal(only.get(Split.TEST).adjacency, full.get(Split.TEST).adjacency)
+    assert only.get(Split.TEST).pedestrian_keys == full.get(Split.TEST).pedestrian_keys

@@ -72,6 +72,14 @@ def plot_runtime(result: dict[str, Any], path: str | Path) -> Path:
         label="p99 total (onnxruntime)",
         zorder=3,
     )
+    ax.scatter(
+        [i - 0.2 for i in x],
+        [c["total_cpu_ms"]["median"] for c in cases],
+        marker="o",
+        color="black",
+        label="median thread CPU total (onnxruntime)",
+        zorder=3,
+    )
     ax.set_xticks(x, _case_labels(cases))
     ax.set_ylabel("ms per frame (one thread)")
     ax.set_title("graphsim runtime latency per frame (median)")

@@ -205,7 +205,7 @@ def bench_runtime(
     }
     out["annotate"] = bench_annotate_throughput(model_path) if annotate else None
     if zenoh:
-        from graphsim.runtime.stream_bench import bench_zenoh_latency
+        from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency
 
         out["zenoh"] = bench_zenoh_latency(model_path, rate_hz=10.0, duration_s=zenoh_duration_s)
     else:

@@ -311,8 +311,8 @@ def plot_latency(samples_ms: np.ndarray, result: dict[str, Any], path: str | Pat
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m graphsim.runtime.stream_bench``: print the JSON of :func:`bench_zenoh_latency`."""
-    parser = argparse.ArgumentParser(prog="python -m graphsim.runtime.stream_bench", description=__doc__)
+    """``python -m graphsim.tools.bench.zenoh_bench``: print the JSON of :func:`bench_zenoh_latency`."""
+    parser = argparse.ArgumentParser(prog="python -m graphsim.tools.bench.zenoh_bench", description=__doc__)
     parser.add_argument("--model", help="ONNX model (default: the shipped model)")
     parser.add_argument("--rate-hz", type=float, default=10.0)
     parser.add_argument("--duration-s", type=float, default=20.0)
