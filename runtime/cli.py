@@ -28,6 +28,20 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+# optional dependencies and the extra that installs each, for import errors raised by a subcommand
+_EXTRA_OF_MODULE = {
+    "torch": "train",
+    "onnx": "train",
+    "onnxscript": "train",
+    "sklearn": "train",
+    "matplotlib": "train",
+    "sumo": "sim",
+    "sumolib": "sim",
+    "libsumo": "sim",
+    "pyarrow": "convert",
+}
+
+
 def _overview() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="graphsim",
@@ -42,6 +56,14 @@ def _overview() -> argparse.ArgumentParser:
     return parser
 
 
+def _report_import_error(prog: str, exc: ImportError) -> int:
+    top = (exc.name or "").split(".")[0]
+    extra = _EXTRA_OF_MODULE.get(top)
+    hint = f"; install it with: pip install 'graphsim[{extra}]'" if extra else ""
+    print(f"{prog}: error: {exc}{hint}", file=sys.stderr)
+    return 3
+
+
 def run_module(prog: str, module_name: str, description: str, argv: Sequence[str]) -> int:
     """Parse ``argv`` with a subcommand module's arguments and run it, mapping errors to exit codes.
 
@@ -53,8 +75,7 @@ def run_module(prog: str, module_name: str, description: str, argv: Sequence[str
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 3
     except ImportError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 3
+        return _report_import_error(prog, exc)
     parser = argparse.ArgumentParser(prog=prog, description=description)
     module.add_arguments(parser)
     args = parser.parse_args(list(argv))
@@ -66,6 +87,8 @@ def run_module(prog: str, module_name: str, description: str, argv: Sequence[str
     except MissingExtraError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 3
+    except ImportError as exc:
+        return _report_import_error(prog, exc)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130

@@ -18,7 +18,9 @@ def require_extra(module: str, extra: str) -> None:
     """
     import importlib.util
 
-    if importlib.util.find_spec(module) is None:
-        raise MissingExtraError(
-            f"'{module}' is not installed; install it with: pip install 'graphsim[{extra}]'"
-        )
+    try:
+        found = importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        raise MissingExtraError(f"'{module}' is not installed; install it with: pip install 'graphsim[{extra}]'")

@@ -67,3 +67,26 @@ def test_wheel_contains_all_four_packages(tmp_path):
     assert "graphsim/runtime/proto/graphsim_pb2.py" in names
     assert "graphsim/runtime/proto/graphsim.proto" in names
     assert not any(name.startswith("tests/") for name in names)
+
+
+@pytest.mark.parametrize(
+    ("args", "extra"),
+    [
+        (["train", "--data", "{tmp}", "--out", "{tmp}/run"], "train"),
+        (["export", "{tmp}/run", "-o", "{tmp}/m.onnx"], "train"),
+        (["sim", "--out", "{tmp}/sim", "--scenes", "1"], "sim"),
+        (["convert", "av2", "{tmp}/log", "--out", "{tmp}/av2"], "convert"),
+    ],
+    ids=["train", "export", "sim", "convert"],
+)
+def test_subcommand_with_a_missing_extra_names_the_extra(tmp_path, args, extra):
+    log = tmp_path / "log"
+    (log / "map").mkdir(parents=True)
+    for name in ("annotations.feather", "city_SE3_egovehicle.feather", "map/log_map_archive_x.json"):
+        (log / name).write_bytes(b"")
+    argv = [a.format(tmp=tmp_path) for a in args]
+    code = BLOCK_HEAVY + f"from graphsim.runtime.cli import main\nraise SystemExit(main({argv!r}))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 3, result.stderr
+    assert f"graphsim[{extra}]" in result.stderr
+    assert "Traceback" not in result.stderr
