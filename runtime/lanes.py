@@ -388,8 +388,8 @@ class PolygonIndex:
         with np.errstate(over="ignore", invalid="ignore"):
             cross = straddles & (px < self._x1[cand] + (py - y1) / self._dy[cand] * self._dx[cand])
         key = (np.arange(m)[:, None] * n + self._poly[cand]).ravel()
-        counts = np.bincount(key, weights=cross.ravel(), minlength=m * n).reshape(m, n)
-        return counts % 2 == 1
+        counts = np.bincount(key[cross.ravel()], minlength=m * n).reshape(m, n)
+        return (counts & 1) == 1  # integer parity: a float remainder costs ten times more
 
     def contains(self, xy_m: np.ndarray) -> np.ndarray:
         """(M, 2) points, m -> (M,) bool: inside any polygon."""

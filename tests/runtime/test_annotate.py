@@ -91,7 +91,9 @@ def options(graphsim_model_path):
 def test_output_keeps_every_record_and_answers_every_tracks_frame(tmp_path, options):
     src = write_log(tmp_path / "in.mcap")
     dst = tmp_path / "out.mcap"
-    summary = annotate_file(src, dst, options)
+    ticks = []
+    summary = annotate_file(src, dst, options, progress=ticks.append)
+    assert ticks == [1] * 20  # the progress bar advances once per tracks frame
     s_in, c_in, m_in, a_in, md_in = raw_records(src)
     s_out, c_out, m_out, a_out, md_out = raw_records(dst)
     original = keyed(s_in, c_in, m_in)
@@ -193,6 +195,33 @@ def test_log_without_map_is_refused(tmp_path, options):
         annotate_file(src, tmp_path / "out.mcap", options)
 
 
+def test_log_with_an_empty_map_is_refused_naming_the_file(tmp_path, options):
+    src = tmp_path / "emptymap.mcap"
+    with LogWriter(src) as w:
+        frames = synthetic_scene(1, 2, 3)
+        w.write_map(pb.LaneMap(), frames[0].timestamp_ns)
+        for msg in frames:
+            w.write_tracks(msg)
+    with pytest.raises(GraphsimInputError, match=r"emptymap\.mcap: LaneMap on '/graphsim/map'.*no lanes"):
+        annotate_file(src, tmp_path / "out.mcap", options)
+    assert list(tmp_path.glob("out.mcap*")) == []
+
+
+def test_pedestrians_count_tracks_not_a_set_of_every_id(tmp_path, options):
+    """A pedestrian id unseen for longer than idle_timeout_s is a new track (bounded memory)."""
+    src = tmp_path / "gap.mcap"
+    frames = synthetic_scene(2, 4, 40)
+    with LogWriter(src) as w:
+        w.write_map(grid_lane_map(), frames[0].timestamp_ns)
+        for i, msg in enumerate(frames):
+            if 5 <= i < 30:  # ped-0 leaves for 2.5 s, longer than the default 2 s idle timeout
+                keep = [o for o in msg.objects if o.track_id != "ped-0"]
+                del msg.objects[:]
+                msg.objects.extend(keep)
+            w.write_tracks(msg)
+    assert annotate_file(src, tmp_path / "out.mcap", options).pedestrians == 3
+
+
 def test_bad_frame_fails_the_log_or_is_skipped_and_counted(tmp_path, options):
     from dataclasses import replace
 
@@ -253,3 +282,23 @@ def test_pool_with_one_corrupt_input_completes_the_others(tmp_path, options, cap
     assert sorted(p.name for p in out.iterdir()) == ["log0.mcap", "log1.mcap"]
     summary, failures = annotate_many(good, tmp_path / "again", options, workers=1, show_progress=False)
     assert failures == [] and summary.frames == 20
+
+
+def test_an_unexpected_error_in_one_input_does_not_stop_the_others(tmp_path, options, monkeypatch):
+    """A bug (not bad input) on one log: that log fails, no output is left, the others complete."""
+    from graphsim.runtime import annotate
+
+    logs = [write_log(tmp_path / f"{name}.mcap", frames=6, extras=False) for name in ("a", "bug", "c")]
+    real_answer = annotate._LogAnnotator._answer
+
+    def answer(self, record):
+        if self.path.name == "bug.mcap" and self.index > 3:
+            raise RuntimeError("injected fault")
+        real_answer(self, record)
+
+    monkeypatch.setattr(annotate._LogAnnotator, "_answer", answer)
+    summary, failures = annotate_many(logs, tmp_path / "out", options, workers=1, show_progress=False)
+    assert [f.input for f in failures] == [str(logs[1])]
+    assert "bug.mcap: internal error RuntimeError: injected fault" in failures[0].error
+    assert summary.frames == 12
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.mcap", "c.mcap"]

@@ -262,15 +262,20 @@ def test_no_map_means_no_predictions_until_set(predictor, lane_map):
     assert not state.has_map and all(len(o.pedestrians) == 0 for o in outs)
     state.set_map(lane_map)
     assert len(state.update(frames[5]).pedestrians) == 3
+    # An empty payload decodes to an empty LaneMap: refused, and the map in use stays.
+    with pytest.raises(GraphsimInputError, match="no lanes"):
+        state.set_map(pb.LaneMap())
+    assert len(state.update(frames[6]).pedestrians) == 3
 
 
 def test_idle_tracks_are_evicted_and_tracks_are_capped(predictor, lane_map):
     frames = scene(frames=30)
     state = VehicleState(predictor, lane_map, StateConfig(idle_timeout_s=1.0))
     run(state, frames[:5])
-    assert state.num_tracks == 9
+    assert state.num_tracks == 9 and state.is_tracked("ped-0")
     run(state, [drop_pedestrian(f, "ped-0") for f in frames[5:30]])
     assert state.num_tracks == 8  # ped-0 unseen for 2.5 s > 1 s
+    assert not state.is_tracked("ped-0") and state.is_tracked("ped-1")
     capped = VehicleState(predictor, lane_map, StateConfig(max_objects_per_frame=8, max_tracks=9))
     extra = pb.TrackedObjects()
     extra.CopyFrom(frames[1])

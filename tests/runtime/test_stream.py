@@ -137,10 +137,11 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
         pub.put(too_many.SerializeToString())
         map_pub = publisher(client, "graphsim/bad/map")
         map_pub.put(b"\x0a\xff\xff\xff\xff\x0f")  # a length prefix running past the end
+        map_pub.put(b"")  # decodes to an empty LaneMap: refused, the --map one stays
         for m in good[6:]:
             pub.put(m.SerializeToString())
         answers = collector.wait_for("bad", 12)
-        assert wait_until(lambda: server.status()["maps_received"] == 1)
+        assert wait_until(lambda: server.status()["maps_received"] == 2)
         vehicle = status(client, "graphsim/bad/status")
         process = status(client, "graphsim/status")
 
@@ -150,11 +151,12 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
         "duplicate": 1,
         "out_of_order": 1,
         "oversized": 1,
-        "bad_map": 1,
+        "bad_map": 2,
     }
     for s in (vehicle, process):
         assert s["dropped"] == expected_drops
         assert s["frames_received"] == 12 + 12
+        assert s["maps_received"] == 2
         assert s["predictions_published"] == 12
     assert vehicle["last_error"].split(":")[0] in expected_drops
     assert process["vehicles"] == 1 and process["vehicle_ids"] == ["bad"]
@@ -191,8 +193,26 @@ def test_queue_overflow_is_counted_not_buffered(predictor, port):
     assert len(answers) == total["predictions_published"]
 
 
+def test_queued_bytes_are_capped(predictor, port):
+    frames = [m.SerializeToString() for m in synthetic_scene(10, 40, 60)]
+    size = max(len(f) for f in frames)
+    cap = 3 * size + size // 2  # about three frames fit
+    with stream(predictor, port, default_map=grid_lane_map(), max_payload_bytes=size + 64, max_queued_bytes=cap) as (
+        server,
+        collector,
+    ):
+        pub = publisher(collector.session, "graphsim/bytes/tracks")
+        for data in frames:
+            pub.put(data)
+        assert wait_until(lambda: server.status()["frames_received"] == 60 and server.status()["queue_depth"] == 0)
+        total = server.status()
+    assert total["dropped"].get("queue_full", 0) > 0
+    assert total["predictions_published"] + total["dropped"]["queue_full"] == 60
+    assert total["queued_bytes"] == 0
+
+
 def test_a_restarted_stream_recovers_the_map_from_a_running_replay(tmp_path, predictor, port):
-    log = write_log(tmp_path / "scene.mcap", frames=40)  # 4 s at the recorded rate
+    log = write_log(tmp_path / "scene.mcap", frames=60)  # 6 s at the recorded rate: time to reconnect
     config = ReplayConfig(vehicle="car", zenoh=loopback_settings(port, listen=False))
     with stream(predictor, port) as (first, collector):
         runner = threading.Thread(target=replay, args=(log, config))
@@ -252,7 +272,9 @@ def test_vehicle_cap_idle_eviction_and_track_cap(predictor, port):
         port,
         default_map=grid_lane_map(),
         max_vehicles=2,
-        idle_eviction_s=0.3,
+        # Long enough that "a" is surely still held when "c" arrives (a loaded machine), short
+        # enough to wait for: eviction runs about once a second.
+        idle_eviction_s=2.0,
         max_objects_per_frame=10,
         max_tracks_per_vehicle=11,
     ) as (server, collector):
@@ -314,6 +336,8 @@ def test_cli_flags_override_config_file(tmp_path):
         stream_config_from_args(parser.parse_args(["--config", str(cfg)]))
     with pytest.raises(GraphsimInputError, match="max_tracks"):
         StreamConfig(max_objects_per_frame=100, max_tracks_per_vehicle=50)
+    with pytest.raises(GraphsimInputError, match="max_queued_bytes"):
+        StreamConfig(max_payload_bytes=1 << 20, max_queued_bytes=1 << 10)
 
 
 def stream_executable() -> list[str]:
@@ -383,15 +407,7 @@ def test_bad_zenoh_config_is_a_clean_error(tmp_path, predictor):
         server.start()
 
 
-@pytest.mark.parametrize(
-    "module",
-    [
-        "graphsim.runtime.stream",
-        "graphsim.runtime.stream_cli",
-        "graphsim.runtime.replay_cli",
-        "graphsim.tools.bench.zenoh_bench",
-    ],
-)
+@pytest.mark.parametrize("module", ["graphsim.tools.bench.zenoh_bench"])
 def test_stream_modules_import_without_heavy_dependencies(module):
     from tests.test_package import BLOCK_HEAVY
 

@@ -5,7 +5,6 @@ scouting off, so tests never talk to anything but themselves.
 """
 
 import contextlib
-import json
 import threading
 import time
 from collections.abc import Iterator
@@ -15,9 +14,9 @@ from graphsim.runtime.logio import LogWriter
 from graphsim.runtime.predictor import Predictor
 from graphsim.runtime.proto import pb
 from graphsim.runtime.stream import StreamConfig, StreamServer
-from graphsim.runtime.zenohio import open_session
+from graphsim.runtime.zenohio import CROSSING, open_session, vehicle_of
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
-from graphsim.tools.bench.zenoh_bench import free_tcp_port, loopback_settings
+from graphsim.tools.bench.zenoh_bench import free_tcp_port, loopback_settings, query_status
 
 __all__ = ["Collector", "free_tcp_port", "loopback_settings", "running_server", "status", "stream", "write_log"]
 
@@ -74,12 +73,15 @@ class Collector:
         self._sub = self.session.declare_subscriber(f"{prefix}/*/crossing", self._on)
         # The status reply travels the same link after the subscriber declaration, so once the
         # server answers it also routes its predictions here.
-        if not wait_until(lambda: _answers(self.session, f"{prefix}/status"), timeout_s=connect_timeout_s):
+        if not wait_until(
+            lambda: query_status(self.session, f"{prefix}/status", timeout_s=0.5) is not None,
+            timeout_s=connect_timeout_s,
+        ):
             self.close()
             raise AssertionError(f"no stream answered on {prefix}/status within {connect_timeout_s} s")
 
     def _on(self, sample) -> None:
-        vehicle = str(sample.key_expr).split("/")[-2]
+        vehicle = vehicle_of(self.prefix, str(sample.key_expr), CROSSING)
         data = sample.payload.to_bytes()
         with self.lock:
             self.raw.setdefault(vehicle, []).append(data)
@@ -103,13 +105,9 @@ class Collector:
 
 def status(session, key: str, timeout_s: float = 5.0) -> dict:
     """The JSON reply of a status queryable (fails the test if none)."""
-    replies = [r.ok for r in session.get(key, timeout=timeout_s) if r.ok is not None]
-    assert replies, f"no status reply on {key}"
-    return json.loads(replies[0].payload.to_bytes())
-
-
-def _answers(session, key: str) -> bool:
-    return any(r.ok is not None for r in session.get(key, timeout=0.5))
+    reply = query_status(session, key, timeout_s=timeout_s)
+    assert reply is not None, f"no status reply on {key}"
+    return reply
 
 
 def wait_until(predicate, timeout_s: float = 20.0, poll_s: float = 0.02) -> bool:
