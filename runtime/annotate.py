@@ -4,7 +4,8 @@ Each input is read as a stream of raw mcap records (memory bounded by one chunk 
 log length) and copied to a new log: every schema, channel, message (same bytes, log time,
 publish time and sequence), attachment and metadata record, in input order. After each tracks
 message the log gains one ``CrossingPredictions`` on ``/graphsim/crossing`` (and with
-``foxglove`` a ``foxglove.SceneUpdate`` on ``/graphsim/scene``), stamped with the tracks
+``foxglove`` a ``foxglove.SceneUpdate`` on ``/graphsim/scene``, after the map drawn once on
+``/graphsim/scene_map``), stamped with the tracks
 message's log and publish times so players show them together.
 
 The output is written to ``<out>.partial`` and renamed only when the whole input was read and
@@ -31,7 +32,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.foxglove_scene import TOPIC_SCENE, map_scene, pedestrian_scene
+from graphsim.runtime.foxglove_scene import TOPIC_SCENE, TOPIC_SCENE_MAP, map_scene, pedestrian_scene
 from graphsim.runtime.logio import TOPIC_CROSSING, TOPIC_MAP, TOPIC_TRACKS, file_descriptor_set, partial_path
 from graphsim.runtime.predictor import FrameRejectedError, Predictor, StateConfig, VehicleState
 from graphsim.runtime.proto import pb
@@ -203,12 +204,18 @@ class _LogAnnotator:
     """Copies one log record by record and adds the prediction channels."""
 
     def __init__(
-        self, path: Path, out: _Output, predictor: Predictor, options: AnnotateOptions, lane_map: pb.LaneMap
+        self,
+        path: Path,
+        out: _Output,
+        state: VehicleState,
+        options: AnnotateOptions,
+        lane_map: pb.LaneMap,
+        progress: Callable[[int], None] | None,
     ) -> None:
         self.path = path
         self.out = out
         self.options = options
-        self.state = VehicleState(predictor, lane_map, options.state)
+        self.state = state
         self.lane_map = lane_map
         self.schema_ids: dict[int, int] = {}  # input schema id -> output
         self.channel_ids: dict[int, int] = {}  # input channel id -> output
@@ -217,6 +224,8 @@ class _LogAnnotator:
         self.extra_channels: dict[str, int] = {}
         self.sequence: Counter[int] = Counter()
         self.summary = AnnotateSummary(inputs=[str(path)])
+        self.progress = progress
+        # Distinct ids: memory grows with the pedestrians of the log, not with its length.
         self.pedestrian_ids: set[str] = set()
         self.index = 0
         self.map_drawn = False
@@ -252,7 +261,7 @@ class _LogAnnotator:
         elif isinstance(record, Channel):
             if record.id in self.channel_ids:
                 return
-            reserved = {TOPIC_CROSSING} | ({TOPIC_SCENE} if self.options.foxglove else set())
+            reserved = {TOPIC_CROSSING} | ({TOPIC_SCENE, TOPIC_SCENE_MAP} if self.options.foxglove else set())
             if record.topic in reserved:
                 raise GraphsimInputError(
                     f"{self.path}: already has a channel '{record.topic}'; annotate the original log"
@@ -319,11 +328,13 @@ class _LogAnnotator:
         self.summary.predictions += len(predictions.pedestrians)
         self.summary.positives += sum(1 for p in predictions.pedestrians if p.crossing)
         self.pedestrian_ids.update(o.track_id for o in msg.objects if o.category == pb.PEDESTRIAN)
+        if self.progress is not None:
+            self.progress(1)
 
     def _draw(self, msg: pb.TrackedObjects, predictions: pb.CrossingPredictions, record: Message) -> None:
         if not self.map_drawn:
             self._write_extra(
-                TOPIC_SCENE, map_scene(self.lane_map, msg.timestamp_ns), record.log_time, record.publish_time
+                TOPIC_SCENE_MAP, map_scene(self.lane_map, msg.timestamp_ns), record.log_time, record.publish_time
             )
             self.map_drawn = True
         self._write_extra(TOPIC_SCENE, pedestrian_scene(msg, predictions), record.log_time, record.publish_time)
@@ -332,6 +343,8 @@ class _LogAnnotator:
         if self.options.bad_frames is BadFramePolicy.FAIL:
             raise GraphsimInputError(message)
         self.summary.dropped[reason] = self.summary.dropped.get(reason, 0) + 1
+        if self.progress is not None:
+            self.progress(1)
 
 
 def annotate_file(
@@ -348,7 +361,7 @@ def annotate_file(
         output_path: The output ``.mcap`` (written via ``<output>.partial``).
         options: Annotation options (defaults: shipped model, ``/graphsim/tracks``).
         predictor: A loaded model to reuse (else loaded from ``options.model_path``).
-        progress: Called with the number of input bytes read since the last call.
+        progress: Called with 1 after each tracks frame (answered or skipped).
 
     Raises:
         GraphsimInputError: Unreadable, truncated or corrupt input, no lane map, a refused
@@ -365,6 +378,10 @@ def annotate_file(
     lane_map = find_map(src, options.map_topic)
     if lane_map is None:
         raise GraphsimInputError(f"{src}: no graphsim.v1.LaneMap on '{options.map_topic}'; predictions need the map")
+    try:
+        state = VehicleState(predictor, lane_map, options.state)
+    except GraphsimInputError as exc:
+        raise GraphsimInputError(f"{src}: LaneMap on '{options.map_topic}': {exc}") from exc
     with open(src, "rb") as f:
         records = _records(f, src)
         header = next(records, None)
@@ -372,13 +389,9 @@ def annotate_file(
             raise GraphsimInputError(f"{src}: mcap has no header record")
         out = _Output(dst, header.profile, options.chunk_size)
         try:
-            annotator = _LogAnnotator(src, out, predictor, options, lane_map)
-            position = f.tell()
+            annotator = _LogAnnotator(src, out, state, options, lane_map, progress)
             for record in records:
                 annotator.copy(record)
-                if progress is not None and f.tell() != position:
-                    progress(f.tell() - position)
-                    position = f.tell()
             if not annotator.tracks_channels:
                 raise GraphsimInputError(f"{src}: no channel '{options.tracks_topic}' with {TRACKS_SCHEMA} messages")
             out.close()
@@ -419,12 +432,36 @@ def output_paths(inputs: Sequence[str | Path], out: str | Path) -> list[Path]:
     return dsts
 
 
-def _annotate_worker(src: str, dst: str, options: AnnotateOptions) -> AnnotateSummary | AnnotateFailure:
-    """Process-pool entry point: failures come back as values so other inputs go on."""
+def _failure(src: str | Path, exc: Exception) -> AnnotateFailure:
+    """An input's failure; an unexpected exception (a bug, not bad input) keeps its type in the text."""
+    if isinstance(exc, GraphsimInputError):
+        return AnnotateFailure(input=str(src), error=str(exc))
+    return AnnotateFailure(input=str(src), error=f"{src}: internal error {type(exc).__name__}: {exc}")
+
+
+def _annotate_one(
+    src: str | Path,
+    dst: str | Path,
+    options: AnnotateOptions,
+    predictor: Predictor | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> AnnotateSummary | AnnotateFailure:
+    """:func:`annotate_file` with failures as values, so one input never stops the others.
+
+    Any exception counts (not only bad input): its output was already removed by
+    :func:`annotate_file`, and the run still exits non-zero through the failure.
+    """
     try:
-        return annotate_file(src, dst, options)
-    except GraphsimInputError as exc:
-        return AnnotateFailure(input=src, error=str(exc))
+        return annotate_file(src, dst, options, predictor=predictor, progress=progress)
+    except Exception as exc:
+        return _failure(src, exc)
+
+
+def _count_frames(path: Path, topic: str) -> int | None:
+    """Messages on ``topic`` per the log's summary statistics (the progress bar's total), else ``None``."""
+    from graphsim.runtime.replay import count_messages
+
+    return count_messages(path, topic)
 
 
 def annotate_many(
@@ -441,7 +478,7 @@ def annotate_many(
         out: See :func:`output_paths`.
         options: Annotation options.
         workers: Pool size; ``None``: min(inputs, CPU count). 1 runs in this process.
-        show_progress: A tqdm bar (bytes for one input, logs for several).
+        show_progress: A tqdm bar (frames for one input or one worker, logs for several workers).
 
     Returns:
         The merged summary of the logs that succeeded, and the failures.
@@ -461,23 +498,27 @@ def annotate_many(
     failures: list[AnnotateFailure] = []
     if workers == 1 or len(dsts) == 1:
         for src, dst in zip(inputs, dsts, strict=True):
-            size = Path(src).stat().st_size if Path(src).is_file() else 0
-            with tqdm(total=size, unit="B", unit_scale=True, desc=Path(src).name, disable=not show_progress) as bar:
-                try:
-                    total.merge(annotate_file(src, dst, options, predictor=predictor, progress=bar.update))
-                except GraphsimInputError as exc:
-                    failures.append(AnnotateFailure(input=str(src), error=str(exc)))
+            frames = _count_frames(Path(src), options.tracks_topic) if show_progress else None
+            with tqdm(total=frames, unit="frame", desc=Path(src).name, disable=not show_progress) as bar:
+                result = _annotate_one(src, dst, options, predictor=predictor, progress=bar.update)
+            if isinstance(result, AnnotateFailure):
+                failures.append(result)
+            else:
+                total.merge(result)
     else:
         ctx = multiprocessing.get_context("spawn")
         with (
             concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool,
             tqdm(total=len(dsts), unit="log", desc="annotate", disable=not show_progress) as bar,
         ):
-            futures = [
-                pool.submit(_annotate_worker, str(s), str(d), options) for s, d in zip(inputs, dsts, strict=True)
-            ]
+            futures = {
+                pool.submit(_annotate_one, str(s), str(d), options): s for s, d in zip(inputs, dsts, strict=True)
+            }
             for future in concurrent.futures.as_completed(futures):
-                result = future.result()
+                try:
+                    result = future.result()
+                except Exception as exc:  # the worker process died (e.g. killed for memory)
+                    result = _failure(futures[future], exc)
                 if isinstance(result, AnnotateFailure):
                     failures.append(result)
                 else:
@@ -502,5 +543,5 @@ def format_summary(summary: AnnotateSummary, failures: Sequence[AnnotateFailure]
     if summary.dropped:
         lines.append("dropped frames: " + ", ".join(f"{k} {v}" for k, v in sorted(summary.dropped.items())))
     lines += [f"  -> {o}" for o in summary.outputs]
-    lines += [f"FAILED {f.input}: {f.error}" for f in failures]
+    lines += [f"FAILED: {f.error}" for f in failures]  # the error names the file
     return "\n".join(lines)

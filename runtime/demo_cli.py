@@ -41,7 +41,8 @@ def run(args: argparse.Namespace) -> int:
     print(format_summary(result.summary, []))
     print(
         f"\nOpen {result.output_log.resolve()} in Foxglove (https://app.foxglove.dev, or the desktop app:\n"
-        "File > Open local file), add a 3D panel and enable /graphsim/scene: pedestrians are boxes from\n"
-        "green (not crossing) to red (crossing); /graphsim/crossing holds the raw predictions."
+        "File > Open local file), add a 3D panel and enable /graphsim/scene and /graphsim/scene_map:\n"
+        "pedestrians are boxes from green (not crossing) to red (crossing) over the lane map;\n"
+        "/graphsim/crossing holds the raw predictions."
     )
     return 0

@@ -3,7 +3,9 @@
 Every pedestrian of a tracks frame is a cube coloured from green (probability 0) to red
 (probability 1), grey while it has no prediction yet, with its probability as a text label.
 The lane map is drawn once as lines (lanes, crosswalks, drivable areas) in an entity that never
-expires. Entities reuse their ids, so each message replaces the previous frame's drawing.
+expires, on its own topic: Foxglove restores the latest message of each topic when the user seeks,
+so on the pedestrians' topic the map would vanish after a seek. Entities reuse their ids, so each
+message replaces the previous frame's drawing.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from graphsim.runtime.proto import pb
 from graphsim.runtime.tracks import Category
 
-TOPIC_SCENE = "/graphsim/scene"
+TOPIC_SCENE = "/graphsim/scene"  # pedestrians, one SceneUpdate per tracks frame
+TOPIC_SCENE_MAP = "/graphsim/scene_map"  # the lane map, one SceneUpdate per log
 PEDESTRIANS_ENTITY = "graphsim-pedestrians"
 MAP_ENTITY = "graphsim-map"
 _NO_PREDICTION = Color(r=0.6, g=0.6, b=0.6, a=0.8)

@@ -255,10 +255,13 @@ class VehicleState:
         """Use ``lane_map`` from the next frame on (history is kept).
 
         Raises:
-            GraphsimInputError: The map fails the preprocessing's validation.
+            GraphsimInputError: The map has no lanes (an empty payload decodes to an empty map,
+                which must not replace a real one) or fails the preprocessing's validation.
         """
         from graphsim.runtime.preprocess import Preprocessor
 
+        if not lane_map.lanes:
+            raise GraphsimInputError("the lane map has no lanes (field 'lanes')")
         self._preprocessor = Preprocessor(lane_map, self.predictor.metadata.preprocess)
 
     @property

@@ -1,15 +1,18 @@
 """``graphsim-stream``: crossing predictions over zenoh, live, one predictor state per vehicle.
 
-The server subscribes to ``<prefix>/*/tracks`` and ``<prefix>/*/map`` (key layout in
+The server takes ``<prefix>/*/tracks`` and ``<prefix>/*/map`` (key layout in
 :mod:`graphsim.runtime.zenohio`) and answers every tracks frame it accepts with one
 ``CrossingPredictions`` on ``<prefix>/<vehicle>/crossing``, stamped with the frame's time.
 
-Threading: zenoh delivers samples on its own threads. The callbacks only check the payload
+Threading: zenoh delivers samples on its own threads. One subscriber on ``<prefix>/*/*``
+takes both tracks and maps: zenoh-python runs each subscriber's callback on its own thread,
+so with two subscribers a vehicle's map could overtake, or fall behind, the frames published
+after it; one subscriber keeps each link's order. The callback only checks the payload
 size and put the raw bytes on one bounded FIFO queue; a single worker thread decodes, runs
 the :class:`~graphsim.runtime.predictor.VehicleState` of the sample's vehicle and publishes.
 So inference never blocks zenoh, per-vehicle order is kept (one FIFO, one consumer), and
-when the worker falls behind by ``queue_size`` messages the newest are dropped and counted
-as ``queue_full`` rather than growing memory. One worker is deliberate: the deployment
+when the worker falls behind by ``queue_size`` messages or ``max_queued_bytes`` bytes the
+newest are dropped and counted as ``queue_full`` rather than growing memory. One worker is deliberate: the deployment
 target is one core per stream; ``intra_op_threads`` parallelises inside inference.
 
 Bad input never stops the process: every refused message is counted under a
@@ -49,7 +52,7 @@ from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.logio import TOPIC_MAP, read_map
 from graphsim.runtime.predictor import FrameRejectedError, Predictor, StateConfig, VehicleState
 from graphsim.runtime.proto import pb
-from graphsim.runtime.timing import STAGES, StageTimes
+from graphsim.runtime.timing import STAGES, StageTimes, percentiles
 from graphsim.runtime.zenohio import (
     CROSSING,
     MAP,
@@ -69,7 +72,7 @@ log = logging.getLogger(__name__)
 class DropReason(enum.Enum):
     """Why the stream dropped a message (keys of the status ``dropped`` mapping)."""
 
-    QUEUE_FULL = "queue_full"  # the worker was ``queue_size`` messages behind
+    QUEUE_FULL = "queue_full"  # the worker was ``queue_size`` messages or ``max_queued_bytes`` behind
     PAYLOAD_TOO_LARGE = "payload_too_large"  # more than ``max_payload_bytes``
     VEHICLE_CAP = "vehicle_cap"  # a new vehicle while ``max_vehicles`` are held
     MALFORMED = "malformed"  # undecodable, or a field fails validation (NaN, missing ego, ...)
@@ -100,6 +103,8 @@ class StreamConfig:
             (a zenoh get; ``graphsim replay`` answers it) at most this often. This recovers the
             map a publisher sent once before this process (re)started.
         queue_size: Messages waiting for the worker; more are dropped as ``queue_full``.
+        max_queued_bytes: Payload bytes waiting for the worker; more are dropped as
+            ``queue_full`` (``queue_size`` full-size payloads alone could hold gigabytes).
         latency_samples: Recent latencies kept per vehicle and process for the percentiles.
         intra_op_threads: onnxruntime intra-op threads.
     """
@@ -115,17 +120,30 @@ class StreamConfig:
     restart_after_backward_s: float = 2.0
     map_query_interval_s: float = 1.0
     queue_size: int = 1024
+    max_queued_bytes: int = 64 << 20
     latency_samples: int = 2048
     intra_op_threads: int = 1
 
     def __post_init__(self) -> None:
         check_prefix(self.prefix)
-        for name in ("max_payload_bytes", "max_vehicles", "queue_size", "latency_samples", "intra_op_threads"):
+        for name in (
+            "max_payload_bytes",
+            "max_vehicles",
+            "queue_size",
+            "max_queued_bytes",
+            "latency_samples",
+            "intra_op_threads",
+        ):
             if getattr(self, name) < 1:
                 raise GraphsimInputError(f"stream config field '{name}' must be >= 1, got {getattr(self, name)}")
         for name in ("idle_eviction_s", "track_idle_timeout_s", "restart_after_backward_s", "map_query_interval_s"):
             if not getattr(self, name) > 0:
                 raise GraphsimInputError(f"stream config field '{name}' must be > 0, got {getattr(self, name)}")
+        if self.max_queued_bytes < self.max_payload_bytes:
+            raise GraphsimInputError(
+                f"stream config field 'max_queued_bytes' ({self.max_queued_bytes}) must be >= "
+                f"max_payload_bytes ({self.max_payload_bytes}) so a payload within the cap can be queued"
+            )
         self.state_config()  # validates the per-vehicle caps
 
     def state_config(self) -> StateConfig:
@@ -136,6 +154,9 @@ class StreamConfig:
             idle_timeout_s=self.track_idle_timeout_s,
             restart_after_backward_s=self.restart_after_backward_s,
         )
+
+
+MAX_ERROR_CHARS = 500  # last_error is a hint for operators; a hostile payload must not bloat it
 
 
 class Counters:
@@ -156,7 +177,7 @@ class Counters:
         """Count one dropped message."""
         self.dropped[reason] = self.dropped.get(reason, 0) + 1
         if error:
-            self.last_error = f"{reason.value}: {error}"
+            self.last_error = f"{reason.value}: {error}"[:MAX_ERROR_CHARS]
 
     def record(self, latency_ms: float, times: StageTimes) -> None:
         """Count one published prediction and its latency (arrival to publish) and stage times."""
@@ -182,12 +203,11 @@ class Counters:
 
 
 def _percentiles(samples_ms: deque[float]) -> dict[str, float | int | None]:
-    lat = np.asarray(samples_ms, dtype=np.float64)
-    return {
-        "p50": float(np.percentile(lat, 50)) if lat.size else None,
-        "p99": float(np.percentile(lat, 99)) if lat.size else None,
-        "samples": int(lat.size),
-    }
+    """``{"p50", "p99", "samples"}`` of recent latencies, ms; ``None`` percentiles when empty (JSON null)."""
+    if not samples_ms:
+        return {"p50": None, "p99": None, "samples": 0}
+    pct = percentiles(np.asarray(samples_ms, dtype=np.float64))
+    return {"p50": pct.median, "p99": pct.p99, "samples": len(samples_ms)}
 
 
 class _Vehicle:
@@ -234,6 +254,7 @@ class StreamServer:
         self._default_map_bytes = None if default_map is None else default_map.SerializeToString(deterministic=True)
         self._state_config = config.state_config()
         self._queue: queue.Queue[_Item] = queue.Queue(maxsize=config.queue_size)
+        self._queued_bytes = 0  # payload bytes in the queue, guarded by _lock
         self._lock = threading.Lock()  # guards counters and the vehicle table
         self._vehicles: dict[str, _Vehicle] = {}
         self._totals = Counters(config.latency_samples)
@@ -262,8 +283,8 @@ class StreamServer:
         self._worker.start()
         s = self._session
         self._declared = [
-            s.declare_subscriber(f"{prefix}/*/{TRACKS}", lambda sample: self._on_sample(sample, TRACKS)),
-            s.declare_subscriber(f"{prefix}/*/{MAP}", lambda sample: self._on_sample(sample, MAP)),
+            # REMOTE: this session's own crossing publications must not come back to it.
+            s.declare_subscriber(f"{prefix}/*/*", self._on_input, allowed_origin=zenoh.Locality.REMOTE),
             s.declare_queryable(f"{prefix}/{STATUS}", self._on_process_status),
             s.declare_queryable(f"{prefix}/*/{STATUS}", self._on_vehicle_status),
         ]
@@ -312,6 +333,7 @@ class StreamServer:
                 evicted_vehicles=self._evicted,
                 queue_depth=self._queue.qsize(),
                 queue_size=self.config.queue_size,
+                queued_bytes=self._queued_bytes,
             )
         return out
 
@@ -351,6 +373,12 @@ class StreamServer:
 
     # --- zenoh callbacks (zenoh threads: no decoding, no inference) --------------------------
 
+    def _on_input(self, sample: zenoh.Sample) -> None:
+        """Every sample under ``<prefix>/*/*``: tracks and maps go on, anything else is not ours."""
+        leaf = str(sample.key_expr).rsplit("/", 1)[-1]
+        if leaf in (TRACKS, MAP):
+            self._on_sample(sample, leaf)
+
     def _on_sample(self, sample: zenoh.Sample, leaf: str) -> None:
         received_ns = time.perf_counter_ns()
         vehicle = vehicle_of(self.config.prefix, str(sample.key_expr), leaf)
@@ -365,10 +393,18 @@ class StreamServer:
                 f"{leaf} payload of {size} bytes exceeds max_payload_bytes {self.config.max_payload_bytes}",
             )
             return
-        try:
-            self._queue.put_nowait(_Item(leaf, vehicle, sample.payload.to_bytes(), received_ns))
-        except queue.Full:
-            self._count_early_drop(vehicle, leaf, DropReason.QUEUE_FULL, "worker queue full")
+        with self._lock:
+            fits = self._queued_bytes + size <= self.config.max_queued_bytes
+            if fits:
+                self._queued_bytes += size
+        if fits:
+            try:
+                self._queue.put_nowait(_Item(leaf, vehicle, sample.payload.to_bytes(), received_ns))
+                return
+            except queue.Full:
+                with self._lock:
+                    self._queued_bytes -= size
+        self._count_early_drop(vehicle, leaf, DropReason.QUEUE_FULL, "worker queue full")
 
     def _count_early_drop(self, vehicle: str, leaf: str, reason: DropReason, error: str) -> None:
         with self._lock:
@@ -393,6 +429,8 @@ class StreamServer:
             except queue.Empty:
                 item = None
             if item is not None:
+                with self._lock:
+                    self._queued_bytes -= len(item.payload)
                 try:
                     self._handle(item)
                 except Exception as exc:  # never let one message stop the stream

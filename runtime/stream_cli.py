@@ -30,6 +30,7 @@ _CONFIG_FLAGS = {
     "restart_after_backward_s": float,
     "map_query_interval_s": float,
     "queue_size": int,
+    "max_queued_bytes": int,
     "intra_op_threads": int,
 }
 

@@ -27,6 +27,18 @@ sys.meta_path.insert(0, _Block())
         "graphsim.runtime.preprocess",
         "graphsim.runtime.logio",
         "graphsim.runtime.cli",
+        "graphsim.runtime.predictor",
+        "graphsim.runtime.timing",
+        "graphsim.runtime.annotate",
+        "graphsim.runtime.annotate_cli",
+        "graphsim.runtime.foxglove_scene",
+        "graphsim.runtime.demo",
+        "graphsim.runtime.demo_cli",
+        "graphsim.runtime.stream",
+        "graphsim.runtime.stream_cli",
+        "graphsim.runtime.replay",
+        "graphsim.runtime.replay_cli",
+        "graphsim.runtime.zenohio",
     ],
 )
 def test_runtime_imports_without_heavy_dependencies(module):

@@ -15,7 +15,7 @@ from graphsim.runtime.annotate import (
 )
 from graphsim.runtime.cli import main
 from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.foxglove_scene import TOPIC_SCENE
+from graphsim.runtime.foxglove_scene import TOPIC_SCENE, TOPIC_SCENE_MAP
 from graphsim.runtime.logio import TOPIC_CROSSING, LogWriter, iter_log
 from graphsim.runtime.predictor import Predictor, VehicleState
 from graphsim.runtime.proto import pb
@@ -135,11 +135,15 @@ def test_foxglove_scene_draws_every_pedestrian(tmp_path, options):
     annotate_file(src, dst, replace(options, foxglove=True))
     schemas, channels, messages, _, _ = raw_records(dst)
     scene = [m for m in messages if channels[m.channel_id].topic == TOPIC_SCENE]
-    assert schemas[channels[scene[0].channel_id].schema_id].name == "foxglove.SceneUpdate"
-    updates = [SceneUpdate.FromString(m.data) for m in scene]
-    assert updates[0].entities[0].id == "graphsim-map" and len(updates[0].entities[0].lines) > 0
-    peds = [u for u in updates if u.entities[0].id == "graphsim-pedestrians"]
-    assert len(peds) == 8
+    map_scene = [m for m in messages if channels[m.channel_id].topic == TOPIC_SCENE_MAP]
+    for m in (scene[0], map_scene[0]):
+        assert schemas[channels[m.channel_id].schema_id].name == "foxglove.SceneUpdate"
+    # The map once on its own topic (Foxglove restores the latest message per topic on a seek).
+    (map_update,) = [SceneUpdate.FromString(m.data) for m in map_scene]
+    assert map_update.entities[0].id == "graphsim-map" and len(map_update.entities[0].lines) > 0
+    assert map_scene[0].log_time == scene[0].log_time
+    peds = [SceneUpdate.FromString(m.data) for m in scene]
+    assert [u.entities[0].id for u in peds] == ["graphsim-pedestrians"] * 8
     assert all(len(u.entities[0].cubes) == 3 for u in peds)
     # Red grows with probability; before a prediction the boxes are grey.
     assert peds[0].entities[0].cubes[0].color.r == pytest.approx(0.6)
@@ -207,8 +211,8 @@ def test_log_with_an_empty_map_is_refused_naming_the_file(tmp_path, options):
     assert list(tmp_path.glob("out.mcap*")) == []
 
 
-def test_pedestrians_count_tracks_not_a_set_of_every_id(tmp_path, options):
-    """A pedestrian id unseen for longer than idle_timeout_s is a new track (bounded memory)."""
+def test_pedestrians_are_distinct_ids_even_across_track_eviction(tmp_path, options):
+    """The predictor forgets ped-0 while it is away; the summary still counts it once."""
     src = tmp_path / "gap.mcap"
     frames = synthetic_scene(2, 4, 40)
     with LogWriter(src) as w:
@@ -219,7 +223,7 @@ def test_pedestrians_count_tracks_not_a_set_of_every_id(tmp_path, options):
                 del msg.objects[:]
                 msg.objects.extend(keep)
             w.write_tracks(msg)
-    assert annotate_file(src, tmp_path / "out.mcap", options).pedestrians == 3
+    assert annotate_file(src, tmp_path / "out.mcap", options).pedestrians == 2
 
 
 def test_bad_frame_fails_the_log_or_is_skipped_and_counted(tmp_path, options):

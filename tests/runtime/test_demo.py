@@ -1,9 +1,10 @@
+from collections import Counter
+
 import pytest
-from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from graphsim.runtime.cli import main
 from graphsim.runtime.demo import ANNOTATED_NAME, bundled_demo_log, run_demo
-from graphsim.runtime.foxglove_scene import TOPIC_SCENE
+from graphsim.runtime.foxglove_scene import TOPIC_SCENE, TOPIC_SCENE_MAP
 from graphsim.runtime.logio import TOPIC_CROSSING, TOPIC_TRACKS, iter_log
 
 
@@ -30,10 +31,19 @@ def test_demo_falls_back_to_the_bundled_log(tmp_path, graphsim_model_path, capsy
     assert sum(len(p.pedestrians) for p in predictions) > 0
     # The scene channel is decodable foxglove data (iter_log skips foxglove schemas).
     from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
 
     with open(output, "rb") as f:
-        scenes = [SceneUpdate.FromString(m.data) for _, _, m in make_reader(f).iter_messages(topics=[TOPIC_SCENE])]
-    assert len(scenes) == frames + 1  # the map once, then one per frame
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        scenes = Counter(
+            (channel.topic, decoded.DESCRIPTOR.full_name, decoded.entities[0].id)
+            for _, channel, _, decoded in reader.iter_decoded_messages(topics=[TOPIC_SCENE, TOPIC_SCENE_MAP])
+        )
+    # Decoded from the log's own schema, as Foxglove reads it: the map once, the pedestrians per frame.
+    assert scenes == {
+        (TOPIC_SCENE, "foxglove.SceneUpdate", "graphsim-pedestrians"): frames,
+        (TOPIC_SCENE_MAP, "foxglove.SceneUpdate", "graphsim-map"): 1,
+    }
 
 
 def test_demo_simulates_when_sumo_is_installed(tmp_path, graphsim_model_path):

@@ -229,6 +229,27 @@ def test_a_restarted_stream_recovers_the_map_from_a_running_replay(tmp_path, pre
     assert any(a.pedestrians for a in answers)
 
 
+def test_a_map_published_before_the_frames_is_used_for_all_of_them(predictor, port):
+    """Map and tracks share one subscriber: a map cannot fall behind the frames sent after it."""
+    frames = [m.SerializeToString() for m in synthetic_scene(2, 4, 6)]
+    map_bytes = grid_lane_map().SerializeToString()
+    vehicles = [f"m{i}" for i in range(10)]
+    with stream(predictor, port) as (server, collector):
+        client = collector.session
+        pubs = {
+            v: (publisher(client, f"graphsim/{v}/map"), publisher(client, f"graphsim/{v}/tracks")) for v in vehicles
+        }
+        for map_pub, tracks_pub in pubs.values():
+            map_pub.put(map_bytes)
+            for data in frames:
+                tracks_pub.put(data)
+        answers = {v: collector.wait_for(v, 6) for v in vehicles}
+        total = server.status()
+    assert total["frames_without_map"] == 0 and total["dropped"] == {}
+    for v in vehicles:
+        assert [len(a.pedestrians) for a in answers[v]] == [0, 0, 0, 0, 2, 2], v
+
+
 def test_frames_before_the_map_are_answered_and_history_kept(predictor, port):
     frames = list(synthetic_scene(2, 4, 10))
     with stream(predictor, port) as (server, collector):

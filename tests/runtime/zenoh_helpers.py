@@ -10,12 +10,11 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from graphsim.runtime.logio import LogWriter
 from graphsim.runtime.predictor import Predictor
 from graphsim.runtime.proto import pb
 from graphsim.runtime.stream import StreamConfig, StreamServer
 from graphsim.runtime.zenohio import CROSSING, open_session, vehicle_of
-from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene, write_scene_log
 from graphsim.tools.bench.zenoh_bench import free_tcp_port, loopback_settings, query_status
 
 __all__ = ["Collector", "free_tcp_port", "loopback_settings", "running_server", "status", "stream", "write_log"]
@@ -25,13 +24,8 @@ def write_log(
     path: Path, frames: int = 30, pedestrians: int = 4, objects: int = 12, with_map: bool = True, seed: int = 0
 ) -> Path:
     """A small synthetic graphsim log: the map (at the first frame's time) and ``frames`` tracks frames."""
-    with LogWriter(path) as w:
-        scene = list(synthetic_scene(pedestrians, objects, frames, seed=seed))
-        if with_map:
-            w.write_map(grid_lane_map(), scene[0].timestamp_ns)
-        for msg in scene:
-            w.write_tracks(msg)
-    return path
+    scene = list(synthetic_scene(pedestrians, objects, frames, seed=seed))
+    return write_scene_log(path, grid_lane_map() if with_map else None, scene)
 
 
 @contextlib.contextmanager

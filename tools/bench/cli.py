@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-torch", action="store_true", help="runtime: skip the torch eager comparison")
     parser.add_argument("--no-annotate", action="store_true", help="runtime: skip the annotate throughput")
     parser.add_argument("--no-zenoh", action="store_true", help="runtime: skip the zenoh end-to-end latency")
-    parser.add_argument("--zenoh-duration", type=float, default=20.0, help="runtime: seconds of 10 Hz zenoh traffic")
+    parser.add_argument("--zenoh-duration-s", type=float, default=20.0, help="runtime: seconds of 10 Hz zenoh traffic")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -86,7 +86,7 @@ def _print_table(result: dict[str, Any], benchmark: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run one benchmark; exit 1 if the zenoh run lost frames."""
+    """Run one benchmark; exit 1 if the zenoh run lost frames or the stream did not exit cleanly."""
     if args.windows < 1:
         raise GraphsimInputError(f"--windows must be >= 1, got {args.windows}")
     with _single_thread():
@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
                 torch_ratio=not args.no_torch,
                 annotate=not args.no_annotate,
                 zenoh=not args.no_zenoh,
-                zenoh_duration_s=args.zenoh_duration,
+                zenoh_duration_s=args.zenoh_duration_s,
                 seed=args.seed,
                 show_progress=not args.no_progress,
             )
@@ -118,4 +118,5 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_table(result, args.benchmark)
     zenoh = result.get("zenoh")
-    return 1 if zenoh and zenoh["frames_answered"] != zenoh["frames_sent"] else 0
+    failed = zenoh is not None and (zenoh["frames_answered"] != zenoh["frames_sent"] or zenoh["stream_exit_code"] != 0)
+    return 1 if failed else 0

@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from graphsim.runtime.errors import require_extra
 from graphsim.runtime.timing import STAGES
 
@@ -84,6 +86,43 @@ def plot_runtime(result: dict[str, Any], path: str | Path) -> Path:
     ax.set_ylabel("ms per frame (one thread)")
     ax.set_title("graphsim runtime latency per frame (median)")
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_latency(samples_ms: np.ndarray, result: dict[str, Any], path: str | Path) -> Path:
+    """Per-frame end-to-end latency over the run and its distribution, as a PNG.
+
+    Args:
+        samples_ms: (F,) latencies in send order, ms.
+        result: The bench result (for the title).
+        path: Output ``.png``.
+    """
+    require_extra("matplotlib", "train")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_t, ax_c) = plt.subplots(1, 2, figsize=(11, 4))
+    # Samples are in send order, all vehicles of a tick together; the first 5 ticks are untimed.
+    tick_s = np.arange(samples_ms.size) / result["vehicles"] / result["rate_hz"] + 5 / result["rate_hz"]
+    ax_t.plot(tick_s, samples_ms, lw=0.8)
+    ax_t.set(xlabel="time since the first frame, s", ylabel="publish → prediction, ms", yscale="log")
+    ordered = np.sort(samples_ms)
+    ax_c.plot(ordered, np.arange(1, ordered.size + 1) / max(ordered.size, 1))
+    ax_c.axvline(10.0, color="grey", ls="--", lw=0.8, label="10 ms goal (p99)")
+    ax_c.set(xlabel="publish → prediction, ms", ylabel="fraction of frames", xscale="log")
+    ax_c.legend()
+    lat = result["latency_ms"]
+    fig.suptitle(
+        f"graphsim-stream over zenoh, {result['pedestrians']} pedestrians / {result['objects']} objects at "
+        f"{result['rate_hz']:g} Hz: median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
+    )
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -256,11 +256,12 @@ def synthetic_scene(
     return frames
 
 
-def write_scene_log(path: str | Path, lane_map: pb.LaneMap, frames: list[pb.TrackedObjects]) -> Path:
-    """Write a map and tracks frames as a graphsim log; returns the path."""
+def write_scene_log(path: str | Path, lane_map: pb.LaneMap | None, frames: list[pb.TrackedObjects]) -> Path:
+    """Write a map (stamped with the first frame's time; none if ``None``) and tracks frames as a graphsim log."""
     path = Path(path)
     with LogWriter(path) as writer:
-        writer.write_map(lane_map, frames[0].timestamp_ns if frames else 0)
+        if lane_map is not None:
+            writer.write_map(lane_map, frames[0].timestamp_ns if frames else 0)
         for msg in frames:
             writer.write_tracks(msg)
     return path

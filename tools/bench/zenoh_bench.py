@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError, require_extra
+from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 from graphsim.runtime.timing import percentiles
 from graphsim.runtime.zenohio import (
@@ -71,21 +71,6 @@ def query_status(session: Any, key: str, timeout_s: float = 2.0) -> dict[str, An
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())
     return None
-
-
-def wait_for_status(session: Any, key: str, timeout_s: float) -> dict[str, Any]:
-    """Poll a status queryable until it answers (the stream is up and routed).
-
-    Raises:
-        TimeoutError: Nothing answered within ``timeout_s``.
-    """
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        status = query_status(session, key, timeout_s=0.5)
-        if status is not None:
-            return status
-        time.sleep(0.1)
-    raise TimeoutError(f"no reply on '{key}' within {timeout_s} s")
 
 
 def stream_command(
@@ -274,42 +259,6 @@ def _run_publisher(
     }
 
 
-def plot_latency(samples_ms: np.ndarray, result: dict[str, Any], path: str | Path) -> Path:
-    """Per-frame end-to-end latency over the run and its distribution, as a PNG.
-
-    Args:
-        samples_ms: (F,) latencies in send order, ms.
-        result: The bench result (for the title).
-        path: Output ``.png``.
-    """
-    require_extra("matplotlib", "train")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax_t, ax_c) = plt.subplots(1, 2, figsize=(11, 4))
-    # Samples are in send order, all vehicles of a tick together; the first 5 ticks are untimed.
-    tick_s = np.arange(samples_ms.size) / result["vehicles"] / result["rate_hz"] + 5 / result["rate_hz"]
-    ax_t.plot(tick_s, samples_ms, lw=0.8)
-    ax_t.set(xlabel="time since the first frame, s", ylabel="publish → prediction, ms", yscale="log")
-    ordered = np.sort(samples_ms)
-    ax_c.plot(ordered, np.arange(1, ordered.size + 1) / max(ordered.size, 1))
-    ax_c.axvline(10.0, color="grey", ls="--", lw=0.8, label="10 ms goal (p99)")
-    ax_c.set(xlabel="publish → prediction, ms", ylabel="fraction of frames", xscale="log")
-    ax_c.legend()
-    lat = result["latency_ms"]
-    fig.suptitle(
-        f"graphsim-stream over zenoh, {result['pedestrians']} pedestrians / {result['objects']} objects at "
-        f"{result['rate_hz']:g} Hz: median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
-    )
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m graphsim.tools.bench.zenoh_bench``: print the JSON of :func:`bench_zenoh_latency`."""
     parser = argparse.ArgumentParser(prog="python -m graphsim.tools.bench.zenoh_bench", description=__doc__)
@@ -331,6 +280,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return_samples=args.plot is not None,
     )
     if args.plot is not None:
+        from graphsim.tools.bench.plots import plot_latency
+
         plot_latency(np.asarray(result.pop("samples_ms")), result, args.plot)
     print(json.dumps(result, indent=2))
     return 0 if result["frames_answered"] == result["frames_sent"] and result["stream_exit_code"] == 0 else 1

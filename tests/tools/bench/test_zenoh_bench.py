@@ -1,0 +1,32 @@
+"""The zenoh end-to-end latency bench and the annotate throughput bench, on tiny inputs."""
+
+import numpy as np
+import pytest
+
+from graphsim.tools.bench.plots import plot_latency
+from graphsim.tools.bench.runtime_bench import bench_annotate_throughput
+from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency
+from tests.runtime.zenoh_helpers import write_log
+
+
+@pytest.mark.timeout(120)
+def test_zenoh_latency_bench_answers_every_frame_and_plots(tmp_path, graphsim_model_path):
+    result = bench_zenoh_latency(
+        graphsim_model_path, duration_s=1.0, vehicles=2, pedestrians=2, objects=6, return_samples=True
+    )
+    assert result["frames_sent"] == 20 and result["frames_answered"] == 20
+    assert result["frames_timed"] == 2 * (10 - 5)  # the first window (5 frames) is not timed
+    assert result["stream_exit_code"] == 0
+    assert result["server_dropped"] == {}
+    assert 0 < result["latency_ms"]["median"] <= result["latency_ms"]["p99"] <= result["latency_ms"]["max"]
+    assert result["server_latency_ms"]["samples"] == 20
+    png = plot_latency(np.asarray(result["samples_ms"]), result, tmp_path / "plots" / "zenoh.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_annotate_throughput_bench(tmp_path, graphsim_model_path):
+    log = write_log(tmp_path / "scene.mcap", frames=12)
+    result = bench_annotate_throughput(str(graphsim_model_path), log)
+    assert result["log"] == "scene.mcap" and result["frames"] == 12
+    assert result["predictions"] == 4 * (12 - 4)
+    assert result["frames_per_s"] == pytest.approx(12 / result["wall_s"])
