@@ -1,9 +1,10 @@
 """Inference latency of an exported model: onnxruntime vs torch eager, side by side.
 
-``python -m graphsim.train.bench [--run RUN] [--nodes 24] [--threads 1]`` prints JSON: the ONNX
-file size and, for batch sizes 1 / 16 / 64 (targets per call), median and p99 latency of both
-backends on the same inputs. Without ``--run`` the default Graph-SIM architecture with
-untrained weights is measured (latency does not depend on the weight values).
+``python -m graphsim.train.bench [--run RUN | --preset paper|compact] [--nodes 24] [--threads 1]``
+prints JSON: the ONNX file size and, for batch sizes 1 / 16 / 64 (targets per call), median and
+p99 wall latency and median CPU time (``process_time``, robust on a loaded machine) of both
+backends on the same inputs. Without ``--run`` a :data:`MODEL_PRESETS` architecture (default
+"paper") with untrained weights is measured (latency does not depend on the weight values).
 """
 
 from __future__ import annotations
@@ -25,28 +26,30 @@ from graphsim.export.onnx_export import example_inputs, export_onnx, load_checkp
 from graphsim.runtime.config import PreprocessConfig
 from graphsim.runtime.configio import to_dict
 from graphsim.runtime.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
-from graphsim.train.model_config import ModelConfig
+from graphsim.train.model_config import MODEL_PRESETS
 from graphsim.train.models import build_model
 
 BATCH_SIZES = (1, 16, 64)
 
 
 def _latencies_ms(call: Callable[[], object], repeats: int, warmup: int = 5) -> np.ndarray:
+    """(repeats, 2) wall and CPU (process_time) milliseconds per call."""
     for _ in range(warmup):
         call()
-    out = np.empty(repeats)
+    out = np.empty((repeats, 2))
     for i in range(repeats):
-        start = time.perf_counter_ns()
+        wall, cpu = time.perf_counter_ns(), time.process_time_ns()
         call()
-        out[i] = (time.perf_counter_ns() - start) / 1e6
+        out[i] = (time.perf_counter_ns() - wall) / 1e6, (time.process_time_ns() - cpu) / 1e6
     return out
 
 
 def _summary(latencies_ms: np.ndarray, batch: int) -> dict[str, float]:
-    median = float(np.median(latencies_ms))
+    median = float(np.median(latencies_ms[:, 0]))
     return {
         "median_ms": round(median, 4),
-        "p99_ms": round(float(np.percentile(latencies_ms, 99)), 4),
+        "p99_ms": round(float(np.percentile(latencies_ms[:, 0], 99)), 4),
+        "cpu_median_ms": round(float(np.median(latencies_ms[:, 1])), 4),
         "windows_per_s": round(batch / median * 1e3, 1),
     }
 
@@ -73,7 +76,7 @@ def bench_inference(
 
     Returns:
         JSON-ready dict: file size, settings, and per batch size ``{"torch": {...}, "onnxruntime": {...}}``
-        with ``median_ms``, ``p99_ms`` and ``windows_per_s``; plus the max |Δp| between backends.
+        with ``median_ms``, ``p99_ms``, ``cpu_median_ms`` and ``windows_per_s``; plus the max |Δp| between backends.
     """
     torch.set_num_threads(threads)
     options = ort.SessionOptions()
@@ -115,7 +118,8 @@ def bench_inference(
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: print :func:`bench_inference`'s JSON."""
     parser = argparse.ArgumentParser(prog="python -m graphsim.train.bench", description=__doc__)
-    parser.add_argument("--run", help="training run folder or checkpoint (default: untrained default model)")
+    parser.add_argument("--run", help="training run folder or checkpoint (default: an untrained --preset model)")
+    parser.add_argument("--preset", choices=sorted(MODEL_PRESETS), default="paper", help="architecture without --run")
     parser.add_argument("--nodes", type=int, default=24, help="nodes per target graph N (default 24)")
     parser.add_argument("--threads", type=int, default=1, help="intra-op threads for both backends (default 1)")
     parser.add_argument("--repeats", type=int, default=100, help="timed calls per backend and batch size")
@@ -124,10 +128,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         model, metadata = load_checkpoint(args.run)
     else:
         torch.manual_seed(0)
-        config = ModelConfig()
+        config = MODEL_PRESETS[args.preset]
         model = build_model(config).eval()
         metadata = ModelMetadata(
-            model_id="untrained-default", preprocess=PreprocessConfig(), model_config=to_dict(config)
+            model_id=f"untrained-{args.preset}", preprocess=PreprocessConfig(), model_config=to_dict(config)
         )
     with tempfile.TemporaryDirectory() as tmp:
         path = export_onnx(model, metadata, Path(tmp) / "model.onnx")

@@ -18,11 +18,13 @@ normalisation skips padded nodes, so padded nodes change nothing real.
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from torch import nn
 
 from graphsim.train.model_config import GraphNorm
-from graphsim.train.normalization import MaskedBatchNorm, NodeLayerNorm
+from graphsim.train.normalization import ChannelShift, MaskedBatchNorm, NodeLayerNorm
 
 
 def graph_aggregate(x: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
@@ -130,3 +132,128 @@ class StGcnBlock(nn.Module):
         else:
             res = self.residual_norm(self.residual_conv(x_out_nodes), out_mask)
         return self.act_out(h + res) * out_mask[:, None, None, :]
+
+
+def _scale_conv(conv: nn.Conv2d, scale: torch.Tensor, shift: torch.Tensor | None) -> None:
+    """In place: conv(x) · scale (+ shift) per output channel, as the conv's own weight and bias."""
+    conv.weight.mul_(scale[:, None, None, None])
+    conv.bias.mul_(scale)
+    if shift is not None:
+        conv.bias.add_(shift)
+
+
+@torch.no_grad()
+def fold_block_norms(block: StGcnBlock) -> StGcnBlock:
+    """An eval-mode copy of ``block`` with its BatchNorms folded into the convolutions before them.
+
+    Eval-mode BN is y = x · s + t per channel. After the temporal and the residual convolution
+    both s and t fold into that convolution. After the graph convolution only s does:
+    A (X W s + b s) = s · A (X W + b), but the shift is not multiplied by A's row sums, so it
+    stays as a :class:`ChannelShift`. The same function as ``block.eval()`` up to float rounding;
+    blocks with :class:`NodeLayerNorm` (data-dependent) are returned unchanged (copied).
+
+    Args:
+        block: A trained block.
+
+    Returns:
+        A new block in eval mode; ``block`` is not modified.
+    """
+    folded = copy.deepcopy(block).eval()
+    if not isinstance(folded.norm1, MaskedBatchNorm):
+        return folded
+    scale, shift = folded.norm1.eval_affine()
+    _scale_conv(folded.spatial, scale, None)
+    folded.norm1 = ChannelShift(shift)
+    _scale_conv(folded.temporal, *folded.norm2.eval_affine())
+    folded.norm2 = ChannelShift()
+    if folded.residual_conv is not None:
+        _scale_conv(folded.residual_conv, *folded.residual_norm.eval_affine())
+        folded.residual_norm = ChannelShift()
+    return folded
+
+
+class TargetBlockGemm(nn.Module):
+    """A folded ``target_only`` block (:func:`fold_block_norms`) computed as matrix products.
+
+    Inference only. Node 0's activations are held as (B, T, C) so every convolution is one GEMM:
+    the 1×1 convolutions multiply by Wᵀ, and the temporal convolution becomes a product with
+    the K shifted copies of the zero-padded sequence side by side (K·C inputs), which
+    onnxruntime runs about twice as fast as its Conv on a (B, C, T, 1) tensor. The same function
+    as the block up to float rounding.
+
+    Args:
+        block: A block from :func:`fold_block_norms` built with ``target_only`` and MaskedBatchNorm.
+    """
+
+    def __init__(self, block: StGcnBlock) -> None:
+        super().__init__()
+        if not (block.target_only and isinstance(block.norm1, ChannelShift)):
+            raise ValueError("TargetBlockGemm needs a folded target_only block")
+        kernel = block.temporal.kernel_size[0]
+        self.pad = block.temporal.padding[0]
+        self.kernel = kernel
+        with torch.no_grad():
+            self.register_buffer("spatial_weight", block.spatial.weight[:, :, 0, 0].t().contiguous())  # (C_in, C_out)
+            self.register_buffer("spatial_bias", block.spatial.bias.clone())
+            self.register_buffer("shift1", block.norm1.shift.clone())
+            # (C_out, C_out, K, 1) -> (K·C_out, C_out), row k·C + c is tap k of input channel c.
+            temporal = block.temporal.weight[..., 0].permute(2, 1, 0).reshape(kernel * block.temporal.in_channels, -1)
+            self.register_buffer("temporal_weight", temporal.contiguous())
+            self.register_buffer("temporal_bias", block.temporal.bias.clone())
+            if block.residual_conv is None:
+                self.residual_weight = self.residual_bias = None
+            else:
+                self.register_buffer("residual_weight", block.residual_conv.weight[:, :, 0, 0].t().contiguous())
+                self.register_buffer("residual_bias", block.residual_conv.bias.clone())
+        self.act1 = copy.deepcopy(block.act1)
+        self.act_out = copy.deepcopy(block.act_out)
+
+    def forward(self, x: torch.Tensor, adjacency: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
+        """As :meth:`StGcnBlock.forward` with ``target_only``: (B, C_in, T, N) -> (B, C_out, T, 1)."""
+        row0 = adjacency[:, :, 0, :] * node_mask[:, None, :]  # (B, T, N)
+        frames = x.shape[2]
+        z = torch.einsum("btj,bctj->btc", row0, x)  # (A X) for node 0, (B, T, C_in)
+        h = z @ self.spatial_weight + self.spatial_bias * row0.sum(dim=-1, keepdim=True) + self.shift1
+        h = nn.functional.pad(self.act1(h), (0, 0, self.pad, self.pad))  # (B, T + 2·pad, C_out)
+        taps = torch.cat([h[:, k : k + frames] for k in range(self.kernel)], dim=-1)
+        h = taps @ self.temporal_weight + self.temporal_bias
+        res = x[..., 0].transpose(1, 2)  # (B, T, C_in)
+        if self.residual_weight is not None:
+            res = res @ self.residual_weight + self.residual_bias
+        out = self.act_out(h + res) * node_mask[:, :1, None]
+        return out.transpose(1, 2)[..., None]
+
+
+class GraphBlockGemm(nn.Module):
+    """A folded all-node block (:func:`fold_block_norms`, not ``target_only``) for inference.
+
+    The same function as the block up to float rounding, cheaper on large graphs: padded nodes
+    are masked in the (B, C, T, N) activations rather than in the (B, T, N, N) adjacency
+    (A diag(m) X = A (m ⊙ X); C < N for the 35 node features and 100 objects), and the
+    aggregation is a batched MatMul over (B, T, N, C) instead of an Einsum, which onnxruntime
+    runs several times slower.
+
+    Args:
+        block: A block from :func:`fold_block_norms` built without ``target_only``.
+    """
+
+    def __init__(self, block: StGcnBlock) -> None:
+        super().__init__()
+        if block.target_only:
+            raise ValueError("GraphBlockGemm needs an all-node block; use TargetBlockGemm for target_only")
+        self.block = block
+
+    def forward(self, x: torch.Tensor, adjacency: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
+        """As :meth:`StGcnBlock.forward`: (B, C_in, T, N) -> (B, C_out, T, N)."""
+        b = self.block
+        mask = node_mask[:, None, None, :]
+        if b.aggregate_first:
+            agg = (adjacency @ (x * mask).permute(0, 2, 3, 1)).permute(0, 3, 1, 2)  # (A_m X), (B, C_in, T, N)
+            row_sums = (adjacency @ node_mask[:, None, :, None])[..., 0]  # (A_m 1), (B, T, N)
+            h = nn.functional.conv2d(agg, b.spatial.weight) + b.spatial.bias[None, :, None, None] * row_sums[:, None]
+        else:
+            h = (adjacency @ (b.spatial(x) * mask).permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
+        h = b.act1(b.norm1(h, node_mask))
+        h = b.norm2(b.temporal(h), node_mask)
+        res = x if b.residual_conv is None else b.residual_norm(b.residual_conv(x), node_mask)
+        return b.act_out(h + res) * mask

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -13,8 +14,9 @@ from torch import nn
 from graphsim.runtime.config import PreprocessConfig
 from graphsim.runtime.inputs import GraphInputs
 from graphsim.train.baselines import SfGruModel
+from graphsim.train.gcn import GraphBlockGemm, TargetBlockGemm, fold_block_norms
 from graphsim.train.graphsim_model import GraphSimModel
-from graphsim.train.model_config import ModelConfig, ModelKind
+from graphsim.train.model_config import GraphNorm, ModelConfig, ModelKind
 from graphsim.train.normalization import DynamicsNormalizer
 
 
@@ -25,6 +27,22 @@ def build_model(config: ModelConfig) -> nn.Module:
         return SfGruModel(config)
     # Social-STGCNN is Graph-SIM's network on location-only nodes (the paper's adaptation).
     return GraphSimModel(config)
+
+
+def inference_copy(model: nn.Module) -> nn.Module:
+    """An eval-mode copy of ``model`` rewritten for inference export, the same function up to float
+    rounding: st-gcn BatchNorms folded into the convolutions (:func:`graphsim.train.gcn.fold_block_norms`)
+    the all-node layer's aggregation as a MatMul (:class:`graphsim.train.gcn.GraphBlockGemm`) and the
+    target-only layer as GEMMs (:class:`graphsim.train.gcn.TargetBlockGemm`). Kinds without
+    st-gcn BatchNorm are copied as they are."""
+    folded = copy.deepcopy(model).eval()
+    if isinstance(folded, GraphSimModel):
+        folded.gcn1 = fold_block_norms(folded.gcn1)
+        folded.gcn2 = fold_block_norms(folded.gcn2)
+        folded.gcn1 = GraphBlockGemm(folded.gcn1)
+        if folded.config.graph_norm is GraphNorm.MASKED_BATCH:
+            folded.gcn2 = TargetBlockGemm(folded.gcn2)
+    return folded
 
 
 def model_config_for(kind: ModelKind, preprocess: PreprocessConfig, **overrides: Any) -> ModelConfig:

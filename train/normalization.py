@@ -49,11 +49,30 @@ class MaskedBatchNorm(nn.Module):
                 unbiased = var * count / torch.clamp(count - 1, min=1.0)
                 self.running_mean.lerp_(mean, self.momentum)
                 self.running_var.lerp_(unbiased, self.momentum)
+            scale = self.weight * torch.rsqrt(var + self.eps)
+            shift = self.bias - mean * scale
         else:
-            mean, var = self.running_mean, self.running_var
-        scale = self.weight * torch.rsqrt(var + self.eps)
-        shift = self.bias - mean * scale
+            scale, shift = self.eval_affine()
         return x * scale[None, :, None, None] + shift[None, :, None, None]
+
+    def eval_affine(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eval mode's per-channel (scale, shift), each (C,): y = x · scale + shift."""
+        scale = self.weight * torch.rsqrt(self.running_var + self.eps)
+        return scale, self.bias - self.running_mean * scale
+
+
+class ChannelShift(nn.Module):
+    """What is left of an eval-mode :class:`MaskedBatchNorm` once its scale is folded into the
+    convolution before it (:func:`graphsim.train.gcn.fold_block_norms`): a per-channel shift, or
+    nothing when the shift went into that convolution's bias too."""
+
+    def __init__(self, shift: torch.Tensor | None = None) -> None:
+        super().__init__()
+        self.register_buffer("shift", None if shift is None else shift.detach().clone())
+
+    def forward(self, x: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
+        """(B, C, T, N) -> (B, C, T, N); ``node_mask`` is unused (the map is per channel)."""
+        return x if self.shift is None else x + self.shift[None, :, None, None]
 
 
 class NodeLayerNorm(nn.Module):

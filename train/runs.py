@@ -194,6 +194,9 @@ def train_run(
     """Prepare ``data_dir``, train ``choice`` and write the run folder ``run_dir``."""
     data_config = data_config or DataConfig()
     pre = preprocess_for(choice, preprocess or PreprocessConfig())
+    if choice is not ModelChoice.LOGREG:
+        # imported before training, so a broken install fails now and not after the last epoch
+        from graphsim.export.onnx_export import save_checkpoint
     start = time.perf_counter()
     data = prepare_dataset(data_dir, pre, data_config, cache_dir, progress)
     prepare_s = time.perf_counter() - start
@@ -209,8 +212,6 @@ def train_run(
         history: list[dict[str, Any]] = []
         train_s, wps, epochs = fit_s, math.nan, 0
     else:
-        from graphsim.export.onnx_export import save_checkpoint
-
         assert model.result is not None and model.model_config is not None
         save_checkpoint(
             run_dir,

@@ -265,7 +265,9 @@ def _write_outputs(report: dict[str, Any], results: dict[str, VariantResult], ta
 
 def _cell(res: VariantResult, name: str) -> str:
     mean, std = res.summary(name)
-    return "n/a" if math.isnan(mean) else f"{mean:.3f} ± {std:.3f}"
+    if math.isnan(mean):
+        return "n/a"
+    return f"{mean:.3f}" if len(res.seeds) == 1 else f"{mean:.3f} ± {std:.3f}"
 
 
 def tables_markdown(results: dict[str, VariantResult], tables: Sequence[str]) -> str:

@@ -74,8 +74,9 @@ class TrainConfig:
 TRAIN_CONFIGS: dict[str, TrainConfig] = {
     # Section V-A of the paper.
     "paper": TrainConfig(learning_rate=2e-6, batch_size=16, epochs=10),
-    # Ours (docs/results.md): the paper's lr barely moves the weights in 10 epochs on a few thousand
-    # windows (sim-small, 1 epoch: test AUC (thr.) 0.59 vs 0.74 with lr 1e-3); batch 32 halves the steps.
+    # Ours (docs/results.md): chosen on sim-small, where the paper's lr barely moves the weights (1 epoch:
+    # test AUC (thr.) 0.59 vs 0.74). On sim-default with the literal global dynamics it overfits and does
+    # not beat `paper`; with target-relative dynamics it trains the shipped default model.
     "tuned": TrainConfig(learning_rate=1e-3, batch_size=32, epochs=3, weight_decay=1e-5, grad_clip_norm=1.0),
 }
 

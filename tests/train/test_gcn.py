@@ -2,9 +2,16 @@ import pytest
 import torch
 from torch import nn
 
-from graphsim.train.gcn import StGcnBlock, graph_aggregate, graph_conv
+from graphsim.train.gcn import (
+    GraphBlockGemm,
+    StGcnBlock,
+    TargetBlockGemm,
+    fold_block_norms,
+    graph_aggregate,
+    graph_conv,
+)
 from graphsim.train.model_config import GraphNorm
-from graphsim.train.normalization import MaskedBatchNorm
+from graphsim.train.normalization import ChannelShift, MaskedBatchNorm
 
 torch.set_num_threads(1)
 
@@ -125,3 +132,79 @@ def test_masked_batch_norm_without_padding_equals_batchnorm2d():
     ref.eval()
     x = torch.randn(2, 5, 3, 4)
     assert torch.allclose(ours(x, torch.ones(2, 4)), ref(x), atol=1e-5)
+
+
+@pytest.mark.parametrize("c_in, c_out", [(4, 4), (4, 9), (9, 4)])
+@pytest.mark.parametrize("target_only", [False, True])
+def test_folded_block_equals_eval_block_and_has_no_batch_norm(c_in, c_out, target_only):
+    torch.manual_seed(4)
+    block = StGcnBlock(c_in, c_out, target_only=target_only)
+    _randomise_running_stats(block)
+    block.eval()
+    folded = fold_block_norms(block)
+    assert not any(isinstance(m, MaskedBatchNorm) for m in folded.modules())
+    assert folded.norm1.shift is not None and folded.norm2.shift is None
+    x = torch.randn(3, c_in, 5, 6) * 2
+    adj = torch.rand(3, 5, 6, 6)
+    mask = torch.ones(3, 6)
+    mask[2, 4:] = 0
+    with torch.no_grad():
+        want = block(x, adj, mask)
+        got = folded(x, adj, mask)
+    assert torch.allclose(got, want, atol=1e-5)
+    assert not torch.allclose(got, StGcnBlock(c_in, c_out, target_only=target_only).eval()(x, adj, mask))
+    # the source block is untouched
+    assert isinstance(block.norm1, MaskedBatchNorm) and block.training is False
+
+
+def test_layer_norm_block_is_not_folded():
+    block = StGcnBlock(4, 6, norm=GraphNorm.LAYER).eval()
+    folded = fold_block_norms(block)
+    assert not any(isinstance(m, ChannelShift) for m in folded.modules())
+    x, adj, mask = torch.randn(2, 4, 5, 3), torch.rand(2, 5, 3, 3), torch.ones(2, 3)
+    with torch.no_grad():
+        assert torch.equal(folded(x, adj, mask), block(x, adj, mask))
+
+
+@pytest.mark.parametrize("c_in, c_out, kernel", [(4, 4, 3), (4, 9, 3), (9, 4, 5), (4, 9, 1)])
+def test_target_block_gemm_equals_the_target_only_block(c_in, c_out, kernel):
+    torch.manual_seed(6)
+    block = StGcnBlock(c_in, c_out, temporal_kernel=kernel, target_only=True)
+    _randomise_running_stats(block)
+    block.eval()
+    gemm = TargetBlockGemm(fold_block_norms(block))
+    x = torch.randn(3, c_in, 5, 6) * 2
+    adj = torch.rand(3, 5, 6, 6)
+    mask = torch.ones(3, 6)
+    mask[1, 3:] = 0
+    mask[2, 0] = 0  # a padded target gives 0
+    with torch.no_grad():
+        want = block(x, adj, mask)
+        got = gemm(x, adj, mask)
+    assert got.shape == want.shape == (3, c_out, 5, 1)
+    assert torch.allclose(got, want, atol=1e-5)
+    assert torch.all(got[2] == 0)
+    with pytest.raises(ValueError, match="target_only"):
+        TargetBlockGemm(fold_block_norms(StGcnBlock(c_in, c_out)))
+
+
+@pytest.mark.parametrize("c_in, c_out", [(4, 4), (4, 9), (9, 4)])
+@pytest.mark.parametrize("norm", [GraphNorm.MASKED_BATCH, GraphNorm.LAYER])
+def test_graph_block_gemm_equals_the_all_node_block(c_in, c_out, norm):
+    torch.manual_seed(7)
+    block = StGcnBlock(c_in, c_out, norm=norm)
+    _randomise_running_stats(block)
+    block.eval()
+    gemm = GraphBlockGemm(fold_block_norms(block))
+    x = torch.randn(3, c_in, 5, 6) * 2
+    adj = torch.rand(3, 5, 6, 6)
+    mask = torch.ones(3, 6)
+    mask[1, 3:] = 0
+    x2, adj2, mask2 = _pad(x, adj, mask, extra=2)  # junk padded nodes change nothing either
+    with torch.no_grad():
+        want = block(x2, adj2, mask2)
+        got = gemm(x2, adj2, mask2)
+    assert torch.allclose(got, want, atol=1e-5)
+    assert torch.all(got[..., 6:] == 0)
+    with pytest.raises(ValueError, match="all-node"):
+        GraphBlockGemm(fold_block_norms(StGcnBlock(c_in, c_out, target_only=True)))

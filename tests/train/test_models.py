@@ -1,13 +1,24 @@
+from pathlib import Path
+
 import pytest
 import torch
+import yaml
 
 from graphsim.runtime.config import PreprocessConfig
 from graphsim.runtime.configio import from_dict, to_dict
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.train.attention import LastState, TemporalAttention
 from graphsim.train.baselines import SF_GRU_MISSING_MODALITIES, baseline_preprocess
-from graphsim.train.model_config import AttentionKind, DynamicsFeatures, GraphNorm, ModelConfig, ModelKind
-from graphsim.train.models import build_model, fit_input_normalization, model_config_for
+from graphsim.train.model_config import (
+    MODEL_PRESETS,
+    AttentionKind,
+    DynamicsFeatures,
+    GraphNorm,
+    ModelConfig,
+    ModelKind,
+)
+from graphsim.train.models import build_model, fit_input_normalization, inference_copy, model_config_for
+from graphsim.train.normalization import MaskedBatchNorm
 
 torch.set_num_threads(1)
 
@@ -172,3 +183,33 @@ def test_model_config_for_matches_preprocessing():
     model = build_model(model_config_for(ModelKind.GRAPHSIM, PreprocessConfig()))
     assert model.graph_lstm.input_size == 512  # the paper's target embedding width
     assert model.gcn1.spatial.in_channels == 35
+
+
+@pytest.mark.parametrize("name", sorted(VARIANTS))
+def test_folded_norms_give_the_same_probabilities(name):
+    config = VARIANTS[name]
+    torch.manual_seed(5)
+    model = build_model(config)
+    inputs = _inputs(config)
+    model.train()
+    with torch.no_grad():
+        model(**inputs)  # non-trivial running statistics
+    model.eval()
+    folded = inference_copy(model)
+    assert not any(isinstance(m, MaskedBatchNorm) for m in folded.modules())
+    with torch.no_grad():
+        assert torch.allclose(folded(**inputs), model(**inputs), atol=1e-6)
+    assert any(isinstance(m, MaskedBatchNorm) for m in model.modules()) == (
+        config.kind is not ModelKind.SF_GRU and config.graph_norm is GraphNorm.MASKED_BATCH
+    )
+
+
+def test_model_presets_paper_is_the_default_and_compact_is_smaller():
+    assert MODEL_PRESETS["paper"] == ModelConfig()
+    compact = MODEL_PRESETS["compact"]
+    assert compact.embedding_dim < ModelConfig().embedding_dim
+    sizes = {k: sum(p.numel() for p in build_model(c).parameters()) for k, c in MODEL_PRESETS.items()}
+    assert sizes["compact"] * 5 < sizes["paper"]
+    # train/configs/compact.yaml is the same architecture (as `graphsim train --model-config` reads it)
+    path = Path(__file__).parents[2] / "train" / "configs" / "compact.yaml"
+    assert from_dict(ModelConfig, yaml.safe_load(path.read_text())) == compact
