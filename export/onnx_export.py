@@ -40,6 +40,10 @@ OPSET = 18
 CHECKPOINT_KEYS = ("model_config", "preprocess_config", "state_dict", "threshold", "training_data_hash", "model_id")
 # Agreement required between onnxruntime and torch on the export-time self check.
 EXPORT_CHECK_ATOL = 1e-5
+# Constant folding limits (elements) for the post-export optimiser: large enough that the
+# exporter's per-gate Slice / Concat reordering of the LSTM weights (512 x 512 in the paper
+# model) is computed once at export instead of in every session.
+FOLD_SIZE_LIMIT = 1 << 24
 
 
 def checkpoint_path(run: str | Path) -> Path:
@@ -215,12 +219,20 @@ def export_onnx(model: nn.Module, metadata: ModelMetadata, output: str | Path, o
         RuntimeError: The exported graph fails the checker or disagrees with torch.
     """
     require_extra("onnxscript", "train")
+    # Imported here, not at module level: a training process that loaded an older
+    # graphsim.train.models before this file changed still imports save_checkpoint from here.
+    from graphsim.train.models import inference_copy
+
     if opset < 17:
         raise GraphsimInputError(f"opset must be >= 17, got {opset}")
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
     partial = output.with_name(output.name + ".partial")
     model = model.eval()
+    # Exact inference rewrites (BatchNorm folded into the convolutions, the target-only layer as
+    # GEMMs); the self check below compares the export against ``model`` itself, so the rewrite
+    # is verified too.
+    inference = inference_copy(model)
     # The exporter's own chatter (torch-internal deprecations, "torchvision is not installed")
     # says nothing about this model; real failures still raise.
     registry_log = logging.getLogger("torch.onnx._internal.exporter._registration")
@@ -230,10 +242,10 @@ def export_onnx(model: nn.Module, metadata: ModelMetadata, output: str | Path, o
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
             warnings.simplefilter("ignore", UserWarning)
-            program = _torch_export(model, metadata, opset)
+            program = _torch_export(inference, metadata, opset)
     finally:
         registry_log.setLevel(level)
-    proto = program.model_proto
+    proto = _fold_constants(program.model_proto)
     onnx.helper.set_model_props(proto, metadata.to_props())
     proto.doc_string = f"graphsim crossing model {metadata.model_id}"
     try:
@@ -245,6 +257,13 @@ def export_onnx(model: nn.Module, metadata: ModelMetadata, output: str | Path, o
         raise
     os.replace(partial, output)
     return output
+
+
+def _fold_constants(proto: onnx.ModelProto) -> onnx.ModelProto:
+    """The exported graph with every initializer-only subgraph precomputed (onnxscript optimiser)."""
+    from onnxscript import optimizer
+
+    return optimizer.optimize(proto, input_size_limit=FOLD_SIZE_LIMIT, output_size_limit=FOLD_SIZE_LIMIT)
 
 
 def _check_against_torch(model: nn.Module, path: Path, metadata: ModelMetadata) -> None:

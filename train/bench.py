@@ -1,10 +1,11 @@
 """Inference latency of an exported model: onnxruntime vs torch eager, side by side.
 
-``python -m graphsim.train.bench [--run RUN | --preset paper|compact] [--nodes 24] [--threads 1]``
+``python -m graphsim.train.bench [--run RUN | --preset paper|compact | --compare A.onnx B.onnx ...] [--nodes 24]``
 prints JSON: the ONNX file size and, for batch sizes 1 / 16 / 64 (targets per call), median and
 p99 wall latency and median CPU time (``process_time``, robust on a loaded machine) of both
 backends on the same inputs. Without ``--run`` a :data:`MODEL_PRESETS` architecture (default
 "paper") with untrained weights is measured (latency does not depend on the weight values).
+``--compare`` times exported models against each other, interleaved (before / after an export change).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from tqdm import tqdm
 from graphsim.export.onnx_export import example_inputs, export_onnx, load_checkpoint
 from graphsim.runtime.config import PreprocessConfig
 from graphsim.runtime.configio import to_dict
+from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
 from graphsim.train.model_config import MODEL_PRESETS
 from graphsim.train.models import build_model
@@ -115,6 +117,57 @@ def bench_inference(
     }
 
 
+def compare_onnx_cpu(
+    onnx_paths: Sequence[str | Path],
+    metadata: ModelMetadata,
+    targets: int = 20,
+    nodes: int = 24,
+    threads: int = 1,
+    repeats: int = 100,
+) -> dict:
+    """onnxruntime CPU time of several models on identical inputs, interleaved call by call.
+
+    Interleaving spreads the machine's load changes evenly over the models, so before / after
+    exports compare fairly on a shared machine.
+
+    Args:
+        onnx_paths: Models with the inputs of ``metadata``.
+        metadata: Input sizes (T, Q).
+        targets: P, targets per call.
+        nodes: N, nodes per target graph.
+        threads: Intra-op threads.
+        repeats: Timed calls per model (after 5 warm-up calls each).
+
+    Returns:
+        JSON-ready dict: settings and, per path, ``median_ms``, ``p99_ms`` and ``cpu_median_ms``.
+
+    Raises:
+        GraphsimInputError: A path is given twice (the report is keyed by path).
+    """
+    if len({str(p) for p in onnx_paths}) != len(onnx_paths):
+        raise GraphsimInputError(f"compare: duplicate model paths in {[str(p) for p in onnx_paths]}")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    sessions = [ort.InferenceSession(str(p), options, providers=["CPUExecutionProvider"]) for p in onnx_paths]
+    tensors = example_inputs(metadata, targets=targets, nodes=nodes, seed=targets)
+    feeds = {name: t.numpy() for name, t in zip(INPUT_NAMES, tensors, strict=True)}
+    calls = [lambda s=s: s.run([OUTPUT_NAME], feeds) for s in sessions]
+    for call in calls:
+        _latencies_ms(call, repeats=0)
+    times = np.empty((len(calls), repeats, 2))
+    for i in tqdm(range(repeats), desc="interleaved calls"):
+        for k, call in enumerate(calls):
+            times[k, i] = _latencies_ms(call, repeats=1, warmup=0)[0]
+    return {
+        "targets": targets,
+        "nodes": nodes,
+        "threads": threads,
+        "repeats": repeats,
+        "models": {str(p): _summary(times[k], targets) for k, p in enumerate(onnx_paths)},
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: print :func:`bench_inference`'s JSON."""
     parser = argparse.ArgumentParser(prog="python -m graphsim.train.bench", description=__doc__)
@@ -123,7 +176,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--nodes", type=int, default=24, help="nodes per target graph N (default 24)")
     parser.add_argument("--threads", type=int, default=1, help="intra-op threads for both backends (default 1)")
     parser.add_argument("--repeats", type=int, default=100, help="timed calls per backend and batch size")
+    parser.add_argument("--compare", nargs="+", metavar="ONNX", help="time these exported models interleaved instead")
+    parser.add_argument("--targets", type=int, default=20, help="targets per call with --compare (default 20)")
     args = parser.parse_args(argv)
+    if args.compare:
+        import onnx
+
+        props = {p.key: p.value for p in onnx.load(args.compare[0], load_external_data=False).metadata_props}
+        metadata = ModelMetadata.from_props(props, args.compare[0])
+        report = compare_onnx_cpu(args.compare, metadata, args.targets, args.nodes, args.threads, args.repeats)
+        print(json.dumps(report, indent=2))
+        return 0
     if args.run:
         model, metadata = load_checkpoint(args.run)
     else:

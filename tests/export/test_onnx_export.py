@@ -109,6 +109,20 @@ def test_cli_writes_a_checked_onnx_model_with_metadata(exported, capsys):
     assert json.loads(props["graphsim.model_config"])["kind"] == "graphsim"
 
 
+def test_export_folds_batch_norm_and_runs_the_target_layer_as_gemms(exported):
+    _, path = exported
+    graph = onnx.load(str(path)).graph
+    producers = {out: node.op_type for node in graph.node for out in node.output}
+    # BatchNorm folded: no per-channel Mul right after a convolution
+    assert not [n for n in graph.node if n.op_type == "Mul" and any(producers.get(i) == "Conv" for i in n.input)]
+    # only the first (all-node) layer's three convolutions remain; the target layer is MatMuls
+    assert sum(n.op_type == "Conv" for n in graph.node) == 3
+    assert sum(n.op_type == "MatMul" for n in graph.node) >= 3
+    # the exporter's LSTM weight reordering is precomputed: no Slice reads an initializer
+    initializers = {i.name for i in graph.initializer}
+    assert not [n for n in graph.node if n.op_type == "Slice" and n.input[0] in initializers]
+
+
 def test_onnxruntime_agrees_with_torch_on_real_windows_padded_and_unpadded(windows, exported):
     run, path = exported
     model, _ = load_checkpoint(run)
@@ -196,5 +210,23 @@ def test_bench_inference_reports_both_backends(exported):
     for row in report["latency"].values():
         for backend in ("torch", "onnxruntime"):
             assert 0 < row[backend]["median_ms"] <= row[backend]["p99_ms"]
+            assert row[backend]["cpu_median_ms"] > 0
     assert report["max_abs_diff"] <= 1e-5
     json.dumps(report)
+
+
+def test_compare_onnx_cpu_times_every_model_on_the_same_inputs(exported):
+    from graphsim.train.bench import compare_onnx_cpu
+
+    run, path = exported
+    _, meta = load_checkpoint(run)
+    copy = path.with_name("copy.onnx")
+    copy.write_bytes(path.read_bytes())
+    report = compare_onnx_cpu([path, copy], meta, targets=2, nodes=5, repeats=3)
+    assert list(report["models"]) == [str(path), str(copy)]
+    assert (report["targets"], report["nodes"], report["repeats"]) == (2, 5, 3)
+    row = report["models"][str(path)]
+    assert 0 < row["median_ms"] <= row["p99_ms"] and row["cpu_median_ms"] > 0
+    json.dumps(report)
+    with pytest.raises(GraphsimInputError, match="duplicate"):
+        compare_onnx_cpu([path, path], meta)
