@@ -195,9 +195,7 @@ class PreprocessConfig:
         if self.max_nodes < 2:
             raise GraphsimInputError(f"max_nodes must be >= 2 (target and ego), got {self.max_nodes}")
         if not 0.0 <= self.off_road_importance <= 1.0:
-            raise GraphsimInputError(
-                f"off_road_importance must lie in [0, 1], got {self.off_road_importance}"
-            )
+            raise GraphsimInputError(f"off_road_importance must lie in [0, 1], got {self.off_road_importance}")
         if not 0.0 < self.split_angle_deg < 180.0:
             raise GraphsimInputError(f"split_angle_deg must lie in (0, 180), got {self.split_angle_deg}")
 

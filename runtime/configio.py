@@ -65,9 +65,7 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
             return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
         if len(args) != len(value):
             raise GraphsimInputError(f"config key '{where}' must have {len(args)} items, got {len(value)}")
-        return tuple(
-            _convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))
-        )
+        return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise GraphsimInputError(f"config key '{where}' must be a number, got {value!r}")
@@ -102,10 +100,7 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str = "") -> T:
             f"unknown config key(s) {', '.join(prefix + k for k in unknown)} for {cls.__name__}; "
             f"known: {', '.join(sorted(fields))}"
         )
-    kwargs = {
-        name: _convert(hints[name], value, f"{where}.{name}" if where else name)
-        for name, value in data.items()
-    }
+    kwargs = {name: _convert(hints[name], value, f"{where}.{name}" if where else name) for name, value in data.items()}
     return cls(**kwargs)
 
 

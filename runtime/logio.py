@@ -127,9 +127,7 @@ class LogWriter:
             )
         return self._channels[topic]
 
-    def write(
-        self, topic: str, message: Message, log_time_ns: int, publish_time_ns: int | None = None
-    ) -> None:
+    def write(self, topic: str, message: Message, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Write one protobuf message on ``topic``."""
         channel = self.channel_id(topic, message.DESCRIPTOR)
         seq = self._sequence.get(channel, 0)

@@ -64,8 +64,7 @@ class Frame:
         ):
             if getattr(self, name).shape != shape:
                 raise GraphsimInputError(
-                    f"frame {self.timestamp_ns}: field '{name}' has shape {getattr(self, name).shape}, "
-                    f"expected {shape}"
+                    f"frame {self.timestamp_ns}: field '{name}' has shape {getattr(self, name).shape}, expected {shape}"
                 )
 
     @property
@@ -113,9 +112,7 @@ def frame_from_proto(msg: pb.TrackedObjects, max_objects: int | None = None) -> 
     if not np.isfinite(values).all():
         bad_row, bad_col = np.argwhere(~np.isfinite(values))[0]
         field = ("x", "y", "yaw", "length", "width")[bad_col]
-        raise GraphsimInputError(
-            f"frame {timestamp_ns}: track '{track_ids[bad_row]}' has non-finite field '{field}'"
-        )
+        raise GraphsimInputError(f"frame {timestamp_ns}: track '{track_ids[bad_row]}' has non-finite field '{field}'")
     if (values[:, 3:5] < 0).any():
         bad_row = int(np.argwhere(values[:, 3:5] < 0)[0][0])
         raise GraphsimInputError(
@@ -187,16 +184,12 @@ def window_from_frames(frames: Sequence[Frame], min_frames: int = 1) -> Window:
         raise GraphsimInputError(f"window has {len(frames)} frames, needs at least {min_frames}")
     timestamps = np.array([f.timestamp_ns for f in frames], dtype=np.int64)
     if len(frames) > 1 and not (np.diff(timestamps) > 0).all():
-        raise GraphsimInputError(
-            f"window field 'timestamp_ns' is not strictly increasing: {timestamps.tolist()}"
-        )
+        raise GraphsimInputError(f"window field 'timestamp_ns' is not strictly increasing: {timestamps.tolist()}")
     ego_id = frames[0].track_ids[0]
     column: dict[str, int] = {ego_id: 0}
     for f in frames:
         if f.track_ids[0] != ego_id:
-            raise GraphsimInputError(
-                f"frame {f.timestamp_ns}: ego track id '{f.track_ids[0]}' differs from '{ego_id}'"
-            )
+            raise GraphsimInputError(f"frame {f.timestamp_ns}: ego track id '{f.track_ids[0]}' differs from '{ego_id}'")
         for tid in f.track_ids[1:]:
             if tid not in column:
                 column[tid] = len(column)
