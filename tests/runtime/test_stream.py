@@ -185,11 +185,17 @@ def test_queue_overflow_is_counted_not_buffered(predictor, port):
         pub = publisher(collector.session, "graphsim/burst/tracks")
         for data in frames:  # one burst, far faster than the worker
             pub.put(data)
-        assert wait_until(lambda: server.status()["frames_received"] == 60 and server.status()["queue_depth"] == 0)
+
+        def accounted() -> bool:
+            # the worker may still be running the last dequeued frame, so wait for its answer too
+            st = server.status()
+            return st["predictions_published"] + st["dropped"].get("queue_full", 0) == 60
+
+        assert wait_until(accounted), server.status()  # every frame answered or counted as dropped
         total = server.status()
         answers = collector.wait_for("burst", total["predictions_published"])
+    assert total["frames_received"] == 60
     assert total["dropped"].get("queue_full", 0) > 0
-    assert total["predictions_published"] + total["dropped"]["queue_full"] == 60
     assert len(answers) == total["predictions_published"]
 
 
