@@ -210,10 +210,15 @@ def test_queued_bytes_are_capped(predictor, port):
         pub = publisher(collector.session, "graphsim/bytes/tracks")
         for data in frames:
             pub.put(data)
-        assert wait_until(lambda: server.status()["frames_received"] == 60 and server.status()["queue_depth"] == 0)
+
+        def accounted() -> bool:
+            st = server.status()
+            return st["predictions_published"] + st["dropped"].get("queue_full", 0) == 60
+
+        assert wait_until(accounted), server.status()  # every frame answered or counted as dropped
         total = server.status()
+    assert total["frames_received"] == 60
     assert total["dropped"].get("queue_full", 0) > 0
-    assert total["predictions_published"] + total["dropped"]["queue_full"] == 60
     assert total["queued_bytes"] == 0
 
 
