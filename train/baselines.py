@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from graphsim.runtime.config import AdjacencyNorm, Clustering, EdgeWeights, NodeFeatures, PreprocessConfig
-from graphsim.train.graphsim_model import dynamics_slice
+from graphsim.train.graphsim_model import CrossingModel, dynamics_slice
 from graphsim.train.model_config import ModelConfig
 from graphsim.train.normalization import DynamicsNormalizer
 
@@ -51,7 +51,7 @@ def baseline_preprocess(
     )
 
 
-class SfGruModel(nn.Module):
+class SfGruModel(CrossingModel):
     """SF-GRU on pedestrian trajectory then ego motion; graph inputs are ignored.
 
     Args:
@@ -83,14 +83,3 @@ class SfGruModel(nn.Module):
         ped_seq, _ = self.ped_gru(ped)
         _, final = self.ego_gru(torch.cat([ped_seq, ego], dim=-1))
         return self.classifier(final[-1])[:, 0]
-
-    def forward(
-        self,
-        nodes: torch.Tensor,
-        adjacency: torch.Tensor,
-        node_mask: torch.Tensor,
-        ped_dynamics: torch.Tensor,
-        ego_dynamics: torch.Tensor,
-    ) -> torch.Tensor:
-        """Crossing probability (P,); tensors as in ``GraphSimModel.forward``."""
-        return torch.sigmoid(self.logits(nodes, adjacency, node_mask, ped_dynamics, ego_dynamics))

@@ -26,7 +26,44 @@ def dynamics_slice(features: DynamicsFeatures) -> slice:
     return slice(cols[0], cols[-1] + 1)
 
 
-class GraphSimModel(nn.Module):
+class CrossingModel(nn.Module):
+    """Base of every model: subclasses define :meth:`logits`; :meth:`forward` is its sigmoid."""
+
+    def logits(
+        self,
+        nodes: torch.Tensor,
+        adjacency: torch.Tensor,
+        node_mask: torch.Tensor,
+        ped_dynamics: torch.Tensor,
+        ego_dynamics: torch.Tensor,
+    ) -> torch.Tensor:
+        """Pre-sigmoid scores (P,); arguments as in :meth:`forward`."""
+        raise NotImplementedError
+
+    def forward(
+        self,
+        nodes: torch.Tensor,
+        adjacency: torch.Tensor,
+        node_mask: torch.Tensor,
+        ped_dynamics: torch.Tensor,
+        ego_dynamics: torch.Tensor,
+    ) -> torch.Tensor:
+        """Crossing probability per target.
+
+        Args:
+            nodes: (P, T, N, Q) float32 node features (node 0 = target).
+            adjacency: (P, T, N, N) float32 adjacency per frame.
+            node_mask: (P, N) float32, 1 real / 0 padding.
+            ped_dynamics: (P, T, 4) float32 target [x, y, vx, vy].
+            ego_dynamics: (P, T, 4) float32 ego [x, y, vx, vy].
+
+        Returns:
+            (P,) probabilities in [0, 1].
+        """
+        return torch.sigmoid(self.logits(nodes, adjacency, node_mask, ped_dynamics, ego_dynamics))
+
+
+class GraphSimModel(CrossingModel):
     """Graph-SIM (and, on location-only nodes, the adapted Social-STGCNN).
 
     Args:
@@ -101,25 +138,3 @@ class GraphSimModel(nn.Module):
             sequences.append(self.ego_lstm(ego)[0])
         summary = self.attention(torch.cat(sequences, dim=-1))
         return self.classifier(summary)[:, 0]
-
-    def forward(
-        self,
-        nodes: torch.Tensor,
-        adjacency: torch.Tensor,
-        node_mask: torch.Tensor,
-        ped_dynamics: torch.Tensor,
-        ego_dynamics: torch.Tensor,
-    ) -> torch.Tensor:
-        """Crossing probability per target.
-
-        Args:
-            nodes: (P, T, N, Q) float32 node features (node 0 = target).
-            adjacency: (P, T, N, N) float32 adjacency per frame.
-            node_mask: (P, N) float32, 1 real / 0 padding.
-            ped_dynamics: (P, T, 4) float32 target [x, y, vx, vy].
-            ego_dynamics: (P, T, 4) float32 ego [x, y, vx, vy].
-
-        Returns:
-            (P,) probabilities in [0, 1].
-        """
-        return torch.sigmoid(self.logits(nodes, adjacency, node_mask, ped_dynamics, ego_dynamics))
