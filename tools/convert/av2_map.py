@@ -9,7 +9,6 @@ to the log's surroundings) are dropped. Crosswalks are the quadrilateral of ``ed
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import numpy as np
 
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
+from graphsim.tools.convert.jsonfile import read_json
 
 
 def find_map_file(log_dir: Path) -> Path:
@@ -81,13 +81,7 @@ def read_av2_map(map_file: Path, resolution_m: float = 0.5) -> pb.LaneMap:
     Raises:
         GraphsimInputError: Unreadable JSON, a missing layer, or a malformed record (named).
     """
-    try:
-        with open(map_file, encoding="utf-8") as f:
-            data = json.load(f)
-    except FileNotFoundError:
-        raise GraphsimInputError(f"{map_file}: map file not found") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise GraphsimInputError(f"{map_file}: unreadable map: {exc}") from exc
+    data = read_json(map_file, "map", "map file not found")
     layers = ("lane_segments", "drivable_areas", "pedestrian_crossings")
     if not isinstance(data, dict) or any(not isinstance(data.get(k), dict) for k in layers):
         raise GraphsimInputError(f"{map_file}: unreadable map: needs JSON objects {', '.join(layers)}")

@@ -10,7 +10,6 @@ the points lie exactly on the path.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ import numpy as np
 
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
+from graphsim.tools.convert.jsonfile import read_json
 
 REQUIRED_LAYERS = (
     "node",
@@ -114,13 +114,7 @@ def read_map_expansion(path: str | Path) -> dict[str, Any]:
         GraphsimInputError: Missing, unreadable, or without a required layer.
     """
     path = Path(path)
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except FileNotFoundError:
-        raise GraphsimInputError(f"{path}: map expansion file not found") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise GraphsimInputError(f"{path}: unreadable map expansion: {exc}") from exc
+    data = read_json(path, "map expansion", "map expansion file not found")
     if not isinstance(data, dict):
         raise GraphsimInputError(f"{path}: map expansion must be a JSON object")
     missing = [layer for layer in REQUIRED_LAYERS if layer not in data]

@@ -7,12 +7,12 @@ The official devkit is not used (it pins numpy < 2).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.tools.convert.jsonfile import read_json
 
 Record = dict[str, Any]
 
@@ -109,13 +109,7 @@ class NuScenesTables:
 
 
 def _read_table(path: Path, table: str) -> dict[str, Record]:
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except FileNotFoundError:
-        raise GraphsimInputError(f"{path}: missing nuScenes table '{table}'") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise GraphsimInputError(f"{path}: unreadable nuScenes table '{table}': {exc}") from exc
+    data = read_json(path, f"nuScenes table '{table}'", f"missing nuScenes table '{table}'")
     if not isinstance(data, list):
         raise GraphsimInputError(f"{path}: table '{table}' must be a JSON list of records")
     records: dict[str, Record] = {}
@@ -172,6 +166,35 @@ def load_tables(root: str | Path) -> NuScenesTables:
     return NuScenesTables(root=root, tables=tables)
 
 
+def _linked_chain(
+    tables: NuScenesTables, table: str, first_token: str, owner_field: str, owner_token: str, where: str
+) -> list[Record]:
+    """Records of ``table`` from ``first_token`` along ``next``, each owned by ``owner_token``.
+
+    Raises:
+        GraphsimInputError: No first token, a cycle, a record of another owner, or a prev link that
+            does not point back.
+    """
+    chain: list[Record] = []
+    seen: set[str] = set()
+    token, prev = first_token, ""
+    while token:
+        if token in seen:
+            raise GraphsimInputError(f"{where}: {table} chain loops at '{token}'")
+        seen.add(token)
+        record = tables.get(table, token, where)
+        rec = f"{tables.file(table)}: record '{token}'"
+        if record[owner_field] != owner_token:
+            raise GraphsimInputError(f"{rec}: field '{owner_field}' is '{record[owner_field]}', not its owner's")
+        if record["prev"] != prev:
+            raise GraphsimInputError(f"{rec}: field 'prev' is '{record['prev']}', expected '{prev}'")
+        chain.append(record)
+        prev, token = token, record["next"]
+    if not chain:
+        raise GraphsimInputError(f"{where}: empty {table} chain (no first token)")
+    return chain
+
+
 def scene_samples(tables: NuScenesTables, scene: Record) -> list[Record]:
     """A scene's keyframe samples in time order, following first_sample_token / next.
 
@@ -180,27 +203,13 @@ def scene_samples(tables: NuScenesTables, scene: Record) -> list[Record]:
             point back, a cycle, or timestamps that do not increase.
     """
     where = f"{tables.file('scene')}: scene '{scene['token']}' ({scene['name']})"
-    samples: list[Record] = []
-    seen: set[str] = set()
-    token = scene["first_sample_token"]
-    prev = ""
-    while token:
-        if token in seen:
-            raise GraphsimInputError(f"{where}: sample chain loops at '{token}'")
-        seen.add(token)
-        sample = tables.get("sample", token, where)
-        rec = f"{tables.file('sample')}: record '{token}'"
-        if sample["scene_token"] != scene["token"]:
-            raise GraphsimInputError(f"{rec}: field 'scene_token' is '{sample['scene_token']}', not its scene's")
-        if sample["prev"] != prev:
-            raise GraphsimInputError(f"{rec}: field 'prev' is '{sample['prev']}', expected '{prev}'")
-        if samples and sample["timestamp"] <= samples[-1]["timestamp"]:
+    samples = _linked_chain(tables, "sample", scene["first_sample_token"], "scene_token", scene["token"], where)
+    for sample, before in zip(samples[1:], samples, strict=False):
+        if sample["timestamp"] <= before["timestamp"]:
             raise GraphsimInputError(
-                f"{rec}: field 'timestamp' {sample['timestamp']} is not after the previous sample's "
-                f"{samples[-1]['timestamp']} (timestamps out of order)"
+                f"{tables.file('sample')}: record '{sample['token']}': field 'timestamp' {sample['timestamp']} "
+                f"is not after the previous sample's {before['timestamp']} (timestamps out of order)"
             )
-        samples.append(sample)
-        prev, token = token, sample["next"]
     if samples[-1]["token"] != scene["last_sample_token"]:
         raise GraphsimInputError(f"{where}: field 'last_sample_token' is not the end of its sample chain")
     return samples
@@ -215,22 +224,9 @@ def instance_chain(tables: NuScenesTables, instance: Record) -> list[Record]:
             length that differs from nbr_annotations.
     """
     where = f"{tables.file('instance')}: record '{instance['token']}'"
-    chain: list[Record] = []
-    seen: set[str] = set()
-    token = instance["first_annotation_token"]
-    prev = ""
-    while token:
-        if token in seen:
-            raise GraphsimInputError(f"{where}: annotation chain loops at '{token}'")
-        seen.add(token)
-        ann = tables.get("sample_annotation", token, where)
-        rec = f"{tables.file('sample_annotation')}: record '{token}'"
-        if ann["instance_token"] != instance["token"]:
-            raise GraphsimInputError(f"{rec}: field 'instance_token' is not the instance whose chain reaches it")
-        if ann["prev"] != prev:
-            raise GraphsimInputError(f"{rec}: field 'prev' is '{ann['prev']}', expected '{prev}'")
-        chain.append(ann)
-        prev, token = token, ann["next"]
+    chain = _linked_chain(
+        tables, "sample_annotation", instance["first_annotation_token"], "instance_token", instance["token"], where
+    )
     if chain[-1]["token"] != instance["last_annotation_token"]:
         raise GraphsimInputError(f"{where}: field 'last_annotation_token' is not the end of its annotation chain")
     if len(chain) != instance["nbr_annotations"]:

@@ -89,6 +89,8 @@ def _ann(records, token):
         ("map", r"test-town\.json: unreadable map expansion"),
         ("bad_vector", r"sample_annotation\.json: record '.*': field 'rotation' must be 4 finite numbers"),
         ("missing_map", r"test-town\.json: map expansion file not found"),
+        ("chain_loop", r"instance\.json: record '.*': sample_annotation chain loops at"),
+        ("bad_prev", r"sample\.json: record '.*': field 'prev' is '.*', expected '.*'"),
     ],
 )
 def test_bad_input_fails_cleanly(tmp_path, capsys, case, match):
@@ -104,6 +106,10 @@ def test_bad_input_fails_cleanly(tmp_path, capsys, case, match):
         _edit(src, "sample_annotation", lambda r: r[3].update(rotation=[1.0, 0.0, "x"]))
     elif case == "map":
         (src / "maps" / "expansion" / "test-town.json").write_text("{truncated")
+    elif case == "chain_loop":
+        _edit(src, "sample_annotation", lambda r: _ann(r, TOK("car-gap-ann1")).update(next=TOK("car-gap-ann0")))
+    elif case == "bad_prev":
+        _edit(src, "sample", lambda r: r[2].update(prev=r[0]["token"]))
     elif case == "missing_map":
         (src / "maps" / "expansion" / "test-town.json").unlink()
     out = tmp_path / "out"
