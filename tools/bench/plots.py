@@ -11,18 +11,34 @@ from graphsim.runtime.errors import require_extra
 from graphsim.runtime.timing import STAGES
 
 
-def _case_labels(cases: list[dict[str, Any]]) -> list[str]:
-    return [f"P={c['targets']}\nN={c['objects']}" for c in cases]
-
-
-def plot_preprocess(result: dict[str, Any], path: str | Path) -> Path:
-    """Median and p99 preprocessing time per case (log scale)."""
+def _pyplot() -> Any:
+    """matplotlib.pyplot on the file-only Agg backend (the ``train`` extra)."""
     require_extra("matplotlib", "train")
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _save(plt: Any, fig: Any, path: str | Path) -> Path:
+    """Lay out, write ``fig`` as a PNG at ``path`` (parents created) and close it."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _case_labels(cases: list[dict[str, Any]]) -> list[str]:
+    return [f"P={c['targets']}\nN={c['objects']}" for c in cases]
+
+
+def plot_preprocess(result: dict[str, Any], path: str | Path) -> Path:
+    """Median and p99 preprocessing time per case (log scale)."""
+    plt = _pyplot()
     cases = result["cases"]
     x = range(len(cases))
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -33,22 +49,12 @@ def plot_preprocess(result: dict[str, Any], path: str | Path) -> Path:
     ax.set_ylabel("ms per window (one thread)")
     ax.set_title(f"Graph-SIM preprocessing, {result['windows']} windows per case")
     ax.legend()
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_runtime(result: dict[str, Any], path: str | Path) -> Path:
     """Stacked median stage times per case (onnxruntime) beside torch eager's median total."""
-    require_extra("matplotlib", "train")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     cases = result["cases"]
     x = list(range(len(cases)))
     fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -86,12 +92,7 @@ def plot_runtime(result: dict[str, Any], path: str | Path) -> Path:
     ax.set_ylabel("ms per frame (one thread)")
     ax.set_title("graphsim runtime latency per frame (median)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_latency(samples_ms: np.ndarray, result: dict[str, Any], path: str | Path) -> Path:
@@ -102,12 +103,7 @@ def plot_latency(samples_ms: np.ndarray, result: dict[str, Any], path: str | Pat
         result: The bench result (for the title).
         path: Output ``.png``.
     """
-    require_extra("matplotlib", "train")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, (ax_t, ax_c) = plt.subplots(1, 2, figsize=(11, 4))
     # Samples are in send order, all vehicles of a tick together; the first 5 ticks are untimed.
     tick_s = np.arange(samples_ms.size) / result["vehicles"] / result["rate_hz"] + 5 / result["rate_hz"]
@@ -123,9 +119,4 @@ def plot_latency(samples_ms: np.ndarray, result: dict[str, Any], path: str | Pat
         f"graphsim-stream over zenoh, {result['pedestrians']} pedestrians / {result['objects']} objects at "
         f"{result['rate_hz']:g} Hz: median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
     )
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
