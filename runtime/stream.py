@@ -33,6 +33,7 @@ replaces it from the next frame on, keeping the track history.
 from __future__ import annotations
 
 import enum
+import gc
 import json
 import logging
 import math
@@ -58,6 +59,7 @@ from graphsim.runtime.zenohio import (
     MAP,
     STATUS,
     TRACKS,
+    ServerTiming,
     ZenohSettings,
     check_prefix,
     declare_publisher,
@@ -107,6 +109,9 @@ class StreamConfig:
             ``queue_full`` (``queue_size`` full-size payloads alone could hold gigabytes).
         latency_samples: Recent latencies kept per vehicle and process for the percentiles.
         intra_op_threads: onnxruntime intra-op threads.
+        timing_attachment: Attach a :class:`~graphsim.runtime.zenohio.ServerTiming` to every
+            answer (arrival, dequeue, compute-done and publish instants plus the stage times) so
+            a publisher on the same host can split its end-to-end latency (``graphsim bench``).
     """
 
     prefix: str = "graphsim"
@@ -123,6 +128,7 @@ class StreamConfig:
     max_queued_bytes: int = 64 << 20
     latency_samples: int = 2048
     intra_op_threads: int = 1
+    timing_attachment: bool = False
 
     def __post_init__(self) -> None:
         check_prefix(self.prefix)
@@ -232,7 +238,7 @@ class _Item:
     leaf: str
     vehicle: str
     payload: bytes
-    received_ns: int
+    received_ns: int  # time.monotonic_ns() in the zenoh callback
 
 
 class StreamServer:
@@ -380,7 +386,7 @@ class StreamServer:
             self._on_sample(sample, leaf)
 
     def _on_sample(self, sample: zenoh.Sample, leaf: str) -> None:
-        received_ns = time.perf_counter_ns()
+        received_ns = time.monotonic_ns()
         vehicle = vehicle_of(self.config.prefix, str(sample.key_expr), leaf)
         if vehicle is None:  # the subscription's wildcard guarantees the form; defensive only
             return
@@ -429,10 +435,12 @@ class StreamServer:
             except queue.Empty:
                 item = None
             if item is not None:
+                dequeued_ns = time.monotonic_ns()
+                dequeued_cpu_ns = time.thread_time_ns()
                 with self._lock:
                     self._queued_bytes -= len(item.payload)
                 try:
-                    self._handle(item)
+                    self._handle(item, dequeued_ns, dequeued_cpu_ns)
                 except Exception as exc:  # never let one message stop the stream
                     log.exception("unexpected error on %s/%s", item.vehicle, item.leaf)
                     self._count(item, DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
@@ -466,7 +474,7 @@ class StreamServer:
             self._vehicles[name] = v
         return v
 
-    def _handle(self, item: _Item) -> None:
+    def _handle(self, item: _Item, dequeued_ns: int, dequeued_cpu_ns: int) -> None:
         v = self._vehicle(item.vehicle)
         if v is None:
             with self._lock:
@@ -481,7 +489,7 @@ class StreamServer:
         if item.leaf == MAP:
             self._handle_map(v, item)
         else:
-            self._handle_tracks(v, item)
+            self._handle_tracks(v, item, dequeued_ns, dequeued_cpu_ns)
 
     def _handle_map(self, v: _Vehicle, item: _Item) -> None:
         with self._lock:
@@ -498,7 +506,7 @@ class StreamServer:
             return
         v.map_bytes = item.payload
 
-    def _handle_tracks(self, v: _Vehicle, item: _Item) -> None:
+    def _handle_tracks(self, v: _Vehicle, item: _Item, dequeued_ns: int, dequeued_cpu_ns: int) -> None:
         with self._lock:
             for c in (self._totals, v.counters):
                 c.frames_received += 1
@@ -508,8 +516,25 @@ class StreamServer:
         except FrameRejectedError as exc:
             self._count(item, DropReason(exc.reason.value), f"vehicle '{v.name}': {exc}")
             return
-        v.publisher.put(answer)
-        latency_ms = (time.perf_counter_ns() - item.received_ns) / 1e6
+        if self.config.timing_attachment:
+            computed_ns = time.monotonic_ns()
+            compute_cpu_ms = (time.thread_time_ns() - dequeued_cpu_ns) / 1e6
+            t = v.state.last_timing
+            timing = ServerTiming(
+                item.received_ns,
+                dequeued_ns,
+                computed_ns,
+                time.monotonic_ns(),
+                t.decode_ms,
+                t.preprocess_ms,
+                t.inference_ms,
+                t.encode_ms,
+                compute_cpu_ms,
+            )
+            v.publisher.put(answer, attachment=timing.to_bytes())
+        else:
+            v.publisher.put(answer)
+        latency_ms = (time.monotonic_ns() - item.received_ns) / 1e6
         if not v.state.has_map:
             self._ask_for_map(v)
         with self._lock:
@@ -572,8 +597,16 @@ def load_map(path: str | Path) -> pb.LaneMap:
 
 
 def serve(server: StreamServer, stop: threading.Event, status_every_s: float = 0.0) -> None:
-    """Run ``server`` until ``stop`` is set, logging a status line every ``status_every_s`` (0: never)."""
+    """Run ``server`` until ``stop`` is set, logging a status line every ``status_every_s`` (0: never).
+
+    After start-up the process's objects so far (modules, model, zenoh session) are frozen out of
+    the garbage collector: they live as long as the process, and a full collection that scanned
+    them would stall the frame it hits (7.9 ms measured for the ~32 000 start-up objects, against
+    < 0.01 ms once frozen).
+    """
     server.start()
+    gc.collect()
+    gc.freeze()
     try:
         while not stop.wait(status_every_s if status_every_s > 0 else 0.5):
             if status_every_s > 0:

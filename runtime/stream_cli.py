@@ -79,6 +79,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--status-every-s", type=float, default=0.0, metavar="S", help="log a status line every S seconds (0: never)"
     )
+    parser.add_argument(
+        "--timing-attachment",
+        action="store_true",
+        help="attach the server-side timing of each frame to its answer (for latency benchmarks)",
+    )
     add_zenoh_arguments(parser)
     caps = parser.add_argument_group("caps and intervals (StreamConfig fields)")
     for dest, kind in _CONFIG_FLAGS.items():
@@ -95,6 +100,8 @@ def stream_config_from_args(args: argparse.Namespace) -> Any:
     base["zenoh"] = zenoh_overrides(args, base["zenoh"])
     if args.prefix is not None:
         base["prefix"] = args.prefix
+    if args.timing_attachment:
+        base["timing_attachment"] = True
     for dest in _CONFIG_FLAGS:
         if getattr(args, dest) is not None:
             base[dest] = getattr(args, dest)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 import json
+import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -158,3 +159,67 @@ def declare_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     latency-bound stream wants.
     """
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+
+
+# Per-frame server timing a stream attaches to its answers when asked (``timing_attachment``):
+# four CLOCK_MONOTONIC instants (int64 ns; one clock for every process on the host, so a
+# publisher on the same machine can split its end-to-end latency) and the predictor's four
+# stage times and the worker thread's CPU time over them (float64 ms).
+_TIMING_FORMAT = struct.Struct("<4q5d")
+
+
+@dataclass(frozen=True)
+class ServerTiming:
+    """Where one frame's time went inside ``graphsim-stream`` (the zenoh attachment of its answer).
+
+    Attributes:
+        received_ns: Sample arrival in the zenoh callback, ``time.monotonic_ns()``.
+        dequeued_ns: The worker took it off the queue.
+        computed_ns: The predictor returned the serialised answer.
+        published_ns: Just before the answer's ``put``.
+        decode_ms: Predictor stage times of the frame, ms (see ``StageTimes``).
+        preprocess_ms: As above.
+        inference_ms: As above.
+        encode_ms: As above.
+        compute_cpu_ms: CPU time of the worker thread from dequeue to computed, ms; well
+            below ``computed_ns - dequeued_ns`` means the thread waited (preempted, GIL).
+    """
+
+    received_ns: int
+    dequeued_ns: int
+    computed_ns: int
+    published_ns: int
+    decode_ms: float
+    preprocess_ms: float
+    inference_ms: float
+    encode_ms: float
+    compute_cpu_ms: float
+
+    def __post_init__(self) -> None:
+        if not self.received_ns <= self.dequeued_ns <= self.computed_ns <= self.published_ns:
+            raise GraphsimInputError(f"server timing instants out of order: {self}")
+
+    def to_bytes(self) -> bytes:
+        """The attachment bytes (little-endian, 72 bytes)."""
+        return _TIMING_FORMAT.pack(
+            self.received_ns,
+            self.dequeued_ns,
+            self.computed_ns,
+            self.published_ns,
+            self.decode_ms,
+            self.preprocess_ms,
+            self.inference_ms,
+            self.encode_ms,
+            self.compute_cpu_ms,
+        )
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> ServerTiming:
+        """Parse an attachment written by :meth:`to_bytes`.
+
+        Raises:
+            GraphsimInputError: Not 72 bytes, or instants out of order.
+        """
+        if len(data) != _TIMING_FORMAT.size:
+            raise GraphsimInputError(f"server timing attachment must be {_TIMING_FORMAT.size} bytes, got {len(data)}")
+        return cls(*_TIMING_FORMAT.unpack(data))

@@ -21,7 +21,7 @@ from graphsim.runtime.proto import pb
 from graphsim.runtime.replay import ReplayConfig, replay
 from graphsim.runtime.stream import StreamConfig, StreamServer, load_map
 from graphsim.runtime.stream_cli import add_arguments, stream_config_from_args
-from graphsim.runtime.zenohio import ZenohSettings, declare_publisher, wait_for_subscriber
+from graphsim.runtime.zenohio import ServerTiming, ZenohSettings, declare_publisher, wait_for_subscriber
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 from tests.runtime.zenoh_helpers import (
     Collector,
@@ -104,6 +104,32 @@ def test_no_message_lost_8_vehicles_10hz_30s(predictor, port):
     assert total["frames_received"] == vehicles * frames
     assert total["predictions_published"] == vehicles * frames
     assert total["dropped"] == {}
+
+
+@pytest.mark.parametrize("timing_attachment", [False, True])
+def test_timing_attachment_carries_each_frames_server_instants(predictor, port, timing_attachment):
+    scene = [m.SerializeToString() for m in synthetic_scene(3, 8, 8)]
+    with stream(predictor, port, default_map=grid_lane_map(), timing_attachment=timing_attachment) as (_, collector):
+        pub = publisher(collector.session, "graphsim/car/tracks")
+        sent_ns = []
+        for data in scene:
+            sent_ns.append(time.monotonic_ns())
+            pub.put(data)
+            time.sleep(0.02)
+        assert len(collector.wait_for("car", len(scene))) == len(scene)
+        done_ns = time.monotonic_ns()
+        attachments = list(collector.attachments["car"])
+    if not timing_attachment:
+        assert attachments == [None] * len(scene)
+        return
+    timings = [ServerTiming.from_bytes(a) for a in attachments]  # also checks the instants' order
+    for t, sent in zip(timings, sent_ns, strict=True):
+        assert sent < t.received_ns and t.published_ns < done_ns  # one host clock for both processes
+        compute_ms = (t.computed_ns - t.dequeued_ns) / 1e6
+        assert 0 < t.decode_ms + t.preprocess_ms + t.inference_ms + t.encode_ms <= compute_ms
+        assert 0 < t.compute_cpu_ms <= compute_ms + 0.5  # CPU time <= wall time (+ the CPU clock's grain)
+    # The 5th frame completes the first window: from there on the model runs on 3 pedestrians.
+    assert min(t.inference_ms for t in timings[4:]) > max(t.inference_ms for t in timings[:4])
 
 
 def test_bad_messages_are_survived_and_counted(predictor, port):
@@ -361,7 +387,8 @@ def test_cli_flags_override_config_file(tmp_path):
     config = stream_config_from_args(
         parser.parse_args(["--config", str(cfg), "--max-vehicles", "5", "--connect", "tcp/10.0.0.1:7447"])
     )
-    assert config.prefix == "fleet" and config.max_vehicles == 5
+    assert config.prefix == "fleet" and config.max_vehicles == 5 and not config.timing_attachment
+    assert stream_config_from_args(parser.parse_args(["--timing-attachment"])).timing_attachment
     assert config.zenoh.listen == ("tcp/0.0.0.0:7447",) and config.zenoh.connect == ("tcp/10.0.0.1:7447",)
     cfg.write_text(json.dumps({"max_vehicle": 3}))
     with pytest.raises(GraphsimInputError, match="max_vehicle"):

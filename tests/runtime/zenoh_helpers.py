@@ -64,6 +64,7 @@ class Collector:
         self.lock = threading.Lock()
         self.answers: dict[str, list[pb.CrossingPredictions]] = {}
         self.raw: dict[str, list[bytes]] = {}
+        self.attachments: dict[str, list[bytes | None]] = {}
         self._sub = self.session.declare_subscriber(f"{prefix}/*/crossing", self._on)
         # The status reply travels the same link after the subscriber declaration, so once the
         # server answers it also routes its predictions here.
@@ -77,8 +78,10 @@ class Collector:
     def _on(self, sample) -> None:
         vehicle = vehicle_of(self.prefix, str(sample.key_expr), CROSSING)
         data = sample.payload.to_bytes()
+        attachment = None if sample.attachment is None else sample.attachment.to_bytes()
         with self.lock:
             self.raw.setdefault(vehicle, []).append(data)
+            self.attachments.setdefault(vehicle, []).append(attachment)
             self.answers.setdefault(vehicle, []).append(pb.CrossingPredictions.FromString(data))
 
     def count(self, vehicle: str) -> int:

@@ -37,6 +37,7 @@ from graphsim.runtime.zenohio import (
     CROSSING,
     STATUS,
     TRACKS,
+    ServerTiming,
     ZenohSettings,
     declare_publisher,
     open_session,
@@ -91,6 +92,7 @@ def stream_command(
         str(map_path),
         "--intra-op-threads",
         str(intra_op_threads),
+        "--timing-attachment",
     ]
     if model_path is not None:
         cmd += ["--model", str(model_path)]
@@ -129,9 +131,12 @@ def bench_zenoh_latency(
     Returns:
         ``{"rate_hz", "vehicles", "pedestrians", "objects", "frames_sent", "frames_answered",
         "frames_timed", "latency_ms": {"median", "p99", "max"}, "server_latency_ms": {"p50",
-        "p99"}, "server_stage_ms": {stage: {"p50", "p99"}}, "server_dropped", "stream_exit_code",
-        "command"}``; latencies in ms over the
-        frames after the first window.
+        "p99"}, "server_stage_ms": {stage: {"p50", "p99"}}, "server_dropped", "send_late_ms",
+        "split_ms", "stream_exit_code", "command"}``; latencies in ms over the frames after the
+        first window; ``split_ms`` per frame from the stream's timing attachment
+        (:func:`latency_split`). ``send_late_ms`` (median, p99, max over all frames) is how late
+        this process's sleeping publisher thread woke for each frame against the ``rate_hz``
+        schedule: the host's scheduling noise, which no stream code can go below.
 
     Raises:
         GraphsimInputError: The stream did not come up (its stderr is in the message).
@@ -190,15 +195,20 @@ def _run_publisher(
     session = open_session(loopback_settings(port, listen=False))
     sent_ns: dict[tuple[str, int], int] = {}
     received_ns: dict[tuple[str, int], int] = {}
+    server_timing: dict[tuple[str, int], ServerTiming] = {}
+    send_late_ms: list[float] = []  # per frame: how much later than scheduled it went out
     lock = threading.Lock()
 
     def on_crossing(sample: Any) -> None:
-        now_ns = time.perf_counter_ns()
+        now_ns = time.monotonic_ns()
         answer = pb.CrossingPredictions()
         answer.ParseFromString(sample.payload.to_bytes())
         vehicle = vehicle_of(prefix, str(sample.key_expr), CROSSING)
+        timing = None if sample.attachment is None else ServerTiming.from_bytes(sample.attachment.to_bytes())
         with lock:
             received_ns[(vehicle, answer.timestamp_ns)] = now_ns
+            if timing is not None:
+                server_timing[(vehicle, answer.timestamp_ns)] = timing
 
     try:
         deadline = time.monotonic() + startup_timeout_s
@@ -221,12 +231,14 @@ def _run_publisher(
         period_s = 1.0 / rate_hz
         start_s = time.perf_counter()
         for k in range(num_frames):
-            delay_s = start_s + k * period_s - time.perf_counter()
+            due_s = start_s + k * period_s
+            delay_s = due_s - time.perf_counter()
             if delay_s > 0:
                 time.sleep(delay_s)
+            send_late_ms.append((time.perf_counter() - due_s) * 1e3)
             for v, p, scene in zip(names, publishers, scenes, strict=True):
                 with lock:
-                    sent_ns[(v, timestamps[k])] = time.perf_counter_ns()
+                    sent_ns[(v, timestamps[k])] = time.monotonic_ns()
                 p.put(scene[k])
         wait_deadline = time.monotonic() + answer_timeout_s
         while time.monotonic() < wait_deadline:
@@ -239,9 +251,8 @@ def _run_publisher(
     finally:
         session.close()
     warm = set(timestamps[5:])
-    latencies_ms = np.array(
-        [(received_ns[key] - t) / 1e6 for key, t in sent_ns.items() if key in received_ns and key[1] in warm]
-    )
+    timed = [key for key in sent_ns if key in received_ns and key[1] in warm]
+    latencies_ms = np.array([(received_ns[key] - sent_ns[key]) / 1e6 for key in timed])
     pct = percentiles(latencies_ms)
     return {
         "rate_hz": rate_hz,
@@ -255,8 +266,51 @@ def _run_publisher(
         "server_latency_ms": server.get("latency_ms", {}),
         "server_stage_ms": server.get("stage_ms", {}),
         "server_dropped": server.get("dropped", {}),
+        "send_late_ms": _summary(send_late_ms),
+        "split_ms": latency_split(
+            [(sent_ns[key], server_timing[key], received_ns[key]) for key in timed if key in server_timing]
+        ),
         "samples_ms": latencies_ms.tolist(),
     }
+
+
+SPLIT_PARTS = ("to_stream", "queue", "compute", "compute_cpu", "publish", "from_stream", "transport", "overhead")
+
+
+def latency_split(frames: Sequence[tuple[int, ServerTiming, int]]) -> dict[str, Any]:
+    """Where the end-to-end latency went, per part: median, p99 and max over frames, ms.
+
+    Args:
+        frames: Per frame ``(sent_ns, server timing, received_ns)``, all ``time.monotonic_ns()``
+            of this host (the bench and the stream share the clock).
+
+    Returns:
+        ``{"frames": n, part: {"median", "p99", "max"}}`` for the parts ``to_stream`` (put ->
+        the stream's zenoh callback), ``queue`` (callback -> worker dequeue), ``compute``
+        (dequeue -> predictor done: decode, preprocess, inference, encode), ``compute_cpu`` (the
+        stream worker thread's CPU time over ``compute``), ``publish`` (predictor
+        done -> answer put), ``from_stream`` (answer put -> the bench's callback), ``transport``
+        (to + from) and ``overhead`` (end to end minus compute: everything but the predictor).
+    """
+    parts: dict[str, list[float]] = {name: [] for name in SPLIT_PARTS}
+    for sent_ns, t, received_ns in frames:
+        to_ms = (t.received_ns - sent_ns) / 1e6
+        from_ms = (received_ns - t.published_ns) / 1e6
+        compute_ms = (t.computed_ns - t.dequeued_ns) / 1e6
+        parts["to_stream"].append(to_ms)
+        parts["queue"].append((t.dequeued_ns - t.received_ns) / 1e6)
+        parts["compute"].append(compute_ms)
+        parts["compute_cpu"].append(t.compute_cpu_ms)
+        parts["publish"].append((t.published_ns - t.computed_ns) / 1e6)
+        parts["from_stream"].append(from_ms)
+        parts["transport"].append(to_ms + from_ms)
+        parts["overhead"].append((received_ns - sent_ns) / 1e6 - compute_ms)
+    return {"frames": len(frames), **{name: _summary(samples) for name, samples in parts.items()}}
+
+
+def _summary(samples_ms: Sequence[float]) -> dict[str, float]:
+    """``{"median", "p99", "max"}`` of a sample, ms (NaN when empty)."""
+    return {**percentiles(samples_ms).to_dict(), "max": max(samples_ms) if samples_ms else float("nan")}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -20,6 +20,12 @@ def test_zenoh_latency_bench_answers_every_frame_and_plots(tmp_path, graphsim_mo
     assert result["server_dropped"] == {}
     assert 0 < result["latency_ms"]["median"] <= result["latency_ms"]["p99"] <= result["latency_ms"]["max"]
     assert result["server_latency_ms"]["samples"] == 20
+    split = result["split_ms"]
+    assert split["frames"] == result["frames_timed"]
+    for part in ("to_stream", "queue", "compute", "compute_cpu", "publish", "from_stream", "transport", "overhead"):
+        assert 0 <= split[part]["median"] <= split[part]["p99"] <= split[part]["max"], part
+    assert split["compute"]["max"] < result["latency_ms"]["max"]  # a frame's compute is part of its latency
+    assert 0 <= result["send_late_ms"]["median"] <= result["send_late_ms"]["p99"] <= result["send_late_ms"]["max"]
     png = plot_latency(np.asarray(result["samples_ms"]), result, tmp_path / "plots" / "zenoh.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
