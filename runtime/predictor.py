@@ -20,6 +20,8 @@ frame is the incoming frame itself. Input at any rate is resampled onto that gri
   incoming frame; until then it has no entry in the output message (documented behaviour,
   not an error). The ego must be present at all T grid times for any prediction.
 
+The history's storage and the resampling live in :mod:`graphsim.runtime.history`.
+
 Without a lane map a state keeps history but predicts nothing (the map is an input of the
 graph, and there is no honest default for it).
 """
@@ -29,7 +31,6 @@ from __future__ import annotations
 import enum
 import importlib.resources
 import time
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,10 +40,11 @@ from google.protobuf.message import DecodeError
 
 from graphsim.runtime import PREPROCESS_VERSION
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.history import HistoryRules, TrackHistory
 from graphsim.runtime.inputs import INPUT_NAMES, OUTPUT_NAME, GraphInputs, ModelMetadata
 from graphsim.runtime.proto import pb
 from graphsim.runtime.timing import StageTimes
-from graphsim.runtime.tracks import Category, Frame, Window, frame_from_proto
+from graphsim.runtime.tracks import Frame, frame_from_proto
 
 DEFAULT_MODEL_RESOURCE = ("models", "graphsim_default.onnx")
 
@@ -189,22 +191,6 @@ class StateConfig:
             raise GraphsimInputError(f"restart_after_backward_s must be > 0, got {self.restart_after_backward_s}")
 
 
-@dataclass
-class _Track:
-    """One track's current continuous segment; a restarted track gets a new column."""
-
-    column: int
-    last_ns: int
-
-
-@dataclass(frozen=True)
-class _Buffered:
-    """A committed frame and the segment column of each of its rows."""
-
-    frame: Frame
-    columns: np.ndarray  # (N,) int64
-
-
 class VehicleState:
     """One vehicle's track history and its predictions, frame by frame.
 
@@ -215,6 +201,8 @@ class VehicleState:
 
     Attributes:
         last_timing: Stage times of the latest :meth:`update` (accepted frames only).
+        last_window_ms: The part of ``last_timing.preprocess_ms`` spent resampling the history
+            onto the grid and assembling the window (the rest is ``Preprocessor.prepare``).
         last_inputs: Model inputs of the latest accepted frame (``None`` if it had no targets).
         restarts: How many times a backward time jump reset the history.
     """
@@ -225,25 +213,25 @@ class VehicleState:
         self.predictor = predictor
         self.config = config if config is not None else StateConfig()
         pre = predictor.metadata.preprocess
-        self._window_frames = pre.window_frames
-        self._period_ns = pre.frame_period_ns
-        window_ns = self._window_frames * self._period_ns
-        self._max_gap_ns = window_ns if self.config.max_gap_s is None else round(self.config.max_gap_s * 1e9)
-        self._tolerance_ns = (
-            self._period_ns // 10 if self.config.edge_tolerance_s is None else round(self.config.edge_tolerance_s * 1e9)
+        period_ns = pre.frame_period_ns
+        window_ns = pre.window_frames * period_ns
+        cfg = self.config
+        self._history = TrackHistory(
+            HistoryRules(
+                window_frames=pre.window_frames,
+                period_ns=period_ns,
+                max_gap_ns=window_ns if cfg.max_gap_s is None else round(cfg.max_gap_s * 1e9),
+                tolerance_ns=period_ns // 10 if cfg.edge_tolerance_s is None else round(cfg.edge_tolerance_s * 1e9),
+                idle_ns=round(cfg.idle_timeout_s * 1e9),
+                max_tracks=cfg.max_tracks,
+                max_frames=cfg.max_buffered_frames,
+            )
         )
-        self._idle_ns = round(self.config.idle_timeout_s * 1e9)
-        self._restart_ns = (
-            None if self.config.restart_after_backward_s is None else round(self.config.restart_after_backward_s * 1e9)
-        )
+        self._restart_ns = None if cfg.restart_after_backward_s is None else round(cfg.restart_after_backward_s * 1e9)
         self._preprocessor = None
-        self._frames: deque[_Buffered] = deque()
-        self._tracks: dict[str, _Track] = {}
-        # Segment columns of live tracks -> track id; buffered rows of dead columns are ignored.
-        self._live: dict[int, str] = {}
-        self._next_column = 0
         self._last_ns: int | None = None
         self.last_timing = StageTimes()
+        self.last_window_ms = 0.0
         self.last_inputs: GraphInputs | None = None
         self.restarts = 0
         if lane_map is not None:
@@ -272,7 +260,7 @@ class VehicleState:
     @property
     def num_tracks(self) -> int:
         """Tracks currently held (ego included)."""
-        return len(self._tracks)
+        return self._history.num_tracks
 
     @property
     def last_timestamp_ns(self) -> int | None:
@@ -281,9 +269,7 @@ class VehicleState:
 
     def reset(self) -> None:
         """Forget all history (the map is kept)."""
-        self._frames.clear()
-        self._tracks.clear()
-        self._live.clear()
+        self._history.clear()
         self._last_ns = None
 
     def update(self, msg: pb.TrackedObjects) -> pb.CrossingPredictions:
@@ -298,8 +284,8 @@ class VehicleState:
                 the state is exactly as before the call.
         """
         start = time.perf_counter()
-        frame = self._accept(msg)
-        return self._predict_frame(frame, start, serialise=False)[0]
+        frame, slots = self._accept(msg)
+        return self._predict_frame(frame, slots, start, serialise=False)[0]
 
     def update_bytes(self, data: bytes) -> bytes:
         """:meth:`update` on a serialised ``TrackedObjects``; returns the serialised answer.
@@ -317,13 +303,17 @@ class VehicleState:
             raise FrameRejectedError(
                 f"tracks message of {len(data)} bytes does not decode: {exc}", DropReason.MALFORMED
             ) from exc
-        frame = self._accept(msg)
-        return self._predict_frame(frame, start, serialise=True)[1]
+        frame, slots = self._accept(msg)
+        return self._predict_frame(frame, slots, start, serialise=True)[1]
 
     # --- internals --------------------------------------------------------------------------
 
-    def _accept(self, msg: pb.TrackedObjects) -> Frame:
-        """Validate and order-check a frame, then commit it to the history."""
+    def _accept(self, msg: pb.TrackedObjects) -> tuple[Frame, np.ndarray]:
+        """Validate and order-check a frame, then commit it to the history.
+
+        Returns:
+            The frame and the history slot of each of its rows.
+        """
         cap = self.config.max_objects_per_frame
         if len(msg.objects) > cap:
             raise FrameRejectedError(
@@ -347,48 +337,23 @@ class VehicleState:
                         f"frame {t}: field 'timestamp_ns' is before the last accepted frame {self._last_ns}",
                         DropReason.OUT_OF_ORDER,
                     )
-        if self._frames and self._frames[-1].frame.track_ids[0] != frame.track_ids[0]:
+        if self._history.ego_id is not None and self._history.ego_id != frame.track_ids[0]:
             # A new ego id is a new perception session: its tracks are unrelated to the old ones.
             self.reset()
             self.restarts += 1
-        self._commit(frame)
-        return frame
-
-    def _commit(self, frame: Frame) -> None:
-        t = frame.timestamp_ns
-        tracks, live = self._tracks, self._live
-        columns = np.empty(frame.num_objects, dtype=np.int64)
-        for row, tid in enumerate(frame.track_ids):
-            track = tracks.get(tid)
-            if track is None or t - track.last_ns > self._max_gap_ns:
-                if track is not None:
-                    del live[track.column]
-                track = tracks[tid] = _Track(column=self._next_column, last_ns=t)
-                live[track.column] = tid
-                self._next_column += 1
-            else:
-                track.last_ns = t
-            columns[row] = track.column
-        stale = [tid for tid, tr in tracks.items() if t - tr.last_ns > self._idle_ns]
-        if len(tracks) - len(stale) > self.config.max_tracks:
-            by_age = sorted(tracks, key=lambda tid: tracks[tid].last_ns)
-            stale = by_age[: len(tracks) - self.config.max_tracks]
-        for tid in stale:
-            del live[tracks.pop(tid).column]
-        self._frames.append(_Buffered(frame, columns))
-        # Keep one frame before the earliest grid time a gap may bridge, nothing older.
-        horizon = t - (self._window_frames - 1) * self._period_ns - self._max_gap_ns
-        while len(self._frames) > 2 and self._frames[1].frame.timestamp_ns <= horizon:
-            self._frames.popleft()
-        while len(self._frames) > self.config.max_buffered_frames:
-            self._frames.popleft()
+        slots = self._history.commit(frame)
         self._last_ns = t
+        return frame, slots
 
-    def _predict_frame(self, frame: Frame, start: float, serialise: bool) -> tuple[pb.CrossingPredictions, bytes]:
+    def _predict_frame(
+        self, frame: Frame, slots: np.ndarray, start: float, serialise: bool
+    ) -> tuple[pb.CrossingPredictions, bytes]:
         t_decoded = time.perf_counter()
         inputs = None
+        t_window = t_decoded
         if self._preprocessor is not None:
-            window, targets = self._grid_window(frame)
+            window, targets = self._history.grid_window(frame, slots)
+            t_window = time.perf_counter()
             if targets:
                 inputs = self._preprocessor.prepare(window, targets=targets)
         t_pre = time.perf_counter()
@@ -408,142 +373,8 @@ class VehicleState:
             inference_ms=(t_inf - t_pre) * 1e3,
             encode_ms=(t_end - t_inf) * 1e3,
         )
+        self.last_window_ms = (t_window - t_decoded) * 1e3
         return out, data
-
-    def _grid_window(self, frame: Frame) -> tuple[Window, list[str]]:
-        """Resample the buffered frames onto the model grid ending at ``frame``.
-
-        Returns:
-            The T-frame window and the pedestrians present at every grid time (in the
-            incoming frame's order).
-        """
-        columns, times_ns, present, xy, yaw, size, category = self._aligned()
-        grid_ns = frame.timestamp_ns - np.arange(self._window_frames - 1, -1, -1, dtype=np.int64) * self._period_ns
-        present, xy, yaw, size = resample_window(times_ns, present, xy, yaw, size, grid_ns, self._tolerance_ns)
-        # Tracks absent from the whole grid would only cost preprocessing time.
-        keep = present.any(axis=0)
-        keep[0] = True
-        track_ids = tuple(self._live[c] for c in columns[keep].tolist())
-        present = present[:, keep]
-        window = Window(
-            timestamps_ns=grid_ns,
-            track_ids=track_ids,
-            category=category[keep],
-            present=present,
-            xy_m=xy[:, keep],
-            yaw_rad=yaw[:, keep],
-            size_m=size[:, keep],
-        )
-        if not present[:, 0].all():
-            return window, []
-        column = {tid: i for i, tid in enumerate(track_ids)}
-        full = present.all(axis=0)
-        targets = [
-            tid
-            for tid, cat in zip(frame.track_ids[1:], frame.category[1:].tolist(), strict=True)
-            if cat == Category.PEDESTRIAN and full[column[tid]]
-        ]
-        return window, targets
-
-    def _aligned(
-        self,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The buffered frames aligned on the live segment columns, the ego's first.
-
-        Returns:
-            columns (U,), timestamps_ns (F,), present (F, U), xy_m (F, U, 2), yaw_rad (F, U),
-            size_m (F, U, 2), category (U,) (latest value).
-        """
-        buffered = list(self._frames)
-        live = np.fromiter(self._live, dtype=np.int64, count=len(self._live))
-        ego = self._tracks[buffered[-1].frame.track_ids[0]].column
-        columns = np.concatenate([[ego], np.sort(live[live != ego])])
-        order = np.argsort(columns)
-        sorted_columns = columns[order]
-        f, u = len(buffered), columns.size
-        counts = [b.frame.num_objects for b in buffered]
-        row_frame = np.repeat(np.arange(f), counts)
-        row_column = np.concatenate([b.columns for b in buffered])
-        at = np.minimum(np.searchsorted(sorted_columns, row_column), u - 1)
-        rows = np.flatnonzero(sorted_columns[at] == row_column)  # rows of live segments
-        fi, cols = row_frame[rows], order[at[rows]]
-        present = np.zeros((f, u), dtype=bool)
-        present[fi, cols] = True
-        xy = np.zeros((f, u, 2))
-        xy[fi, cols] = np.concatenate([b.frame.xy_m for b in buffered])[rows]
-        yaw = np.zeros((f, u))
-        yaw[fi, cols] = np.concatenate([b.frame.yaw_rad for b in buffered])[rows]
-        size = np.zeros((f, u, 2))
-        size[fi, cols] = np.concatenate([b.frame.size_m for b in buffered])[rows]
-        # Category: each column's latest row (rows are in time order).
-        latest = np.full(u, -1)
-        np.maximum.at(latest, cols, np.arange(rows.size))
-        row_category = np.concatenate([b.frame.category for b in buffered])[rows]
-        category = np.where(latest >= 0, row_category[np.maximum(latest, 0)], 0).astype(np.int8)
-        times_ns = np.fromiter((b.frame.timestamp_ns for b in buffered), dtype=np.int64, count=f)
-        return columns, times_ns, present, xy, yaw, size, category
-
-
-def resample_window(
-    timestamps_ns: np.ndarray,
-    present: np.ndarray,
-    xy_m: np.ndarray,
-    yaw_rad: np.ndarray,
-    size_m: np.ndarray,
-    grid_ns: np.ndarray,
-    tolerance_ns: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Resample aligned track arrays onto grid times (rules in the module docstring).
-
-    Args:
-        timestamps_ns: (F,) strictly increasing observation frame times, ns.
-        present: (F, U) bool, track u observed in frame f (and within its current segment).
-        xy_m: (F, U, 2) positions, m.
-        yaw_rad: (F, U) headings, rad.
-        size_m: (F, U, 2) [length, width], m.
-        grid_ns: (T,) increasing grid times, ns.
-        tolerance_ns: Hold the first / last observation this far outside a track's span.
-
-    Returns:
-        present (T, U) bool, xy_m (T, U, 2), yaw_rad (T, U), size_m (T, U, 2); 0 where absent.
-    """
-    f, u = present.shape
-    idx = np.arange(f)[:, None]
-    # prev[f, u]: last observed frame <= f (-1 none); nxt[f, u]: first observed frame >= f (f none).
-    prev = np.maximum.accumulate(np.where(present, idx, -1), axis=0)
-    nxt = np.minimum.accumulate(np.where(present, idx, f)[::-1], axis=0)[::-1]
-    # Frame at or before each grid time, and the one after it.
-    at = np.searchsorted(timestamps_ns, grid_ns, side="right") - 1  # (T,)
-    cols = np.arange(u)[None, :]
-    before = np.where(at[:, None] >= 0, prev[np.clip(at, 0, f - 1)], -1)  # (T, U)
-    after_row = np.clip(at + 1, 0, f - 1)
-    after = np.where((at[:, None] + 1) < f, nxt[after_row], f)
-    # An observation exactly at the grid time is its own bracket.
-    exact = (before >= 0) & (timestamps_ns[np.clip(before, 0, f - 1)] == grid_ns[:, None])
-    after = np.where(exact, before, after)
-    has_b = before >= 0
-    has_a = after < f
-    tb = timestamps_ns[np.clip(before, 0, f - 1)]
-    ta = timestamps_ns[np.clip(after, 0, f - 1)]
-    g = grid_ns[:, None]
-    both = has_b & has_a
-    hold_b = has_b & ~has_a & (g - tb <= tolerance_ns)
-    hold_a = has_a & ~has_b & (ta - g <= tolerance_ns)
-    out_present = both | hold_b | hold_a
-    b = np.clip(before, 0, f - 1)
-    a = np.where(has_a, np.clip(after, 0, f - 1), b)
-    b = np.where(has_b, b, a)
-    span = (ta - tb).astype(np.float64)
-    w = np.where(both & (span > 0), (g - tb) / np.where(span > 0, span, 1.0), 0.0)
-    w = np.where(hold_a, 1.0, w)
-    xy = xy_m[b, cols] * (1.0 - w)[..., None] + xy_m[a, cols] * w[..., None]
-    near = np.where(w > 0.5, a, b)
-    yaw = yaw_rad[near, cols]
-    size = size_m[near, cols]
-    xy[~out_present] = 0.0
-    yaw = np.where(out_present, yaw, 0.0)
-    size[~out_present] = 0.0
-    return out_present, xy, yaw, size
 
 
 def predictions_by_track(msg: pb.CrossingPredictions) -> dict[str, float]:

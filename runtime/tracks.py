@@ -8,6 +8,7 @@ may assume finite coordinates, known categories and unique track ids.
 from __future__ import annotations
 
 import enum
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -30,6 +31,8 @@ class Category(enum.IntEnum):
 
 
 _KNOWN_CATEGORIES = frozenset(int(c) for c in Category if c != Category.UNSPECIFIED)
+_MAX_TIMESTAMP_NS = 2**63 - 1
+_OBJECT_FIELDS = operator.attrgetter("track_id", "category", "x", "y", "yaw", "length", "width")
 
 
 @dataclass(frozen=True)
@@ -83,9 +86,13 @@ def frame_from_proto(msg: pb.TrackedObjects, max_objects: int | None = None) -> 
 
     Raises:
         GraphsimInputError: Naming the frame, track and field for non-finite coordinates,
-            unknown or unspecified categories, duplicate track ids or too many objects.
+            unknown or unspecified categories, duplicate track ids, too many objects or a
+            timestamp beyond int64.
     """
     timestamp_ns = int(msg.timestamp_ns)
+    if timestamp_ns > _MAX_TIMESTAMP_NS:
+        # Everything downstream keeps times in int64 arrays (the wire type is uint64).
+        raise GraphsimInputError(f"frame {timestamp_ns}: field 'timestamp_ns' exceeds {_MAX_TIMESTAMP_NS}")
     objects = msg.objects
     if max_objects is not None and len(objects) > max_objects:
         raise GraphsimInputError(
@@ -93,28 +100,28 @@ def frame_from_proto(msg: pb.TrackedObjects, max_objects: int | None = None) -> 
         )
     if not msg.HasField("ego"):
         raise GraphsimInputError(f"frame {timestamp_ns}: field 'ego' is missing")
-    ego_id = msg.ego.track_id or EGO_TRACK_ID
-    n = len(objects) + 1
-    track_ids = [ego_id]
-    category = np.empty(n, dtype=np.int8)
-    values = np.empty((n, 5), dtype=np.float64)
-    category[0] = Category.VEHICLE
     e = msg.ego
-    values[0] = (e.x, e.y, e.yaw, e.length, e.width)
-    for i, obj in enumerate(objects, start=1):
-        if obj.category not in _KNOWN_CATEGORIES:
-            raise GraphsimInputError(
-                f"frame {timestamp_ns}: track '{obj.track_id}' has unknown field 'category' ({obj.category})"
-            )
-        category[i] = obj.category
-        values[i] = (obj.x, obj.y, obj.yaw, obj.length, obj.width)
-        track_ids.append(obj.track_id)
-    if not np.isfinite(values).all():
-        bad_row, bad_col = np.argwhere(~np.isfinite(values))[0]
+    ego_id = e.track_id or EGO_TRACK_ID
+    n = len(objects) + 1
+    # One pass over the objects reads every field (attribute access dominates the cost).
+    fields = list(zip(*map(_OBJECT_FIELDS, objects), strict=True)) if n > 1 else [()] * 7
+    track_ids = (ego_id, *fields[0])
+    if not _KNOWN_CATEGORIES.issuperset(fields[1]):
+        bad = next(i for i, c in enumerate(fields[1]) if c not in _KNOWN_CATEGORIES)
+        raise GraphsimInputError(
+            f"frame {timestamp_ns}: track '{track_ids[bad + 1]}' has unknown field 'category' ({fields[1][bad]})"
+        )
+    values = np.empty((5, n), dtype=np.float64)  # x, y, yaw, length, width
+    values[:, 0] = (e.x, e.y, e.yaw, e.length, e.width)
+    values[:, 1:] = fields[2:]
+    finite = np.isfinite(values)
+    if not finite.all():
+        bad_row, bad_col = np.argwhere(~finite.T)[0]
         field = ("x", "y", "yaw", "length", "width")[bad_col]
         raise GraphsimInputError(f"frame {timestamp_ns}: track '{track_ids[bad_row]}' has non-finite field '{field}'")
-    if (values[:, 3:5] < 0).any():
-        bad_row = int(np.argwhere(values[:, 3:5] < 0)[0][0])
+    negative = values[3:5] < 0
+    if negative.any():
+        bad_row = int(np.flatnonzero(negative.any(axis=0))[0])
         raise GraphsimInputError(
             f"frame {timestamp_ns}: track '{track_ids[bad_row]}' has a negative 'length' or 'width'"
         )
@@ -122,13 +129,14 @@ def frame_from_proto(msg: pb.TrackedObjects, max_objects: int | None = None) -> 
         seen: set[str] = set()
         dup = next(t for t in track_ids if t in seen or seen.add(t))
         raise GraphsimInputError(f"frame {timestamp_ns}: duplicate field 'track_id' '{dup}'")
+    rows = values.T
     return Frame(
         timestamp_ns=timestamp_ns,
-        track_ids=tuple(track_ids),
-        category=category,
-        xy_m=values[:, 0:2].copy(),
-        yaw_rad=values[:, 2].copy(),
-        size_m=values[:, 3:5].copy(),
+        track_ids=track_ids,
+        category=np.array((Category.VEHICLE, *fields[1]), dtype=np.int8),
+        xy_m=np.ascontiguousarray(rows[:, 0:2]),
+        yaw_rad=values[2].copy(),
+        size_m=np.ascontiguousarray(rows[:, 3:5]),
     )
 
 
@@ -186,32 +194,33 @@ def window_from_frames(frames: Sequence[Frame], min_frames: int = 1) -> Window:
     if len(frames) > 1 and not (np.diff(timestamps) > 0).all():
         raise GraphsimInputError(f"window field 'timestamp_ns' is not strictly increasing: {timestamps.tolist()}")
     ego_id = frames[0].track_ids[0]
-    column: dict[str, int] = {ego_id: 0}
     for f in frames:
         if f.track_ids[0] != ego_id:
             raise GraphsimInputError(f"frame {f.timestamp_ns}: ego track id '{f.track_ids[0]}' differs from '{ego_id}'")
-        for tid in f.track_ids[1:]:
-            if tid not in column:
-                column[tid] = len(column)
+    # All rows of all frames at once: ids in first-seen order (the ego's first), rows in time order.
+    row_ids = [tid for f in frames for tid in f.track_ids]
+    column = {tid: i for i, tid in enumerate(dict.fromkeys(row_ids))}
+    cols = np.fromiter(map(column.__getitem__, row_ids), dtype=np.int64, count=len(row_ids))
     t, u = len(frames), len(column)
-    present = np.zeros((t, u), dtype=bool)
-    xy = np.zeros((t, u, 2))
-    yaw = np.zeros((t, u))
-    size = np.zeros((t, u, 2))
-    category = np.zeros(u, dtype=np.int8)
-    for ti, f in enumerate(frames):
-        cols = np.fromiter((column[tid] for tid in f.track_ids), dtype=np.int64, count=f.num_objects)
-        present[ti, cols] = True
-        xy[ti, cols] = f.xy_m
-        yaw[ti, cols] = f.yaw_rad
-        size[ti, cols] = f.size_m
-        category[cols] = f.category
+    flat = np.repeat(np.arange(0, t * u, u), [f.num_objects for f in frames]) + cols  # (frame, column) cell
+    present = np.zeros(t * u, dtype=bool)
+    present[flat] = True
+    xy = np.zeros((t * u, 2))
+    xy[flat] = np.concatenate([f.xy_m for f in frames])
+    yaw = np.zeros(t * u)
+    yaw[flat] = np.concatenate([f.yaw_rad for f in frames])
+    size = np.zeros((t * u, 2))
+    size[flat] = np.concatenate([f.size_m for f in frames])
+    # Each track's latest category (a repeated fancy-index assignment has no defined winner).
+    latest = np.zeros(u, dtype=np.int64)
+    np.maximum.at(latest, cols, np.arange(cols.size))
+    category = np.concatenate([f.category for f in frames])[latest]
     return Window(
         timestamps_ns=timestamps,
         track_ids=tuple(column),
         category=category,
-        present=present,
-        xy_m=xy,
-        yaw_rad=yaw,
-        size_m=size,
+        present=present.reshape(t, u),
+        xy_m=xy.reshape(t, u, 2),
+        yaw_rad=yaw.reshape(t, u),
+        size_m=size.reshape(t, u, 2),
     )

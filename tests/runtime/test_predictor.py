@@ -7,6 +7,7 @@ import pytest
 from graphsim.runtime import PREPROCESS_VERSION
 from graphsim.runtime import predictor as predictor_module
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.history import resample_window
 from graphsim.runtime.predictor import (
     DropReason,
     FrameRejectedError,
@@ -14,7 +15,6 @@ from graphsim.runtime.predictor import (
     StateConfig,
     VehicleState,
     predictions_by_track,
-    resample_window,
 )
 from graphsim.runtime.preprocess import Preprocessor
 from graphsim.runtime.proto import pb

@@ -41,6 +41,12 @@ def test_missing_ego_is_an_error():
         frame_from_proto(pb.TrackedObjects(timestamp_ns=1))
 
 
+def test_a_timestamp_beyond_int64_is_an_error():
+    with pytest.raises(GraphsimInputError, match="'timestamp_ns' exceeds"):
+        frame_from_proto(frame(2**63, (0.0, 0.0), []))
+    assert frame_from_proto(frame(2**63 - 1, (0.0, 0.0), [])).timestamp_ns == 2**63 - 1
+
+
 def test_object_cap_is_enforced():
     msg = frame(1, (0.0, 0.0), [obj(f"p{i}", pb.PEDESTRIAN, i, 0.0) for i in range(11)])
     with pytest.raises(GraphsimInputError, match="exceed the cap of 10"):

@@ -3,19 +3,19 @@
 Per (targets P, objects N) case, serialised ``TrackedObjects`` frames of short synthetic
 scenes (:mod:`graphsim.tools.bench.scenes`, 10 Hz) go through
 :meth:`~graphsim.runtime.predictor.VehicleState.update_bytes` exactly as ``graphsim-stream``
-runs them: decode (protobuf parse, validation, history), preprocess (resampling, window,
-graph features), inference (onnxruntime) and encode (``CrossingPredictions`` serialised).
-Frames before a pedestrian's first full window are not timed. The same inputs then run through
-the model in torch eager, for the ratio. Also measured: ``graphsim annotate`` throughput on the
-bundled demo log and, through ``graphsim-stream`` over zenoh on loopback, publish → prediction
-received latency at 10 Hz.
+runs them: decode (protobuf parse, validation, history), preprocess (resampling and window
+assembly, reported as "window", then graph features, "prepare"), inference (onnxruntime) and
+encode (``CrossingPredictions`` serialised). Frames before a pedestrian's first full window are
+not timed. The same inputs then run through the model in torch eager (a second pass), for the
+ratio. Also measured: ``graphsim annotate`` throughput on the bundled demo log and, through
+``graphsim-stream`` over zenoh on loopback, publish → prediction received latency at 10 Hz.
 """
 
 from __future__ import annotations
 
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ from tqdm import tqdm
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.inputs import GraphInputs
 from graphsim.runtime.predictor import Predictor, VehicleState
-from graphsim.runtime.timing import STAGES, StageTimes, TimingStats, percentiles
+from graphsim.runtime.timing import STAGES, TimingStats, percentiles
 from graphsim.tools.bench.preprocess_bench import CASES, SCENE_FRAMES
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
@@ -81,6 +81,44 @@ def _onnx_cpu_ms(predictor: Predictor, inputs: GraphInputs) -> float:
     return (time.thread_time() - c0) * 1e3
 
 
+def _timed_frames(
+    predictor: Predictor, targets: int, objects: int, frames: int, seed: int, desc: str, show_progress: bool
+) -> Iterator[tuple[VehicleState, float]]:
+    """Run ``frames`` timed frames of one case through fresh per-scene states.
+
+    Yields:
+        After each timed frame: its state (``last_timing``, ``last_window_ms``, ``last_inputs``)
+        and the thread CPU time of its ``update_bytes``, ms.
+
+    Raises:
+        GraphsimInputError: A timed frame did not predict all ``targets`` pedestrians.
+    """
+    lane_map = grid_lane_map()
+    window = predictor.metadata.preprocess.window_frames
+    done = 0
+    scene = 0
+    with tqdm(total=frames, desc=desc, disable=not show_progress) as bar:
+        while done < frames:
+            state = VehicleState(predictor, lane_map)
+            msgs = [m.SerializeToString() for m in synthetic_scene(targets, objects, SCENE_FRAMES, seed=seed + scene)]
+            for i, data in enumerate(msgs):
+                c0 = time.thread_time()
+                state.update_bytes(data)
+                c_ms = (time.thread_time() - c0) * 1e3
+                if i < window - 1 or done >= frames:
+                    continue
+                inputs = state.last_inputs
+                if inputs is None or inputs.num_targets != targets:
+                    raise GraphsimInputError(
+                        f"case ({targets}, {objects}): frame {i} predicted "
+                        f"{0 if inputs is None else inputs.num_targets} targets, expected {targets}"
+                    )
+                yield state, c_ms
+                done += 1
+                bar.update(1)
+            scene += 1
+
+
 def bench_case(
     predictor: Predictor,
     targets: int,
@@ -92,66 +130,58 @@ def bench_case(
 ) -> dict[str, Any]:
     """Latency of ``frames`` timed frames of one case.
 
+    The runtime is timed in a pass of its own; torch eager then runs in a second pass over the
+    same (deterministic) frames: interleaved, its forward passes evicted the runtime's caches
+    between timed frames and inflated decode and preprocess (``graphsim-stream`` runs no torch).
+
     Returns:
         ``{"targets", "objects", "frames", "<stage>_ms": {"median", "p99"}, "total_ms": {...},
+        "window_ms" and "prepare_ms": {...} (the two parts of "preprocess_ms": resampling the
+        history onto the grid + window assembly, and ``Preprocessor.prepare``),
         "total_cpu_ms": {...} (this thread's CPU time per frame: less inflated by other processes
         on a shared machine), "torch": {"inference_ms",
         "inference_cpu_ms", "onnx_inference_cpu_ms", "total_ms", "total_cpu_ms", "speedup_inference",
         "speedup_inference_cpu", "speedup_total", "speedup_total_cpu"} | None}``: speed-ups are
         torch / onnxruntime medians on the same inputs.
     """
-    lane_map = grid_lane_map()
-    window = predictor.metadata.preprocess.window_frames
     stats = TimingStats()
     cpu_ms: list[float] = []
-    # Per frame: torch wall, torch CPU, onnxruntime CPU (same inputs), totals with torch (wall, CPU).
-    torch_rows: list[tuple[float, float, float, float, float]] = []
-    scene = 0
-    with tqdm(total=frames, desc=f"runtime P={targets} N={objects}", disable=not show_progress) as bar:
-        while len(stats) < frames:
-            state = VehicleState(predictor, lane_map)
-            msgs = [m.SerializeToString() for m in synthetic_scene(targets, objects, SCENE_FRAMES, seed=seed + scene)]
-            for i, data in enumerate(msgs):
-                c0 = time.thread_time()
-                state.update_bytes(data)
-                c_ms = (time.thread_time() - c0) * 1e3
-                if i < window - 1 or len(stats) >= frames:
-                    continue
-                inputs = state.last_inputs
-                if inputs is None or inputs.num_targets != targets:
-                    raise GraphsimInputError(
-                        f"case ({targets}, {objects}): frame {i} predicted "
-                        f"{0 if inputs is None else inputs.num_targets} targets, expected {targets}"
-                    )
-                timing: StageTimes = state.last_timing
-                stats.add(timing)
-                cpu_ms.append(c_ms)
-                if torch_model is not None:
-                    t_ms, t_cpu = torch_model.predict_ms(inputs.feeds())
-                    o_cpu = _onnx_cpu_ms(predictor, inputs)
-                    torch_rows.append(
-                        (t_ms, t_cpu, o_cpu, timing.total_ms - timing.inference_ms + t_ms, c_ms - o_cpu + t_cpu)
-                    )
-                bar.update(1)
-            scene += 1
+    window_ms: list[float] = []
+    desc = f"runtime P={targets} N={objects}"
+    for state, c_ms in _timed_frames(predictor, targets, objects, frames, seed, desc, show_progress):
+        stats.add(state.last_timing)
+        cpu_ms.append(c_ms)
+        window_ms.append(state.last_window_ms)
     result: dict[str, Any] = {"targets": targets, "objects": objects, "frames": len(stats)}
     result.update(stats.summary())
+    result["window_ms"] = percentiles(window_ms).to_dict()
+    result["prepare_ms"] = percentiles(stats.samples_ms("preprocess") - np.asarray(window_ms)).to_dict()
     result["total_cpu_ms"] = percentiles(cpu_ms).to_dict()
-    if torch_model is not None:
-        t_ms, t_cpu, o_cpu, tot_ms, tot_cpu = (percentiles(col) for col in np.array(torch_rows).T)
-        result["torch"] = {
-            "inference_ms": t_ms.to_dict(),
-            "inference_cpu_ms": t_cpu.to_dict(),
-            "onnx_inference_cpu_ms": o_cpu.to_dict(),
-            "total_ms": tot_ms.to_dict(),
-            "total_cpu_ms": tot_cpu.to_dict(),
-            "speedup_inference": t_ms.median / result["inference_ms"]["median"],
-            "speedup_inference_cpu": t_cpu.median / o_cpu.median,
-            "speedup_total": tot_ms.median / result["total_ms"]["median"],
-            "speedup_total_cpu": tot_cpu.median / result["total_cpu_ms"]["median"],
-        }
-    else:
+    if torch_model is None:
         result["torch"] = None
+        return result
+    # Per frame: torch wall, torch CPU, onnxruntime CPU (same inputs), totals with torch (wall, CPU).
+    base_ms = stats.samples_ms("total") - stats.samples_ms("inference")
+    rows = []
+    for k, (state, _) in enumerate(
+        _timed_frames(predictor, targets, objects, frames, seed, f"torch P={targets} N={objects}", show_progress)
+    ):
+        feeds = state.last_inputs.feeds()
+        t_ms, t_cpu = torch_model.predict_ms(feeds)
+        o_cpu = _onnx_cpu_ms(predictor, state.last_inputs)
+        rows.append((t_ms, t_cpu, o_cpu, base_ms[k] + t_ms, cpu_ms[k] - o_cpu + t_cpu))
+    t_ms, t_cpu, o_cpu, tot_ms, tot_cpu = (percentiles(col) for col in np.array(rows).T)
+    result["torch"] = {
+        "inference_ms": t_ms.to_dict(),
+        "inference_cpu_ms": t_cpu.to_dict(),
+        "onnx_inference_cpu_ms": o_cpu.to_dict(),
+        "total_ms": tot_ms.to_dict(),
+        "total_cpu_ms": tot_cpu.to_dict(),
+        "speedup_inference": t_ms.median / result["inference_ms"]["median"],
+        "speedup_inference_cpu": t_cpu.median / o_cpu.median,
+        "speedup_total": tot_ms.median / result["total_ms"]["median"],
+        "speedup_total_cpu": tot_cpu.median / result["total_cpu_ms"]["median"],
+    }
     return result
 
 
