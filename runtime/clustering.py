@@ -5,11 +5,13 @@ class threshold) → DBSCAN with MinPts = 1 (connected components of the graph "
 eps") → orientation split (moving pedestrians: the facing / approaching rule; vehicle and
 bicycle clusters, moving and stationary: 2-means on unit heading vectors).
 
-All T frames are clustered in one call. Category is constant over a window, so each class
-is one batched (T, Uc, Uc) block of pairwise tests; DBSCAN and the pedestrian closure are
+All T frames are clustered in one call. Category is constant over a window, so pairwise
+tests run in batched (T, Uc, Uc) blocks: one for all classes while that adds few pairs (small
+windows: fewer numpy calls), else one per class (fewer pairs); classes and moving / stationary
+objects never pair because they are in different groups. DBSCAN and the pedestrian closure are
 connected components of the resulting edge lists, and 2-means scores every candidate split
-of every cluster at once. The only Python loops run over the 3 classes and a few fixed-point
-iterations, never over objects or pairs.
+of every cluster at once. The only Python loops run over at most 3 blocks and a few
+fixed-point iterations, never over objects or pairs.
 
 Choices the paper leaves open (``../shared/NOTES.md``):
 
@@ -34,7 +36,8 @@ from graphsim.runtime.config import Clustering, PedOrientationClosure, Preproces
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.tracks import Category
 
-_PEDESTRIAN, _VEHICLE, _BICYCLE = Category.PEDESTRIAN, Category.VEHICLE, Category.BICYCLE
+# plain ints: comparing an array with an IntEnum member goes through slow Python-level conversion
+_PEDESTRIAN, _VEHICLE, _BICYCLE = int(Category.PEDESTRIAN), int(Category.VEHICLE), int(Category.BICYCLE)
 
 # A cluster whose unit headings have a sum of squares about their mean below this (about
 # 1e-6 rad apart) has identical headings and is not split.
@@ -71,54 +74,49 @@ def cluster_window(
     if config.clustering is Clustering.NONE:
         return np.where(present, np.arange(u_objects, dtype=np.int64) * 2, -1)
 
-    # One (T, Uc, Uc) block per class: pairs of different classes are never compared.
-    columns = {c: np.flatnonzero(category == c) for c in (_PEDESTRIAN, _VEHICLE, _BICYCLE)}
+    cls = _CLASS_OF_CATEGORY[category]  # a fancy-indexed copy: the table itself is not changed
     if not config.ego_in_clustering:
-        columns[_VEHICLE] = columns[_VEHICLE][columns[_VEHICLE] != 0]
+        cls[0] = -1
     planes_m = np.where(present, xy_m.transpose(2, 0, 1), np.nan)  # (2, T, U); absent: no neighbours
     eps, thr = config.dbscan_eps_m, config.speed_threshold_mps
-    # A class with fewer than two objects has no pairs: no block, its objects stay singletons.
-    blocks = {
-        c: _Block.build(cols, present, planes_m, speed_mps, threshold)
-        for c, cols, threshold in (
-            (_PEDESTRIAN, columns[_PEDESTRIAN], thr.pedestrian),
-            (_VEHICLE, columns[_VEHICLE], thr.vehicle),
-            (_BICYCLE, columns[_BICYCLE], thr.bicycle),
-        )
-        if cols.size >= 2
-    }
-    ped = blocks.get(_PEDESTRIAN)
-    split_peds = config.clustering is Clustering.FULL and ped is not None
+    eps2_m2 = np.array([eps.pedestrian * eps.pedestrian, eps.vehicle * eps.vehicle, eps.bicycle * eps.bicycle])
+    threshold_mps = np.array([thr.pedestrian, thr.vehicle, thr.bicycle])
+    blocks = [
+        _Block.build(cols, cls[cols], present, planes_m, speed_mps, eps2_m2, threshold_mps)
+        for cols in _block_columns(cls, t_frames)
+    ]
+    split_peds = config.clustering is Clustering.FULL
     components_closure = config.ped_orientation_closure is PedOrientationClosure.COMPONENTS
     edges = []
-    if ped is not None:
-        ped_t, ped_i, ped_j = ped.neighbours(eps.pedestrian)
-        if split_peds and components_closure:
-            keep = ~ped.moving[ped_t, ped_i] | ped.together(ped_t, ped_i, ped_j, yaw_rad)
-            ped_t, ped_i, ped_j = ped_t[keep], ped_i[keep], ped_j[keep]
-        edges.append(ped.node_edges(ped_t, ped_i, ped_j, u_objects))
-    edges += [
-        blocks[c].node_edges(*blocks[c].neighbours(e), u_objects)
-        for c, e in ((_VEHICLE, eps.vehicle), (_BICYCLE, eps.bicycle))
-        if c in blocks
-    ]
-    frame_offset = np.arange(t_frames)[:, None] * u_objects
+    for block in blocks:
+        pair_t, pair_i, pair_j = block.neighbours()
+        if split_peds and components_closure and block.has_pedestrians:
+            # neighbours share their group, so one moving pedestrian makes a moving-pedestrian pair
+            ped = np.flatnonzero(np.take(block.group, pair_t * block.cols.size + pair_i) == _MOVING_PEDESTRIAN)
+            if ped.size:
+                keep = np.ones(pair_t.size, dtype=bool)
+                keep[ped] = block.together(pair_t[ped], pair_i[ped], pair_j[ped], yaw_rad)
+                pair_t, pair_i, pair_j = pair_t[keep], pair_i[keep], pair_j[keep]
+        edges.append(block.node_edges(pair_t, pair_i, pair_j, u_objects))
     # Graph nodes are t * U + column, so a component's smallest node is a window-unique id.
     nodes = _components(t_frames * u_objects, edges).reshape(t_frames, u_objects)
 
     if split_peds and not components_closure:  # "together" among all pairs of a DBSCAN cluster
-        pair_t, pair_i, pair_j = ped.same_cluster_pairs(nodes)
-        keep = ped.together(pair_t, pair_i, pair_j, yaw_rad)
-        pair_edges = ped.node_edges(pair_t[keep], pair_i[keep], pair_j[keep], u_objects)
-        sub = _components(t_frames * u_objects, [pair_edges]).reshape(t_frames, u_objects)
-        moving_t, moving_i = np.nonzero(ped.moving)
-        moving_cols = ped.cols[moving_i]
-        nodes[moving_t, moving_cols] = sub[moving_t, moving_cols]
+        for block in blocks:
+            if not block.has_pedestrians:
+                continue
+            pair_t, pair_i, pair_j = block.same_cluster_moving_pedestrians(nodes)
+            keep = block.together(pair_t, pair_i, pair_j, yaw_rad)
+            pair_edges = block.node_edges(pair_t[keep], pair_i[keep], pair_j[keep], u_objects)
+            sub = _components(t_frames * u_objects, [pair_edges]).reshape(t_frames, u_objects)
+            moving_t, moving_i = np.nonzero(block.group == _MOVING_PEDESTRIAN)
+            moving_cols = block.cols[moving_i]
+            nodes[moving_t, moving_cols] = sub[moving_t, moving_cols]
 
     oriented = np.zeros((t_frames, u_objects), dtype=bool)
-    oriented[:, np.concatenate([columns[_VEHICLE], columns[_BICYCLE]])] = True
+    oriented[:, np.flatnonzero(cls > _CLASS_PEDESTRIAN)] = True  # vehicles and bicycles
     bit = _split_headings(nodes, oriented & present, yaw_rad, config)
-    labels = nodes - frame_offset
+    labels = nodes - np.arange(t_frames)[:, None] * u_objects
     return np.where(present, labels * 2 + bit, -1)
 
 
@@ -138,41 +136,86 @@ def _check_shapes(
             raise GraphsimInputError(f"clustering field '{name}' has shape {array.shape}, expected {shape}")
 
 
+# Class index (pedestrian 0, vehicle 1, bicycle 2) of each Category value; -1: never clustered.
+_CLASS_OF_CATEGORY = np.full(max(Category) + 1, -1, dtype=np.int64)
+_CLASS_OF_CATEGORY[[_PEDESTRIAN, _VEHICLE, _BICYCLE]] = np.arange(3)
+_CLASS_PEDESTRIAN = 0
+_MOVING_PEDESTRIAN = 2 * _CLASS_PEDESTRIAN + 1  # the group of a moving pedestrian
+# One block for all classes costs fewer numpy calls, a block per class fewer pairs; a call
+# costs about as much as this many extra pair tests (T x pairs) on a typical machine.
+_PAIRS_PER_BLOCK = 10_000
+
+
+def _block_columns(cls: np.ndarray, t_frames: int) -> list[np.ndarray]:
+    """Window columns of each pairwise block: all clustered objects in one block while that adds
+    few pairs, else one block per class; a class with fewer than two objects needs none."""
+    per_class = [np.flatnonzero(cls == c) for c in range(3)]
+    per_class = [cols for cols in per_class if cols.size >= 2]
+    everyone = np.flatnonzero(cls >= 0)
+    extra_pairs = t_frames * (everyone.size**2 - sum(cols.size**2 for cols in per_class))
+    if len(per_class) > 1 and extra_pairs <= _PAIRS_PER_BLOCK * (len(per_class) - 1):
+        return [everyone]
+    return per_class
+
+
 @dataclass(frozen=True)
 class _Block:
-    """One class's objects over the window, for pairwise tests within the class.
+    """Some clustered objects (one class, or all classes) of the window, for pairwise tests.
+
+    Pairs of different classes, or of a moving and a stationary object, never count: they are in
+    different groups. A pair's squared distance is computed the same way in any block.
 
     Attributes:
-        cols: (Uc,) int64 window columns of the class's objects.
+        cols: (Uc,) int64 window columns of the block's objects, ascending.
+        eps2_m2: (Uc,) float64 squared DBSCAN eps of each object's class, m².
         dist2_m2: (T, Uc, Uc) float64 squared distances, m²; NaN where either is absent.
-        moving: (T, Uc) bool, present and speed >= the class threshold.
+        group: (T, Uc) int64 2 * class + moving (present and speed >= the class threshold).
+        has_pedestrians: Whether any object of the block is a pedestrian.
     """
 
     cols: np.ndarray
+    eps2_m2: np.ndarray
     dist2_m2: np.ndarray
-    moving: np.ndarray
+    group: np.ndarray
+    has_pedestrians: bool
 
     @staticmethod
     def build(
-        cols: np.ndarray, present: np.ndarray, planes_m: np.ndarray, speed_mps: np.ndarray, threshold_mps: float
+        cols: np.ndarray,
+        cls: np.ndarray,
+        present: np.ndarray,
+        planes_m: np.ndarray,
+        speed_mps: np.ndarray,
+        eps2_m2: np.ndarray,
+        threshold_mps: np.ndarray,
     ) -> _Block:
-        """The block of window columns ``cols``; ``planes_m`` (2, T, U) is x, y, NaN where absent."""
+        """The block of window columns ``cols`` of classes ``cls`` (Uc,); ``planes_m`` (2, T, U) is
+        x, y (NaN where absent), ``eps2_m2`` and ``threshold_mps`` (3,) are per class."""
         # np.take keeps gathers C-contiguous (a[:, cols] is column-major), which the
         # broadcasts below need to be fast.
         uc = cols.size
         xy = np.take(planes_m, cols, axis=2)  # (2, T, Uc)
-        # A repeated copy minus a broadcast row is faster than a 4-D broadcast difference.
-        diff = np.repeat(xy, uc, axis=2).reshape(2, planes_m.shape[1], uc, uc)
+        # A broadcast copy minus a broadcast row is faster than a 4-D broadcast difference (and
+        # than np.repeat, which copies element by element).
+        diff = np.empty((2, present.shape[0], uc, uc))
+        diff[...] = xy[:, :, :, None]
         diff -= xy[:, :, None, :]
         diff *= diff
-        moving = (np.take(speed_mps, cols, axis=1) >= threshold_mps) & np.take(present, cols, axis=1)
-        return _Block(cols=cols, dist2_m2=diff[0] + diff[1], moving=moving)
+        diff[0] += diff[1]  # squared distances in place: one (T, Uc, Uc) temporary less
+        moving = (np.take(speed_mps, cols, axis=1) >= threshold_mps[cls]) & np.take(present, cols, axis=1)
+        return _Block(
+            cols=cols,
+            eps2_m2=eps2_m2[cls],
+            dist2_m2=diff[0],
+            group=2 * cls + moving,
+            has_pedestrians=bool((cls == _CLASS_PEDESTRIAN).any()),
+        )
 
-    def neighbours(self, eps_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """DBSCAN neighbour pairs (t, i, j), i < j local indices: same group (moving or
-        stationary) and distance <= eps."""
-        mask = self.dist2_m2 <= eps_m * eps_m
-        mask &= self.moving[:, :, None] == self.moving[:, None, :]
+    def neighbours(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """DBSCAN neighbour pairs (t, i, j), i < j local indices: same group and distance <= the
+        class's eps."""
+        mask = self.dist2_m2 <= self.eps2_m2  # pairs of one group share their class's eps
+        mask &= self.group[:, :, None] == self.group[:, None, :]
         return self._upper_pairs(mask)
 
     def _upper_pairs(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -194,15 +237,21 @@ class _Block:
         Moving apart: the distance grew since t - 1; false at t = 0 (compared with itself) or
         when either was absent at t - 1 (the NaN distance compares false).
         """
-        yaw_i, yaw_j = yaw_rad[t, self.cols[i]], yaw_rad[t, self.cols[j]]
+        # flat gathers: indexing with several index arrays costs more
+        u_objects, uc = yaw_rad.shape[1], self.cols.size
+        yaw_i = np.take(yaw_rad, t * u_objects + self.cols[i])
+        yaw_j = np.take(yaw_rad, t * u_objects + self.cols[j])
         same_facing = np.cos(yaw_i - yaw_j) > 0.0
-        apart = self.dist2_m2[t, i, j] > self.dist2_m2[np.maximum(t - 1, 0), i, j]
+        pair = i * uc + j
+        now = np.take(self.dist2_m2, t * (uc * uc) + pair)
+        apart = now > np.take(self.dist2_m2, np.maximum(t - 1, 0) * (uc * uc) + pair)
         return same_facing | ~apart
 
-    def same_cluster_pairs(self, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pairs (t, i, j), i < j, of moving objects that share a cluster in ``labels`` (T, U)."""
+    def same_cluster_moving_pedestrians(self, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pairs (t, i, j), i < j, of moving pedestrians that share a cluster in ``labels`` (T, U)."""
         lab = np.take(labels, self.cols, axis=1)
-        both_moving = self.moving[:, :, None] & self.moving[:, None, :]
+        moving = self.group == _MOVING_PEDESTRIAN
+        both_moving = moving[:, :, None] & moving[:, None, :]
         return self._upper_pairs((lab[:, :, None] == lab[:, None, :]) & both_moving)
 
     def node_edges(self, t: np.ndarray, i: np.ndarray, j: np.ndarray, u_objects: int) -> tuple[np.ndarray, np.ndarray]:
@@ -237,17 +286,19 @@ def _components(num_nodes: int, edges: list[tuple[np.ndarray, np.ndarray]]) -> n
     src = np.concatenate([e[0] for e in edges])
     dst = np.concatenate([e[1] for e in edges])
     labels = np.arange(num_nodes, dtype=np.int64)
+    # first round: every label is its own node, so the hook needs no gathers or filtering
+    np.minimum.at(labels, np.maximum(src, dst), np.minimum(src, dst))
     while True:
+        while True:
+            jumped = labels[labels]
+            if (jumped == labels).all():
+                break
+            labels = jumped
         ls, ld = labels[src], labels[dst]
         differ = ls != ld
         if not differ.any():
             return labels
         np.minimum.at(labels, np.maximum(ls, ld)[differ], np.minimum(ls, ld)[differ])
-        while True:
-            jumped = labels[labels]
-            if np.array_equal(jumped, labels):
-                break
-            labels = jumped
 
 
 def _split_headings(
@@ -261,7 +312,9 @@ def _split_headings(
     cluster of n objects, one per partition) are scored at once with
     prefix sums of the heading vectors: minimising the within-group sum of squares
     n - |S_A|²/k - |S_B|²/(n - k) is maximising |S_A|²/k + |S_B|²/(n - k). Ties go to the
-    first run in (start, length) order.
+    first run in (start, length) order. Runs only start and end between distinct headings (an
+    optimal partition never separates equal vectors), so m distinct headings give m(m - 1)/2
+    candidates: vehicles on the same lanes share headings exactly.
 
     Args:
         labels: (T, U) int64 DBSCAN cluster ids, unique over the whole window.
@@ -285,31 +338,44 @@ def _split_headings(
     start = np.cumsum(size) - size
     cos, sin = np.cos(theta), np.sin(theta)
     total_x, total_y = np.add.reduceat(cos, start), np.add.reduceat(sin, start)
+    # Runs start and end only between distinct headings: an optimal 2-means partition never
+    # separates two identical vectors (moving either one to the other's group would lower the
+    # sum of squares), so runs cutting a set of equal headings can be left out. A "unit" is a
+    # maximal set of equal headings of one cluster, at sorted positions [pos[v], pos[v + 1]).
+    sorted_cluster, member_q = _repeat_arange(size)
+    new_unit = member_q == 0
+    new_unit[1:] |= theta[1:] != theta[:-1]
+    units = np.bincount(sorted_cluster[new_unit], minlength=size.size)
     # Within-cluster sum of squares n - |S|²/n is 0 only for identical headings.
-    splittable = np.flatnonzero(size - (total_x * total_x + total_y * total_y) / size > _SAME_HEADING_SS)
+    ss = size - (total_x * total_x + total_y * total_y) / size
+    splittable = np.flatnonzero((ss > _SAME_HEADING_SS) & (units >= 2))
     if splittable.size == 0:
         return bit.reshape(labels.shape)
-    s, n = start[splittable], size[splittable]
+    s, n, m = start[splittable], size[splittable], units[splittable]
     total_x, total_y = total_x[splittable], total_y[splittable]
     clusters = np.arange(splittable.size)
     prefix_x, prefix_y = np.zeros(cos.size + 1), np.zeros(cos.size + 1)
     np.cumsum(cos, out=prefix_x[1:])
     np.cumsum(sin, out=prefix_y[1:])
+    is_split = np.zeros(size.size, dtype=bool)
+    is_split[splittable] = True
+    unit_pos = np.flatnonzero(new_unit & is_split[sorted_cluster])  # sorted positions = member indices
 
-    # One segment of candidates per (cluster, start a), holding the run lengths k = 1..n-1-a:
-    # a run ending at the last member, [a, n), is the same partition as [0, a), so every
-    # partition is scored exactly once.
-    seg_cluster = np.repeat(clusters, n)
-    seg_a = np.arange(seg_cluster.size) - np.repeat(np.cumsum(n) - n, n)
-    seg_len = n[seg_cluster] - 1 - seg_a
+    # One segment of candidates per (cluster, start unit a), holding the run lengths of
+    # k = 1..m-1-a units: a run ending at the last unit, [a, m), is the same partition as
+    # [0, a), so every partition is scored exactly once, in (start, length) order.
+    seg_cluster, seg_a = _repeat_arange(m)
+    seg_len = m[seg_cluster] - 1 - seg_a
     seg_first = np.cumsum(seg_len) - seg_len
-    cand_cluster = np.repeat(seg_cluster, seg_len)
-    lo = np.repeat(s[seg_cluster] + seg_a, seg_len)
-    k = np.arange(cand_cluster.size) - np.repeat(seg_first, seg_len) + 1
-    arc_x, arc_y = prefix_x[lo + k] - prefix_x[lo], prefix_y[lo + k] - prefix_y[lo]
+    cand_seg, cand_k = _repeat_arange(seg_len)
+    cand_cluster = seg_cluster[cand_seg]
+    lo = unit_pos[cand_seg]  # unit of segment i is unit i (both enumerate (cluster, a))
+    hi = unit_pos[cand_seg + cand_k + 1]
+    k = hi - lo  # members in the run
+    arc_x, arc_y = prefix_x[hi] - prefix_x[lo], prefix_y[hi] - prefix_y[lo]
     rest_x, rest_y = total_x[cand_cluster] - arc_x, total_y[cand_cluster] - arc_y
     score = (arc_x * arc_x + arc_y * arc_y) / k + (rest_x * rest_x + rest_y * rest_y) / (n[cand_cluster] - k)
-    block = seg_first[np.cumsum(n) - n]  # first candidate of each cluster
+    block = seg_first[np.cumsum(m) - m]  # first candidate of each cluster
     best_score = np.maximum.reduceat(score, block)
     index = np.arange(score.size)
     best = np.minimum.reduceat(np.where(score >= best_score[cand_cluster], index, score.size), block)
@@ -323,8 +389,14 @@ def _split_headings(
 
     # Members of split clusters: those in the best run [a, a + k) get bit 1.
     best_a, best_k = lo[best] - s, k[best]
-    member_cluster = np.repeat(split, n[split])
-    q = np.arange(member_cluster.size) - np.repeat(np.cumsum(n[split]) - n[split], n[split])
+    split_member, q = _repeat_arange(n[split])
+    member_cluster = split[split_member]
     in_run = (q >= best_a[member_cluster]) & (q < best_a[member_cluster] + best_k[member_cluster])
     bit[obj[s[member_cluster] + q]] = in_run
     return bit.reshape(labels.shape)
+
+
+def _repeat_arange(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For items with ``counts[i]`` entries each: the item index and 0-based entry index of every entry."""
+    item = np.repeat(np.arange(counts.size), counts)
+    return item, np.arange(item.size) - (np.cumsum(counts) - counts)[item]

@@ -11,15 +11,18 @@ queries this takes, on batched arrays, with every index built once per map:
   levels (4x the cell and the radius each) and finally to a brute-force search over all
   segments. Results are exact either way.
 * :meth:`LaneIndex.along_lane_m`: signed arc length along a lane's *corridor* (the lane plus its
-  predecessor / successor chains), cached per lane and ``reach_m``.
+  predecessor / successor chains), cached per lane and ``reach_m``;
+  :meth:`LaneIndex.corridor_and_lane_arcs_m` gives both arc lengths of unpaired query and
+  reference sets in one projection (preprocessing shares each target among its neighbours).
 * :meth:`LaneIndex.is_drivable` and :meth:`LaneIndex.in_crosswalk`: even-odd point-in-polygon
   tests through :class:`PolygonIndex`, whose horizontal bands list the edges a ray from a point
   can cross. :func:`point_in_polygons` is the same test for callers with bare vertex arrays.
 
 Ties (a point equally far from two segments) go to the lowest segment index: lanes in map
 order, segments in traffic order; in a corridor, the reference lane first, then lanes in map
-order. Queries are a fixed handful of numpy operations on candidate arrays (flat point-segment
-pairs for the grid, padded blocks for corridors and polygon bands); Python loops run only while
+order. Queries are a fixed handful of numpy operations on candidate arrays (for the grid a padded
+block where the queried cells hold similar numbers of candidates, else flat point-segment pairs;
+padded blocks for corridors and polygon bands); Python loops run only while
 building an index (and, in :meth:`LaneIndex.nearest_lane`, over at most four grid levels).
 """
 
@@ -271,13 +274,17 @@ class _SegmentGrid:
         Flat rather than padded: cell lists vary from a few segments to hundreds at a big junction,
         and a padded (M, C) block would make every point pay for the most crowded cell.
         """
+        row = self.rows(xy_m)
+        point, k = _repeat_arange(self.row_count[row])
+        return point, self.table[row[point], k]
+
+    def rows(self, xy_m: np.ndarray) -> np.ndarray:
+        """(M,) row of ``table`` of each (M, 2) point's cell; 0 (no candidates) outside the grid."""
         fx = np.floor(np.clip((xy_m[:, 0] - self.x0_m) / self.cell_m, -1.0, self.nx))
         fy = np.floor(np.clip((xy_m[:, 1] - self.y0_m) / self.cell_m, -1.0, self.ny))
         inside = (fx >= 0) & (fx < self.nx) & (fy >= 0) & (fy < self.ny)
         cell = np.where(inside, fx * self.ny + fy, 0).astype(np.int64)
-        row = np.where(inside, self.row_of_cell[cell], 0)
-        point, k = _repeat_arange(self.row_count[row])
-        return point, self.table[row[point], k]
+        return np.where(inside, self.row_of_cell[cell], 0)
 
 
 class PolygonIndex:
@@ -409,6 +416,19 @@ def point_in_polygons(xy_m: np.ndarray, polygons: Sequence[np.ndarray]) -> np.nd
         (M,) bool.
     """
     return PolygonIndex(polygons).contains(xy_m)
+
+
+def _stack_tables(first: _CorridorTable, second: _CorridorTable, segs: _Segments) -> _CorridorTable:
+    """Rows of ``first`` then of ``second`` (lane l of ``second`` is row L + l), padded to one width
+    with the sentinel segment (s0 0), as the tables pad their own rows."""
+    s = segs.count
+    pad = np.array([segs.ax[s], segs.ay[s], segs.ex[s], segs.ey[s], segs.inv_len2[s], segs.len_m[s], 0.0])
+    width = max(first.planes.shape[2], second.planes.shape[2])
+    planes = np.empty((7, first.planes.shape[1] + second.planes.shape[1], width))
+    planes[...] = pad[:, None, None]
+    planes[:, : first.planes.shape[1], : first.planes.shape[2]] = first.planes
+    planes[:, first.planes.shape[1] :, : second.planes.shape[2]] = second.planes
+    return _CorridorTable(planes, np.concatenate([first.count, second.count]))
 
 
 @dataclass(frozen=True)
@@ -560,6 +580,7 @@ class LaneIndex:
         self._half_width2 = np.where(half >= 0, half * half, -1.0)
         self._grids = self._build_grids(float(cell_size_m), self.search_radius_m)
         self._corridor_cache: dict[float, _CorridorTable] = {}
+        self._stacked_cache: dict[float, _CorridorTable] = {}
 
     def _build_grids(self, cell_m: float, radius_m: float) -> tuple[_SegmentGrid, ...]:
         """Grid levels, each 4x coarser with a 4x larger exactness radius than the one before, up to
@@ -693,6 +714,18 @@ class LaneIndex:
         """Nearest candidate segment of each (M, 2) point in ``grid`` (lowest id on ties) and its
         squared distance; the sentinel and ``inf`` for points without candidates."""
         m = q.shape[0]
+        row = grid.rows(q)
+        count = grid.row_count[row]
+        width = max(int(count.max(initial=0)), 1)
+        if m * width <= 2 * int(count.sum()):
+            # Cells of similar size: one padded (M, C) block costs fewer calls than flat pairs. Rows
+            # hold their segments ascending, then the sentinel, so argmin picks the lowest id on ties.
+            cand = grid.table[:, :width][row]
+            d2c, _ = self._segs.dist2(q[:, :1], q[:, 1:], cand)
+            col = np.argmin(d2c, axis=1)
+            pick = np.arange(m) * width + col
+            seg = np.take(cand, pick)
+            return seg, np.where(seg < self._segs.count, np.take(d2c, pick), np.inf)
         seg = np.full(m, self._segs.count, dtype=np.int64)
         best_d2 = np.full(m, np.inf)
         point, cand = grid.candidate_pairs(q)
@@ -743,6 +776,46 @@ class LaneIndex:
         """(M, 2) points, m -> (M,) bool: inside any crosswalk polygon (even-odd rule)."""
         return self.crosswalks.contains(xy_m)
 
+    def corridor_and_lane_arcs_m(
+        self, query_lane: np.ndarray, query_xy_m: np.ndarray, ref_lane: np.ndarray, ref_xy_m: np.ndarray, reach_m: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Arc lengths for :meth:`along_lane_m` differences between unpaired sets, in one projection.
+
+        Query point m is projected onto the corridor (``reach_m``) of ``query_lane[m]``, as
+        :meth:`project_to_corridor` does; reference point r onto its lane ``ref_lane[r]`` itself
+        (reach 0), as :meth:`along_lane_m` does its reference points. Callers that share reference
+        points between many queries (each target pedestrian with all its neighbours) then subtract
+        the pairs they need. Both sets go through one batched projection on a stacked table, with
+        results bit-identical to the separate calls.
+
+        Args:
+            query_lane: (M,) lane indices.
+            query_xy_m: (M, 2) points, m.
+            ref_lane: (R,) lane indices.
+            ref_xy_m: (R, 2) points, m.
+            reach_m: Corridor reach of the queries, m.
+
+        Returns:
+            ``s_query`` (M,) and ``s_ref`` (R,): arc lengths from each lane's start, m.
+        """
+        q_lane, r_lane = self._validated_lanes(query_lane), self._validated_lanes(ref_lane)
+        q = _as_points(query_xy_m, "query_xy_m", "(M, 2)")
+        r = _as_points(ref_xy_m, "ref_xy_m", "(R, 2)")
+        if q.shape[0] != q_lane.shape[0] or r.shape[0] != r_lane.shape[0]:
+            raise GraphsimInputError(
+                f"{q_lane.shape[0]} query lanes for {q.shape[0]} points, {r_lane.shape[0]} reference lanes for "
+                f"{r.shape[0]} points"
+            )
+        key = float(reach_m)
+        table = self._stacked_cache.get(key)
+        if table is None:
+            table = _stack_tables(self._corridors(key), self._corridors(0.0), self._segs)
+            self._stacked_cache[key] = table
+        rows = np.concatenate([q_lane, r_lane + self.num_lanes])
+        s_m, _ = self._project(table, rows, np.concatenate([q, r])[:, None, :])
+        m = q.shape[0]
+        return s_m[:m, 0], s_m[m:, 0]
+
     def prepare_corridors(self, reach_m: float) -> None:
         """Build the corridor cache for ``reach_m`` now rather than on the first query using it."""
         self._corridors(reach_m)
@@ -781,7 +854,7 @@ class LaneIndex:
 
     def _validated_lanes(self, lane_idx: np.ndarray) -> np.ndarray:
         idx = np.asarray(lane_idx)
-        if idx.ndim != 1 or not (np.issubdtype(idx.dtype, np.integer) or idx.size == 0):
+        if idx.ndim != 1 or not (idx.dtype.kind in "iu" or idx.size == 0):  # np.issubdtype is slow
             raise GraphsimInputError(f"lane_idx must be a 1-D integer array, got {idx.dtype} {idx.shape}")
         if idx.size and (idx.min() < 0 or idx.max() >= self.num_lanes):
             raise GraphsimInputError(f"lane_idx must lie in [0, {self.num_lanes}), got {idx.min()}..{idx.max()}")

@@ -20,6 +20,7 @@ the ones made here, in code, are:
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Sequence
 
 import numpy as np
@@ -44,6 +45,8 @@ from graphsim.runtime.tracks import Category, Frame, Window, window_from_frames
 
 FEATURES_PER_SECTION = 7
 SECTION_TARGET, SECTION_EGO, SECTION_PEDESTRIAN, SECTION_VEHICLE, SECTION_BICYCLE = range(5)
+_PEDESTRIAN = int(Category.PEDESTRIAN)
+_INT16_MAX = int(np.iinfo(np.int16).max)
 _SECTION_OF_CATEGORY = np.array([-1, SECTION_PEDESTRIAN, SECTION_VEHICLE, SECTION_BICYCLE, -1], dtype=np.int64)
 
 
@@ -60,7 +63,8 @@ def speeds_mps(xy_m: np.ndarray, present: np.ndarray, config: PreprocessConfig) 
         ``SpeedMode.MPS``: displacement × frame rate (m/s); ``PAPER``: displacement / frame rate.
     """
     speed = np.zeros(present.shape)
-    dx, dy = np.diff(xy_m[..., 0], axis=0), np.diff(xy_m[..., 1], axis=0)
+    step = xy_m[1:] - xy_m[:-1]  # what np.diff computes, on the contiguous array
+    dx, dy = step[..., 0], step[..., 1]
     disp_m = np.sqrt(dx * dx + dy * dy)  # what np.linalg.norm computes, without its overhead
     both = present[1:] & present[:-1]
     factor = config.frame_rate_hz if config.speed_mode is SpeedMode.MPS else 1.0 / config.frame_rate_hz
@@ -134,8 +138,9 @@ class Preprocessor:
     def __init__(self, lane_map: pb.LaneMap, config: PreprocessConfig | None = None) -> None:
         self.config = config or PreprocessConfig()
         self.lanes = LaneIndex.from_proto(lane_map)
-        self.lanes.prepare_corridors(self.config.d_thresh_m)
-        self.lanes.prepare_corridors(0.0)
+        # build the corridor tables now rather than on the first window
+        empty = np.zeros(0, dtype=np.int64)
+        self.lanes.corridor_and_lane_arcs_m(empty, np.zeros((0, 2)), empty, np.zeros((0, 2)), self.config.d_thresh_m)
 
     def prepare_frames(self, frames: Sequence[Frame], targets: Sequence[str] | None = None) -> GraphInputs:
         """Align ``frames`` (exactly T, in time order) and :meth:`prepare` them."""
@@ -150,17 +155,12 @@ class Preprocessor:
             GraphsimInputError: A requested target is unknown, not a pedestrian, or not observed
                 in every frame of the window.
         """
-        return self._select_targets(window, targets, None)
-
-    def _select_targets(self, window: Window, targets: Sequence[str] | None, rank: np.ndarray | None) -> np.ndarray:
-        """:meth:`select_targets` given the window's :func:`_track_rank` (computed here if None)."""
-        is_ped = window.category == Category.PEDESTRIAN
+        is_ped = window.category == _PEDESTRIAN  # an int: comparing with the IntEnum member is slower
         full = window.present.all(axis=0)
         if targets is None:
             cols = np.flatnonzero(is_ped & full)
             cols = cols[cols > 0]
-            rank = _track_rank(window.track_ids) if rank is None else rank
-            return cols[np.argsort(rank[cols])]
+            return np.array(sorted(cols.tolist(), key=window.track_ids.__getitem__), dtype=np.int64)
         column = {tid: i for i, tid in enumerate(window.track_ids)}
         out = []
         for tid in targets:
@@ -192,22 +192,22 @@ class Preprocessor:
         t_frames = cfg.window_frames
         if window.num_frames != t_frames:
             raise GraphsimInputError(f"window has {window.num_frames} frames, the model needs {t_frames}")
-        rank = _track_rank(window.track_ids)  # shared by target and node ordering
-        tgt = self._select_targets(window, targets, rank)
+        tgt = self.select_targets(window, targets)
         if len(tgt) == 0:
             return _empty_inputs(cfg)
 
         speed = speeds_mps(window.xy_m, window.present, cfg)
-        idx, valid = self._select_nodes(window, tgt, rank)  # (P, N)
+        x_m, y_m = np.moveaxis(window.xy_m, -1, 0).copy()  # contiguous (T, U) planes: fast gathers and broadcasts
+        idx, valid = self._select_nodes(window, x_m, y_m, tgt)  # (P, N)
         safe = np.where(valid, idx, 0)
         # (P, T, N) layout throughout, so the outputs need no transpose: every (T, U) array is
         # gathered through one flat index into a C-contiguous block, and x, y are separate planes
         # (a trailing axis of 2 makes every broadcast slow)
         flat = np.arange(t_frames)[:, None] * len(window.track_ids) + safe[:, None, :]  # (P, T, N)
         present = np.take(window.present, flat) & valid[:, None, :]
-        rel_x = np.take(window.xy_m[..., 0], flat)
+        rel_x = np.take(x_m, flat)
         rel_x -= rel_x[..., :1]
-        rel_y = np.take(window.xy_m[..., 1], flat)
+        rel_y = np.take(y_m, flat)
         rel_y -= rel_y[..., :1]
         dist = np.sqrt(rel_x * rel_x + rel_y * rel_y)  # (P, T, N)
 
@@ -226,30 +226,38 @@ class Preprocessor:
             nodes=nodes,
             adjacency=adj,
             node_mask=valid.astype(np.float32),
-            ped_dynamics=ped_dyn.astype(np.float32),
-            ego_dynamics=ego_dyn.astype(np.float32),
-            node_track_ids=tuple(
-                tuple(map(tids.__getitem__, row[:k])) for row, k in zip(idx.tolist(), counts, strict=True)
-            ),
+            ped_dynamics=ped_dyn,
+            ego_dynamics=ego_dyn,
+            node_track_ids=tuple(_pick(tids, row[:k]) for row, k in zip(idx.tolist(), counts, strict=True)),
         )
 
-    def _select_nodes(self, window: Window, tgt: np.ndarray, rank: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Node columns per target, (P, N) int64, and their validity mask (P, N) bool."""
+    def _select_nodes(
+        self, window: Window, x: np.ndarray, y: np.ndarray, tgt: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Node columns per target, (P, N) int64, and their validity mask (P, N) bool, from the
+        window's (T, U) x and y planes, m."""
         cfg = self.config
         p = len(tgt)
-        x, y = window.xy_m[..., 0], window.xy_m[..., 1]  # (T, U)
         dx = x[:, None, :] - np.take(x, tgt, axis=1)[:, :, None]
         dy = y[:, None, :] - np.take(y, tgt, axis=1)[:, :, None]
-        d = np.sqrt(dx * dx + dy * dy)  # (T, P, U)
-        d = np.where(window.present[:, None, :], d, np.inf).min(axis=0)  # (P, U)
+        dx *= dx
+        dy *= dy
+        dx += dy  # (T, P, U) squared distances, m²
+        # sqrt is monotonic and correctly rounded: the root of the minimum is the minimum of the roots
+        d = np.sqrt(np.where(window.present[:, None, :], dx, np.inf).min(axis=0))  # (P, U)
         eligible = _SECTION_OF_CATEGORY[window.category] >= 0
         key = np.where(eligible[None, :] & (d <= cfg.node_radius_m), d, np.inf)
         if cfg.ego_always_node:
             key[:, 0] = -1.0
         key[np.arange(p), tgt] = -2.0
-        # key, then track id: a stable sort of the columns taken in track-id order
-        by_id = np.argsort(rank)
-        order = by_id[np.argsort(key[:, by_id], axis=-1, kind="stable")]
+        # key, then track id. Equal finite keys (objects at exactly the same distance) are rare, so
+        # sort by key alone and redo the sort with the columns in track-id order only if there are any.
+        order = np.argsort(key, axis=-1, kind="stable")
+        u = key.shape[1]
+        sorted_key = np.take(key, order + np.arange(0, p * u, u)[:, None])
+        if ((sorted_key[:, 1:] == sorted_key[:, :-1]) & np.isfinite(sorted_key[:, 1:])).any():
+            by_id = np.argsort(_track_rank(window.track_ids))
+            order = by_id[np.argsort(key[:, by_id], axis=-1, kind="stable")]
         count = np.isfinite(key).sum(axis=1)  # finite keys sort first
         n = int(min(cfg.max_nodes, count.max()))
         return np.ascontiguousarray(order[:, :n]), np.arange(n) < count[:, None]
@@ -284,15 +292,19 @@ class Preprocessor:
         spd = np.take(speed, flat)  # (P, T, N)
         moving = spd >= class_thr[:, None, :]
         sc = cfg.scales
-        # zero where absent: each (P, T, N) plane times ``present`` (a broadcast over the 7 is slower)
-        values = np.empty((p, t_frames, n, FEATURES_PER_SECTION), dtype=np.float32)
-        values[..., 0] = ~moving & present
-        values[..., 1] = moving & present
-        values[..., 2] = rel_sx * present
-        values[..., 3] = rel_sy * present
-        values[..., 4] = spd / sc.speed_mps * present
-        values[..., 5] = np.take(window.size_m[..., 0], flat) / sc.length_m * present
-        values[..., 6] = np.take(window.size_m[..., 1], flat) / sc.width_m * present
+        # The 7 values as contiguous (P, T, N) planes, zeroed where absent in one product; the
+        # float32 casts happen on assignment (exactly what casting each product would give).
+        planes = np.empty((FEATURES_PER_SECTION, p, t_frames, n), dtype=np.float32)
+        planes[0] = ~moving
+        planes[1] = moving
+        planes[2] = rel_sx
+        planes[3] = rel_sy
+        planes[4] = spd / sc.speed_mps
+        length_m, width_m = np.moveaxis(window.size_m, -1, 0).copy()  # contiguous (T, U) planes
+        planes[5] = np.take(length_m, flat) / sc.length_m
+        planes[6] = np.take(width_m, flat) / sc.width_m
+        planes *= present
+        values = np.ascontiguousarray(planes.transpose(1, 2, 3, 0))  # (P, T, N, 7)
         # sparse: each node's 7 values go into its object type's section of 5, the rest stay 0
         rows = np.arange(p * t_frames * n).reshape(present.shape) * 5 + section[:, None, :]
         out = np.zeros((p * t_frames * n * 5, FEATURES_PER_SECTION), dtype=np.float32)
@@ -319,11 +331,11 @@ class Preprocessor:
         # absent / padded nodes get a label of their own, so they only match themselves
         lab = np.where(present, np.take(labels, flat), -1 - np.arange(n))  # (P, T, N) in [-N, 2U)
         # narrow labels: the (P, T, N, N) comparison below is memory-bound
-        dtype = np.int16 if 2 * len(window.track_ids) + n < np.iinfo(np.int16).max else np.int32
+        dtype = np.int16 if 2 * len(window.track_ids) + n < _INT16_MAX else np.int32
         narrow = lab.astype(dtype)
         same = narrow[..., :, None] == narrow[..., None, :]  # (P, T, N, N) bool
 
-        b0 = self._target_importance(window, tgt, safe)  # (P, T, N)
+        b0 = self._target_importance(window, tgt, safe, flat, dist)  # (P, T, N)
         w0 = (1.0 - b0) * (1.0 - np.minimum(dist, cfg.d_thresh_m) / cfg.d_thresh_m)
         if cfg.target_edge_rule is TargetEdgeRule.CLUSTER:
             w0 = np.where(same[..., 0, :], 1.0, w0)
@@ -344,16 +356,25 @@ class Preprocessor:
         deg = size.astype(np.float32) + w0
         deg[..., 0] = w0.sum(-1)
         inv = np.float32(1.0) / np.sqrt(deg)
-        out = same.astype(np.float32)  # in-place products beat an outer product times the mask
-        out *= inv[..., :, None]
+        # inv_i * inv_j inside a cluster, 0 elsewhere: rows filled with inv_i (a broadcast copy),
+        # times inv_j, times the mask, beat multiplying by inv_i broadcast along rows
+        out = np.empty((p, t_frames, n, n), dtype=np.float32)
+        out[...] = inv[..., :, None]
         out *= inv[..., None, :]
+        out *= same.view(np.int8)
         # the target's row and column: (w0 * inv_row) * inv_col, the order normalise_adjacency uses
         out[..., 0, :] = (w0 * inv[..., :1]) * inv
         out[..., :, 0] = (w0 * inv) * inv[..., :1]
         return out
 
-    def _target_importance(self, window: Window, tgt: np.ndarray, safe: np.ndarray) -> np.ndarray:
+    def _target_importance(
+        self, window: Window, tgt: np.ndarray, safe: np.ndarray, flat: np.ndarray, dist: np.ndarray
+    ) -> np.ndarray:
         """(P, T, N) B[0, i]: along-lane importance on the target's nearest lane (NOTES item 8).
+
+        ``flat`` (P, T, N) indexes the flattened (T, U) arrays; ``dist`` (P, T, N) is the distance
+        to the target, m. B matters only where D < 1 (A = (1 - B) ⊙ (1 - D) is 0 from
+        ``d_thresh_m`` on), so farther objects are not projected and get ``off_road_importance``.
 
         Only objects on the drivable area are projected (the others get ``off_road_importance``),
         and each (frame, reference lane, object) triple once, however many targets share it; each
@@ -362,41 +383,45 @@ class Preprocessor:
         cfg = self.config
         t_frames, u = window.present.shape
         p, n = safe.shape
-        out = np.full((t_frames, p, n), cfg.off_road_importance)
-        target_xy = np.take(window.xy_m, tgt, axis=1)  # (T, P, 2)
-        lane, _ = self.lanes.nearest_lane(target_xy.reshape(-1, 2), cfg.lane_search_radius_m)
-        on_lane = lane >= 0
-        lane = lane.reshape(t_frames, p)
+        target_xy = np.take(window.xy_m, tgt, axis=1).reshape(-1, 2)  # (T * P, 2)
+        lane, _ = self.lanes.nearest_lane(target_xy, cfg.lane_search_radius_m)
+        on_lane = np.flatnonzero(lane >= 0)
+        if on_lane.size == 0:
+            return np.full((p, t_frames, n), cfg.off_road_importance)
         on_road = window.present & self.lanes.is_drivable(window.xy_m.reshape(-1, 2)).reshape(t_frames, u)
-        node_on_road = np.take(on_road, safe, axis=1) & (lane >= 0)[..., None]  # (T, P, N)
+        node_on_road = np.take(on_road, flat)  # (P, T, N)
+        node_on_road &= (lane >= 0).reshape(t_frames, p).T[:, :, None]
+        node_on_road &= dist < cfg.d_thresh_m
         node_on_road[..., 0] = False
-        tt, pp, jj = np.nonzero(node_on_road)
-        if tt.size == 0:
-            return out.transpose(1, 0, 2)
-        # arc lengths from each reference lane's start: objects on its corridor, targets on the lane.
-        # Triples are deduplicated through a dense (T, lanes in use, U) table rather than np.unique.
+        # (frame, reference lane, object) triples, deduplicated through a dense (T, lanes in use, U)
+        # table rather than np.unique; lane -1 (no lane) takes slot 0 and is never looked up.
         used = np.zeros(self.lanes.num_lanes + 1, dtype=bool)
-        used[lane + 1] = True  # lane -1 (no lane) takes slot 0 and is never looked up
+        used[lane + 1] = True
         lanes_used = np.flatnonzero(used) - 1
-        lane_slot = np.cumsum(used)[lane + 1] - 1
         slots = lanes_used.size
-        triple = (tt * slots + lane_slot.reshape(t_frames, p)[tt, pp]) * u + safe[pp, jj]
-        seen = np.zeros(t_frames * slots * u, dtype=bool)
-        seen[triple] = True
-        key = np.flatnonzero(seen)
-        row_of_key = np.empty(seen.size, dtype=np.int64)
-        row_of_key[key] = np.arange(key.size)
-        key_t, key_u = key // (slots * u), key % u
-        key_lane = lanes_used[(key // u) % slots]
-        key_xy = window.xy_m[key_t, key_u]
-        s_obj, _ = self.lanes.project_to_corridor(key_lane, key_xy[:, None, :], cfg.d_thresh_m)
+        slot = (np.cumsum(used)[lane + 1] - 1).reshape(t_frames, p)
+        frame_slot = np.arange(0, t_frames * slots, slots)[:, None] + slot
+        triple = frame_slot.T[:, :, None] * u + safe[:, None, :]  # (P, T, N)
+        needed = np.zeros(t_frames * slots * u, dtype=bool)
+        needed[triple[node_on_road]] = True
+        key = np.flatnonzero(needed)
+        key_frame_slot, key_u = np.divmod(key, u)
+        key_frame, key_slot = np.divmod(key_frame_slot, slots)
+        # arc lengths from each reference lane's start: objects on its corridor, targets on the lane
+        s_obj, s_on_lane = self.lanes.corridor_and_lane_arcs_m(
+            lanes_used[key_slot],
+            np.take(window.xy_m.reshape(-1, 2), key_frame * u + key_u, axis=0),  # flat: no 2-D fancy index
+            lane[on_lane],
+            target_xy[on_lane],
+            cfg.d_thresh_m,
+        )
+        s_by_triple = np.zeros(needed.size)
+        s_by_triple[key] = s_obj
         s_tgt = np.zeros(t_frames * p)
-        s_on_lane, _ = self.lanes.project_to_corridor(lane.ravel()[on_lane], target_xy.reshape(-1, 1, 2)[on_lane], 0.0)
-        s_tgt[on_lane] = s_on_lane[:, 0]
-        downstream_m = s_obj[row_of_key[triple], 0] - s_tgt.reshape(t_frames, p)[tt, pp]
+        s_tgt[on_lane] = s_on_lane
+        downstream_m = np.take(s_by_triple, triple) - s_tgt.reshape(t_frames, p).T[:, :, None]
         # approaching (upstream of the target) is positive in the paper's convention
-        out[tt, pp, jj] = importance_from_along_lane(-downstream_m, cfg)
-        return out.transpose(1, 0, 2)
+        return np.where(node_on_road, importance_from_along_lane(-downstream_m, cfg), cfg.off_road_importance)
 
     def _inverse_distance_adjacency(self, present: np.ndarray, dist: np.ndarray) -> np.ndarray:
         """(P, T, N, N) float32 Social-STGCNN star graph: 1 / ||l_0 - l_i|| on the target's edges.
@@ -414,22 +439,31 @@ class Preprocessor:
         return adj
 
     def _dynamics(self, window: Window, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(P, T, 4) target and ego [x, y, vx, vy] (Section III-F, NOTES item 9)."""
+        """(P, T, 4) float32 target and ego [x, y, vx, vy] (Section III-F, NOTES item 9)."""
         cfg = self.config
-        ped = window.xy_m[:, tgt].transpose(1, 0, 2)  # (P, T, 2)
-        ego = np.broadcast_to(window.xy_m[:, 0][None], ped.shape)
+        ped = np.take(window.xy_m, tgt, axis=1)  # (T, P, 2)
+        ego = window.xy_m[:, 0]  # (T, 2), the same for every target
         if cfg.dynamics_frame is DynamicsFrame.GLOBAL:
-            origin = np.zeros((len(tgt), 1, 2))
+            origin = np.zeros((len(tgt), 2))
             vscale = cfg.velocity_scale
         else:
-            origin = ped[:, -1:, :]
+            origin = ped[-1]  # (P, 2)
             vscale = cfg.frame_rate_hz
-        out = []
-        for pos in (ped, ego):
-            vel = np.zeros_like(pos)
-            vel[:, 1:] = (pos[:, 1:] - pos[:, :-1]) * vscale
-            out.append(np.concatenate([pos - origin, vel], axis=-1))
-        return out[0], out[1]
+        ped_dyn = np.zeros((len(tgt), window.num_frames, 4), dtype=np.float32)  # velocity 0 in the first frame
+        ego_dyn = np.zeros_like(ped_dyn)
+        # float32 casts on assignment, after the float64 arithmetic
+        ped_dyn[..., :2] = (ped - origin).transpose(1, 0, 2)
+        ped_dyn[:, 1:, 2:] = ((ped[1:] - ped[:-1]) * vscale).transpose(1, 0, 2)
+        ego_dyn[..., :2] = ego - origin[:, None, :]
+        ego_dyn[:, 1:, 2:] = (ego[1:] - ego[:-1]) * vscale
+        return ped_dyn, ego_dyn
+
+
+def _pick(items: Sequence[str], indices: list[int]) -> tuple[str, ...]:
+    """``tuple(items[i] for i in indices)`` for 1 or more indices, at C speed."""
+    if len(indices) == 1:
+        return (items[indices[0]],)  # itemgetter of one index returns the item, not a tuple
+    return operator.itemgetter(*indices)(items)
 
 
 def _empty_inputs(cfg: PreprocessConfig) -> GraphInputs:

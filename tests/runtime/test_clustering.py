@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from sklearn.cluster import DBSCAN, KMeans
 
+from graphsim.runtime import clustering as clustering_module
 from graphsim.runtime.clustering import cluster_window
 from graphsim.runtime.config import (
     ClassThresholds,
@@ -616,3 +617,80 @@ def test_shape_mismatch_names_the_field(field, shape):
     arrays[field] = np.zeros(shape, dtype=arrays[field].dtype)
     with pytest.raises(GraphsimInputError, match=field):
         cluster_window(**arrays, config=PreprocessConfig())
+
+
+# ------------------------------------------------------- repeated headings, block layouts
+
+
+def brute_heading_split(yaw_t: np.ndarray, cluster: list[int], config: PreprocessConfig) -> list[list[int]]:
+    """The exact 2-means split of one cluster by enumerating every partition (scikit-learn's
+    KMeans is unreliable on exactly repeated points), with the threshold rule if configured.
+    A cluster of identical headings is never split."""
+    if len(set(yaw_t[cluster].tolist())) < 2:
+        return [cluster]
+    unit = np.stack([np.cos(yaw_t[cluster]), np.sin(yaw_t[cluster])], axis=1)
+    n = len(cluster)
+    side = np.array(list(itertools.product([False, True], repeat=n - 1)), dtype=bool).reshape(-1, n - 1)
+    side = np.concatenate([np.zeros((len(side), 1), dtype=bool), side], axis=1)[1:]  # as in two_means_costs
+    costs = two_means_costs(unit)
+    order = np.argsort(costs)
+    assume(len(costs) == 1 or costs[order[1]] - costs[order[0]] >= TIE_TOL)  # a unique optimum
+    best = side[order[0]]
+    if config.vehicle_split is VehicleSplit.ANGLE_THRESHOLD:
+        a, b = unit[best].mean(axis=0), unit[~best].mean(axis=0)
+        angle = math.degrees(math.atan2(abs(a[0] * b[1] - a[1] * b[0]), float(a @ b)))
+        assume(abs(angle - config.split_angle_deg) >= TIE_TOL)
+        if angle <= config.split_angle_deg:
+            return [cluster]
+    return [[c for c, s in zip(cluster, best, strict=True) if s == flag] for flag in (False, True)]
+
+
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    u=st.integers(3, 16),
+    heading_modes=st.integers(2, 4),
+    split=st.sampled_from(list(VehicleSplit)),
+)
+def test_heading_split_is_exact_with_repeated_headings(seed, u, heading_modes, split):
+    """Vehicles driving along a few lane directions share headings exactly; the 2-means split
+    (which only considers cuts between distinct headings) still finds the exact optimum."""
+    config = PreprocessConfig(clustering=Clustering.NO_PED_ORIENTATION, vehicle_split=split, split_angle_deg=30.0)
+    category, present, xy, _, speed = random_scene(seed, 1, u, heading_modes)
+    rng = np.random.default_rng(seed)
+    lanes = rng.uniform(-math.pi, math.pi, heading_modes)
+    yaw = lanes[rng.integers(0, heading_modes, (1, u))]  # exactly repeated values
+    clusters: list[list[int]] = []
+    for (c, _moving), cols in speed_groups(category, present[0], speed[0], config).items():
+        assume_no_eps_ties(xy[0], cols, eps_of(config, c))
+        for cluster in sklearn_dbscan(xy[0], cols, eps_of(config, c)):
+            clusters += [cluster] if c == PED else brute_heading_split(yaw[0], cluster, config)
+    classes = clustered_classes(category, config)
+    clusters += [[col] for col in np.flatnonzero(present[0]) if classes[col] is None]
+    labels = cluster_window(category, present, xy, yaw, speed, config)
+    assert partition(labels[0]) == frozenset(frozenset(c) for c in clusters)
+
+
+@HYPOTHESIS
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    t=st.integers(1, 4),
+    u=st.integers(2, 60),
+    clustering=st.sampled_from(list(Clustering)),
+    closure=st.sampled_from(list(PedOrientationClosure)),
+    split=st.sampled_from(list(VehicleSplit)),
+    ego_in=st.booleans(),
+)
+def test_one_block_and_per_class_blocks_give_identical_labels(seed, t, u, clustering, closure, split, ego_in):
+    """Pairwise tests run in one block for all classes or in a block per class, whichever is
+    cheaper; the labels must not depend on that choice."""
+    config = PreprocessConfig(
+        clustering=clustering, ped_orientation_closure=closure, vehicle_split=split, ego_in_clustering=ego_in
+    )
+    scene = random_scene(seed, t, u, heading_modes=2)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(clustering_module, "_PAIRS_PER_BLOCK", 10**12)  # always one block
+        one_block = cluster_window(*scene, config)
+        mp.setattr(clustering_module, "_PAIRS_PER_BLOCK", 0)  # always a block per class
+        per_class = cluster_window(*scene, config)
+    np.testing.assert_array_equal(one_block, per_class)

@@ -185,6 +185,19 @@ def test_reordering_input_objects_changes_nothing():
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
+def test_objects_at_exactly_the_same_distance_are_ordered_by_track_id():
+    """Equal node keys (mirror-image positions) fall back to track-id order, whatever the input order."""
+    ring = [
+        obj(name, pb.VEHICLE, x, y) for name, (x, y) in zip("dcab", [(3, 4), (-3, 4), (3, -4), (-3, -4)], strict=True)
+    ]
+    ring.append(obj("near", pb.VEHICLE, 1.0, 0.0))
+    target = obj("p", pb.PEDESTRIAN, 0.0, 0.0)
+    prep = Preprocessor(straight_lane_map(), PreprocessConfig())
+    for objects in ([target, *ring], [*ring[::-1], target]):
+        out = prep.prepare_frames(_static(objects, t_frames=5))
+        assert out.node_track_ids == (("p", "ego", "near", "a", "b", "c", "d"),)
+
+
 def test_every_pedestrian_of_a_frame_in_one_call_padded_with_a_mask():
     near = [obj(f"q{i}", pb.PEDESTRIAN, 2.0 * i, 5.0) for i in range(1, 4)]
     objects = [obj("lonely", pb.PEDESTRIAN, 80.0, 5.0), obj("p", pb.PEDESTRIAN, 0.0, 5.0), *near]
