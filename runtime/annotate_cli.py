@@ -16,7 +16,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "-o", "--out", required=True, help="output file (one input) or directory (one or several inputs)"
     )
-    parser.add_argument("--model", default=None, help="ONNX model (default: the shipped model)")
+    parser.add_argument("--model", default=None, help="ONNX file or shipped model (default | default-int8)")
     parser.add_argument("--tracks-topic", default=TOPIC_TRACKS, help=f"tracks channel (default {TOPIC_TRACKS})")
     parser.add_argument("--map-topic", default=TOPIC_MAP, help=f"lane map channel (default {TOPIC_MAP})")
     parser.add_argument(

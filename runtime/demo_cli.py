@@ -14,7 +14,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", type=Path, default=Path("graphsim-demo"), help="output directory (default ./graphsim-demo)"
     )
-    parser.add_argument("--model", default=None, help="ONNX model (default: the shipped model)")
+    parser.add_argument("--model", default=None, help="ONNX file or shipped model (default | default-int8)")
     source = parser.add_mutually_exclusive_group()
     source.add_argument(
         "--sim", dest="use_sim", action="store_const", const=True, help="simulate (needs graphsim[sim])"

@@ -46,21 +46,44 @@ from graphsim.runtime.proto import pb
 from graphsim.runtime.timing import StageTimes
 from graphsim.runtime.tracks import Frame, frame_from_proto
 
-DEFAULT_MODEL_RESOURCE = ("models", "graphsim_default.onnx")
+# Models shipped as package data, by the name the CLIs' --model accepts. "default" is the paper
+# architecture in fp32; "default-int8" the same run quantised (int8 st-gcn and LSTMs, calibrated on the
+# validation split: docs/results.md "Shipped model"), about 2x faster on CPUs with int8 dot products.
+SHIPPED_MODELS: dict[str, str] = {"default": "graphsim_default.onnx", "default-int8": "graphsim_default_int8.onnx"}
+
+
+def shipped_model_path(name: str = "default") -> Path:
+    """Path of a shipped model inside the installed package.
+
+    Raises:
+        GraphsimInputError: ``name`` is not a key of :data:`SHIPPED_MODELS`.
+    """
+    if name not in SHIPPED_MODELS:
+        raise GraphsimInputError(f"no shipped model named '{name}' (shipped: {', '.join(SHIPPED_MODELS)})")
+    return Path(str(importlib.resources.files("graphsim.runtime").joinpath("models", SHIPPED_MODELS[name])))
 
 
 def default_model_path() -> Path:
-    """Path of the shipped default model inside the installed package (may not exist yet)."""
-    resource = importlib.resources.files("graphsim.runtime").joinpath(*DEFAULT_MODEL_RESOURCE)
-    return Path(str(resource))
+    """Path of the shipped default model inside the installed package."""
+    return shipped_model_path("default")
+
+
+def resolve_model_path(model: str | Path | None) -> Path:
+    """The ``.onnx`` file a ``--model`` value names: ``None`` is the default model, a name in
+    :data:`SHIPPED_MODELS` that is not also an existing file is that shipped model, anything else a path."""
+    if model is None:
+        return default_model_path()
+    if isinstance(model, str) and model in SHIPPED_MODELS and not Path(model).exists():
+        return shipped_model_path(model)
+    return Path(model)
 
 
 class Predictor:
     """One exported Graph-SIM (or baseline) ONNX model on an onnxruntime CPU session.
 
     Args:
-        model_path: The ``.onnx`` file; ``None`` loads the shipped default
-            (``graphsim/runtime/models/graphsim_default.onnx``).
+        model_path: The ``.onnx`` file or a shipped model's name (:func:`resolve_model_path`);
+            ``None`` loads the shipped default (``graphsim/runtime/models/graphsim_default.onnx``).
         intra_op_threads: onnxruntime intra-op threads (1: one core, the deployment target).
 
     Raises:
@@ -69,10 +92,12 @@ class Predictor:
     """
 
     def __init__(self, model_path: str | Path | None = None, intra_op_threads: int = 1) -> None:
-        path = default_model_path() if model_path is None else Path(model_path)
+        path = resolve_model_path(model_path)
         if not path.is_file():
             what = "the shipped default model" if model_path is None else "model"
-            raise GraphsimInputError(f"{what} file '{path}' does not exist")
+            raise GraphsimInputError(
+                f"{what} file '{path}' does not exist (shipped model names: {', '.join(SHIPPED_MODELS)})"
+            )
         if intra_op_threads < 1:
             raise GraphsimInputError(f"intra_op_threads must be >= 1, got {intra_op_threads}")
         options = ort.SessionOptions()

@@ -72,7 +72,7 @@ def zenoh_overrides(args: argparse.Namespace, base: dict[str, Any]) -> dict[str,
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``graphsim-stream``."""
     parser.add_argument("--config", metavar="FILE", help="StreamConfig JSON / YAML; flags override it")
-    parser.add_argument("--model", metavar="ONNX", help="exported model (default: the shipped model)")
+    parser.add_argument("--model", metavar="ONNX", help="ONNX file or shipped model (default | default-int8)")
     parser.add_argument(
         "--map", metavar="FILE", help="lane map for every vehicle: a LaneMap protobuf file or an mcap log holding one"
     )

@@ -1,4 +1,5 @@
 import math
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -63,6 +64,33 @@ def test_missing_default_model_names_the_file(monkeypatch, tmp_path):
         Predictor()
     with pytest.raises(GraphsimInputError, match=r"nope\.onnx"):
         Predictor(tmp_path / "nope.onnx")
+
+
+def test_shipped_model_names_resolve(tmp_path, monkeypatch):
+    assert predictor_module.resolve_model_path(None) == predictor_module.default_model_path()
+    assert predictor_module.resolve_model_path("default-int8").name == "graphsim_default_int8.onnx"
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "default").write_bytes(b"")  # an existing file wins over the shipped name
+    assert predictor_module.resolve_model_path("default") == Path("default")
+    with pytest.raises(GraphsimInputError, match=r"no shipped model named 'big'.*default, default-int8"):
+        predictor_module.shipped_model_path("big")
+    with pytest.raises(GraphsimInputError, match=r"'big' does not exist \(shipped model names: default, default-int8"):
+        Predictor("big")
+
+
+def test_shipped_int8_model_agrees_with_fp32(lane_map):
+    fp32, int8 = Predictor("default"), Predictor("default-int8")
+    assert int8.model_id == fp32.model_id + "-int8"
+    assert int8.metadata.preprocess == fp32.metadata.preprocess and int8.threshold == fp32.threshold
+    from graphsim.runtime.tracks import frame_from_proto
+
+    pre = Preprocessor(lane_map, fp32.metadata.preprocess)
+    frames = [frame_from_proto(f) for f in synthetic_scene(20, 100, 5, seed=1)]
+    inputs = pre.prepare_frames(frames)
+    p32, p8 = fp32.predict(inputs), int8.predict(inputs)
+    assert inputs.num_targets == 20
+    # quantisation error on the test split: max |dp| 0.086, mean 0.005 (docs/results.md)
+    assert np.abs(p32 - p8).max() < 0.1 and not np.array_equal(p32, p8)
 
 
 def test_not_a_model_is_refused(tmp_path):

@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--windows", type=int, default=1000, help="windows (preprocess) or frames (runtime) per case")
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic scenes")
     parser.add_argument("--plot", default=None, help="write a PNG plot here")
-    parser.add_argument("--model", default=None, help="runtime: ONNX model (default: the shipped model)")
+    parser.add_argument("--model", default=None, help="runtime: ONNX file or shipped model (default | default-int8)")
     parser.add_argument("--checkpoint", default=None, help="runtime: the model's training run for torch eager")
     parser.add_argument("--no-torch", action="store_true", help="runtime: skip the torch eager comparison")
     parser.add_argument("--no-annotate", action="store_true", help="runtime: skip the annotate throughput")

@@ -316,7 +316,7 @@ def _summary(samples_ms: Sequence[float]) -> dict[str, float]:
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m graphsim.tools.bench.zenoh_bench``: print the JSON of :func:`bench_zenoh_latency`."""
     parser = argparse.ArgumentParser(prog="python -m graphsim.tools.bench.zenoh_bench", description=__doc__)
-    parser.add_argument("--model", help="ONNX model (default: the shipped model)")
+    parser.add_argument("--model", help="ONNX file or shipped model name (default, default-int8)")
     parser.add_argument("--rate-hz", type=float, default=10.0)
     parser.add_argument("--duration-s", type=float, default=20.0)
     parser.add_argument("--vehicles", type=int, default=1)
