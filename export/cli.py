@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
-from graphsim.runtime.errors import require_extra
+from graphsim.runtime.errors import GraphsimInputError, require_extra
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -13,21 +14,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", help="training run folder (with checkpoint.pt) or a checkpoint file")
     parser.add_argument("-o", "--output", required=True, help="ONNX file to write")
     parser.add_argument("--opset", type=int, default=18, help="ONNX opset (>= 17; default 18)")
+    parser.add_argument(
+        "--precision",
+        choices=["fp32", "int8"],
+        default="fp32",
+        help="fp32 (the trained function, default) or int8 (quantised, a deviation: needs --calibration-data)",
+    )
+    parser.add_argument(
+        "--calibration-data", type=Path, help="labelled .mcap logs; int8 calibrates on their val (else train) split"
+    )
+    parser.add_argument("--cache-dir", type=Path, default=None, help="prepared-window cache (default ~/.cache)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Export and print a JSON summary (path, size, model id, threshold)."""
     require_extra("torch", "train")
     require_extra("onnxscript", "train")
-    from graphsim.export.onnx_export import export_run
+    from graphsim.export.onnx_export import export_run, export_run_int8
+    from graphsim.export.quantize import Precision
 
-    path, metadata = export_run(args.run, args.output, args.opset)
+    extra = {}
+    if Precision(args.precision) is Precision.INT8:
+        if args.calibration_data is None:
+            raise GraphsimInputError("--precision int8 needs --calibration-data DIR (labelled .mcap logs)")
+        from graphsim.train.data import default_cache_dir
+
+        path, metadata, max_diff = export_run_int8(
+            args.run, args.output, args.calibration_data, args.opset, args.cache_dir or default_cache_dir()
+        )
+        extra = {"calibration_max_abs_diff_vs_fp32": max_diff}
+    else:
+        path, metadata = export_run(args.run, args.output, args.opset)
     summary = {
         "onnx": str(path),
         "size_bytes": path.stat().st_size,
         "model_id": metadata.model_id,
         "threshold": metadata.threshold,
         "training_data_hash": metadata.training_data_hash,
+        "precision": args.precision,
+        **extra,
     }
     print(json.dumps(summary, indent=2))
     return 0

@@ -283,3 +283,26 @@ def export_run(run: str | Path, output: str | Path, opset: int = OPSET) -> tuple
     """``graphsim export RUN -o OUTPUT``: load the run's checkpoint and export it."""
     model, metadata = load_checkpoint(run)
     return export_onnx(model, metadata, output, opset), metadata
+
+
+def export_run_int8(
+    run: str | Path, output: str | Path, calibration_data: str | Path, opset: int = OPSET, cache_dir: Path | None = None
+) -> tuple[Path, ModelMetadata, float]:
+    """``graphsim export RUN -o OUTPUT --precision int8 --calibration-data DIR``: the fp32 export
+    (checked against torch as usual), then :func:`graphsim.export.quantize.quantize_int8`
+    calibrated on DIR's validation windows (training windows when DIR has no validation split).
+
+    Returns:
+        (``output``, the int8 model's metadata, max |Δp| int8 vs fp32 on the calibration windows).
+    """
+    import tempfile
+
+    from graphsim.export.quantize import calibration_feeds, quantize_int8
+
+    model, metadata = load_checkpoint(run)
+    feeds = calibration_feeds(calibration_data, metadata, cache_dir=cache_dir)
+    with tempfile.TemporaryDirectory() as tmp:
+        fp32 = export_onnx(model, metadata, Path(tmp) / "fp32.onnx", opset)
+        path, max_diff = quantize_int8(fp32, output, feeds)
+    props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+    return path, ModelMetadata.from_props(props, str(path)), max_diff

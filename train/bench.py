@@ -5,7 +5,8 @@ prints JSON: the ONNX file size and, for batch sizes 1 / 16 / 64 (targets per ca
 p99 wall latency and median CPU time (``process_time``, robust on a loaded machine) of both
 backends on the same inputs. Without ``--run`` a :data:`MODEL_PRESETS` architecture (default
 "paper") with untrained weights is measured (latency does not depend on the weight values).
-``--compare`` times exported models against each other, interleaved (before / after an export change).
+``--compare`` times exported models against each other, interleaved (before / after an export change),
+with ``--torch-run RUN`` the run's torch eager model too.
 """
 
 from __future__ import annotations
@@ -124,11 +125,13 @@ def compare_onnx_cpu(
     nodes: int = 24,
     threads: int = 1,
     repeats: int = 100,
+    torch_model: nn.Module | None = None,
 ) -> dict:
     """onnxruntime CPU time of several models on identical inputs, interleaved call by call.
 
     Interleaving spreads the machine's load changes evenly over the models, so before / after
-    exports compare fairly on a shared machine.
+    exports compare fairly on a shared machine. With ``torch_model`` its torch eager forward
+    (``inference_mode``, ``threads`` torch threads) is timed in the same interleaving.
 
     Args:
         onnx_paths: Models with the inputs of ``metadata``.
@@ -137,9 +140,12 @@ def compare_onnx_cpu(
         nodes: N, nodes per target graph.
         threads: Intra-op threads.
         repeats: Timed calls per model (after 5 warm-up calls each).
+        torch_model: The torch model (eval mode) to time beside them, or ``None``.
 
     Returns:
-        JSON-ready dict: settings and, per path, ``median_ms``, ``p99_ms`` and ``cpu_median_ms``.
+        JSON-ready dict: settings and, per path, ``median_ms``, ``p99_ms`` and ``cpu_median_ms``
+        (and ``"torch_eager"`` the same for ``torch_model``; each model's median speed-up over it
+        as ``speedup_over_torch``).
 
     Raises:
         GraphsimInputError: A path is given twice (the report is keyed by path).
@@ -152,20 +158,35 @@ def compare_onnx_cpu(
     sessions = [ort.InferenceSession(str(p), options, providers=["CPUExecutionProvider"]) for p in onnx_paths]
     tensors = example_inputs(metadata, targets=targets, nodes=nodes, seed=targets)
     feeds = {name: t.numpy() for name, t in zip(INPUT_NAMES, tensors, strict=True)}
-    calls = [lambda s=s: s.run([OUTPUT_NAME], feeds) for s in sessions]
+    calls: list[Callable[[], object]] = [lambda s=s: s.run([OUTPUT_NAME], feeds) for s in sessions]
+    if torch_model is not None:
+        torch.set_num_threads(threads)
+        torch_model = torch_model.eval()
+
+        def run_torch() -> np.ndarray:
+            with torch.inference_mode():
+                return torch_model(*tensors).numpy()
+
+        calls.append(run_torch)
     for call in calls:
         _latencies_ms(call, repeats=0)
     times = np.empty((len(calls), repeats, 2))
     for i in tqdm(range(repeats), desc="interleaved calls"):
         for k, call in enumerate(calls):
             times[k, i] = _latencies_ms(call, repeats=1, warmup=0)[0]
-    return {
+    report = {
         "targets": targets,
         "nodes": nodes,
         "threads": threads,
         "repeats": repeats,
         "models": {str(p): _summary(times[k], targets) for k, p in enumerate(onnx_paths)},
     }
+    if torch_model is not None:
+        report["torch_eager"] = _summary(times[-1], targets)
+        torch_cpu = report["torch_eager"]["cpu_median_ms"]
+        for row in report["models"].values():
+            row["speedup_over_torch"] = round(torch_cpu / row["cpu_median_ms"], 2)
+    return report
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -178,13 +199,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=100, help="timed calls per backend and batch size")
     parser.add_argument("--compare", nargs="+", metavar="ONNX", help="time these exported models interleaved instead")
     parser.add_argument("--targets", type=int, default=20, help="targets per call with --compare (default 20)")
+    parser.add_argument("--torch-run", help="with --compare: also time this run's torch eager model, interleaved")
     args = parser.parse_args(argv)
     if args.compare:
         import onnx
 
         props = {p.key: p.value for p in onnx.load(args.compare[0], load_external_data=False).metadata_props}
         metadata = ModelMetadata.from_props(props, args.compare[0])
-        report = compare_onnx_cpu(args.compare, metadata, args.targets, args.nodes, args.threads, args.repeats)
+        torch_model = load_checkpoint(args.torch_run)[0] if args.torch_run else None
+        report = compare_onnx_cpu(
+            args.compare, metadata, args.targets, args.nodes, args.threads, args.repeats, torch_model
+        )
         print(json.dumps(report, indent=2))
         return 0
     if args.run:

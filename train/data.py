@@ -130,6 +130,11 @@ class WindowSet:
         return int(self.labels.shape[0])
 
     @property
+    def node_counts(self) -> np.ndarray:
+        """(W,) int64 node count N_i of each window."""
+        return np.diff(self.node_offsets)
+
+    @property
     def num_positive(self) -> int:
         """Number of crossing windows."""
         return int(self.labels.sum())

@@ -14,7 +14,7 @@ from torch import nn
 from graphsim.runtime.config import PreprocessConfig
 from graphsim.runtime.inputs import GraphInputs
 from graphsim.train.baselines import SfGruModel
-from graphsim.train.gcn import GraphBlockGemm, TargetBlockGemm, fold_block_norms
+from graphsim.train.gcn import FoldedEmbedding, GraphBlockGemm, fold_block_norms
 from graphsim.train.graphsim_model import GraphSimModel
 from graphsim.train.model_config import GraphNorm, ModelConfig, ModelKind
 from graphsim.train.normalization import DynamicsNormalizer
@@ -29,19 +29,38 @@ def build_model(config: ModelConfig) -> nn.Module:
     return GraphSimModel(config)
 
 
+class GraphSimInference(GraphSimModel):
+    """A Graph-SIM model whose two st-gcn layers run as one :class:`graphsim.train.gcn.FoldedEmbedding`
+    (inference only, built by :func:`inference_copy`).
+
+    Args:
+        model: A trained :class:`GraphSimModel` with MaskedBatchNorm st-gcn blocks (not modified).
+    """
+
+    def __init__(self, model: GraphSimModel) -> None:
+        super().__init__(model.config)
+        self.load_state_dict(model.state_dict())
+        self.eval()
+        self.embedding = FoldedEmbedding(fold_block_norms(self.gcn1), fold_block_norms(self.gcn2))
+        del self.gcn1, self.gcn2
+
+    def embed_target(self, nodes: torch.Tensor, adjacency: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
+        """As :meth:`GraphSimModel.embed_target`: (B, T, N, Q) -> (B, T, embedding_dim)."""
+        return self.embedding(nodes, adjacency, node_mask)
+
+
 def inference_copy(model: nn.Module) -> nn.Module:
     """An eval-mode copy of ``model`` rewritten for inference export, the same function up to float
     rounding: st-gcn BatchNorms folded into the convolutions (:func:`graphsim.train.gcn.fold_block_norms`)
-    the all-node layer's aggregation as a MatMul (:class:`graphsim.train.gcn.GraphBlockGemm`) and the
-    target-only layer as GEMMs (:class:`graphsim.train.gcn.TargetBlockGemm`). Kinds without
-    st-gcn BatchNorm are copied as they are."""
+    and both st-gcn layers as GEMMs in a (P, T, N, C) layout (:class:`GraphSimInference`); with
+    NodeLayerNorm only the all-node layer's aggregation becomes a MatMul
+    (:class:`graphsim.train.gcn.GraphBlockGemm`). Kinds without st-gcn layers are copied as they are."""
+    if isinstance(model, GraphSimModel) and model.config.graph_norm is GraphNorm.MASKED_BATCH:
+        return GraphSimInference(model)
     folded = copy.deepcopy(model).eval()
     if isinstance(folded, GraphSimModel):
-        folded.gcn1 = fold_block_norms(folded.gcn1)
+        folded.gcn1 = GraphBlockGemm(fold_block_norms(folded.gcn1))
         folded.gcn2 = fold_block_norms(folded.gcn2)
-        folded.gcn1 = GraphBlockGemm(folded.gcn1)
-        if folded.config.graph_norm is GraphNorm.MASKED_BATCH:
-            folded.gcn2 = TargetBlockGemm(folded.gcn2)
     return folded
 
 

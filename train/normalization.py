@@ -40,11 +40,23 @@ class MaskedBatchNorm(nn.Module):
         Returns:
             (B, C, T, N); padded positions carry unspecified (finite) values.
         """
+        return self.forward_nodes_last(x.permute(0, 2, 3, 1), node_mask).permute(0, 3, 1, 2)
+
+    def forward_nodes_last(self, x: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` on (B, T, N, C) activations (statistics per last-axis channel).
+
+        Args:
+            x: (B, T, N, C) activations.
+            node_mask: (B, N), 1 for real nodes.
+
+        Returns:
+            (B, T, N, C); padded positions carry unspecified (finite) values.
+        """
         if self.training:
-            weights = node_mask[:, None, None, :].expand(x.shape[0], 1, x.shape[2], x.shape[3])
-            count = weights.sum()
-            mean = (x * weights).sum(dim=(0, 2, 3)) / count
-            var = (((x - mean[None, :, None, None]) ** 2) * weights).sum(dim=(0, 2, 3)) / count
+            weights = node_mask[:, None, :, None]  # (B, 1, N, 1), broadcast over frames and channels
+            count = weights.sum() * x.shape[1]
+            mean = (x * weights).sum(dim=(0, 1, 2)) / count
+            var = (((x - mean) ** 2) * weights).sum(dim=(0, 1, 2)) / count
             with torch.no_grad():
                 unbiased = var * count / torch.clamp(count - 1, min=1.0)
                 self.running_mean.lerp_(mean, self.momentum)
@@ -53,7 +65,7 @@ class MaskedBatchNorm(nn.Module):
             shift = self.bias - mean * scale
         else:
             scale, shift = self.eval_affine()
-        return x * scale[None, :, None, None] + shift[None, :, None, None]
+        return x * scale + shift
 
     def eval_affine(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Eval mode's per-channel (scale, shift), each (C,): y = x · scale + shift."""
@@ -74,6 +86,10 @@ class ChannelShift(nn.Module):
         """(B, C, T, N) -> (B, C, T, N); ``node_mask`` is unused (the map is per channel)."""
         return x if self.shift is None else x + self.shift[None, :, None, None]
 
+    def forward_nodes_last(self, x: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` on (B, T, N, C) activations."""
+        return x if self.shift is None else x + self.shift
+
 
 class NodeLayerNorm(nn.Module):
     """LayerNorm over channels for each (sample, frame, node) separately."""
@@ -85,6 +101,10 @@ class NodeLayerNorm(nn.Module):
     def forward(self, x: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
         """(B, C, T, N) -> (B, C, T, N); ``node_mask`` is unused: nodes never mix here."""
         return self.norm(x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
+
+    def forward_nodes_last(self, x: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` on (B, T, N, C) activations."""
+        return self.norm(x)
 
 
 class DynamicsNormalizer(nn.Module):

@@ -1,9 +1,10 @@
 """Training-throughput benchmark: one ``graphsim train`` run, timed, printed as JSON.
 
-``python -m graphsim.train.train_bench --data DIR --out RUN [--config paper] [--threads 1]`` trains
-and reports the data-preparation wall time (cache miss unless the cache already holds the
-windows), the optimisation wall time, windows per second over all epochs, the end-to-end
-wall time, and the machine's load so shared-CPU numbers can be read in context.
+``python -m graphsim.train.train_bench --data DIR --out RUN [--config paper] [--threads 1]
+[--batch-order shuffle|bucketed] [--cache-dir DIR] [--progress]`` trains and reports the
+data-preparation wall time (cache miss unless ``--cache-dir`` already holds the windows), the
+optimisation wall time, windows per second over all epochs, the end-to-end wall time, and the
+machine's load so shared-CPU numbers can be read in context.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from graphsim.runtime.configio import to_dict
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.train.data import DataConfig
 
@@ -31,17 +33,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--model", default="graphsim", choices=["graphsim", "social_stgcnn", "sf_gru", "logreg"])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--epochs", type=int, default=None)
+    parser.add_argument(
+        "--batch-order", choices=["shuffle", "bucketed"], default=None, help="override the config's batch_order"
+    )
     parser.add_argument("--cache-dir", type=Path, default=None)
     parser.add_argument("--ignore-manifest", action="store_true")
+    parser.add_argument("--progress", action="store_true", help="show the progress bars on stderr")
     args = parser.parse_args(argv)
 
     from graphsim.train.runs import ModelChoice, train_run
-    from graphsim.train.trainer import resolve_train_config
+    from graphsim.train.trainer import BatchOrder, resolve_train_config
 
     try:
         config = dataclasses.replace(resolve_train_config(args.config), num_threads=args.threads)
         if args.epochs is not None:
             config = dataclasses.replace(config, epochs=args.epochs)
+        if args.batch_order is not None:
+            config = dataclasses.replace(config, batch_order=BatchOrder(args.batch_order))
         load_before = os.getloadavg()
         start = time.perf_counter()
         summary = train_run(
@@ -51,7 +59,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             config,
             data_config=DataConfig(use_manifest=not args.ignore_manifest),
             cache_dir=args.cache_dir,
-            progress=False,
+            progress=args.progress,
         )
         wall_s = time.perf_counter() - start
     except GraphsimInputError as exc:
@@ -62,7 +70,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "data": str(args.data),
         "config": args.config,
         "model": args.model,
-        "train_config": dataclasses.asdict(config),
+        "train_config": to_dict(config),
         "torch_threads": args.threads,
         "cpu_count": os.cpu_count(),
         "machine": platform.processor() or platform.machine(),

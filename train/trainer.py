@@ -6,11 +6,18 @@ the simulated benchmark (``docs/results.md``). Class weights are the "balanced" 
 w_c = S / (2 · S_c) over the S training windows, so both classes carry equal total weight.
 No early stopping or checkpoint selection: the run keeps the last epoch, and the validation
 metrics on the progress bar are for watching only.
+
+Batches are padded to their largest node count. :class:`BatchOrder` ``BUCKETED`` groups windows
+of similar size into the same batch (half the padding, ~25 % cheaper steps), but with the
+`paper` config on sim-default it lowered the validation metrics (ROC-AUC 0.718 vs 0.761, one
+seed; docs/benchmarks.md), so the default stays ``SHUFFLE``, the uniformly random batches the
+published numbers were trained with.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 import random
 import time
@@ -31,6 +38,13 @@ import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 
+class BatchOrder(enum.Enum):
+    """How an epoch's windows are cut into batches (:func:`epoch_batches`)."""
+
+    SHUFFLE = "shuffle"  # a uniformly random permutation cut into consecutive batches
+    BUCKETED = "bucketed"  # shuffled, sorted by node count within chunks of batches, batch order shuffled
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Optimisation settings.
@@ -46,6 +60,9 @@ class TrainConfig:
         num_threads: torch intra-op threads (fixed so results do not depend on the machine).
         threshold: ``crossing = probability >= threshold`` for the metrics and the export.
         eval_batch_size: Windows per forward pass when predicting.
+        batch_order: How each epoch's windows are grouped into batches.
+        bucket_batches: With ``BUCKETED``, batches per sorting chunk (more: less padding, less
+            mixing of scene sizes within a chunk's batches).
     """
 
     learning_rate: float = 2e-6
@@ -58,11 +75,13 @@ class TrainConfig:
     num_threads: int = 1
     threshold: float = 0.5
     eval_batch_size: int = 256
+    batch_order: BatchOrder = BatchOrder.SHUFFLE
+    bucket_batches: int = 50
 
     def __post_init__(self) -> None:
         if not self.learning_rate > 0:
             raise GraphsimInputError(f"train config 'learning_rate' must be > 0, got {self.learning_rate}")
-        for name in ("batch_size", "epochs", "num_threads", "eval_batch_size"):
+        for name in ("batch_size", "epochs", "num_threads", "eval_batch_size", "bucket_batches"):
             if getattr(self, name) < 1:
                 raise GraphsimInputError(f"train config '{name}' must be >= 1, got {getattr(self, name)}")
         if self.weight_decay < 0 or self.grad_clip_norm < 0:
@@ -99,6 +118,9 @@ def seed_everything(seed: int, num_threads: int) -> None:
     torch.manual_seed(seed)
     torch.set_num_threads(num_threads)
     torch.use_deterministic_algorithms(True)
+    # Deterministic mode also NaN-fills every new tensor (a guard against kernels that read memory
+    # they did not write); our kernels write all of theirs, and the fill was ~10 % of a step.
+    torch.utils.deterministic.fill_uninitialized_memory = False
 
 
 def to_tensors(inputs: GraphInputs) -> dict[str, torch.Tensor]:
@@ -116,13 +138,54 @@ def class_weights(labels: np.ndarray, enabled: bool) -> tuple[float, float]:
     return s / (2.0 * neg), s / (2.0 * pos)
 
 
+def epoch_batches(
+    node_counts: np.ndarray, batch_size: int, order: BatchOrder, bucket_batches: int, rng: np.random.Generator
+) -> list[np.ndarray]:
+    """One epoch's batches of window indices; every window appears exactly once.
+
+    ``SHUFFLE`` cuts a random permutation into consecutive batches. ``BUCKETED`` takes the same
+    kind of permutation, stable-sorts each chunk of ``bucket_batches · batch_size`` windows by
+    node count, cuts the chunks into batches and shuffles the order of all batches: each batch
+    holds windows of similar size (batches are padded to their largest window, and the
+    all-node st-gcn layer costs O(N²) per frame), while which windows share a chunk, and the
+    order in which batches are seen, stay random and seeded.
+
+    Args:
+        node_counts: (W,) node count of each window.
+        batch_size: Windows per batch (the last batch may be smaller).
+        order: How to group the windows.
+        bucket_batches: Batches per sorting chunk (``BUCKETED`` only).
+        rng: Source of the epoch's randomness (advanced by the call).
+
+    Returns:
+        Index arrays, in the order to train on.
+    """
+    perm = rng.permutation(len(node_counts))
+    if order is BatchOrder.SHUFFLE:
+        return [perm[s : s + batch_size] for s in range(0, len(perm), batch_size)]
+    chunk = batch_size * bucket_batches
+    batches = []
+    for s in range(0, len(perm), chunk):
+        part = perm[s : s + chunk]
+        part = part[np.argsort(node_counts[part], kind="stable")]
+        batches.extend(part[b : b + batch_size] for b in range(0, len(part), batch_size))
+    return [batches[i] for i in rng.permutation(len(batches))]
+
+
 def predict(model: torch.nn.Module, windows: WindowSet, batch_size: int = 256) -> np.ndarray:
-    """(W,) crossing probabilities of every window, in storage order."""
+    """(W,) crossing probabilities of every window, in storage order.
+
+    Windows are batched in order of node count so that little padding is computed; in eval
+    mode a window's output does not depend on the other windows of its batch (up to float
+    rounding), so this changes only the cost.
+    """
     model.eval()
     out = np.empty(len(windows), dtype=np.float64)
+    order = np.argsort(windows.node_counts, kind="stable")
     with torch.no_grad():
-        for idx, batch in windows.iter_batches(batch_size):
-            out[idx] = model(**to_tensors(batch)).double().numpy()
+        for start in range(0, len(order), batch_size):
+            idx = order[start : start + batch_size]
+            out[idx] = model(**to_tensors(windows.batch(idx))).double().numpy()
     return out
 
 
@@ -168,7 +231,7 @@ class TrainResult:
 
 def train_model(
     model_factory: Callable[[], torch.nn.Module],
-    fit_normalization: Callable[[torch.nn.Module, list[GraphInputs]], None] | None,
+    fit_normalization: Callable[[torch.nn.Module, list[dict[str, np.ndarray]]], None] | None,
     train: WindowSet,
     val: WindowSet | None,
     config: TrainConfig,
@@ -179,7 +242,8 @@ def train_model(
 
     Args:
         model_factory: Builds the untrained model; must expose ``logits(**inputs)``.
-        fit_normalization: Fits the model's input normalisation on the training batches, once.
+        fit_normalization: Fits the model's input normalisation, once, on the training windows'
+            dynamics (``ped_dynamics`` and ``ego_dynamics`` arrays in chunks of ``eval_batch_size``).
         train: Training windows.
         val: Windows whose metrics are shown after each epoch (never used for selection).
         config: Optimisation settings.
@@ -190,17 +254,19 @@ def train_model(
         The model after the last epoch.
     """
     deterministic, threads = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
+    fill = torch.utils.deterministic.fill_uninitialized_memory
     try:
         return _train_seeded(model_factory, fit_normalization, train, val, config, progress, val_name)
     finally:
         # the process-wide torch settings go back to what the caller had
         torch.use_deterministic_algorithms(deterministic)
+        torch.utils.deterministic.fill_uninitialized_memory = fill
         torch.set_num_threads(threads)
 
 
 def _train_seeded(
     model_factory: Callable[[], torch.nn.Module],
-    fit_normalization: Callable[[torch.nn.Module, list[GraphInputs]], None] | None,
+    fit_normalization: Callable[[torch.nn.Module, list[dict[str, np.ndarray]]], None] | None,
     train: WindowSet,
     val: WindowSet | None,
     config: TrainConfig,
@@ -212,21 +278,31 @@ def _train_seeded(
     seed_everything(config.seed, config.num_threads)
     model = model_factory()
     if fit_normalization is not None:
-        fit_normalization(model, [b for _, b in train.iter_batches(config.eval_batch_size)])
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+        # only the dynamics are needed: no padded node tensors for the whole training split
+        step = config.eval_batch_size
+        dynamics = [
+            {"ped_dynamics": train.ped_dynamics[s : s + step], "ego_dynamics": train.ego_dynamics[s : s + step]}
+            for s in range(0, len(train), step)
+        ]
+        fit_normalization(model, dynamics)
+    # fused: Adam's update in one vectorised kernel per parameter (~5x cheaper than the default
+    # per-parameter loop on CPU); the same update up to float rounding (docs/benchmarks.md)
+    optimizer = torch.optim.Adam(
+        model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay, fused=True
+    )
     w_neg, w_pos = class_weights(train.labels, config.class_weighting)
     rng = np.random.default_rng(config.seed)
     n_batches = math.ceil(len(train) / config.batch_size)
+    node_counts = train.node_counts
     result = TrainResult(model=model, train_windows=len(train))
     bar = tqdm(total=n_batches * config.epochs, desc="train", unit="batch", disable=not progress)
     postfix: dict[str, Any] = {}
     for epoch in range(1, config.epochs + 1):
         start = time.perf_counter()
         model.train()
-        order = rng.permutation(len(train))
+        batches = epoch_batches(node_counts, config.batch_size, config.batch_order, config.bucket_batches, rng)
         loss_sum = 0.0
-        for b in range(n_batches):
-            idx = order[b * config.batch_size : (b + 1) * config.batch_size]
+        for b, idx in enumerate(batches):
             y = torch.from_numpy(train.labels[idx].astype(np.float32))
             weight = torch.where(y > 0.5, torch.tensor(w_pos), torch.tensor(w_neg)).float()
             logits = model.logits(**to_tensors(train.batch(idx)))
@@ -249,7 +325,7 @@ def _train_seeded(
             postfix[f"{val_name}_auc_thr"] = f"{val_metrics.auc_thresholded:.3f}"
             postfix[f"{val_name}_f1"] = f"{val_metrics.f1:.3f}"
             bar.set_postfix(postfix)
-        result.history.append(EpochRecord(epoch, loss_sum / n_batches, val_metrics, time.perf_counter() - start))
+        result.history.append(EpochRecord(epoch, loss_sum / len(batches), val_metrics, time.perf_counter() - start))
     bar.close()
     model.eval()
     return result

@@ -118,6 +118,9 @@ def test_export_folds_batch_norm_and_runs_the_target_layer_as_gemms(exported):
     # only the first (all-node) layer's three convolutions remain; the target layer is MatMuls
     assert sum(n.op_type == "Conv" for n in graph.node) == 3
     assert sum(n.op_type == "MatMul" for n in graph.node) >= 3
+    # the four single-slope PReLUs run as LeakyRelu; aggregations are MatMuls, not Einsum
+    assert sum(n.op_type == "LeakyRelu" for n in graph.node) == 4
+    assert not [n for n in graph.node if n.op_type in ("PRelu", "Einsum")]
     # the exporter's LSTM weight reordering is precomputed: no Slice reads an initializer
     initializers = {i.name for i in graph.initializer}
     assert not [n for n in graph.node if n.op_type == "Slice" and n.input[0] in initializers]
@@ -222,11 +225,63 @@ def test_compare_onnx_cpu_times_every_model_on_the_same_inputs(exported):
     _, meta = load_checkpoint(run)
     copy = path.with_name("copy.onnx")
     copy.write_bytes(path.read_bytes())
-    report = compare_onnx_cpu([path, copy], meta, targets=2, nodes=5, repeats=3)
+    model, _ = load_checkpoint(run)
+    report = compare_onnx_cpu([path, copy], meta, targets=2, nodes=5, repeats=3, torch_model=model)
     assert list(report["models"]) == [str(path), str(copy)]
+    assert report["torch_eager"]["cpu_median_ms"] > 0
+    assert report["models"][str(copy)]["speedup_over_torch"] > 0
     assert (report["targets"], report["nodes"], report["repeats"]) == (2, 5, 3)
     row = report["models"][str(path)]
     assert 0 < row["median_ms"] <= row["p99_ms"] and row["cpu_median_ms"] > 0
     json.dumps(report)
     with pytest.raises(GraphsimInputError, match="duplicate"):
         compare_onnx_cpu([path, path], meta)
+
+
+def test_int8_export_is_quantised_keeps_the_metadata_and_stays_close_to_fp32(windows, exported, tmp_path, capsys):
+    import dataclasses
+    from collections import Counter
+
+    from graphsim.export.quantize import INT8_SUFFIX, quantize_int8
+
+    run, path = exported
+    calibration, held_out = windows[0:40:2], windows[1:40:2]
+    out, calibration_diff = quantize_int8(path, tmp_path / "int8.onnx", [w.feeds() for w in calibration])
+    proto = onnx.load(str(out))
+    ops = Counter(n.op_type for n in proto.graph.node)
+    assert ops["DynamicQuantizeLSTM"] == 3 and ops["LSTM"] == 0
+    assert ops["QuantizeLinear"] > 0 and ops["DequantizeLinear"] > 0
+    int8_weights = [i for i in proto.graph.initializer if i.data_type == onnx.TensorProto.INT8]
+    assert sum(int(np.prod(i.dims)) for i in int8_weights) > 1_000_000  # the paper model's ~1.4 M weights
+    assert out.stat().st_size < path.stat().st_size / 2
+    _, fp32_meta = load_checkpoint(run)
+    meta = ModelMetadata.from_props({p.key: p.value for p in proto.metadata_props}, str(out))
+    assert meta == dataclasses.replace(fp32_meta, model_id=fp32_meta.model_id + INT8_SUFFIX)
+    sessions = [ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]) for p in (path, out)]
+    diffs = np.concatenate(
+        [np.abs(sessions[0].run(None, w.feeds())[0] - sessions[1].run(None, w.feeds())[0]) for w in held_out]
+    )
+    # really quantised, and close on windows it was not calibrated on (this untrained-like model's logits
+    # spread N(0, 2²), steeper than the shipped model's: docs/benchmarks.md has the trained model's numbers)
+    assert 0 < calibration_diff < 0.2 and 0 < diffs.max() < 0.2 and diffs.mean() < 0.03
+    with pytest.raises(GraphsimInputError, match="calibration"):
+        quantize_int8(path, tmp_path / "none.onnx", [])
+    assert not (tmp_path / "none.onnx").exists()
+    assert cli.main(["export", str(run), "-o", str(tmp_path / "cli.onnx"), "--precision", "int8"]) == 2
+    assert "--calibration-data" in capsys.readouterr().err
+
+
+def test_cli_int8_export_calibrates_on_labelled_logs(exported, tmp_path, capsys):
+    from tests.train.synth import write_dataset
+
+    run, _ = exported
+    data = write_dataset(tmp_path / "data", num_logs=2, num_pedestrians=4, seed=0)  # no manifest: train split
+    out = tmp_path / "int8.onnx"
+    args = ["export", str(run), "-o", str(out), "--precision", "int8", "--calibration-data", str(data)]
+    assert cli.main([*args, "--cache-dir", str(tmp_path / "cache")]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["precision"] == "int8" and summary["model_id"] == "graphsim-test-int8"
+    assert 0 < summary["calibration_max_abs_diff_vs_fp32"] < 0.2
+    session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == list(INPUT_NAMES)
+    assert not out.with_name(out.name + ".partial").exists()

@@ -8,7 +8,16 @@ from graphsim.runtime.config import PreprocessConfig
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.train.data import Split, prepare_dataset
 from graphsim.train.runs import ModelChoice, fit
-from graphsim.train.trainer import TRAIN_CONFIGS, TrainConfig, class_weights, resolve_train_config
+from graphsim.train.trainer import (
+    TRAIN_CONFIGS,
+    BatchOrder,
+    TrainConfig,
+    class_weights,
+    epoch_batches,
+    predict,
+    resolve_train_config,
+    to_tensors,
+)
 
 
 @pytest.fixture(scope="module")
@@ -68,3 +77,40 @@ def test_logreg_floor(prepared):
     probs = model.predict(test)
     assert ((probs >= 0) & (probs <= 1)).all()
     assert ((probs >= 0.5) == (test.labels > 0.5)).mean() > 0.9
+
+
+@pytest.mark.parametrize("order", list(BatchOrder))
+def test_epoch_batches_cover_every_window_once_and_are_seeded(order):
+    counts = np.random.default_rng(1).integers(2, 50, size=1000)
+    batches = epoch_batches(counts, 16, order, 5, np.random.default_rng(7))
+    assert sorted(np.concatenate(batches).tolist()) == list(range(1000))
+    assert all(1 <= len(b) <= 16 for b in batches) and sum(len(b) == 16 for b in batches) >= len(batches) - 13
+    again = epoch_batches(counts, 16, order, 5, np.random.default_rng(7))
+    assert all(np.array_equal(a, b) for a, b in zip(batches, again, strict=True))
+    other = epoch_batches(counts, 16, order, 5, np.random.default_rng(8))
+    assert not all(np.array_equal(a, b) for a, b in zip(batches, other, strict=False))
+
+
+def test_shuffle_order_is_a_permutation_cut_into_batches():
+    counts = np.arange(100)
+    batches = epoch_batches(counts, 16, BatchOrder.SHUFFLE, 5, np.random.default_rng(3))
+    assert np.array_equal(np.concatenate(batches), np.random.default_rng(3).permutation(100))
+
+
+def test_bucketed_batches_pad_less():
+    counts = np.random.default_rng(2).integers(2, 50, size=4000)
+    padded = {
+        order: np.mean([counts[b].max() for b in epoch_batches(counts, 16, order, 50, np.random.default_rng(0))])
+        for order in BatchOrder
+    }
+    assert padded[BatchOrder.BUCKETED] < 0.7 * padded[BatchOrder.SHUFFLE]
+
+
+def test_predict_does_not_depend_on_batching(prepared):
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tuned"], epochs=1)
+    model = fit(ModelChoice.GRAPHSIM, prepared, cfg, progress=False).torch_model
+    test = prepared.get(Split.TEST)
+    one_by_one = np.concatenate(
+        [model(**to_tensors(test.batch([i]))).detach().double().numpy() for i in range(len(test))]
+    )
+    assert np.allclose(predict(model, test, batch_size=7), one_by_one, atol=1e-6)

@@ -1,0 +1,215 @@
+"""Int8 post-training quantisation of an exported model (``graphsim export --precision int8``).
+
+Opt-in and a deviation from the trained fp32 function (named as such: the model id gets an
+``-int8`` suffix): the weights are int8 and the activations are rounded to uint8 between the
+layers, so probabilities move by up to a few hundredths (docs/benchmarks.md "Inference
+optimisation (session 2)" gives the measured max |Δp| and the test-split metrics). What is
+quantised, and how:
+
+- every MatMul and Conv with a constant weight in the st-gcn layers: static QDQ,
+  per-output-channel symmetric int8 weights, uint8 activations with min/max ranges calibrated
+  on real windows; the Add of layer 1's temporal and
+  residual convolutions too, so the int8 convolutions feed it directly. onnxruntime runs these
+  on its u8s8 kernels (AVX512-VNNI / AMX where the CPU has them). MatMuls of two activations
+  (the adjacency aggregations) stay fp32: their ranges depend on each frame's graph.
+- the LSTMs: dynamic quantisation (onnxruntime's ``DynamicQuantizeLSTM``: int8 weights, the
+  input quantised per call), since ONNX has no static int8 LSTM.
+
+Everything else (masks, LeakyRelu, the attention over the LSTM states, the classifier) stays fp32.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import logging
+import os
+import tempfile
+from collections.abc import Iterable, Iterator, Mapping
+from pathlib import Path
+
+import numpy as np
+import onnx
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
+
+INT8_SUFFIX = "-int8"
+# Calibration windows drawn (seeded) from the data's validation split, and windows per batch.
+CALIBRATION_WINDOWS = 640
+CALIBRATION_BATCH = 32
+
+
+class Precision(enum.Enum):
+    """Arithmetic of an exported model."""
+
+    FP32 = "fp32"  # the trained function (onnxruntime agrees with torch to 1e-5)
+    INT8 = "int8"  # int8 weights / uint8 activations (a deviation, see the module docstring)
+
+
+def calibration_feeds(
+    data_dir: str | Path,
+    metadata: ModelMetadata,
+    windows: int = CALIBRATION_WINDOWS,
+    batch_size: int = CALIBRATION_BATCH,
+    seed: int = 0,
+    cache_dir: str | Path | None = None,
+) -> list[dict[str, np.ndarray]]:
+    """Real model inputs for calibration: ``windows`` seeded-random windows of ``data_dir``'s
+    validation split (its training split when it has none, as without a manifest; never the
+    test split), prepared with the model's own preprocessing.
+
+    Args:
+        data_dir: Folder of labelled ``.mcap`` logs (as ``graphsim train --data``).
+        metadata: The exported model's metadata (its preprocessing config and fitted scales).
+        windows: How many windows (all of the split when it has fewer).
+        batch_size: Windows per feed (padded to the batch's largest node count).
+        seed: Sampling seed.
+        cache_dir: Prepared-window cache (``None``: no cache).
+
+    Returns:
+        Feeds keyed by ONNX input name.
+
+    Raises:
+        GraphsimInputError: No validation or training windows in ``data_dir``, or ``windows`` /
+            ``batch_size`` < 1.
+    """
+    from graphsim.train.data import DataConfig, Split, prepare_dataset
+
+    if windows < 1 or batch_size < 1:
+        raise GraphsimInputError(f"calibration windows and batch size must be >= 1, got {windows}, {batch_size}")
+    config = DataConfig(fit_scales=False)
+    data = prepare_dataset(data_dir, metadata.preprocess, config, cache_dir, progress=False, splits=[Split.VAL])
+    if Split.VAL not in data.splits:
+        data = prepare_dataset(data_dir, metadata.preprocess, config, cache_dir, progress=False, splits=[Split.TRAIN])
+    split = data.get(Split.VAL if Split.VAL in data.splits else Split.TRAIN)
+    picked = np.random.default_rng(seed).permutation(len(split))[:windows]
+    return [split.batch(picked[i : i + batch_size]).feeds() for i in range(0, len(picked), batch_size)]
+
+
+def _nodes_to_quantize(model: onnx.ModelProto) -> tuple[list[str], list[str]]:
+    """(nodes to quantise, MatMul / Conv nodes to keep fp32) of a topologically sorted graph.
+
+    Quantised: upstream of the LSTMs (the st-gcn layers), MatMul and Conv nodes whose weight
+    (second input) is an initializer, and Adds of two Conv outputs (the residual sum, so the
+    int8 convolutions feed it without dequantising). Kept fp32: MatMuls of two activations and
+    everything downstream of an LSTM (the attention's small products would quantise the
+    hidden states the classifier reads, for no measurable time).
+    """
+    initializers = {i.name for i in model.graph.initializer}
+    producers = {out: node.op_type for node in model.graph.node for out in node.output}
+    downstream: set[str] = set()
+    quantized, kept = [], []
+    for node in model.graph.node:
+        after_lstm = node.op_type == "LSTM" or any(i in downstream for i in node.input)
+        if after_lstm:
+            downstream.update(node.output)
+        if node.op_type in ("MatMul", "Conv"):
+            weighted = len(node.input) > 1 and node.input[1] in initializers
+            (quantized if weighted and not after_lstm else kept).append(node.name)
+        elif node.op_type == "Add" and not after_lstm and all(producers.get(i) == "Conv" for i in node.input):
+            quantized.append(node.name)
+    return quantized, kept
+
+
+def quantize_int8(
+    fp32_path: str | Path, output: str | Path, calibration: Iterable[Mapping[str, np.ndarray]]
+) -> tuple[Path, float]:
+    """Write the int8 version of an fp32 export (see the module docstring for what is quantised).
+
+    The metadata is the fp32 model's with ``-int8`` appended to the model id. The written file
+    is loaded by onnxruntime and compared with the fp32 model on the calibration feeds;
+    nothing is left at ``output`` when anything fails.
+
+    Args:
+        fp32_path: A model from :func:`graphsim.export.onnx_export.export_onnx`.
+        output: The ``.onnx`` file to write.
+        calibration: Real input feeds (:func:`calibration_feeds`).
+
+    Returns:
+        (``output``, max |Δp| between the int8 and the fp32 model on the calibration feeds).
+
+    Raises:
+        GraphsimInputError: No calibration feeds.
+    """
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        QuantFormat,
+        QuantType,
+        quantize_dynamic,
+        quantize_static,
+    )
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    feeds = list(calibration)
+    if not feeds:
+        raise GraphsimInputError("int8 quantisation needs at least one calibration batch")
+    fp32_path, output = Path(fp32_path), Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    partial = output.with_name(output.name + ".partial")
+    source = onnx.load(str(fp32_path), load_external_data=False)
+    metadata = ModelMetadata.from_props({p.key: p.value for p in source.metadata_props}, str(fp32_path))
+    with tempfile.TemporaryDirectory() as tmp:
+        prepared, static = Path(tmp) / "prepared.onnx", Path(tmp) / "static.onnx"
+        quant_pre_process(str(fp32_path), str(prepared))
+        quantized, kept = _nodes_to_quantize(onnx.load(str(prepared)))
+
+        class Reader(CalibrationDataReader):
+            """onnxruntime's calibration protocol over ``feeds``."""
+
+            def __init__(self) -> None:
+                self.feeds: Iterator[Mapping[str, np.ndarray]] = iter(feeds)
+
+            def get_next(self) -> dict[str, np.ndarray] | None:
+                feed = next(self.feeds, None)
+                return None if feed is None else {name: np.asarray(feed[name], np.float32) for name in INPUT_NAMES}
+
+        quantize_static(
+            str(prepared),
+            str(static),
+            Reader(),
+            quant_format=QuantFormat.QDQ,
+            op_types_to_quantize=["MatMul", "Conv", "Add"],
+            nodes_to_quantize=quantized,
+            nodes_to_exclude=kept,
+            per_channel=True,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+        )
+        # quantize_dynamic warns on the root logger that the (QDQ) model "is already quantized": it
+        # is, on purpose, and only the LSTMs are left for it.
+        root, level = logging.getLogger(), logging.getLogger().level
+        root.setLevel(logging.ERROR)
+        try:
+            quantize_dynamic(str(static), str(partial), op_types_to_quantize=["LSTM"], weight_type=QuantType.QInt8)
+        except Exception:
+            partial.unlink(missing_ok=True)
+            raise
+        finally:
+            root.setLevel(level)
+    try:
+        model = onnx.load(str(partial))
+        int8 = dataclasses.replace(metadata, model_id=metadata.model_id + INT8_SUFFIX)
+        del model.metadata_props[:]
+        onnx.helper.set_model_props(model, int8.to_props())
+        model.doc_string = f"graphsim crossing model {int8.model_id} (int8 weights, uint8 activations)"
+        onnx.save(model, str(partial))
+        max_diff = _max_diff(fp32_path, partial, feeds)
+    except Exception:
+        partial.unlink(missing_ok=True)
+        raise
+    os.replace(partial, output)
+    return output, max_diff
+
+
+def _max_diff(fp32_path: Path, int8_path: Path, feeds: list[Mapping[str, np.ndarray]]) -> float:
+    import onnxruntime as ort
+
+    sessions = [ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]) for p in (fp32_path, int8_path)]
+    diff = 0.0
+    for feed in feeds:
+        fp32, int8 = (s.run([OUTPUT_NAME], {n: feed[n] for n in INPUT_NAMES})[0] for s in sessions)
+        diff = max(diff, float(np.max(np.abs(fp32 - int8))))
+    if not np.isfinite(diff):
+        raise RuntimeError("int8 model gives non-finite probabilities on the calibration windows")
+    return diff
