@@ -205,20 +205,25 @@ def test_publisher_restart_is_picked_up(tmp_path, predictor, port):
     assert [m.SerializeToString() for m in both[25:]] == [m.SerializeToString() for m in first]
 
 
+def _burst_until_accounted(server, collector, key, frames) -> dict:
+    """Publish ``frames`` in one burst, far faster than the worker, and wait until every frame is answered
+    or counted as dropped (the worker may still be running the last dequeued frame); the final status."""
+    pub = publisher(collector.session, key)
+    for data in frames:
+        pub.put(data)
+
+    def accounted() -> bool:
+        st = server.status()
+        return st["predictions_published"] + st["dropped"].get("queue_full", 0) == len(frames)
+
+    assert wait_until(accounted), server.status()
+    return server.status()
+
+
 def test_queue_overflow_is_counted_not_buffered(predictor, port):
     frames = [m.SerializeToString() for m in synthetic_scene(10, 40, 60)]
     with stream(predictor, port, default_map=grid_lane_map(), queue_size=2) as (server, collector):
-        pub = publisher(collector.session, "graphsim/burst/tracks")
-        for data in frames:  # one burst, far faster than the worker
-            pub.put(data)
-
-        def accounted() -> bool:
-            # the worker may still be running the last dequeued frame, so wait for its answer too
-            st = server.status()
-            return st["predictions_published"] + st["dropped"].get("queue_full", 0) == 60
-
-        assert wait_until(accounted), server.status()  # every frame answered or counted as dropped
-        total = server.status()
+        total = _burst_until_accounted(server, collector, "graphsim/burst/tracks", frames)
         answers = collector.wait_for("burst", total["predictions_published"])
     assert total["frames_received"] == 60
     assert total["dropped"].get("queue_full", 0) > 0
@@ -233,16 +238,7 @@ def test_queued_bytes_are_capped(predictor, port):
         server,
         collector,
     ):
-        pub = publisher(collector.session, "graphsim/bytes/tracks")
-        for data in frames:
-            pub.put(data)
-
-        def accounted() -> bool:
-            st = server.status()
-            return st["predictions_published"] + st["dropped"].get("queue_full", 0) == 60
-
-        assert wait_until(accounted), server.status()  # every frame answered or counted as dropped
-        total = server.status()
+        total = _burst_until_accounted(server, collector, "graphsim/bytes/tracks", frames)
     assert total["frames_received"] == 60
     assert total["dropped"].get("queue_full", 0) > 0
     assert total["queued_bytes"] == 0
