@@ -34,6 +34,7 @@ import numpy as np
 
 from graphsim.runtime.config import Clustering, PedOrientationClosure, PreprocessConfig, VehicleSplit
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.ragged import repeat_arange
 from graphsim.runtime.tracks import Category
 
 # plain ints: comparing an array with an IntEnum member goes through slow Python-level conversion
@@ -342,7 +343,7 @@ def _split_headings(
     # separates two identical vectors (moving either one to the other's group would lower the
     # sum of squares), so runs cutting a set of equal headings can be left out. A "unit" is a
     # maximal set of equal headings of one cluster, at sorted positions [pos[v], pos[v + 1]).
-    sorted_cluster, member_q = _repeat_arange(size)
+    sorted_cluster, member_q = repeat_arange(size)
     new_unit = member_q == 0
     new_unit[1:] |= theta[1:] != theta[:-1]
     units = np.bincount(sorted_cluster[new_unit], minlength=size.size)
@@ -364,10 +365,10 @@ def _split_headings(
     # One segment of candidates per (cluster, start unit a), holding the run lengths of
     # k = 1..m-1-a units: a run ending at the last unit, [a, m), is the same partition as
     # [0, a), so every partition is scored exactly once, in (start, length) order.
-    seg_cluster, seg_a = _repeat_arange(m)
+    seg_cluster, seg_a = repeat_arange(m)
     seg_len = m[seg_cluster] - 1 - seg_a
     seg_first = np.cumsum(seg_len) - seg_len
-    cand_seg, cand_k = _repeat_arange(seg_len)
+    cand_seg, cand_k = repeat_arange(seg_len)
     cand_cluster = seg_cluster[cand_seg]
     lo = unit_pos[cand_seg]  # unit of segment i is unit i (both enumerate (cluster, a))
     hi = unit_pos[cand_seg + cand_k + 1]
@@ -389,14 +390,8 @@ def _split_headings(
 
     # Members of split clusters: those in the best run [a, a + k) get bit 1.
     best_a, best_k = lo[best] - s, k[best]
-    split_member, q = _repeat_arange(n[split])
+    split_member, q = repeat_arange(n[split])
     member_cluster = split[split_member]
     in_run = (q >= best_a[member_cluster]) & (q < best_a[member_cluster] + best_k[member_cluster])
     bit[obj[s[member_cluster] + q]] = in_run
     return bit.reshape(labels.shape)
-
-
-def _repeat_arange(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For items with ``counts[i]`` entries each: the item index and 0-based entry index of every entry."""
-    item = np.repeat(np.arange(counts.size), counts)
-    return item, np.arange(item.size) - (np.cumsum(counts) - counts)[item]

@@ -38,6 +38,7 @@ import numpy as np
 
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
+from graphsim.runtime.ragged import repeat_arange
 
 # Padding entries point at a sentinel segment / edge this far away: finite, so no inf - inf = nan
 # reaches an argmin, and its squared distance (~1e60) stays far below float64 overflow.
@@ -107,13 +108,6 @@ def _grid_shape(lo: np.ndarray, hi: np.ndarray, cell_m: float) -> tuple[float, i
     cell_m = max(cell_m, math.sqrt(float(extent[0] * extent[1]) / _MAX_CELLS), float(extent.max()) / _MAX_CELLS)
     nx, ny = (int(e // cell_m) + 1 for e in extent)
     return cell_m, nx, ny
-
-
-def _repeat_arange(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For items with ``counts[i]`` entries each: the item index and 0-based entry index of every entry."""
-    item = np.repeat(np.arange(counts.size), counts)
-    k = np.arange(item.size) - np.repeat(np.cumsum(counts) - counts, counts)
-    return item, k
 
 
 def _pad_groups(
@@ -259,7 +253,7 @@ class _SegmentGrid:
         iy_lo = np.floor((np.minimum(ay, ay + ey) - reach - lo[1]) / cell_m).clip(0, ny - 1).astype(np.int64)
         iy_hi = np.floor((np.maximum(ay, ay + ey) + reach - lo[1]) / cell_m).clip(0, ny - 1).astype(np.int64)
         wx = ix_hi - ix_lo + 1
-        seg, k = _repeat_arange(wx * (iy_hi - iy_lo + 1))
+        seg, k = repeat_arange(wx * (iy_hi - iy_lo + 1))
         ix = ix_lo[seg] + k % wx[seg]
         iy = iy_lo[seg] + k // wx[seg]
         d2, _ = segs.dist2(lo[0] + (ix + 0.5) * cell_m, lo[1] + (iy + 0.5) * cell_m, seg)
@@ -275,7 +269,7 @@ class _SegmentGrid:
         and a padded (M, C) block would make every point pay for the most crowded cell.
         """
         row = self.rows(xy_m)
-        point, k = _repeat_arange(self.row_count[row])
+        point, k = repeat_arange(self.row_count[row])
         return point, self.table[row[point], k]
 
     def rows(self, xy_m: np.ndarray) -> np.ndarray:
@@ -367,7 +361,7 @@ class PolygonIndex:
         self._num_bands = int(extent // self._band_m) + 1
         b_lo = np.floor((y_lo - _SLACK_M - self._y0_m) / self._band_m).clip(0, self._num_bands - 1).astype(np.int64)
         b_hi = np.floor((y_hi + _SLACK_M - self._y0_m) / self._band_m).clip(0, self._num_bands - 1).astype(np.int64)
-        edge, k = _repeat_arange(b_hi - b_lo + 1)
+        edge, k = repeat_arange(b_hi - b_lo + 1)
         self._row_of_band, self._table, self._row_count = _pad_groups(b_lo[edge] + k, edge, self._num_bands, e)
 
     def mask(self, xy_m: np.ndarray) -> np.ndarray:
@@ -720,7 +714,7 @@ class LaneIndex:
         if m * width <= 2 * int(count.sum()):
             # Cells of similar size: one padded (M, C) block costs fewer calls than flat pairs. Rows
             # hold their segments ascending, then the sentinel, so argmin picks the lowest id on ties.
-            cand = grid.table[:, :width][row]
+            cand = _gather_rows(grid.table, grid.row_count, row)
             d2c, _ = self._segs.dist2(q[:, :1], q[:, 1:], cand)
             col = np.argmin(d2c, axis=1)
             pick = np.arange(m) * width + col
@@ -728,12 +722,12 @@ class LaneIndex:
             return seg, np.where(seg < self._segs.count, np.take(d2c, pick), np.inf)
         seg = np.full(m, self._segs.count, dtype=np.int64)
         best_d2 = np.full(m, np.inf)
-        point, cand = grid.candidate_pairs(q)
+        point, k = repeat_arange(count)  # grid.candidate_pairs(q), on the rows already looked up
         if point.size:
+            cand = grid.table[row[point], k]
             d2c, _ = self._segs.dist2(q[point, 0], q[point, 1], cand)
-            counts = np.bincount(point, minlength=m)
-            has = counts > 0
-            best_d2[has] = np.minimum.reduceat(d2c, (np.cumsum(counts) - counts)[has])
+            has = count > 0
+            best_d2[has] = np.minimum.reduceat(d2c, (np.cumsum(count) - count)[has])
             hit = np.flatnonzero(d2c == best_d2[point])  # ascending: the first per point is the lowest id
             first = hit[np.concatenate([[True], point[hit[1:]] != point[hit[:-1]]])]
             seg[point[first]] = cand[first]
@@ -806,19 +800,24 @@ class LaneIndex:
                 f"{q_lane.shape[0]} query lanes for {q.shape[0]} points, {r_lane.shape[0]} reference lanes for "
                 f"{r.shape[0]} points"
             )
-        key = float(reach_m)
-        table = self._stacked_cache.get(key)
-        if table is None:
-            table = _stack_tables(self._corridors(key), self._corridors(0.0), self._segs)
-            self._stacked_cache[key] = table
+        table = self._stacked(reach_m)
         rows = np.concatenate([q_lane, r_lane + self.num_lanes])
         s_m, _ = self._project(table, rows, np.concatenate([q, r])[:, None, :])
         m = q.shape[0]
         return s_m[:m, 0], s_m[m:, 0]
 
     def prepare_corridors(self, reach_m: float) -> None:
-        """Build the corridor cache for ``reach_m`` now rather than on the first query using it."""
-        self._corridors(reach_m)
+        """Build the corridor caches for ``reach_m`` now rather than on the first query using them."""
+        self._stacked(reach_m)
+
+    def _stacked(self, reach_m: float) -> _CorridorTable:
+        """The corridors of ``reach_m`` stacked over the lanes themselves (reach 0), cached."""
+        key = float(reach_m)
+        table = self._stacked_cache.get(key)
+        if table is None:
+            table = _stack_tables(self._corridors(key), self._corridors(0.0), self._segs)
+            self._stacked_cache[key] = table
+        return table
 
     def _corridors(self, reach_m: float) -> _CorridorTable:
         if not reach_m >= 0:

@@ -138,9 +138,7 @@ class Preprocessor:
     def __init__(self, lane_map: pb.LaneMap, config: PreprocessConfig | None = None) -> None:
         self.config = config or PreprocessConfig()
         self.lanes = LaneIndex.from_proto(lane_map)
-        # build the corridor tables now rather than on the first window
-        empty = np.zeros(0, dtype=np.int64)
-        self.lanes.corridor_and_lane_arcs_m(empty, np.zeros((0, 2)), empty, np.zeros((0, 2)), self.config.d_thresh_m)
+        self.lanes.prepare_corridors(self.config.d_thresh_m)  # now rather than on the first window
 
     def prepare_frames(self, frames: Sequence[Frame], targets: Sequence[str] | None = None) -> GraphInputs:
         """Align ``frames`` (exactly T, in time order) and :meth:`prepare` them."""
