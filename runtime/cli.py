@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from graphsim.runtime import __version__
-from graphsim.runtime.errors import GraphsimInputError, MissingExtraError
+from graphsim.runtime.errors import GraphsimInputError, install_hint
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("graphsim.tools.sim.cli", "simulate a labelled pedestrian-crossing benchmark with SUMO"),
@@ -57,9 +57,10 @@ def _overview() -> argparse.ArgumentParser:
 
 
 def _report_import_error(prog: str, exc: ImportError) -> int:
-    top = (exc.name or "").split(".")[0]
-    extra = _EXTRA_OF_MODULE.get(top)
-    hint = f"; install it with: pip install 'graphsim[{extra}]'" if extra else ""
+    """Exit 3 with the error; a module of a known extra gets the install hint (a MissingExtraError,
+    whose ``name`` is None, already carries it in its message)."""
+    extra = _EXTRA_OF_MODULE.get((exc.name or "").split(".")[0])
+    hint = f"; {install_hint(extra)}" if extra else ""
     print(f"{prog}: error: {exc}{hint}", file=sys.stderr)
     return 3
 
@@ -71,9 +72,6 @@ def run_module(prog: str, module_name: str, description: str, argv: Sequence[str
     """
     try:
         module = importlib.import_module(module_name)
-    except MissingExtraError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 3
     except ImportError as exc:
         return _report_import_error(prog, exc)
     parser = argparse.ArgumentParser(prog=prog, description=description)
@@ -84,9 +82,6 @@ def run_module(prog: str, module_name: str, description: str, argv: Sequence[str
     except GraphsimInputError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
-    except MissingExtraError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 3
     except ImportError as exc:
         return _report_import_error(prog, exc)
     except KeyboardInterrupt:

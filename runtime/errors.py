@@ -9,6 +9,11 @@ class MissingExtraError(ImportError):
     """An optional dependency is missing; the message names the extra that provides it."""
 
 
+def install_hint(extra: str) -> str:
+    """How to install the ``graphsim`` extra ``extra``."""
+    return f"install it with: pip install 'graphsim[{extra}]'"
+
+
 def require_extra(module: str, extra: str) -> None:
     """Raise :class:`MissingExtraError` unless ``module`` can be imported.
 
@@ -23,4 +28,4 @@ def require_extra(module: str, extra: str) -> None:
     except (ImportError, ValueError):
         found = False
     if not found:
-        raise MissingExtraError(f"'{module}' is not installed; install it with: pip install 'graphsim[{extra}]'")
+        raise MissingExtraError(f"'{module}' is not installed; {install_hint(extra)}")

@@ -435,12 +435,12 @@ class StreamServer:
             except queue.Empty:
                 item = None
             if item is not None:
-                dequeued_ns = time.monotonic_ns()
-                dequeued_cpu_ns = time.thread_time_ns()
+                # (wall, thread CPU) at dequeue, only for the timing attachment
+                dequeued = (time.monotonic_ns(), time.thread_time_ns()) if self.config.timing_attachment else None
                 with self._lock:
                     self._queued_bytes -= len(item.payload)
                 try:
-                    self._handle(item, dequeued_ns, dequeued_cpu_ns)
+                    self._handle(item, dequeued)
                 except Exception as exc:  # never let one message stop the stream
                     log.exception("unexpected error on %s/%s", item.vehicle, item.leaf)
                     self._count(item, DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
@@ -474,7 +474,7 @@ class StreamServer:
             self._vehicles[name] = v
         return v
 
-    def _handle(self, item: _Item, dequeued_ns: int, dequeued_cpu_ns: int) -> None:
+    def _handle(self, item: _Item, dequeued: tuple[int, int] | None) -> None:
         v = self._vehicle(item.vehicle)
         if v is None:
             with self._lock:
@@ -489,7 +489,7 @@ class StreamServer:
         if item.leaf == MAP:
             self._handle_map(v, item)
         else:
-            self._handle_tracks(v, item, dequeued_ns, dequeued_cpu_ns)
+            self._handle_tracks(v, item, dequeued)
 
     def _handle_map(self, v: _Vehicle, item: _Item) -> None:
         with self._lock:
@@ -506,7 +506,7 @@ class StreamServer:
             return
         v.map_bytes = item.payload
 
-    def _handle_tracks(self, v: _Vehicle, item: _Item, dequeued_ns: int, dequeued_cpu_ns: int) -> None:
+    def _handle_tracks(self, v: _Vehicle, item: _Item, dequeued: tuple[int, int] | None) -> None:
         with self._lock:
             for c in (self._totals, v.counters):
                 c.frames_received += 1
@@ -516,7 +516,8 @@ class StreamServer:
         except FrameRejectedError as exc:
             self._count(item, DropReason(exc.reason.value), f"vehicle '{v.name}': {exc}")
             return
-        if self.config.timing_attachment:
+        if dequeued is not None:
+            dequeued_ns, dequeued_cpu_ns = dequeued
             computed_ns = time.monotonic_ns()
             compute_cpu_ms = (time.thread_time_ns() - dequeued_cpu_ns) / 1e6
             t = v.state.last_timing

@@ -325,16 +325,17 @@ class FoldedEmbedding(nn.Module):
 
 
 class GraphBlockGemm(nn.Module):
-    """A folded all-node block (:func:`fold_block_norms`, not ``target_only``) for inference.
+    """An eval-mode all-node block (not ``target_only``) for inference export of NodeLayerNorm models
+    (MaskedBatchNorm models export through :class:`FoldedEmbedding`).
 
     The same function as the block up to float rounding, cheaper on large graphs: padded nodes
     are masked in the (B, C, T, N) activations rather than in the (B, T, N, N) adjacency
     (A diag(m) X = A (m ⊙ X); C < N for the 35 node features and 100 objects), and the
-    aggregation is a batched MatMul over (B, T, N, C) instead of an Einsum, which onnxruntime
-    runs several times slower.
+    convolutions stay Conv on (B, C, T, N), which onnxruntime runs faster than the training
+    path's GEMMs on nodes-last activations.
 
     Args:
-        block: A block from :func:`fold_block_norms` built without ``target_only``.
+        block: An eval-mode block built without ``target_only``.
     """
 
     def __init__(self, block: StGcnBlock) -> None:

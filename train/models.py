@@ -51,16 +51,14 @@ class GraphSimInference(GraphSimModel):
 
 def inference_copy(model: nn.Module) -> nn.Module:
     """An eval-mode copy of ``model`` rewritten for inference export, the same function up to float
-    rounding: st-gcn BatchNorms folded into the convolutions (:func:`graphsim.train.gcn.fold_block_norms`)
-    and both st-gcn layers as GEMMs in a (P, T, N, C) layout (:class:`GraphSimInference`); with
-    NodeLayerNorm only the all-node layer's aggregation becomes a MatMul
-    (:class:`graphsim.train.gcn.GraphBlockGemm`). Kinds without st-gcn layers are copied as they are."""
+    rounding: with MaskedBatchNorm, the BatchNorms folded into the convolutions and both st-gcn layers
+    laid out for onnxruntime (:class:`GraphSimInference`); with NodeLayerNorm only the all-node layer
+    becomes a :class:`graphsim.train.gcn.GraphBlockGemm`. Kinds without st-gcn layers are copied as they are."""
     if isinstance(model, GraphSimModel) and model.config.graph_norm is GraphNorm.MASKED_BATCH:
         return GraphSimInference(model)
     folded = copy.deepcopy(model).eval()
-    if isinstance(folded, GraphSimModel):
-        folded.gcn1 = GraphBlockGemm(fold_block_norms(folded.gcn1))
-        folded.gcn2 = fold_block_norms(folded.gcn2)
+    if isinstance(folded, GraphSimModel):  # NodeLayerNorm: nothing to fold (data-dependent statistics)
+        folded.gcn1 = GraphBlockGemm(folded.gcn1)
     return folded
 
 

@@ -252,8 +252,7 @@ def _run_publisher(
         session.close()
     warm = set(timestamps[5:])
     timed = [key for key in sent_ns if key in received_ns and key[1] in warm]
-    latencies_ms = np.array([(received_ns[key] - sent_ns[key]) / 1e6 for key in timed])
-    pct = percentiles(latencies_ms)
+    latencies_ms = [(received_ns[key] - sent_ns[key]) / 1e6 for key in timed]
     return {
         "rate_hz": rate_hz,
         "vehicles": len(names),
@@ -261,8 +260,8 @@ def _run_publisher(
         "objects": objects,
         "frames_sent": len(sent_ns),
         "frames_answered": sum(1 for key in sent_ns if key in received_ns),
-        "frames_timed": int(latencies_ms.size),
-        "latency_ms": {**pct.to_dict(), "max": float(latencies_ms.max()) if latencies_ms.size else float("nan")},
+        "frames_timed": len(latencies_ms),
+        "latency_ms": _summary(latencies_ms),
         "server_latency_ms": server.get("latency_ms", {}),
         "server_stage_ms": server.get("stage_ms", {}),
         "server_dropped": server.get("dropped", {}),
@@ -270,7 +269,7 @@ def _run_publisher(
         "split_ms": latency_split(
             [(sent_ns[key], server_timing[key], received_ns[key]) for key in timed if key in server_timing]
         ),
-        "samples_ms": latencies_ms.tolist(),
+        "samples_ms": latencies_ms,
     }
 
 
