@@ -303,6 +303,4 @@ def export_run_int8(
     feeds = calibration_feeds(calibration_data, metadata, cache_dir=cache_dir)
     with tempfile.TemporaryDirectory() as tmp:
         fp32 = export_onnx(model, metadata, Path(tmp) / "fp32.onnx", opset)
-        path, max_diff = quantize_int8(fp32, output, feeds)
-    props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
-    return path, ModelMetadata.from_props(props, str(path)), max_diff
+        return quantize_int8(fp32, output, feeds)

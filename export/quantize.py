@@ -114,7 +114,7 @@ def _nodes_to_quantize(model: onnx.ModelProto) -> tuple[list[str], list[str]]:
 
 def quantize_int8(
     fp32_path: str | Path, output: str | Path, calibration: Iterable[Mapping[str, np.ndarray]]
-) -> tuple[Path, float]:
+) -> tuple[Path, ModelMetadata, float]:
     """Write the int8 version of an fp32 export (see the module docstring for what is quantised).
 
     The metadata is the fp32 model's with ``-int8`` appended to the model id. The written file
@@ -127,7 +127,8 @@ def quantize_int8(
         calibration: Real input feeds (:func:`calibration_feeds`).
 
     Returns:
-        (``output``, max |Δp| between the int8 and the fp32 model on the calibration feeds).
+        (``output``, the int8 model's metadata, max |Δp| between the int8 and the fp32 model on
+        the calibration feeds).
 
     Raises:
         GraphsimInputError: No calibration feeds.
@@ -199,7 +200,7 @@ def quantize_int8(
         partial.unlink(missing_ok=True)
         raise
     os.replace(partial, output)
-    return output, max_diff
+    return output, int8, max_diff
 
 
 def _max_diff(fp32_path: Path, int8_path: Path, feeds: list[Mapping[str, np.ndarray]]) -> float:

@@ -246,7 +246,7 @@ def test_int8_export_is_quantised_keeps_the_metadata_and_stays_close_to_fp32(win
 
     run, path = exported
     calibration, held_out = windows[0:40:2], windows[1:40:2]
-    out, calibration_diff = quantize_int8(path, tmp_path / "int8.onnx", [w.feeds() for w in calibration])
+    out, int8_metadata, calibration_diff = quantize_int8(path, tmp_path / "int8.onnx", [w.feeds() for w in calibration])
     proto = onnx.load(str(out))
     ops = Counter(n.op_type for n in proto.graph.node)
     assert ops["DynamicQuantizeLSTM"] == 3 and ops["LSTM"] == 0
@@ -256,7 +256,7 @@ def test_int8_export_is_quantised_keeps_the_metadata_and_stays_close_to_fp32(win
     assert out.stat().st_size < path.stat().st_size / 2
     _, fp32_meta = load_checkpoint(run)
     meta = ModelMetadata.from_props({p.key: p.value for p in proto.metadata_props}, str(out))
-    assert meta == dataclasses.replace(fp32_meta, model_id=fp32_meta.model_id + INT8_SUFFIX)
+    assert meta == int8_metadata == dataclasses.replace(fp32_meta, model_id=fp32_meta.model_id + INT8_SUFFIX)
     sessions = [ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]) for p in (path, out)]
     diffs = np.concatenate(
         [np.abs(sessions[0].run(None, w.feeds())[0] - sessions[1].run(None, w.feeds())[0]) for w in held_out]
