@@ -293,7 +293,9 @@ class _LogAnnotator:
                 sequence=record.sequence,
             )
             if record.channel_id in self.tracks_channels:
-                self._answer(record)
+                self._answer(record)  # answered or refused: one tracks frame done either way
+                if self.progress is not None:
+                    self.progress(1)
         elif isinstance(record, Attachment):
             w.add_attachment(record.create_time, record.log_time, record.name, record.media_type, record.data)
         elif isinstance(record, Metadata):
@@ -328,8 +330,6 @@ class _LogAnnotator:
         self.summary.predictions += len(predictions.pedestrians)
         self.summary.positives += sum(1 for p in predictions.pedestrians if p.crossing)
         self.pedestrian_ids.update(o.track_id for o in msg.objects if o.category == pb.PEDESTRIAN)
-        if self.progress is not None:
-            self.progress(1)
 
     def _draw(self, msg: pb.TrackedObjects, predictions: pb.CrossingPredictions, record: Message) -> None:
         if not self.map_drawn:
@@ -343,8 +343,6 @@ class _LogAnnotator:
         if self.options.bad_frames is BadFramePolicy.FAIL:
             raise GraphsimInputError(message)
         self.summary.dropped[reason] = self.summary.dropped.get(reason, 0) + 1
-        if self.progress is not None:
-            self.progress(1)
 
 
 def annotate_file(
