@@ -158,10 +158,12 @@ class WindowSet:
         """Windows ``indices`` padded to their largest node count (see :func:`collate`)."""
         return collate([self.window(int(i)) for i in indices])
 
-    def iter_batches(self, batch_size: int) -> Iterator[tuple[np.ndarray, GraphInputs]]:
-        """Consecutive batches in storage order: (indices, inputs)."""
+    def iter_batches(self, batch_size: int, by_node_count: bool = False) -> Iterator[tuple[np.ndarray, GraphInputs]]:
+        """Consecutive batches (indices, inputs) in storage order, or in order of node count (stable)
+        so that a batch's windows need little padding."""
+        order = np.argsort(self.node_counts, kind="stable") if by_node_count else np.arange(len(self))
         for start in range(0, len(self), batch_size):
-            idx = np.arange(start, min(start + batch_size, len(self)))
+            idx = order[start : start + batch_size]
             yield idx, self.batch(idx)
 
     def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:

@@ -181,11 +181,9 @@ def predict(model: torch.nn.Module, windows: WindowSet, batch_size: int = 256) -
     """
     model.eval()
     out = np.empty(len(windows), dtype=np.float64)
-    order = np.argsort(windows.node_counts, kind="stable")
     with torch.no_grad():
-        for start in range(0, len(order), batch_size):
-            idx = order[start : start + batch_size]
-            out[idx] = model(**to_tensors(windows.batch(idx))).double().numpy()
+        for idx, batch in windows.iter_batches(batch_size, by_node_count=True):
+            out[idx] = model(**to_tensors(batch)).double().numpy()
     return out
 
 
