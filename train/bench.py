@@ -57,6 +57,19 @@ def _summary(latencies_ms: np.ndarray, batch: int) -> dict[str, float]:
     }
 
 
+def _cpu_session(path: str | Path, threads: int) -> ort.InferenceSession:
+    """An onnxruntime CPU session with ``threads`` intra-op threads and one inter-op thread."""
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+def _feeds(tensors: tuple[torch.Tensor, ...]) -> dict[str, np.ndarray]:
+    """The ONNX feeds of example input tensors (in ``INPUT_NAMES`` order)."""
+    return {name: t.numpy() for name, t in zip(INPUT_NAMES, tensors, strict=True)}
+
+
 def bench_inference(
     model: nn.Module,
     metadata: ModelMetadata,
@@ -82,16 +95,13 @@ def bench_inference(
         with ``median_ms``, ``p99_ms``, ``cpu_median_ms`` and ``windows_per_s``; plus the max |Δp| between backends.
     """
     torch.set_num_threads(threads)
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    session = ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
+    session = _cpu_session(onnx_path, threads)
     model = model.eval()
     results: dict[str, dict] = {}
     max_diff = 0.0
     for batch in tqdm(batch_sizes, desc="batch sizes"):
         tensors = example_inputs(metadata, targets=batch, nodes=nodes, seed=batch)
-        feeds = {name: t.numpy() for name, t in zip(INPUT_NAMES, tensors, strict=True)}
+        feeds = _feeds(tensors)
 
         def run_torch(tensors: tuple[torch.Tensor, ...] = tensors) -> np.ndarray:
             with torch.inference_mode():
@@ -152,12 +162,9 @@ def compare_onnx_cpu(
     """
     if len({str(p) for p in onnx_paths}) != len(onnx_paths):
         raise GraphsimInputError(f"compare: duplicate model paths in {[str(p) for p in onnx_paths]}")
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    sessions = [ort.InferenceSession(str(p), options, providers=["CPUExecutionProvider"]) for p in onnx_paths]
+    sessions = [_cpu_session(p, threads) for p in onnx_paths]
     tensors = example_inputs(metadata, targets=targets, nodes=nodes, seed=targets)
-    feeds = {name: t.numpy() for name, t in zip(INPUT_NAMES, tensors, strict=True)}
+    feeds = _feeds(tensors)
     calls: list[Callable[[], object]] = [lambda s=s: s.run([OUTPUT_NAME], feeds) for s in sessions]
     if torch_model is not None:
         torch.set_num_threads(threads)
