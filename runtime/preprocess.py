@@ -30,7 +30,6 @@ from graphsim.runtime.config import (
     AdjacencyNorm,
     DynamicsFrame,
     EdgeWeights,
-    ImportanceSign,
     NodeFeatures,
     PreprocessConfig,
     RelativeXY,
@@ -38,6 +37,7 @@ from graphsim.runtime.config import (
     TargetEdgeRule,
 )
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.importance import target_importance
 from graphsim.runtime.inputs import GraphInputs
 from graphsim.runtime.lanes import LaneIndex
 from graphsim.runtime.proto import pb
@@ -80,16 +80,6 @@ def scale_relative_xy(dxy_m: np.ndarray, config: PreprocessConfig) -> np.ndarray
     if config.relative_xy is RelativeXY.UNIT:
         return (np.clip(dxy_m, -d, d) + d) / (2 * d)
     return np.minimum(dxy_m, d) / d
-
-
-def importance_from_along_lane(d_m: np.ndarray, config: PreprocessConfig) -> np.ndarray:
-    """B[0, i] from the along-lane distance, d > 0 for approaching objects (Section III-E).
-
-    ``ImportanceSign.PAPER`` is the literal formula; ``FLIPPED`` negates d (NOTES item 7).
-    """
-    d = config.d_thresh_m
-    signed = d_m if config.importance_sign is ImportanceSign.PAPER else -d_m
-    return (np.clip(signed, -d, d) + d) / (2 * d)
 
 
 def normalise_adjacency(adj: np.ndarray, norm: AdjacencyNorm) -> np.ndarray:
@@ -333,7 +323,7 @@ class Preprocessor:
         narrow = lab.astype(dtype)
         same = narrow[..., :, None] == narrow[..., None, :]  # (P, T, N, N) bool
 
-        b0 = self._target_importance(window, tgt, safe, flat, dist)  # (P, T, N)
+        b0 = target_importance(self.lanes, window, tgt, safe, flat, dist, cfg)  # (P, T, N)
         w0 = (1.0 - b0) * (1.0 - np.minimum(dist, cfg.d_thresh_m) / cfg.d_thresh_m)
         if cfg.target_edge_rule is TargetEdgeRule.CLUSTER:
             w0 = np.where(same[..., 0, :], 1.0, w0)
@@ -364,62 +354,6 @@ class Preprocessor:
         out[..., 0, :] = (w0 * inv[..., :1]) * inv
         out[..., :, 0] = (w0 * inv) * inv[..., :1]
         return out
-
-    def _target_importance(
-        self, window: Window, tgt: np.ndarray, safe: np.ndarray, flat: np.ndarray, dist: np.ndarray
-    ) -> np.ndarray:
-        """(P, T, N) B[0, i]: along-lane importance on the target's nearest lane (NOTES item 8).
-
-        ``flat`` (P, T, N) indexes the flattened (T, U) arrays; ``dist`` (P, T, N) is the distance
-        to the target, m. B matters only where D < 1 (A = (1 - B) ⊙ (1 - D) is 0 from
-        ``d_thresh_m`` on), so farther objects are not projected and get ``off_road_importance``.
-
-        Only objects on the drivable area are projected (the others get ``off_road_importance``),
-        and each (frame, reference lane, object) triple once, however many targets share it; each
-        target is projected onto its own lane once per frame.
-        """
-        cfg = self.config
-        t_frames, u = window.present.shape
-        p, n = safe.shape
-        target_xy = np.take(window.xy_m, tgt, axis=1).reshape(-1, 2)  # (T * P, 2)
-        lane, _ = self.lanes.nearest_lane(target_xy, cfg.lane_search_radius_m)
-        on_lane = np.flatnonzero(lane >= 0)
-        if on_lane.size == 0:
-            return np.full((p, t_frames, n), cfg.off_road_importance)
-        on_road = window.present & self.lanes.is_drivable(window.xy_m.reshape(-1, 2)).reshape(t_frames, u)
-        node_on_road = np.take(on_road, flat)  # (P, T, N)
-        node_on_road &= (lane >= 0).reshape(t_frames, p).T[:, :, None]
-        node_on_road &= dist < cfg.d_thresh_m
-        node_on_road[..., 0] = False
-        # (frame, reference lane, object) triples, deduplicated through a dense (T, lanes in use, U)
-        # table rather than np.unique; lane -1 (no lane) takes slot 0 and is never looked up.
-        used = np.zeros(self.lanes.num_lanes + 1, dtype=bool)
-        used[lane + 1] = True
-        lanes_used = np.flatnonzero(used) - 1
-        slots = lanes_used.size
-        slot = (np.cumsum(used)[lane + 1] - 1).reshape(t_frames, p)
-        frame_slot = np.arange(0, t_frames * slots, slots)[:, None] + slot
-        triple = frame_slot.T[:, :, None] * u + safe[:, None, :]  # (P, T, N)
-        needed = np.zeros(t_frames * slots * u, dtype=bool)
-        needed[triple[node_on_road]] = True
-        key = np.flatnonzero(needed)
-        key_frame_slot, key_u = np.divmod(key, u)
-        key_frame, key_slot = np.divmod(key_frame_slot, slots)
-        # arc lengths from each reference lane's start: objects on its corridor, targets on the lane
-        s_obj, s_on_lane = self.lanes.corridor_and_lane_arcs_m(
-            lanes_used[key_slot],
-            np.take(window.xy_m.reshape(-1, 2), key_frame * u + key_u, axis=0),  # flat: no 2-D fancy index
-            lane[on_lane],
-            target_xy[on_lane],
-            cfg.d_thresh_m,
-        )
-        s_by_triple = np.zeros(needed.size)
-        s_by_triple[key] = s_obj
-        s_tgt = np.zeros(t_frames * p)
-        s_tgt[on_lane] = s_on_lane
-        downstream_m = np.take(s_by_triple, triple) - s_tgt.reshape(t_frames, p).T[:, :, None]
-        # approaching (upstream of the target) is positive in the paper's convention
-        return np.where(node_on_road, importance_from_along_lane(-downstream_m, cfg), cfg.off_road_importance)
 
     def _inverse_distance_adjacency(self, present: np.ndarray, dist: np.ndarray) -> np.ndarray:
         """(P, T, N, N) float32 Social-STGCNN star graph: 1 / ||l_0 - l_i|| on the target's edges.
