@@ -7,6 +7,7 @@ This is the contract between preprocessing (``graphsim.runtime.preprocess``), tr
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass, field
 
@@ -36,7 +37,10 @@ class GraphInputs:
         node_mask: (P, N) float32, 1 for real nodes and 0 for padding.
         ped_dynamics: (P, T, 4) float32 target [x, y, vx, vy] (Section III-F).
         ego_dynamics: (P, T, 4) float32 ego [x, y, vx, vy].
-        node_track_ids: per target, the track id of each real node (length <= N).
+        node_columns: (P, N) int64 window column of each node, -1 for padding; with
+            ``window_track_ids`` it names the nodes (see :attr:`node_track_ids`). ``None`` when
+            the inputs were not built from a window (e.g. a training batch).
+        window_track_ids: (U,) track id of each window column.
     """
 
     target_track_ids: tuple[str, ...]
@@ -45,7 +49,8 @@ class GraphInputs:
     node_mask: np.ndarray
     ped_dynamics: np.ndarray
     ego_dynamics: np.ndarray
-    node_track_ids: tuple[tuple[str, ...], ...] = field(default=())
+    node_columns: np.ndarray | None = field(default=None, repr=False)
+    window_track_ids: tuple[str, ...] = field(default=(), repr=False)
 
     def __post_init__(self) -> None:
         p = len(self.target_track_ids)
@@ -65,6 +70,17 @@ class GraphInputs:
         for name in INPUT_NAMES:
             if getattr(self, name).dtype != np.float32:
                 raise GraphsimInputError(f"{name} must be float32, got {getattr(self, name).dtype}")
+
+    @functools.cached_property
+    def node_track_ids(self) -> tuple[tuple[str, ...], ...]:
+        """Per target, the track id of each real node (length <= N); () without ``node_columns``.
+
+        Built on first access: the predictor never needs it, so preprocessing does not pay for it.
+        """
+        if self.node_columns is None:
+            return ()
+        ids = self.window_track_ids
+        return tuple(tuple(ids[c] for c in row if c >= 0) for row in self.node_columns.tolist())
 
     @property
     def num_targets(self) -> int:

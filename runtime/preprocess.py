@@ -20,7 +20,7 @@ the ones made here, in code, are:
 
 from __future__ import annotations
 
-import operator
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -185,21 +185,28 @@ class Preprocessor:
             return _empty_inputs(cfg)
 
         speed = speeds_mps(window.xy_m, window.present, cfg)
-        x_m, y_m = np.moveaxis(window.xy_m, -1, 0).copy()  # contiguous (T, U) planes: fast gathers and broadcasts
-        idx, valid = self._select_nodes(window, x_m, y_m, tgt)  # (P, N)
+        t_frames, u = window.present.shape
+        p = len(tgt)
+        # Offsets of every object from every target, (P, T, U): node selection needs them all and
+        # the nodes' offsets and distances are gathered from them. x and y are separate planes (a
+        # trailing axis of 2 makes every broadcast slow).
+        x_m, y_m = np.moveaxis(window.xy_m, -1, 0).copy()  # contiguous (T, U)
+        off_x = x_m - np.take(x_m, tgt, axis=1).T[:, :, None]
+        off_y = y_m - np.take(y_m, tgt, axis=1).T[:, :, None]
+        dist2 = off_x * off_x
+        dist2 += off_y * off_y
+        idx, valid = self._select_nodes(window, dist2, tgt)  # (P, N)
         safe = np.where(valid, idx, 0)
-        # (P, T, N) layout throughout, so the outputs need no transpose: every (T, U) array is
-        # gathered through one flat index into a C-contiguous block, and x, y are separate planes
-        # (a trailing axis of 2 makes every broadcast slow)
-        flat = np.arange(t_frames)[:, None] * len(window.track_ids) + safe[:, None, :]  # (P, T, N)
+        # (P, T, N) layout throughout, so the outputs need no transpose: arrays are gathered
+        # through one flat index into a C-contiguous block
+        flat = np.arange(0, t_frames * u, u)[:, None] + safe[:, None, :]  # into (T, U)
+        by_target = flat + np.arange(0, p * t_frames * u, t_frames * u)[:, None, None]  # into (P, T, U)
         present = np.take(window.present, flat) & valid[:, None, :]
-        rel_x = np.take(x_m, flat)
-        rel_x -= rel_x[..., :1]
-        rel_y = np.take(y_m, flat)
-        rel_y -= rel_y[..., :1]
-        dist = np.sqrt(rel_x * rel_x + rel_y * rel_y)  # (P, T, N)
+        rel_x = np.take(off_x, by_target)
+        rel_y = np.take(off_y, by_target)
+        dist = np.sqrt(np.take(dist2, by_target))  # (P, T, N)
 
-        nodes = self._node_features(window, speed, safe, flat, present, rel_x, rel_y)
+        nodes = self._node_features(window, speed, safe, valid, flat, present, rel_x, rel_y)
         if cfg.edge_weights is EdgeWeights.IMPORTANCE:
             labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)
             adj = self._importance_adjacency(window, labels, tgt, safe, flat, present, dist)
@@ -208,7 +215,6 @@ class Preprocessor:
 
         ped_dyn, ego_dyn = self._dynamics(window, tgt)
         tids = window.track_ids
-        counts = valid.sum(axis=1).tolist()  # valid is a prefix of each row (invalid keys sort last)
         return GraphInputs(
             target_track_ids=tuple(tids[c] for c in tgt.tolist()),
             nodes=nodes,
@@ -216,23 +222,17 @@ class Preprocessor:
             node_mask=valid.astype(np.float32),
             ped_dynamics=ped_dyn,
             ego_dynamics=ego_dyn,
-            node_track_ids=tuple(_pick(tids, row[:k]) for row, k in zip(idx.tolist(), counts, strict=True)),
+            node_columns=np.where(valid, idx, -1),
+            window_track_ids=tids,
         )
 
-    def _select_nodes(
-        self, window: Window, x: np.ndarray, y: np.ndarray, tgt: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _select_nodes(self, window: Window, dist2: np.ndarray, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Node columns per target, (P, N) int64, and their validity mask (P, N) bool, from the
-        window's (T, U) x and y planes, m."""
+        squared distances (P, T, U) of every object to every target, m²."""
         cfg = self.config
         p = len(tgt)
-        dx = x[:, None, :] - np.take(x, tgt, axis=1)[:, :, None]
-        dy = y[:, None, :] - np.take(y, tgt, axis=1)[:, :, None]
-        dx *= dx
-        dy *= dy
-        dx += dy  # (T, P, U) squared distances, m²
         # sqrt is monotonic and correctly rounded: the root of the minimum is the minimum of the roots
-        d = np.sqrt(np.where(window.present[:, None, :], dx, np.inf).min(axis=0))  # (P, U)
+        d = np.sqrt(np.where(window.present, dist2, np.inf).min(axis=1))  # (P, U)
         eligible = _SECTION_OF_CATEGORY[window.category] >= 0
         key = np.where(eligible[None, :] & (d <= cfg.node_radius_m), d, np.inf)
         if cfg.ego_always_node:
@@ -255,6 +255,7 @@ class Preprocessor:
         window: Window,
         speed: np.ndarray,
         safe: np.ndarray,
+        valid: np.ndarray,
         flat: np.ndarray,
         present: np.ndarray,
         rel_x: np.ndarray,
@@ -271,33 +272,26 @@ class Preprocessor:
         if cfg.node_features is NodeFeatures.LOCATION:
             return np.stack([rel_sx, rel_sy], axis=-1) * present[..., None]
         p, t_frames, n = present.shape
-        category = window.category[safe]  # (P, N)
-        section = _SECTION_OF_CATEGORY[category]
-        section[safe == 0] = SECTION_EGO
-        section[:, 0] = SECTION_TARGET
-        thr = cfg.speed_threshold_mps
-        class_thr = np.array([np.inf, thr.pedestrian, thr.vehicle, thr.bicycle, np.inf])[category]
-        spd = np.take(speed, flat)  # (P, T, N)
-        moving = spd >= class_thr[:, None, :]
-        sc = cfg.scales
-        # The 7 values as contiguous (P, T, N) planes, zeroed where absent in one product; the
-        # float32 casts happen on assignment (exactly what casting each product would give).
-        planes = np.empty((FEATURES_PER_SECTION, p, t_frames, n), dtype=np.float32)
-        planes[0] = ~moving
-        planes[1] = moving
-        planes[2] = rel_sx
-        planes[3] = rel_sy
-        planes[4] = spd / sc.speed_mps
-        length_m, width_m = np.moveaxis(window.size_m, -1, 0).copy()  # contiguous (T, U) planes
-        planes[5] = np.take(length_m, flat) / sc.length_m
-        planes[6] = np.take(width_m, flat) / sc.width_m
-        planes *= present
-        values = np.ascontiguousarray(planes.transpose(1, 2, 3, 0))  # (P, T, N, 7)
-        # sparse: each node's 7 values go into its object type's section of 5, the rest stay 0
-        rows = np.arange(p * t_frames * n).reshape(present.shape) * 5 + section[:, None, :]
-        out = np.zeros((p * t_frames * n * 5, FEATURES_PER_SECTION), dtype=np.float32)
-        out[rows.ravel()] = values.reshape(-1, FEATURES_PER_SECTION)
-        return out.reshape(p, t_frames, n, cfg.num_node_features)
+        q = cfg.num_node_features
+        # Everything but x, y depends on the object alone: one gather of per-object rows (with
+        # each object's 7 values already in its section) builds all targets' nodes; padded nodes
+        # take the zero row after the last object.
+        table, section = _object_rows(window, speed, cfg)
+        out = np.take(table, np.where(valid[:, None, :], flat, table.shape[0] - 1), axis=0)  # (P, T, N, Q)
+        target = out[:, :, 0]
+        target[:, :, :FEATURES_PER_SECTION] = target[:, :, _PEDESTRIAN_COLUMNS]
+        target[:, :, _PEDESTRIAN_COLUMNS] = 0.0
+        node_section = section[safe]  # (P, N)
+        node_section[:, 0] = SECTION_TARGET
+        x_at = (
+            _row_starts(p * t_frames * n, q).reshape(p, t_frames, n)
+            + (node_section * FEATURES_PER_SECTION + 2)[:, None, :]
+        )
+        flat_out = out.reshape(-1)
+        np.put(flat_out, x_at, rel_sx * present)
+        x_at += 1
+        np.put(flat_out, x_at, rel_sy * present)
+        return out
 
     def _importance_adjacency(
         self,
@@ -321,22 +315,24 @@ class Preprocessor:
         # narrow labels: the (P, T, N, N) comparison below is memory-bound
         dtype = np.int16 if 2 * len(window.track_ids) + n < _INT16_MAX else np.int32
         narrow = lab.astype(dtype)
-        same = narrow[..., :, None] == narrow[..., None, :]  # (P, T, N, N) bool
+        p, t_frames = present.shape[:2]
+        # (P, T, N, N) 1.0 where two nodes share a cluster: the comparison writes float32 directly
+        # (no bool mask to convert), and the normalisation below scales it in place
+        out = np.empty((p, t_frames, n, n), dtype=np.float32)
+        np.equal(narrow[..., :, None], narrow[..., None, :], out=out)
 
         b0 = target_importance(self.lanes, window, tgt, safe, flat, dist, cfg)  # (P, T, N)
         w0 = (1.0 - b0) * (1.0 - np.minimum(dist, cfg.d_thresh_m) / cfg.d_thresh_m)
         if cfg.target_edge_rule is TargetEdgeRule.CLUSTER:
-            w0 = np.where(same[..., 0, :], 1.0, w0)
+            w0 = np.where(narrow[..., :1] == narrow, 1.0, w0)
         w0 = np.where(present, w0, 0.0).astype(np.float32)
         w0[..., 0] = 1.0
         if cfg.adjacency_norm is not AdjacencyNorm.SYMMETRIC:
-            adj = same.astype(np.float32)
-            adj[..., 0, :] = w0
-            adj[..., :, 0] = w0
-            return normalise_adjacency(adj, cfg.adjacency_norm)
+            out[..., 0, :] = w0
+            out[..., :, 0] = w0
+            return normalise_adjacency(out, cfg.adjacency_norm)
         # D^-1/2 A D^-1/2 without materialising A: a non-target row's degree is its cluster size
         # among nodes 1.. (itself included, so >= 1) plus its target edge; the target's is sum(w0).
-        p, t_frames = present.shape[:2]
         lo = int(lab.min())
         span = int(lab.max()) - lo + 1
         key = np.arange(p * t_frames).reshape(p, t_frames, 1) * span + (lab - lo)  # (P, T, N)
@@ -344,12 +340,9 @@ class Preprocessor:
         deg = size.astype(np.float32) + w0
         deg[..., 0] = w0.sum(-1)
         inv = np.float32(1.0) / np.sqrt(deg)
-        # inv_i * inv_j inside a cluster, 0 elsewhere: rows filled with inv_i (a broadcast copy),
-        # times inv_j, times the mask, beat multiplying by inv_i broadcast along rows
-        out = np.empty((p, t_frames, n, n), dtype=np.float32)
-        out[...] = inv[..., :, None]
+        # inv_i * inv_j inside a cluster, 0 elsewhere (the same float32 product in either order)
+        out *= inv[..., :, None]
         out *= inv[..., None, :]
-        out *= same.view(np.int8)
         # the target's row and column: (w0 * inv_row) * inv_col, the order normalise_adjacency uses
         out[..., 0, :] = (w0 * inv[..., :1]) * inv
         out[..., :, 0] = (w0 * inv) * inv[..., :1]
@@ -391,11 +384,44 @@ class Preprocessor:
         return ped_dyn, ego_dyn
 
 
-def _pick(items: Sequence[str], indices: list[int]) -> tuple[str, ...]:
-    """``tuple(items[i] for i in indices)`` for 1 or more indices, at C speed."""
-    if len(indices) == 1:
-        return (items[indices[0]],)  # itemgetter of one index returns the item, not a tuple
-    return operator.itemgetter(*indices)(items)
+_PEDESTRIAN_COLUMNS = slice(SECTION_PEDESTRIAN * FEATURES_PER_SECTION, (SECTION_PEDESTRIAN + 1) * FEATURES_PER_SECTION)
+
+
+def _object_rows(window: Window, speed: np.ndarray, config: PreprocessConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per-object node feature rows, x and y left 0, and each object's section.
+
+    Returns:
+        ``(T * U + 1, Q)`` float32 rows, row ``t * U + u`` the object in frame t (0 where absent),
+        the last row 0; and ``(U,)`` int64 sections (the ego column ``SECTION_EGO``).
+    """
+    t_frames, u = window.present.shape
+    category = window.category
+    thr = config.speed_threshold_mps
+    class_thr = np.array([np.inf, thr.pedestrian, thr.vehicle, thr.bicycle, np.inf])[category]
+    moving = speed >= class_thr
+    sc = config.scales
+    # the float32 casts happen on assignment, after the float64 arithmetic
+    values = np.empty((t_frames, u, FEATURES_PER_SECTION), dtype=np.float32)
+    values[..., 0] = ~moving
+    values[..., 1] = moving
+    values[..., 2:4] = 0.0
+    values[..., 4] = speed / sc.speed_mps
+    values[..., 5] = window.size_m[..., 0] / sc.length_m
+    values[..., 6] = window.size_m[..., 1] / sc.width_m
+    values *= window.present[..., None]
+    section = np.maximum(_SECTION_OF_CATEGORY[category], 0)  # OTHER objects are never nodes
+    section[0] = SECTION_EGO
+    table = np.zeros((t_frames * u + 1, 5, FEATURES_PER_SECTION), dtype=np.float32)
+    table[np.arange(t_frames * u), np.tile(section, t_frames)] = values.reshape(-1, FEATURES_PER_SECTION)
+    return table.reshape(t_frames * u + 1, 5 * FEATURES_PER_SECTION), section
+
+
+@functools.lru_cache(maxsize=16)
+def _row_starts(rows: int, width: int) -> np.ndarray:
+    """(rows,) read-only flat offsets of the rows of a (rows, width) array."""
+    starts = np.arange(0, rows * width, width)
+    starts.flags.writeable = False
+    return starts
 
 
 def _empty_inputs(cfg: PreprocessConfig) -> GraphInputs:
