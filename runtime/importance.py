@@ -19,7 +19,8 @@ def importance_from_along_lane(d_m: np.ndarray, config: PreprocessConfig) -> np.
     """
     d = config.d_thresh_m
     signed = d_m if config.importance_sign is ImportanceSign.PAPER else -d_m
-    return (np.clip(signed, -d, d) + d) / (2 * d)
+    clipped = np.minimum(np.maximum(signed, -d), d)  # np.clip's arithmetic, without its wrapper's overhead
+    return (clipped + d) / (2 * d)
 
 
 def target_importance(
@@ -44,42 +45,41 @@ def target_importance(
     cfg = config
     t_frames, u = window.present.shape
     p, n = safe.shape
-    target_xy = np.take(window.xy_m, tgt, axis=1).reshape(-1, 2)  # (T * P, 2)
-    lane, _ = lanes.nearest_lane(target_xy, cfg.lane_search_radius_m)
-    on_lane = np.flatnonzero(lane >= 0)
-    if on_lane.size == 0:
+    d = cfg.d_thresh_m
+    xy = window.xy_m.reshape(-1, 2)  # (T * U, 2)
+    # per (target, frame) row p * T + t, the order of flat's first two axes: no transposes below
+    target_flat = (tgt[:, None] + np.arange(0, t_frames * u, u)).ravel()
+    # each target's lane and its own arc length on it (the reference projection, reach 0)
+    lane, s_tgt = lanes.nearest_lane_and_arc_m(xy.take(target_flat, axis=0), cfg.lane_search_radius_m)
+    has_lane = lane >= 0
+    if not has_lane.any():
         return np.full((p, t_frames, n), cfg.off_road_importance)
-    on_road = window.present & lanes.is_drivable(window.xy_m.reshape(-1, 2)).reshape(t_frames, u)
-    node_on_road = np.take(on_road, flat)  # (P, T, N)
-    node_on_road &= (lane >= 0).reshape(t_frames, p).T[:, :, None]
-    node_on_road &= dist < cfg.d_thresh_m
+    on_road = window.present.reshape(-1) & lanes.is_drivable(xy)
+    # one comparison for "within d_thresh_m of a target that has a lane" (-inf: no lane)
+    node_on_road = dist < np.where(has_lane, d, -np.inf).reshape(p, t_frames, 1)  # (P, T, N)
+    node_on_road &= on_road.take(flat)
     node_on_road[..., 0] = False
-    # (frame, reference lane, object) triples, deduplicated through a dense (T, lanes in use, U)
-    # table rather than np.unique; lane -1 (no lane) takes slot 0 and is never looked up.
+    node = node_on_road.ravel().nonzero()[0]  # the nodes that get an along-lane importance
+    node_pt = node // n  # their (target, frame) row
+    # (reference lane, frame, object) triples, deduplicated through a dense (lanes in use, T, U)
+    # table rather than np.unique: triple = slot * (T * U) + flat, slots from 1 (0: no lane, unused)
     used = np.zeros(lanes.num_lanes + 1, dtype=bool)
     used[lane + 1] = True
-    lanes_used = np.flatnonzero(used) - 1
-    slots = lanes_used.size
-    slot = (np.cumsum(used)[lane + 1] - 1).reshape(t_frames, p)
-    frame_slot = np.arange(0, t_frames * slots, slots)[:, None] + slot
-    triple = frame_slot.T[:, :, None] * u + safe[:, None, :]  # (P, T, N)
-    needed = np.zeros(t_frames * slots * u, dtype=bool)
-    needed[triple[node_on_road]] = True
-    key = np.flatnonzero(needed)
-    key_frame_slot, key_u = np.divmod(key, u)
-    key_frame, key_slot = np.divmod(key_frame_slot, slots)
-    # arc lengths from each reference lane's start: objects on its corridor, targets on the lane
-    s_obj, s_on_lane = lanes.corridor_and_lane_arcs_m(
-        lanes_used[key_slot],
-        np.take(window.xy_m.reshape(-1, 2), key_frame * u + key_u, axis=0),  # flat: no 2-D fancy index
-        lane[on_lane],
-        target_xy[on_lane],
-        cfg.d_thresh_m,
-    )
+    lanes_used = used.nonzero()[0] - 1
+    offset_pt = (lanes_used.searchsorted(lane) + 1) * (t_frames * u)  # lanes_used is ascending
+    triple = flat.take(node) + offset_pt.take(node_pt)
+    needed = np.zeros((lanes_used.size + 1) * t_frames * u, dtype=bool)
+    needed[triple] = True
+    key = needed.nonzero()[0]
+    key_slot, key_flat = np.divmod(key, t_frames * u)
     s_by_triple = np.zeros(needed.size)
-    s_by_triple[key] = s_obj
-    s_tgt = np.zeros(t_frames * p)
-    s_tgt[on_lane] = s_on_lane
-    downstream_m = np.take(s_by_triple, triple) - s_tgt.reshape(t_frames, p).T[:, :, None]
-    # approaching (upstream of the target) is positive in the paper's convention
-    return np.where(node_on_road, importance_from_along_lane(-downstream_m, cfg), cfg.off_road_importance)
+    # arc lengths from each reference lane's start of the objects on its corridor
+    key_lane = lanes_used.take(key_slot - 1)
+    s_by_triple[key] = lanes.corridor_arcs_m(key_lane, xy.take(key_flat, axis=0), d)
+    # approaching (upstream of the target) is positive in the paper's convention; s_tgt - s_obj is
+    # -(s_obj - s_tgt) exactly up to the sign of a zero, which the clip and + d cancel
+    approaching_m = s_tgt.take(node_pt) - s_by_triple.take(triple)
+    out = np.empty((p, t_frames, n))
+    out.fill(cfg.off_road_importance)
+    out.ravel()[node] = importance_from_along_lane(approaching_m, cfg)
+    return out

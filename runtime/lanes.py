@@ -9,25 +9,32 @@ queries this takes, on batched arrays, with every index built once per map:
   of the cell centre, so a candidate found within ``search_radius_m`` is provably the nearest.
   Points with no such candidate (far from every lane, or outside the grid) go to coarser grid
   levels (4x the cell and the radius each) and finally to a brute-force search over all
-  segments. Results are exact either way.
+  segments. Results are exact either way. :meth:`LaneIndex.nearest_lane_and_arc_m` adds each
+  point's arc length on that lane, through one grid exact up to the queried distance.
 * :meth:`LaneIndex.along_lane_m`: signed arc length along a lane's *corridor* (the lane plus its
   predecessor / successor chains), cached per lane and ``reach_m``;
   :meth:`LaneIndex.corridor_and_lane_arcs_m` gives both arc lengths of unpaired query and
-  reference sets in one projection (preprocessing shares each target among its neighbours).
+  reference sets in one projection, :meth:`LaneIndex.corridor_arcs_m` the query arcs of flat
+  (lane, point) pairs.
 * :meth:`LaneIndex.is_drivable` and :meth:`LaneIndex.in_crosswalk`: even-odd point-in-polygon
   tests through :class:`PolygonIndex`, whose horizontal bands list the edges a ray from a point
-  can cross. :func:`point_in_polygons` is the same test for callers with bare vertex arrays.
+  can cross (per-polygon parities as the bits of one integer). :func:`point_in_polygons` is the
+  same test for callers with bare vertex arrays.
 
 Ties (a point equally far from two segments) go to the lowest segment index: lanes in map
 order, segments in traffic order; in a corridor, the reference lane first, then lanes in map
 order. Queries are a fixed handful of numpy operations on candidate arrays (for the grid a padded
 block where the queried cells hold similar numbers of candidates, else flat point-segment pairs;
-padded blocks for corridors and polygon bands); Python loops run only while
-building an index (and, in :meth:`LaneIndex.nearest_lane`, over at most four grid levels).
+padded blocks for corridors and polygon bands), laid out (candidates, points) so that x and y
+go through each operation together and reductions run over the short axis; Python loops run
+only while building an index (and, in :meth:`LaneIndex.nearest_lane`, over at most four grid
+levels). Per-call overhead dominates at runtime sizes, so the hot paths avoid numpy's Python
+wrappers (``a.take`` rather than ``np.take``) and keep their gather tables small.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 import warnings
@@ -50,6 +57,8 @@ _SLACK_M = 1e-6
 _MAX_CELLS = 1 << 22
 # At most this many grid levels for the nearest-segment search (radii grow 4x per level).
 _MAX_GRID_LEVELS = 4
+# Grids with at most this many candidates per cell are queried as one full-width padded block.
+_PADDED_MAX_WIDTH = 32
 # Brute-force fallbacks work in chunks of about this many point-segment pairs.
 _CHUNK_PAIRS = 1 << 20
 
@@ -87,19 +96,47 @@ def _seg_dist2(
     """Squared distance from points to segments a + t·e, t ∈ [0, 1], and the clamped t.
 
     All arguments broadcast against each other. ``inv_len2`` is 1 / |e|² (0 for a zero-length
-    segment, which then behaves as the point a). Every code path uses this one function, so the
-    grid and brute-force searches compute bit-identical distances and agree on ties.
+    segment, which then behaves as the point a). Every code path uses this arithmetic (this
+    function or :func:`_seg_dist2_xy`, the same operations in the same order), so the grid and
+    brute-force searches compute bit-identical distances and agree on ties.
     """
     dx = qx - ax
     dy = qy - ay
-    t = (dx * ex + dy * ey) * inv_len2
-    np.clip(t, 0.0, 1.0, out=t)
-    dx -= t * ex
-    dy -= t * ey
+    # in place, one scratch array: fewer temporaries, the same operations in the same order
+    t = dx * ex
+    tmp = np.multiply(dy, ey)
+    t += tmp
+    t *= inv_len2
+    # np.clip(t, 0, 1) without its wrapper's overhead (t is finite; only the sign of a zero t can
+    # differ, and t enters results as t * e, to which dx and s are immune)
+    np.maximum(t, 0.0, out=t)
+    np.minimum(t, 1.0, out=t)
+    np.multiply(t, ex, out=tmp)
+    dx -= tmp
+    np.multiply(t, ey, out=tmp)
+    dy -= tmp
     dx *= dx
     dy *= dy
     dx += dy
     return dx, t
+
+
+def _seg_dist2_xy(q: np.ndarray, a: np.ndarray, e: np.ndarray, inv_len2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_seg_dist2` on stacked planes: ``q``, ``a``, ``e`` (2, ...) hold x then y.
+
+    The same operations on every element in the same order, so bit-identical to it, in 10 numpy
+    calls rather than 16 (each pair of x and y operations is one call on the stacked planes).
+    """
+    d = q - a  # dx, dy
+    prod = d * e
+    t = prod[0] + prod[1]  # dx * ex + dy * ey
+    t *= inv_len2
+    np.maximum(t, 0.0, out=t)
+    np.minimum(t, 1.0, out=t)
+    np.multiply(t, e, out=prod)
+    d -= prod
+    d *= d
+    return d[0] + d[1], t
 
 
 def _grid_shape(lo: np.ndarray, hi: np.ndarray, cell_m: float) -> tuple[float, int, int]:
@@ -149,6 +186,8 @@ class _Segments:
         len_m: (S + 1,) segment length, m.
         s0_m: (S + 1,) arc length of the segment start along its lane, m.
         lane: (S + 1,) lane index; -1 for the sentinel at index S.
+        planes: (8, S + 1) ``ax, ay, ex, ey, inv_len2, s0_m, len_m`` and ``lane`` (as float, exact),
+            so a query gathers all of them for its candidates in one call.
     """
 
     ax: np.ndarray
@@ -159,6 +198,11 @@ class _Segments:
     len_m: np.ndarray
     s0_m: np.ndarray
     lane: np.ndarray
+    planes: np.ndarray = dataclasses.field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        planes = [self.ax, self.ay, self.ex, self.ey, self.inv_len2, self.s0_m, self.len_m, self.lane.astype(float)]
+        object.__setattr__(self, "planes", np.stack(planes))
 
     @property
     def count(self) -> int:
@@ -214,6 +258,11 @@ class _SegmentGrid:
         row_of_cell: (nx * ny,) row of ``table`` per cell (cell id = ix * ny + iy).
         table: (rows, C) candidate segment ids ascending, padded with the sentinel id S.
         row_count: (rows,) candidates in each row of ``table``.
+        framed_rows: ((nx + 2) * (ny + 2),) ``row_of_cell`` framed by a ring of empty cells (row 0),
+            so a query clips its cell index into the frame instead of masking points outside.
+        x_edges_m, y_edges_m: (nx + 1,), (ny + 1,) cell borders, m.
+        seg_columns: (C, rows) ``table.T``: a query gathers (C, M) candidate ids, then their
+            :attr:`_Segments.planes` (small tables, which stay in cache).
     """
 
     x0_m: float
@@ -225,23 +274,50 @@ class _SegmentGrid:
     row_of_cell: np.ndarray
     table: np.ndarray
     row_count: np.ndarray
+    framed_rows: np.ndarray = dataclasses.field(repr=False)
+    x_edges_m: np.ndarray = dataclasses.field(repr=False)
+    y_edges_m: np.ndarray = dataclasses.field(repr=False)
+    seg_columns: np.ndarray = dataclasses.field(repr=False)
+
+    @classmethod
+    def of_table(
+        cls,
+        segs: _Segments,
+        origin_m: tuple[float, float, float],
+        shape: tuple[int, int],
+        radius_m: float,
+        rows: tuple[np.ndarray, np.ndarray, np.ndarray],
+    ) -> _SegmentGrid:
+        """The grid of ``rows`` = (row_of_cell, table, row_count), ``origin_m`` = (x0, y0, cell)."""
+        (x0_m, y0_m, cell_m), (nx, ny) = origin_m, shape
+        row_of_cell, table, row_count = rows
+        framed = np.zeros((nx + 2, ny + 2), dtype=np.int64)
+        framed[1:-1, 1:-1] = row_of_cell.reshape(nx, ny)
+        ids = np.ascontiguousarray(table.T)  # C order: gathers along the last axis are fast
+        x_edges, y_edges = x0_m + np.arange(nx + 1) * cell_m, y0_m + np.arange(ny + 1) * cell_m
+        return cls(
+            x0_m,
+            y0_m,
+            cell_m,
+            nx,
+            ny,
+            radius_m,
+            row_of_cell,
+            table,
+            row_count,
+            framed.ravel(),
+            x_edges,
+            y_edges,
+            ids,
+        )
 
     @classmethod
     def build(cls, segs: _Segments, cell_m: float, radius_m: float) -> _SegmentGrid:
         s = segs.count
         ax, ay, ex, ey = segs.ax[:s], segs.ay[:s], segs.ex[:s], segs.ey[:s]
         if s == 0:
-            return cls(
-                0.0,
-                0.0,
-                cell_m,
-                1,
-                1,
-                radius_m,
-                np.zeros(1, np.int64),
-                np.zeros((1, 1), np.int64),
-                np.zeros(1, np.int64),
-            )
+            empty = (np.zeros(1, np.int64), np.zeros((1, 1), np.int64), np.zeros(1, np.int64))
+            return cls.of_table(segs, (0.0, 0.0, cell_m), (1, 1), radius_m, empty)
         lo = np.array([np.minimum(ax, ax + ex).min(), np.minimum(ay, ay + ey).min()]) - radius_m
         hi = np.array([np.maximum(ax, ax + ex).max(), np.maximum(ay, ay + ey).max()]) + radius_m
         cell_m, nx, ny = _grid_shape(lo, hi, cell_m)
@@ -259,7 +335,8 @@ class _SegmentGrid:
         d2, _ = segs.dist2(lo[0] + (ix + 0.5) * cell_m, lo[1] + (iy + 0.5) * cell_m, seg)
         keep = d2 <= reach * reach
         row_of_cell, table, row_count = _pad_groups(ix[keep] * ny + iy[keep], seg[keep], nx * ny, s)
-        return cls(float(lo[0]), float(lo[1]), cell_m, nx, ny, radius_m, row_of_cell, table, row_count)
+        rows = (row_of_cell, table, row_count)
+        return cls.of_table(segs, (float(lo[0]), float(lo[1]), cell_m), (nx, ny), radius_m, rows)
 
     def candidate_pairs(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Flat (point, candidate segment) pairs of each point's cell, grouped by point, segments
@@ -273,12 +350,16 @@ class _SegmentGrid:
         return point, self.table[row[point], k]
 
     def rows(self, xy_m: np.ndarray) -> np.ndarray:
-        """(M,) row of ``table`` of each (M, 2) point's cell; 0 (no candidates) outside the grid."""
-        fx = np.floor(np.clip((xy_m[:, 0] - self.x0_m) / self.cell_m, -1.0, self.nx))
-        fy = np.floor(np.clip((xy_m[:, 1] - self.y0_m) / self.cell_m, -1.0, self.ny))
-        inside = (fx >= 0) & (fx < self.nx) & (fy >= 0) & (fy < self.ny)
-        cell = np.where(inside, fx * self.ny + fy, 0).astype(np.int64)
-        return np.where(inside, self.row_of_cell[cell], 0)
+        """(M,) row of ``table`` of each (M, 2) point's cell; 0 (no candidates) outside the grid.
+
+        Cell indices shifted by one by a search among the cell borders (outside: the empty frame); a
+        point within rounding of a border may land in the neighbouring cell, whose list the build's
+        ``_SLACK_M`` covers.
+        """
+        ix = self.x_edges_m.searchsorted(xy_m[:, 0], side="right")  # in [0, nx + 1]
+        ix *= self.ny + 2
+        ix += self.y_edges_m.searchsorted(xy_m[:, 1], side="right")
+        return self.framed_rows.take(ix)
 
 
 class PolygonIndex:
@@ -363,6 +444,19 @@ class PolygonIndex:
         b_hi = np.floor((y_hi + _SLACK_M - self._y0_m) / self._band_m).clip(0, self._num_bands - 1).astype(np.int64)
         edge, k = repeat_arange(b_hi - b_lo + 1)
         self._row_of_band, self._table, self._row_count = _pad_groups(b_lo[edge] + k, edge, self._num_bands, e)
+        # For :meth:`contains`: the band rows' edges as (5, C, rows) planes (x1, y1, y2, dx, dy), so a
+        # query gathers all five in one call, laid out (C, M) for fast reductions over candidates;
+        # bands shifted by one with an empty row at either end, found by a search among the borders.
+        self._band_rows = np.concatenate([[0], self._row_of_band, [0]])
+        self._band_edges_m = self._y0_m + np.arange(self._num_bands + 1) * self._band_m
+        cand = np.ascontiguousarray(self._table.T)
+        self._band_planes = np.stack([self._x1[cand], self._y1[cand], self._y2[cand], self._dx[cand], self._dy[cand]])
+        # Polygon j's crossings toggle bit j (of the narrowest unsigned type that holds them all), so
+        # one xor-reduction gives every parity (<= 64 polygons); None beyond.
+        self._band_bits = None
+        if self.num_polygons <= 64:
+            bits = np.dtype(f"uint{max(8, 1 << math.ceil(math.log2(max(self.num_polygons, 1))))}")
+            self._band_bits = np.where(cand == e, 0, np.left_shift(1, self._poly[cand])).astype(bits)
 
     def mask(self, xy_m: np.ndarray) -> np.ndarray:
         """Per-polygon membership.
@@ -393,8 +487,27 @@ class PolygonIndex:
         return (counts & 1) == 1  # integer parity: a float remainder costs ten times more
 
     def contains(self, xy_m: np.ndarray) -> np.ndarray:
-        """(M, 2) points, m -> (M,) bool: inside any polygon."""
-        return self.mask(xy_m).any(axis=1)
+        """(M, 2) points, m -> (M,) bool: inside any polygon.
+
+        The crossing test of :meth:`mask`, with the same arithmetic; per-polygon parities as bits of
+        one integer (up to 64 polygons) rather than a (M, polygons) count table.
+        """
+        if self._band_bits is None:
+            return self.mask(xy_m).any(axis=1)
+        return self._crossing_parity(_as_points(xy_m, "xy_m", "(M, 2)")) != 0
+
+    def _crossing_parity(self, q: np.ndarray) -> np.ndarray:
+        """(M,) uint64 even-odd crossing parities of (M, 2) points, polygon j in bit j (<= 64 polygons)."""
+        px, py = q[:, 0], q[:, 1]
+        # band index + 1 (0 and bands + 1 below and above: empty rows); rounding is covered by _SLACK_M
+        row = self._band_rows.take(self._band_edges_m.searchsorted(py, side="right"))
+        width = max(int(self._row_count[row].max(initial=0)), 1)
+        x1, y1, y2, dx, dy = self._band_planes[:, :width].take(row, axis=2)  # (C, M) each
+        straddles = (y1 > py) != (y2 > py)
+        with np.errstate(over="ignore", invalid="ignore"):  # as in mask: overflow only where masked
+            cross = px < x1 + (py - y1) / dy * dx
+        cross &= straddles
+        return np.bitwise_xor.reduce(self._band_bits[:width].take(row, axis=1) * cross, axis=0)
 
 
 def point_in_polygons(xy_m: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:
@@ -437,6 +550,28 @@ class _CorridorTable:
 
     planes: np.ndarray
     count: np.ndarray
+    by_column: np.ndarray = dataclasses.field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # (7, C, L) copy: a query gathers (7, C, M), whose (C, M) planes reduce over C quickly
+        object.__setattr__(self, "by_column", np.ascontiguousarray(self.planes.transpose(0, 2, 1)))
+
+
+def _at_first_min(d2: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """(M,) ``values[argmin(d2, axis=0), m]`` of (C, M) arrays (first minimum on ties).
+
+    A scan over a few columns beats argmin, which is slow on a short reduction axis.
+    """
+    c, m = d2.shape
+    if c > 8:
+        return values.take(d2.argmin(axis=0) * m + np.arange(m))
+    best, out = d2[0], values[0]
+    for j in range(1, c):
+        closer = d2[j] < best  # strict: ties keep the earlier column
+        out = np.where(closer, values[j], out)
+        if j + 1 < c:
+            best = np.where(closer, d2[j], best)
+    return out
 
 
 def _chain_gaps(start: int, links: Sequence[Sequence[int]], length_m: np.ndarray, reach_m: float) -> dict[int, float]:
@@ -575,6 +710,7 @@ class LaneIndex:
         self._grids = self._build_grids(float(cell_size_m), self.search_radius_m)
         self._corridor_cache: dict[float, _CorridorTable] = {}
         self._stacked_cache: dict[float, _CorridorTable] = {}
+        self._search_grids: dict[float, _SegmentGrid | None] = {}
 
     def _build_grids(self, cell_m: float, radius_m: float) -> tuple[_SegmentGrid, ...]:
         """Grid levels, each 4x coarser with a 4x larger exactness radius than the one before, up to
@@ -686,13 +822,88 @@ class LaneIndex:
         m = q.shape[0]
         if self.num_lanes == 0 or m == 0:
             return np.full(m, -1, dtype=np.int64), np.full(m, np.inf)
+        seg, d2 = self._nearest_segments(q, max_dist_m)
+        dist = np.sqrt(d2)
+        ok = dist <= max_dist_m
+        return np.where(ok, self._segs.lane[seg], -1), np.where(ok, dist, np.inf)
+
+    def nearest_lane_and_arc_m(self, xy_m: np.ndarray, max_dist_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`nearest_lane` and the arc length of each point's projection onto that lane.
+
+        The arc length is the reference projection of :meth:`along_lane_m` (onto the lane itself,
+        from its start), bit-identical to it: the nearest segment of the map is the nearest of its
+        lane, lowest id on ties either way. The first call with a new ``max_dist_m`` beyond
+        :attr:`search_radius_m` builds a grid exact up to it (:meth:`prepare_lane_search`), so a
+        query is one grid lookup.
+
+        Args:
+            xy_m: (M, 2) points, m.
+            max_dist_m: As for :meth:`nearest_lane`, m.
+
+        Returns:
+            ``lane_idx`` (M,) int64 as :meth:`nearest_lane` gives it, and ``s_m`` (M,) float64, the
+            arc length from the lane's start, m (NaN where ``lane_idx`` is -1).
+        """
+        q = _as_points(xy_m, "xy_m", "(M, 2)")
+        if not max_dist_m >= 0:
+            raise GraphsimInputError(f"max_dist_m must be >= 0, got {max_dist_m}")
+        m = q.shape[0]
+        if self.num_lanes == 0 or m == 0:
+            return np.full(m, -1, dtype=np.int64), np.full(m, np.nan)
+        grid = self._search_grid(max_dist_m)
+        if grid is not None and grid.table.shape[1] <= _PADDED_MAX_WIDTH:
+            # one padded (C, M) block of every candidate's distance, arc length and lane; the rows hold
+            # their segments ascending, then the sentinel (~1e60 m² away), so argmin picks as above
+            cols = self._segs.planes.take(grid.seg_columns.take(grid.rows(q), axis=1), axis=1)
+            d2c, s_c = _seg_dist2_xy(q.T[:, None, :], cols[:2], cols[2:4], cols[4])
+            s_c *= cols[6]
+            s_c += cols[5]  # s0 + t * len
+            pick = d2c.argmin(axis=0)
+            pick *= m
+            pick += np.arange(m)
+            ok = np.sqrt(d2c.take(pick)) <= max_dist_m
+            lane = cols[7].take(pick).astype(np.int64)
+            return np.where(ok, lane, -1), np.where(ok, s_c.take(pick), np.nan)
+        if grid is None:
+            seg, d2 = self._nearest_segments(q, max_dist_m)
+            _, t = self._segs.dist2(q[:, 0], q[:, 1], seg)
+        else:
+            seg, d2, t = self._grid_nearest(grid, q)
+        ok = np.sqrt(d2) <= max_dist_m
+        s_m = np.take(self._segs.s0_m, seg) + t * np.take(self._segs.len_m, seg)
+        return np.where(ok, np.take(self._segs.lane, seg), -1), np.where(ok, s_m, np.nan)
+
+    def prepare_lane_search(self, max_dist_m: float) -> None:
+        """Build the grid of :meth:`nearest_lane_and_arc_m` for ``max_dist_m`` now rather than on first use."""
+        self._search_grid(max_dist_m)
+
+    def _search_grid(self, max_dist_m: float) -> _SegmentGrid | None:
+        """A grid exact up to ``max_dist_m`` (cached), or None where the grid levels answer instead:
+        beyond 4x the finest level's radius (the candidate lists, and the build, grow with its
+        square) or where it would be about as wide as a brute-force search (as in :meth:`_build_grids`)."""
+        if max_dist_m <= self._grids[0].radius_m:
+            return self._grids[0]
+        key = float(max_dist_m)
+        if key not in self._search_grids:
+            grid = None
+            if key <= 4.0 * self._grids[0].radius_m:
+                grid = _SegmentGrid.build(self._segs, self._grids[0].cell_m, key)
+                if 2 * grid.table.shape[1] > self._segs.count:
+                    grid = None
+            self._search_grids[key] = grid
+        return self._search_grids[key]
+
+    def _nearest_segments(self, q: np.ndarray, max_dist_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest segment of each (M >= 1, 2) point (lowest id on ties) and its squared distance,
+        exact wherever that distance is <= ``max_dist_m``."""
+        m = q.shape[0]
         seg = np.empty(m, dtype=np.int64)
         d2 = np.empty(m)
         todo = np.arange(m)
         # A grid level proves the nearest segment only within its radius; the points it cannot
         # decide (and that may still have a lane within max_dist_m) go to the next, coarser level.
         for grid in self._grids:
-            seg[todo], d2[todo] = self._grid_nearest(grid, q[todo])
+            seg[todo], d2[todo], _ = self._grid_nearest(grid, q[todo])
             if max_dist_m <= grid.radius_m:
                 break
             todo = todo[d2[todo] > grid.radius_m**2]
@@ -700,38 +911,42 @@ class LaneIndex:
                 break
         else:
             seg[todo], d2[todo] = self._segs.brute_nearest(q[todo])
-        dist = np.sqrt(d2)
-        ok = dist <= max_dist_m
-        return np.where(ok, self._segs.lane[seg], -1), np.where(ok, dist, np.inf)
+        return seg, d2
 
-    def _grid_nearest(self, grid: _SegmentGrid, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest candidate segment of each (M, 2) point in ``grid`` (lowest id on ties) and its
-        squared distance; the sentinel and ``inf`` for points without candidates."""
+    def _grid_nearest(self, grid: _SegmentGrid, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest candidate segment of each (M, 2) point in ``grid`` (lowest id on ties), its squared
+        distance and the clamped projection parameter t on it; for points without candidates the
+        sentinel, a squared distance beyond any radius (``inf`` or ~1e60) and any t."""
         m = q.shape[0]
         row = grid.rows(q)
         count = grid.row_count[row]
         width = max(int(count.max(initial=0)), 1)
         if m * width <= 2 * int(count.sum()):
-            # Cells of similar size: one padded (M, C) block costs fewer calls than flat pairs. Rows
+            # Cells of similar size: one padded (C, M) block costs fewer calls than flat pairs. Rows
             # hold their segments ascending, then the sentinel, so argmin picks the lowest id on ties.
-            cand = _gather_rows(grid.table, grid.row_count, row)
-            d2c, _ = self._segs.dist2(q[:, :1], q[:, 1:], cand)
-            col = np.argmin(d2c, axis=1)
-            pick = np.arange(m) * width + col
-            seg = np.take(cand, pick)
-            return seg, np.where(seg < self._segs.count, np.take(d2c, pick), np.inf)
+            cand = grid.seg_columns[:width].take(row, axis=1)
+            cols = self._segs.planes[:5].take(cand, axis=1)
+            d2c, tc = _seg_dist2_xy(q.T[:, None, :], cols[:2], cols[2:4], cols[4])
+            col = d2c.argmin(axis=0)
+            col *= m
+            col += np.arange(m)
+            seg = cand.take(col)
+            # a point without candidates gets the sentinel at ~1e60 m²: beyond every radius, as inf is
+            return seg, d2c.take(col), tc.take(col)
         seg = np.full(m, self._segs.count, dtype=np.int64)
         best_d2 = np.full(m, np.inf)
+        t = np.zeros(m)
         point, k = repeat_arange(count)  # grid.candidate_pairs(q), on the rows already looked up
         if point.size:
             cand = grid.table[row[point], k]
-            d2c, _ = self._segs.dist2(q[point, 0], q[point, 1], cand)
+            d2c, tc = self._segs.dist2(q[point, 0], q[point, 1], cand)
             has = count > 0
             best_d2[has] = np.minimum.reduceat(d2c, (np.cumsum(count) - count)[has])
             hit = np.flatnonzero(d2c == best_d2[point])  # ascending: the first per point is the lowest id
             first = hit[np.concatenate([[True], point[hit[1:]] != point[hit[:-1]]])]
             seg[point[first]] = cand[first]
-        return seg, best_d2
+            t[point[first]] = tc[first]
+        return seg, best_d2, t
 
     def is_drivable(self, xy_m: np.ndarray) -> np.ndarray:
         """Whether each point lies on the drivable area.
@@ -805,6 +1020,32 @@ class LaneIndex:
         s_m, _ = self._project(table, rows, np.concatenate([q, r])[:, None, :])
         m = q.shape[0]
         return s_m[:m, 0], s_m[m:, 0]
+
+    def corridor_arcs_m(self, lane_idx: np.ndarray, xy_m: np.ndarray, reach_m: float) -> np.ndarray:
+        """Arc length of each point projected onto the corridor of its own lane, flat pairs.
+
+        ``project_to_corridor(lane_idx, xy_m[:, None], reach_m)[0][:, 0]``, bit-identical, in fewer
+        numpy calls (no distances, no (M, 1) query layout).
+
+        Args:
+            lane_idx: (M,) lane indices.
+            xy_m: (M, 2) points, m.
+            reach_m: Corridor reach, m.
+
+        Returns:
+            (M,) float64 arc length from the lane's start in traffic direction, m.
+        """
+        lane = self._validated_lanes(lane_idx)
+        q = _as_points(xy_m, "xy_m", "(M, 2)")
+        if q.shape[0] != lane.shape[0]:
+            raise GraphsimInputError(f"xy_m has {q.shape[0]} rows for {lane.shape[0]} lanes")
+        table = self._corridors(reach_m)
+        width = max(int(table.count[lane].max(initial=0)), 1)  # the widest requested corridor
+        cols = table.by_column[:, :width].take(lane, axis=2)  # (7, C, M)
+        d2, t = _seg_dist2_xy(q.T[:, None, :], cols[:2], cols[2:4], cols[4])
+        t *= cols[5]
+        t += cols[6]  # s0 + t * len, as _project computes it
+        return _at_first_min(d2, t)
 
     def prepare_corridors(self, reach_m: float) -> None:
         """Build the corridor caches for ``reach_m`` now rather than on the first query using them."""

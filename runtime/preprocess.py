@@ -76,9 +76,9 @@ def scale_relative_xy(dxy_m: np.ndarray, config: PreprocessConfig) -> np.ndarray
     """Eq. 7 applied to signed x, y offsets from the target (NOTES item 6)."""
     d = config.d_thresh_m
     if config.relative_xy is RelativeXY.SIGNED:
-        return np.clip(dxy_m, -d, d) / d
+        return np.minimum(np.maximum(dxy_m, -d), d) / d  # np.clip's values, without its Python wrapper
     if config.relative_xy is RelativeXY.UNIT:
-        return (np.clip(dxy_m, -d, d) + d) / (2 * d)
+        return (np.minimum(np.maximum(dxy_m, -d), d) + d) / (2 * d)
     return np.minimum(dxy_m, d) / d
 
 
@@ -128,7 +128,9 @@ class Preprocessor:
     def __init__(self, lane_map: pb.LaneMap, config: PreprocessConfig | None = None) -> None:
         self.config = config or PreprocessConfig()
         self.lanes = LaneIndex.from_proto(lane_map)
-        self.lanes.prepare_corridors(self.config.d_thresh_m)  # now rather than on the first window
+        # now rather than on the first window
+        self.lanes.prepare_corridors(self.config.d_thresh_m)
+        self.lanes.prepare_lane_search(self.config.lane_search_radius_m)
 
     def prepare_frames(self, frames: Sequence[Frame], targets: Sequence[str] | None = None) -> GraphInputs:
         """Align ``frames`` (exactly T, in time order) and :meth:`prepare` them."""
@@ -187,26 +189,24 @@ class Preprocessor:
         speed = speeds_mps(window.xy_m, window.present, cfg)
         t_frames, u = window.present.shape
         p = len(tgt)
-        # Offsets of every object from every target, (P, T, U): node selection needs them all and
-        # the nodes' offsets and distances are gathered from them. x and y are separate planes (a
-        # trailing axis of 2 makes every broadcast slow).
-        x_m, y_m = np.moveaxis(window.xy_m, -1, 0).copy()  # contiguous (T, U)
-        off_x = x_m - np.take(x_m, tgt, axis=1).T[:, :, None]
-        off_y = y_m - np.take(y_m, tgt, axis=1).T[:, :, None]
-        dist2 = off_x * off_x
-        dist2 += off_y * off_y
+        # Offsets of every object from every target, (2, P, T, U) x and y planes: node selection
+        # needs them all, the nodes' offsets and distances are gathered from them.
+        planes_m = window.xy_m.transpose(2, 0, 1)  # (2, T, U)
+        off = planes_m[:, None] - planes_m.take(tgt, axis=2).transpose(0, 2, 1)[..., None]
+        dist2 = off[0] * off[0]
+        dist2 += off[1] * off[1]
         idx, valid = self._select_nodes(window, dist2, tgt)  # (P, N)
         safe = np.where(valid, idx, 0)
         # (P, T, N) layout throughout, so the outputs need no transpose: arrays are gathered
         # through one flat index into a C-contiguous block
         flat = np.arange(0, t_frames * u, u)[:, None] + safe[:, None, :]  # into (T, U)
         by_target = flat + np.arange(0, p * t_frames * u, t_frames * u)[:, None, None]  # into (P, T, U)
-        present = np.take(window.present, flat) & valid[:, None, :]
-        rel_x = np.take(off_x, by_target)
-        rel_y = np.take(off_y, by_target)
-        dist = np.sqrt(np.take(dist2, by_target))  # (P, T, N)
+        # ndarray.take, not np.take: the function's Python wrapper costs as much as a small gather
+        present = window.present.take(flat) & valid[:, None, :]
+        rel_m = off.reshape(2, -1).take(by_target, axis=1)  # (2, P, T, N)
+        dist = np.sqrt(dist2.take(by_target))  # (P, T, N)
 
-        nodes = self._node_features(window, speed, safe, valid, flat, present, rel_x, rel_y)
+        nodes = self._node_features(window, speed, safe, valid, flat, present, rel_m)
         if cfg.edge_weights is EdgeWeights.IMPORTANCE:
             labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)
             adj = self._importance_adjacency(window, labels, tgt, safe, flat, present, dist)
@@ -240,9 +240,9 @@ class Preprocessor:
         key[np.arange(p), tgt] = -2.0
         # key, then track id. Equal finite keys (objects at exactly the same distance) are rare, so
         # sort by key alone and redo the sort with the columns in track-id order only if there are any.
-        order = np.argsort(key, axis=-1, kind="stable")
+        order = key.argsort(axis=-1, kind="stable")
         u = key.shape[1]
-        sorted_key = np.take(key, order + np.arange(0, p * u, u)[:, None])
+        sorted_key = key.take(order + np.arange(0, p * u, u)[:, None])
         if ((sorted_key[:, 1:] == sorted_key[:, :-1]) & np.isfinite(sorted_key[:, 1:])).any():
             by_id = np.argsort(_track_rank(window.track_ids))
             order = by_id[np.argsort(key[:, by_id], axis=-1, kind="stable")]
@@ -258,26 +258,25 @@ class Preprocessor:
         valid: np.ndarray,
         flat: np.ndarray,
         present: np.ndarray,
-        rel_x: np.ndarray,
-        rel_y: np.ndarray,
+        rel_m: np.ndarray,
     ) -> np.ndarray:
         """(P, T, N, Q) float32 node features (Section III-D); zero where absent or padded.
 
-        ``flat`` (P, T, N) indexes the flattened (T, U) arrays; ``rel_x``, ``rel_y`` are offsets
-        from the target, m.
+        ``flat`` (P, T, N) indexes the flattened (T, U) arrays; ``rel_m`` (2, P, T, N) holds the x
+        and y offsets from the target, m.
         """
         cfg = self.config
-        rel_sx = scale_relative_xy(rel_x, cfg).astype(np.float32)
-        rel_sy = scale_relative_xy(rel_y, cfg).astype(np.float32)
+        rel_scaled = scale_relative_xy(rel_m, cfg).astype(np.float32)
+        rel_scaled *= present
         if cfg.node_features is NodeFeatures.LOCATION:
-            return np.stack([rel_sx, rel_sy], axis=-1) * present[..., None]
+            return np.stack([rel_scaled[0], rel_scaled[1]], axis=-1)
         p, t_frames, n = present.shape
         q = cfg.num_node_features
         # Everything but x, y depends on the object alone: one gather of per-object rows (with
         # each object's 7 values already in its section) builds all targets' nodes; padded nodes
         # take the zero row after the last object.
         table, section = _object_rows(window, speed, cfg)
-        out = np.take(table, np.where(valid[:, None, :], flat, table.shape[0] - 1), axis=0)  # (P, T, N, Q)
+        out = table.take(np.where(valid[:, None, :], flat, table.shape[0] - 1), axis=0)  # (P, T, N, Q)
         target = out[:, :, 0]
         target[:, :, :FEATURES_PER_SECTION] = target[:, :, _PEDESTRIAN_COLUMNS]
         target[:, :, _PEDESTRIAN_COLUMNS] = 0.0
@@ -288,9 +287,9 @@ class Preprocessor:
             + (node_section * FEATURES_PER_SECTION + 2)[:, None, :]
         )
         flat_out = out.reshape(-1)
-        np.put(flat_out, x_at, rel_sx * present)
+        flat_out[x_at] = rel_scaled[0]  # fancy assignment: several times faster than np.put
         x_at += 1
-        np.put(flat_out, x_at, rel_sy * present)
+        flat_out[x_at] = rel_scaled[1]
         return out
 
     def _importance_adjacency(
@@ -311,7 +310,7 @@ class Preprocessor:
         cfg = self.config
         n = present.shape[-1]
         # absent / padded nodes get a label of their own, so they only match themselves
-        lab = np.where(present, np.take(labels, flat), -1 - np.arange(n))  # (P, T, N) in [-N, 2U)
+        lab = np.where(present, labels.take(flat), -1 - np.arange(n))  # (P, T, N) in [-N, 2U)
         # narrow labels: the (P, T, N, N) comparison below is memory-bound
         dtype = np.int16 if 2 * len(window.track_ids) + n < _INT16_MAX else np.int32
         narrow = lab.astype(dtype)
@@ -333,9 +332,8 @@ class Preprocessor:
             return normalise_adjacency(out, cfg.adjacency_norm)
         # D^-1/2 A D^-1/2 without materialising A: a non-target row's degree is its cluster size
         # among nodes 1.. (itself included, so >= 1) plus its target edge; the target's is sum(w0).
-        lo = int(lab.min())
-        span = int(lab.max()) - lo + 1
-        key = np.arange(p * t_frames).reshape(p, t_frames, 1) * span + (lab - lo)  # (P, T, N)
+        span = 2 * len(window.track_ids) + n  # labels lie in [-N, 2U)
+        key = np.arange(0, p * t_frames * span, span).reshape(p, t_frames, 1) + (lab + n)  # (P, T, N)
         size = np.bincount(key[..., 1:].ravel(), minlength=p * t_frames * span)[key]
         deg = size.astype(np.float32) + w0
         deg[..., 0] = w0.sum(-1)
@@ -366,7 +364,7 @@ class Preprocessor:
     def _dynamics(self, window: Window, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(P, T, 4) float32 target and ego [x, y, vx, vy] (Section III-F, NOTES item 9)."""
         cfg = self.config
-        ped = np.take(window.xy_m, tgt, axis=1)  # (T, P, 2)
+        ped = window.xy_m.take(tgt, axis=1)  # (T, P, 2)
         ego = window.xy_m[:, 0]  # (T, 2), the same for every target
         if cfg.dynamics_frame is DynamicsFrame.GLOBAL:
             origin = np.zeros((len(tgt), 2))

@@ -640,3 +640,79 @@ def test_nearest_lane_padded_and_flat_candidate_paths_agree_with_brute_force():
             np.testing.assert_allclose(dist, np.where(best <= max_dist, best, np.inf), rtol=0, atol=1e-9)
             first_best = np.argmax(want <= best[:, None] + 1e-12, axis=1)
             np.testing.assert_array_equal(got, np.where(best <= max_dist, first_best, -1))
+
+
+# --- the batched fast paths equal the general queries bit for bit ---------------------------------
+
+
+def _fan_map() -> pb.LaneMap:
+    """30 lanes fanning out of the origin (one crowded cell, exact ties there) and one far lane."""
+    fan = [
+        lane(f"f{i}", [(0.0, 0.0), (40.0 * math.cos(a), 40.0 * math.sin(a))])
+        for i, a in enumerate(np.linspace(0, 1, 30))
+    ]
+    return lane_map([*fan, lane("far", [(300.0, 300.0), (310.0, 300.0)])])
+
+
+@pytest.mark.parametrize("the_map", [grid_map(6, 5), _fan_map(), STRAIGHT], ids=["grid", "fan", "straight"])
+@pytest.mark.parametrize("max_dist", [3.0, 10.0, 30.0, 250.0, 1e6, math.inf])
+def test_nearest_lane_and_arc_equal_nearest_lane_and_the_reference_projection(the_map, max_dist):
+    """Lanes as nearest_lane gives them; arc lengths bit-identical to along_lane_m's reference projection
+    (project_to_corridor at reach 0), whether one grid exact to max_dist answers or the grid levels do."""
+    idx = LaneIndex.from_proto(the_map)
+    rng = np.random.default_rng(5)
+    q = np.concatenate([rng.uniform(-80.0, 580.0, (400, 2)), np.zeros((3, 2)), [[0.5, 0.2], [5e3, 5e3]]])
+    lane_idx, s_m = idx.nearest_lane_and_arc_m(q, max_dist)
+    np.testing.assert_array_equal(lane_idx, idx.nearest_lane(q, max_dist)[0])
+    hit = lane_idx >= 0
+    want, _ = idx.project_to_corridor(lane_idx[hit], q[hit, None, :], 0.0)
+    np.testing.assert_array_equal(s_m[hit], want[:, 0])
+    assert np.isnan(s_m[~hit]).all()
+    assert lane_idx.dtype == np.int64
+
+
+def test_nearest_lane_and_arc_validation_and_empty_inputs():
+    idx = LaneIndex.from_proto(STRAIGHT)
+    with pytest.raises(GraphsimInputError, match="max_dist_m"):
+        idx.nearest_lane_and_arc_m(np.zeros((1, 2)), -1.0)
+    with pytest.raises(GraphsimInputError, match="non-finite"):
+        idx.nearest_lane_and_arc_m(np.array([[NAN, 0.0]]), 1.0)
+    lane_idx, s_m = idx.nearest_lane_and_arc_m(np.zeros((0, 2)), 30.0)
+    assert lane_idx.shape == s_m.shape == (0,)
+    lane_idx, s_m = LaneIndex.from_proto(lane_map([])).nearest_lane_and_arc_m(np.zeros((2, 2)), 30.0)
+    assert lane_idx.tolist() == [-1, -1] and np.isnan(s_m).all()
+    idx.prepare_lane_search(30.0)  # builds the grid now; the query then agrees with nearest_lane
+    assert idx.nearest_lane_and_arc_m(np.array([[30.0, 2.0]]), 30.0)[0].tolist() == [0]
+
+
+@pytest.mark.parametrize("reach", [0.0, 20.0, 150.0], ids=["lane-only", "few-segments", "many-segments"])
+def test_corridor_arcs_equal_project_to_corridor(reach):
+    """Bit-identical to project_to_corridor with K = 1, for corridors narrow (a scan over columns) and
+    wide (argmin), ties included (points repeated and on segment joints)."""
+    idx = LaneIndex.from_proto(grid_map(4, 3))
+    rng = np.random.default_rng(7)
+    lane_idx = rng.integers(0, idx.num_lanes, 500)
+    q = np.concatenate([rng.uniform(-50.0, 350.0, (480, 2)), np.full((10, 2), 100.0), np.full((10, 2), 101.75)])
+    got = idx.corridor_arcs_m(lane_idx, q, reach)
+    np.testing.assert_array_equal(got, idx.project_to_corridor(lane_idx, q[:, None, :], reach)[0][:, 0])
+    assert idx.corridor_arcs_m(np.zeros(0, dtype=np.int64), np.zeros((0, 2)), reach).shape == (0,)
+    with pytest.raises(GraphsimInputError, match="rows for"):
+        idx.corridor_arcs_m(lane_idx[:3], q[:2], reach)
+    with pytest.raises(GraphsimInputError, match="lane_idx"):
+        idx.corridor_arcs_m(np.array([idx.num_lanes]), q[:1], reach)
+
+
+@pytest.mark.parametrize("num_polygons", [1, 6, 9, 17, 40, 64, 65])
+def test_contains_equals_mask_any(num_polygons):
+    """contains (parities as bits) answers exactly as mask().any, on edges and vertices too, for
+    every bit width; beyond 64 polygons it is mask().any."""
+    rng = np.random.default_rng(num_polygons)
+    rings = [rng.normal(0.0, 8.0, (rng.integers(3, 9), 2)) + rng.uniform(-60.0, 60.0, 2) for _ in range(num_polygons)]
+    rings[0] = np.round(rings[0])  # horizontal and vertical edges
+    index = PolygonIndex(rings, band_m=5.0)
+    on_edges = [r + rng.random((len(r), 1)) * (np.roll(r, -1, axis=0) - r) for r in rings]
+    q = np.concatenate(
+        [rng.uniform(-80.0, 80.0, (3000, 2)), *rings, *on_edges, np.round(rng.uniform(-60, 60, (500, 2)))]
+    )
+    np.testing.assert_array_equal(index.contains(q), index.mask(q).any(axis=1))
+    assert index.contains(np.zeros((0, 2))).shape == (0,)
