@@ -5,12 +5,12 @@ class threshold) → DBSCAN with MinPts = 1 (connected components of the graph "
 eps") → orientation split (moving pedestrians: the facing / approaching rule; vehicle and
 bicycle clusters, moving and stationary: 2-means on unit heading vectors).
 
-All T frames are clustered in one call. Category is constant over a window, so pairwise
-tests run in batched (T, Uc, Uc) blocks: one for all classes while that adds few pairs (small
-windows: fewer numpy calls), else one per class (fewer pairs); classes and moving / stationary
-objects never pair because they are in different groups. DBSCAN and the pedestrian closure are
-connected components of the resulting edge lists, and 2-means scores every candidate split
-of every cluster at once. The only Python loops run over at most 3 blocks and a few
+All T frames are clustered in one call, on the flat list of clustered objects (present, of a
+clustered class) in (frame, column) order. Neighbour candidates come from one sort: objects
+sorted by (frame, class, moving, x) meet only objects of their own group whose x lies within
+eps, and only those candidate pairs get the exact test ``dx² + dy² <= eps²``. DBSCAN and the
+pedestrian closure are connected components of the resulting edge lists, and 2-means scores
+every candidate split of every cluster at once. The only Python loops run over a few
 fixed-point iterations, never over objects or pairs.
 
 Choices the paper leaves open (``../shared/NOTES.md``):
@@ -28,13 +28,11 @@ Choices the paper leaves open (``../shared/NOTES.md``):
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 
 import numpy as np
 
-from graphsim.runtime.config import Clustering, PedOrientationClosure, PreprocessConfig, VehicleSplit
+from graphsim.runtime.config import ClassThresholds, Clustering, PedOrientationClosure, PreprocessConfig, VehicleSplit
 from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.ragged import repeat_arange
 from graphsim.runtime.tracks import Category
 
 # plain ints: comparing an array with an IntEnum member goes through slow Python-level conversion
@@ -43,6 +41,21 @@ _PEDESTRIAN, _VEHICLE, _BICYCLE = int(Category.PEDESTRIAN), int(Category.VEHICLE
 # A cluster whose unit headings have a sum of squares about their mean below this (about
 # 1e-6 rad apart) has identical headings and is not split.
 _SAME_HEADING_SS = 1e-12
+
+# Class index (pedestrian 0, vehicle 1, bicycle 2) of each Category value; -1: never clustered.
+_CLASS_OF_CATEGORY = np.full(max(Category) + 1, -1, dtype=np.int64)
+_CLASS_OF_CATEGORY[[_PEDESTRIAN, _VEHICLE, _BICYCLE]] = np.arange(3)
+_CLASS_PEDESTRIAN = 0
+_GROUPS = 6  # an object's group is 2 * class + moving; objects of different groups never pair
+_MOVING_PEDESTRIAN = 2 * _CLASS_PEDESTRIAN + 1
+# Slack of the candidate search, relative to the sort keys' magnitude: far above their rounding
+# error, so no pair within eps is missed (candidates farther away fail the exact test).
+_KEY_SLACK = 1e-9
+_INT16_MAX = np.iinfo(np.int16).max
+
+# Numpy's Python-level wrappers (np.take, np.flatnonzero, np.searchsorted, ...) cost about a
+# microsecond each on these small arrays, several times the work: the code below uses
+# indexing, array methods and ufuncs instead.
 
 
 def cluster_window(
@@ -58,7 +71,7 @@ def cluster_window(
     Args:
         category: (U,) int8 :class:`Category` values; column 0 is the ego vehicle.
         present: (T, U) bool, whether each object is observed in frame t.
-        xy_m: (T, U, 2) float64 positions, m.
+        xy_m: (T, U, 2) float64 positions, m; finite where present.
         yaw_rad: (T, U) float64 headings, rad.
         speed_mps: (T, U) float64 speeds, m/s (0 at t = 0).
         config: Thresholds, eps and the clustering options.
@@ -71,54 +84,55 @@ def cluster_window(
         GraphsimInputError: Arrays whose shapes disagree.
     """
     _check_shapes(category, present, xy_m, yaw_rad, speed_mps)
-    t_frames, u_objects = present.shape
+    u_objects = present.shape[1]
+    labels = np.where(present, np.arange(0, 2 * u_objects, 2), -1)  # singletons
     if config.clustering is Clustering.NONE:
-        return np.where(present, np.arange(u_objects, dtype=np.int64) * 2, -1)
-
+        return labels
     cls = _CLASS_OF_CATEGORY[category]  # a fancy-indexed copy: the table itself is not changed
     if not config.ego_in_clustering:
         cls[0] = -1
-    planes_m = np.where(present, xy_m.transpose(2, 0, 1), np.nan)  # (2, T, U); absent: no neighbours
-    eps, thr = config.dbscan_eps_m, config.speed_threshold_mps
-    eps2_m2 = np.array([eps.pedestrian * eps.pedestrian, eps.vehicle * eps.vehicle, eps.bicycle * eps.bicycle])
-    threshold_mps = np.array([thr.pedestrian, thr.vehicle, thr.bicycle])
-    blocks = [
-        _Block.build(cols, cls[cols], present, planes_m, speed_mps, eps2_m2, threshold_mps)
-        for cols in _block_columns(cls, t_frames)
-    ]
+    # The clustered objects in (frame, column) order; below they are numbered 0..n-1.
+    frame, col = (present & (cls >= 0)).nonzero()
+    if frame.size < 2:
+        return labels
+    node = frame * u_objects + col  # flat t * U + column, ascending
+    # positions as complex x + iy (a view): one gather and one subtraction per pair give dx, dy
+    z_flat_m = np.ascontiguousarray(xy_m, dtype=np.float64).reshape(-1).view(np.complex128)
+    present_flat, yaw_flat = present.ravel(), yaw_rad.ravel()
+    c = cls[col]
+    eps_m, eps2_m2, threshold_mps = _class_tables(config.dbscan_eps_m, config.speed_threshold_mps)
+    group = 2 * c + (speed_mps.ravel()[node] >= threshold_mps[c])
+    a, b, dist2_m2 = _neighbours(frame * _GROUPS + group, z_flat_m[node], c, eps_m, eps2_m2)
+
     split_peds = config.clustering is Clustering.FULL
     components_closure = config.ped_orientation_closure is PedOrientationClosure.COMPONENTS
-    edges = []
-    for block in blocks:
-        pair_t, pair_i, pair_j = block.neighbours()
-        if split_peds and components_closure and block.has_pedestrians:
-            # neighbours share their group, so one moving pedestrian makes a moving-pedestrian pair
-            ped = np.flatnonzero(np.take(block.group, pair_t * block.cols.size + pair_i) == _MOVING_PEDESTRIAN)
-            if ped.size:
-                keep = np.ones(pair_t.size, dtype=bool)
-                keep[ped] = block.together(pair_t[ped], pair_i[ped], pair_j[ped], yaw_rad)
-                pair_t, pair_i, pair_j = pair_t[keep], pair_i[keep], pair_j[keep]
-        edges.append(block.node_edges(pair_t, pair_i, pair_j, u_objects))
-    # Graph nodes are t * U + column, so a component's smallest node is a window-unique id.
-    nodes = _components(t_frames * u_objects, edges).reshape(t_frames, u_objects)
+    if split_peds and components_closure:
+        # neighbours share their group, so one moving pedestrian makes a moving-pedestrian pair
+        ped = (group[a] == _MOVING_PEDESTRIAN).nonzero()[0]
+        if ped.size:
+            together = _together(node[a[ped]], node[b[ped]], dist2_m2[ped], u_objects, present_flat, z_flat_m, yaw_flat)
+            apart = ped[~together]
+            b[apart] = a[apart]  # a self-loop: no edge
+    # Objects are numbered in (frame, column) order, so a component's smallest member is its
+    # frame's smallest column.
+    comp = _components(node.size, a, b)
 
     if split_peds and not components_closure:  # "together" among all pairs of a DBSCAN cluster
-        for block in blocks:
-            if not block.has_pedestrians:
-                continue
-            pair_t, pair_i, pair_j = block.same_cluster_moving_pedestrians(nodes)
-            keep = block.together(pair_t, pair_i, pair_j, yaw_rad)
-            pair_edges = block.node_edges(pair_t[keep], pair_i[keep], pair_j[keep], u_objects)
-            sub = _components(t_frames * u_objects, [pair_edges]).reshape(t_frames, u_objects)
-            moving_t, moving_i = np.nonzero(block.group == _MOVING_PEDESTRIAN)
-            moving_cols = block.cols[moving_i]
-            nodes[moving_t, moving_cols] = sub[moving_t, moving_cols]
+        moving = (group == _MOVING_PEDESTRIAN).nonzero()[0]
+        if moving.size >= 2:
+            moving = moving[comp[moving].argsort(kind="stable")]  # by cluster, then number
+            cluster = comp[moving]
+            first, second = _forward_pairs(cluster.searchsorted(cluster, side="right"))
+            pa, pb = moving[first], moving[second]
+            na, nb = node[pa], node[pb]
+            keep = _together(na, nb, _sq_abs(z_flat_m[na] - z_flat_m[nb]), u_objects, present_flat, z_flat_m, yaw_flat)
+            comp[moving] = _components(node.size, pa[keep], pb[keep])[moving]
 
-    oriented = np.zeros((t_frames, u_objects), dtype=bool)
-    oriented[:, np.flatnonzero(cls > _CLASS_PEDESTRIAN)] = True  # vehicles and bicycles
-    bit = _split_headings(nodes, oriented & present, yaw_rad, config)
-    labels = nodes - np.arange(t_frames)[:, None] * u_objects
-    return np.where(present, labels * 2 + bit, -1)
+    value = 2 * col[comp]
+    members, bit = _split_headings(comp, c > _CLASS_PEDESTRIAN, yaw_flat[node], config)
+    value[members] += bit
+    labels.put(node, value)  # flat C-order indices, whatever the layout of labels
+    return labels
 
 
 def _check_shapes(
@@ -137,174 +151,144 @@ def _check_shapes(
             raise GraphsimInputError(f"clustering field '{name}' has shape {array.shape}, expected {shape}")
 
 
-# Class index (pedestrian 0, vehicle 1, bicycle 2) of each Category value; -1: never clustered.
-_CLASS_OF_CATEGORY = np.full(max(Category) + 1, -1, dtype=np.int64)
-_CLASS_OF_CATEGORY[[_PEDESTRIAN, _VEHICLE, _BICYCLE]] = np.arange(3)
-_CLASS_PEDESTRIAN = 0
-_MOVING_PEDESTRIAN = 2 * _CLASS_PEDESTRIAN + 1  # the group of a moving pedestrian
-# One block for all classes costs fewer numpy calls, a block per class fewer pairs; a call
-# costs about as much as this many extra pair tests (T x pairs) on a typical machine.
-_PAIRS_PER_BLOCK = 10_000
+@functools.lru_cache(maxsize=16)
+def _class_tables(eps: ClassThresholds, threshold: ClassThresholds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per class (3,) read-only float64 eps (m), eps² (m²) and speed thresholds (m/s)."""
+    eps_m = np.array([eps.pedestrian, eps.vehicle, eps.bicycle])
+    tables = (eps_m, eps_m * eps_m, np.array([threshold.pedestrian, threshold.vehicle, threshold.bicycle]))
+    for table in tables:
+        table.flags.writeable = False
+    return tables
 
 
-def _block_columns(cls: np.ndarray, t_frames: int) -> list[np.ndarray]:
-    """Window columns of each pairwise block: all clustered objects in one block while that adds
-    few pairs, else one block per class; a class with fewer than two objects needs none."""
-    per_class = [np.flatnonzero(cls == c) for c in range(3)]
-    per_class = [cols for cols in per_class if cols.size >= 2]
-    everyone = np.flatnonzero(cls >= 0)
-    extra_pairs = t_frames * (everyone.size**2 - sum(cols.size**2 for cols in per_class))
-    if len(per_class) > 1 and extra_pairs <= _PAIRS_PER_BLOCK * (len(per_class) - 1):
-        return [everyone]
-    return per_class
+def _neighbours(
+    segment: np.ndarray, z_m: np.ndarray, cls: np.ndarray, eps_m: np.ndarray, eps2_m2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """DBSCAN neighbour pairs: objects of one segment (frame and group) within their class's eps.
 
+    Sorted by the key segment * stride + x, an object's candidates are the objects after it up to
+    key + eps + slack: every pair of a segment within eps is among them exactly once, and the
+    exact test is the same float64 ``dx * dx + dy * dy <= eps²`` as a dense pairwise one. The
+    slack (1e-9 of the largest key) covers the keys' rounding (a few ulps of it), and it stays far
+    below stride - span - eps (for fewer than 10^8 segments), so no candidate is of another segment.
 
-@dataclass(frozen=True)
-class _Block:
-    """Some clustered objects (one class, or all classes) of the window, for pairwise tests.
+    Args:
+        segment: (n,) int64 frame * groups + group of each object.
+        z_m: (n,) complex128 positions x + iy, m.
+        cls: (n,) int64 class of each object.
+        eps_m: (3,) float64 eps per class, m.
+        eps2_m2: (3,) float64 its square, m².
 
-    Pairs of different classes, or of a moving and a stationary object, never count: they are in
-    different groups. A pair's squared distance is computed the same way in any block.
-
-    Attributes:
-        cols: (Uc,) int64 window columns of the block's objects, ascending.
-        eps2_m2: (Uc,) float64 squared DBSCAN eps of each object's class, m².
-        dist2_m2: (T, Uc, Uc) float64 squared distances, m²; NaN where either is absent.
-        group: (T, Uc) int64 2 * class + moving (present and speed >= the class threshold).
-        has_pedestrians: Whether any object of the block is a pedestrian.
+    Returns:
+        a, b: (pairs,) int64 object indices of the neighbour pairs (in no particular order).
+        dist2_m2: (pairs,) float64 their squared distances, m².
     """
-
-    cols: np.ndarray
-    eps2_m2: np.ndarray
-    dist2_m2: np.ndarray
-    group: np.ndarray
-    has_pedestrians: bool
-
-    @staticmethod
-    def build(
-        cols: np.ndarray,
-        cls: np.ndarray,
-        present: np.ndarray,
-        planes_m: np.ndarray,
-        speed_mps: np.ndarray,
-        eps2_m2: np.ndarray,
-        threshold_mps: np.ndarray,
-    ) -> _Block:
-        """The block of window columns ``cols`` of classes ``cls`` (Uc,); ``planes_m`` (2, T, U) is
-        x, y (NaN where absent), ``eps2_m2`` and ``threshold_mps`` (3,) are per class."""
-        # np.take keeps gathers C-contiguous (a[:, cols] is column-major), which the
-        # broadcasts below need to be fast.
-        uc = cols.size
-        xy = np.take(planes_m, cols, axis=2)  # (2, T, Uc)
-        # A broadcast copy minus a broadcast row is faster than a 4-D broadcast difference (and
-        # than np.repeat, which copies element by element).
-        diff = np.empty((2, present.shape[0], uc, uc))
-        diff[...] = xy[:, :, :, None]
-        diff -= xy[:, :, None, :]
-        diff *= diff
-        diff[0] += diff[1]  # squared distances in place: one (T, Uc, Uc) temporary less
-        moving = (np.take(speed_mps, cols, axis=1) >= threshold_mps[cls]) & np.take(present, cols, axis=1)
-        return _Block(
-            cols=cols,
-            eps2_m2=eps2_m2[cls],
-            dist2_m2=diff[0],
-            group=2 * cls + moving,
-            has_pedestrians=bool((cls == _CLASS_PEDESTRIAN).any()),
-        )
-
-    def neighbours(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """DBSCAN neighbour pairs (t, i, j), i < j local indices: same group and distance <= the
-        class's eps."""
-        mask = self.dist2_m2 <= self.eps2_m2  # pairs of one group share their class's eps
-        mask &= self.group[:, :, None] == self.group[:, None, :]
-        return self._upper_pairs(mask)
-
-    def _upper_pairs(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(t, i, j) with i < j where the (T, Uc, Uc) ``mask`` holds; ``mask`` is overwritten.
-
-        The lower triangle is masked out before flatnonzero (much faster than a 3-D nonzero), so
-        only the pairs kept are split into indices.
-        """
-        uc = self.cols.size
-        mask &= _strict_upper(uc)
-        t, ij = np.divmod(np.flatnonzero(mask), uc * uc)
-        i, j = np.divmod(ij, uc)
-        return t, i, j
-
-    def together(self, t: np.ndarray, i: np.ndarray, j: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
-        """The moving-pedestrian rule per pair: facing the same way, or not moving apart.
-
-        Facing the same way: angle between heading vectors < 90°, i.e. cos(yaw_i - yaw_j) > 0.
-        Moving apart: the distance grew since t - 1; false at t = 0 (compared with itself) or
-        when either was absent at t - 1 (the NaN distance compares false).
-        """
-        # flat gathers: indexing with several index arrays costs more
-        u_objects, uc = yaw_rad.shape[1], self.cols.size
-        yaw_i = np.take(yaw_rad, t * u_objects + self.cols[i])
-        yaw_j = np.take(yaw_rad, t * u_objects + self.cols[j])
-        same_facing = np.cos(yaw_i - yaw_j) > 0.0
-        pair = i * uc + j
-        now = np.take(self.dist2_m2, t * (uc * uc) + pair)
-        apart = now > np.take(self.dist2_m2, np.maximum(t - 1, 0) * (uc * uc) + pair)
-        return same_facing | ~apart
-
-    def same_cluster_moving_pedestrians(self, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pairs (t, i, j), i < j, of moving pedestrians that share a cluster in ``labels`` (T, U)."""
-        lab = np.take(labels, self.cols, axis=1)
-        moving = self.group == _MOVING_PEDESTRIAN
-        both_moving = moving[:, :, None] & moving[:, None, :]
-        return self._upper_pairs((lab[:, :, None] == lab[:, None, :]) & both_moving)
-
-    def node_edges(self, t: np.ndarray, i: np.ndarray, j: np.ndarray, u_objects: int) -> tuple[np.ndarray, np.ndarray]:
-        """Local pairs as graph edges between node ids t * U + column."""
-        return t * u_objects + self.cols[i], t * u_objects + self.cols[j]
+    x_m = z_m.real
+    max_eps_m = float(eps_m.max())
+    lo_m = float(x_m.min())
+    stride_m = 2.0 * (float(x_m.max()) - lo_m + max_eps_m) + 1.0
+    key = segment * stride_m
+    key += x_m
+    key -= lo_m
+    order = key.argsort()
+    key, cls, z_m = key[order], cls[order], z_m[order]
+    slack_m = _KEY_SLACK * (float(key[-1]) + max_eps_m)
+    first, second = _forward_pairs(key.searchsorted(key + (eps_m[cls] + slack_m), side="right"))
+    dist2_m2 = _sq_abs(z_m[first] - z_m[second])
+    near = (dist2_m2 <= eps2_m2[cls][first]).nonzero()[0]
+    return order[first[near]], order[second[near]], dist2_m2[near]
 
 
-@functools.lru_cache(maxsize=64)
-def _strict_upper(n: int) -> np.ndarray:
-    """(n, n) read-only bool mask of i < j."""
-    mask = np.triu(np.ones((n, n), dtype=bool), 1)
-    mask.flags.writeable = False
-    return mask
+def _forward_pairs(reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All (p, q) with p < q < reach[p], p ascending, then q, for (n,) int64 ``reach`` > index."""
+    index = np.arange(reach.size)
+    count = reach - index
+    count -= 1
+    first = index.repeat(count)
+    # q = p + 1 + (rank among p's pairs) = (position among all pairs) - (pairs before p) + p + 1
+    return first, np.arange(first.size) - (count.cumsum() - reach)[first]
 
 
-def _components(num_nodes: int, edges: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+def _sq_abs(z: np.ndarray) -> np.ndarray:
+    """|z|² as x * x + y * y of complex128 z = x + iy (a complex product could fuse or reorder)."""
+    square = z.real * z.real
+    square += z.imag * z.imag
+    return square
+
+
+def _together(
+    node_a: np.ndarray,
+    node_b: np.ndarray,
+    dist2_m2: np.ndarray,
+    u_objects: int,
+    present_flat: np.ndarray,
+    z_flat_m: np.ndarray,
+    yaw_flat_rad: np.ndarray,
+) -> np.ndarray:
+    """The moving-pedestrian rule per pair: facing the same way, or not moving apart.
+
+    Facing the same way: angle between heading vectors < 90°, i.e. cos(yaw_i - yaw_j) > 0 for
+    the pair's columns i < j. Moving apart: the distance grew since t - 1; false at t = 0 or
+    when either was absent at t - 1.
+
+    Args:
+        node_a: (pairs,) int64 flat t * U + column of one pedestrian of each pair.
+        node_b: (pairs,) int64 the other one, in the same frame.
+        dist2_m2: (pairs,) float64 their squared distance now, m².
+        u_objects: U.
+        present_flat: (T * U,) bool.
+        z_flat_m: (T * U,) complex128 positions x + iy, m.
+        yaw_flat_rad: (T * U,) float64 headings, rad.
+
+    Returns:
+        (pairs,) bool.
+    """
+    lo, hi = np.minimum(node_a, node_b), np.maximum(node_a, node_b)
+    same_facing = np.cos(yaw_flat_rad[lo] - yaw_flat_rad[hi]) > 0.0
+    lo -= u_objects  # the same objects at t - 1; at t = 0 the index wraps around and is masked
+    hi -= u_objects
+    seen = (lo >= 0) & present_flat[lo] & present_flat[hi]
+    apart = seen & (dist2_m2 > _sq_abs(z_flat_m[lo] - z_flat_m[hi]))
+    return same_facing | ~apart
+
+
+def _components(num_nodes: int, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """Connected components by min-label hooking with pointer jumping.
 
-    Every label names a node of the same component and never exceeds its own node, so
-    hooking a root onto the smaller label across an edge and then jumping to the label's
-    label both preserve that; at the fixed point each component carries its smallest node.
+    Every label names a node of the same component and never exceeds its own node, and
+    labels only decrease: hooking a label onto the smaller label across an edge and jumping
+    to the label's label both preserve that, so the loop ends, and at the fixed point (every
+    edge's ends share a label that is its own label) each component carries its smallest node.
 
     Args:
         num_nodes: Number of nodes.
-        edges: (src, dst) int64 node-id arrays to concatenate.
+        src: (edges,) int64 node ids.
+        dst: (edges,) int64 node ids.
 
     Returns:
         (num_nodes,) int64: each node's smallest node id in its component.
     """
-    if not edges:
-        return np.arange(num_nodes, dtype=np.int64)
-    src = np.concatenate([e[0] for e in edges])
-    dst = np.concatenate([e[1] for e in edges])
-    labels = np.arange(num_nodes, dtype=np.int64)
-    # first round: every label is its own node, so the hook needs no gathers or filtering
-    np.minimum.at(labels, np.maximum(src, dst), np.minimum(src, dst))
+    labels = np.arange(num_nodes)
+    if src.size == 0:
+        return labels
+    lo, hi = np.minimum(src, dst), np.maximum(src, dst)
+    np.minimum.at(labels, hi, lo)
     while True:
-        while True:
+        labels = labels[labels]
+        labels = labels[labels]  # two jumps per edge check: the trees are shallow
+        label_lo, label_hi = labels[lo], labels[hi]
+        if (label_lo == label_hi).all():
             jumped = labels[labels]
             if (jumped == labels).all():
-                break
+                return labels
             labels = jumped
-        ls, ld = labels[src], labels[dst]
-        differ = ls != ld
-        if not differ.any():
-            return labels
-        np.minimum.at(labels, np.maximum(ls, ld)[differ], np.minimum(ls, ld)[differ])
+        else:
+            np.minimum.at(labels, np.maximum(label_lo, label_hi), np.minimum(label_lo, label_hi))
 
 
 def _split_headings(
     labels: np.ndarray, oriented: np.ndarray, yaw_rad: np.ndarray, config: PreprocessConfig
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Exact 2-means on unit heading vectors of every cluster of oriented objects.
 
     The optimal 2-means partition is separated by a line (the centroids' bisector), so on
@@ -318,80 +302,82 @@ def _split_headings(
     candidates: vehicles on the same lanes share headings exactly.
 
     Args:
-        labels: (T, U) int64 DBSCAN cluster ids, unique over the whole window.
-        oriented: (T, U) bool, the objects that take part (present vehicles and bicycles).
-        yaw_rad: (T, U) float64 headings, rad.
+        labels: (n,) int64 cluster ids of objects, in [0, n).
+        oriented: (n,) bool, the objects that take part (vehicles and bicycles).
+        yaw_rad: (n,) float64 headings, rad.
         config: ``vehicle_split`` and ``split_angle_deg``.
 
     Returns:
-        (T, U) int64 0 or 1: which of the two groups; 0 for clusters that are not split.
+        members: (k,) int64 the objects in clusters of two or more; the others' bit is 0.
+        bit: (k,) int64 0 or 1, which of the two groups each is in; 0 for clusters not split.
     """
-    bit = np.zeros(labels.size, dtype=np.int64)
-    key = labels.ravel()
-    counts = np.bincount(key[oriented.ravel()], minlength=key.size)  # members per cluster id
-    (obj,) = np.nonzero(oriented.ravel() & (counts[key] >= 2))  # flat (t, u) in clusters of 2+
+    counts = np.bincount(labels[oriented], minlength=labels.size)  # members per cluster id
+    obj = (oriented & (counts[labels] >= 2)).nonzero()[0]  # objects in clusters of 2+
     if obj.size == 0:
-        return bit.reshape(labels.shape)
-    theta = np.mod(yaw_rad.ravel()[obj], 2.0 * np.pi)
-    order = np.lexsort((theta, key[obj]))
+        return obj, obj
+    theta = yaw_rad[obj] % (2.0 * np.pi)
+    order = theta.argsort()
+    # then a stable sort by cluster: numpy radix-sorts 16-bit keys (lexsort takes twice as long)
+    key = labels[obj][order]
+    order = order[(key.astype(np.int16) if labels.size <= _INT16_MAX else key).argsort(kind="stable")]
     obj, theta = obj[order], theta[order]
-    size = counts[np.flatnonzero(counts >= 2)]  # clusters in the sorted (ascending id) order
-    start = np.cumsum(size) - size
-    cos, sin = np.cos(theta), np.sin(theta)
-    total_x, total_y = np.add.reduceat(cos, start), np.add.reduceat(sin, start)
+    size = counts[counts >= 2]  # clusters in the sorted (ascending id) order
+    start = size.cumsum()
+    start -= size
+    # Heading vectors as complex cos + i sin after a zero: their prefix sums are the sums of the
+    # members before each sorted position. Complex sums and differences are those of the real
+    # and imaginary parts, so every sum is the same float64 as with separate x and y arrays.
+    unit = np.zeros(obj.size + 1, dtype=np.complex128)
+    np.cos(theta, out=unit.real[1:])
+    np.sin(theta, out=unit.imag[1:])
+    total = np.empty(size.size, dtype=np.complex128)
+    np.add.reduceat(unit.real[1:], start, out=total.real)
+    np.add.reduceat(unit.imag[1:], start, out=total.imag)
     # Runs start and end only between distinct headings: an optimal 2-means partition never
     # separates two identical vectors (moving either one to the other's group would lower the
     # sum of squares), so runs cutting a set of equal headings can be left out. A "unit" is a
-    # maximal set of equal headings of one cluster, at sorted positions [pos[v], pos[v + 1]).
-    sorted_cluster, member_q = repeat_arange(size)
-    new_unit = member_q == 0
-    new_unit[1:] |= theta[1:] != theta[:-1]
-    units = np.bincount(sorted_cluster[new_unit], minlength=size.size)
+    # maximal set of equal headings of one cluster, starting at a sorted position in unit_pos.
+    new_unit = np.empty(obj.size, dtype=bool)
+    np.not_equal(theta[1:], theta[:-1], out=new_unit[1:])
+    new_unit[start] = True
+    units = np.add.reduceat(new_unit, start, dtype=np.int64)
     # Within-cluster sum of squares n - |S|²/n is 0 only for identical headings.
-    ss = size - (total_x * total_x + total_y * total_y) / size
-    splittable = np.flatnonzero((ss > _SAME_HEADING_SS) & (units >= 2))
-    if splittable.size == 0:
-        return bit.reshape(labels.shape)
-    s, n, m = start[splittable], size[splittable], units[splittable]
-    total_x, total_y = total_x[splittable], total_y[splittable]
-    clusters = np.arange(splittable.size)
-    prefix_x, prefix_y = np.zeros(cos.size + 1), np.zeros(cos.size + 1)
-    np.cumsum(cos, out=prefix_x[1:])
-    np.cumsum(sin, out=prefix_y[1:])
-    is_split = np.zeros(size.size, dtype=bool)
-    is_split[splittable] = True
-    unit_pos = np.flatnonzero(new_unit & is_split[sorted_cluster])  # sorted positions = member indices
-
-    # One segment of candidates per (cluster, start unit a), holding the run lengths of
-    # k = 1..m-1-a units: a run ending at the last unit, [a, m), is the same partition as
-    # [0, a), so every partition is scored exactly once, in (start, length) order.
-    seg_cluster, seg_a = repeat_arange(m)
-    seg_len = m[seg_cluster] - 1 - seg_a
-    seg_first = np.cumsum(seg_len) - seg_len
-    cand_seg, cand_k = repeat_arange(seg_len)
-    cand_cluster = seg_cluster[cand_seg]
-    lo = unit_pos[cand_seg]  # unit of segment i is unit i (both enumerate (cluster, a))
-    hi = unit_pos[cand_seg + cand_k + 1]
+    ss = size - _sq_abs(total) / size
+    splittable = (ss > _SAME_HEADING_SS) & (units >= 2)
+    if not splittable.any():
+        return obj, np.zeros(obj.size, dtype=np.int64)
+    unit_pos = new_unit.nonzero()[0]
+    unit_cluster = np.arange(size.size).repeat(units)
+    # Candidates (start unit, end unit), start < end < m, over the m units of each splittable
+    # cluster: a run ending at the last unit, [a, m), is the same partition as [0, a), so every
+    # partition is scored exactly once, in (start, length) order.
+    reach = np.where(splittable[unit_cluster], units.cumsum()[unit_cluster], np.arange(1, unit_pos.size + 1))
+    first, second = _forward_pairs(reach)
+    lo, hi = unit_pos[first], unit_pos[second]
+    cand_cluster = unit_cluster[first]
+    prefix = unit.cumsum()
+    arc = prefix[hi] - prefix[lo]
+    rest = total[cand_cluster] - arc
     k = hi - lo  # members in the run
-    arc_x, arc_y = prefix_x[hi] - prefix_x[lo], prefix_y[hi] - prefix_y[lo]
-    rest_x, rest_y = total_x[cand_cluster] - arc_x, total_y[cand_cluster] - arc_y
-    score = (arc_x * arc_x + arc_y * arc_y) / k + (rest_x * rest_x + rest_y * rest_y) / (n[cand_cluster] - k)
-    block = seg_first[np.cumsum(m) - m]  # first candidate of each cluster
-    best_score = np.maximum.reduceat(score, block)
-    index = np.arange(score.size)
-    best = np.minimum.reduceat(np.where(score >= best_score[cand_cluster], index, score.size), block)
+    score = _sq_abs(arc) / k + _sq_abs(rest) / (size[cand_cluster] - k)
+    # each cluster's best run: the first of its highest score (scores are >= 0)
+    top = np.zeros(size.size)
+    np.maximum.at(top, cand_cluster, score)
+    best = (score >= top[cand_cluster]).nonzero()[0]
+    best_cluster = cand_cluster[best]
+    first = np.empty(best.size, dtype=bool)
+    first[0] = True
+    np.not_equal(best_cluster[1:], best_cluster[:-1], out=first[1:])
+    best = best[first]
 
-    split = clusters
     if config.vehicle_split is VehicleSplit.ANGLE_THRESHOLD:
-        ax, ay, bx, by = arc_x[best], arc_y[best], rest_x[best], rest_y[best]
         # A zero mean vector has no direction: atan2(0, 0) = 0 keeps such a cluster whole.
+        ax, ay, bx, by = arc.real, arc.imag, rest.real, rest.imag
         angle = np.arctan2(np.abs(ax * by - ay * bx), ax * bx + ay * by)
-        split = np.flatnonzero(angle > np.deg2rad(config.split_angle_deg))
+        best = best[angle[best] > np.deg2rad(config.split_angle_deg)]
 
-    # Members of split clusters: those in the best run [a, a + k) get bit 1.
-    best_a, best_k = lo[best] - s, k[best]
-    split_member, q = repeat_arange(n[split])
-    member_cluster = split[split_member]
-    in_run = (q >= best_a[member_cluster]) & (q < best_a[member_cluster] + best_k[member_cluster])
-    bit[obj[s[member_cluster] + q]] = in_run
-    return bit.reshape(labels.shape)
+    # Members of split clusters in the best run [lo, hi) get bit 1: +1 at lo, -1 at hi, summed.
+    step = np.zeros(obj.size, dtype=np.int64)
+    step[lo[best]] = 1
+    step[hi[best]] = -1
+    return obj, step.cumsum()

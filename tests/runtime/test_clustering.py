@@ -671,6 +671,46 @@ def test_heading_split_is_exact_with_repeated_headings(seed, u, heading_modes, s
     assert partition(labels[0]) == frozenset(frozenset(c) for c in clusters)
 
 
+def dense_dbscan_partition(category: np.ndarray, xy_t: np.ndarray, speed_t: np.ndarray, config: PreprocessConfig):
+    """One frame's DBSCAN partition from all pairs (every object present), with the float64 test
+    ``dx * dx + dy * dy <= eps * eps`` exactly as written (ties at eps join)."""
+    groups = speed_groups(category, np.ones(len(category), bool), speed_t, config)
+    clusters: list[list[int]] = []
+    for (c, _moving), cols in groups.items():
+        eps = eps_of(config, c)
+        linked = [
+            (i, j)
+            for i, j in itertools.combinations(cols, 2)
+            if (xy_t[i, 0] - xy_t[j, 0]) ** 2 + (xy_t[i, 1] - xy_t[j, 1]) ** 2 <= eps * eps
+        ]
+        clusters += union_find_groups(cols, linked)
+    classes = clustered_classes(category, config)
+    clusters += [[col] for col in range(len(category)) if classes[col] is None]
+    return frozenset(frozenset(c) for c in clusters)
+
+
+@HYPOTHESIS
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    t=st.integers(1, 3),
+    u=st.integers(2, 40),
+    offset_m=st.sampled_from([0.0, -3.0e3, 4.0e6, 6.0e7]),
+)
+def test_neighbour_search_finds_every_pair_within_eps(seed, t, u, offset_m):
+    """The sorted candidate search misses no pair: positions on a 0.5 m grid (exact in float64,
+    also far from the origin) put many pairs at exactly eps, and every such pair must join."""
+    config = PreprocessConfig(clustering=Clustering.NO_PED_ORIENTATION)
+    rng = np.random.default_rng(seed)
+    category = rng.choice([int(c) for c in (PED, VEH, BIC, OTH)], size=u).astype(np.int8)
+    category[0] = VEH
+    xy = offset_m + 0.5 * rng.integers(0, 60, (t, u, 2)).astype(float)
+    speed = rng.choice([0.0, 3.0], size=(t, u))
+    yaw = np.zeros((t, u))  # one heading: no orientation split, the partition is DBSCAN's
+    labels = cluster_window(category, np.ones((t, u), bool), xy, yaw, speed, config)
+    for frame in range(t):
+        assert partition(labels[frame]) == dense_dbscan_partition(category, xy[frame], speed[frame], config)
+
+
 @HYPOTHESIS
 @given(
     seed=st.integers(0, 2**32 - 1),
@@ -681,16 +721,15 @@ def test_heading_split_is_exact_with_repeated_headings(seed, u, heading_modes, s
     split=st.sampled_from(list(VehicleSplit)),
     ego_in=st.booleans(),
 )
-def test_one_block_and_per_class_blocks_give_identical_labels(seed, t, u, clustering, closure, split, ego_in):
-    """Pairwise tests run in one block for all classes or in a block per class, whichever is
-    cheaper; the labels must not depend on that choice."""
+def test_heading_sort_without_16_bit_keys_gives_identical_labels(seed, t, u, clustering, closure, split, ego_in):
+    """Heading split members are sorted by cluster with 16-bit keys where the ids fit; the wide-key
+    fallback must give the same labels."""
     config = PreprocessConfig(
         clustering=clustering, ped_orientation_closure=closure, vehicle_split=split, ego_in_clustering=ego_in
     )
-    scene = random_scene(seed, t, u, heading_modes=2)
+    scene = random_scene(seed, t, u, heading_modes=3)
+    narrow = cluster_window(*scene, config)
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(clustering_module, "_PAIRS_PER_BLOCK", 10**12)  # always one block
-        one_block = cluster_window(*scene, config)
-        mp.setattr(clustering_module, "_PAIRS_PER_BLOCK", 0)  # always a block per class
-        per_class = cluster_window(*scene, config)
-    np.testing.assert_array_equal(one_block, per_class)
+        mp.setattr(clustering_module, "_INT16_MAX", 0)
+        wide = cluster_window(*scene, config)
+    np.testing.assert_array_equal(narrow, wide)
