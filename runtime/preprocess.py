@@ -148,9 +148,10 @@ class Preprocessor:
         is_ped = window.category == _PEDESTRIAN  # an int: comparing with the IntEnum member is slower
         full = window.present.all(axis=0)
         if targets is None:
-            cols = np.flatnonzero(is_ped & full)
-            cols = cols[cols > 0]
-            return np.array(sorted(cols.tolist(), key=window.track_ids.__getitem__), dtype=np.int64)
+            candidate = is_ped & full
+            candidate[0] = False  # the ego is never a target
+            cols = candidate.nonzero()[0].tolist()
+            return np.array(sorted(cols, key=window.track_ids.__getitem__), dtype=np.int64)
         column = {tid: i for i, tid in enumerate(window.track_ids)}
         out = []
         for tid in targets:
@@ -335,7 +336,7 @@ class Preprocessor:
         span = 2 * len(window.track_ids) + n  # labels lie in [-N, 2U)
         key = np.arange(0, p * t_frames * span, span).reshape(p, t_frames, 1) + (lab + n)  # (P, T, N)
         size = np.bincount(key[..., 1:].ravel(), minlength=p * t_frames * span)[key]
-        deg = size.astype(np.float32) + w0
+        deg = np.add(size, w0, dtype=np.float32, casting="unsafe")  # size.astype(np.float32) + w0
         deg[..., 0] = w0.sum(-1)
         inv = np.float32(1.0) / np.sqrt(deg)
         # inv_i * inv_j inside a cluster, 0 elsewhere (the same float32 product in either order)
@@ -409,9 +410,9 @@ def _object_rows(window: Window, speed: np.ndarray, config: PreprocessConfig) ->
     values *= window.present[..., None]
     section = np.maximum(_SECTION_OF_CATEGORY[category], 0)  # OTHER objects are never nodes
     section[0] = SECTION_EGO
-    table = np.zeros((t_frames * u + 1, 5, FEATURES_PER_SECTION), dtype=np.float32)
-    table[np.arange(t_frames * u), np.tile(section, t_frames)] = values.reshape(-1, FEATURES_PER_SECTION)
-    return table.reshape(t_frames * u + 1, 5 * FEATURES_PER_SECTION), section
+    table = np.zeros((t_frames * u + 1, 5 * FEATURES_PER_SECTION), dtype=np.float32)
+    table[:-1].reshape(t_frames, u, 5, FEATURES_PER_SECTION)[:, np.arange(u), section] = values
+    return table, section
 
 
 @functools.lru_cache(maxsize=16)

@@ -1,0 +1,43 @@
+import numpy as np
+import pytest
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.inputs import GraphInputs
+
+
+def _inputs(node_columns: np.ndarray | None, window_track_ids: tuple[str, ...] = ()) -> GraphInputs:
+    p, n = (2, 3) if node_columns is None else node_columns.shape
+    z = np.zeros
+    return GraphInputs(
+        target_track_ids=tuple(f"t{i}" for i in range(p)),
+        nodes=z((p, 5, n, 35), np.float32),
+        adjacency=z((p, 5, n, n), np.float32),
+        node_mask=z((p, n), np.float32),
+        ped_dynamics=z((p, 5, 4), np.float32),
+        ego_dynamics=z((p, 5, 4), np.float32),
+        node_columns=node_columns,
+        window_track_ids=window_track_ids,
+    )
+
+
+def test_node_track_ids_name_each_real_node_and_skip_padding():
+    ids = ("ego", "a", "b", "c")
+    inputs = _inputs(np.array([[2, 0, 3], [1, 0, -1]]), ids)
+    assert inputs.node_track_ids == (("b", "ego", "c"), ("a", "ego"))
+    assert inputs.node_track_ids is inputs.node_track_ids  # built once
+
+
+def test_node_track_ids_are_empty_without_node_columns():
+    assert _inputs(None).node_track_ids == ()
+
+
+def test_arrays_must_be_float32():
+    with pytest.raises(GraphsimInputError, match="nodes must be float32"):
+        GraphInputs(
+            target_track_ids=("t",),
+            nodes=np.zeros((1, 5, 2, 35)),
+            adjacency=np.zeros((1, 5, 2, 2), np.float32),
+            node_mask=np.zeros((1, 2), np.float32),
+            ped_dynamics=np.zeros((1, 5, 4), np.float32),
+            ego_dynamics=np.zeros((1, 5, 4), np.float32),
+        )
