@@ -733,3 +733,40 @@ def test_heading_sort_without_16_bit_keys_gives_identical_labels(seed, t, u, clu
         mp.setattr(clustering_module, "_INT16_MAX", 0)
         wide = cluster_window(*scene, config)
     np.testing.assert_array_equal(narrow, wide)
+
+
+@HYPOTHESIS
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    t=st.integers(1, 4),
+    u=st.integers(20, 80),
+    turns=st.sampled_from([0, 1, 3]),
+    split=st.sampled_from(list(VehicleSplit)),
+)
+def test_headings_equal_to_their_reduced_angle_give_identical_labels(seed, t, u, turns, split):
+    """Headings are reduced to [0, 2π) before sorting, by an addition while all lie within one turn
+    of 0 and by the remainder otherwise; both give the labels of the remainder's values exactly
+    (signed zeros and exact multiples of π included)."""
+    config = PreprocessConfig(clustering=Clustering.NO_PED_ORIENTATION, vehicle_split=split)
+    category, present, xy, yaw, speed = random_scene(seed, t, u, heading_modes=3)
+    rng = np.random.default_rng(seed)
+    yaw = yaw + 2.0 * math.pi * rng.integers(-turns, turns + 1, yaw.shape)
+    yaw.flat[rng.integers(0, yaw.size, 4)] = [-0.0, 0.0, -math.pi, math.pi]
+    reduced = yaw % (2.0 * math.pi)
+    np.testing.assert_array_equal(
+        cluster_window(category, present, xy, yaw, speed, config),
+        cluster_window(category, present, xy, reduced, speed, config),
+    )
+
+
+def test_alternating_configs_use_their_own_eps():
+    """Per-config tables are cached for the last config seen: switching back and forth, and an equal
+    config built anew, still cluster with each config's own eps."""
+    category = np.full(2, int(VEH), dtype=np.int8)
+    xy = np.array([[[0.0, 0.0], [5.0, 0.0]]])
+    scene = (category, np.ones((1, 2), bool), xy, np.zeros((1, 2)), np.zeros((1, 2)))
+    wide = PreprocessConfig(dbscan_eps_m=ClassThresholds(1.5, 10.0, 5.0))
+    narrow = PreprocessConfig(dbscan_eps_m=ClassThresholds(1.5, 3.0, 5.0))
+    joined = [len(partition(cluster_window(*scene, config)[0])) == 1 for config in (wide, narrow, wide, narrow)]
+    assert joined == [True, False, True, False]
+    assert len(partition(cluster_window(*scene, PreprocessConfig(dbscan_eps_m=ClassThresholds(1.5, 3.0, 5.0)))[0])) == 2
