@@ -18,18 +18,23 @@ queries this takes, on batched arrays, with every index built once per map:
   (lane, point) pairs.
 * :meth:`LaneIndex.is_drivable` and :meth:`LaneIndex.in_crosswalk`: even-odd point-in-polygon
   tests through :class:`PolygonIndex`, whose horizontal bands list the edges a ray from a point
-  can cross (per-polygon parities as the bits of one integer). :func:`point_in_polygons` is the
-  same test for callers with bare vertex arrays.
+  can cross; :meth:`PolygonIndex.contains` splits the bands into cells that hold a constant parity
+  and the few edges whose crossings a point in them must still test (per-polygon parities as the
+  bits of one integer). :func:`point_in_polygons` is the same test for callers with bare vertex
+  arrays.
 
 Ties (a point equally far from two segments) go to the lowest segment index: lanes in map
 order, segments in traffic order; in a corridor, the reference lane first, then lanes in map
 order. Queries are a fixed handful of numpy operations on candidate arrays (for the grid a padded
 block where the queried cells hold similar numbers of candidates, else flat point-segment pairs;
-padded blocks for corridors and polygon bands), laid out (candidates, points) so that x and y
+padded blocks for corridors and polygon cells), laid out (candidates, points) so that x and y
 go through each operation together and reductions run over the short axis; Python loops run
 only while building an index (and, in :meth:`LaneIndex.nearest_lane`, over at most four grid
-levels). Per-call overhead dominates at runtime sizes, so the hot paths avoid numpy's Python
-wrappers (``a.take`` rather than ``np.take``) and keep their gather tables small.
+levels, in :meth:`LaneIndex.corridor_arcs_m` over at most four corridor columns). Per-call
+overhead dominates at runtime sizes, so the hot paths avoid numpy's Python wrappers (``a.take``
+rather than ``np.take``), keep their gather tables small and, with ``check=False``, skip input
+checks their caller has made; inside a full preprocessing pass, freshly allocated memory is slow
+to touch, so the largest temporaries are allocated once per query and reused.
 """
 
 from __future__ import annotations
@@ -59,6 +64,11 @@ _MAX_CELLS = 1 << 22
 _MAX_GRID_LEVELS = 4
 # Grids with at most this many candidates per cell are queried as one full-width padded block.
 _PADDED_MAX_WIDTH = 32
+# At most this many rows (distinct edge end y values) and cells in a polygon index's cell table.
+_MAX_CELL_ROWS = 1 << 10
+_MAX_POLYGON_CELLS = 1 << 16
+# Padded tables at most this wide are gathered whole: cutting them to the rows in use costs more.
+_PADDED_MIN_WIDTH = 4
 # Brute-force fallbacks work in chunks of about this many point-segment pairs.
 _CHUNK_PAIRS = 1 << 20
 
@@ -107,10 +117,10 @@ def _seg_dist2(
     tmp = np.multiply(dy, ey)
     t += tmp
     t *= inv_len2
-    # np.clip(t, 0, 1) without its wrapper's overhead (t is finite; only the sign of a zero t can
-    # differ, and t enters results as t * e, to which dx and s are immune)
-    np.maximum(t, 0.0, out=t)
-    np.minimum(t, 1.0, out=t)
+    # the method, not np.clip's wrapper, in one call (t is finite; a zero t keeps its sign, which
+    # maximum / minimum may not: t enters results as t * e, to which dx is immune, and as s0 + t * len
+    # with s0 never -0, the arc tables being differences and sums with +0 segment starts)
+    t.clip(0.0, 1.0, out=t)
     np.multiply(t, ex, out=tmp)
     dx -= tmp
     np.multiply(t, ey, out=tmp)
@@ -124,15 +134,14 @@ def _seg_dist2(
 def _seg_dist2_xy(q: np.ndarray, a: np.ndarray, e: np.ndarray, inv_len2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_seg_dist2` on stacked planes: ``q``, ``a``, ``e`` (2, ...) hold x then y.
 
-    The same operations on every element in the same order, so bit-identical to it, in 10 numpy
-    calls rather than 16 (each pair of x and y operations is one call on the stacked planes).
+    The same operations on every element in the same order, so bit-identical to it, in 9 numpy
+    calls rather than 15 (each pair of x and y operations is one call on the stacked planes).
     """
     d = q - a  # dx, dy
     prod = d * e
     t = prod[0] + prod[1]  # dx * ex + dy * ey
     t *= inv_len2
-    np.maximum(t, 0.0, out=t)
-    np.minimum(t, 1.0, out=t)
+    t.clip(0.0, 1.0, out=t)
     np.multiply(t, e, out=prod)
     d -= prod
     d *= d
@@ -444,19 +453,70 @@ class PolygonIndex:
         b_hi = np.floor((y_hi + _SLACK_M - self._y0_m) / self._band_m).clip(0, self._num_bands - 1).astype(np.int64)
         edge, k = repeat_arange(b_hi - b_lo + 1)
         self._row_of_band, self._table, self._row_count = _pad_groups(b_lo[edge] + k, edge, self._num_bands, e)
-        # For :meth:`contains`: the band rows' edges as (5, C, rows) planes (x1, y1, y2, dx, dy), so a
-        # query gathers all five in one call, laid out (C, M) for fast reductions over candidates;
-        # bands shifted by one with an empty row at either end, found by a search among the borders.
-        self._band_rows = np.concatenate([[0], self._row_of_band, [0]])
-        self._band_edges_m = self._y0_m + np.arange(self._num_bands + 1) * self._band_m
-        cand = np.ascontiguousarray(self._table.T)
-        self._band_planes = np.stack([self._x1[cand], self._y1[cand], self._y2[cand], self._dx[cand], self._dy[cand]])
-        # Polygon j's crossings toggle bit j (of the narrowest unsigned type that holds them all), so
-        # one xor-reduction gives every parity (<= 64 polygons); None beyond.
-        self._band_bits = None
-        if self.num_polygons <= 64:
-            bits = np.dtype(f"uint{max(8, 1 << math.ceil(math.log2(max(self.num_polygons, 1))))}")
-            self._band_bits = np.where(cand == e, 0, np.left_shift(1, self._poly[cand])).astype(bits)
+        self._build_cells(p1, p2, poly, band_m)
+
+    def _build_cells(self, p1: np.ndarray, p2: np.ndarray, poly: np.ndarray, cell_m: float) -> None:
+        """The cell index of :meth:`contains` (<= 64 polygons; ``_cell_row`` None beyond).
+
+        Rows split the plane at every edge's end y (uniform bands where there are too many ends),
+        columns are uniform, both framed by an unbounded cell on either side. Per cell, an edge's
+        crossing on a ray from a point in it is decided if the edge spans the row and lies wholly
+        left or right of the column (the computed crossing x lies within rounding of the edge's x
+        range, which ``slack`` exceeds): its polygon bit then toggles a constant ``_cell_base``
+        parity, or nothing. The other edges meeting the cell (few, where the edges are spread out)
+        are tested per point with :meth:`mask`'s arithmetic, so the parities are bit-identical.
+        """
+        self._cell_row = None
+        if self.num_polygons > 64:
+            return
+        e = poly.size
+        bits_dtype = np.dtype(f"uint{max(8, 1 << math.ceil(math.log2(max(self.num_polygons, 1))))}")
+        bit = np.left_shift(1, poly).astype(bits_dtype)
+        x_lo, x_hi = np.minimum(p1[:, 0], p2[:, 0]), np.maximum(p1[:, 0], p2[:, 0])
+        y_lo, y_hi = np.minimum(p1[:, 1], p2[:, 1]), np.maximum(p1[:, 1], p2[:, 1])
+        scale = float(np.abs(np.concatenate([p1, p2, np.zeros((1, 2))])).max())
+        slack = _SLACK_M + 1e-12 * scale
+        y_edges = np.unique(np.concatenate([y_lo, y_hi]))
+        # rows split at every end: each edge meeting a row spans it, so its point tests need no
+        # straddle check (and (py - y1) / dy lies in [0, 1]: nothing can overflow)
+        self._cell_rows_split = y_edges.size <= _MAX_CELL_ROWS
+        if not self._cell_rows_split:  # uniform bands, at most _MAX_CELL_ROWS
+            y_extent = float(y_hi.max()) - self._y0_m
+            band_m = max(cell_m, y_extent / max(_MAX_CELL_ROWS, 1))
+            y_edges = self._y0_m + np.arange(int(y_extent // band_m) + 2) * band_m
+        x0 = float(x_lo.min()) - 2 * slack if e else 0.0
+        x_extent = float(x_hi.max()) + 2 * slack - x0 if e else 0.0
+        cell_m = max(cell_m, x_extent * (y_edges.size + 1) / _MAX_POLYGON_CELLS)
+        x_edges = x0 + np.arange(int(x_extent // cell_m) + 2) * cell_m
+        # framed: cell (c, r) spans [x_below[c], x_above[c]) x [y_below[r], y_above[r])
+        x_below, x_above = np.append(-np.inf, x_edges), np.append(x_edges, np.inf)
+        y_below, y_above = np.append(-np.inf, y_edges), np.append(y_edges, np.inf)
+        rows, cols = y_below.size, x_below.size
+        # (edge, row) pairs of the rows each edge meets, and whether it spans the row
+        first = y_above.searchsorted(y_lo, side="right")
+        edge, k = repeat_arange(y_below.searchsorted(y_hi, side="left") - first)
+        row = first[edge] + k
+        spans = (y_lo[edge] <= y_below[row]) & (y_above[row] <= y_hi[edge])
+        # columns wholly left of the edge (crossings certain where it spans the row), then those
+        # not wholly right of it (crossings possible)
+        left_of = x_above.searchsorted(x_lo[edge] - slack, side="right")
+        not_right = x_below.searchsorted(x_hi[edge] + slack, side="left")
+        toggles = np.zeros((rows, cols), dtype=bits_dtype)
+        certain = spans & (left_of > 0)
+        np.bitwise_xor.at(toggles, (row[certain], left_of[certain] - 1), bit[edge[certain]])
+        # a cell's constant parity: the toggles of the edges certainly right of it in its row
+        base = np.bitwise_xor.accumulate(toggles[:, ::-1], axis=1)[:, ::-1]
+        start = np.where(spans, left_of, 0)
+        pair, k = repeat_arange(not_right - start)
+        cell = (start[pair] + k) * rows + row[pair]
+        row_of_cell, table, _ = _pad_groups(cell, edge[pair], rows * cols, e)
+        table, row_of_table = np.unique(table, axis=0, return_inverse=True)  # cells sharing a list share a row
+        self._cell_row = row_of_table.reshape(-1)[row_of_cell]
+        self._cell_base = np.ascontiguousarray(base.T).reshape(-1)  # cell c * rows + r
+        self._cell_x_m, self._cell_y_m, self._cell_rows = x_edges, y_edges, rows
+        cand = np.ascontiguousarray(table.T)  # (C, rows of the table)
+        self._cell_planes = np.stack([self._x1[cand], self._y1[cand], self._y2[cand], self._dx[cand], self._dy[cand]])
+        self._cell_bits = np.where(cand == e, 0, np.left_shift(1, self._poly[cand])).astype(bits_dtype)
 
     def mask(self, xy_m: np.ndarray) -> np.ndarray:
         """Per-polygon membership.
@@ -486,28 +546,36 @@ class PolygonIndex:
         counts = np.bincount(key[cross.ravel()], minlength=m * n).reshape(m, n)
         return (counts & 1) == 1  # integer parity: a float remainder costs ten times more
 
-    def contains(self, xy_m: np.ndarray) -> np.ndarray:
+    def contains(self, xy_m: np.ndarray, check: bool = True) -> np.ndarray:
         """(M, 2) points, m -> (M,) bool: inside any polygon.
 
-        The crossing test of :meth:`mask`, with the same arithmetic; per-polygon parities as bits of
-        one integer (up to 64 polygons) rather than a (M, polygons) count table.
+        The crossing test of :meth:`mask`, with the same arithmetic, on the few edges of each point's
+        cell that its parity depends on (see :meth:`_build_cells`); per-polygon parities as bits of
+        one integer (up to 64 polygons) rather than a (M, polygons) count table. ``check=False``
+        skips validating ``xy_m`` (a float64 (M, 2) array the caller has checked to be finite).
         """
-        if self._band_bits is None:
+        if self._cell_row is None:
             return self.mask(xy_m).any(axis=1)
-        return self._crossing_parity(_as_points(xy_m, "xy_m", "(M, 2)")) != 0
+        return self._crossing_parity(_as_points(xy_m, "xy_m", "(M, 2)") if check else xy_m) != 0
 
     def _crossing_parity(self, q: np.ndarray) -> np.ndarray:
-        """(M,) uint64 even-odd crossing parities of (M, 2) points, polygon j in bit j (<= 64 polygons)."""
+        """(M,) even-odd crossing parities of (M, 2) points, polygon j in bit j (<= 64 polygons)."""
         px, py = q[:, 0], q[:, 1]
-        # band index + 1 (0 and bands + 1 below and above: empty rows); rounding is covered by _SLACK_M
-        row = self._band_rows.take(self._band_edges_m.searchsorted(py, side="right"))
-        width = max(int(self._row_count[row].max(initial=0)), 1)
-        x1, y1, y2, dx, dy = self._band_planes[:, :width].take(row, axis=2)  # (C, M) each
-        straddles = (y1 > py) != (y2 > py)
-        with np.errstate(over="ignore", invalid="ignore"):  # as in mask: overflow only where masked
+        cell = self._cell_x_m.searchsorted(px, side="right")
+        cell *= self._cell_rows
+        cell += self._cell_y_m.searchsorted(py, side="right")
+        row = self._cell_row.take(cell)
+        x1, y1, y2, dx, dy = self._cell_planes.take(row, axis=2)  # (C, M) each
+        if self._cell_rows_split:  # every candidate straddles (padding: its bits are 0)
             cross = px < x1 + (py - y1) / dy * dx
-        cross &= straddles
-        return np.bitwise_xor.reduce(self._band_bits[:width].take(row, axis=1) * cross, axis=0)
+        else:
+            straddles = (y1 > py) != (y2 > py)
+            with np.errstate(over="ignore", invalid="ignore"):  # as in mask: overflow only where masked
+                cross = px < x1 + (py - y1) / dy * dx
+            cross &= straddles
+        parity = np.bitwise_xor.reduce(self._cell_bits.take(row, axis=1) * cross, axis=0)
+        parity ^= self._cell_base.take(cell)
+        return parity
 
 
 def point_in_polygons(xy_m: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:
@@ -571,6 +639,41 @@ def _at_first_min(d2: np.ndarray, values: np.ndarray) -> np.ndarray:
         out = np.where(closer, values[j], out)
         if j + 1 < c:
             best = np.where(closer, d2[j], best)
+    return out
+
+
+def _narrow_corridor_arcs(cols: np.ndarray, lane: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(M,) arc lengths of (2, M) points ``q`` on the corridors of ``lane`` (M,), from a table of few
+    columns, ``cols`` (7, C, L) as :attr:`_CorridorTable.by_column`: :meth:`LaneIndex.corridor_arcs_m`.
+
+    Column by column, with :func:`_seg_dist2_xy`'s operations in its order and the first minimum
+    kept as :func:`_at_first_min` keeps it, so bit-identical to the block; more calls, but the
+    (7, M) gather and every intermediate are allocated once and reused (fresh memory is slow to
+    touch), column 0 writing straight into the running minimum and result.
+    """
+    m = lane.shape[0]
+    g = np.empty((cols.shape[0], m))  # the column's ax, ay, ex, ey, inv_len2, len_m, s0_m
+    prod, t, closer = np.empty((2, m)), np.empty(m), np.empty(m, dtype=bool)
+    best, out = np.empty(m), np.empty(m)
+    for j in range(cols.shape[1]):
+        cols[:, j].take(lane, axis=1, out=g, mode="clip")  # "clip": the lanes are valid, no buffering
+        s_j, d2_j = (out, best) if j == 0 else (t, g[2])
+        d = np.subtract(q, g[:2], out=g[:2])
+        np.multiply(d, g[2:4], out=prod)
+        np.add(prod[0], prod[1], out=s_j)  # t
+        s_j *= g[4]
+        s_j.clip(0.0, 1.0, out=s_j)
+        np.multiply(s_j, g[2:4], out=prod)
+        d -= prod
+        d *= d
+        np.add(d[0], d[1], out=d2_j)  # ex is spent: d2 may overwrite it
+        s_j *= g[5]
+        s_j += g[6]  # s0 + t * len, as _project computes it
+        if j:
+            np.less(d2_j, best, out=closer)  # strict: ties keep the earlier column
+            np.copyto(out, s_j, where=closer)
+            if j + 1 < cols.shape[1]:
+                np.copyto(best, d2_j, where=closer)
     return out
 
 
@@ -827,7 +930,9 @@ class LaneIndex:
         ok = dist <= max_dist_m
         return np.where(ok, self._segs.lane[seg], -1), np.where(ok, dist, np.inf)
 
-    def nearest_lane_and_arc_m(self, xy_m: np.ndarray, max_dist_m: float) -> tuple[np.ndarray, np.ndarray]:
+    def nearest_lane_and_arc_m(
+        self, xy_m: np.ndarray, max_dist_m: float, check: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`nearest_lane` and the arc length of each point's projection onto that lane.
 
         The arc length is the reference projection of :meth:`along_lane_m` (onto the lane itself,
@@ -839,12 +944,14 @@ class LaneIndex:
         Args:
             xy_m: (M, 2) points, m.
             max_dist_m: As for :meth:`nearest_lane`, m.
+            check: Validate ``xy_m``; False for a float64 (M, 2) array the caller has checked to be
+                finite.
 
         Returns:
             ``lane_idx`` (M,) int64 as :meth:`nearest_lane` gives it, and ``s_m`` (M,) float64, the
             arc length from the lane's start, m (NaN where ``lane_idx`` is -1).
         """
-        q = _as_points(xy_m, "xy_m", "(M, 2)")
+        q = _as_points(xy_m, "xy_m", "(M, 2)") if check else xy_m
         if not max_dist_m >= 0:
             raise GraphsimInputError(f"max_dist_m must be >= 0, got {max_dist_m}")
         m = q.shape[0]
@@ -948,7 +1055,7 @@ class LaneIndex:
             t[point[first]] = tc[first]
         return seg, best_d2, t
 
-    def is_drivable(self, xy_m: np.ndarray) -> np.ndarray:
+    def is_drivable(self, xy_m: np.ndarray, check: bool = True) -> np.ndarray:
         """Whether each point lies on the drivable area.
 
         Inside any drivable-area polygon (even-odd rule). A map without drivable areas falls back
@@ -957,12 +1064,14 @@ class LaneIndex:
 
         Args:
             xy_m: (M, 2) points, m.
+            check: Validate ``xy_m``; False for a float64 (M, 2) array the caller has checked to be
+                finite (saves the checks' calls on hot paths).
 
         Returns:
             (M,) bool.
         """
         if self.drivable_areas.num_polygons:
-            return self.drivable_areas.contains(xy_m)
+            return self.drivable_areas.contains(xy_m, check)
         q = _as_points(xy_m, "xy_m", "(M, 2)")
         if self.num_lanes == 0:
             return np.zeros(q.shape[0], dtype=bool)
@@ -1021,7 +1130,7 @@ class LaneIndex:
         m = q.shape[0]
         return s_m[:m, 0], s_m[m:, 0]
 
-    def corridor_arcs_m(self, lane_idx: np.ndarray, xy_m: np.ndarray, reach_m: float) -> np.ndarray:
+    def corridor_arcs_m(self, lane_idx: np.ndarray, xy_m: np.ndarray, reach_m: float, check: bool = True) -> np.ndarray:
         """Arc length of each point projected onto the corridor of its own lane, flat pairs.
 
         ``project_to_corridor(lane_idx, xy_m[:, None], reach_m)[0][:, 0]``, bit-identical, in fewer
@@ -1031,21 +1140,29 @@ class LaneIndex:
             lane_idx: (M,) lane indices.
             xy_m: (M, 2) points, m.
             reach_m: Corridor reach, m.
+            check: Validate the inputs; False for an int64 ``lane_idx`` of valid lanes and a float64
+                ``xy_m`` of as many finite points (saves the checks' calls on hot paths).
 
         Returns:
             (M,) float64 arc length from the lane's start in traffic direction, m.
         """
-        lane = self._validated_lanes(lane_idx)
-        q = _as_points(xy_m, "xy_m", "(M, 2)")
-        if q.shape[0] != lane.shape[0]:
-            raise GraphsimInputError(f"xy_m has {q.shape[0]} rows for {lane.shape[0]} lanes")
+        lane, q = lane_idx, xy_m
+        if check:
+            lane = self._validated_lanes(lane_idx)
+            q = _as_points(xy_m, "xy_m", "(M, 2)")
+            if q.shape[0] != lane.shape[0]:
+                raise GraphsimInputError(f"xy_m has {q.shape[0]} rows for {lane.shape[0]} lanes")
         table = self._corridors(reach_m)
-        width = max(int(table.count[lane].max(initial=0)), 1)  # the widest requested corridor
-        cols = table.by_column[:, :width].take(lane, axis=2)  # (7, C, M)
-        d2, t = _seg_dist2_xy(q.T[:, None, :], cols[:2], cols[2:4], cols[4])
-        t *= cols[5]
-        t += cols[6]  # s0 + t * len, as _project computes it
-        return _at_first_min(d2, t)
+        cols = table.by_column
+        if cols.shape[1] > _PADDED_MIN_WIDTH:  # cut to the widest requested corridor
+            cols = cols[:, : max(int(table.count[lane].max(initial=0)), 1)]
+        if cols.shape[1] > _PADDED_MIN_WIDTH:  # one (7, C, M) block, in few calls
+            cols = cols.take(lane, axis=2)
+            d2, t = _seg_dist2_xy(q.T[:, None, :], cols[:2], cols[2:4], cols[4])
+            t *= cols[5]
+            t += cols[6]  # s0 + t * len, as _project computes it
+            return _at_first_min(d2, t)
+        return _narrow_corridor_arcs(cols, lane, q.T)
 
     def prepare_corridors(self, reach_m: float) -> None:
         """Build the corridor caches for ``reach_m`` now rather than on the first query using them."""

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from graphsim.runtime.config import ImportanceSign, PreprocessConfig
+from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.importance import importance_from_along_lane, target_importance
 from graphsim.runtime.lanes import LaneIndex
 from graphsim.runtime.proto import pb
@@ -115,3 +116,13 @@ def test_targets_without_a_lane_and_maps_without_drivable_areas():
     lanes = LaneIndex.from_proto(no_polygons)
     got = target_importance(lanes, window, tgt, safe, flat, dist, cfg)
     np.testing.assert_array_equal(got, _reference(lanes, window, tgt, safe, dist, cfg))
+
+
+def test_non_finite_positions_are_rejected():
+    rng = np.random.default_rng(3)
+    window, tgt, safe, flat, dist = _case(rng, 3, 12, 2, 4)
+    xy = window.xy_m.copy()
+    xy[1, 5] = (np.nan, 0.0)
+    bad = dataclasses.replace(window, xy_m=xy)
+    with pytest.raises(GraphsimInputError, match="xy_m"):
+        target_importance(LaneIndex.from_proto(_grid_map()), bad, tgt, safe, flat, dist, PreprocessConfig())

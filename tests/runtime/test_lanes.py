@@ -8,6 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from graphsim.runtime import lanes as lanes_module
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.lanes import LaneIndex, PolygonIndex, point_in_polygons
 from graphsim.runtime.proto import pb
@@ -702,14 +703,59 @@ def test_corridor_arcs_equal_project_to_corridor(reach):
         idx.corridor_arcs_m(np.array([idx.num_lanes]), q[:1], reach)
 
 
+@pytest.mark.parametrize(("reach", "lanes"), [(20.0, "all"), (150.0, "all"), (20.0, "narrow")])
+def test_corridor_arcs_of_few_column_corridors_equal_project_to_corridor(reach, lanes):
+    """Single-segment lanes: corridors of at most 4 segments go column by column (the whole table, or
+    the requested lanes' part of a wider one), bit-identical to project_to_corridor, ties included."""
+    idx = LaneIndex.from_proto(grid_map(5, 1 if lanes == "all" else 2, points_per_lane=2))
+    rng = np.random.default_rng(11)
+    lane_idx = rng.integers(0, idx.num_lanes, 600)
+    if lanes == "narrow":  # the lanes at a corner node: corridors of 3 or 4 segments (others: 5)
+        corners = {"0_0", "0_1", "4_0", "4_1"}
+        narrow = np.array([j for j, name in enumerate(idx.lane_ids) if corners & set(name.split("-"))])
+        assert narrow.size == 12
+        lane_idx = narrow[lane_idx % narrow.size]
+    q = np.concatenate([rng.uniform(-50.0, 450.0, (560, 2)), np.full((20, 2), 100.0), np.full((20, 2), 101.75)])
+    q[:560, 1] = rng.uniform(-30.0, 130.0, 560)
+    got = idx.corridor_arcs_m(lane_idx, q, reach)
+    np.testing.assert_array_equal(got, idx.project_to_corridor(lane_idx, q[:, None, :], reach)[0][:, 0])
+
+
+def test_unchecked_queries_equal_checked():
+    """check=False (callers with validated arrays, e.g. F-ordered views of (2, M) planes) answers bit
+    for bit as the checked queries."""
+    the_map = grid_map(4, 3)
+    the_map.drivable_areas.append(polygon("road", [(-5.0, -5.0), (305.0, -5.0), (305.0, 5.0), (-5.0, 5.0)]))
+    idx = LaneIndex.from_proto(the_map)
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-50.0, 350.0, (400, 2))
+    q_f = np.ascontiguousarray(q.T).T  # x and y contiguous
+    lane_idx = rng.integers(0, idx.num_lanes, 400)
+    np.testing.assert_array_equal(idx.is_drivable(q_f, check=False), idx.is_drivable(q))
+    assert idx.is_drivable(q).any() and not idx.is_drivable(q).all()
+    got, want = idx.nearest_lane_and_arc_m(q_f, 30.0, check=False), idx.nearest_lane_and_arc_m(q, 30.0)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
+    for reach in (0.0, 20.0):
+        np.testing.assert_array_equal(
+            idx.corridor_arcs_m(lane_idx, q_f, reach, check=False), idx.corridor_arcs_m(lane_idx, q, reach)
+        )
+
+
+@pytest.mark.parametrize("rows", ["edge-ends", "bands"])
 @pytest.mark.parametrize("num_polygons", [1, 6, 9, 17, 40, 64, 65])
-def test_contains_equals_mask_any(num_polygons):
-    """contains (parities as bits) answers exactly as mask().any, on edges and vertices too, for
-    every bit width; beyond 64 polygons it is mask().any."""
+def test_contains_equals_mask_any(num_polygons, rows, monkeypatch):
+    """contains (parities as bits, in cells whose rows split at every edge end or, with too many
+    ends, uniform bands) answers exactly as mask().any, on edges and vertices too, for every bit
+    width; beyond 64 polygons it is mask().any."""
+    if rows == "bands":
+        monkeypatch.setattr(lanes_module, "_MAX_CELL_ROWS", 1)
     rng = np.random.default_rng(num_polygons)
     rings = [rng.normal(0.0, 8.0, (rng.integers(3, 9), 2)) + rng.uniform(-60.0, 60.0, 2) for _ in range(num_polygons)]
     rings[0] = np.round(rings[0])  # horizontal and vertical edges
     index = PolygonIndex(rings, band_m=5.0)
+    if num_polygons <= 64:
+        assert index._cell_rows_split == (rows == "edge-ends")
     on_edges = [r + rng.random((len(r), 1)) * (np.roll(r, -1, axis=0) - r) for r in rings]
     q = np.concatenate(
         [rng.uniform(-80.0, 80.0, (3000, 2)), *rings, *on_edges, np.round(rng.uniform(-60, 60, (500, 2)))]
