@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from graphsim.runtime import __version__
+from graphsim.runtime.allocator import keep_heap_memory
 from graphsim.runtime.errors import GraphsimInputError, install_hint
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -74,6 +75,7 @@ def run_module(prog: str, module_name: str, description: str, argv: Sequence[str
         module = importlib.import_module(module_name)
     except ImportError as exc:
         return _report_import_error(prog, exc)
+    keep_heap_memory()  # every command allocates per frame or window: no page faults for freed arrays
     parser = argparse.ArgumentParser(prog=prog, description=description)
     module.add_arguments(parser)
     args = parser.parse_args(list(argv))
