@@ -13,9 +13,7 @@ queries this takes, on batched arrays, with every index built once per map:
   point's arc length on that lane, through one grid exact up to the queried distance.
 * :meth:`LaneIndex.along_lane_m`: signed arc length along a lane's *corridor* (the lane plus its
   predecessor / successor chains), cached per lane and ``reach_m``;
-  :meth:`LaneIndex.corridor_and_lane_arcs_m` gives both arc lengths of unpaired query and
-  reference sets in one projection, :meth:`LaneIndex.corridor_arcs_m` the query arcs of flat
-  (lane, point) pairs.
+  :meth:`LaneIndex.corridor_arcs_m` gives the query arcs of flat (lane, point) pairs.
 * :meth:`LaneIndex.is_drivable` and :meth:`LaneIndex.in_crosswalk`: even-odd point-in-polygon
   tests through :class:`PolygonIndex`, whose horizontal bands list the edges a ray from a point
   can cross; :meth:`PolygonIndex.contains` splits the bands into cells that hold a constant parity
@@ -1093,42 +1091,6 @@ class LaneIndex:
     def in_crosswalk(self, xy_m: np.ndarray) -> np.ndarray:
         """(M, 2) points, m -> (M,) bool: inside any crosswalk polygon (even-odd rule)."""
         return self.crosswalks.contains(xy_m)
-
-    def corridor_and_lane_arcs_m(
-        self, query_lane: np.ndarray, query_xy_m: np.ndarray, ref_lane: np.ndarray, ref_xy_m: np.ndarray, reach_m: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Arc lengths for :meth:`along_lane_m` differences between unpaired sets, in one projection.
-
-        Query point m is projected onto the corridor (``reach_m``) of ``query_lane[m]``, as
-        :meth:`project_to_corridor` does; reference point r onto its lane ``ref_lane[r]`` itself
-        (reach 0), as :meth:`along_lane_m` does its reference points. Callers that share reference
-        points between many queries (each target pedestrian with all its neighbours) then subtract
-        the pairs they need. Both sets go through one batched projection on a stacked table, with
-        results bit-identical to the separate calls.
-
-        Args:
-            query_lane: (M,) lane indices.
-            query_xy_m: (M, 2) points, m.
-            ref_lane: (R,) lane indices.
-            ref_xy_m: (R, 2) points, m.
-            reach_m: Corridor reach of the queries, m.
-
-        Returns:
-            ``s_query`` (M,) and ``s_ref`` (R,): arc lengths from each lane's start, m.
-        """
-        q_lane, r_lane = self._validated_lanes(query_lane), self._validated_lanes(ref_lane)
-        q = _as_points(query_xy_m, "query_xy_m", "(M, 2)")
-        r = _as_points(ref_xy_m, "ref_xy_m", "(R, 2)")
-        if q.shape[0] != q_lane.shape[0] or r.shape[0] != r_lane.shape[0]:
-            raise GraphsimInputError(
-                f"{q_lane.shape[0]} query lanes for {q.shape[0]} points, {r_lane.shape[0]} reference lanes for "
-                f"{r.shape[0]} points"
-            )
-        table = self._stacked(reach_m)
-        rows = np.concatenate([q_lane, r_lane + self.num_lanes])
-        s_m, _ = self._project(table, rows, np.concatenate([q, r])[:, None, :])
-        m = q.shape[0]
-        return s_m[:m, 0], s_m[m:, 0]
 
     def corridor_arcs_m(self, lane_idx: np.ndarray, xy_m: np.ndarray, reach_m: float, check: bool = True) -> np.ndarray:
         """Arc length of each point projected onto the corridor of its own lane, flat pairs.

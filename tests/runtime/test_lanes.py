@@ -604,23 +604,6 @@ def test_polygon_index_rejects_bad_rings():
         PolygonIndex([np.array([(0.0, 0.0), (1.0, 0.0), (math.nan, 1.0)])])
 
 
-def test_corridor_and_lane_arcs_equal_the_separate_projections():
-    """One stacked projection gives bit-identical arc lengths to project_to_corridor on each set."""
-    idx = LaneIndex.from_proto(grid_map(4, 3))
-    rng = np.random.default_rng(3)
-    q_lane, r_lane = rng.integers(0, idx.num_lanes, 300), rng.integers(0, idx.num_lanes, 40)
-    q, r = rng.uniform(-50.0, 350.0, (300, 2)), rng.uniform(-50.0, 350.0, (40, 2))
-    s_q, s_r = idx.corridor_and_lane_arcs_m(q_lane, q, r_lane, r, 20.0)
-    np.testing.assert_array_equal(s_q, idx.project_to_corridor(q_lane, q[:, None, :], 20.0)[0][:, 0])
-    np.testing.assert_array_equal(s_r, idx.project_to_corridor(r_lane, r[:, None, :], 0.0)[0][:, 0])
-    # the difference is along_lane_m for paired rows
-    along = idx.along_lane_m(r_lane, r, q[:40, None, :][np.arange(40)], 20.0)
-    s_q40, s_r40 = idx.corridor_and_lane_arcs_m(r_lane, q[:40], r_lane, r, 20.0)
-    np.testing.assert_array_equal(along[:, 0], s_q40 - s_r40)
-    with pytest.raises(GraphsimInputError, match="query lanes"):
-        idx.corridor_and_lane_arcs_m(q_lane[:3], q[:2], r_lane, r, 20.0)
-
-
 def test_nearest_lane_padded_and_flat_candidate_paths_agree_with_brute_force():
     """Points in cells of similar size take a padded candidate block, a mix of crowded and empty
     cells the flat pair list; both are exact and pick the lowest lane index on ties."""
