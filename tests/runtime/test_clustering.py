@@ -304,6 +304,7 @@ def test_labels_are_minus_one_exactly_where_absent(seed, t, u):
     labels = cluster_window(*scene, PreprocessConfig())
     assert labels.dtype == np.int64 and labels.shape == (t, u)
     np.testing.assert_array_equal(labels < 0, ~scene[1])
+    assert labels.min() >= -1 and labels.max() < 2 * u  # preprocessing sizes its cluster-size table by 2U
 
 
 # --------------------------------------------------------------------------- analytic cases
