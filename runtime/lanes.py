@@ -258,27 +258,23 @@ class _SegmentGrid:
     """Uniform grid: per cell, every segment within ``radius_m`` of any point of the cell.
 
     Attributes:
-        x0_m, y0_m: Lower-left corner of cell (0, 0), m.
         cell_m: Cell side, m.
         nx, ny: Cell counts along x, y.
         radius_m: A candidate within this distance of a point in the cell is the true nearest.
-        row_of_cell: (nx * ny,) row of ``table`` per cell (cell id = ix * ny + iy).
         table: (rows, C) candidate segment ids ascending, padded with the sentinel id S.
         row_count: (rows,) candidates in each row of ``table``.
-        framed_rows: ((nx + 2) * (ny + 2),) ``row_of_cell`` framed by a ring of empty cells (row 0),
-            so a query clips its cell index into the frame instead of masking points outside.
+        framed_rows: ((nx + 2) * (ny + 2),) row of ``table`` per cell (cell id = ix * (ny + 2) + iy),
+            the grid framed by a ring of empty cells (row 0), so a query looks up the cell its
+            coordinates fall in without masking points outside.
         x_edges_m, y_edges_m: (nx + 1,), (ny + 1,) cell borders, m.
         seg_columns: (C, rows) ``table.T``: a query gathers (C, M) candidate ids, then their
             :attr:`_Segments.planes` (small tables, which stay in cache).
     """
 
-    x0_m: float
-    y0_m: float
     cell_m: float
     nx: int
     ny: int
     radius_m: float
-    row_of_cell: np.ndarray
     table: np.ndarray
     row_count: np.ndarray
     framed_rows: np.ndarray = dataclasses.field(repr=False)
@@ -289,34 +285,20 @@ class _SegmentGrid:
     @classmethod
     def of_table(
         cls,
-        segs: _Segments,
         origin_m: tuple[float, float, float],
         shape: tuple[int, int],
         radius_m: float,
         rows: tuple[np.ndarray, np.ndarray, np.ndarray],
     ) -> _SegmentGrid:
-        """The grid of ``rows`` = (row_of_cell, table, row_count), ``origin_m`` = (x0, y0, cell)."""
+        """The grid of ``rows`` = (row of ``table`` per cell ix * ny + iy, table, row_count),
+        ``origin_m`` = (x0, y0, cell side) with (x0, y0) the lower-left corner of cell (0, 0)."""
         (x0_m, y0_m, cell_m), (nx, ny) = origin_m, shape
         row_of_cell, table, row_count = rows
         framed = np.zeros((nx + 2, ny + 2), dtype=np.int64)
         framed[1:-1, 1:-1] = row_of_cell.reshape(nx, ny)
         ids = np.ascontiguousarray(table.T)  # C order: gathers along the last axis are fast
         x_edges, y_edges = x0_m + np.arange(nx + 1) * cell_m, y0_m + np.arange(ny + 1) * cell_m
-        return cls(
-            x0_m,
-            y0_m,
-            cell_m,
-            nx,
-            ny,
-            radius_m,
-            row_of_cell,
-            table,
-            row_count,
-            framed.ravel(),
-            x_edges,
-            y_edges,
-            ids,
-        )
+        return cls(cell_m, nx, ny, radius_m, table, row_count, framed.ravel(), x_edges, y_edges, ids)
 
     @classmethod
     def build(cls, segs: _Segments, cell_m: float, radius_m: float) -> _SegmentGrid:
@@ -324,7 +306,7 @@ class _SegmentGrid:
         ax, ay, ex, ey = segs.ax[:s], segs.ay[:s], segs.ex[:s], segs.ey[:s]
         if s == 0:
             empty = (np.zeros(1, np.int64), np.zeros((1, 1), np.int64), np.zeros(1, np.int64))
-            return cls.of_table(segs, (0.0, 0.0, cell_m), (1, 1), radius_m, empty)
+            return cls.of_table((0.0, 0.0, cell_m), (1, 1), radius_m, empty)
         lo = np.array([np.minimum(ax, ax + ex).min(), np.minimum(ay, ay + ey).min()]) - radius_m
         hi = np.array([np.maximum(ax, ax + ex).max(), np.maximum(ay, ay + ey).max()]) + radius_m
         cell_m, nx, ny = _grid_shape(lo, hi, cell_m)
@@ -343,7 +325,7 @@ class _SegmentGrid:
         keep = d2 <= reach * reach
         row_of_cell, table, row_count = _pad_groups(ix[keep] * ny + iy[keep], seg[keep], nx * ny, s)
         rows = (row_of_cell, table, row_count)
-        return cls.of_table(segs, (float(lo[0]), float(lo[1]), cell_m), (nx, ny), radius_m, rows)
+        return cls.of_table((float(lo[0]), float(lo[1]), cell_m), (nx, ny), radius_m, rows)
 
     def candidate_pairs(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Flat (point, candidate segment) pairs of each point's cell, grouped by point, segments
