@@ -80,6 +80,15 @@ def clustered_classes(category: np.ndarray, config: PreprocessConfig) -> list[Ca
     return out
 
 
+def with_singletons(
+    clusters: list[list[int]], category: np.ndarray, present_t: np.ndarray, config: PreprocessConfig
+) -> frozenset[frozenset[int]]:
+    """A frame's partition: ``clusters`` plus each present column that is never clustered alone."""
+    classes = clustered_classes(category, config)
+    singles = [[col] for col in np.flatnonzero(present_t) if classes[col] is None]
+    return frozenset(frozenset(c) for c in clusters + singles)
+
+
 def speed_groups(
     category: np.ndarray, present_t: np.ndarray, speed_t: np.ndarray, config: PreprocessConfig
 ) -> dict[tuple[Category, bool], list[int]]:
@@ -144,9 +153,7 @@ def expected_sklearn_partition(scene: tuple[np.ndarray, ...], t: int, config: Pr
         assume_no_eps_ties(xy[t], cols, eps_of(config, c))
         for cluster in sklearn_dbscan(xy[t], cols, eps_of(config, c)):
             clusters += [cluster] if c == PED else sklearn_heading_split(yaw[t], cluster, config)
-    classes = clustered_classes(category, config)
-    clusters += [[col] for col in np.flatnonzero(present[t]) if classes[col] is None]
-    return frozenset(frozenset(c) for c in clusters)
+    return with_singletons(clusters, category, present[t], config)
 
 
 @HYPOTHESIS
@@ -666,10 +673,8 @@ def test_heading_split_is_exact_with_repeated_headings(seed, u, heading_modes, s
         assume_no_eps_ties(xy[0], cols, eps_of(config, c))
         for cluster in sklearn_dbscan(xy[0], cols, eps_of(config, c)):
             clusters += [cluster] if c == PED else brute_heading_split(yaw[0], cluster, config)
-    classes = clustered_classes(category, config)
-    clusters += [[col] for col in np.flatnonzero(present[0]) if classes[col] is None]
     labels = cluster_window(category, present, xy, yaw, speed, config)
-    assert partition(labels[0]) == frozenset(frozenset(c) for c in clusters)
+    assert partition(labels[0]) == with_singletons(clusters, category, present[0], config)
 
 
 def dense_dbscan_partition(category: np.ndarray, xy_t: np.ndarray, speed_t: np.ndarray, config: PreprocessConfig):
@@ -685,9 +690,7 @@ def dense_dbscan_partition(category: np.ndarray, xy_t: np.ndarray, speed_t: np.n
             if (xy_t[i, 0] - xy_t[j, 0]) ** 2 + (xy_t[i, 1] - xy_t[j, 1]) ** 2 <= eps * eps
         ]
         clusters += union_find_groups(cols, linked)
-    classes = clustered_classes(category, config)
-    clusters += [[col] for col in range(len(category)) if classes[col] is None]
-    return frozenset(frozenset(c) for c in clusters)
+    return with_singletons(clusters, category, np.ones(len(category), bool), config)
 
 
 @HYPOTHESIS
