@@ -33,6 +33,7 @@ import numpy as np
 
 from graphsim.runtime.config import Clustering, PedOrientationClosure, PreprocessConfig, VehicleSplit
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.ragged import repeat_arange
 from graphsim.runtime.tracks import Category
 
 # plain ints: comparing an array with an IntEnum member goes through slow Python-level conversion
@@ -232,10 +233,10 @@ def _neighbours(
 
 def _forward_pairs(reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """All (p, q) with p < q < reach[p], p ascending, then q, for (n,) int64 ``reach`` > index."""
-    count = reach - _index(1, reach.size + 1)
-    first = _index(0, reach.size).repeat(count)
-    # q = p + 1 + (rank among p's pairs) = (position among all pairs) - (pairs before p) + p + 1
-    return first, _index(0, first.size) - (count.cumsum() - reach)[first]
+    first, rank = repeat_arange(reach - _index(1, reach.size + 1))
+    rank += first  # q = p + 1 + (rank among p's pairs)
+    rank += 1
+    return first, rank
 
 
 def _index(start: int, stop: int) -> np.ndarray:

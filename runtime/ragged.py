@@ -1,4 +1,4 @@
-"""Index helpers for ragged groups held as flat numpy arrays (used by the lane queries)."""
+"""Index helpers for ragged groups held as flat numpy arrays (shared by lane queries and clustering)."""
 
 from __future__ import annotations
 
