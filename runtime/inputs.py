@@ -70,6 +70,8 @@ class GraphInputs:
         for name in INPUT_NAMES:
             if getattr(self, name).dtype != np.float32:
                 raise GraphsimInputError(f"{name} must be float32, got {getattr(self, name).dtype}")
+        if self.node_columns is not None and self.node_columns.shape != (p, n):
+            raise GraphsimInputError(f"node_columns must be {(p, n)}, got {self.node_columns.shape}")
 
     @functools.cached_property
     def node_track_ids(self) -> tuple[tuple[str, ...], ...]:

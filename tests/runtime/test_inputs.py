@@ -41,3 +41,17 @@ def test_arrays_must_be_float32():
             ped_dynamics=np.zeros((1, 5, 4), np.float32),
             ego_dynamics=np.zeros((1, 5, 4), np.float32),
         )
+
+
+def test_node_columns_must_match_the_node_count():
+    z = np.zeros
+    with pytest.raises(GraphsimInputError, match=r"node_columns must be \(1, 2\), got \(1, 3\)"):
+        GraphInputs(
+            target_track_ids=("t",),
+            nodes=z((1, 5, 2, 35), np.float32),
+            adjacency=z((1, 5, 2, 2), np.float32),
+            node_mask=z((1, 2), np.float32),
+            ped_dynamics=z((1, 5, 4), np.float32),
+            ego_dynamics=z((1, 5, 4), np.float32),
+            node_columns=z((1, 3), np.int64),
+        )
