@@ -79,7 +79,8 @@ def _run_tables(args: argparse.Namespace, cache: Path | None) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Evaluate and print the JSON report (also written to ``--out``, default ``eval.json`` beside the model)."""
+    """Evaluate and print the JSON report (also written to ``--out`` when given; never beside the model,
+    which may sit in an installed package)."""
     cache = None if args.no_cache else (args.cache_dir or default_cache_dir())
     if args.tables:
         return _run_tables(args, cache)
@@ -104,8 +105,8 @@ def run(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         progress=not args.no_progress,
     )
-    out = args.out or (args.model / "eval.json" if args.model.is_dir() else args.model.with_suffix(".eval.json"))
-    write_report(report, out)
-    report["report_file"] = str(out)
+    if args.out is not None:
+        write_report(report, args.out)
+        report["report_file"] = str(args.out)
     print(json.dumps(report, indent=1, sort_keys=True))
     return 0

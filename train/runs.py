@@ -10,6 +10,7 @@ included), ``history.json`` (per-epoch loss and validation metrics) and ``metric
 from __future__ import annotations
 
 import enum
+import hashlib
 import json
 import math
 import time
@@ -82,6 +83,21 @@ class FittedModel:
     model_config: ModelConfig | None = None
     logreg: LogisticModel | None = None
     result: TrainResult | None = None
+
+    def weights_digest(self) -> str:
+        """sha256 over the fitted parameters (names, dtypes, shapes and bytes, in name order): two
+        runs share a model id only when they share the weights, whatever their configs."""
+        if self.logreg is not None:
+            arrays = {"coef": self.logreg.coef, "intercept": np.float64(self.logreg.intercept)}
+            arrays |= {"mean": self.logreg.mean, "scale": self.logreg.scale}
+        else:
+            arrays = {k: v.detach().cpu().numpy() for k, v in self.torch_model.state_dict().items()}
+        digest = hashlib.sha256()
+        for name in sorted(arrays):
+            value = np.ascontiguousarray(arrays[name])
+            digest.update(f"{name}:{value.dtype.str}:{value.shape};".encode())
+            digest.update(value.tobytes())
+        return digest.hexdigest()
 
     def predict(self, windows: WindowSet, batch_size: int = 256) -> np.ndarray:
         """(W,) crossing probabilities."""
@@ -206,7 +222,7 @@ def train_run(
     metrics = evaluate_splits(model, data, train_config.eval_batch_size)
     run_dir.mkdir(parents=True, exist_ok=True)
     training_hash = data.training_hash()
-    model_id = model_id or f"graphsim-{choice.value}-{training_hash[:12]}"
+    model_id = model_id or f"graphsim-{choice.value}-{model.weights_digest()[:12]}"
     if model.logreg is not None:
         model.logreg.save(run_dir)
         history: list[dict[str, Any]] = []

@@ -54,9 +54,11 @@ def test_logreg_run_evaluates(synth_data, tmp_path, capsys):
     assert main(["train", "--data", str(synth_data), "--out", str(run), "--model", "logreg", "--no-cache",
                  "--no-progress"]) == 0  # fmt: skip
     assert (run / "logreg.json").is_file() and not (run / "checkpoint.pt").exists()
+    before = sorted(p.name for p in run.iterdir())
     capsys.readouterr()
     assert main(["eval", str(run), "--data", str(synth_data), "--no-cache", "--no-progress"]) == 0
     assert json.loads(capsys.readouterr().out)["model_kind"] == "logreg"
+    assert sorted(p.name for p in run.iterdir()) == before, "eval without --out writes nothing beside the model"
 
 
 def test_bad_input_exit_codes(synth_data, tmp_path, capsys):
