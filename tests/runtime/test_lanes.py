@@ -8,9 +8,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from graphsim.runtime import lanes as lanes_module
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.lanes import LaneIndex, PolygonIndex, point_in_polygons
+from graphsim.runtime.lanes import polygons as polygons_module
 from graphsim.runtime.proto import pb
 
 
@@ -732,7 +732,7 @@ def test_contains_equals_mask_any(num_polygons, rows, monkeypatch):
     ends, uniform bands) answers exactly as mask().any, on edges and vertices too, for every bit
     width; beyond 64 polygons it is mask().any."""
     if rows == "bands":
-        monkeypatch.setattr(lanes_module, "_MAX_CELL_ROWS", 1)
+        monkeypatch.setattr(polygons_module, "_MAX_CELL_ROWS", 1)
     rng = np.random.default_rng(num_polygons)
     rings = [rng.normal(0.0, 8.0, (rng.integers(3, 9), 2)) + rng.uniform(-60.0, 60.0, 2) for _ in range(num_polygons)]
     rings[0] = np.round(rings[0])  # horizontal and vertical edges
