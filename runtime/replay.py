@@ -26,6 +26,7 @@ from mcap.reader import make_reader
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.logio import TOPIC_MAP, TOPIC_TRACKS
 from graphsim.runtime.zenohio import (
+    DEFAULT_STREAM_ENDPOINT,
     MAP,
     TRACKS,
     ZenohSettings,
@@ -157,7 +158,7 @@ def replay(
     if not path.is_file():
         raise GraphsimInputError(f"{path}: log not found")
     map_bytes = next((data for _, data in iter_raw(path, config.map_topic, "map")), None)
-    session = open_session(config.zenoh)
+    session = open_session(config.zenoh, default_connect=(DEFAULT_STREAM_ENDPOINT,))
     try:
         tracks_pub = declare_publisher(session, vehicle_key(config.prefix, config.vehicle, TRACKS))
         map_pub = declare_publisher(session, vehicle_key(config.prefix, config.vehicle, MAP))

@@ -56,6 +56,7 @@ from graphsim.runtime.proto import pb
 from graphsim.runtime.timing import STAGES, StageTimes, percentiles
 from graphsim.runtime.zenohio import (
     CROSSING,
+    DEFAULT_STREAM_ENDPOINT,
     MAP,
     STATUS,
     TRACKS,
@@ -282,7 +283,7 @@ class StreamServer:
         if self._session is not None:
             return
         prefix = self.config.prefix
-        self._session = open_session(self.config.zenoh)
+        self._session = open_session(self.config.zenoh, default_listen=(DEFAULT_STREAM_ENDPOINT,))
         self._started_s = time.monotonic()
         self._stop.clear()
         self._worker = threading.Thread(target=self._work, name="graphsim-stream-worker", daemon=True)

@@ -43,18 +43,23 @@ class ZenohSettings:
         mode: Peer (default) or client.
         connect: Endpoints to connect to, e.g. ``("tcp/127.0.0.1:7447",)``.
         listen: Endpoints to listen on.
-        config_file: Optional zenoh JSON5 config file; the fields above override its values
-            only when set (non-empty), and the mode always.
-        multicast_scouting: Discover peers by UDP multicast (zenoh's default). Off for
-            loopback-only set-ups and tests.
+        config_file: Optional zenoh JSON5 config file (TLS / mTLS, access control, ...); the
+            fields above override its values only when set (non-empty / not ``None``), and the
+            mode always.
+        multicast_scouting: Discover peers by UDP multicast (224.0.0.224:7446). ``None``: off,
+            unless the config file turns it on. Off by default so that nothing is announced
+            on, or learnt from, the local network unless asked for.
         gossip_scouting: Learn peers from peers (zenoh's default).
+
+    Without a config file, a peer with no ``listen`` endpoint listens on loopback only
+    (:func:`make_config`'s ``default_listen``), not on zenoh's default of every interface.
     """
 
     mode: ZenohMode = ZenohMode.PEER
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: str | None = None
-    multicast_scouting: bool = True
+    multicast_scouting: bool | None = None
     gossip_scouting: bool = True
 
     def __post_init__(self) -> None:
@@ -95,8 +100,24 @@ def vehicle_of(prefix: str, key: str, leaf: str) -> str | None:
     return vehicle if vehicle and "/" not in vehicle else None
 
 
-def make_config(settings: ZenohSettings) -> zenoh.Config:
-    """Build a ``zenoh.Config`` from the settings."""
+# A peer without listen endpoints (and no config file) listens here: loopback, any free port.
+LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+# Where graphsim-stream listens, and graphsim replay connects, when given no endpoint or config file.
+DEFAULT_STREAM_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def make_config(
+    settings: ZenohSettings,
+    default_listen: tuple[str, ...] = (LOOPBACK_ANY_PORT,),
+    default_connect: tuple[str, ...] = (),
+) -> zenoh.Config:
+    """Build a ``zenoh.Config`` from the settings.
+
+    Args:
+        settings: The session settings.
+        default_listen: Listen endpoints of a peer whose settings name none and have no config file.
+        default_connect: Connect endpoints when the settings name none and have no config file.
+    """
     if settings.config_file is not None:
         path = Path(settings.config_file)
         if not path.is_file():
@@ -108,19 +129,26 @@ def make_config(settings: ZenohSettings) -> zenoh.Config:
     else:
         config = zenoh.Config()
     config.insert_json5("mode", json.dumps(settings.mode.value))
-    if settings.connect:
-        config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
-    if settings.listen:
-        config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
-    if not settings.multicast_scouting:
-        config.insert_json5("scouting/multicast/enabled", "false")
+    bare = settings.config_file is None
+    connect = settings.connect or (default_connect if bare else ())
+    listen = settings.listen or (default_listen if bare and settings.mode is ZenohMode.PEER else ())
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if settings.multicast_scouting is not None or bare:
+        config.insert_json5("scouting/multicast/enabled", json.dumps(bool(settings.multicast_scouting)))
     if not settings.gossip_scouting:
         config.insert_json5("scouting/gossip/enabled", "false")
     return config
 
 
-def open_session(settings: ZenohSettings) -> zenoh.Session:
-    """Open a zenoh session.
+def open_session(
+    settings: ZenohSettings,
+    default_listen: tuple[str, ...] = (LOOPBACK_ANY_PORT,),
+    default_connect: tuple[str, ...] = (),
+) -> zenoh.Session:
+    """Open a zenoh session (the defaults as in :func:`make_config`).
 
     Raises:
         GraphsimInputError: The config is invalid or an endpoint cannot be opened (e.g. the
@@ -128,7 +156,7 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
     """
     import zenoh
 
-    config = make_config(settings)
+    config = make_config(settings, default_listen, default_connect)
     try:
         return zenoh.open(config)
     except Exception as exc:

@@ -79,7 +79,10 @@ def _dns_or_remote_calls(trace: str) -> list[str]:
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-@pytest.mark.skipif(shutil.which("strace") is None, reason="needs strace to see the process's socket calls")
+@pytest.mark.skipif(
+    shutil.which("strace") is None or shutil.which("timeout") is None,
+    reason="needs strace (to see the process's socket calls) and coreutils' timeout",
+)
 def test_stream_process_sends_no_dns_query_and_writes_nothing(tmp_path):
     """graphsim-stream with only --listen on loopback, traced for longer than onnxruntime's first lookup."""
     home = tmp_path / "home"
@@ -90,18 +93,15 @@ def test_stream_process_sends_no_dns_query_and_writes_nothing(tmp_path):
     cmd = [
         "strace",
         *("-f", "-qq", "-e", "trace=connect,sendto,sendmsg,sendmmsg,bind", "-o", str(trace)),
+        # SIGTERM after 14 s (onnxruntime's first lookup came about 10 s after start-up); the
+        # stream's exit status passes through timeout and strace.
+        *("timeout", "--preserve-status", "-s", "TERM", "14"),
         *(sys.executable, "-m", "graphsim.runtime.stream_cli"),
         *("--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--map", str(map_path)),
     ]
-    proc = subprocess.Popen(cmd, env=clean_env(home), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=tmp_path)
-    try:
-        # onnxruntime's first lookup came about 10 s after start-up; the second at about 16 s.
-        with pytest.raises(subprocess.TimeoutExpired):
-            proc.wait(timeout=14)
-    finally:
-        proc.terminate()
-        _, stderr = proc.communicate(timeout=30)
-    assert proc.returncode == 0, stderr.decode()
+    result = subprocess.run(cmd, env=clean_env(home), capture_output=True, text=True, timeout=90, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "stopped cleanly" in result.stderr
     text = trace.read_text()
     assert "bind(" in text  # the trace saw the process's own listening socket
     assert _dns_or_remote_calls(text) == []
