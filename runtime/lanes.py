@@ -49,6 +49,7 @@ import numpy as np
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ragged import repeat_arange
+from graphsim.runtime.tracks import MAX_ABS_COORDINATE_M
 
 # Padding entries point at a sentinel segment / edge this far away: finite, so no inf - inf = nan
 # reaches an argmin, and its squared distance (~1e60) stays far below float64 overflow.
@@ -89,6 +90,11 @@ def _ring_array(points: Sequence[pb.Point2], where: str, min_points: int) -> np.
     bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
     if bad.size:
         raise GraphsimInputError(f"{where}[{bad[0]}] has non-finite coordinates {tuple(arr[bad[0]])}")
+    far = np.flatnonzero((np.abs(arr) > MAX_ABS_COORDINATE_M).any(axis=1))
+    if far.size:
+        raise GraphsimInputError(
+            f"{where}[{far[0]}] has coordinates {tuple(arr[far[0]])} beyond the bound of {MAX_ABS_COORDINATE_M:g} m"
+        )
     return arr
 
 

@@ -140,11 +140,29 @@ class Predictor:
 
         Returns:
             (P,) float32 probabilities in [0, 1], in ``inputs.target_track_ids`` order.
+
+        Raises:
+            GraphsimInputError: An input holds NaN or inf (a model fed inf answers with confidence).
         """
         if inputs.num_targets == 0:
             return np.zeros(0, dtype=np.float32)
+        require_finite(inputs)
         (probability,) = self._session.run([OUTPUT_NAME], inputs.feeds())
         return np.asarray(probability, dtype=np.float32).reshape(inputs.num_targets)
+
+
+def require_finite(inputs: GraphInputs) -> None:
+    """Refuse model inputs holding NaN or inf, naming the input and the first such target.
+
+    Raises:
+        GraphsimInputError: Naming the input array and the target's track id.
+    """
+    for name, arr in inputs.feeds().items():
+        if not np.isfinite(arr).all():
+            row = int(np.flatnonzero(~np.isfinite(arr.reshape(arr.shape[0], -1)).all(axis=1))[0])
+            raise GraphsimInputError(
+                f"model input '{name}' of target '{inputs.target_track_ids[row]}' is not finite (refused)"
+            )
 
 
 class DropReason(enum.Enum):

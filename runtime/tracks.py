@@ -19,6 +19,13 @@ from graphsim.runtime.proto import pb
 
 EGO_TRACK_ID = "ego"
 
+# The largest |x| or |y| accepted in a frame or a lane map, m. Map frames are local (a city is a
+# few km across, a UTM easting under 1e6 m); beyond this the float32 model inputs lose the
+# centimetres that velocities are made of, and near 1e38 they overflow to inf.
+MAX_ABS_COORDINATE_M = 1e6
+# The largest box length or width accepted, m (the longest road vehicles are tens of metres).
+MAX_SIZE_M = 1e3
+
 
 class Category(enum.IntEnum):
     """Road-user class; values equal the ``graphsim.v1.Category`` protobuf enum."""
@@ -86,6 +93,7 @@ def frame_from_proto(msg: pb.TrackedObjects, max_objects: int | None = None) -> 
 
     Raises:
         GraphsimInputError: Naming the frame, track and field for non-finite coordinates,
+            coordinates beyond :data:`MAX_ABS_COORDINATE_M` or sizes beyond :data:`MAX_SIZE_M`,
             unknown or unspecified categories, duplicate track ids, too many objects or a
             timestamp beyond int64.
     """
@@ -124,6 +132,17 @@ def frame_from_proto(msg: pb.TrackedObjects, max_objects: int | None = None) -> 
         bad_row = int(np.flatnonzero(negative.any(axis=0))[0])
         raise GraphsimInputError(
             f"frame {timestamp_ns}: track '{track_ids[bad_row]}' has a negative 'length' or 'width'"
+        )
+    too_far = np.abs(values[0:2]) > MAX_ABS_COORDINATE_M
+    too_big = values[3:5] > MAX_SIZE_M
+    if too_far.any() or too_big.any():
+        out_of_range = np.concatenate([too_far, np.zeros_like(too_far[:1]), too_big])  # rows x, y, yaw, length, width
+        bad_row, bad_col = np.argwhere(out_of_range.T)[0]
+        field = ("x", "y", "yaw", "length", "width")[bad_col]
+        bound = MAX_ABS_COORDINATE_M if bad_col < 2 else MAX_SIZE_M
+        raise GraphsimInputError(
+            f"frame {timestamp_ns}: track '{track_ids[bad_row]}' field '{field}' = {values[bad_col, bad_row]:g} "
+            f"is beyond the bound of {bound:g} m"
         )
     if len(set(track_ids)) != n:
         seen: set[str] = set()

@@ -398,6 +398,8 @@ NAN = math.nan
         ([lane("a", [(0, 0)])], [], r"lane 'a' \(lanes\[0\]\) field 'centerline': has 1 points"),
         ([lane("a", [(0, 0), (NAN, 1)])], [], r"lane 'a' .*field 'centerline'\[1\] has non-finite"),
         ([lane("a", [(0, 0), (math.inf, 1)])], [], r"lane 'a' .*field 'centerline'\[1\] has non-finite"),
+        ([lane("a", [(0, 0), (1e300, 1)])], [], r"lane 'a' .*'centerline'\[1\] has .* beyond the bound of 1e\+06"),
+        ([], [polygon("p", [(0, 0), (1, 0), (0, -3e6)])], r"drivable_areas\[0\] .*field 'points'\[2\] has .* beyond"),
         (
             [lane("a", [(0, 0), (1, 0)]), lane("a", [(0, 1), (1, 1)])],
             [],
@@ -413,6 +415,8 @@ NAN = math.nan
         "one-point",
         "nan-point",
         "inf-point",
+        "huge-point",
+        "far-polygon-point",
         "duplicate-id",
         "empty-id",
         "negative-width",

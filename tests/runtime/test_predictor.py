@@ -57,6 +57,20 @@ def test_predictor_matches_a_direct_session_run(predictor, lane_map):
     np.testing.assert_allclose(probs, direct, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("bad", [math.inf, -math.inf, math.nan])
+def test_non_finite_model_inputs_are_refused_naming_input_and_target(predictor, lane_map, bad):
+    import dataclasses
+
+    from graphsim.runtime.tracks import frame_from_proto
+
+    frames = [frame_from_proto(f) for f in scene(frames=5)]
+    inputs = Preprocessor(lane_map, predictor.metadata.preprocess).prepare_frames(frames)
+    ego = inputs.ego_dynamics.copy()
+    ego[1, 2, 0] = bad  # what float32 made of a pedestrian 1e300 m away before coordinates were bounded
+    with pytest.raises(GraphsimInputError, match=f"'ego_dynamics' of target '{inputs.target_track_ids[1]}'"):
+        predictor.predict(dataclasses.replace(inputs, ego_dynamics=ego))
+
+
 def test_missing_default_model_names_the_file(monkeypatch, tmp_path):
     missing = tmp_path / "models" / "graphsim_default.onnx"
     monkeypatch.setattr(predictor_module, "default_model_path", lambda: missing)

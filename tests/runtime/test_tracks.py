@@ -5,7 +5,7 @@ import pytest
 
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
-from graphsim.runtime.tracks import Category, frame_from_proto, window_from_frames
+from graphsim.runtime.tracks import MAX_ABS_COORDINATE_M, Category, frame_from_proto, window_from_frames
 from tests.runtime.helpers import frame, obj
 
 
@@ -28,12 +28,34 @@ def test_frame_from_proto_puts_the_ego_first():
         ([obj("p1", pb.PEDESTRIAN, 0.0, 0.0), obj("p1", pb.VEHICLE, 1.0, 0.0)], "duplicate field 'track_id' 'p1'"),
         ([obj("ego", pb.PEDESTRIAN, 0.0, 0.0)], "duplicate field 'track_id' 'ego'"),
         ([obj("p1", pb.PEDESTRIAN, 0.0, 0.0, length=-1.0)], "'p1' has a negative"),
+        ([obj("p1", pb.PEDESTRIAN, 1e300, 0.0)], "'p1' field 'x' = 1e\\+300 is beyond the bound of 1e\\+06 m"),
+        ([obj("p1", pb.PEDESTRIAN, 0.0, -2e6)], "'p1' field 'y' = -2e\\+06 is beyond the bound"),
+        ([obj("p1", pb.PEDESTRIAN, 0.0, 0.0, length=1e30)], "'p1' field 'length' = 1e\\+30 is beyond"),
     ],
-    ids=["nan-x", "inf-y", "nan-yaw", "unspecified-category", "unknown-category", "duplicate-id", "ego-id", "neg-size"],
+    ids=[
+        "nan-x",
+        "inf-y",
+        "nan-yaw",
+        "unspecified-category",
+        "unknown-category",
+        "duplicate-id",
+        "ego-id",
+        "neg-size",
+        "huge-x",
+        "far-y",
+        "huge-length",
+    ],
 )
 def test_bad_frames_raise_one_clear_error(objects, fragment):
     with pytest.raises(GraphsimInputError, match=fragment):
         frame_from_proto(frame(7, (0.0, 0.0), objects))
+
+
+def test_coordinates_at_the_bound_are_accepted_and_the_ego_is_checked_too():
+    edge = frame_from_proto(frame(7, (MAX_ABS_COORDINATE_M, -MAX_ABS_COORDINATE_M), [obj("p1", pb.PEDESTRIAN, 0, 0)]))
+    assert edge.xy_m[0].tolist() == [MAX_ABS_COORDINATE_M, -MAX_ABS_COORDINATE_M]
+    with pytest.raises(GraphsimInputError, match="track 'ego' field 'x'"):
+        frame_from_proto(frame(7, (1e300, 0.0), []))
 
 
 def test_missing_ego_is_an_error():
