@@ -34,6 +34,7 @@ from mcap.writer import CompressionType, Writer
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.foxglove_scene import TOPIC_SCENE, TOPIC_SCENE_MAP, map_scene, pedestrian_scene
 from graphsim.runtime.logio import TOPIC_CROSSING, TOPIC_MAP, TOPIC_TRACKS, file_descriptor_set, partial_path
+from graphsim.runtime.mapgeometry import drop_degenerate
 from graphsim.runtime.predictor import FrameRejectedError, Predictor, StateConfig, VehicleState
 from graphsim.runtime.proto import pb
 from graphsim.runtime.timing import TimingStats
@@ -90,6 +91,8 @@ class AnnotateSummary:
         predictions: Pedestrian predictions written.
         positives: Of which ``crossing`` is true.
         dropped: Refused tracks frames by reason (``BadFramePolicy.SKIP``).
+        dropped_geometry: Degenerate map elements left out, by layer (``lanes``,
+            ``drivable_areas``, ``crosswalks``), summed over logs.
         timing: Per-frame stage times.
         wall_s: Wall time of the annotation, s.
     """
@@ -101,6 +104,7 @@ class AnnotateSummary:
     predictions: int = 0
     positives: int = 0
     dropped: dict[str, int] = field(default_factory=dict)
+    dropped_geometry: dict[str, int] = field(default_factory=dict)
     timing: TimingStats = field(default_factory=TimingStats)
     wall_s: float = 0.0
 
@@ -113,6 +117,10 @@ class AnnotateSummary:
         self.predictions += other.predictions
         self.positives += other.positives
         self.dropped = dict(Counter(self.dropped) + Counter(other.dropped))
+        self.dropped_geometry = {
+            k: self.dropped_geometry.get(k, 0) + other.dropped_geometry.get(k, 0)
+            for k in sorted({*self.dropped_geometry, *other.dropped_geometry})
+        }
         self.timing.extend(other.timing)
 
     def to_dict(self) -> dict[str, Any]:
@@ -125,6 +133,7 @@ class AnnotateSummary:
             "predictions": self.predictions,
             "positives": self.positives,
             "dropped": self.dropped,
+            "dropped_geometry": self.dropped_geometry,
             "latency": self.timing.summary(),
             "wall_s": self.wall_s,
             "frames_per_s": self.frames / self.wall_s if self.wall_s > 0 else float("nan"),
@@ -398,6 +407,7 @@ def annotate_file(
             raise
     summary = annotator.summary
     summary.pedestrians = len(annotator.pedestrian_ids)
+    summary.dropped_geometry = drop_degenerate(lane_map)[1].as_counts()
     summary.outputs = [str(dst)]
     summary.wall_s = time.perf_counter() - start
     return summary

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.mapgeometry import DroppedGeometry, drop_degenerate
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ragged import repeat_arange
 
@@ -713,6 +714,7 @@ class LaneIndex:
         drivable_areas: Index of the drivable-area polygons.
         crosswalks: Index of the crosswalk polygons.
         search_radius_m: Exactness radius of the nearest-segment grid (see the module docstring).
+        dropped_geometry: Degenerate elements :meth:`from_proto` dropped (none when built directly).
     """
 
     def __init__(
@@ -782,6 +784,7 @@ class LaneIndex:
         self.drivable_areas = drivable_areas
         self.crosswalks = crosswalks
         self.search_radius_m = float(radius_m)
+        self.dropped_geometry = DroppedGeometry()
         self._centerlines = tuple(lines)
         self._segs = _Segments.from_centerlines(lines)
         self.lane_width_m = width
@@ -828,11 +831,18 @@ class LaneIndex:
                 are dropped with a warning and listed in :attr:`dangling_references`, because a map
                 excerpt (AV2 log maps) references lanes outside it.
 
+        Degenerate elements (zero-length lanes, polygons with fewer than 3 distinct points or zero
+        area) are dropped with one warning and counted in :attr:`dropped_geometry`
+        (:func:`graphsim.runtime.mapgeometry.drop_degenerate`).
+
         Raises:
             GraphsimInputError: Naming the lane (or polygon) id and field: an empty or duplicate lane
-                id, fewer than 2 centreline points, non-finite coordinates, a negative or non-finite
-                width, a polygon with fewer than 3 points, and (``strict``) an unknown lane reference.
+                id, non-finite coordinates, a negative or non-finite width, and (``strict``) an
+                unknown lane reference.
         """
+        lane_map, dropped_geometry = drop_degenerate(lane_map)
+        if dropped_geometry.total:
+            warnings.warn(dropped_geometry.message(), stacklevel=2)
         index_of: dict[str, int] = {}
         for i, lane in enumerate(lane_map.lanes):
             if not lane.id:
@@ -866,7 +876,7 @@ class LaneIndex:
                 f"e.g. lane '{dangling[0][0]}' field '{dangling[0][1]}' -> '{dangling[0][2]}'",
                 stacklevel=2,
             )
-        return cls(
+        index = cls(
             lane_ids=[lane.id for lane in lane_map.lanes],
             centerlines_m=lines,
             widths_m=[lane.width for lane in lane_map.lanes],
@@ -877,6 +887,8 @@ class LaneIndex:
             search_radius_m=search_radius_m,
             dangling_references=dangling,
         )
+        index.dropped_geometry = dropped_geometry
+        return index
 
     @property
     def num_lanes(self) -> int:

@@ -81,6 +81,70 @@ def split_files(files: Sequence[str], fractions: Sequence[float]) -> dict[str, l
     return out
 
 
+def family_split(families: Sequence[str], test_family: str, fractions: Sequence[float]) -> list[str]:
+    """Leave-one-family-out split of ordered items (scenes) with the given layout families.
+
+    The items of ``test_family`` are the whole test split; the others, in order, split into
+    train / val with the train and val shares of ``fractions`` (renormalised, no test share) by
+    the rule of :func:`split_sizes`.
+
+    Args:
+        families: Per item, its family name.
+        test_family: The family left out (held out for testing).
+        fractions: (train, val, test) shares; the test share is ignored.
+
+    Raises:
+        GraphsimInputError: No item has ``test_family`` (the message lists the families present).
+    """
+    check_split_fractions(fractions)
+    if test_family not in families:
+        have = ", ".join(sorted(set(families))) or "none"
+        raise GraphsimInputError(f"test family '{test_family}' has no scene (families present: {have})")
+    train, val = float(fractions[0]), float(fractions[1])
+    rest = (train / (train + val), val / (train + val), 0.0) if train + val > 0 else (1.0, 0.0, 0.0)
+    others = [i for i, f in enumerate(families) if f != test_family]
+    out = ["test"] * len(families)
+    for k, i in enumerate(others):
+        out[i] = split_of_index(k, len(others), rest)
+    return out
+
+
+def manifest_family_splits(manifest: Any, test_family: str, where: str) -> dict[str, list[str]]:
+    """A ``graphsim sim`` manifest's logs re-split leaving ``test_family`` out (see :func:`family_split`).
+
+    Uses each scene's ``layout.family``, its logs' ``file`` and the manifest's ``config.split``.
+
+    Raises:
+        GraphsimInputError: Naming ``where`` (the manifest's path) and the field, when the manifest
+            has no per-scene layout family (not a generated benchmark) or lacks the family.
+    """
+    scenes = manifest.get("scenes") if isinstance(manifest, dict) else None
+    if not isinstance(scenes, list):
+        raise GraphsimInputError(f"{where}: field 'scenes' is missing; a family split needs a generated benchmark")
+    families, files = [], []
+    for i, scene in enumerate(scenes):
+        layout = scene.get("layout") if isinstance(scene, dict) else None
+        family = layout.get("family") if isinstance(layout, dict) else None
+        if not isinstance(family, str):
+            raise GraphsimInputError(
+                f"{where}: field 'scenes[{i}].layout.family' is missing; a family split needs a generated benchmark"
+            )
+        families.append(family)
+        files.append([log["file"] for log in scene.get("logs", [])])
+    try:
+        fractions = tuple(float(f) for f in manifest["config"]["split"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise GraphsimInputError(f"{where}: field 'config.split' must be three shares") from exc
+    try:
+        split = family_split(families, test_family, fractions)
+    except GraphsimInputError as exc:
+        raise GraphsimInputError(f"{where}: {exc}") from None
+    out: dict[str, list[str]] = {s: [] for s in SPLITS}
+    for s, names in zip(split, files, strict=True):
+        out[s].extend(names)
+    return out
+
+
 def count_windows(
     timestamps_ns: np.ndarray,
     labels: Iterable[pb.PedestrianLabel],

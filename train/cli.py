@@ -34,6 +34,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ignore-manifest", action="store_true", help="split 70/30 by pedestrian even when manifest.json exists"
     )
+    parser.add_argument(
+        "--test-family",
+        default=None,
+        help="leave-one-family-out: this layout family of a `graphsim sim` benchmark is the test split",
+    )
     parser.add_argument("--cache-dir", type=Path, default=None, help="prepared-window cache (default ~/.cache)")
     parser.add_argument("--no-cache", action="store_true", help="do not read or write the window cache")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -69,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
     data_config = load_config(DataConfig, args.data_config) if args.data_config else DataConfig()
     if args.ignore_manifest:
         data_config = dataclasses.replace(data_config, use_manifest=False)
+    if args.test_family is not None:
+        data_config = dataclasses.replace(data_config, test_family=args.test_family)
     cache = None if args.no_cache else (args.cache_dir or default_cache_dir())
     summary = train_run(
         data_dir=args.data,

@@ -68,6 +68,8 @@ class DataConfig:
         train_fraction: Share of pedestrians in the training split when there is no manifest.
         split_seed: Seed of the stratified pedestrian split.
         use_manifest: Use ``manifest.json``'s per-log split when present.
+        test_family: Leave-one-family-out: re-split a generated benchmark's manifest so this
+            layout family is the whole test split (``""``: the manifest's own split).
         fit_scales: Fit :class:`FeatureScales` on the training windows (else keep the config's).
         max_frame_gap: A window whose consecutive frames are more than this many nominal frame
             periods apart is skipped (and counted): speeds assume the nominal grid.
@@ -77,6 +79,7 @@ class DataConfig:
     train_fraction: float = 0.7
     split_seed: int = 0
     use_manifest: bool = True
+    test_family: str = ""
     fit_scales: bool = True
     max_frame_gap: float = 1.5
 
@@ -329,15 +332,17 @@ def load_log(path: Path, data_dir: Path) -> LogData:
     )
 
 
-def read_manifest_splits(data_dir: Path) -> dict[str, Split] | None:
+def read_manifest_splits(data_dir: Path, test_family: str = "") -> dict[str, Split] | None:
     """Per-log splits from ``data_dir/manifest.json``, or ``None`` without a manifest.
 
     The manifest (written by ``graphsim sim``, ``tools/sim/manifest.py``) has a field
     ``"splits"`` mapping ``train`` / ``val`` / ``test`` to lists of log paths relative to the
-    data folder.
+    data folder. With ``test_family``, the splits are derived from its scenes' layout families
+    instead (:func:`graphsim.tools.manifest.manifest_family_splits`).
 
     Raises:
-        GraphsimInputError: The manifest is malformed, names an unknown split or lists a log twice.
+        GraphsimInputError: The manifest is malformed, names an unknown split or lists a log twice,
+            or (``test_family``) has no scene of that family.
     """
     path = data_dir / MANIFEST_NAME
     if not path.is_file():
@@ -347,6 +352,10 @@ def read_manifest_splits(data_dir: Path) -> dict[str, Split] | None:
     except (OSError, ValueError) as exc:
         raise GraphsimInputError(f"{path}: not readable JSON: {exc}") from exc
     splits = data.get("splits") if isinstance(data, dict) else None
+    if test_family:
+        from graphsim.tools.manifest import manifest_family_splits
+
+        splits = manifest_family_splits(data, test_family, str(path))
     if not isinstance(splits, dict):
         raise GraphsimInputError(f"{path}: field 'splits' must map train/val/test to lists of log files")
     out: dict[str, Split] = {}
@@ -609,7 +618,7 @@ def prepare_dataset(
         if entry.is_file():
             return _load_cache(entry)
 
-    manifest = read_manifest_splits(data_dir) if data_config.use_manifest else None
+    manifest = read_manifest_splits(data_dir, data_config.test_family) if data_config.use_manifest else None
     logs = [load_log(p, data_dir) for p in tqdm(logs_paths, desc="read logs", unit="log", disable=not progress)]
     pending, stats = _sample(logs, manifest, data_config, preprocess)
     if not pending.windows:

@@ -26,6 +26,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ignore-manifest", action="store_true", help="split 70/30 by pedestrian even when manifest.json exists"
     )
+    parser.add_argument(
+        "--test-family",
+        default=None,
+        help="leave-one-family-out: this layout family of a `graphsim sim` benchmark is the test split",
+    )
     parser.add_argument("--cache-dir", type=Path, default=None, help="prepared-window cache (default ~/.cache)")
     parser.add_argument("--no-cache", action="store_true", help="do not read or write the window cache")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -43,6 +48,8 @@ def _data_config(args: argparse.Namespace) -> DataConfig | None:
     config = load_config(DataConfig, args.data_config) if args.data_config else None
     if args.ignore_manifest:
         config = dataclasses.replace(config or DataConfig(), use_manifest=False)
+    if args.test_family is not None:
+        config = dataclasses.replace(config or DataConfig(), test_family=args.test_family)
     return config
 
 
@@ -103,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
         cache_dir=cache,
         batch_size=args.batch_size,
         progress=not args.no_progress,
+        test_family=args.test_family,
     )
     out = args.out or (args.model / "eval.json" if args.model.is_dir() else args.model.with_suffix(".eval.json"))
     write_report(report, out)

@@ -128,8 +128,11 @@ def evaluate_model(
     cache_dir: Path | None = None,
     batch_size: int = 256,
     progress: bool = True,
+    test_family: str | None = None,
 ) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
     """Score ``model`` on ``data_dir``'s ``split`` windows (``None``: all windows).
+
+    ``test_family`` replaces the split settings' ``test_family`` (leave-one-family-out).
 
     Returns:
         (report, labels, probabilities): the JSON-ready report (metrics, model, data, counts)
@@ -137,6 +140,8 @@ def evaluate_model(
     """
     scorer = load_scorer(model)
     dc = eval_data_config(scorer, data_config)
+    if test_family is not None:
+        dc = dataclasses.replace(dc, test_family=test_family)
     data = prepare_dataset(data_dir, scorer.preprocess, dc, cache_dir, progress, None if split is None else [split])
     sets = list(data.splits.values()) if split is None else [data.get(split)]
     labels = np.concatenate([ws.labels for ws in sets])

@@ -395,7 +395,6 @@ NAN = math.nan
 @pytest.mark.parametrize(
     ("lanes", "drivable", "match"),
     [
-        ([lane("a", [(0, 0)])], [], r"lane 'a' \(lanes\[0\]\) field 'centerline': has 1 points"),
         ([lane("a", [(0, 0), (NAN, 1)])], [], r"lane 'a' .*field 'centerline'\[1\] has non-finite"),
         ([lane("a", [(0, 0), (math.inf, 1)])], [], r"lane 'a' .*field 'centerline'\[1\] has non-finite"),
         (
@@ -406,18 +405,15 @@ NAN = math.nan
         ([lane("", [(0, 0), (1, 0)])], [], r"lanes\[0\] field 'id' is empty"),
         ([lane("a", [(0, 0), (1, 0)], width=-1.0)], [], r"lane 'a' .*field 'width'"),
         ([lane("a", [(0, 0), (1, 0)], width=NAN)], [], r"lane 'a' .*field 'width'"),
-        ([], [polygon("p", [(0, 0), (1, 0)])], r"drivable_areas\[0\] \(id 'p'\) field 'points': has 2 points"),
         ([], [polygon("p", [(0, 0), (1, 0), (NAN, 1)])], r"drivable_areas\[0\] \(id 'p'\) field 'points'\[2\]"),
     ],
     ids=[
-        "one-point",
         "nan-point",
         "inf-point",
         "duplicate-id",
         "empty-id",
         "negative-width",
         "nan-width",
-        "polygon-two-points",
         "polygon-nan",
     ],
 )

@@ -18,9 +18,10 @@ from graphsim.runtime.protocol import ProtocolConfig
 from graphsim.tools.manifest import removing_new_logs_on_failure, split_of_index, write_manifest
 from graphsim.tools.sim.config import SimConfig, steps_of
 from graphsim.tools.sim.demand import write_demand
+from graphsim.tools.sim.layouts import draw_layout, family_of_scene
 from graphsim.tools.sim.manifest import LOG_SUBDIR, SceneRecord, build_manifest
-from graphsim.tools.sim.mapexport import export_lane_map
-from graphsim.tools.sim.network import build_networks, draw_network
+from graphsim.tools.sim.mapexport import export_lane_map_counted
+from graphsim.tools.sim.network import build_networks
 from graphsim.tools.sim.runner import RunSpec, run_scenario, sumo_file_args
 from graphsim.tools.sim.sumonet import read_net
 
@@ -41,7 +42,9 @@ def simulate_scene(
     net_rng = np.random.default_rng([config.seed, scene, 1])
     demand_rng = np.random.default_rng([config.seed, scene, 2])
     s_seed = sumo_seed(config.seed, scene)
-    nets = build_networks(draw_network(net_rng, config.network), work_dir, s_seed)
+    family = family_of_scene(config.network.families, scene)
+    layout = draw_layout(net_rng, config.network, family, work_dir, s_seed)
+    nets = build_networks(layout.spec, work_dir, s_seed)
     sim_net = read_net(nets.sim_net)
     end_s = config.warmup_s + config.duration_s
     routes, additional = write_demand(demand_rng, sim_net, config.demand, end_s, work_dir)
@@ -58,9 +61,8 @@ def simulate_scene(
         perception=config.perception,
         labels=config.labels,
     )
-    result = run_scenario(
-        spec, sim_net, export_lane_map(read_net(nets.map_net)), progress=None if bar is None else bar.update
-    )
+    lane_map, geometry = export_lane_map_counted(read_net(nets.map_net))
+    result = run_scenario(spec, sim_net, lane_map, progress=None if bar is None else bar.update)
     return SceneRecord(
         scene=scene,
         split=split_of_index(scene, config.scenes, config.split),
@@ -68,6 +70,8 @@ def simulate_scene(
         sumo_seed=s_seed,
         result=result,
         log_subdir=LOG_SUBDIR,
+        layout={"family": layout.family.value, "params": layout.params},
+        map_geometry=geometry.as_dict(),
     )
 
 

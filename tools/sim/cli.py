@@ -13,6 +13,7 @@ from graphsim.runtime.errors import GraphsimInputError
 from graphsim.tools.manifest import prepare_output_dir
 from graphsim.tools.sim.config import SimConfig
 from graphsim.tools.sim.manifest import LOG_SUBDIR
+from graphsim.tools.sim.presets import preset
 from graphsim.tools.sim.runner import load_libsumo
 
 
@@ -25,6 +26,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sumocfg", type=Path, default=None, help="record an existing SUMO scenario instead")
     parser.add_argument("--duration", type=float, default=None, help="recorded simulated seconds per scene")
     parser.add_argument("--egos", type=int, default=None, help="most ego vehicles per scene")
+    parser.add_argument(
+        "--preset", default=None, help="a named SimConfig: 'diverse' (the default benchmark) or 'grid' (grid-only)"
+    )
+    parser.add_argument(
+        "--test-family", default=None, help="leave-one-family-out: this layout family is the whole test split"
+    )
+    parser.add_argument(
+        "--families", default=None, help="comma-separated layout families, assigned round-robin to scenes"
+    )
     parser.add_argument("--no-noise", action="store_true", help="no Gaussian position noise (ground-truth positions)")
     parser.add_argument("--no-dropouts", action="store_true", help="no track dropouts")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -36,12 +46,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
     """The run's :class:`SimConfig`: the config file (or defaults) with command-line overrides."""
-    config = load_config(SimConfig, args.config) if args.config is not None else SimConfig()
+    if args.config is not None and args.preset is not None:
+        raise GraphsimInputError("give --config or --preset, not both")
+    if args.config is not None:
+        config = load_config(SimConfig, args.config)
+    else:
+        config = preset(args.preset) if args.preset is not None else SimConfig()
+    if args.families is not None:
+        families = tuple(f.strip() for f in args.families.split(",") if f.strip())
+        config = dataclasses.replace(config, network=dataclasses.replace(config.network, families=families))
     overrides = {
         "scenes": args.scenes,
         "seed": args.seed,
         "duration_s": args.duration,
         "egos_per_scene": args.egos,
+        "test_family": args.test_family,
     }
     config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if v is not None})
     perception = config.perception
@@ -56,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
     """Run ``graphsim sim``; prints the manifest's totals as JSON. Exit 1 when no ego log was written."""
     if args.sumocfg is not None and args.scenes is not None:
         raise GraphsimInputError("--scenes does not apply to --sumocfg (a scenario is one scene)")
+    if args.sumocfg is not None and args.test_family is not None:
+        raise GraphsimInputError("--test-family does not apply to --sumocfg (a scenario has no layout family)")
     load_libsumo()
     config = config_from_args(args)
     if args.sumocfg is not None:

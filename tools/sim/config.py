@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.tools.manifest import check_split_fractions
+from graphsim.tools.sim.families import DEFAULT_FAMILIES, FAMILY_NAMES
 
 STEP_LENGTH_S = 0.1  # 10 Hz: the paper's frame rate; SUMO is stepped at exactly this
 
@@ -31,9 +32,11 @@ def _check_prob(name: str, p: float) -> None:
 
 @dataclass(frozen=True)
 class NetworkConfig:
-    """Urban grid networks, varied per scene.
+    """Urban road networks, varied per scene: a layout family per scene, then its streets.
 
     Attributes:
+        families: Layout families (``graphsim.tools.sim.families.LayoutFamily`` values), assigned
+            round-robin by scene index; ``("grid",)`` is the original grid-only benchmark.
         grid_columns: Range of junction columns (inclusive).
         grid_rows: Range of junction rows (inclusive).
         block_length_m: Range of one block's length, drawn per grid gap.
@@ -45,7 +48,28 @@ class NetworkConfig:
         midblock_min_block_m: Shortest block that can get a mid-block crossing.
         sidewalk_width_m: Range of sidewalk widths, drawn per street.
         speed_limits_mps: Speed limits to choose from, per street.
+        heading_deg: Range of the heading every family but ``grid`` is rotated to, deg.
+        shear_deg: Range of an irregular grid's shear (its non-right angle's deviation), deg.
+        jitter_m: Range of an irregular grid's per-scene junction jitter (each junction moves up
+            to this far along x and y), m.
+        curve_prob: Probability an irregular grid's block is curved (shape points on an arc).
+        curve_bulge_m: Range of a curved block's bulge at its middle, m.
+        spider_arms: Range of a spider network's arms.
+        spider_circles: Range of its rings.
+        spider_radius_m: Range of its ring spacing, m.
+        random_iterations: Range of netgenerate's random-network iterations (about its node count).
+        arterial_blocks: Range of an arterial's blocks.
+        arterial_lanes: Range of an arterial's lanes per direction.
+        side_street_depth: Range of a side street's blocks on each side of the arterial (its
+            outermost node is a dead end).
+        t_junction_prob: Probability an arterial junction has a side street on one side only.
+        back_street_prob: Probability two neighbouring side streets are linked by a back street.
+        roundabout_arms: Range of a roundabout's arms.
+        roundabout_radius_m: Range of its ring's radius, m.
+        arm_length_m: Range of a roundabout arm's length, m.
     """
+
+    families: tuple[str, ...] = DEFAULT_FAMILIES
 
     grid_columns: tuple[int, int] = (3, 4)
     grid_rows: tuple[int, int] = (3, 4)
@@ -58,8 +82,50 @@ class NetworkConfig:
     midblock_min_block_m: float = 80.0
     sidewalk_width_m: tuple[float, float] = (2.0, 3.5)
     speed_limits_mps: tuple[float, ...] = (8.33, 11.11, 13.89)
+    heading_deg: tuple[float, float] = (0.0, 180.0)
+    shear_deg: tuple[float, float] = (5.0, 25.0)
+    jitter_m: tuple[float, float] = (3.0, 10.0)
+    curve_prob: float = 0.5
+    curve_bulge_m: tuple[float, float] = (4.0, 12.0)
+    spider_arms: tuple[int, int] = (4, 6)
+    spider_circles: tuple[int, int] = (2, 3)
+    spider_radius_m: tuple[float, float] = (70.0, 100.0)
+    random_iterations: tuple[int, int] = (14, 22)
+    arterial_blocks: tuple[int, int] = (3, 4)
+    arterial_lanes: tuple[int, int] = (2, 3)
+    side_street_depth: tuple[int, int] = (1, 2)
+    t_junction_prob: float = 0.35
+    back_street_prob: float = 0.7
+    roundabout_arms: tuple[int, int] = (3, 5)
+    roundabout_radius_m: tuple[float, float] = (14.0, 22.0)
+    arm_length_m: tuple[float, float] = (80.0, 130.0)
 
     def __post_init__(self) -> None:
+        if not self.families or len(set(self.families)) != len(self.families):
+            raise GraphsimInputError(f"sim config 'families' must name distinct families, got {self.families}")
+        for name in self.families:
+            if name not in FAMILY_NAMES:
+                raise GraphsimInputError(
+                    f"sim config 'families': unknown family '{name}' (known: {', '.join(sorted(FAMILY_NAMES))})"
+                )
+        _check_range("heading_deg", *self.heading_deg, minimum=-360.0)
+        _check_range("shear_deg", *self.shear_deg)
+        _check_range("jitter_m", *self.jitter_m)
+        _check_range("curve_bulge_m", *self.curve_bulge_m)
+        _check_range("spider_arms", *self.spider_arms, minimum=3)
+        _check_range("spider_circles", *self.spider_circles, minimum=1)
+        _check_range("spider_radius_m", *self.spider_radius_m, minimum=30.0)
+        _check_range("random_iterations", *self.random_iterations, minimum=2)
+        _check_range("arterial_blocks", *self.arterial_blocks, minimum=2)
+        _check_range("arterial_lanes", *self.arterial_lanes, minimum=1)
+        _check_range("side_street_depth", *self.side_street_depth, minimum=1)
+        _check_range("roundabout_arms", *self.roundabout_arms, minimum=3)
+        _check_range("roundabout_radius_m", *self.roundabout_radius_m, minimum=8.0)
+        _check_range("arm_length_m", *self.arm_length_m, minimum=30.0)
+        if self.shear_deg[1] >= 60.0:
+            raise GraphsimInputError(f"sim config 'shear_deg' must stay below 60, got {self.shear_deg}")
+        for name in ("curve_prob", "back_street_prob", "t_junction_prob"):
+            _check_prob(name, getattr(self, name))
         _check_range("grid_columns", *self.grid_columns, minimum=2)
         _check_range("grid_rows", *self.grid_rows, minimum=2)
         _check_range("block_length_m", *self.block_length_m, minimum=30.0)
@@ -187,13 +253,16 @@ class SimConfig:
         ego_min_frames: Logs of egos that leave sooner are dropped (and counted in the manifest).
         split: Fractions of scenes for train / val / test (fixed by scene index; a bring-your-own
             scenario splits its ego logs instead), see :func:`graphsim.tools.manifest.split_sizes`.
+        test_family: Leave-one-family-out: the scenes of this layout family are the whole test
+            split and the others split into train / val by scene with ``split``'s train and val
+            shares (``""``: split by scene). See :func:`graphsim.tools.manifest.family_split`.
         network: Network generation.
         demand: Traffic demand.
         perception: What each ego perceives.
         labels: The crossing label.
     """
 
-    scenes: int = 8
+    scenes: int = 14
     seed: int = 0
     duration_s: float = 150.0
     warmup_s: float = 20.0
@@ -201,6 +270,7 @@ class SimConfig:
     ego_min_route_m: float = 250.0
     ego_min_frames: int = 50
     split: tuple[float, float, float] = (0.7, 0.15, 0.15)
+    test_family: str = ""
     network: NetworkConfig = field(default_factory=NetworkConfig)
     demand: DemandConfig = field(default_factory=DemandConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
@@ -214,3 +284,8 @@ class SimConfig:
         if self.seed < 0:
             raise GraphsimInputError(f"sim config 'seed' must be >= 0, got {self.seed}")
         check_split_fractions(self.split, "sim config 'split'")
+        if self.test_family and self.test_family not in self.network.families:
+            raise GraphsimInputError(
+                f"sim config 'test_family': '{self.test_family}' is not one of the benchmark's families "
+                f"({', '.join(self.network.families)})"
+            )

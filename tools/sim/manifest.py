@@ -13,7 +13,7 @@ from typing import Any
 from graphsim.runtime import __version__
 from graphsim.runtime.configio import to_dict
 from graphsim.runtime.protocol import ProtocolConfig
-from graphsim.tools.manifest import SPLITS, split_files
+from graphsim.tools.manifest import SPLITS, family_split, split_files
 from graphsim.tools.sim.runner import RunResult, load_libsumo
 
 LOG_SUBDIR = "logs"
@@ -27,8 +27,8 @@ COUNT_KEYS = (
     "positive_windows",
     "negative_windows",
 )
-# bumped whenever the same arguments would produce different logs
-SIM_GENERATOR_VERSION = 1
+# bumped whenever the same arguments would produce different logs (2: layout families)
+SIM_GENERATOR_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,9 @@ class SceneRecord:
         sumo_seed: SUMO's seed of the scene.
         result: What the run wrote.
         log_subdir: Folder of its logs, relative to the dataset folder.
+        layout: ``{"family": name, "params": {...}}`` of a generated scene (``None``: a scenario).
+        map_geometry: Degenerate map geometry the export dropped / repaired
+            (:class:`~graphsim.tools.sim.mapexport.MapGeometryCounts`).
     """
 
     scene: int
@@ -50,6 +53,8 @@ class SceneRecord:
     sumo_seed: int
     result: RunResult
     log_subdir: str
+    layout: dict[str, Any] | None = None
+    map_geometry: dict[str, int] | None = None
 
 
 def sumo_version() -> str:
@@ -80,6 +85,7 @@ def build_manifest(
          "negative_windows",
          "collisions", "teleports", "discarded_short_logs"), 0,
     )  # fmt: skip
+    geometry: dict[str, int] = {}
     files: list[str] = []
     by_file: dict[str, str] = {}
     for sc in scenes:
@@ -97,6 +103,8 @@ def build_manifest(
         totals["collisions"] += sc.result.collisions
         totals["teleports"] += sc.result.teleports
         totals["discarded_short_logs"] += sc.result.discarded_short_logs
+        for key, value in (sc.map_geometry or {}).items():
+            geometry[key] = geometry.get(key, 0) + value
         scene_items.append(
             {
                 "scene": sc.scene,
@@ -107,10 +115,22 @@ def build_manifest(
                 "teleports": sc.result.teleports,
                 "discarded_short_logs": sc.result.discarded_short_logs,
                 "logs": logs,
+                **({"layout": sc.layout} if sc.layout is not None else {}),
+                **({"map_geometry": sc.map_geometry} if sc.map_geometry is not None else {}),
             }
         )
+    test_family = getattr(config, "test_family", "")
     if log_split is not None:
         splits = split_files(files, log_split)
+    elif test_family:
+        split_of_scene = family_split([sc.layout["family"] for sc in scenes], test_family, config.split)
+        splits = {
+            s: [log["file"] for item, ss in zip(scene_items, split_of_scene, strict=True) if ss == s
+                for log in item["logs"]]
+            for s in SPLITS
+        }  # fmt: skip
+        for item, ss in zip(scene_items, split_of_scene, strict=True):
+            item["split"] = ss
     else:
         splits = {s: [f for f in files if by_file[f] == s] for s in SPLITS}
     split_of = {f: s for s, names in splits.items() for f in names}
@@ -119,6 +139,20 @@ def build_manifest(
             log["split"] = split_of[log["file"]]
     windows = totals["positive_windows"] + totals["negative_windows"]
     totals["positive_window_rate"] = round(totals["positive_windows"] / windows, 4) if windows else 0.0
+    totals["map_geometry"] = dict(sorted(geometry.items()))
+    by_family: dict[str, dict[str, Any]] = {}
+    for sc, item in zip(scenes, scene_items, strict=True):
+        if sc.layout is None:
+            continue
+        fam = by_family.setdefault(sc.layout["family"], dict.fromkeys(("scenes", "logs", *COUNT_KEYS), 0))
+        fam["scenes"] += 1
+        fam["logs"] += len(item["logs"])
+        for log in item["logs"]:
+            for key in COUNT_KEYS:
+                fam[key] += log[key]
+    for fam in by_family.values():
+        w = fam["positive_windows"] + fam["negative_windows"]
+        fam["positive_window_rate"] = round(fam["positive_windows"] / w, 4) if w else 0.0
     return {
         "format": MANIFEST_FORMAT,
         "generator": {
@@ -131,7 +165,9 @@ def build_manifest(
         "protocol": to_dict(protocol),
         "overrides": list(overrides or []),
         "files": files,
-        "split_unit": "log" if log_split is not None else "scene",
+        "split_unit": "log" if log_split is not None else ("family" if test_family else "scene"),
+        "test_family": test_family if log_split is None else "",
+        "families": by_family,
         "splits": splits,
         "scenes": scene_items,
         "totals": totals,

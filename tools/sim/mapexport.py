@@ -6,12 +6,22 @@ drivable-area polygon per carriageway edge and per junction; one crosswalk polyg
 of a *signalised* junction. Left out on purpose: sidewalks, bike lanes, walking areas and
 unsignalised crossings, so a pedestrian's position alone does not give its label away (the
 generated scenes also export from the unsplit map network, see ``network``).
+
+Degenerate geometry (common in imported networks: SUMO gives dead-end junctions a two-point
+outline) is repaired or dropped and counted (:class:`MapGeometryCounts`): repeated points are
+removed; lanes with fewer than 2 distinct points (zero length) and polygons with fewer than 3
+distinct points or zero area are dropped; a self-intersecting junction outline is replaced by
+its convex hull, a self-intersecting edge outline (a sharp bend) by one quadrilateral per
+centreline segment.
 """
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
+
 import numpy as np
 
+from graphsim.runtime.mapgeometry import distinct_points, lane_defect, polygon_defect
 from graphsim.runtime.proto import pb
 from graphsim.tools.sim.sumonet import LaneKind, SumoNet
 
@@ -41,28 +51,143 @@ def offset_polyline(shape_m: np.ndarray, offset_m: float) -> np.ndarray:
     return shape_m + offset_m * normal
 
 
+@dataclass
+class MapGeometryCounts:
+    """What the export dropped and repaired (a scene's ``map_geometry`` in the manifest).
+
+    Attributes:
+        dropped_lanes: Zero-length lanes (fewer than 2 distinct points) left out.
+        dropped_polygons: Polygons with fewer than 3 distinct points or zero area left out.
+        repaired_polygons: Self-intersecting outlines replaced (convex hull, per-segment quads).
+        removed_points: Repeated consecutive points removed.
+    """
+
+    dropped_lanes: int = 0
+    dropped_polygons: int = 0
+    repaired_polygons: int = 0
+    removed_points: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """The counts as plain JSON values."""
+        return asdict(self)
+
+
+def _segments_cross(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Whether segments a–b and c–d ((M, 2) each) properly intersect (touching ends excluded)."""
+
+    def orient(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
+
+    return (orient(a, b, c) * orient(a, b, d) < 0) & (orient(c, d, a) * orient(c, d, b) < 0)
+
+
+def self_intersects(ring_m: np.ndarray) -> bool:
+    """Whether an (n, 2) ring (not closed) has two non-adjacent edges that cross."""
+    n = len(ring_m)
+    if n < 4:
+        return False
+    i, j = np.triu_indices(n, k=2)
+    keep = ~((i == 0) & (j == n - 1))  # the first and last edges share a vertex
+    i, j = i[keep], j[keep]
+    nxt = np.roll(ring_m, -1, axis=0)
+    return bool(_segments_cross(ring_m[i], nxt[i], ring_m[j], nxt[j]).any())
+
+
+def convex_hull(points_m: np.ndarray) -> np.ndarray:
+    """(h, 2) counter-clockwise convex hull of (n, 2) points (Andrew's monotone chain)."""
+    pts = np.unique(points_m, axis=0)
+    if len(pts) < 3:
+        return pts
+
+    def half(seq: np.ndarray) -> list[np.ndarray]:
+        out: list[np.ndarray] = []
+        for p in seq:
+            while len(out) >= 2 and np.cross(out[-1] - out[-2], p - out[-2]) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = half(pts), half(pts[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
 def _points(shape_m: np.ndarray) -> list[pb.Point2]:
     return [pb.Point2(x=round(float(x), 3), y=round(float(y), 3)) for x, y in shape_m]
 
 
-def _polygon(polygon_id: str, ring_m: np.ndarray) -> pb.Polygon:
-    if len(ring_m) > 1 and np.allclose(ring_m[0], ring_m[-1]):
-        ring_m = ring_m[:-1]  # the wire format's rings are not closed
-    return pb.Polygon(id=polygon_id, points=_points(ring_m))
+def _rounded_distinct(shape_m: np.ndarray, closed: bool, counts: MapGeometryCounts) -> np.ndarray:
+    """Points as written (mm) without repeats; counts the removed ones."""
+    rounded = np.round(shape_m, 3)
+    out = distinct_points(rounded, closed=closed)
+    counts.removed_points += len(rounded) - len(out)
+    return out
 
 
-def _edge_outline(net: SumoNet, lane_ids: list[str]) -> np.ndarray:
-    """(K, 2) outline of an edge's carriageway lanes (lowest index is rightmost in SUMO)."""
+def _clean_polygons(
+    polygon_id: str, ring_m: np.ndarray, counts: MapGeometryCounts, segment_quads: np.ndarray | None = None
+) -> list[pb.Polygon]:
+    """The polygons written for one outline: as is, repaired, or none (dropped), counted.
+
+    Args:
+        polygon_id: Its id (repaired per-segment quads get ``#k`` suffixes).
+        ring_m: (n, 2) outline, m.
+        counts: Updated.
+        segment_quads: (S, 4, 2) per-segment quadrilaterals replacing a self-intersecting outline
+            (``None``: its convex hull replaces it).
+    """
+    ring = _rounded_distinct(ring_m, True, counts)
+    if polygon_defect(ring) is not None:
+        counts.dropped_polygons += 1
+        return []
+    if not self_intersects(ring):
+        return [pb.Polygon(id=polygon_id, points=_points(ring))]
+    counts.repaired_polygons += 1
+    if segment_quads is None:
+        return [pb.Polygon(id=polygon_id, points=_points(convex_hull(ring)))]
+    out = []
+    for k, quad in enumerate(segment_quads):
+        q = distinct_points(np.round(quad, 3), closed=True)
+        if polygon_defect(q) is None and not self_intersects(q):
+            out.append(pb.Polygon(id=f"{polygon_id}#{k}", points=_points(q)))
+    return out
+
+
+def _edge_sides(net: SumoNet, lane_ids: list[str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(K, 2) right and left borders of an edge's carriageway lanes (lowest index is rightmost in
+    SUMO), or ``None`` when a lane has zero length."""
     right = net.lanes[lane_ids[0]]
     left = net.lanes[lane_ids[-1]]
-    right_side = offset_polyline(right.shape_m, -right.width_m / 2)
-    left_side = offset_polyline(left.shape_m, left.width_m / 2)
-    return np.concatenate([right_side, left_side[::-1]])
+    r_shape, l_shape = distinct_points(right.shape_m), distinct_points(left.shape_m)
+    if len(r_shape) < 2 or len(l_shape) < 2:
+        return None
+    return offset_polyline(r_shape, -right.width_m / 2), offset_polyline(l_shape, left.width_m / 2)
+
+
+def _side_quads(right_m: np.ndarray, left_m: np.ndarray) -> np.ndarray | None:
+    """(K - 1, 4, 2) per-segment quadrilaterals between two borders of equal length K, else ``None``."""
+    if len(right_m) != len(left_m):
+        return None
+    return np.stack([right_m[:-1], right_m[1:], left_m[1:], left_m[:-1]], axis=1)
 
 
 def export_lane_map(net: SumoNet) -> pb.LaneMap:
     """Export a parsed network's lane map (deterministic: everything sorted by id)."""
-    lane_ids = sorted(lid for lid, ln in net.lanes.items() if ln.kind in _LANE_KINDS and len(ln.shape_m) >= 2)
+    return export_lane_map_counted(net)[0]
+
+
+def export_lane_map_counted(net: SumoNet) -> tuple[pb.LaneMap, MapGeometryCounts]:
+    """Export a parsed network's lane map, and what degenerate geometry was dropped or repaired."""
+    counts = MapGeometryCounts()
+    shapes: dict[str, np.ndarray] = {}
+    for lid, ln in net.lanes.items():
+        if ln.kind not in _LANE_KINDS:
+            continue
+        shape = _rounded_distinct(ln.shape_m, False, counts)
+        if lane_defect(shape) is not None:
+            counts.dropped_lanes += 1
+            continue
+        shapes[lid] = shape
+    lane_ids = sorted(shapes)
     exported = set(lane_ids)
     successors: dict[str, set[str]] = {lid: set() for lid in lane_ids}
     predecessors: dict[str, set[str]] = {lid: set() for lid in lane_ids}
@@ -77,7 +202,7 @@ def export_lane_map(net: SumoNet) -> pb.LaneMap:
         lane_map.lanes.append(
             pb.Lane(
                 id=lid,
-                centerline=_points(ln.shape_m),
+                centerline=_points(shapes[lid]),
                 width=ln.width_m,
                 successors=sorted(successors[lid]),
                 predecessors=sorted(predecessors[lid]),
@@ -88,13 +213,20 @@ def export_lane_map(net: SumoNet) -> pb.LaneMap:
         if edge.function != "normal":
             continue
         road = [lid for lid in edge.lane_ids if net.lanes[lid].kind == LaneKind.CARRIAGEWAY]
-        if road and all(len(net.lanes[lid].shape_m) >= 2 for lid in road):
-            lane_map.drivable_areas.append(_polygon(f"edge:{edge_id}", _edge_outline(net, road)))
+        if not road:
+            continue
+        sides = _edge_sides(net, road)
+        if sides is None:
+            counts.dropped_polygons += 1
+            continue
+        right, left = sides
+        outline = np.concatenate([right, left[::-1]])
+        lane_map.drivable_areas.extend(_clean_polygons(f"edge:{edge_id}", outline, counts, _side_quads(right, left)))
     junction_lanes = {net.lanes[lid].edge_id[1:].rsplit("_", 1)[0] for lid in lane_ids if lid.startswith(":")}
     for jid in sorted(net.junctions):
         j = net.junctions[jid]
-        if jid in junction_lanes and len(j.shape_m) >= 3:
-            lane_map.drivable_areas.append(_polygon(f"junction:{jid}", j.shape_m))
+        if jid in junction_lanes:
+            lane_map.drivable_areas.extend(_clean_polygons(f"junction:{jid}", j.shape_m, counts))
     for edge_id in sorted(net.edges):
         edge = net.edges[edge_id]
         if edge.function != "crossing":
@@ -104,8 +236,11 @@ def export_lane_map(net: SumoNet) -> pb.LaneMap:
             continue
         for lid in edge.lane_ids:
             ln = net.lanes[lid]
-            ring = np.concatenate(
-                [offset_polyline(ln.shape_m, -ln.width_m / 2), offset_polyline(ln.shape_m, ln.width_m / 2)[::-1]]
-            )
-            lane_map.crosswalks.append(_polygon(f"crossing:{lid}", ring))
-    return lane_map
+            shape = distinct_points(ln.shape_m)
+            if len(shape) < 2:
+                counts.dropped_polygons += 1
+                continue
+            right, left = offset_polyline(shape, -ln.width_m / 2), offset_polyline(shape, ln.width_m / 2)
+            ring = np.concatenate([right, left[::-1]])
+            lane_map.crosswalks.extend(_clean_polygons(f"crossing:{lid}", ring, counts, _side_quads(right, left)))
+    return lane_map, counts

@@ -80,6 +80,10 @@ class BlockSpec:
         street: The street's attributes.
         midblock_fraction: Where along the block the mid-block crossing lies, or ``None``.
         midblock_priority: Whether vehicles must yield at the mid-block crossing (a zebra).
+        shape_m: Inner shape points of a curved block, from ``from_node`` to ``to_node``, m
+            (empty: a straight block).
+        junction_crossings: Whether the junctions at its ends carry a crossing over it (not over
+            a roundabout's ring).
     """
 
     from_node: str
@@ -87,6 +91,8 @@ class BlockSpec:
     street: StreetSpec
     midblock_fraction: float | None
     midblock_priority: bool
+    shape_m: tuple[tuple[float, float], ...] = ()
+    junction_crossings: bool = True
 
 
 @dataclass(frozen=True)
@@ -160,6 +166,32 @@ def _midblock_id(block: BlockSpec) -> str:
     return f"m_{block.from_node}_{block.to_node}"
 
 
+def split_polyline(points_m: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cut a polyline at ``fraction`` of its length.
+
+    Args:
+        points_m: (K >= 2, 2) polyline, m.
+        fraction: In (0, 1).
+
+    Returns:
+        ``(point, head, tail)``: the (2,) cut point, and the (K1, 2) / (K2, 2) pieces before and
+        after it, each including the cut point.
+    """
+    seg = np.linalg.norm(np.diff(points_m, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    target = fraction * arc[-1]
+    k = int(np.clip(np.searchsorted(arc, target, side="right") - 1, 0, len(seg) - 1))
+    t = (target - arc[k]) / seg[k] if seg[k] > 0 else 0.0
+    point = points_m[k] + t * (points_m[k + 1] - points_m[k])
+    return point, np.vstack([points_m[: k + 1], point]), np.vstack([point, points_m[k + 1 :]])
+
+
+def _shape_attr(points_m: np.ndarray) -> str:
+    if len(points_m) <= 2:
+        return ""
+    return ' shape="' + " ".join(f"{x:.2f},{y:.2f}" for x, y in points_m) + '"'
+
+
 def plain_xml(spec: NetworkSpec, with_midblock: bool) -> tuple[str, str, str]:
     """Plain-XML node, edge and connection files of a network.
 
@@ -181,23 +213,29 @@ def plain_xml(spec: NetworkSpec, with_midblock: bool) -> tuple[str, str, str]:
     crossings: list[tuple[str, list[str], bool]] = []
     # arms[node] = edges of each incident block touching that node, for its junction crossings
     arms: dict[str, list[list[str]]] = {n.node_id: [] for n in spec.nodes}
+    shapes: dict[str, np.ndarray] = {}
     for b in spec.blocks:
         chain = [b.from_node, b.to_node]
+        line = np.array([coords[b.from_node], *b.shape_m, coords[b.to_node]], dtype=np.float64)
+        pieces = [line]
         if with_midblock and b.midblock_fraction is not None:
             m = _midblock_id(b)
-            (xa, ya), (xb, yb) = coords[b.from_node], coords[b.to_node]
-            f = b.midblock_fraction
-            node_lines.append(
-                f'  <node id="{m}" x="{xa + f * (xb - xa):.2f}" y="{ya + f * (yb - ya):.2f}" type="priority"/>'
-            )
+            point, head, tail = split_polyline(line, b.midblock_fraction)
+            node_lines.append(f'  <node id="{m}" x="{point[0]:.2f}" y="{point[1]:.2f}" type="priority"/>')
             chain = [b.from_node, m, b.to_node]
+            pieces = [head, tail]
         forward = [EdgeSpec(f"{u}__{v}", u, v, b.street) for u, v in itertools.pairwise(chain)]
         backward = (
             [] if b.street.one_way else [EdgeSpec(f"{v}__{u}", v, u, b.street) for u, v in itertools.pairwise(chain)]
         )
+        for k, piece in enumerate(pieces):
+            shapes[forward[k].edge_id] = piece
+            if backward:
+                shapes[backward[k].edge_id] = piece[::-1]
         edges += forward + backward
-        arms[b.from_node].append([forward[0].edge_id] + ([backward[0].edge_id] if backward else []))
-        arms[b.to_node].append([forward[-1].edge_id] + ([backward[-1].edge_id] if backward else []))
+        if b.junction_crossings:
+            arms[b.from_node].append([forward[0].edge_id] + ([backward[0].edge_id] if backward else []))
+            arms[b.to_node].append([forward[-1].edge_id] + ([backward[-1].edge_id] if backward else []))
         if len(chain) == 3:
             crossings.append(
                 (chain[1], [forward[0].edge_id] + ([backward[0].edge_id] if backward else []), b.midblock_priority)
@@ -208,9 +246,10 @@ def plain_xml(spec: NetworkSpec, with_midblock: bool) -> tuple[str, str, str]:
     for e in edges:
         s = e.street
         bike = f' bikeLaneWidth="{1.5:.2f}"' if s.bike_lanes else ""
+        shape = _shape_attr(shapes[e.edge_id])
         edge_lines.append(
             f'  <edge id="{e.edge_id}" from="{e.from_node}" to="{e.to_node}" numLanes="{s.lanes_per_direction}" '
-            f'speed="{s.speed_mps:.2f}" sidewalkWidth="{s.sidewalk_width_m:.2f}"{bike}/>'
+            f'speed="{s.speed_mps:.2f}" sidewalkWidth="{s.sidewalk_width_m:.2f}"{bike}{shape}/>'
         )
     crossing_lines = [
         f"  <crossing node={quoteattr(node)} edges={quoteattr(' '.join(sorted(arm)))}"

@@ -22,7 +22,7 @@ from graphsim.runtime.protocol import ProtocolConfig
 from graphsim.tools.manifest import prepare_output_dir, removing_new_logs_on_failure, write_manifest
 from graphsim.tools.sim.config import STEP_LENGTH_S, SimConfig, steps_of
 from graphsim.tools.sim.manifest import LOG_SUBDIR, SceneRecord, build_manifest
-from graphsim.tools.sim.mapexport import export_lane_map
+from graphsim.tools.sim.mapexport import export_lane_map_counted
 from graphsim.tools.sim.runner import RECORDING_OPTIONS, RunSpec, run_scenario
 from graphsim.tools.sim.sumonet import read_net
 
@@ -146,6 +146,7 @@ def record_scenario(
         )
     overrides = overrides_of(files, config, end_s)
     net = read_net(files.net)
+    lane_map, geometry = export_lane_map_counted(net)
     log_dir = out_dir / LOG_SUBDIR
     prepare_output_dir(out_dir, log_dir, overwrite)
     spec = RunSpec(
@@ -165,10 +166,11 @@ def record_scenario(
         removing_new_logs_on_failure(log_dir),
         tqdm(total=steps_of(end_s - files.begin_s), unit="step", disable=not show_progress, desc="graphsim sim") as bar,
     ):
-        result = run_scenario(spec, net, export_lane_map(net), progress=bar.update)
+        result = run_scenario(spec, net, lane_map, progress=bar.update)
     record = SceneRecord(
-        scene=0, split=None, seed=config.seed, sumo_seed=config.seed, result=result, log_subdir=LOG_SUBDIR
-    )
+        scene=0, split=None, seed=config.seed, sumo_seed=config.seed, result=result, log_subdir=LOG_SUBDIR,
+        map_geometry=geometry.as_dict(),
+    )  # fmt: skip
     manifest = build_manifest([record], config, ProtocolConfig(), overrides, log_split=config.split)
     manifest["scenario"] = files.config_path.name
     write_manifest(out_dir, manifest)

@@ -257,8 +257,9 @@ def test_generated_map_hides_midblock_crossings(tmp_path):
 
 
 def _tiny_config(seed: int = 4) -> SimConfig:
+    """Two tiny scenes: a curved, sheared, rotated grid and a netgenerate spider network."""
     return SimConfig(
-        scenes=1,
+        scenes=2,
         seed=seed,
         duration_s=12.0,
         warmup_s=12.0,
@@ -266,7 +267,12 @@ def _tiny_config(seed: int = 4) -> SimConfig:
         ego_min_route_m=150.0,
         ego_min_frames=20,
         network=dataclasses.replace(
-            NetworkConfig(), grid_columns=(3, 3), grid_rows=(3, 3), block_length_m=(60.0, 80.0)
+            NetworkConfig(),
+            families=("irregular_grid", "spider"),
+            grid_columns=(3, 3),
+            grid_rows=(3, 3),
+            block_length_m=(60.0, 80.0),
+            spider_circles=(2, 2),
         ),
     )
 
@@ -283,8 +289,12 @@ def test_same_arguments_give_byte_identical_files(tmp_path):
     manifest = json.loads((tmp_path / "a" / "manifest.json").read_text())
     assert manifest["totals"]["logs"] == len(files_a) - 1
     splits = assert_trainer_reads_manifest(tmp_path / "a")
-    assert set(splits.values()) == {Split.TRAIN}  # a single scene trains (split by scene)
+    # two scenes: the first trains, the second tests (split by scene)
+    by_scene = {log["file"]: Split(sc["split"]) for sc in manifest["scenes"] for log in sc["logs"]}
+    assert splits == by_scene and set(splits.values()) == {Split.TRAIN, Split.TEST}
     assert manifest["files"] == sorted(splits) and manifest["split_unit"] == "scene"
+    assert [sc["layout"]["family"] for sc in manifest["scenes"]] == ["irregular_grid", "spider"]
+    assert manifest["scenes"][0]["layout"]["params"]["curved_blocks"] >= 1
     # and the logs decode through the foundation's reader and mcap-protobuf-support's decoder
     for rel in files_a:
         if rel.suffix == ".mcap":
