@@ -60,6 +60,7 @@ def simulate_scene(
         log_prefix=f"scene{scene:03d}",
         perception=config.perception,
         labels=config.labels,
+        ego_min_crossings=config.ego_min_crossings,
     )
     lane_map, geometry = export_lane_map_counted(read_net(nets.map_net))
     result = run_scenario(spec, sim_net, lane_map, progress=None if bar is None else bar.update)

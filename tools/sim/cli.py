@@ -24,6 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="master seed (default: config, 0)")
     parser.add_argument("--config", type=Path, default=None, help="SimConfig as JSON / YAML (unknown keys rejected)")
     parser.add_argument("--sumocfg", type=Path, default=None, help="record an existing SUMO scenario instead")
+    parser.add_argument(
+        "--net", type=Path, default=None, help="record a SUMO network (.net.xml[.gz]) with graphsim's generated demand"
+    )
+    parser.add_argument(
+        "--ego-min-crossings", type=int, default=None, help="egos' routes pass at least this many crossings"
+    )
     parser.add_argument("--duration", type=float, default=None, help="recorded simulated seconds per scene")
     parser.add_argument("--egos", type=int, default=None, help="most ego vehicles per scene")
     parser.add_argument(
@@ -61,6 +67,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         "duration_s": args.duration,
         "egos_per_scene": args.egos,
         "test_family": args.test_family,
+        "ego_min_crossings": args.ego_min_crossings,
     }
     config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if v is not None})
     perception = config.perception
@@ -73,12 +80,19 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``graphsim sim``; prints the manifest's totals as JSON. Exit 1 when no ego log was written."""
-    if args.sumocfg is not None and args.scenes is not None:
-        raise GraphsimInputError("--scenes does not apply to --sumocfg (a scenario is one scene)")
-    if args.sumocfg is not None and args.test_family is not None:
-        raise GraphsimInputError("--test-family does not apply to --sumocfg (a scenario has no layout family)")
+    if args.sumocfg is not None and args.net is not None:
+        raise GraphsimInputError("give --sumocfg or --net, not both")
+    scenario = "--sumocfg" if args.sumocfg is not None else "--net" if args.net is not None else None
+    if scenario is not None and args.scenes is not None:
+        raise GraphsimInputError(f"--scenes does not apply to {scenario} (a scenario is one scene)")
+    if scenario is not None and args.test_family is not None:
+        raise GraphsimInputError(f"--test-family does not apply to {scenario} (a scenario has no layout family)")
     load_libsumo()
     config = config_from_args(args)
+    if args.net is not None:
+        from graphsim.tools.sim.netscenario import SCENARIO_SUBDIR, write_net_scenario
+
+        args.sumocfg = write_net_scenario(args.net, config, args.out / SCENARIO_SUBDIR)
     if args.sumocfg is not None:
         from graphsim.tools.sim.scenario import record_scenario
 

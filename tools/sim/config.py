@@ -251,6 +251,8 @@ class SimConfig:
         egos_per_scene: Most ego vehicles recorded per scene.
         ego_min_route_m: An ego's route must be at least this long.
         ego_min_frames: Logs of egos that leave sooner are dropped (and counted in the manifest).
+        ego_min_crossings: An ego's route must pass at least this many pedestrian crossings (0: any
+            route); raises the positive rate of scenarios whose cars rarely meet crossings.
         split: Fractions of scenes for train / val / test (fixed by scene index; a bring-your-own
             scenario splits its ego logs instead), see :func:`graphsim.tools.manifest.split_sizes`.
         test_family: Leave-one-family-out: the scenes of this layout family are the whole test
@@ -269,6 +271,7 @@ class SimConfig:
     egos_per_scene: int = 8
     ego_min_route_m: float = 250.0
     ego_min_frames: int = 50
+    ego_min_crossings: int = 0
     split: tuple[float, float, float] = (0.7, 0.15, 0.15)
     test_family: str = ""
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -281,8 +284,8 @@ class SimConfig:
             raise GraphsimInputError("sim config: scenes and egos_per_scene must be >= 1")
         if self.duration_s <= 0 or self.warmup_s < 0 or self.ego_min_frames < 1:
             raise GraphsimInputError("sim config: duration_s must be > 0, warmup_s >= 0, ego_min_frames >= 1")
-        if self.seed < 0:
-            raise GraphsimInputError(f"sim config 'seed' must be >= 0, got {self.seed}")
+        if self.seed < 0 or self.ego_min_crossings < 0:
+            raise GraphsimInputError("sim config: 'seed' and 'ego_min_crossings' must be >= 0")
         check_split_fractions(self.split, "sim config 'split'")
         if self.test_family and self.test_family not in self.network.families:
             raise GraphsimInputError(

@@ -93,6 +93,10 @@ def self_intersects(ring_m: np.ndarray) -> bool:
     return bool(_segments_cross(ring_m[i], nxt[i], ring_m[j], nxt[j]).any())
 
 
+def _cross(u: np.ndarray, v: np.ndarray) -> float:
+    return float(u[0] * v[1] - u[1] * v[0])
+
+
 def convex_hull(points_m: np.ndarray) -> np.ndarray:
     """(h, 2) counter-clockwise convex hull of (n, 2) points (Andrew's monotone chain)."""
     pts = np.unique(points_m, axis=0)
@@ -102,7 +106,7 @@ def convex_hull(points_m: np.ndarray) -> np.ndarray:
     def half(seq: np.ndarray) -> list[np.ndarray]:
         out: list[np.ndarray] = []
         for p in seq:
-            while len(out) >= 2 and np.cross(out[-1] - out[-2], p - out[-2]) <= 0:
+            while len(out) >= 2 and _cross(out[-1] - out[-2], p - out[-2]) <= 0:
                 out.pop()
             out.append(p)
         return out

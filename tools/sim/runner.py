@@ -52,6 +52,8 @@ class RunSpec:
         log_prefix: File name prefix of this run's logs.
         perception: Perception options.
         labels: Label options.
+        ego_min_crossings: An ego's route must pass at least this many pedestrian crossings
+            (crossings over its route's edges, signalised or not; 0: any route).
     """
 
     sumo_args: tuple[str, ...]
@@ -65,8 +67,11 @@ class RunSpec:
     log_prefix: str
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     labels: LabelConfig = field(default_factory=LabelConfig)
+    ego_min_crossings: int = 0
 
     def __post_init__(self) -> None:
+        if self.ego_min_crossings < 0:
+            raise GraphsimInputError(f"invalid run: ego_min_crossings {self.ego_min_crossings} < 0")
         if not self.end_s > self.begin_s >= 0 or self.max_egos < 1:
             raise GraphsimInputError(f"invalid run: begin {self.begin_s} s, end {self.end_s} s, {self.max_egos} egos")
 
@@ -360,6 +365,7 @@ def run_scenario(
     teleports = discarded = 0
     collided: set[tuple[str, str]] = set()
     edge_length = {eid: net.lanes[e.lane_ids[0]].length_m for eid, e in net.edges.items() if e.lane_ids}
+    crossings_over = route_crossing_counts(net)
 
     def distance(ego: str, edge: str, pos: float) -> float:
         return float(traci.vehicle.getDrivingDistance(ego, edge, pos))
@@ -384,6 +390,10 @@ def run_scenario(
                     and now_s >= slots[chosen]
                     and traci.vehicle.getVehicleClass(vid) == "passenger"
                     and sum(edge_length.get(e, 0.0) for e in traci.vehicle.getRoute(vid)) >= spec.ego_min_route_m
+                    and (
+                        spec.ego_min_crossings == 0
+                        or sum(crossings_over.get(e, 0) for e in traci.vehicle.getRoute(vid)) >= spec.ego_min_crossings
+                    )
                 )
                 if eligible:
                     path = spec.log_dir / f"{spec.log_prefix}_ego{chosen:02d}.mcap"
@@ -426,6 +436,16 @@ def run_scenario(
         traci.close()
     summaries.sort(key=lambda s: s.file)
     return RunResult(tuple(summaries), len(collided), teleports, discarded)
+
+
+def route_crossing_counts(net: SumoNet) -> dict[str, int]:
+    """Per normal edge, the pedestrian crossings over it (a crossing over both directions counts for each)."""
+    out: dict[str, int] = {}
+    for e in net.edges.values():
+        if e.function == "crossing":
+            for crossed in e.crossing_edges:
+                out[crossed] = out.get(crossed, 0) + 1
+    return out
 
 
 def _world(traci: ModuleType, tc: ModuleType, now_s: float, static: dict, dropped: set[str]) -> World:

@@ -161,6 +161,7 @@ def record_scenario(
         log_prefix="scenario",
         perception=config.perception,
         labels=config.labels,
+        ego_min_crossings=config.ego_min_crossings,
     )
     with (
         removing_new_logs_on_failure(log_dir),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import enum
 import functools
+import gzip
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -164,7 +165,7 @@ def _number(el: ET.Element, name: str, where: str, default: str | None = None) -
 
 
 def read_net(path: str | Path) -> SumoNet:
-    """Parse a ``.net.xml``.
+    """Parse a ``.net.xml`` (or ``.net.xml.gz``).
 
     Checked before SUMO sees the file (SUMO 1.28 crashes on some malformed networks, e.g. an
     edge without ``from`` / ``to``).
@@ -175,8 +176,12 @@ def read_net(path: str | Path) -> SumoNet:
     """
     path = Path(path)
     try:
-        root = ET.parse(path).getroot()
-    except (OSError, ET.ParseError) as exc:
+        if path.suffix == ".gz":  # SUMO reads gzipped networks too
+            with gzip.open(path, "rb") as f:
+                root = ET.parse(f).getroot()
+        else:
+            root = ET.parse(path).getroot()
+    except (OSError, EOFError, ET.ParseError) as exc:
         raise GraphsimInputError(f"{path}: cannot read SUMO network: {exc}") from exc
     if root.tag != "net":
         raise GraphsimInputError(f"{path}: not a SUMO network (root element '{root.tag}')")
