@@ -73,6 +73,20 @@ class DynamicsFrame(enum.Enum):
     TARGET_RELATIVE = "target_relative"  # relative to the target's last position, velocity in m/s
 
 
+class FeatureFrame(enum.Enum):
+    """Axes of the node x, y offsets and of the dynamics vectors (rotation invariance).
+
+    The paper's relative x, y (eq. 7) and its velocities are in the map's axes: translation
+    invariant only, so a rotated world changes the inputs. A heading frame rotates both by minus
+    an angle that turns with the world, so any rigid motion of tracks, ego and map together
+    leaves every input unchanged (``graphsim.runtime.frames``).
+    """
+
+    MAP = "map"  # map axes (literal)
+    TARGET_HEADING = "target_heading"  # x along the target's reported heading in the window's last frame
+    EGO_HEADING = "ego_heading"  # x along the ego's heading in the window's last frame
+
+
 class AdjacencyNorm(enum.Enum):
     """NOTES item 10: normalisation of A before Z = A V W."""
 
@@ -148,6 +162,8 @@ class PreprocessConfig:
             reference lane and all its B[0, i] are ``off_road_importance``.
         dynamics_frame: NOTES item 9.
         velocity_scale: Factor on the per-frame displacement in ``GLOBAL`` dynamics (1000).
+        feature_frame: Axes of node offsets and dynamics; a heading frame needs
+            ``TARGET_RELATIVE`` dynamics (global positions are not invariant in any axes).
         adjacency_norm: NOTES item 10.
         edge_weights: Graph-SIM's A or the Social-STGCNN 1/d star graph.
         node_features: 35-value Graph-SIM features or 2-value locations.
@@ -177,6 +193,7 @@ class PreprocessConfig:
     lane_search_radius_m: float = 30.0
     dynamics_frame: DynamicsFrame = DynamicsFrame.GLOBAL
     velocity_scale: float = 1000.0
+    feature_frame: FeatureFrame = FeatureFrame.MAP
     adjacency_norm: AdjacencyNorm = AdjacencyNorm.SYMMETRIC
     edge_weights: EdgeWeights = EdgeWeights.IMPORTANCE
     node_features: NodeFeatures = NodeFeatures.GRAPHSIM
@@ -196,6 +213,11 @@ class PreprocessConfig:
             raise GraphsimInputError(f"max_nodes must be >= 2 (target and ego), got {self.max_nodes}")
         if not 0.0 <= self.off_road_importance <= 1.0:
             raise GraphsimInputError(f"off_road_importance must lie in [0, 1], got {self.off_road_importance}")
+        if self.feature_frame is not FeatureFrame.MAP and self.dynamics_frame is DynamicsFrame.GLOBAL:
+            raise GraphsimInputError(
+                f"feature_frame '{self.feature_frame.value}' needs dynamics_frame 'target_relative': "
+                "global map coordinates are not invariant in any axes"
+            )
         if not 0.0 < self.split_angle_deg < 180.0:
             raise GraphsimInputError(f"split_angle_deg must lie in (0, 180), got {self.split_angle_deg}")
 

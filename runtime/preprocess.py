@@ -37,6 +37,7 @@ from graphsim.runtime.config import (
     TargetEdgeRule,
 )
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.frames import frame_angles_rad, rotate_into_frame
 from graphsim.runtime.importance import target_importance
 from graphsim.runtime.inputs import GraphInputs
 from graphsim.runtime.lanes import LaneIndex
@@ -206,6 +207,9 @@ class Preprocessor:
         present = window.present.take(flat) & valid[:, None, :]
         rel_m = off.reshape(2, -1).take(by_target, axis=1)  # (2, P, T, N)
         dist = np.sqrt(dist2.take(by_target))  # (P, T, N)
+        angle = frame_angles_rad(window, tgt, cfg.feature_frame)
+        if angle is not None:
+            rel_m = rotate_into_frame(rel_m, angle)
 
         nodes = self._node_features(window, speed, safe, valid, flat, present, rel_m)
         if cfg.edge_weights is EdgeWeights.IMPORTANCE:
@@ -214,7 +218,7 @@ class Preprocessor:
         else:
             adj = normalise_adjacency(self._inverse_distance_adjacency(present, dist), cfg.adjacency_norm)
 
-        ped_dyn, ego_dyn = self._dynamics(window, tgt)
+        ped_dyn, ego_dyn = self._dynamics(window, tgt, angle)
         tids = window.track_ids
         return GraphInputs(
             target_track_ids=tuple(tids[c] for c in tgt.tolist()),
@@ -362,8 +366,9 @@ class Preprocessor:
         diag[...] = ~present
         return adj
 
-    def _dynamics(self, window: Window, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(P, T, 4) float32 target and ego [x, y, vx, vy] (Section III-F, NOTES item 9)."""
+    def _dynamics(self, window: Window, tgt: np.ndarray, angle_rad: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """(P, T, 4) float32 target and ego [x, y, vx, vy] (Section III-F, NOTES item 9), in map
+        axes or, with ``angle_rad`` (P,), in each target's rotated frame."""
         cfg = self.config
         ped = window.xy_m.take(tgt, axis=1)  # (T, P, 2)
         ego = window.xy_m[:, 0]  # (T, 2), the same for every target
@@ -375,11 +380,20 @@ class Preprocessor:
             vscale = cfg.frame_rate_hz
         ped_dyn = np.zeros((len(tgt), window.num_frames, 4), dtype=np.float32)  # velocity 0 in the first frame
         ego_dyn = np.zeros_like(ped_dyn)
+        ped_pos = ped - origin  # (T, P, 2) float64
+        ped_vel = (ped[1:] - ped[:-1]) * vscale  # (T - 1, P, 2)
+        ego_pos = ego[:, None, :] - origin  # (T, P, 2)
+        ego_vel = np.broadcast_to(((ego[1:] - ego[:-1]) * vscale)[:, None, :], ped_vel.shape)
+        if angle_rad is not None:  # rotate in float64, before the float32 cast
+            ped_pos, ped_vel, ego_pos, ego_vel = (
+                rotate_into_frame(v.transpose(2, 1, 0), angle_rad).transpose(2, 1, 0)
+                for v in (ped_pos, ped_vel, ego_pos, ego_vel)
+            )
         # float32 casts on assignment, after the float64 arithmetic
-        ped_dyn[..., :2] = (ped - origin).transpose(1, 0, 2)
-        ped_dyn[:, 1:, 2:] = ((ped[1:] - ped[:-1]) * vscale).transpose(1, 0, 2)
-        ego_dyn[..., :2] = ego - origin[:, None, :]
-        ego_dyn[:, 1:, 2:] = (ego[1:] - ego[:-1]) * vscale
+        ped_dyn[..., :2] = ped_pos.transpose(1, 0, 2)
+        ped_dyn[:, 1:, 2:] = ped_vel.transpose(1, 0, 2)
+        ego_dyn[..., :2] = ego_pos.transpose(1, 0, 2)
+        ego_dyn[:, 1:, 2:] = ego_vel.transpose(1, 0, 2)
         return ped_dyn, ego_dyn
 
 
