@@ -50,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         "size_bytes": path.stat().st_size,
         "model_id": metadata.model_id,
         "threshold": metadata.threshold,
+        "threshold_rule": metadata.threshold_rule,
         "training_data_hash": metadata.training_data_hash,
         "precision": args.precision,
         **extra,

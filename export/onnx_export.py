@@ -61,6 +61,7 @@ def save_checkpoint(
     training_data_hash: str,
     model_id: str,
     metrics: dict[str, float] | None = None,
+    threshold_rule: str = "fixed",
 ) -> Path:
     """Write a weights-only-safe checkpoint (atomically: ``.partial`` then rename).
 
@@ -73,6 +74,7 @@ def save_checkpoint(
         training_data_hash: Hash of the training windows.
         model_id: Human-readable identifier.
         metrics: Validation metrics, name -> value.
+        threshold_rule: How ``threshold`` was chosen (``graphsim.train.threshold.ThresholdRule``).
 
     Returns:
         The checkpoint file written.
@@ -86,6 +88,7 @@ def save_checkpoint(
         "preprocess_config": to_dict(preprocess_config),
         "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
         "threshold": float(threshold),
+        "threshold_rule": str(threshold_rule),
         "training_data_hash": str(training_data_hash),
         "model_id": str(model_id),
         "metrics": {str(k): float(v) for k, v in (metrics or {}).items()},
@@ -128,6 +131,7 @@ def load_checkpoint(run: str | Path) -> tuple[nn.Module, ModelMetadata]:
             model_id=str(payload["model_id"]),
             preprocess=preprocess,
             threshold=float(payload["threshold"]),
+            threshold_rule=str(payload.get("threshold_rule", "fixed")),
             model_config=payload["model_config"],
             training_data_hash=str(payload["training_data_hash"]),
         )

@@ -337,7 +337,8 @@ class _LogAnnotator:
                 TOPIC_SCENE_MAP, map_scene(self.lane_map, msg.timestamp_ns), record.log_time, record.publish_time
             )
             self.map_drawn = True
-        self._write_extra(TOPIC_SCENE, pedestrian_scene(msg, predictions), record.log_time, record.publish_time)
+        scene = pedestrian_scene(msg, predictions, threshold=self.state.predictor.threshold)
+        self._write_extra(TOPIC_SCENE, scene, record.log_time, record.publish_time)
 
     def _refuse(self, message: str, reason: str) -> None:
         if self.options.bad_frames is BadFramePolicy.FAIL:

@@ -1,7 +1,8 @@
 """Foxglove ``SceneUpdate`` messages that draw predictions, so an annotated log opens as a picture.
 
-Every pedestrian of a tracks frame is a cube coloured from green (probability 0) to red
-(probability 1), grey while it has no prediction yet, with its probability as a text label.
+Every pedestrian of a tracks frame is a cube coloured from green (probability 0) through yellow
+(the model's decision threshold) to red (probability 1), grey while it has no prediction yet,
+with its probability as a text label.
 The lane map is drawn once as lines (lanes, crosswalks, drivable areas) in an entity that never
 expires, on its own topic: Foxglove restores the latest message of each topic when the user seeks,
 so on the pedestrians' topic the map would vanish after a seek. Entities reuse their ids, so each
@@ -36,10 +37,13 @@ _NO_PREDICTION = Color(r=0.6, g=0.6, b=0.6, a=0.8)
 _ENTITY_LIFETIME_NS = 1_000_000_000  # a stalled log stops showing stale boxes after 1 s
 
 
-def probability_color(probability: float) -> Color:
-    """Green (0) to red (1) through yellow."""
+def probability_color(probability: float, threshold: float = 0.5) -> Color:
+    """Green (0) to red (1), yellow at ``threshold``: the colour turns red exactly where the
+    ``crossing`` flag turns true."""
     p = min(max(probability, 0.0), 1.0)
-    return Color(r=min(1.0, 2 * p), g=min(1.0, 2 * (1 - p)), b=0.0, a=0.9)
+    t = min(max(threshold, 1e-6), 1.0 - 1e-6)
+    q = 0.5 * p / t if p < t else 0.5 + 0.5 * (p - t) / (1.0 - t)
+    return Color(r=min(1.0, 2 * q), g=min(1.0, 2 * (1 - q)), b=0.0, a=0.9)
 
 
 def _timestamp(ns: int) -> Timestamp:
@@ -51,7 +55,7 @@ def _yaw_quaternion(yaw_rad: float) -> Quaternion:
 
 
 def pedestrian_scene(
-    tracks: pb.TrackedObjects, predictions: pb.CrossingPredictions, frame_id: str = "map"
+    tracks: pb.TrackedObjects, predictions: pb.CrossingPredictions, frame_id: str = "map", threshold: float = 0.5
 ) -> SceneUpdate:
     """One frame's pedestrians as cubes coloured by crossing probability.
 
@@ -59,6 +63,7 @@ def pedestrian_scene(
         tracks: The tracks frame (positions, sizes).
         predictions: Its predictions; pedestrians without one are grey.
         frame_id: Foxglove coordinate frame of the positions (``tracks.frame_id`` if set).
+        threshold: The model's decision threshold, drawn yellow.
     """
     probability = {p.track_id: p.probability for p in predictions.pedestrians}
     entity = SceneEntity(
@@ -77,7 +82,7 @@ def pedestrian_scene(
             CubePrimitive(
                 pose=pose,
                 size=Vector3(x=max(obj.length, 0.3), y=max(obj.width, 0.3), z=height),
-                color=_NO_PREDICTION if p is None else probability_color(p),
+                color=_NO_PREDICTION if p is None else probability_color(p, threshold),
             )
         )
         label = f"{obj.track_id} {'–' if p is None else f'{p:.2f}'}"

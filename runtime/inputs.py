@@ -95,6 +95,7 @@ class GraphInputs:
 
 
 METADATA_PREFIX = "graphsim."
+DEFAULT_THRESHOLD = 0.5  # models exported before thresholds were chosen on validation data
 
 
 @dataclass(frozen=True)
@@ -107,7 +108,9 @@ class ModelMetadata:
         model_id: Human-readable identifier, copied into ``CrossingPredictions.model_id``.
         preprocess: The preprocessing config the model was trained with (feature scales included).
         preprocess_version: ``graphsim.runtime.PREPROCESS_VERSION`` at export.
-        threshold: ``crossing = probability >= threshold``.
+        threshold: ``crossing = probability >= threshold``; 0.5 for models exported without one.
+        threshold_rule: How the threshold was chosen (e.g. ``val_max_f1``: max F1 on the
+            validation split; ``fixed``: set by hand); ``fixed`` for models without the key.
         model_config: The model architecture config (opaque to the runtime).
         training_data_hash: Hash of the training windows.
         graphsim_version: Package version at export.
@@ -115,7 +118,8 @@ class ModelMetadata:
 
     model_id: str
     preprocess: PreprocessConfig
-    threshold: float = 0.5
+    threshold: float = DEFAULT_THRESHOLD
+    threshold_rule: str = "fixed"
     preprocess_version: int = PREPROCESS_VERSION
     model_config: dict = field(default_factory=dict)
     training_data_hash: str = ""
@@ -133,6 +137,7 @@ class ModelMetadata:
             METADATA_PREFIX + "preprocess_config": json.dumps(to_dict(cfg), sort_keys=True),
             METADATA_PREFIX + "preprocess_version": str(self.preprocess_version),
             METADATA_PREFIX + "threshold": repr(float(self.threshold)),
+            METADATA_PREFIX + "threshold_rule": self.threshold_rule,
             METADATA_PREFIX + "window_frames": str(cfg.window_frames),
             METADATA_PREFIX + "frame_rate_hz": repr(float(cfg.frame_rate_hz)),
             METADATA_PREFIX + "model_config": json.dumps(self.model_config, sort_keys=True),
@@ -169,7 +174,8 @@ class ModelMetadata:
             return cls(
                 model_id=get("model_id"),
                 preprocess=preprocess,
-                threshold=float(get("threshold")),
+                threshold=float(props.get(METADATA_PREFIX + "threshold", DEFAULT_THRESHOLD)),
+                threshold_rule=props.get(METADATA_PREFIX + "threshold_rule", "fixed"),
                 preprocess_version=int(get("preprocess_version")),
                 model_config=json.loads(props.get(METADATA_PREFIX + "model_config", "{}")),
                 training_data_hash=props.get(METADATA_PREFIX + "training_data_hash", ""),

@@ -79,7 +79,8 @@ def _run_tables(args: argparse.Namespace, cache: Path | None) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Evaluate and print the JSON report (also written to ``--out``, default ``eval.json`` beside the model)."""
+    """Evaluate and print the JSON report (also written to ``--out``, default ``eval.json`` beside the model),
+    with a reliability-diagram PNG beside the report."""
     cache = None if args.no_cache else (args.cache_dir or default_cache_dir())
     if args.tables:
         return _run_tables(args, cache)
@@ -95,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads or 1)
 
-    report, _, _ = evaluate_model(
+    report, labels, probs = evaluate_model(
         args.model,
         args.data,
         split=None if args.split == "all" else Split(args.split),
@@ -105,6 +106,12 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
     )
     out = args.out or (args.model / "eval.json" if args.model.is_dir() else args.model.with_suffix(".eval.json"))
+    from graphsim.train.calibration import plot_reliability, reliability
+
+    png = plot_reliability(
+        {report["split"]: reliability(labels, probs)}, out.with_suffix(".reliability.png"), f"{report['model_id']}"
+    )
+    report["reliability_png"] = str(png)
     write_report(report, out)
     report["report_file"] = str(out)
     print(json.dumps(report, indent=1, sort_keys=True))

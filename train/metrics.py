@@ -3,7 +3,8 @@
 The PedestrianActionBenchmark code rounds the probabilities and passes the hard labels to
 scikit-learn's ``roc_auc_score`` too, so its "AUC" is the balanced accuracy
 ((recall + specificity) / 2). We report that number as ``auc_thresholded`` (what the
-paper's tables call AUC) and the usual ROC-AUC on probabilities as ``roc_auc``.
+paper's tables call AUC) and the usual ROC-AUC on probabilities as ``roc_auc``, with average
+precision (PR-AUC) and the expected calibration error beside them.
 """
 
 from __future__ import annotations
@@ -14,8 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from graphsim.runtime.errors import GraphsimInputError, require_extra
+from graphsim.train.calibration import expected_calibration_error
 
-METRIC_NAMES = ("accuracy", "auc_thresholded", "roc_auc", "f1", "precision", "recall")
+METRIC_NAMES = ("accuracy", "auc_thresholded", "roc_auc", "average_precision", "ece", "f1", "precision", "recall")
 
 
 @dataclass(frozen=True)
@@ -26,6 +28,9 @@ class BinaryMetrics:
         accuracy: Fraction of correct hard predictions.
         auc_thresholded: ``roc_auc_score`` on hard predictions = balanced accuracy (the paper's AUC).
         roc_auc: ``roc_auc_score`` on probabilities; NaN when only one class is present.
+        average_precision: Area under the precision–recall curve (scikit-learn's average
+            precision); reads across base rates, unlike ROC-AUC. NaN without positives.
+        ece: Expected calibration error over 10 equal-width bins (``graphsim.train.calibration``).
         f1: F1 of the positive (crossing) class.
         precision: Precision of the positive class (0 when nothing is predicted positive).
         recall: Recall of the positive class.
@@ -37,6 +42,8 @@ class BinaryMetrics:
     accuracy: float
     auc_thresholded: float
     roc_auc: float
+    average_precision: float
+    ece: float
     f1: float
     precision: float
     recall: float
@@ -88,6 +95,8 @@ def binary_metrics(labels: np.ndarray, probabilities: np.ndarray, threshold: flo
         accuracy=float(skm.accuracy_score(y, hard)),
         auc_thresholded=float(skm.roc_auc_score(y, hard)) if two_classes else math.nan,
         roc_auc=float(skm.roc_auc_score(y, p)) if two_classes else math.nan,
+        average_precision=float(skm.average_precision_score(y, p)) if y.any() else math.nan,
+        ece=expected_calibration_error(y, p),
         f1=float(skm.f1_score(y, hard, zero_division=0)),
         precision=float(skm.precision_score(y, hard, zero_division=0)),
         recall=float(skm.recall_score(y, hard, zero_division=0)),

@@ -9,6 +9,7 @@ included), ``history.json`` (per-epoch loss and validation metrics) and ``metric
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import json
 import math
@@ -27,6 +28,7 @@ from graphsim.train.data import DataConfig, PreparedData, Split, WindowSet, prep
 from graphsim.train.logreg import LogisticModel, fit_logreg
 from graphsim.train.metrics import BinaryMetrics, binary_metrics
 from graphsim.train.model_config import ModelConfig, ModelKind
+from graphsim.train.threshold import ThresholdRule, choose_threshold
 from graphsim.train.trainer import TrainConfig, TrainResult, history_to_json, predict, train_model
 
 
@@ -69,6 +71,7 @@ class FittedModel:
         choice: What was trained.
         preprocess: The preprocessing of its windows (fitted scales).
         threshold: Decision threshold.
+        threshold_rule: How it was chosen (``"fixed"``, ``"val_max_f1"``).
         torch_model: The torch model (None for the logistic regression).
         model_config: Its architecture (None for the logistic regression).
         logreg: The logistic regression (None for torch models).
@@ -78,6 +81,7 @@ class FittedModel:
     choice: ModelChoice
     preprocess: PreprocessConfig
     threshold: float
+    threshold_rule: str = ThresholdRule.FIXED.value
     torch_model: Any = None
     model_config: ModelConfig | None = None
     logreg: LogisticModel | None = None
@@ -109,7 +113,10 @@ def fit(
     train = data.get(Split.TRAIN)
     if choice is ModelChoice.LOGREG:
         model = fit_logreg(train, data.preprocess, seed=train_config.seed, threshold=train_config.threshold)
-        return FittedModel(choice, data.preprocess, train_config.threshold, logreg=model)
+        fitted = FittedModel(choice, data.preprocess, model.threshold, logreg=model)
+        fitted = with_chosen_threshold(fitted, data, train_config)
+        fitted.logreg = dataclasses.replace(model, threshold=fitted.threshold)
+        return fitted
     from graphsim.train.models import build_model, fit_input_normalization, model_config_for
 
     assert choice.kind is not None
@@ -117,9 +124,23 @@ def fit(
     val, val_name = monitor_split(data)
     factory: Callable[[], Any] = lambda: build_model(model_config)  # noqa: E731 - seeded inside train_model
     result = train_model(factory, fit_input_normalization, train, val, train_config, progress, val_name)
-    return FittedModel(
-        choice, data.preprocess, train_config.threshold, result.model, model_config=model_config, result=result
-    )
+    model = FittedModel(choice, data.preprocess, train_config.threshold, torch_model=result.model)
+    model.model_config, model.result = model_config, result
+    return with_chosen_threshold(model, data, train_config)
+
+
+def with_chosen_threshold(model: FittedModel, data: PreparedData, train_config: TrainConfig) -> FittedModel:
+    """``model`` with its threshold chosen by ``train_config.threshold_rule`` on the validation
+    split (the fixed threshold when the data has none: the test split is never used)."""
+    rule = train_config.threshold_rule
+    val = data.splits.get(Split.VAL)
+    if rule is ThresholdRule.FIXED or val is None or val.num_positive == 0:
+        model.threshold, model.threshold_rule = train_config.threshold, ThresholdRule.FIXED.value
+        return model
+    probs = model.predict(val, train_config.eval_batch_size)
+    model.threshold = choose_threshold(rule, train_config.threshold, val.labels, probs)
+    model.threshold_rule = rule.value
+    return model
 
 
 def evaluate_splits(model: FittedModel, data: PreparedData, batch_size: int = 256) -> dict[str, BinaryMetrics]:
@@ -218,10 +239,11 @@ def train_run(
             model.torch_model,
             model.model_config,
             data.preprocess,
-            train_config.threshold,
+            model.threshold,
             training_hash,
             model_id,
             flat_metrics(metrics),
+            threshold_rule=model.threshold_rule,
         )
         history = history_to_json(model.result.history)
         train_s, wps, epochs = model.result.train_wall_s, model.result.windows_per_s, len(model.result.history)

@@ -32,6 +32,7 @@ from graphsim.runtime.errors import GraphsimInputError, require_extra
 from graphsim.runtime.inputs import GraphInputs
 from graphsim.train.data import WindowSet
 from graphsim.train.metrics import BinaryMetrics, binary_metrics
+from graphsim.train.threshold import ThresholdRule
 
 require_extra("torch", "train")
 import torch  # noqa: E402
@@ -58,7 +59,9 @@ class TrainConfig:
         grad_clip_norm: Clip the gradient's global norm to this (0 = no clipping).
         seed: Seeds the weights' initialisation and the batch order.
         num_threads: torch intra-op threads (fixed so results do not depend on the machine).
-        threshold: ``crossing = probability >= threshold`` for the metrics and the export.
+        threshold: ``crossing = probability >= threshold`` with ``ThresholdRule.FIXED``.
+        threshold_rule: How the exported threshold is chosen (``graphsim.train.threshold``); a
+            validation rule falls back to ``threshold`` when the data has no validation split.
         eval_batch_size: Windows per forward pass when predicting.
         batch_order: How each epoch's windows are grouped into batches.
         bucket_batches: With ``BUCKETED``, batches per sorting chunk (more: less padding, less
@@ -74,6 +77,7 @@ class TrainConfig:
     seed: int = 0
     num_threads: int = 1
     threshold: float = 0.5
+    threshold_rule: ThresholdRule = ThresholdRule.FIXED
     eval_batch_size: int = 256
     batch_order: BatchOrder = BatchOrder.SHUFFLE
     bucket_batches: int = 50
@@ -96,7 +100,16 @@ TRAIN_CONFIGS: dict[str, TrainConfig] = {
     # Ours (docs/results.md): chosen on sim-small, where the paper's lr barely moves the weights (1 epoch:
     # test AUC (thr.) 0.59 vs 0.74). On sim-default with the literal global dynamics it overfits and does
     # not beat `paper`; with target-relative dynamics it trains the shipped default model.
-    "tuned": TrainConfig(learning_rate=1e-3, batch_size=32, epochs=3, weight_decay=1e-5, grad_clip_norm=1.0),
+    # Its threshold maximises F1 on the validation split (the class-weighted loss's 0.5 has no meaning
+    # at another base rate).
+    "tuned": TrainConfig(
+        learning_rate=1e-3,
+        batch_size=32,
+        epochs=3,
+        weight_decay=1e-5,
+        grad_clip_norm=1.0,
+        threshold_rule=ThresholdRule.VAL_MAX_F1,
+    ),
 }
 
 

@@ -306,3 +306,15 @@ def test_an_unexpected_error_in_one_input_does_not_stop_the_others(tmp_path, opt
     assert "bug.mcap: internal error RuntimeError: injected fault" in failures[0].error
     assert summary.frames == 12
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.mcap", "c.mcap"]
+
+
+def test_foxglove_colour_turns_at_the_model_threshold():
+    from graphsim.runtime.foxglove_scene import probability_color
+
+    yellow = probability_color(0.2, threshold=0.2)
+    assert (yellow.r, yellow.g) == (1.0, 1.0)
+    below, above = probability_color(0.19, threshold=0.2), probability_color(0.21, threshold=0.2)
+    assert below.g == 1.0 and below.r < 1.0  # green side: not crossing
+    assert above.r == 1.0 and above.g < 1.0  # red side: crossing
+    assert probability_color(0.0, 0.2).r == 0.0 and probability_color(1.0, 0.2).g == 0.0
+    assert probability_color(0.5) == probability_color(0.5, 0.5)

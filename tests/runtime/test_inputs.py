@@ -55,3 +55,16 @@ def test_node_columns_must_match_the_node_count():
             ego_dynamics=z((1, 5, 4), np.float32),
             node_columns=z((1, 3), np.int64),
         )
+
+
+def test_metadata_without_a_threshold_defaults_to_half_and_keeps_a_stored_rule():
+    from graphsim.runtime.config import PreprocessConfig
+    from graphsim.runtime.inputs import METADATA_PREFIX, ModelMetadata
+
+    meta = ModelMetadata("m", PreprocessConfig(), threshold=0.27, threshold_rule="val_max_f1")
+    props = meta.to_props()
+    assert ModelMetadata.from_props(props) == meta
+    dropped = (METADATA_PREFIX + "threshold", METADATA_PREFIX + "threshold_rule")
+    old = {k: v for k, v in props.items() if k not in dropped}
+    legacy = ModelMetadata.from_props(old)
+    assert legacy.threshold == 0.5 and legacy.threshold_rule == "fixed"
