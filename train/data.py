@@ -25,6 +25,7 @@ import dataclasses
 import enum
 import hashlib
 import json
+import math
 import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -42,6 +43,7 @@ from graphsim.runtime.logio import iter_tracks, read_labels, read_map
 from graphsim.runtime.preprocess import FEATURES_PER_SECTION, Preprocessor
 from graphsim.runtime.proto import pb
 from graphsim.runtime.protocol import ProtocolConfig, WindowSpec, sample_windows
+from graphsim.runtime.rigid import RigidMotion, move_frame, move_lane_map
 from graphsim.runtime.tracks import Frame, Window, frame_from_proto, window_from_frames
 
 # Bumped whenever the cached arrays change meaning for the same inputs.
@@ -59,6 +61,13 @@ class Split(enum.Enum):
     TEST = "test"
 
 
+class ScaleStatistic(enum.Enum):
+    """Which statistic of the training windows' raw speed / length / width sets the feature scales."""
+
+    MAX = "max"  # the maximum (Section III-D, literal): one track jump (a tracker glitch) sets the speed scale
+    P99 = "p99"  # the 99th percentile of the non-zero values: robust to a few glitches
+
+
 @dataclass(frozen=True)
 class DataConfig:
     """How windows are sampled and split.
@@ -69,6 +78,9 @@ class DataConfig:
         split_seed: Seed of the stratified pedestrian split.
         use_manifest: Use ``manifest.json``'s per-log split when present.
         fit_scales: Fit :class:`FeatureScales` on the training windows (else keep the config's).
+        scale_statistic: The statistic fitted (:class:`ScaleStatistic`).
+        world_rotation_deg: Rotate every log's world (tracks, ego, lane map) about the map origin
+            by this angle before sampling (evaluation of orientation dependence; 0 = as recorded).
         max_frame_gap: A window whose consecutive frames are more than this many nominal frame
             periods apart is skipped (and counted): speeds assume the nominal grid.
     """
@@ -78,7 +90,9 @@ class DataConfig:
     split_seed: int = 0
     use_manifest: bool = True
     fit_scales: bool = True
+    scale_statistic: ScaleStatistic = ScaleStatistic.MAX
     max_frame_gap: float = 1.5
+    world_rotation_deg: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.train_fraction < 1.0:
@@ -279,6 +293,13 @@ class LogData:
         return np.fromiter((track_id in f.track_ids for f in self.frames), dtype=bool, count=len(self.frames))
 
 
+def _moved_log(log: LogData, motion: RigidMotion) -> LogData:
+    """``log`` with its tracks and lane map moved together (labels are times: unchanged)."""
+    return dataclasses.replace(
+        log, lane_map=move_lane_map(log.lane_map, motion), frames=tuple(move_frame(f, motion) for f in log.frames)
+    )
+
+
 def discover_logs(data_dir: Path) -> list[Path]:
     """Every ``*.mcap`` under ``data_dir``, sorted by relative path.
 
@@ -397,11 +418,25 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def _data_config_json(data_config: DataConfig) -> str:
+    """Canonical JSON of the config; fields added later are left out at their defaults, so the
+    hashes (and caches) of configs that predate them do not change."""
+    d = to_dict(data_config)
+    defaults = to_dict(DataConfig())
+    for name in _LATER_FIELDS:
+        if d[name] == defaults[name]:
+            del d[name]
+    return json.dumps(d, sort_keys=True, separators=(",", ":"))
+
+
+_LATER_FIELDS = ("scale_statistic", "world_rotation_deg")
+
+
 def data_hash(data_dir: Path, logs: Sequence[Path], data_config: DataConfig) -> str:
     """Hash of the logs' content, the manifest and the sampling / split settings."""
     h = hashlib.sha256()
     h.update(f"cache-format-{CACHE_FORMAT_VERSION}".encode())
-    h.update(to_json(data_config).encode())
+    h.update(_data_config_json(data_config).encode())
     for p in logs:
         h.update(p.relative_to(data_dir).as_posix().encode())
         h.update(file_sha256(p).encode())
@@ -444,13 +479,22 @@ def _regular(window: Window, config: PreprocessConfig, max_gap: float) -> bool:
     return bool((gaps <= max_gap).all())
 
 
-def _feature_maxima(inputs: GraphInputs) -> np.ndarray:
-    """[speed, length, width] maxima over every section of unit-scaled GRAPHSIM features."""
+def _feature_columns(inputs: GraphInputs) -> np.ndarray:
+    """(K, 3) raw [speed, length, width] of every section of unit-scaled GRAPHSIM features."""
     q = inputs.nodes.shape[-1]
     sections = inputs.nodes.reshape(*inputs.nodes.shape[:-1], q // FEATURES_PER_SECTION, FEATURES_PER_SECTION)
-    if sections.size == 0:
-        return np.zeros(3)
-    return sections[..., [_SPEED, _LENGTH, _WIDTH]].reshape(-1, 3).max(axis=0)
+    return sections[..., [_SPEED, _LENGTH, _WIDTH]].reshape(-1, 3)
+
+
+def _feature_maxima(inputs: GraphInputs) -> np.ndarray:
+    """[speed, length, width] maxima (0 without nodes)."""
+    columns = _feature_columns(inputs)
+    return columns.max(axis=0) if columns.size else np.zeros(3)
+
+
+def _feature_values(inputs: GraphInputs) -> list[np.ndarray]:
+    """The non-zero speed, length and width values."""
+    return [col[col > 0] for col in _feature_columns(inputs).T]
 
 
 def fit_scales(maxima: np.ndarray, fallback: FeatureScales) -> FeatureScales:
@@ -611,6 +655,9 @@ def prepare_dataset(
 
     manifest = read_manifest_splits(data_dir) if data_config.use_manifest else None
     logs = [load_log(p, data_dir) for p in tqdm(logs_paths, desc="read logs", unit="log", disable=not progress)]
+    if data_config.world_rotation_deg != 0.0:
+        motion = RigidMotion(angle_rad=math.radians(data_config.world_rotation_deg))
+        logs = [_moved_log(log, motion) for log in logs]
     pending, stats = _sample(logs, manifest, data_config, preprocess)
     if not pending.windows:
         raise GraphsimInputError(f"{data_dir}: no labelled pedestrian has a window under the protocol")
@@ -621,9 +668,16 @@ def prepare_dataset(
         unit = dataclasses.replace(preprocess, scales=FeatureScales(1.0, 1.0, 1.0))
         unit_pre = [Preprocessor(log.lane_map, unit) for log in logs]
         maxima = np.zeros(3)
+        collected: list[list[np.ndarray]] = [[], [], []]
         for i in tqdm(by_split[Split.TRAIN], desc="fit scales", unit="win", disable=not progress, leave=False):
             g = unit_pre[pending.log_index[i]].prepare(pending.windows[i], targets=[pending.specs[i].track_id])
-            maxima = np.maximum(maxima, _feature_maxima(g))
+            if data_config.scale_statistic is ScaleStatistic.MAX:
+                maxima = np.maximum(maxima, _feature_maxima(g))
+            else:
+                for store, values in zip(collected, _feature_values(g), strict=True):
+                    store.append(values)
+        if data_config.scale_statistic is ScaleStatistic.P99:
+            maxima = np.array([np.quantile(np.concatenate(c), 0.99) if c else 0.0 for c in collected])
         fitted = dataclasses.replace(preprocess, scales=fit_scales(maxima, preprocess.scales))
 
     preprocessors = [Preprocessor(log.lane_map, fitted) for log in logs]

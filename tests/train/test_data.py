@@ -168,3 +168,31 @@ def test_preparing_one_split_gives_the_same_windows(synth_data):
     assert only.cache_key != full.cache_key
     np.testing.assert_array_equal(only.get(Split.TEST).adjacency, full.get(Split.TEST).adjacency)
     assert only.get(Split.TEST).pedestrian_keys == full.get(Split.TEST).pedestrian_keys
+
+
+def test_p99_scales_are_the_percentile_of_the_nonzero_training_values(synth_data):
+    from graphsim.train.data import ScaleStatistic
+
+    unit = PreprocessConfig(scales=FeatureScales(1.0, 1.0, 1.0))
+    raw = prepare_dataset(synth_data, unit, DataConfig(fit_scales=False), progress=False).get(Split.TRAIN)
+    sections = raw.nodes.reshape(*raw.nodes.shape[:-1], 5, 7)
+    speed = sections[..., 4].ravel()
+    fitted = prepare_dataset(
+        synth_data, PreprocessConfig(), DataConfig(scale_statistic=ScaleStatistic.P99), progress=False
+    )
+    assert fitted.preprocess.scales.speed_mps == pytest.approx(np.quantile(speed[speed > 0], 0.99), rel=1e-5)
+    assert fitted.preprocess.scales.speed_mps <= speed.max()
+
+
+def test_a_rotated_world_keeps_the_windows_and_turns_the_map_axes_inputs(synth_data):
+    from graphsim.runtime.config import DynamicsFrame, FeatureFrame
+
+    for feature_frame, same in ((FeatureFrame.EGO_HEADING, True), (FeatureFrame.MAP, False)):
+        pre = PreprocessConfig(dynamics_frame=DynamicsFrame.TARGET_RELATIVE, feature_frame=feature_frame)
+        a = prepare_dataset(synth_data, pre, DataConfig(fit_scales=False), progress=False).get(Split.TEST)
+        b = prepare_dataset(synth_data, pre, DataConfig(fit_scales=False, world_rotation_deg=70.0), progress=False).get(
+            Split.TEST
+        )
+        assert len(a) == len(b) and (a.labels == b.labels).all()
+        close = np.allclose(a.ped_dynamics, b.ped_dynamics, atol=1e-5)
+        assert close == same
