@@ -21,9 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from graphsim.runtime.config import PreprocessConfig
+from graphsim.runtime.config import DynamicsFrame, PreprocessConfig, RelativeXY
 from graphsim.runtime.configio import to_dict
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.train.augment import Augmentation
 from graphsim.train.data import DataConfig, PreparedData, Split, WindowSet, prepare_dataset
 from graphsim.train.logreg import LogisticModel, fit_logreg
 from graphsim.train.metrics import BinaryMetrics, binary_metrics
@@ -111,6 +112,10 @@ def fit(
         progress: Show the progress bar.
     """
     train = data.get(Split.TRAIN)
+    if train_config.augmentation is Augmentation.ROTATION and (
+        data.preprocess.relative_xy is not RelativeXY.SIGNED or data.preprocess.dynamics_frame is DynamicsFrame.GLOBAL
+    ):
+        raise GraphsimInputError("rotation augmentation needs relative_xy 'signed' and target_relative dynamics")
     if choice is ModelChoice.LOGREG:
         model = fit_logreg(train, data.preprocess, seed=train_config.seed, threshold=train_config.threshold)
         fitted = FittedModel(choice, data.preprocess, model.threshold, logreg=model)

@@ -30,6 +30,7 @@ import numpy as np
 from graphsim.runtime.configio import load_config
 from graphsim.runtime.errors import GraphsimInputError, require_extra
 from graphsim.runtime.inputs import GraphInputs
+from graphsim.train.augment import Augmentation, rotate_windows
 from graphsim.train.data import WindowSet
 from graphsim.train.metrics import BinaryMetrics, binary_metrics
 from graphsim.train.threshold import ThresholdRule
@@ -60,6 +61,8 @@ class TrainConfig:
         seed: Seeds the weights' initialisation and the batch order.
         num_threads: torch intra-op threads (fixed so results do not depend on the machine).
         threshold: ``crossing = probability >= threshold`` with ``ThresholdRule.FIXED``.
+        augmentation: Training-time augmentation (``graphsim.train.augment``; rotation needs
+            map-axes inputs with ``RelativeXY.SIGNED``).
         threshold_rule: How the exported threshold is chosen (``graphsim.train.threshold``); a
             validation rule falls back to ``threshold`` when the data has no validation split.
         eval_batch_size: Windows per forward pass when predicting.
@@ -78,6 +81,7 @@ class TrainConfig:
     num_threads: int = 1
     threshold: float = 0.5
     threshold_rule: ThresholdRule = ThresholdRule.FIXED
+    augmentation: Augmentation = Augmentation.NONE
     eval_batch_size: int = 256
     batch_order: BatchOrder = BatchOrder.SHUFFLE
     bucket_batches: int = 50
@@ -303,6 +307,7 @@ def _train_seeded(
     )
     w_neg, w_pos = class_weights(train.labels, config.class_weighting)
     rng = np.random.default_rng(config.seed)
+    augment_rng = np.random.default_rng([config.seed, 1])  # its own stream: the batch order stays the seed's
     n_batches = math.ceil(len(train) / config.batch_size)
     node_counts = train.node_counts
     result = TrainResult(model=model, train_windows=len(train))
@@ -316,7 +321,10 @@ def _train_seeded(
         for b, idx in enumerate(batches):
             y = torch.from_numpy(train.labels[idx].astype(np.float32))
             weight = torch.where(y > 0.5, torch.tensor(w_pos), torch.tensor(w_neg)).float()
-            logits = model.logits(**to_tensors(train.batch(idx)))
+            batch = train.batch(idx)
+            if config.augmentation is Augmentation.ROTATION:
+                batch = rotate_windows(batch, augment_rng.uniform(0.0, 2 * np.pi, len(idx)))
+            logits = model.logits(**to_tensors(batch))
             loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, y, weight=weight)
             optimizer.zero_grad()
             loss.backward()
