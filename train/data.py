@@ -438,7 +438,7 @@ def _data_config_json(data_config: DataConfig) -> str:
     return json.dumps(d, sort_keys=True, separators=(",", ":"))
 
 
-_LATER_FIELDS = ("scale_statistic", "world_rotation_deg")
+_LATER_FIELDS = ("test_family", "scale_statistic", "world_rotation_deg")
 
 
 def data_hash(data_dir: Path, logs: Sequence[Path], data_config: DataConfig) -> str:
