@@ -86,8 +86,8 @@ def _run_tables(args: argparse.Namespace, cache: Path | None) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Evaluate and print the JSON report (also written to ``--out`` when given; never beside the model,
-    which may sit in an installed package)."""
+    """Evaluate and print the JSON report; with ``--out``, also write it there with a reliability-diagram
+    PNG beside it (never beside the model, which may sit in an installed package)."""
     cache = None if args.no_cache else (args.cache_dir or default_cache_dir())
     if args.tables:
         return _run_tables(args, cache)
@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads or 1)
 
-    report, _, _ = evaluate_model(
+    report, labels, probs = evaluate_model(
         args.model,
         args.data,
         split=None if args.split == "all" else Split(args.split),
@@ -114,6 +114,14 @@ def run(args: argparse.Namespace) -> int:
         test_family=args.test_family,
     )
     if args.out is not None:
+        from graphsim.train.calibration import plot_reliability, reliability
+
+        png = plot_reliability(
+            {report["split"]: reliability(labels, probs)},
+            args.out.with_suffix(".reliability.png"),
+            f"{report['model_id']}",
+        )
+        report["reliability_png"] = str(png)
         write_report(report, args.out)
         report["report_file"] = str(args.out)
     print(json.dumps(report, indent=1, sort_keys=True))

@@ -30,8 +30,10 @@ import numpy as np
 from graphsim.runtime.configio import load_config
 from graphsim.runtime.errors import GraphsimInputError, require_extra
 from graphsim.runtime.inputs import GraphInputs
+from graphsim.train.augment import Augmentation, rotate_windows
 from graphsim.train.data import WindowSet
 from graphsim.train.metrics import BinaryMetrics, binary_metrics
+from graphsim.train.threshold import ThresholdRule
 
 require_extra("torch", "train")
 import torch  # noqa: E402
@@ -58,7 +60,11 @@ class TrainConfig:
         grad_clip_norm: Clip the gradient's global norm to this (0 = no clipping).
         seed: Seeds the weights' initialisation and the batch order.
         num_threads: torch intra-op threads (fixed so results do not depend on the machine).
-        threshold: ``crossing = probability >= threshold`` for the metrics and the export.
+        threshold: ``crossing = probability >= threshold`` with ``ThresholdRule.FIXED``.
+        augmentation: Training-time augmentation (``graphsim.train.augment``; rotation needs
+            map-axes inputs with ``RelativeXY.SIGNED``).
+        threshold_rule: How the exported threshold is chosen (``graphsim.train.threshold``); a
+            validation rule falls back to ``threshold`` when the data has no validation split.
         eval_batch_size: Windows per forward pass when predicting.
         batch_order: How each epoch's windows are grouped into batches.
         bucket_batches: With ``BUCKETED``, batches per sorting chunk (more: less padding, less
@@ -74,6 +80,8 @@ class TrainConfig:
     seed: int = 0
     num_threads: int = 1
     threshold: float = 0.5
+    threshold_rule: ThresholdRule = ThresholdRule.FIXED
+    augmentation: Augmentation = Augmentation.NONE
     eval_batch_size: int = 256
     batch_order: BatchOrder = BatchOrder.SHUFFLE
     bucket_batches: int = 50
@@ -96,7 +104,16 @@ TRAIN_CONFIGS: dict[str, TrainConfig] = {
     # Ours (docs/results.md): chosen on sim-small, where the paper's lr barely moves the weights (1 epoch:
     # test AUC (thr.) 0.59 vs 0.74). On sim-default with the literal global dynamics it overfits and does
     # not beat `paper`; with target-relative dynamics it trains the shipped default model.
-    "tuned": TrainConfig(learning_rate=1e-3, batch_size=32, epochs=3, weight_decay=1e-5, grad_clip_norm=1.0),
+    # Its threshold maximises F1 on the validation split (the class-weighted loss's 0.5 has no meaning
+    # at another base rate).
+    "tuned": TrainConfig(
+        learning_rate=1e-3,
+        batch_size=32,
+        epochs=3,
+        weight_decay=1e-5,
+        grad_clip_norm=1.0,
+        threshold_rule=ThresholdRule.VAL_MAX_F1,
+    ),
 }
 
 
@@ -290,6 +307,7 @@ def _train_seeded(
     )
     w_neg, w_pos = class_weights(train.labels, config.class_weighting)
     rng = np.random.default_rng(config.seed)
+    augment_rng = np.random.default_rng([config.seed, 1])  # its own stream: the batch order stays the seed's
     n_batches = math.ceil(len(train) / config.batch_size)
     node_counts = train.node_counts
     result = TrainResult(model=model, train_windows=len(train))
@@ -303,7 +321,10 @@ def _train_seeded(
         for b, idx in enumerate(batches):
             y = torch.from_numpy(train.labels[idx].astype(np.float32))
             weight = torch.where(y > 0.5, torch.tensor(w_pos), torch.tensor(w_neg)).float()
-            logits = model.logits(**to_tensors(train.batch(idx)))
+            batch = train.batch(idx)
+            if config.augmentation is Augmentation.ROTATION:
+                batch = rotate_windows(batch, augment_rng.uniform(0.0, 2 * np.pi, len(idx)))
+            logits = model.logits(**to_tensors(batch))
             loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, y, weight=weight)
             optimizer.zero_grad()
             loss.backward()

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from graphsim.runtime.config import PreprocessConfig
+from graphsim.runtime.config import DynamicsFrame, PreprocessConfig
+from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.logio import TOPIC_MAP, TOPIC_TRACKS, iter_log
 from graphsim.runtime.preprocess import Preprocessor
 from graphsim.runtime.proto import pb
@@ -40,7 +41,15 @@ def configs() -> Iterator[tuple[str, PreprocessConfig]]:
         if isinstance(value, enum.Enum):
             for other in type(value):
                 if other is not value:
-                    yield f"{f.name}={other.value}", dataclasses.replace(base, **{f.name: other})
+                    yield f"{f.name}={other.value}", _valid(base, f.name, other)
+
+
+def _valid(base: PreprocessConfig, name: str, value: enum.Enum) -> PreprocessConfig:
+    """``base`` with ``name = value``, and target-relative dynamics where the value requires them."""
+    try:
+        return dataclasses.replace(base, **{name: value})
+    except GraphsimInputError:
+        return dataclasses.replace(base, **{name: value, "dynamics_frame": DynamicsFrame.TARGET_RELATIVE})
 
 
 def cases() -> Iterator[tuple[str, pb.LaneMap, list]]:
