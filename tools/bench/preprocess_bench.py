@@ -20,6 +20,7 @@ from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.preprocess import Preprocessor
 from graphsim.runtime.timing import percentiles
 from graphsim.runtime.tracks import Window, frame_from_proto, window_from_frames
+from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
 CASES: tuple[tuple[int, int], ...] = ((1, 10), (10, 50), (20, 100), (50, 300))
@@ -57,8 +58,9 @@ def bench_preprocess(
     """Time ``Preprocessor.prepare`` on ``windows`` windows per case.
 
     Returns:
-        ``{"windows": .., "config": "default", "cases": [{"targets", "objects", "nodes_mean",
-        "preprocess_ms": {"median", "p99"}, "preprocess_cpu_ms": {...}, "mean_ms"}]}``;
+        ``{"windows": .., "seed": .., "machine": {...} (CPU, ISA flags, versions:
+        :func:`~graphsim.tools.bench.machine.machine_info`), "cases": [{"targets", "objects",
+        "nodes_mean", "preprocess_ms": {"median", "p99"}, "preprocess_cpu_ms": {...}, "mean_ms"}]}``;
         ``*_cpu_ms`` is this thread's CPU time, which other processes on a shared machine inflate
         far less than wall time.
 
@@ -92,4 +94,4 @@ def bench_preprocess(
                 "mean_ms": float(times_ms.mean()),
             }
         )
-    return {"windows": windows, "seed": seed, "cases": results}
+    return {"windows": windows, "seed": seed, "machine": machine_info(), "cases": results}

@@ -26,6 +26,7 @@ from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.inputs import GraphInputs
 from graphsim.runtime.predictor import Predictor, VehicleState
 from graphsim.runtime.timing import STAGES, TimingStats, percentiles
+from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.preprocess_bench import CASES, SCENE_FRAMES
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
@@ -218,8 +219,9 @@ def bench_runtime(
     """The full runtime benchmark (see the module docstring).
 
     Returns:
-        ``{"model", "threads": 1, "torch_model", "cases": [...], "annotate": {...} | None,
-        "zenoh": {...} | None}``.
+        ``{"model", "model_id", "threads": 1, "machine": {...} (CPU, ISA flags, versions:
+        :func:`~graphsim.tools.bench.machine.machine_info`), "stages", "torch_model", "cases": [...],
+        "annotate": {...} | None, "zenoh": {...} | None}``.
     """
     predictor = Predictor(model_path, intra_op_threads=1)
     torch_model = TorchEager(predictor, checkpoint) if torch_ratio else None
@@ -227,6 +229,7 @@ def bench_runtime(
         "model": str(predictor.model_path),
         "model_id": predictor.model_id,
         "threads": 1,
+        "machine": machine_info(),
         "stages": list(STAGES),
         "torch_model": None if torch_model is None else torch_model.source,
         "cases": [

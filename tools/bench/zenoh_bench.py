@@ -45,6 +45,7 @@ from graphsim.runtime.zenohio import (
     vehicle_of,
     wait_for_subscriber,
 )
+from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
 
@@ -336,6 +337,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from graphsim.tools.bench.plots import plot_latency
 
         plot_latency(np.asarray(result.pop("samples_ms")), result, args.plot)
+    result["machine"] = machine_info()
     print(json.dumps(result, indent=2))
     return 0 if result["frames_answered"] == result["frames_sent"] and result["stream_exit_code"] == 0 else 1
 

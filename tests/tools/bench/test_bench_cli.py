@@ -1,6 +1,15 @@
 import json
 
+import onnxruntime as ort
+
 from graphsim.runtime.cli import main
+from graphsim.tools.bench.machine import machine_info
+
+
+def assert_names_the_machine(result):
+    """Every JSON report says which CPU, ISA and onnxruntime its numbers come from."""
+    assert result["machine"] == json.loads(json.dumps(machine_info()))
+    assert result["machine"]["onnxruntime"] == ort.__version__
 
 
 def test_bench_preprocess_json(capsys, tmp_path):
@@ -22,6 +31,7 @@ def test_bench_preprocess_json(capsys, tmp_path):
     assert code == 0
     result = json.loads(capsys.readouterr().out)
     assert [(c["targets"], c["objects"], c["windows"]) for c in result["cases"]] == [(1, 10, 3), (4, 20, 3)]
+    assert_names_the_machine(result)
     for case in result["cases"]:
         assert 0 < case["preprocess_ms"]["median"] <= case["preprocess_ms"]["p99"]
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -56,4 +66,5 @@ def test_bench_runtime_json_with_torch_ratio(capsys, tmp_path, graphsim_model_pa
     assert case["torch"]["inference_ms"]["median"] > 0 and case["torch"]["speedup_total"] > 0
     assert "random weights" in result["torch_model"]
     assert result["zenoh"] is None and result["annotate"] is None
+    assert_names_the_machine(result)
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
