@@ -6,12 +6,16 @@ import argparse
 import json
 from pathlib import Path
 
+from graphsim.export.quantize import Int8Form, Precision
 from graphsim.runtime.errors import GraphsimInputError, require_extra
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``graphsim export``."""
-    parser.add_argument("run", help="training run folder (with checkpoint.pt) or a checkpoint file")
+    parser.add_argument(
+        "run",
+        help="training run folder (with checkpoint.pt), a checkpoint file, or (--precision int8) an fp32 .onnx",
+    )
     parser.add_argument("-o", "--output", required=True, help="ONNX file to write")
     parser.add_argument("--opset", type=int, default=18, help="ONNX opset (>= 17; default 18)")
     parser.add_argument(
@@ -23,27 +27,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--calibration-data", type=Path, help="labelled .mcap logs; int8 calibrates on their val (else train) split"
     )
+    parser.add_argument(
+        "--int8-form",
+        choices=[f.value for f in Int8Form],
+        default=Int8Form.U8S8_7BIT.value,
+        help="int8: integer types of the products (default u8s8-7bit: exact on every CPU; graphsim.export.quantize)",
+    )
     parser.add_argument("--cache-dir", type=Path, default=None, help="prepared-window cache (default ~/.cache)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Export and print a JSON summary (path, size, model id, threshold)."""
-    require_extra("torch", "train")
-    require_extra("onnxscript", "train")
-    from graphsim.export.onnx_export import export_run, export_run_int8
-    from graphsim.export.quantize import Precision
-
+    precision, form = Precision(args.precision), Int8Form(args.int8_form)
+    from_onnx = Path(args.run).suffix == ".onnx"
+    if from_onnx and precision is not Precision.INT8:
+        raise GraphsimInputError(f"{args.run} is already an ONNX model: only --precision int8 quantises one")
+    if not from_onnx:
+        require_extra("torch", "train")
+        require_extra("onnxscript", "train")
     extra = {}
-    if Precision(args.precision) is Precision.INT8:
+    if precision is Precision.INT8:
         if args.calibration_data is None:
             raise GraphsimInputError("--precision int8 needs --calibration-data DIR (labelled .mcap logs)")
         from graphsim.train.data import default_cache_dir
 
-        path, metadata, max_diff = export_run_int8(
-            args.run, args.output, args.calibration_data, args.opset, args.cache_dir or default_cache_dir()
-        )
-        extra = {"calibration_max_abs_diff_vs_fp32": max_diff}
+        cache = args.cache_dir or default_cache_dir()
+        if from_onnx:
+            from graphsim.export.quantize import quantize_onnx_int8
+
+            path, metadata, max_diff = quantize_onnx_int8(args.run, args.output, args.calibration_data, cache, form)
+        else:
+            from graphsim.export.onnx_export import export_run_int8
+
+            path, metadata, max_diff = export_run_int8(
+                args.run, args.output, args.calibration_data, args.opset, cache, form
+            )
+        extra = {"int8_form": form.value, "calibration_max_abs_diff_vs_fp32": max_diff}
     else:
+        from graphsim.export.onnx_export import export_run
+
         path, metadata = export_run(args.run, args.output, args.opset)
     summary = {
         "onnx": str(path),

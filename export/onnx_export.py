@@ -21,7 +21,7 @@ import math
 import os
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import onnx
@@ -34,6 +34,9 @@ from graphsim.runtime.errors import GraphsimInputError, require_extra
 from graphsim.runtime.inputs import DYNAMICS_DIM, INPUT_NAMES, OUTPUT_NAME, ModelMetadata
 from graphsim.train.model_config import ModelConfig
 from graphsim.train.models import build_model
+
+if TYPE_CHECKING:
+    from graphsim.export.quantize import Int8Form
 
 CHECKPOINT_NAME = "checkpoint.pt"
 OPSET = 18
@@ -286,11 +289,17 @@ def export_run(run: str | Path, output: str | Path, opset: int = OPSET) -> tuple
 
 
 def export_run_int8(
-    run: str | Path, output: str | Path, calibration_data: str | Path, opset: int = OPSET, cache_dir: Path | None = None
+    run: str | Path,
+    output: str | Path,
+    calibration_data: str | Path,
+    opset: int = OPSET,
+    cache_dir: Path | None = None,
+    form: Int8Form | None = None,
 ) -> tuple[Path, ModelMetadata, float]:
     """``graphsim export RUN -o OUTPUT --precision int8 --calibration-data DIR``: the fp32 export
     (checked against torch as usual), then :func:`graphsim.export.quantize.quantize_int8`
-    calibrated on DIR's validation windows (training windows when DIR has no validation split).
+    calibrated on DIR's validation windows (training windows when DIR has no validation split),
+    in ``form`` (``None``: :func:`~graphsim.export.quantize.quantize_int8`'s default).
 
     Returns:
         (``output``, the int8 model's metadata, max |Δp| int8 vs fp32 on the calibration windows).
@@ -303,4 +312,4 @@ def export_run_int8(
     feeds = calibration_feeds(calibration_data, metadata, cache_dir=cache_dir)
     with tempfile.TemporaryDirectory() as tmp:
         fp32 = export_onnx(model, metadata, Path(tmp) / "fp32.onnx", opset)
-        return quantize_int8(fp32, output, feeds)
+        return quantize_int8(fp32, output, feeds) if form is None else quantize_int8(fp32, output, feeds, form=form)

@@ -40,6 +40,25 @@ CALIBRATION_WINDOWS = 640
 CALIBRATION_BATCH = 32
 
 
+class Int8Form(enum.Enum):
+    """Integer types of the quantised MatMul / Conv / LSTM products (activations x weights).
+
+    onnxruntime's u8 x s8 kernels on x86 without VNNI (AVX2, AVX-512 without VNNI) add each pair of
+    adjacent products in int16 with saturation (``vpmaddubsw``): exact only while
+    2 * 255 * max|w| <= 32767, i.e. |w| <= 64. VNNI, AMX and ARM dot-product kernels add in int32.
+    """
+
+    U8S8_7BIT = "u8s8-7bit"  # uint8 activations, int8 weights in [-64, 64]: exact on every ISA (default)
+    U8S8 = "u8s8"  # full-range int8 weights: pair sums saturate on AVX2 / AVX-512 without VNNI
+    U8U8 = "u8u8"  # uint8 weights (zero point per channel): widened to int16 on x86, exact, slower
+    S8S8 = "s8s8"  # int8 activations: onnxruntime turns them into uint8 on x86, so it saturates as u8s8
+
+    @property
+    def reduce_range(self) -> bool:
+        """Whether the weights are quantised to 7 bits."""
+        return self is Int8Form.U8S8_7BIT
+
+
 class Precision(enum.Enum):
     """Arithmetic of an exported model."""
 
@@ -113,7 +132,10 @@ def _nodes_to_quantize(model: onnx.ModelProto) -> tuple[list[str], list[str]]:
 
 
 def quantize_int8(
-    fp32_path: str | Path, output: str | Path, calibration: Iterable[Mapping[str, np.ndarray]]
+    fp32_path: str | Path,
+    output: str | Path,
+    calibration: Iterable[Mapping[str, np.ndarray]],
+    form: Int8Form = Int8Form.U8S8_7BIT,
 ) -> tuple[Path, ModelMetadata, float]:
     """Write the int8 version of an fp32 export (see the module docstring for what is quantised).
 
@@ -125,6 +147,8 @@ def quantize_int8(
         fp32_path: A model from :func:`graphsim.export.onnx_export.export_onnx`.
         output: The ``.onnx`` file to write.
         calibration: Real input feeds (:func:`calibration_feeds`).
+        form: Integer types and weight range (:class:`Int8Form`; the default is the one that is
+            exact on every ISA at the best measured accuracy and speed).
 
     Returns:
         (``output``, the int8 model's metadata, max |Δp| between the int8 and the fp32 model on
@@ -174,15 +198,22 @@ def quantize_int8(
             nodes_to_quantize=quantized,
             nodes_to_exclude=kept,
             per_channel=True,
-            activation_type=QuantType.QUInt8,
-            weight_type=QuantType.QInt8,
+            reduce_range=form.reduce_range,
+            activation_type=QuantType.QInt8 if form is Int8Form.S8S8 else QuantType.QUInt8,
+            weight_type=QuantType.QUInt8 if form is Int8Form.U8U8 else QuantType.QInt8,
         )
         # quantize_dynamic warns on the root logger that the (QDQ) model "is already quantized": it
         # is, on purpose, and only the LSTMs are left for it.
         root, level = logging.getLogger(), logging.getLogger().level
         root.setLevel(logging.ERROR)
         try:
-            quantize_dynamic(str(static), str(partial), op_types_to_quantize=["LSTM"], weight_type=QuantType.QInt8)
+            quantize_dynamic(
+                str(static),
+                str(partial),
+                op_types_to_quantize=["LSTM"],
+                reduce_range=form.reduce_range,
+                weight_type=QuantType.QUInt8 if form is Int8Form.U8U8 else QuantType.QInt8,
+            )
         except Exception:
             partial.unlink(missing_ok=True)
             raise
@@ -201,6 +232,37 @@ def quantize_int8(
         raise
     os.replace(partial, output)
     return output, int8, max_diff
+
+
+def quantize_onnx_int8(
+    fp32_path: str | Path,
+    output: str | Path,
+    calibration_data: str | Path,
+    cache_dir: str | Path | None = None,
+    form: Int8Form = Int8Form.U8S8_7BIT,
+) -> tuple[Path, ModelMetadata, float]:
+    """``graphsim export MODEL.onnx -o OUTPUT --precision int8 --calibration-data DIR``: quantise an
+    already exported fp32 model (e.g. the shipped ``graphsim_default.onnx``, whose training run need
+    not exist) on DIR's validation windows, prepared with the model's own metadata; no torch needed.
+
+    Returns:
+        As :func:`quantize_int8`.
+
+    Raises:
+        GraphsimInputError: ``fp32_path`` is missing, not a graphsim model, or already int8.
+    """
+    fp32_path = Path(fp32_path)
+    if not fp32_path.is_file():
+        raise GraphsimInputError(f"{fp32_path}: model file does not exist")
+    try:
+        source = onnx.load(str(fp32_path), load_external_data=False)
+    except Exception as exc:  # onnx raises DecodeError and friends on a file that is not a model
+        raise GraphsimInputError(f"{fp32_path}: not an ONNX model: {exc}") from exc
+    metadata = ModelMetadata.from_props({p.key: p.value for p in source.metadata_props}, str(fp32_path))
+    if metadata.model_id.endswith(INT8_SUFFIX) or any(n.op_type == "QuantizeLinear" for n in source.graph.node):
+        raise GraphsimInputError(f"{fp32_path}: model '{metadata.model_id}' is already quantised; give the fp32 model")
+    feeds = calibration_feeds(calibration_data, metadata, cache_dir=cache_dir)
+    return quantize_int8(fp32_path, output, feeds, form=form)
 
 
 def _max_diff(fp32_path: Path, int8_path: Path, feeds: list[Mapping[str, np.ndarray]]) -> float:

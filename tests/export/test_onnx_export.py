@@ -17,6 +17,7 @@ import pytest
 import torch
 
 from graphsim.export.onnx_export import EXPORT_CHECK_ATOL, export_onnx, load_checkpoint, save_checkpoint
+from graphsim.export.saturation import saturation_prone_weights
 from graphsim.runtime import cli
 from graphsim.runtime.config import PreprocessConfig
 from graphsim.runtime.errors import GraphsimInputError
@@ -28,6 +29,7 @@ from graphsim.train.model_config import ModelConfig, ModelKind
 from graphsim.train.models import build_model, fit_input_normalization
 
 from . import scene
+from .int8_checks import first_layer_avx2_vs_exact
 
 torch.set_num_threads(1)
 
@@ -254,6 +256,10 @@ def test_int8_export_is_quantised_keeps_the_metadata_and_stays_close_to_fp32(win
     int8_weights = [i for i in proto.graph.initializer if i.data_type == onnx.TensorProto.INT8]
     assert sum(int(np.prod(i.dims)) for i in int8_weights) > 1_000_000  # the paper model's ~1.4 M weights
     assert out.stat().st_size < path.stat().st_size / 2
+    # exact on every ISA: no weight can saturate AVX2's int16 pair sums, and emulating them changes nothing
+    assert saturation_prone_weights(proto) == []
+    (avx2, exact), _, top = first_layer_avx2_vs_exact(proto, [w.feeds() for w in calibration], rows=None)
+    assert top == 255 and np.array_equal(avx2, exact)
     _, fp32_meta = load_checkpoint(run)
     meta = ModelMetadata.from_props({p.key: p.value for p in proto.metadata_props}, str(out))
     assert meta == int8_metadata == dataclasses.replace(fp32_meta, model_id=fp32_meta.model_id + INT8_SUFFIX)
@@ -261,9 +267,11 @@ def test_int8_export_is_quantised_keeps_the_metadata_and_stays_close_to_fp32(win
     diffs = np.concatenate(
         [np.abs(sessions[0].run(None, w.feeds())[0] - sessions[1].run(None, w.feeds())[0]) for w in held_out]
     )
-    # really quantised, and close on windows it was not calibrated on (this untrained-like model's logits
-    # spread N(0, 2²), steeper than the shipped model's: docs/benchmarks.md has the trained model's numbers)
-    assert 0 < calibration_diff < 0.2 and 0 < diffs.max() < 0.2 and diffs.mean() < 0.03
+    # Really quantised, and close on windows it was not calibrated on. The integers are exact on every ISA
+    # (checked above), so these bounds are on quantisation error, the same on every CPU up to fp32 rounding
+    # (1e-6): 7-bit weights (step max|w| / 64) on a model whose logits spread N(0, 2²), steeper than the
+    # shipped model's (its test-split mean |Δp| is 0.005: docs/results.md); σ' ≤ 1/4 bounds |Δp| by |Δz| / 4.
+    assert 0 < calibration_diff < 0.25 and 0 < diffs.max() < 0.25 and diffs.mean() < 0.05
     with pytest.raises(GraphsimInputError, match="calibration"):
         quantize_int8(path, tmp_path / "none.onnx", [])
     assert not (tmp_path / "none.onnx").exists()
@@ -282,6 +290,7 @@ def test_cli_int8_export_calibrates_on_labelled_logs(exported, tmp_path, capsys)
     summary = json.loads(capsys.readouterr().out)
     assert summary["precision"] == "int8" and summary["model_id"] == "graphsim-test-int8"
     assert 0 < summary["calibration_max_abs_diff_vs_fp32"] < 0.2
+    assert summary["int8_form"] == "u8s8-7bit" and saturation_prone_weights(onnx.load(str(out))) == []
     session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     assert [i.name for i in session.get_inputs()] == list(INPUT_NAMES)
     assert not out.with_name(out.name + ".partial").exists()
