@@ -62,7 +62,17 @@ def run(args: argparse.Namespace) -> int:
             path, metadata, max_diff = export_run_int8(
                 args.run, args.output, args.calibration_data, args.opset, cache, form
             )
-        extra = {"int8_form": form.value, "calibration_max_abs_diff_vs_fp32": max_diff}
+        import onnx
+
+        from graphsim.export.saturation import saturation_prone_weights
+
+        prone = saturation_prone_weights(onnx.load(str(path)))
+        extra = {
+            "int8_form": form.value,
+            "calibration_max_abs_diff_vs_fp32": max_diff,
+            # > 0: wrong on x86 CPUs without VNNI (int16 pair sums saturate), see graphsim.export.saturation
+            "saturation_prone_weights": len(prone),
+        }
     else:
         from graphsim.export.onnx_export import export_run
 

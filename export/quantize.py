@@ -2,20 +2,43 @@
 
 Opt-in and a deviation from the trained fp32 function (named as such: the model id gets an
 ``-int8`` suffix): the weights are int8 and the activations are rounded to uint8 between the
-layers, so probabilities move by up to a few hundredths (docs/benchmarks.md "Inference
-optimisation (session 2)" gives the measured max |Δp| and the test-split metrics). What is
-quantised, and how:
+layers, so probabilities move by up to a few hundredths (docs/results.md "The int8 export" gives
+the measured |Δp| and the test-split metrics). What is quantised, and how:
 
 - every MatMul and Conv with a constant weight in the st-gcn layers: static QDQ,
-  per-output-channel symmetric int8 weights, uint8 activations with min/max ranges calibrated
-  on real windows; the Add of layer 1's temporal and
-  residual convolutions too, so the int8 convolutions feed it directly. onnxruntime runs these
-  on its u8s8 kernels (AVX512-VNNI / AMX where the CPU has them). MatMuls of two activations
-  (the adjacency aggregations) stay fp32: their ranges depend on each frame's graph.
-- the LSTMs: dynamic quantisation (onnxruntime's ``DynamicQuantizeLSTM``: int8 weights, the
-  input quantised per call), since ONNX has no static int8 LSTM.
+  per-output-channel symmetric **7-bit** weights (int8 in [-64, 64]), uint8 activations with
+  min/max ranges calibrated on real windows; the Add of layer 1's temporal and residual
+  convolutions too, so the int8 convolutions feed it directly. MatMuls of two activations (the
+  adjacency aggregations) stay fp32: their ranges depend on each frame's graph.
+- the LSTMs: dynamic quantisation (onnxruntime's ``DynamicQuantizeLSTM``: 7-bit int8 weights, the
+  input quantised per call, so a target's probability depends slightly on the other targets of
+  the call), since ONNX has no static int8 LSTM.
 
 Everything else (masks, LeakyRelu, the attention over the LSTM states, the classifier) stays fp32.
+
+**Why 7-bit weights** (:class:`Int8Form`; :mod:`graphsim.export.saturation` has the arithmetic):
+onnxruntime's u8 x s8 kernels on x86 without VNNI (AVX2, AVX-512F) add pairs of products in int16
+with saturation, so full-range int8 weights give different, wrong answers there and exact ones on
+VNNI / AMX / ARM. With |w| <= 64 no pair can saturate and every ISA computes the same integers.
+Measured on an AVX2-only AMD EPYC (Zen 3, no VNNI), the shipped fp32 model quantised on the
+default benchmark's 640 validation windows (max |Δp| against fp32 on them; the same model's
+integer kernels against its QDQ graph computed in float; sim-default test split; one (20, 100)
+frame, thread CPU ms, all forms interleaved in one process on the shared machine):
+
+=============  ===========  ===================  =======  ===========  ===========
+form           max |Δp|     ints vs float QDQ    ROC-AUC  AUC (thr.)   frame ms
+=============  ===========  ===================  =======  ===========  ===========
+fp32           —            —                    0.856    0.758        11.80
+u8s8 (8-bit)   0.275        0.271 (saturation)   0.855    0.740        8.54
+s8s8           0.275        0.271 (made u8s8)    0.855    0.740        8.60
+u8u8           0.040        9e-5                 0.857    0.754        9.88
+u8s8-7bit      0.075        5e-5                 0.857    0.758        8.50
+=============  ===========  ===================  =======  ===========  ===========
+
+u8s8-7bit is the default: exact on every ISA, within 0.1 of fp32, the fp32 test metrics, and
+the fastest. u8u8 is closer to fp32 but 16 % slower (its x86 kernel widens to int16) and
+onnxruntime keeps its LSTM weights int8 at full range, which saturate again; s8s8 is rewritten
+to u8s8 by onnxruntime on x86.
 """
 
 from __future__ import annotations
@@ -50,7 +73,7 @@ class Int8Form(enum.Enum):
 
     U8S8_7BIT = "u8s8-7bit"  # uint8 activations, int8 weights in [-64, 64]: exact on every ISA (default)
     U8S8 = "u8s8"  # full-range int8 weights: pair sums saturate on AVX2 / AVX-512 without VNNI
-    U8U8 = "u8u8"  # uint8 weights (zero point per channel): widened to int16 on x86, exact, slower
+    U8U8 = "u8u8"  # uint8 st-gcn weights (widened to int16 on x86: exact, slower); LSTMs stay full-range int8
     S8S8 = "s8s8"  # int8 activations: onnxruntime turns them into uint8 on x86, so it saturates as u8s8
 
     @property

@@ -140,6 +140,8 @@ def test_onnxruntime_agrees_with_torch_on_real_windows_padded_and_unpadded(windo
         got = session.run([OUTPUT_NAME], feeds)[0]
         with torch.no_grad():
             want = model(*(torch.from_numpy(x) for x in feeds.values())).numpy()
+        # fp32 rounding, not the CPU: each dot product (K ≤ 1536) rounds by ~sqrt(K) · 6e-8 relative on any
+        # ISA's reduction order, a few 1e-6 on the logit after the layers, and |Δp| ≤ |Δz| / 4 (σ' ≤ 1/4)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
         probs.append(want)
         real = w.node_mask.sum(axis=1).astype(int)
@@ -290,7 +292,30 @@ def test_cli_int8_export_calibrates_on_labelled_logs(exported, tmp_path, capsys)
     summary = json.loads(capsys.readouterr().out)
     assert summary["precision"] == "int8" and summary["model_id"] == "graphsim-test-int8"
     assert 0 < summary["calibration_max_abs_diff_vs_fp32"] < 0.2
-    assert summary["int8_form"] == "u8s8-7bit" and saturation_prone_weights(onnx.load(str(out))) == []
+    assert summary["int8_form"] == "u8s8-7bit" and summary["saturation_prone_weights"] == 0
+    assert saturation_prone_weights(onnx.load(str(out))) == []
     session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     assert [i.name for i in session.get_inputs()] == list(INPUT_NAMES)
     assert not out.with_name(out.name + ".partial").exists()
+
+
+def test_cli_quantises_an_exported_fp32_onnx_without_its_training_run(exported, tmp_path, capsys):
+    from tests.train.synth import write_dataset
+
+    _, fp32 = exported
+    data = write_dataset(tmp_path / "data", num_logs=2, num_pedestrians=4, seed=0)
+    out = tmp_path / "from-onnx-int8.onnx"
+    args = ["export", str(fp32), "-o", str(out), "--precision", "int8", "--calibration-data", str(data)]
+    assert cli.main([*args, "--cache-dir", str(tmp_path / "cache")]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["model_id"] == "graphsim-test-int8" and summary["saturation_prone_weights"] == 0
+    assert 0 < summary["calibration_max_abs_diff_vs_fp32"] < 0.25  # as the checkpoint path's bound above
+    meta = ModelMetadata.from_props({p.key: p.value for p in onnx.load(str(out)).metadata_props})
+    assert meta.preprocess == load_checkpoint(exported[0])[1].preprocess
+    # an fp32 .onnx only quantises, and an int8 model is not quantised twice
+    assert cli.main(["export", str(fp32), "-o", str(tmp_path / "again.onnx")]) == 2
+    assert "already an ONNX model" in capsys.readouterr().err
+    again = ["export", str(out), "-o", str(tmp_path / "twice.onnx"), "--precision", "int8", "--calibration-data"]
+    assert cli.main([*again, str(data), "--cache-dir", str(tmp_path / "cache")]) == 2
+    assert "already quantised" in capsys.readouterr().err
+    assert not (tmp_path / "twice.onnx").exists() and not (tmp_path / "again.onnx").exists()

@@ -53,7 +53,11 @@ def test_predictor_matches_a_direct_session_run(predictor, lane_map):
     assert ((probs >= 0) & (probs <= 1)).all()
     import onnxruntime as ort
 
-    direct = ort.InferenceSession(str(predictor.model_path)).run(["probability"], inputs.feeds())[0]
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1  # as the predictor: the same kernels in the same order on any CPU
+    direct = ort.InferenceSession(str(predictor.model_path), options).run(["probability"], inputs.feeds())[0]
+    # Equal in principle; the tolerance only allows onnxruntime a different reduction split (≤ 1e-6 is
+    # ~ 16 fp32 ulps of a probability, far above one re-ordering's rounding).
     np.testing.assert_allclose(probs, direct, rtol=1e-5, atol=1e-6)
 
 
@@ -89,7 +93,9 @@ def test_shipped_int8_model_agrees_with_fp32(lane_map):
     inputs = pre.prepare_frames(frames)
     p32, p8 = fp32.predict(inputs), int8.predict(inputs)
     assert inputs.num_targets == 20
-    # quantisation error on the test split: max |dp| 0.086, mean 0.005 (docs/results.md)
+    # The int8 model's integers are exact on every ISA (tests/export/test_int8_saturation.py), so |Δp| is
+    # quantisation error only, the same on any CPU up to fp32 rounding; 0.1 is the int8 accuracy goal
+    # (calibration windows: max 0.074, test split: mean 0.006, docs/results.md).
     assert np.abs(p32 - p8).max() < 0.1 and not np.array_equal(p32, p8)
 
 
@@ -140,6 +146,7 @@ def test_predictions_equal_batch_preprocessing_of_the_last_t_frames(predictor, l
     got = predictions_by_track(outs[-1])
     assert got.keys() == want.keys()
     for tid in want:
+        # the same float32 inputs through the same session: equal up to a reduction re-ordering (see above)
         assert got[tid] == pytest.approx(want[tid], abs=1e-6)
 
 
@@ -156,6 +163,8 @@ def test_20hz_input_is_resampled_to_the_10hz_grid(predictor, lane_map):
         got, want = predictions_by_track(outs_fast[2 * i]), predictions_by_track(out)
         assert got.keys() == want.keys()
         for tid in want:
+            # resampling the 20 Hz track rounds float64 positions differently before the float32 cast:
+            # inputs differ by ~1 float32 ulp (1e-7 relative), which the model amplifies far less than 100×
             assert got[tid] == pytest.approx(want[tid], abs=1e-5)
 
 
@@ -169,6 +178,8 @@ def test_5hz_input_is_interpolated_to_the_10hz_grid(predictor, lane_map):
         got, want = predictions_by_track(outs_slow[i]), predictions_by_track(outs_ref[2 * i])
         assert got.keys() == want.keys()
         for tid in want:
+            # interpolated 5 Hz positions equal the 10 Hz ones only up to float64 rounding of the
+            # interpolation weights (plus the yaw of the nearer frame): a modelling bound, not an ISA one
             assert got[tid] == pytest.approx(want[tid], abs=1e-4)
 
 
