@@ -10,13 +10,17 @@ message's log and publish times so players show them together.
 
 The output is written to ``<out>.partial`` and renamed only when the whole input was read and
 the log finished, so a truncated or corrupt input never leaves an output that looks complete.
-Several inputs run in a spawn-safe process pool; one failing input does not stop the others.
+Its last data record says what it was made from (:mod:`graphsim.runtime.provenance`), so a rerun
+skips the logs whose output is finished and current and redoes the rest (:func:`run_log`).
+Several inputs run in a spawn-safe process pool whose workers die with their parent, or on Ray
+(:mod:`graphsim.runtime.fleet`); one failing input does not stop the others.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
 import enum
+import functools
 import multiprocessing
 import os
 import time
@@ -31,11 +35,14 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from graphsim.runtime.configio import to_dict
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.foxglove_scene import TOPIC_SCENE, TOPIC_SCENE_MAP, map_scene, pedestrian_scene
 from graphsim.runtime.logio import TOPIC_CROSSING, TOPIC_MAP, TOPIC_TRACKS, file_descriptor_set, partial_path
 from graphsim.runtime.predictor import FrameRejectedError, Predictor, StateConfig, VehicleState
 from graphsim.runtime.proto import pb
+from graphsim.runtime.provenance import RECORD_NAME, HashingReader, make_provenance, stale_reason
+from graphsim.runtime.shutdown import die_with_parent, stop_processes, worker_task
 from graphsim.runtime.timing import TimingStats
 
 TRACKS_SCHEMA = "graphsim.v1.TrackedObjects"
@@ -47,6 +54,21 @@ class BadFramePolicy(enum.Enum):
 
     FAIL = "fail"  # the input fails with an error naming the message (default: no silent gaps)
     SKIP = "skip"  # the frame gets no prediction and is counted by reason in the summary
+
+
+class Engine(enum.Enum):
+    """Where several logs run."""
+
+    PROCESSES = "processes"  # this process, or a process pool on this machine
+    RAY = "ray"  # one Ray task per log, on a local Ray or a cluster (graphsim[fleet])
+
+
+class LogStatus(enum.Enum):
+    """What a run did with one log."""
+
+    DONE = "done"  # annotated, the output written
+    SKIPPED = "skipped"  # the output was already finished and current
+    FAILED = "failed"  # no output written; the error names the file
 
 
 @dataclass(frozen=True)
@@ -77,6 +99,48 @@ class AnnotateOptions:
         if self.chunk_size < 1024:
             raise GraphsimInputError(f"chunk_size must be >= 1024, got {self.chunk_size}")
 
+    def output_settings(self) -> dict[str, Any]:
+        """The options that change the output bytes (the model is recorded by its hash; onnxruntime
+        threads are left out, a rerun with another thread count reuses current outputs)."""
+        return {
+            "tracks_topic": self.tracks_topic,
+            "map_topic": self.map_topic,
+            "foxglove": self.foxglove,
+            "bad_frames": self.bad_frames.value,
+            "state": to_dict(self.state),
+            "chunk_size": self.chunk_size,
+        }
+
+
+@dataclass(frozen=True)
+class LogOutcome:
+    """One log of a run.
+
+    Attributes:
+        input: The input log.
+        output: Its output path.
+        status: :class:`LogStatus`.
+        detail: Failed: the error (naming the file). Done: why it was (re)made. Skipped: empty.
+    """
+
+    input: str
+    output: str
+    status: LogStatus
+    detail: str = ""
+
+    def __post_init__(self) -> None:
+        if self.status is LogStatus.FAILED and not self.detail:
+            raise ValueError(f"{self.input}: a failed log needs its error")
+
+    def to_dict(self) -> dict[str, str]:
+        """JSON-ready record."""
+        out = {"input": self.input, "output": self.output, "status": self.status.value}
+        if self.status is LogStatus.FAILED:
+            out["error"] = self.detail
+        elif self.detail:
+            out["reason"] = self.detail
+        return out
+
 
 @dataclass
 class AnnotateSummary:
@@ -92,6 +156,8 @@ class AnnotateSummary:
         dropped: Refused tracks frames by reason (``BadFramePolicy.SKIP``).
         timing: Per-frame stage times.
         wall_s: Wall time of the annotation, s.
+        skipped: Outputs left as they were (finished and current), not counted above.
+        logs: Every log of the run in input order, done, skipped or failed.
     """
 
     inputs: list[str] = field(default_factory=list)
@@ -103,6 +169,8 @@ class AnnotateSummary:
     dropped: dict[str, int] = field(default_factory=dict)
     timing: TimingStats = field(default_factory=TimingStats)
     wall_s: float = 0.0
+    skipped: list[str] = field(default_factory=list)
+    logs: list[LogOutcome] = field(default_factory=list)
 
     def merge(self, other: AnnotateSummary) -> None:
         """Add another log's summary (wall time is not summed: logs may run in parallel)."""
@@ -114,6 +182,8 @@ class AnnotateSummary:
         self.positives += other.positives
         self.dropped = dict(Counter(self.dropped) + Counter(other.dropped))
         self.timing.extend(other.timing)
+        self.skipped += other.skipped
+        self.logs += other.logs
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary with latency percentiles (ms)."""
@@ -128,6 +198,8 @@ class AnnotateSummary:
             "latency": self.timing.summary(),
             "wall_s": self.wall_s,
             "frames_per_s": self.frames / self.wall_s if self.wall_s > 0 else float("nan"),
+            "skipped": self.skipped,
+            "logs": [o.to_dict() for o in self.logs],
         }
 
 
@@ -363,7 +435,8 @@ def annotate_file(
 
     Raises:
         GraphsimInputError: Unreadable, truncated or corrupt input, no lane map, a refused
-            frame under ``BadFramePolicy.FAIL``; no output file is left behind.
+            frame under ``BadFramePolicy.FAIL``, every tracks frame refused under
+            ``BadFramePolicy.SKIP`` (a log with no prediction at all); no output file is left behind.
     """
     options = options or AnnotateOptions()
     src, dst = Path(input_path), Path(output_path)
@@ -380,8 +453,9 @@ def annotate_file(
         state = VehicleState(predictor, lane_map, options.state)
     except GraphsimInputError as exc:
         raise GraphsimInputError(f"{src}: LaneMap on '{options.map_topic}': {exc}") from exc
-    with open(src, "rb") as f:
-        records = _records(f, src)
+    with open(src, "rb") as raw:
+        f = HashingReader(raw)  # the input's SHA-256 for the provenance record, in the same pass
+        records = _records(f, src)  # type: ignore[arg-type]  # read() and tell() are all it needs
         header = next(records, None)
         if not isinstance(header, Header):
             raise GraphsimInputError(f"{src}: mcap has no header record")
@@ -392,6 +466,17 @@ def annotate_file(
                 annotator.copy(record)
             if not annotator.tracks_channels:
                 raise GraphsimInputError(f"{src}: no channel '{options.tracks_topic}' with {TRACKS_SCHEMA} messages")
+            dropped = annotator.summary.dropped
+            if annotator.summary.frames == 0 and dropped:
+                reasons = ", ".join(f"{k} {v}" for k, v in sorted(dropped.items()))
+                raise GraphsimInputError(
+                    f"{src}: every one of the {sum(dropped.values())} tracks frames on '{options.tracks_topic}' "
+                    f"was refused ({reasons}); the log has no prediction"
+                )
+            record = make_provenance(
+                f.hexdigest_to_end(), predictor.model_path, predictor.model_id, options.output_settings()
+            )
+            out.writer.add_metadata(RECORD_NAME, record.to_metadata())
             out.close()
         except BaseException:
             out.abort()
@@ -455,11 +540,126 @@ def _annotate_one(
         return _failure(src, exc)
 
 
+def outcome_of_error(src: str | Path, dst: str | Path, exc: Exception) -> LogOutcome:
+    return LogOutcome(str(src), str(dst), LogStatus.FAILED, _failure(src, exc).error)
+
+
+LogResult = tuple[LogOutcome, AnnotateSummary | None]  # the summary of a log that was annotated
+
+
+def run_log(
+    src: str | Path,
+    dst: str | Path,
+    options: AnnotateOptions,
+    predictor: Predictor,
+    resume: bool = True,
+    progress: Callable[[int], None] | None = None,
+) -> LogResult:
+    """One log of a run, the same in this process, a pool worker or a Ray task.
+
+    A ``<dst>.partial`` left by a killed run is removed first (a run owns its outputs). With
+    ``resume``, an output that is finished and current (:func:`graphsim.runtime.provenance.stale_reason`)
+    is kept and the log skipped; else it is annotated. Never raises on a bad log (the outcome
+    says ``FAILED`` with the error); ``KeyboardInterrupt`` and ``TerminatedError`` pass through.
+    """
+    try:
+        partial_path(Path(dst)).unlink(missing_ok=True)  # left by a killed run
+        reason: str | None = "overwrite asked"
+        if resume:
+            reason = stale_reason(
+                Path(dst), Path(src), predictor.model_path, predictor.model_id, options.output_settings()
+            )
+            if reason is None:
+                return LogOutcome(str(src), str(dst), LogStatus.SKIPPED), None
+    except OSError as exc:  # e.g. an unreadable input: annotating it names the file
+        reason = f"could not check the output: {exc.strerror or exc}"
+    except Exception as exc:
+        return outcome_of_error(src, dst, exc), None
+    result = _annotate_one(src, dst, options, predictor=predictor, progress=progress)
+    if isinstance(result, AnnotateFailure):
+        return LogOutcome(str(src), str(dst), LogStatus.FAILED, result.error), None
+    return LogOutcome(str(src), str(dst), LogStatus.DONE, reason or ""), result
+
+
+@functools.lru_cache(maxsize=4)
+def cached_predictor(model_path: str | None, intra_op_threads: int) -> Predictor:
+    """One loaded model per (model, threads) and process, reused by every log a worker runs."""
+    return Predictor(model_path, intra_op_threads=intra_op_threads)
+
+
+def _pool_task(src: str, dst: str, options: AnnotateOptions, resume: bool) -> LogResult:
+    """A log in a pool worker (started with :func:`die_with_parent`)."""
+    with worker_task():
+        try:
+            predictor = cached_predictor(options.model_path, options.intra_op_threads)
+        except Exception as exc:
+            return outcome_of_error(src, dst, exc), None
+        return run_log(src, dst, options, predictor, resume)
+
+
 def _count_frames(path: Path, topic: str) -> int | None:
     """Messages on ``topic`` per the log's summary statistics (the progress bar's total), else ``None``."""
     from graphsim.runtime.replay import count_messages
 
     return count_messages(path, topic)
+
+
+def _run_pool(
+    srcs: Sequence[str], dsts: Sequence[Path], options: AnnotateOptions, workers: int, resume: bool, show_progress: bool
+) -> list[LogResult]:
+    """Logs on a spawn process pool whose workers stop with this process.
+
+    On any exception here (Ctrl-C, SIGTERM as ``TerminatedError``) the queued logs are cancelled
+    and the workers get SIGTERM, which unwinds their log and removes its ``.partial``; a worker
+    that has not exited after a grace period is killed and its partial removed from here.
+    """
+    from tqdm import tqdm
+
+    before = set(multiprocessing.active_children())
+    results: dict[int, LogResult] = {}
+    pool = concurrent.futures.ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=die_with_parent,
+        initargs=(os.getpid(),),
+    )
+    try:
+        with tqdm(total=len(dsts), unit="log", desc="annotate", disable=not show_progress) as bar:
+            futures = {
+                pool.submit(_pool_task, s, str(d), options, resume): i
+                for i, (s, d) in enumerate(zip(srcs, dsts, strict=True))
+            }
+            for future in concurrent.futures.as_completed(futures):
+                i = futures[future]
+                try:
+                    results[i] = future.result()
+                except Exception as exc:  # the worker process died (e.g. killed for memory)
+                    results[i] = outcome_of_error(srcs[i], dsts[i], exc), None
+                bar.update(1)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        stop_processes(set(multiprocessing.active_children()) - before)
+        for i, d in enumerate(dsts):
+            if i not in results:
+                partial_path(d).unlink(missing_ok=True)
+        raise
+    finally:
+        pool.shutdown(wait=True)
+    return [results[i] for i in range(len(dsts))]
+
+
+def _run_here(
+    srcs: Sequence[str], dsts: Sequence[Path], options: AnnotateOptions, resume: bool, show_progress: bool
+) -> list[LogResult]:
+    from tqdm import tqdm
+
+    predictor = cached_predictor(options.model_path, options.intra_op_threads)
+    results = []
+    for src, dst in zip(srcs, dsts, strict=True):
+        frames = _count_frames(Path(src), options.tracks_topic) if show_progress else None
+        with tqdm(total=frames, unit="frame", desc=Path(src).name, disable=not show_progress) as bar:
+            results.append(run_log(src, dst, options, predictor, resume, progress=bar.update))
+    return results
 
 
 def annotate_many(
@@ -468,61 +668,70 @@ def annotate_many(
     options: AnnotateOptions | None = None,
     workers: int | None = None,
     show_progress: bool = True,
+    engine: Engine = Engine.PROCESSES,
+    resume: bool = True,
+    ray_address: str | None = None,
+    cpus_per_task: int = 1,
 ) -> tuple[AnnotateSummary, list[AnnotateFailure]]:
-    """Annotate several logs (a spawn process pool when more than one worker is useful).
+    """Annotate several logs, skipping those whose output is finished and current.
 
     Args:
         inputs: Input logs.
         out: See :func:`output_paths`.
         options: Annotation options.
-        workers: Pool size; ``None``: min(inputs, CPU count). 1 runs in this process.
-        show_progress: A tqdm bar (frames for one input or one worker, logs for several workers).
+        workers: ``Engine.PROCESSES`` pool size; ``None``: min(inputs, CPU count); 1 runs in
+            this process. ``Engine.RAY``: the CPUs of a local Ray (``None``: all), ignored
+            with ``ray_address``.
+        show_progress: A tqdm bar (frames for one input or one worker, logs otherwise).
+        engine: :class:`Engine`.
+        resume: Keep outputs that are finished and current (see :func:`run_log`); ``False``
+            redoes every log.
+        ray_address: ``Engine.RAY``: an existing cluster (``ray://host:10001``, ``auto``);
+            ``None`` starts a local Ray.
+        cpus_per_task: ``Engine.RAY``: CPUs per log, also its onnxruntime intra-op threads.
 
     Returns:
-        The merged summary of the logs that succeeded, and the failures.
+        The merged summary of the logs annotated (``logs`` lists every log), and the failures.
 
     Raises:
         GraphsimInputError: The model cannot be loaded or the output paths are invalid (before
             any log is touched).
+        MissingExtraError: ``Engine.RAY`` without ``graphsim[fleet]``.
     """
-    from tqdm import tqdm
-
     options = options or AnnotateOptions()
     dsts = output_paths(inputs, out)
-    predictor = Predictor(options.model_path, intra_op_threads=options.intra_op_threads)  # fail fast
-    workers = min(len(dsts), os.cpu_count() or 1) if workers is None else max(1, workers)
+    srcs = [str(s) for s in inputs]
     start = time.perf_counter()
-    total = AnnotateSummary()
-    failures: list[AnnotateFailure] = []
-    if workers == 1 or len(dsts) == 1:
-        for src, dst in zip(inputs, dsts, strict=True):
-            frames = _count_frames(Path(src), options.tracks_topic) if show_progress else None
-            with tqdm(total=frames, unit="frame", desc=Path(src).name, disable=not show_progress) as bar:
-                result = _annotate_one(src, dst, options, predictor=predictor, progress=bar.update)
-            if isinstance(result, AnnotateFailure):
-                failures.append(result)
-            else:
-                total.merge(result)
+    if engine is Engine.RAY:
+        from graphsim.runtime.fleet import annotate_on_ray
+
+        Predictor(options.model_path)  # fail fast, before a cluster is started or reached
+        results = annotate_on_ray(
+            srcs,
+            dsts,
+            options,
+            address=ray_address,
+            num_cpus=workers,
+            cpus_per_task=cpus_per_task,
+            resume=resume,
+            show_progress=show_progress,
+        )
     else:
-        ctx = multiprocessing.get_context("spawn")
-        with (
-            concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool,
-            tqdm(total=len(dsts), unit="log", desc="annotate", disable=not show_progress) as bar,
-        ):
-            futures = {
-                pool.submit(_annotate_one, str(s), str(d), options): s for s, d in zip(inputs, dsts, strict=True)
-            }
-            for future in concurrent.futures.as_completed(futures):
-                try:
-                    result = future.result()
-                except Exception as exc:  # the worker process died (e.g. killed for memory)
-                    result = _failure(futures[future], exc)
-                if isinstance(result, AnnotateFailure):
-                    failures.append(result)
-                else:
-                    total.merge(result)
-                bar.update(1)
+        cached_predictor(options.model_path, options.intra_op_threads)  # fail fast
+        workers = min(len(dsts), os.cpu_count() or 1) if workers is None else max(1, workers)
+        if workers == 1 or len(dsts) == 1:
+            results = _run_here(srcs, dsts, options, resume, show_progress)
+        else:
+            results = _run_pool(srcs, dsts, options, workers, resume, show_progress)
+    total = AnnotateSummary()
+    for outcome, summary in results:
+        if summary is not None:
+            total.merge(summary)
+        if outcome.status is LogStatus.SKIPPED:
+            total.skipped.append(outcome.output)
+        total.logs.append(outcome)
     total.wall_s = time.perf_counter() - start
+    failures = [AnnotateFailure(o.input, o.detail) for o in total.logs if o.status is LogStatus.FAILED]
     return total, failures
 
 
@@ -530,7 +739,8 @@ def format_summary(summary: AnnotateSummary, failures: Sequence[AnnotateFailure]
     """Human-readable summary lines."""
     lat = summary.timing.summary()
     lines = [
-        f"logs: {len(summary.outputs)} annotated, {len(failures)} failed",
+        f"logs: {len(summary.outputs)} annotated, {len(summary.skipped)} skipped (output current), "
+        f"{len(failures)} failed",
         f"frames: {summary.frames}  pedestrians: {summary.pedestrians}  predictions: {summary.predictions}  "
         f"positives: {summary.positives}",
         "latency per frame (ms, median / p99): "
@@ -541,5 +751,6 @@ def format_summary(summary: AnnotateSummary, failures: Sequence[AnnotateFailure]
     if summary.dropped:
         lines.append("dropped frames: " + ", ".join(f"{k} {v}" for k, v in sorted(summary.dropped.items())))
     lines += [f"  -> {o}" for o in summary.outputs]
+    lines += [f"  == {o} (current, skipped)" for o in summary.skipped]
     lines += [f"FAILED: {f.error}" for f in failures]  # the error names the file
     return "\n".join(lines)

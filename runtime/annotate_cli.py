@@ -6,8 +6,10 @@ import argparse
 import json
 import sys
 
-from graphsim.runtime.annotate import AnnotateOptions, BadFramePolicy, annotate_many, format_summary
+from graphsim.runtime.annotate import AnnotateOptions, BadFramePolicy, Engine, annotate_many, format_summary
+from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.logio import TOPIC_MAP, TOPIC_TRACKS
+from graphsim.runtime.shutdown import sigterm_raises
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,16 +27,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--skip-bad-frames",
         action="store_true",
-        help="give refused tracks frames no prediction and count them, instead of failing the log",
+        help="give refused tracks frames no prediction and count them, instead of failing the log "
+        "(a log whose every tracks frame is refused still fails)",
     )
     parser.add_argument("--workers", type=int, default=None, help="process pool size (default: one per input, ≤ CPUs)")
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads per process")
+    parser.add_argument(
+        "--engine",
+        choices=[e.value for e in Engine],
+        default=Engine.PROCESSES.value,
+        help="processes: this machine (--workers); ray: one Ray task per log (needs graphsim[fleet])",
+    )
+    parser.add_argument(
+        "--address", default=None, help="--engine ray: an existing Ray cluster (default: start a local Ray)"
+    )
+    parser.add_argument(
+        "--cpus-per-task", type=int, default=1, help="--engine ray: CPUs per log, also its onnxruntime threads"
+    )
+    parser.add_argument(
+        "--overwrite", action="store_true", help="redo every log, also those whose output is finished and current"
+    )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Annotate; exit 1 when any input failed (the others are still written)."""
+    """Annotate; exit 1 when any input failed (the others are still written).
+
+    SIGTERM stops the run like Ctrl-C (no partial output is left): exit 143, Ctrl-C 130.
+    """
+    if args.address is not None and args.engine != Engine.RAY.value:
+        raise GraphsimInputError("--address needs --engine ray")
     options = AnnotateOptions(
         model_path=args.model,
         tracks_topic=args.tracks_topic,
@@ -43,9 +66,18 @@ def run(args: argparse.Namespace) -> int:
         bad_frames=BadFramePolicy.SKIP if args.skip_bad_frames else BadFramePolicy.FAIL,
         intra_op_threads=args.threads,
     )
-    summary, failures = annotate_many(
-        args.inputs, args.out, options, workers=args.workers, show_progress=not args.no_progress
-    )
+    with sigterm_raises():
+        summary, failures = annotate_many(
+            args.inputs,
+            args.out,
+            options,
+            workers=args.workers,
+            show_progress=not args.no_progress,
+            engine=Engine(args.engine),
+            resume=not args.overwrite,
+            ray_address=args.address,
+            cpus_per_task=args.cpus_per_task,
+        )
     if args.json:
         report = summary.to_dict() | {"failures": [{"input": f.input, "error": f.error} for f in failures]}
         print(json.dumps(report, indent=2))

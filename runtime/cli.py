@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from graphsim.runtime import __version__
 from graphsim.runtime.allocator import keep_heap_memory
 from graphsim.runtime.errors import GraphsimInputError, install_hint
+from graphsim.runtime.shutdown import EXIT_SIGINT, EXIT_SIGTERM, TerminatedError
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("graphsim.tools.sim.cli", "simulate a labelled pedestrian-crossing benchmark with SUMO"),
@@ -40,6 +41,7 @@ _EXTRA_OF_MODULE = {
     "sumolib": "sim",
     "libsumo": "sim",
     "pyarrow": "convert",
+    "ray": "fleet",
 }
 
 
@@ -88,7 +90,10 @@ def run_module(prog: str, module_name: str, description: str, argv: Sequence[str
         return _report_import_error(prog, exc)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_SIGINT
+    except TerminatedError:
+        print(f"{prog}: terminated", file=sys.stderr)
+        return EXIT_SIGTERM
 
 
 def main(argv: Sequence[str] | None = None) -> int:

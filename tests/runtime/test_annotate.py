@@ -1,3 +1,4 @@
+import hashlib
 import json
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from graphsim.runtime.foxglove_scene import TOPIC_SCENE, TOPIC_SCENE_MAP
 from graphsim.runtime.logio import TOPIC_CROSSING, LogWriter, iter_log
 from graphsim.runtime.predictor import Predictor, VehicleState
 from graphsim.runtime.proto import pb
+from graphsim.runtime.provenance import RECORD_NAME
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
 
@@ -101,7 +103,13 @@ def test_output_keeps_every_record_and_answers_every_tracks_frame(tmp_path, opti
     kept = [k for k in annotated if k[0] != TOPIC_CROSSING]
     assert kept == original  # same bytes, times, sequence, schema and order
     assert a_out == a_in and len(a_in) == 1
-    assert md_out == md_in and ("vehicle", {"id": "car-7"}) in md_in
+    assert md_out[:-1] == md_in and ("vehicle", {"id": "car-7"}) in md_in
+    # ... and last, the record of what it was made from (a rerun checks it before skipping the log)
+    name, record = md_out[-1]
+    assert name == RECORD_NAME
+    assert record["input_sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
+    assert record["model_sha256"] == hashlib.sha256(Path(options.model_path).read_bytes()).hexdigest()
+    assert record["model_id"] == Predictor(options.model_path).model_id
     tracks = [k for k in original if k[0] == "/graphsim/tracks"]
     crossing = [k for k in annotated if k[0] == TOPIC_CROSSING]
     assert len(crossing) == len(tracks) == summary.frames == 20
