@@ -67,6 +67,7 @@ def ray_session(address: str | None, num_cpus: int | None) -> Any:
         return
     if address is None:
         ray.init(
+            address="local",  # a new Ray of this run's own, never another user's found on the machine
             num_cpus=num_cpus,
             include_dashboard=False,
             _node_ip_address="127.0.0.1",

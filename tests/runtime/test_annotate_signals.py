@@ -20,8 +20,8 @@ LONG_FRAMES = 1000
 EXIT_WAIT_S = 20.0  # generous bound on a stop; the stops measured take well under 2 s
 
 
-def long_log(path: Path, seed: int = 0) -> Path:
-    scene = synthetic_scene(6, 30, LONG_FRAMES, seed=seed)
+def long_log(path: Path, seed: int = 0, frames: int = LONG_FRAMES) -> Path:
+    scene = synthetic_scene(6, 30, frames, seed=seed)
     with LogWriter(path) as w:
         w.write_map(grid_lane_map(), scene[0].timestamp_ns)
         for msg in scene:
