@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "convert": ("graphsim.tools.convert.cli", "convert nuScenes / Argoverse 2 data to graphsim logs"),
     "train": ("graphsim.train.cli", "train Graph-SIM or a baseline on labelled logs"),
     "eval": ("graphsim.train.eval_cli", "evaluate a run or an ONNX model; reproduce the paper's tables"),
+    "prepare": ("graphsim.train.prepare_cli", "prepare the training windows cache (here or on Ray)"),
     "export": ("graphsim.export.cli", "export a training run to ONNX"),
     "annotate": ("graphsim.runtime.annotate_cli", "write crossing predictions into mcap logs"),
     "replay": ("graphsim.runtime.replay_cli", "publish a log's tracks over zenoh"),

@@ -1,4 +1,7 @@
-"""``graphsim annotate --engine ray``: one Ray task per log, on a local Ray or an existing cluster.
+"""The Ray engine: one Ray task per log, on a local Ray or an existing cluster.
+
+Used by ``graphsim annotate --engine ray`` (:func:`annotate_on_ray`) and, for the per-log jobs
+of window preparation, by ``graphsim prepare --engine ray`` (:func:`map_on_ray`).
 
 Each task runs :func:`graphsim.runtime.annotate.run_log`, the function the process engine runs:
 the same resume check, the same atomic ``.partial`` → rename, the same output bytes. A Ray worker
@@ -19,12 +22,15 @@ filesystem) and have graphsim installed. Ray is imported only here, only for thi
 from __future__ import annotations
 
 import contextlib
+import copyreg
 import logging
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
+
+from google.protobuf.message import Message
 
 from graphsim.runtime.annotate import (
     AnnotateOptions,
@@ -37,6 +43,22 @@ from graphsim.runtime.annotate import (
 )
 from graphsim.runtime.errors import MissingExtraError, install_hint
 from graphsim.runtime.logio import partial_path
+from graphsim.runtime.proto import pb
+
+
+def _message_from_bytes(name: str, data: bytes) -> Message:
+    return getattr(pb, name).FromString(data)
+
+
+def _reduce_message(message: Message) -> tuple[Callable[[str, bytes], Message], tuple[str, bytes]]:
+    return _message_from_bytes, (type(message).__name__, message.SerializeToString(deterministic=True))
+
+
+# The generated classes name their module 'graphsim_pb2', which pickle cannot import: Ray's task
+# arguments and results (lane maps, labels) travel as their wire bytes instead. This module is
+# imported by the driver and by every worker that runs one of its remote functions.
+for _name in pb.DESCRIPTOR.message_types_by_name:
+    copyreg.pickle(getattr(pb, _name), _reduce_message)
 
 CANCEL_GRACE_S = 3.0  # how long cancelled tasks get to unwind before the driver stops waiting
 MAX_RETRIES = 3  # reruns of a log whose worker process died
@@ -168,3 +190,61 @@ def annotate_on_ray(
                 partial_path(d).unlink(missing_ok=True)
         raise
     return [results[i] for i in range(len(srcs))]
+
+
+def _apply(fn: Callable[[Any], Any], item: Any) -> Any:
+    """The remote body of :func:`map_on_ray` (any callable, partials included)."""
+    return fn(item)
+
+
+def map_on_ray(
+    fn: Callable[[Any], Any],
+    items: Sequence[Any],
+    desc: str = "",
+    address: str | None = None,
+    num_cpus: int | None = None,
+    show_progress: bool = True,
+    max_retries: int = MAX_RETRIES,
+) -> list[Any]:
+    """``[fn(x) for x in items]`` with one Ray task per item (one CPU each), in order.
+
+    A task whose worker dies is rerun; an exception raised by ``fn`` is raised here as itself
+    (e.g. a ``GraphsimInputError`` naming the log), after the other tasks are cancelled.
+    """
+    from tqdm import tqdm
+
+    with ray_session(address, num_cpus) as ray:
+        remote = ray.remote(_apply).options(num_cpus=1, max_retries=max_retries, retry_exceptions=False)
+        refs = [remote.remote(fn, x) for x in items]
+        index = {ref: i for i, ref in enumerate(refs)}
+        results: dict[int, Any] = {}
+        pending = list(refs)
+        try:
+            with tqdm(total=len(refs), desc=f"{desc} (ray)", unit="log", disable=not show_progress, leave=False) as bar:
+                while pending:
+                    ready, pending = ray.wait(pending, num_returns=1)
+                    for ref in ready:
+                        try:
+                            results[index[ref]] = ray.get(ref)
+                        except ray.exceptions.RayTaskError as exc:
+                            cause = getattr(exc, "cause", None)
+                            raise (cause if isinstance(cause, Exception) else exc) from None
+                        bar.update(1)
+        except BaseException:
+            for ref in pending:
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref)
+            raise
+    return [results[i] for i in range(len(refs))]
+
+
+def ray_log_map(address: str | None = None, num_cpus: int | None = None, show_progress: bool = True) -> Any:
+    """A ``graphsim.train.data.LogMap`` on Ray: ``prepare_dataset(..., map_logs=ray_log_map())``.
+
+    Call it inside :func:`ray_session` so that the several maps of one preparation share one Ray.
+    """
+
+    def run(fn: Callable[[Any], Any], items: Sequence[Any], desc: str) -> list[Any]:
+        return map_on_ray(fn, items, desc, address=address, num_cpus=num_cpus, show_progress=show_progress)
+
+    return run

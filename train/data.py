@@ -16,6 +16,10 @@ Pipeline (:func:`prepare_dataset`):
 4. The prepared tensors are cached as ``.npz`` keyed by a hash of the preprocessing, protocol
    and split settings and the content hashes of the data files.
 
+Reading the logs and both preparation passes run one job per log through a :data:`LogMap`
+(here by default; one Ray task per log with :func:`graphsim.runtime.fleet.map_on_ray`), with the
+same arrays either way: each window is prepared on its own and the scale fit is a maximum.
+
 Windows are stored ragged (each its own node count) and padded per batch by :func:`collate`.
 """
 
@@ -23,10 +27,11 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import hashlib
 import json
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +48,9 @@ from graphsim.runtime.preprocess import FEATURES_PER_SECTION, Preprocessor
 from graphsim.runtime.proto import pb
 from graphsim.runtime.protocol import ProtocolConfig, WindowSpec, sample_windows
 from graphsim.runtime.tracks import Frame, Window, frame_from_proto, window_from_frames
+
+# (function, one item per log, description) -> the results in order.
+LogMap = Callable[[Callable[[object], object], Sequence[object], str], list]
 
 # Bumped whenever the cached arrays change meaning for the same inputs.
 CACHE_FORMAT_VERSION = 1
@@ -506,12 +514,69 @@ def _sample(
     return pending, stats
 
 
+@dataclass(frozen=True)
+class _LogWindows:
+    """Windows of one log to prepare with one config (a per-log job)."""
+
+    lane_map: pb.LaneMap
+    config: PreprocessConfig
+    windows: tuple[Window, ...]
+    track_ids: tuple[str, ...]
+
+
+def _prepare_log(job: _LogWindows) -> list[GraphInputs]:
+    pre = Preprocessor(job.lane_map, job.config)
+    return [pre.prepare(w, targets=[tid]) for w, tid in zip(job.windows, job.track_ids, strict=True)]
+
+
+def _log_maxima(job: _LogWindows) -> np.ndarray:
+    """[speed, length, width] maxima over one log's windows prepared with unit scales."""
+    return functools.reduce(np.maximum, map(_feature_maxima, _prepare_log(job)), np.zeros(3))
+
+
+def _jobs(
+    logs: Sequence[LogData], pending: _Pending, indices: Sequence[int], config: PreprocessConfig
+) -> tuple[list[list[int]], list[_LogWindows]]:
+    """Windows ``indices`` grouped per log (in first-seen order), and one job per group."""
+    by_log: dict[int, list[int]] = {}
+    for i in indices:
+        by_log.setdefault(pending.log_index[i], []).append(i)
+    jobs = [
+        _LogWindows(
+            logs[li].lane_map,
+            config,
+            tuple(pending.windows[i] for i in idx),
+            tuple(pending.specs[i].track_id for i in idx),
+        )
+        for li, idx in by_log.items()
+    ]
+    return list(by_log.values()), jobs
+
+
+def _map_here(progress: bool) -> LogMap:
+    def run(fn: Callable[[object], object], items: Sequence[object], desc: str) -> list:
+        return [fn(x) for x in tqdm(items, desc=desc, unit="log", disable=not progress, leave=False)]
+
+    return run
+
+
 def _build_set(
-    pending: _Pending, indices: Sequence[int], preprocessors: Sequence[Preprocessor], progress: bool, desc: str
+    logs: Sequence[LogData],
+    pending: _Pending,
+    indices: Sequence[int],
+    config: PreprocessConfig,
+    map_logs: LogMap,
+    desc: str,
 ) -> WindowSet:
+    groups, jobs = _jobs(logs, pending, indices, config)
+    prepared = {
+        i: g
+        for idx, gs in zip(groups, map_logs(_prepare_log, jobs, desc), strict=True)
+        for i, g in zip(idx, gs, strict=True)
+    }
     nodes, masks, adjs, ped, ego = [], [], [], [], []
-    for i in tqdm(indices, desc=desc, unit="win", disable=not progress, leave=False):
-        g = preprocessors[pending.log_index[i]].prepare(pending.windows[i], targets=[pending.specs[i].track_id])
+    for i in indices:
+        g = prepared[i]
         nodes.append(g.nodes[0].transpose(1, 0, 2))
         masks.append(g.node_mask[0])
         adjs.append(g.adjacency[0].ravel())
@@ -582,6 +647,7 @@ def prepare_dataset(
     cache_dir: str | Path | None = None,
     progress: bool = True,
     splits: Sequence[Split] | None = None,
+    map_logs: LogMap | None = None,
 ) -> PreparedData:
     """Windows of every split of ``data_dir``, prepared with ``preprocess`` (cached).
 
@@ -594,6 +660,7 @@ def prepare_dataset(
         progress: Show tqdm progress bars.
         splits: Prepare only these splits (evaluation); ``None`` prepares all. The split
             assignment itself always uses every pedestrian, so it never depends on this.
+        map_logs: Runs the per-log jobs (reading, both passes); ``None``: here, in order.
 
     Returns:
         The prepared windows; ``PreparedData.preprocess`` is the config to train and deploy with.
@@ -610,7 +677,8 @@ def prepare_dataset(
             return _load_cache(entry)
 
     manifest = read_manifest_splits(data_dir) if data_config.use_manifest else None
-    logs = [load_log(p, data_dir) for p in tqdm(logs_paths, desc="read logs", unit="log", disable=not progress)]
+    map_logs = map_logs or _map_here(progress)
+    logs = map_logs(functools.partial(load_log, data_dir=data_dir), logs_paths, "read logs")
     pending, stats = _sample(logs, manifest, data_config, preprocess)
     if not pending.windows:
         raise GraphsimInputError(f"{data_dir}: no labelled pedestrian has a window under the protocol")
@@ -619,16 +687,12 @@ def prepare_dataset(
     fitted = preprocess
     if data_config.fit_scales and preprocess.node_features is NodeFeatures.GRAPHSIM and by_split[Split.TRAIN]:
         unit = dataclasses.replace(preprocess, scales=FeatureScales(1.0, 1.0, 1.0))
-        unit_pre = [Preprocessor(log.lane_map, unit) for log in logs]
-        maxima = np.zeros(3)
-        for i in tqdm(by_split[Split.TRAIN], desc="fit scales", unit="win", disable=not progress, leave=False):
-            g = unit_pre[pending.log_index[i]].prepare(pending.windows[i], targets=[pending.specs[i].track_id])
-            maxima = np.maximum(maxima, _feature_maxima(g))
+        _, jobs = _jobs(logs, pending, by_split[Split.TRAIN], unit)
+        maxima = functools.reduce(np.maximum, map_logs(_log_maxima, jobs, "fit scales"), np.zeros(3))
         fitted = dataclasses.replace(preprocess, scales=fit_scales(maxima, preprocess.scales))
 
-    preprocessors = [Preprocessor(log.lane_map, fitted) for log in logs]
     prepared = {
-        s: _build_set(pending, idx, preprocessors, progress, f"prepare {s.value}")
+        s: _build_set(logs, pending, idx, fitted, map_logs, f"prepare {s.value}")
         for s, idx in by_split.items()
         if idx and s in wanted
     }

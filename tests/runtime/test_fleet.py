@@ -1,5 +1,6 @@
 """``graphsim annotate --engine ray`` on a real local Ray (one per module: Ray starts slowly)."""
 
+import json
 import logging
 import os
 import signal
@@ -8,6 +9,7 @@ import sys
 import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from graphsim.runtime.annotate import AnnotateOptions, Engine, LogStatus, annotate_file, annotate_many
@@ -161,3 +163,25 @@ def test_the_edge_runtime_never_imports_ray(tmp_path, graphsim_model_path):
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120, text=True)
     assert done.returncode == 0, done.stderr
+
+
+def test_graphsim_prepare_on_ray_fills_the_cache_train_reads_with_the_same_windows(tmp_path, local_ray, capsys):
+    from graphsim.runtime.cli import main
+    from graphsim.runtime.config import PreprocessConfig
+    from graphsim.train.data import prepare_dataset
+    from tests.train.synth import write_dataset
+
+    data_dir = write_dataset(tmp_path / "data", num_logs=3, num_pedestrians=4, seed=3)
+    cache = tmp_path / "cache"
+    assert (
+        main(["prepare", "--data", str(data_dir), "--cache-dir", str(cache), "--engine", "ray", "--no-progress"]) == 0
+    )
+    report = json.loads(capsys.readouterr().out)
+    assert Path(report["cache"]).is_file() and report["stats"]["logs"] == 3
+    here = prepare_dataset(data_dir, PreprocessConfig(), progress=False)  # no cache: prepared in this process
+    hit = prepare_dataset(data_dir, PreprocessConfig(), cache_dir=cache, progress=False)  # what train reads
+    assert hit.cache_key == here.cache_key == report["cache_key"]
+    assert hit.preprocess == here.preprocess and hit.splits.keys() == here.splits.keys()
+    for split, ws in here.splits.items():
+        for name, arr in ws.to_arrays("").items():
+            assert np.array_equal(hit.splits[split].to_arrays("")[name], arr), (split, name)
