@@ -705,7 +705,7 @@ def annotate_many(
     if engine is Engine.RAY:
         from graphsim.runtime.fleet import annotate_on_ray
 
-        Predictor(options.model_path)  # fail fast, before a cluster is started or reached
+        cached_predictor(options.model_path, 1)  # fail fast, before a cluster is started or reached
         results = annotate_on_ray(
             srcs,
             dsts,

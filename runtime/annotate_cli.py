@@ -30,7 +30,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="give refused tracks frames no prediction and count them, instead of failing the log "
         "(a log whose every tracks frame is refused still fails)",
     )
-    parser.add_argument("--workers", type=int, default=None, help="process pool size (default: one per input, ≤ CPUs)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="process pool size (default: one per input, ≤ CPUs); --engine ray: CPUs of the local Ray",
+    )
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads per process")
     parser.add_argument(
         "--engine",

@@ -72,7 +72,9 @@ def _report_import_error(prog: str, exc: ImportError) -> int:
 def run_module(prog: str, module_name: str, description: str, argv: Sequence[str]) -> int:
     """Parse ``argv`` with a subcommand module's arguments and run it, mapping errors to exit codes.
 
-    Exit codes: 0 success, 1 the command itself failed, 2 bad input or usage, 3 a missing extra.
+    Exit codes: 0 success, 1 the command itself failed, 2 bad input or usage, 3 a missing extra,
+    130 interrupted (SIGINT), 143 terminated (SIGTERM, where the subcommand turns it into
+    :class:`TerminatedError`).
     """
     try:
         module = importlib.import_module(module_name)

@@ -314,3 +314,35 @@ def test_an_unexpected_error_in_one_input_does_not_stop_the_others(tmp_path, opt
     assert "bug.mcap: internal error RuntimeError: injected fault" in failures[0].error
     assert summary.frames == 12
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.mcap", "c.mcap"]
+
+
+def test_a_rerun_skips_only_outputs_that_are_finished_and_current(tmp_path, options):
+    from dataclasses import replace
+
+    from graphsim.runtime.annotate import LogStatus
+
+    logs = [write_log(tmp_path / f"log{i}.mcap", frames=6, seed=i, extras=False) for i in range(4)]
+    out = tmp_path / "out"
+
+    def rerun(opts=options, resume=True):
+        summary, failures = annotate_many(logs, out, opts, workers=1, show_progress=False, resume=resume)
+        assert failures == []
+        return [(o.status, o.detail) for o in summary.logs]
+
+    assert rerun() == [(LogStatus.DONE, "no output")] * 4
+    first = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert rerun() == [(LogStatus.SKIPPED, "")] * 4
+    # Damage the outputs three ways: truncated, a foreign finished mcap, another input's output.
+    (out / "log0.mcap").write_bytes(first["log0.mcap"][:-100])
+    (out / "log1.mcap").write_bytes(logs[1].read_bytes())
+    (out / "log2.mcap").write_bytes(first["log3.mcap"])
+    assert rerun() == [
+        (LogStatus.DONE, "output is not a finished annotated log"),
+        (LogStatus.DONE, "output is not a finished annotated log"),
+        (LogStatus.DONE, "output was made from another input"),
+        (LogStatus.SKIPPED, ""),
+    ]
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == first  # the same bytes again
+    assert {s for s, _ in rerun(replace(options, foxglove=True))} == {LogStatus.DONE}
+    assert {d for _, d in rerun()} == {"output was made with another options"}
+    assert {s for s, _ in rerun(resume=False)} == {LogStatus.DONE}
