@@ -106,8 +106,9 @@ def test_a_ray_worker_killed_mid_log_is_retried_and_the_output_is_whole(tmp_path
     driver.start()
     try:
         partial = out / "long0.mcap.partial"
-        wait_for(lambda: partial.exists() and writers_of(partial), 90, "a Ray worker writing long0.mcap")
-        (victim,) = writers_of(partial)
+        writers: list[int] = []
+        wait_for(lambda: writers.extend(writers_of(partial)) or writers, 90, "a Ray worker writing long0.mcap")
+        (victim,) = writers
         os.kill(victim, signal.SIGKILL)
         wait_for(lambda: not alive(victim), 10, "the killed worker to go")
     finally:
