@@ -15,12 +15,14 @@ from collections.abc import Sequence
 from graphsim.runtime import __version__
 from graphsim.runtime.allocator import keep_heap_memory
 from graphsim.runtime.errors import GraphsimInputError, install_hint
+from graphsim.runtime.shutdown import EXIT_SIGINT, EXIT_SIGTERM, TerminatedError
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("graphsim.tools.sim.cli", "simulate a labelled pedestrian-crossing benchmark with SUMO"),
     "convert": ("graphsim.tools.convert.cli", "convert nuScenes / Argoverse 2 data to graphsim logs"),
     "train": ("graphsim.train.cli", "train Graph-SIM or a baseline on labelled logs"),
     "eval": ("graphsim.train.eval_cli", "evaluate a run or an ONNX model; reproduce the paper's tables"),
+    "prepare": ("graphsim.train.prepare_cli", "prepare the training windows cache (here or on Ray)"),
     "export": ("graphsim.export.cli", "export a training run to ONNX"),
     "annotate": ("graphsim.runtime.annotate_cli", "write crossing predictions into mcap logs"),
     "replay": ("graphsim.runtime.replay_cli", "publish a log's tracks over zenoh"),
@@ -40,6 +42,7 @@ _EXTRA_OF_MODULE = {
     "sumolib": "sim",
     "libsumo": "sim",
     "pyarrow": "convert",
+    "ray": "fleet",
 }
 
 
@@ -69,7 +72,9 @@ def _report_import_error(prog: str, exc: ImportError) -> int:
 def run_module(prog: str, module_name: str, description: str, argv: Sequence[str]) -> int:
     """Parse ``argv`` with a subcommand module's arguments and run it, mapping errors to exit codes.
 
-    Exit codes: 0 success, 1 the command itself failed, 2 bad input or usage, 3 a missing extra.
+    Exit codes: 0 success, 1 the command itself failed, 2 bad input or usage, 3 a missing extra,
+    130 interrupted (SIGINT), 143 terminated (SIGTERM, where the subcommand turns it into
+    :class:`TerminatedError`).
     """
     try:
         module = importlib.import_module(module_name)
@@ -88,7 +93,10 @@ def run_module(prog: str, module_name: str, description: str, argv: Sequence[str
         return _report_import_error(prog, exc)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_SIGINT
+    except TerminatedError:
+        print(f"{prog}: terminated", file=sys.stderr)
+        return EXIT_SIGTERM
 
 
 def main(argv: Sequence[str] | None = None) -> int:

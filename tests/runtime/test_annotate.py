@@ -1,3 +1,4 @@
+import hashlib
 import json
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from graphsim.runtime.foxglove_scene import TOPIC_SCENE, TOPIC_SCENE_MAP
 from graphsim.runtime.logio import TOPIC_CROSSING, LogWriter, iter_log
 from graphsim.runtime.predictor import Predictor, VehicleState
 from graphsim.runtime.proto import pb
+from graphsim.runtime.provenance import RECORD_NAME
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
 
@@ -101,7 +103,13 @@ def test_output_keeps_every_record_and_answers_every_tracks_frame(tmp_path, opti
     kept = [k for k in annotated if k[0] != TOPIC_CROSSING]
     assert kept == original  # same bytes, times, sequence, schema and order
     assert a_out == a_in and len(a_in) == 1
-    assert md_out == md_in and ("vehicle", {"id": "car-7"}) in md_in
+    assert md_out[:-1] == md_in and ("vehicle", {"id": "car-7"}) in md_in
+    # ... and last, the record of what it was made from (a rerun checks it before skipping the log)
+    name, record = md_out[-1]
+    assert name == RECORD_NAME
+    assert record["input_sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
+    assert record["model_sha256"] == hashlib.sha256(Path(options.model_path).read_bytes()).hexdigest()
+    assert record["model_id"] == Predictor(options.model_path).model_id
     tracks = [k for k in original if k[0] == "/graphsim/tracks"]
     crossing = [k for k in annotated if k[0] == TOPIC_CROSSING]
     assert len(crossing) == len(tracks) == summary.frames == 20
@@ -318,3 +326,35 @@ def test_foxglove_colour_turns_at_the_model_threshold():
     assert above.r == 1.0 and above.g < 1.0  # red side: crossing
     assert probability_color(0.0, 0.2).r == 0.0 and probability_color(1.0, 0.2).g == 0.0
     assert probability_color(0.5) == probability_color(0.5, 0.5)
+
+
+def test_a_rerun_skips_only_outputs_that_are_finished_and_current(tmp_path, options):
+    from dataclasses import replace
+
+    from graphsim.runtime.annotate import LogStatus
+
+    logs = [write_log(tmp_path / f"log{i}.mcap", frames=6, seed=i, extras=False) for i in range(4)]
+    out = tmp_path / "out"
+
+    def rerun(opts=options, resume=True):
+        summary, failures = annotate_many(logs, out, opts, workers=1, show_progress=False, resume=resume)
+        assert failures == []
+        return [(o.status, o.detail) for o in summary.logs]
+
+    assert rerun() == [(LogStatus.DONE, "no output")] * 4
+    first = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert rerun() == [(LogStatus.SKIPPED, "")] * 4
+    # Damage the outputs three ways: truncated, a foreign finished mcap, another input's output.
+    (out / "log0.mcap").write_bytes(first["log0.mcap"][:-100])
+    (out / "log1.mcap").write_bytes(logs[1].read_bytes())
+    (out / "log2.mcap").write_bytes(first["log3.mcap"])
+    assert rerun() == [
+        (LogStatus.DONE, "output is not a finished annotated log"),
+        (LogStatus.DONE, "output is not a finished annotated log"),
+        (LogStatus.DONE, "output was made from another input"),
+        (LogStatus.SKIPPED, ""),
+    ]
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == first  # the same bytes again
+    assert {s for s, _ in rerun(replace(options, foxglove=True))} == {LogStatus.DONE}
+    assert {d for _, d in rerun()} == {"output was made with another options"}
+    assert {s for s, _ in rerun(resume=False)} == {LogStatus.DONE}
