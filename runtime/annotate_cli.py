@@ -7,7 +7,16 @@ import json
 import sys
 
 from graphsim.runtime.annotate import AnnotateOptions, BadFramePolicy, annotate_many, format_summary
+from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.logio import TOPIC_MAP, TOPIC_TRACKS
+from graphsim.runtime.ros2.convert import EgoOptions
+from graphsim.runtime.ros2.lanelet2 import MapOptions, Projection
+from graphsim.runtime.ros2.options import (
+    TOPIC_AUTOWARE_KINEMATIC_STATE,
+    TOPIC_AUTOWARE_TRACKS,
+    TOPIC_GRAPHSIM_V1_CROSSING,
+    Ros2Options,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -17,7 +26,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "-o", "--out", required=True, help="output file (one input) or directory (one or several inputs)"
     )
     parser.add_argument("--model", default=None, help="ONNX file or shipped model (default | default-int8)")
-    parser.add_argument("--tracks-topic", default=TOPIC_TRACKS, help=f"tracks channel (default {TOPIC_TRACKS})")
+    parser.add_argument(
+        "--tracks-topic",
+        default=None,
+        help=f"tracks channel (default {TOPIC_TRACKS}; ROS 2 bags: {TOPIC_AUTOWARE_TRACKS})",
+    )
     parser.add_argument("--map-topic", default=TOPIC_MAP, help=f"lane map channel (default {TOPIC_MAP})")
     parser.add_argument(
         "--foxglove", action="store_true", help="also write a foxglove.SceneUpdate channel drawing the predictions"
@@ -27,17 +40,71 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="give refused tracks frames no prediction and count them, instead of failing the log",
     )
+    ros2 = parser.add_argument_group("ROS 2 bags (profile ros2, Autoware tracks; docs/ros2.md)")
+    ros2.add_argument("--map", metavar="MAP.osm", help="Lanelet2 map of ROS 2 bags (required for them)")
+    ros2.add_argument(
+        "--map-projection",
+        choices=[p.value for p in Projection],
+        default=Projection.AUTO.value,
+        help="node coordinates: local_x/local_y tags, or lat/lon on the tangent plane at --map-origin (default auto)",
+    )
+    ros2.add_argument("--map-origin", metavar="LAT,LON[,ALT]", help="origin of lat/lon maps, degrees (and m)")
+    ros2.add_argument(
+        "--ego-topic",
+        default=TOPIC_AUTOWARE_KINEMATIC_STATE,
+        help=f"nav_msgs/Odometry or tf2_msgs/TFMessage topic of the ego (default {TOPIC_AUTOWARE_KINEMATIC_STATE})",
+    )
+    ros2.add_argument("--ego-frame", default="base_link", help="the ego's TF frame when --ego-topic is TF")
+    ros2.add_argument("--ego-length", type=float, default=4.5, metavar="M", help="ego box length, m (default 4.5)")
+    ros2.add_argument("--ego-width", type=float, default=1.8, metavar="M", help="ego box width, m (default 1.8)")
+    ros2.add_argument(
+        "--ego-max-age", type=float, default=0.2, metavar="S", help="largest ego pose age at a tracks frame, s"
+    )
+    ros2.add_argument(
+        "--graphsim-v1",
+        action="store_true",
+        help=f"also write graphsim.v1 protobuf predictions on {TOPIC_GRAPHSIM_V1_CROSSING}",
+    )
     parser.add_argument("--workers", type=int, default=None, help="process pool size (default: one per input, ≤ CPUs)")
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads per process")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def ros2_options(args: argparse.Namespace) -> Ros2Options | None:
+    """The ROS 2 options of a command line (``None`` without ``--map``)."""
+    if args.map is None:
+        return None
+    origin: dict[str, float] = {}
+    if args.map_origin is not None:
+        try:
+            parts = [float(v) for v in args.map_origin.split(",")]
+        except ValueError as exc:
+            raise GraphsimInputError(f"--map-origin '{args.map_origin}' is not LAT,LON[,ALT]") from exc
+        if len(parts) not in (2, 3):
+            raise GraphsimInputError(f"--map-origin '{args.map_origin}' is not LAT,LON[,ALT]")
+        origin = {
+            "origin_lat_deg": parts[0],
+            "origin_lon_deg": parts[1],
+            "origin_alt_m": parts[2] if len(parts) == 3 else 0.0,
+        }
+    return Ros2Options(
+        map_file=args.map,
+        map=MapOptions(projection=Projection(args.map_projection), **origin),
+        tracks_topic=args.tracks_topic or TOPIC_AUTOWARE_TRACKS,
+        ego_topic=args.ego_topic,
+        ego_frame=args.ego_frame,
+        ego=EgoOptions(length_m=args.ego_length, width_m=args.ego_width, max_age_s=args.ego_max_age),
+        graphsim_v1_topic=TOPIC_GRAPHSIM_V1_CROSSING if args.graphsim_v1 else None,
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Annotate; exit 1 when any input failed (the others are still written)."""
     options = AnnotateOptions(
         model_path=args.model,
-        tracks_topic=args.tracks_topic,
+        tracks_topic=args.tracks_topic or TOPIC_TRACKS,
+        ros2=ros2_options(args),
         map_topic=args.map_topic,
         foxglove=args.foxglove,
         bad_frames=BadFramePolicy.SKIP if args.skip_bad_frames else BadFramePolicy.FAIL,

@@ -40,6 +40,7 @@ _EXTRA_OF_MODULE = {
     "sumolib": "sim",
     "libsumo": "sim",
     "pyarrow": "convert",
+    "rosbags": "ros2",
 }
 
 

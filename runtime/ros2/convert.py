@@ -1,0 +1,425 @@
+"""Autoware tracks and ego poses to ``graphsim.v1`` frames, and graphsim messages to ROS 2 ones.
+
+Field mapping (``autoware_perception_msgs/msg/TrackedObject`` → ``graphsim.v1.TrackedObject``):
+
+- ``object_id.uuid`` → ``track_id``: the 16 bytes as 32 lower-case hex digits;
+- the most probable ``classification[].label`` → ``category`` (:data:`CATEGORY_OF_LABEL`;
+  ``PEDESTRIAN`` makes the object a prediction target);
+- ``kinematics.pose_with_covariance.pose`` → ``x``, ``y``, ``z`` and ``yaw`` (the quaternion's
+  heading about +z);
+- ``kinematics.twist_with_covariance.twist.linear`` (object frame, as Autoware's tracker
+  publishes it) → ``vx``, ``vy`` rotated into the map frame;
+- ``shape``: ``BOUNDING_BOX`` ``dimensions`` x / y / z → ``length`` / ``width`` / ``height``;
+  ``CYLINDER`` → diameter ``dimensions.x`` for both; ``POLYGON`` → the footprint's extent along the
+  object's x and y axes.
+
+The ego is the latest ``nav_msgs/msg/Odometry`` (or TF ``map → base_link`` transform) at or before
+the tracks frame's stamp; its box size is not in either message and comes from the options.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import uuid as uuidlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.proto import pb
+from graphsim.runtime.ros2 import types
+from graphsim.runtime.ros2.cdr import PoseStamp, TrackedRow
+
+# autoware_perception_msgs/msg/ObjectClassification labels
+UNKNOWN, CAR, TRUCK, BUS, TRAILER, MOTORCYCLE, BICYCLE, PEDESTRIAN = range(8)
+SHAPE_BOX, SHAPE_CYLINDER, SHAPE_POLYGON = range(3)
+
+CATEGORY_OF_LABEL: dict[int, int] = {
+    CAR: pb.VEHICLE,
+    TRUCK: pb.VEHICLE,
+    BUS: pb.VEHICLE,
+    TRAILER: pb.VEHICLE,
+    MOTORCYCLE: pb.VEHICLE,  # moves with vehicle speeds and in vehicle lanes
+    BICYCLE: pb.BICYCLE,
+    PEDESTRIAN: pb.PEDESTRIAN,
+}  # anything else (UNKNOWN, ANIMAL, radar classes, future labels): OTHER
+
+LABEL_OF_CATEGORY: dict[int, int] = {pb.VEHICLE: CAR, pb.BICYCLE: BICYCLE, pb.PEDESTRIAN: PEDESTRIAN, pb.OTHER: UNKNOWN}
+
+
+@dataclass(frozen=True)
+class EgoOptions:
+    """Where the ego comes from and what is not in its messages.
+
+    Attributes:
+        track_id: The ego's ``track_id`` in graphsim frames.
+        length_m: Ego box length, m (Odometry and TF carry no size).
+        width_m: Ego box width, m.
+        max_age_s: The newest ego pose may be at most this much older than the tracks frame
+            (or newer, for clock skew between the two publishers); else the frame has no ego
+            and is refused as malformed.
+    """
+
+    track_id: str = "ego"
+    length_m: float = 4.5
+    width_m: float = 1.8
+    max_age_s: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not self.track_id:
+            raise GraphsimInputError("ego track_id must not be empty")
+        if not (self.length_m >= 0 and self.width_m >= 0):
+            raise GraphsimInputError(f"ego length_m / width_m must be >= 0, got {self.length_m} / {self.width_m}")
+        if not self.max_age_s > 0:
+            raise GraphsimInputError(f"ego max_age_s must be > 0, got {self.max_age_s}")
+
+
+def yaw_of(q: Sequence[float]) -> float:
+    """Heading about +z of a quaternion (x, y, z, w), rad."""
+    x, y, z, w = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def uuid_hex(uuid: bytes) -> str:
+    """A UUID's 16 bytes as the graphsim track id (32 hex digits)."""
+    return uuid.hex()
+
+
+def uuid_of_track(track_id: str) -> bytes:
+    """The 16 UUID bytes of a graphsim track id: its own bytes when it is 32 hex digits (the
+    inverse of :func:`uuid_hex`), else a name-based UUID (RFC 4122 version 5) of the id."""
+    if len(track_id) == 32:
+        try:
+            return bytes.fromhex(track_id)
+        except ValueError:
+            pass
+    return uuidlib.uuid5(uuidlib.NAMESPACE_URL, "graphsim-track:" + track_id).bytes
+
+
+def _size(row: TrackedRow) -> tuple[float, float]:
+    dx, dy, _ = row.dimensions_m
+    if row.shape_type == SHAPE_CYLINDER:
+        return dx, dx
+    if row.shape_type == SHAPE_POLYGON and row.footprint_m:
+        xs = [p[0] for p in row.footprint_m]
+        ys = [p[1] for p in row.footprint_m]
+        return max(xs) - min(xs), max(ys) - min(ys)
+    return dx, dy
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte = value & 0x7F
+        value >>= 7
+        if value:
+            out.append(byte | 0x80)
+        else:
+            out.append(byte)
+            return bytes(out)
+
+
+def _field_bytes(tag: int, payload: bytes) -> bytes:
+    return bytes([tag]) + _varint(len(payload)) + payload
+
+
+# graphsim.v1.TrackedObject with a 32-character track id, as protobuf wire bytes: track_id (1),
+# category (2), then x, y, z, yaw, vx, vy, length, width, height (3-11) as doubles. 117 bytes, so
+# its length prefix inside TrackedObjects is one byte (0x75).
+_OBJECT = struct.Struct("<2s32s2B" + "Bd" * 9)
+_OBJECT_PREFIX = bytes([0x22, _OBJECT.size])
+_DOUBLE_TAGS = tuple((n << 3) | 1 for n in range(3, 12))
+
+
+def tracks_pb_bytes(
+    stamp_ns: int, frame_id: str, rows: Sequence[TrackedRow], ego: PoseStamp | None, options: EgoOptions, what: str
+) -> bytes:
+    """The serialised ``graphsim.v1.TrackedObjects`` of one Autoware tracks frame and the ego pose.
+
+    Written straight as protobuf wire bytes (one ``struct.pack`` per object): building the message
+    field by field costs more than the whole CDR decode.
+
+    Raises:
+        GraphsimInputError: No ego pose, or one further than ``options.max_age_s`` from the frame.
+    """
+    if ego is None:
+        raise GraphsimInputError(f"{what}: no ego pose received before this tracks frame")
+    if abs(stamp_ns - ego.stamp_ns) > options.max_age_s * 1e9:
+        raise GraphsimInputError(
+            f"{what}: the latest ego pose (stamp {ego.stamp_ns}) is {(stamp_ns - ego.stamp_ns) / 1e9:.3f} s from "
+            f"the tracks frame (stamp {stamp_ns}), more than max_age_s {options.max_age_s}"
+        )
+    t3, t4, t5, t6, t7, t8, t9, t10, t11 = _DOUBLE_TAGS
+    cos, sin, atan2 = math.cos, math.sin, math.atan2
+    pack = _OBJECT.pack
+    prefix, head = _OBJECT_PREFIX, b"\x0a\x20"
+    category_of = CATEGORY_OF_LABEL.get
+    parts = [b"\x08" + _varint(int(stamp_ns)), _field_bytes(0x12, frame_id.encode())]
+    x, y, z, w = ego.orientation
+    yaw = atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    c, s = cos(yaw), sin(yaw)
+    lx, ly, _ = ego.twist_linear_mps
+    px, py, pz = ego.position_m
+    ego_bytes = (
+        _field_bytes(0x0A, options.track_id.encode())
+        + bytes([0x10, pb.VEHICLE])
+        + struct.pack(
+            "<" + "Bd" * 8,
+            t3,
+            px,
+            t4,
+            py,
+            t5,
+            pz,
+            t6,
+            yaw,
+            t7,
+            c * lx - s * ly,
+            t8,
+            s * lx + c * ly,
+            t9,
+            options.length_m,
+            t10,
+            options.width_m,
+        )
+    )
+    parts.append(_field_bytes(0x1A, ego_bytes))
+    for row in rows:
+        x, y, z, w = row.orientation
+        yaw = atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        c, s = cos(yaw), sin(yaw)
+        lx, ly, _ = row.twist_linear_mps
+        if row.shape_type == SHAPE_BOX:
+            length, width, height = row.dimensions_m
+        else:
+            (length, width), height = _size(row), row.dimensions_m[2]
+        px, py, pz = row.position_m
+        parts.append(prefix)
+        parts.append(
+            pack(
+                head,
+                row.uuid.hex().encode(),
+                0x10,
+                category_of(row.label, pb.OTHER),
+                t3,
+                px,
+                t4,
+                py,
+                t5,
+                pz,
+                t6,
+                yaw,
+                t7,
+                c * lx - s * ly,
+                t8,
+                s * lx + c * ly,
+                t9,
+                length,
+                t10,
+                width,
+                t11,
+                height,
+            )
+        )
+    return b"".join(parts)
+
+
+def to_proto(
+    stamp_ns: int, frame_id: str, rows: Sequence[TrackedRow], ego: PoseStamp | None, options: EgoOptions, what: str
+) -> pb.TrackedObjects:
+    """:func:`tracks_pb_bytes` as a message."""
+    msg = pb.TrackedObjects()
+    msg.ParseFromString(tracks_pb_bytes(stamp_ns, frame_id, rows, ego, options, what))
+    return msg
+
+
+def rows_of_message(message: Any) -> tuple[int, str, list[TrackedRow]]:
+    """:func:`~graphsim.runtime.ros2.cdr.decode_tracked_objects`'s result from a typestore message
+    (the generic path, for bags whose embedded definition differs from the shipped one)."""
+    rows = []
+    for obj in message.objects:
+        label, best = UNKNOWN, -1.0
+        for k in obj.classification:
+            if k.probability > best:
+                label, best = int(k.label), float(k.probability)
+        k = obj.kinematics
+        p, q = k.pose_with_covariance.pose.position, k.pose_with_covariance.pose.orientation
+        t = k.twist_with_covariance.twist.linear
+        shape = obj.shape
+        rows.append(
+            TrackedRow(
+                bytes(np.asarray(obj.object_id.uuid, dtype=np.uint8)),
+                label,
+                (p.x, p.y, p.z),
+                (q.x, q.y, q.z, q.w),
+                (t.x, t.y, t.z),
+                int(shape.type),
+                tuple((float(pt.x), float(pt.y)) for pt in shape.footprint.points),
+                (shape.dimensions.x, shape.dimensions.y, shape.dimensions.z),
+            )
+        )
+    h = message.header
+    return h.stamp.sec * 1_000_000_000 + h.stamp.nanosec, h.frame_id, rows
+
+
+def pose_of_odometry_message(message: Any) -> PoseStamp:
+    """A :class:`PoseStamp` of a typestore ``Odometry``."""
+    p, q, t = message.pose.pose.position, message.pose.pose.orientation, message.twist.twist.linear
+    h = message.header
+    return PoseStamp(
+        h.stamp.sec * 1_000_000_000 + h.stamp.nanosec,
+        h.frame_id,
+        message.child_frame_id,
+        (p.x, p.y, p.z),
+        (q.x, q.y, q.z, q.w),
+        (t.x, t.y, t.z),
+    )
+
+
+def poses_of_tf_message(message: Any, parent: str, child: str) -> list[PoseStamp]:
+    """The ``parent → child`` transforms of a typestore ``TFMessage`` (direct ones only)."""
+    out = []
+    for tr in message.transforms:
+        if tr.header.frame_id.lstrip("/") == parent and tr.child_frame_id.lstrip("/") == child:
+            v, q = tr.transform.translation, tr.transform.rotation
+            out.append(
+                PoseStamp(
+                    tr.header.stamp.sec * 1_000_000_000 + tr.header.stamp.nanosec,
+                    parent,
+                    child,
+                    (v.x, v.y, v.z),
+                    (q.x, q.y, q.z, q.w),
+                    (0.0, 0.0, 0.0),
+                )
+            )
+    return out
+
+
+# --- graphsim -> ROS 2 messages ---------------------------------------------------------------
+
+
+def _time(stamp_ns: int) -> Any:
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return types.message_class("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec)
+
+
+def _header(stamp_ns: int, frame_id: str) -> Any:
+    return types.message_class("std_msgs/msg/Header")(stamp=_time(stamp_ns), frame_id=frame_id)
+
+
+def _uuid(track_id: str) -> Any:
+    return types.message_class("unique_identifier_msgs/msg/UUID")(
+        uuid=np.frombuffer(uuid_of_track(track_id), dtype=np.uint8).copy()
+    )
+
+
+def _quaternion(yaw: float) -> Any:
+    return types.message_class("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+
+
+def _vec3(x: float, y: float, z: float) -> Any:
+    return types.message_class("geometry_msgs/msg/Vector3")(x=float(x), y=float(y), z=float(z))
+
+
+def _cov() -> np.ndarray:
+    return np.zeros(36, dtype=np.float64)
+
+
+def _body_velocity(o: pb.TrackedObject) -> tuple[float, float]:
+    vx = o.vx if o.HasField("vx") else 0.0
+    vy = o.vy if o.HasField("vy") else 0.0
+    c, s = math.cos(o.yaw), math.sin(o.yaw)
+    return c * vx + s * vy, -s * vx + c * vy
+
+
+def _pose(o: pb.TrackedObject) -> Any:
+    t = types.message_class
+    return t("geometry_msgs/msg/Pose")(
+        position=t("geometry_msgs/msg/Point")(x=o.x, y=o.y, z=o.z), orientation=_quaternion(o.yaw)
+    )
+
+
+def tracked_objects_message(msg: pb.TrackedObjects) -> Any:
+    """The Autoware ``TrackedObjects`` of a graphsim frame (the ego left out: it is the Odometry).
+
+    Track ids map to UUIDs by :func:`uuid_of_track`; categories to the first Autoware label of
+    :data:`LABEL_OF_CATEGORY`; velocities into the object frame; boxes to ``BOUNDING_BOX``.
+    """
+    t = types.message_class
+    objects = []
+    for o in msg.objects:
+        bx, by = _body_velocity(o)
+        kin = t("autoware_perception_msgs/msg/TrackedObjectKinematics")(
+            pose_with_covariance=t("geometry_msgs/msg/PoseWithCovariance")(pose=_pose(o), covariance=_cov()),
+            orientation_availability=2,
+            twist_with_covariance=t("geometry_msgs/msg/TwistWithCovariance")(
+                twist=t("geometry_msgs/msg/Twist")(linear=_vec3(bx, by, 0.0), angular=_vec3(0, 0, 0)),
+                covariance=_cov(),
+            ),
+            acceleration_with_covariance=t("geometry_msgs/msg/AccelWithCovariance")(
+                accel=t("geometry_msgs/msg/Accel")(linear=_vec3(0, 0, 0), angular=_vec3(0, 0, 0)), covariance=_cov()
+            ),
+            is_stationary=False,
+        )
+        objects.append(
+            t("autoware_perception_msgs/msg/TrackedObject")(
+                object_id=_uuid(o.track_id),
+                existence_probability=1.0,
+                classification=[
+                    t("autoware_perception_msgs/msg/ObjectClassification")(
+                        label=LABEL_OF_CATEGORY.get(o.category, UNKNOWN), probability=1.0
+                    )
+                ],
+                kinematics=kin,
+                shape=t("autoware_perception_msgs/msg/Shape")(
+                    type=SHAPE_BOX,
+                    footprint=t("geometry_msgs/msg/Polygon")(points=[]),
+                    dimensions=_vec3(o.length, o.width, o.height),
+                ),
+            )
+        )
+    return t(types.TRACKED_OBJECTS)(header=_header(msg.timestamp_ns, msg.frame_id or "map"), objects=objects)
+
+
+def odometry_message(msg: pb.TrackedObjects, child_frame_id: str = "base_link") -> Any:
+    """The ``nav_msgs/msg/Odometry`` of a graphsim frame's ego."""
+    t = types.message_class
+    e = msg.ego
+    bx, by = _body_velocity(e)
+    return t(types.ODOMETRY)(
+        header=_header(msg.timestamp_ns, msg.frame_id or "map"),
+        child_frame_id=child_frame_id,
+        pose=t("geometry_msgs/msg/PoseWithCovariance")(pose=_pose(e), covariance=_cov()),
+        twist=t("geometry_msgs/msg/TwistWithCovariance")(
+            twist=t("geometry_msgs/msg/Twist")(linear=_vec3(bx, by, 0.0), angular=_vec3(0, 0, 0)), covariance=_cov()
+        ),
+    )
+
+
+def predictions_message(predictions: pb.CrossingPredictions, frame_id: str) -> Any:
+    """The ``graphsim_msgs/msg/CrossingPredictions`` of a graphsim answer."""
+    t = types.message_class
+    return t(types.CROSSING_PREDICTIONS)(
+        header=_header(predictions.timestamp_ns, frame_id),
+        model_id=predictions.model_id,
+        pedestrians=[
+            t(types.PEDESTRIAN_CROSSING)(object_id=_uuid(p.track_id), probability=p.probability, crossing=p.crossing)
+            for p in predictions.pedestrians
+        ],
+    )
+
+
+def predictions_from_message(message: Any) -> pb.CrossingPredictions:
+    """A ``graphsim.v1.CrossingPredictions`` of a ``graphsim_msgs/msg/CrossingPredictions`` (track ids as hex)."""
+    h = message.header
+    out = pb.CrossingPredictions(timestamp_ns=h.stamp.sec * 1_000_000_000 + h.stamp.nanosec, model_id=message.model_id)
+    for p in message.pedestrians:
+        out.pedestrians.add(
+            track_id=bytes(np.asarray(p.object_id.uuid, dtype=np.uint8)).hex(),
+            probability=p.probability,
+            crossing=bool(p.crossing),
+        )
+    return out
