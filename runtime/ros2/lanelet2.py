@@ -170,13 +170,15 @@ def _node_xy(root: ET.Element, path: Path, options: MapOptions) -> dict[str, np.
                 raise GraphsimInputError(f"{path}: node {bad} has no local_x / local_y tag (projection local_xy)")
             xy = np.array([(float(t["local_x"]), float(t["local_y"])) for t in tagged])
         else:
-            lat = np.array([float(n.get("lat", "nan")) for n in nodes])
-            lon = np.array([float(n.get("lon", "nan")) for n in nodes])
             if options.origin_lat_deg is None:
                 raise GraphsimInputError(
                     f"{path}: nodes have no local_x / local_y tags; give the map origin (lat, lon) to project lat / lon"
                 )
+            lat = np.array([float(n.get("lat", "nan")) for n in nodes])
+            lon = np.array([float(n.get("lon", "nan")) for n in nodes])
             xy = local_cartesian(lat, lon, (options.origin_lat_deg, options.origin_lon_deg, options.origin_alt_m))
+    except GraphsimInputError:
+        raise
     except ValueError as exc:
         raise GraphsimInputError(f"{path}: a node coordinate is not a number: {exc}") from exc
     bad = np.flatnonzero(~np.isfinite(xy).all(axis=1))
