@@ -252,7 +252,8 @@ def test_missing_ego_and_missing_map_are_clear_errors(tmp_path, predictor, demo)
         annotate_file(bag, tmp_path / "o.mcap", opts, predictor=predictor)
     empty = tmp_path / "empty.osm"
     empty.write_text(
-        '<?xml version="1.0"?><osm version="0.6"><node id="1" lat="0" lon="0"><tag k="local_x" v="1"/><tag k="local_y" v="2"/></node></osm>'
+        '<?xml version="1.0"?><osm version="0.6">'
+        '<node id="1" lat="0" lon="0"><tag k="local_x" v="1"/><tag k="local_y" v="2"/></node></osm>'
     )
     with pytest.raises(GraphsimInputError, match=r"empty.osm: no vehicle lanelet"):
         annotate_file(
