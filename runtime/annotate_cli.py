@@ -7,7 +7,6 @@ import json
 import sys
 
 from graphsim.runtime.annotate import AnnotateOptions, BadFramePolicy, annotate_many, format_summary
-from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.logio import TOPIC_MAP, TOPIC_TRACKS
 from graphsim.runtime.ros2.convert import EgoOptions
 from graphsim.runtime.ros2.lanelet2 import MapOptions, Projection
@@ -16,6 +15,7 @@ from graphsim.runtime.ros2.options import (
     TOPIC_AUTOWARE_TRACKS,
     TOPIC_GRAPHSIM_V1_CROSSING,
     Ros2Options,
+    parse_origin,
 )
 
 
@@ -75,19 +75,7 @@ def ros2_options(args: argparse.Namespace) -> Ros2Options | None:
     """The ROS 2 options of a command line (``None`` without ``--map``)."""
     if args.map is None:
         return None
-    origin: dict[str, float] = {}
-    if args.map_origin is not None:
-        try:
-            parts = [float(v) for v in args.map_origin.split(",")]
-        except ValueError as exc:
-            raise GraphsimInputError(f"--map-origin '{args.map_origin}' is not LAT,LON[,ALT]") from exc
-        if len(parts) not in (2, 3):
-            raise GraphsimInputError(f"--map-origin '{args.map_origin}' is not LAT,LON[,ALT]")
-        origin = {
-            "origin_lat_deg": parts[0],
-            "origin_lon_deg": parts[1],
-            "origin_alt_m": parts[2] if len(parts) == 3 else 0.0,
-        }
+    origin = parse_origin(args.map_origin)
     return Ros2Options(
         map_file=args.map,
         map=MapOptions(projection=Projection(args.map_projection), **origin),

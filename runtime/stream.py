@@ -227,6 +227,7 @@ class _Vehicle:
         self.publisher = publisher
         self.counters = Counters(latency_samples)
         self.map_bytes: bytes | None = None
+        self.decoder: Any = None  # the adapter's per-vehicle decoder (ROS 2), else None
         self.last_seen_s = now_s
         self.map_query_s = -math.inf  # when the map was last asked for
 
@@ -251,10 +252,21 @@ class StreamServer:
         config: Stream settings.
         predictor: The model, shared by all vehicles.
         default_map: Lane map for vehicles that have not published one (``--map``).
+        adapter: Speaks another key layout and payload encoding instead of graphsim's (e.g.
+            :class:`~graphsim.runtime.ros2.rmw_zenoh.Ros2StreamAdapter`): its keys are subscribed,
+            each routed to a leaf and vehicle, its publishers answer, its decoders turn payloads
+            into frames. Queues, caps, counters and status stay the same.
     """
 
-    def __init__(self, config: StreamConfig, predictor: Predictor, default_map: pb.LaneMap | None = None) -> None:
+    def __init__(
+        self,
+        config: StreamConfig,
+        predictor: Predictor,
+        default_map: pb.LaneMap | None = None,
+        adapter: Any = None,
+    ) -> None:
         self.config = config
+        self.adapter = adapter
         self.predictor = predictor
         self.default_map = default_map
         self._default_map_bytes = None if default_map is None else default_map.SerializeToString(deterministic=True)
@@ -294,6 +306,12 @@ class StreamServer:
             s.declare_queryable(f"{prefix}/{STATUS}", self._on_process_status),
             s.declare_queryable(f"{prefix}/*/{STATUS}", self._on_vehicle_status),
         ]
+        if self.adapter is not None:
+            for key in self.adapter.subscriptions():
+                self._declared.append(
+                    s.declare_subscriber(key, self._on_adapter_input, allowed_origin=zenoh.Locality.REMOTE)
+                )
+            self._declared += self.adapter.declare_extras(s)
         log.info("graphsim-stream listening on %s/*/%s (model %s)", prefix, TRACKS, self.predictor.model_id)
 
     def stop(self, timeout_s: float = 5.0) -> None:
@@ -385,9 +403,35 @@ class StreamServer:
         if leaf in (TRACKS, MAP):
             self._on_sample(sample, leaf)
 
-    def _on_sample(self, sample: zenoh.Sample, leaf: str) -> None:
+    def _on_adapter_input(self, sample: zenoh.Sample) -> None:
+        """A sample on one of the adapter's keys: routed by the adapter to a leaf and vehicle.
+
+        Tracks and maps are queued as usual. A side input (the ROS 2 ego) is handed to the adapter
+        at once on this zenoh thread: it arrives on another subscriber than the frames it must
+        precede, and queueing it could put it behind them.
+        """
+        route = self.adapter.route(str(sample.key_expr))
+        if route is None:
+            return
+        leaf, vehicle = route
+        if leaf in (TRACKS, MAP):
+            self._on_sample(sample, leaf, vehicle)
+            return
+        size = len(sample.payload)
+        if size > self.config.max_payload_bytes:
+            self._count_early_drop(
+                vehicle, leaf, DropReason.PAYLOAD_TOO_LARGE, f"{leaf} payload of {size} bytes exceeds max_payload_bytes"
+            )
+            return
+        try:
+            self.adapter.side_input(leaf, sample.payload.to_bytes())
+        except GraphsimInputError as exc:
+            self._count_early_drop(vehicle, leaf, DropReason.MALFORMED, f"vehicle '{vehicle}' {leaf}: {exc}")
+
+    def _on_sample(self, sample: zenoh.Sample, leaf: str, vehicle: str | None = None) -> None:
         received_ns = time.monotonic_ns()
-        vehicle = vehicle_of(self.config.prefix, str(sample.key_expr), leaf)
+        if vehicle is None:
+            vehicle = vehicle_of(self.config.prefix, str(sample.key_expr), leaf)
         if vehicle is None:  # the subscription's wildcard guarantees the form; defensive only
             return
         size = len(sample.payload)
@@ -421,7 +465,7 @@ class StreamServer:
             for c in targets:
                 if leaf == TRACKS:
                     c.frames_received += 1
-                else:
+                elif leaf == MAP:
                     c.maps_received += 1
                 c.drop(reason, error)
 
@@ -467,9 +511,14 @@ class StreamServer:
                 return None
         # Building the state (map validation) and declaring the publisher happen unlocked.
         state = VehicleState(self.predictor, self.default_map, self._state_config)
-        publisher = declare_publisher(self._session, vehicle_key(self.config.prefix, name, CROSSING))
+        if self.adapter is not None:
+            publisher = self.adapter.declare_publisher(self._session, name)
+        else:
+            publisher = declare_publisher(self._session, vehicle_key(self.config.prefix, name, CROSSING))
         v = _Vehicle(name, state, publisher, self.config.latency_samples, now_s)
         v.map_bytes = self._default_map_bytes
+        if self.adapter is not None:
+            v.decoder = self.adapter.vehicle_decoder()
         with self._lock:
             self._vehicles[name] = v
         return v
@@ -512,7 +561,10 @@ class StreamServer:
                 c.frames_received += 1
         restarts_before = v.state.restarts
         try:
-            answer = v.state.update_bytes(item.payload)
+            if v.decoder is not None:
+                answer = v.decoder.answer(v.state, item.payload)
+            else:
+                answer = v.state.update_bytes(item.payload)
         except FrameRejectedError as exc:
             self._count(item, DropReason(exc.reason.value), f"vehicle '{v.name}': {exc}")
             return

@@ -85,6 +85,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="attach the server-side timing of each frame to its answer (for latency benchmarks)",
     )
     add_zenoh_arguments(parser)
+    ros2 = parser.add_argument_group("ROS 2 over rmw_zenoh (docs/ros2.md)")
+    ros2.add_argument(
+        "--ros2",
+        action="store_true",
+        help="subscribe Autoware TrackedObjects + Odometry on rmw_zenoh keys, publish "
+        "graphsim_msgs/CrossingPredictions (--map is then a Lanelet2 .osm)",
+    )
+    ros2.add_argument("--domain-id", type=int, default=0, metavar="N", help="ROS_DOMAIN_ID (default 0)")
+    ros2.add_argument("--ros2-tracks-topic", default=None, metavar="TOPIC", help="Autoware tracks topic")
+    ros2.add_argument("--ego-topic", default=None, metavar="TOPIC", help="nav_msgs/Odometry topic of the ego")
+    ros2.add_argument("--map-origin", metavar="LAT,LON[,ALT]", help="origin of a lat/lon Lanelet2 map")
+    ros2.add_argument(
+        "--exact-type-hash", action="store_true", help="subscribe only to the shipped definitions' RIHS01 hashes"
+    )
     caps = parser.add_argument_group("caps and intervals (StreamConfig fields)")
     for dest, kind in _CONFIG_FLAGS.items():
         caps.add_argument(
@@ -116,7 +130,13 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s graphsim-stream %(levelname)s %(message)s")
     config = stream_config_from_args(args)
     predictor = Predictor(args.model, intra_op_threads=config.intra_op_threads)
-    default_map = None if args.map is None else load_map(args.map)
+    adapter = None
+    if args.ros2:
+        from graphsim.runtime.ros2.stream_setup import ros2_adapter_and_map
+
+        adapter, default_map = ros2_adapter_and_map(args)
+    else:
+        default_map = None if args.map is None else load_map(args.map)
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -125,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    server = StreamServer(config, predictor, default_map)
+    server = StreamServer(config, predictor, default_map, adapter)
     serve(server, stop, status_every_s=args.status_every_s)
     logging.getLogger(__name__).info("stopped cleanly")
     return 0

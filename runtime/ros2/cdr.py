@@ -137,7 +137,8 @@ def decode_tracked_objects(data: bytes, what: str = "TrackedObjects") -> tuple[i
         rows = []
         append = rows.append
         for index in range(count):
-            o = _align(o, 4)  # the object starts with 16 uint8, then a 4-aligned float32
+            # an object starts 4-aligned (after the count, or the previous one's float64 dimensions),
+            # so the float32 after its 16 uuid bytes needs no padding
             uuid, n_cls = head.unpack_from(data, o)
             o += 24
             if n_cls == 1:
@@ -201,3 +202,24 @@ def decode_odometry(data: bytes, what: str = "Odometry") -> PoseStamp:
     except struct.error as exc:
         raise GraphsimInputError(f"{what}: truncated CDR at byte {o} of {len(data)}") from exc
     return PoseStamp(_stamp_ns(sec, nanosec), frame_id, child, (px, py, pz), (qx, qy, qz, qw), (tx, ty, tz))
+
+
+def encode_crossing_predictions(
+    stamp_ns: int, frame_id: str, model_id: str, pedestrians: list[tuple[bytes, float, bool]]
+) -> bytes:
+    """CDR (little-endian) ``graphsim_msgs/msg/CrossingPredictions``: header, model id, then per
+    pedestrian (16 uuid bytes, probability, crossing)."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    out = bytearray(b"\x00\x01\x00\x00")
+    out += struct.pack("<iI", sec, nanosec)
+    for text in (frame_id, model_id):
+        raw = text.encode("utf-8")
+        out += b"\x00" * (-(len(out) - 4) % 4)
+        out += struct.pack("<I", len(raw) + 1) + raw + b"\x00"
+    out += b"\x00" * (-(len(out) - 4) % 4)
+    out += struct.pack("<I", len(pedestrians))
+    for uuid, probability, crossing in pedestrians:
+        out += uuid  # uint8[16]: no alignment, right after the previous element's bool
+        out += b"\x00" * (-(len(out) - 4) % 4)
+        out += struct.pack("<f?", probability, crossing)
+    return bytes(out)

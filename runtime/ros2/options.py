@@ -50,3 +50,20 @@ class Ros2Options:
                 raise GraphsimInputError(f"ROS 2 topic '{t}' must be absolute ('/a/b'), without a trailing '/'")
         if len(set(topics)) != len(topics):
             raise GraphsimInputError(f"ROS 2 topics must differ: {topics}")
+
+
+def parse_origin(text: str | None) -> dict[str, float]:
+    """``LAT,LON[,ALT]`` as :class:`MapOptions` fields (empty for ``None``)."""
+    if text is None:
+        return {}
+    try:
+        parts = [float(v) for v in text.split(",")]
+    except ValueError as exc:
+        raise GraphsimInputError(f"map origin '{text}' is not LAT,LON[,ALT]") from exc
+    if len(parts) not in (2, 3):
+        raise GraphsimInputError(f"map origin '{text}' is not LAT,LON[,ALT]")
+    return {
+        "origin_lat_deg": parts[0],
+        "origin_lon_deg": parts[1],
+        "origin_alt_m": parts[2] if len(parts) == 3 else 0.0,
+    }

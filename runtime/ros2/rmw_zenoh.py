@@ -1,0 +1,389 @@
+"""ROS 2 over rmw_zenoh: topic keys, discovery tokens, sample attachments, the stream adapter, replay.
+
+rmw_zenoh maps a topic to the key ``<domain_id>/<topic without its leading />/<DDS type name>/<type
+hash>`` (e.g. ``0/perception/object_recognition/tracking/objects/autoware_perception_msgs::msg::dds_::
+TrackedObjects_/RIHS01_…``) whose payload is the CDR message with its 4-byte encapsulation header.
+Every sample carries an attachment (sequence number, source timestamp, 16-byte publisher gid,
+zenoh-serialised). Discovery is by liveliness tokens::
+
+    @ros2_lv/<domain>/<zid>/<node id>/<node id>/NN/<enclave>/<namespace>/<node name>
+    @ros2_lv/<domain>/<zid>/<node id>/<entity id>/MP|MS/<enclave>/<namespace>/<node name>/<topic>/<type>/<hash>/<qos>
+
+with ``/`` in names written ``%`` and default QoS fields left empty (``::,:,:,:,,``). graphsim
+declares a node, a subscription per input topic and a publisher of ``graphsim_msgs/msg/
+CrossingPredictions``, so ``ros2 node list`` / ``ros2 topic list`` on the same rmw_zenoh router see it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import logging
+import struct
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.predictor import DropReason, FrameRejectedError, VehicleState
+from graphsim.runtime.proto import pb
+from graphsim.runtime.ros2 import cdr, types
+from graphsim.runtime.ros2.cdr import PoseStamp
+from graphsim.runtime.ros2.convert import EgoOptions, tracks_pb_bytes, uuid_of_track
+from graphsim.runtime.ros2.ego import EgoBuffer
+from graphsim.runtime.ros2.options import (
+    TOPIC_AUTOWARE_KINEMATIC_STATE,
+    TOPIC_AUTOWARE_TRACKS,
+    TOPIC_ROS2_CROSSING,
+)
+from graphsim.runtime.zenohio import TRACKS, ZenohSettings, declare_publisher, open_session, wait_for_subscriber
+
+log = logging.getLogger(__name__)
+
+EGO = "ego"  # the stream leaf of ego samples (tracks samples use zenohio.TRACKS)
+ADMIN_SPACE = "@ros2_lv"
+DEFAULT_QOS = "::,:,:,:,,"
+NODE_NAME = "graphsim_stream"
+
+
+def mangle(name: str) -> str:
+    """A ROS name as one key chunk (rmw_zenoh writes ``/`` as ``%``)."""
+    return name.replace("/", "%")
+
+
+def topic_key(domain_id: int, topic: str, typename: str, type_hash: str | None) -> str:
+    """The rmw_zenoh key of a topic; ``type_hash=None`` gives a subscription matching any hash."""
+    return f"{domain_id}/{topic.strip('/')}/{types.dds_type_name(typename)}/{type_hash or '*'}"
+
+
+def node_token(domain_id: int, zid: str, node_id: int, node_name: str, namespace: str = "/") -> str:
+    """Liveliness key of a node."""
+    return f"{ADMIN_SPACE}/{domain_id}/{zid}/{node_id}/{node_id}/NN/%/{mangle(namespace)}/{node_name}"
+
+
+def endpoint_token(
+    domain_id: int,
+    zid: str,
+    node_id: int,
+    entity_id: int,
+    kind: str,
+    node_name: str,
+    topic: str,
+    typename: str,
+    namespace: str = "/",
+) -> str:
+    """Liveliness key of a publisher (``kind="MP"``) or subscription (``"MS"``) with default QoS."""
+    if kind not in ("MP", "MS"):
+        raise GraphsimInputError(f"endpoint kind must be MP or MS, got '{kind}'")
+    return (
+        f"{ADMIN_SPACE}/{domain_id}/{zid}/{node_id}/{entity_id}/{kind}/%/{mangle(namespace)}/{node_name}/"
+        f"{mangle(topic)}/{types.dds_type_name(typename)}/{types.type_hash(typename)}/{DEFAULT_QOS}"
+    )
+
+
+def gid_of(token: str) -> bytes:
+    """A 16-byte publisher gid derived from its liveliness key (rmw_zenoh hashes the key too)."""
+    return hashlib.blake2b(token.encode(), digest_size=16).digest()
+
+
+def rmw_attachment(sequence: int, source_timestamp_ns: int, gid: bytes) -> bytes:
+    """The rmw_zenoh sample attachment: int64 sequence, int64 source timestamp (ns), 16-byte gid
+    (zenoh serialisation: little-endian integers, the gid with its LEB128 length)."""
+    return struct.pack("<qqB", sequence, source_timestamp_ns, len(gid)) + gid
+
+
+class Ros2Publisher:
+    """A zenoh publisher on an rmw_zenoh topic key, announced by its liveliness token; each
+    ``put`` carries the rmw_zenoh attachment (and no graphsim timing attachment)."""
+
+    def __init__(
+        self, session: zenoh.Session, domain_id: int, topic: str, typename: str, node_id: int, entity_id: int
+    ) -> None:
+        self.key = topic_key(domain_id, topic, typename, types.type_hash(typename))
+        token = endpoint_token(domain_id, str(session.info.zid()), node_id, entity_id, "MP", NODE_NAME, topic, typename)
+        self._publisher = declare_publisher(session, self.key)
+        self._token = session.liveliness().declare_token(token)
+        self._gid = gid_of(token)
+        self._sequence = 0
+
+    @property
+    def publisher(self) -> zenoh.Publisher:
+        return self._publisher
+
+    def put(self, data: bytes, attachment: bytes | None = None) -> None:
+        """Publish CDR bytes (a graphsim timing ``attachment`` is not sent: rmw_zenoh's own is)."""
+        self._sequence += 1
+        self._publisher.put(data, attachment=rmw_attachment(self._sequence, time.time_ns(), self._gid))
+
+    def undeclare(self) -> None:
+        self._token.undeclare()
+        self._publisher.undeclare()
+
+
+@dataclass(frozen=True)
+class Ros2StreamOptions:
+    """The rmw_zenoh side of ``graphsim-stream --ros2``.
+
+    Attributes:
+        domain_id: ``ROS_DOMAIN_ID``.
+        tracks_topic: Autoware ``TrackedObjects`` topic.
+        ego_topic: ``nav_msgs/msg/Odometry`` topic of the ego.
+        predictions_topic: Output ``graphsim_msgs/msg/CrossingPredictions`` topic.
+        exact_type_hash: Subscribe only to the shipped definitions' type hashes (else any hash:
+            a publisher of another release still matches, and decodes if its layout agrees).
+        ego: Ego id, size and largest pose age.
+        ego_wait_s: A frame newer than every ego pose waits this long for one (the ego arrives on
+            another subscription, so it may trail the frame it belongs to by a moment).
+    """
+
+    domain_id: int = 0
+    tracks_topic: str = TOPIC_AUTOWARE_TRACKS
+    ego_topic: str = TOPIC_AUTOWARE_KINEMATIC_STATE
+    predictions_topic: str = TOPIC_ROS2_CROSSING
+    exact_type_hash: bool = False
+    ego: EgoOptions = field(default_factory=EgoOptions)
+    ego_wait_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not self.ego_wait_s >= 0:
+            raise GraphsimInputError(f"ego_wait_s must be >= 0, got {self.ego_wait_s}")
+        if not 0 <= self.domain_id <= 232:
+            raise GraphsimInputError(f"ROS 2 domain id must be in [0, 232], got {self.domain_id}")
+        for t in (self.tracks_topic, self.ego_topic, self.predictions_topic):
+            if not t.startswith("/") or t.endswith("/") or "//" in t or "*" in t:
+                raise GraphsimInputError(f"ROS 2 topic '{t}' must be absolute ('/a/b'), without wildcards")
+
+    @property
+    def vehicle(self) -> str:
+        """The stream's vehicle id for this domain (one domain is one vehicle)."""
+        return f"domain{self.domain_id}"
+
+
+class _SharedEgo:
+    """The ego poses of a domain, added on a zenoh thread and read by the stream's worker."""
+
+    def __init__(self) -> None:
+        self._buffer = EgoBuffer()
+        self._newest_ns: int | None = None
+        self._changed = threading.Condition()
+
+    def add(self, pose: PoseStamp) -> None:
+        with self._changed:
+            self._buffer.add(pose)
+            self._newest_ns = pose.stamp_ns
+            self._changed.notify_all()
+
+    def at(self, stamp_ns: int, wait_s: float) -> PoseStamp | None:
+        """The pose at ``stamp_ns``, first waiting up to ``wait_s`` for one stamped at or after it."""
+        with self._changed:
+            self._changed.wait_for(lambda: self._newest_ns is not None and self._newest_ns >= stamp_ns, wait_s)
+            return self._buffer.at(stamp_ns)
+
+
+class _VehicleDecoder:
+    """Turns one vehicle's CDR frames into answers, with the domain's ego poses."""
+
+    def __init__(self, options: Ros2StreamOptions, ego: _SharedEgo) -> None:
+        self.options = options
+        self.ego = ego
+        self.frame_id = "map"
+
+    def answer(self, state: VehicleState, payload: bytes) -> bytes:
+        """The CDR ``CrossingPredictions`` answering a CDR ``TrackedObjects``.
+
+        Raises:
+            FrameRejectedError: Undecodable CDR or no ego pose (``MALFORMED``), or as
+                :meth:`VehicleState.update_bytes`.
+        """
+        start = time.perf_counter()
+        what = f"TrackedObjects on '{self.options.tracks_topic}'"
+        try:
+            stamp_ns, frame_id, rows = cdr.decode_tracked_objects(payload, what)
+            ego = self.ego.at(stamp_ns, self.options.ego_wait_s)
+            frame = tracks_pb_bytes(stamp_ns, frame_id, rows, ego, self.options.ego, what)
+        except GraphsimInputError as exc:
+            raise FrameRejectedError(str(exc), DropReason.MALFORMED) from exc
+        self.frame_id = frame_id or self.frame_id
+        decode_ms = (time.perf_counter() - start) * 1e3
+        answer = pb.CrossingPredictions()
+        answer.ParseFromString(state.update_bytes(frame))
+        t0 = time.perf_counter()
+        data = cdr.encode_crossing_predictions(
+            answer.timestamp_ns,
+            self.frame_id,
+            answer.model_id,
+            [(uuid_of_track(p.track_id), p.probability, p.crossing) for p in answer.pedestrians],
+        )
+        timing = state.last_timing
+        state.last_timing = dataclasses.replace(
+            timing,
+            decode_ms=timing.decode_ms + decode_ms,
+            encode_ms=timing.encode_ms + (time.perf_counter() - t0) * 1e3,
+        )
+        return data
+
+
+class Ros2StreamAdapter:
+    """What :class:`~graphsim.runtime.stream.StreamServer` asks when it speaks rmw_zenoh instead
+    of graphsim keys: which keys to subscribe, which stream leaf and vehicle a key is, how a
+    vehicle publishes and how its frames are decoded and answered."""
+
+    def __init__(self, options: Ros2StreamOptions) -> None:
+        types.typestore()  # fail now, naming the extra, if rosbags is missing
+        self.options = options
+        o = options
+        hashed = types.type_hash if o.exact_type_hash else (lambda _name: None)
+        self._keys = {
+            TRACKS: topic_key(o.domain_id, o.tracks_topic, types.TRACKED_OBJECTS, hashed(types.TRACKED_OBJECTS)),
+            EGO: topic_key(o.domain_id, o.ego_topic, types.ODOMETRY, hashed(types.ODOMETRY)),
+        }
+        self._prefixes = {leaf: key.rsplit("/", 1)[0] + "/" for leaf, key in self._keys.items()}
+        self._entities = 10
+        self._ego = _SharedEgo()
+
+    def subscriptions(self) -> list[str]:
+        """Key expressions to subscribe."""
+        return list(self._keys.values())
+
+    def route(self, key: str) -> tuple[str, str] | None:
+        """``(leaf, vehicle)`` of a sample's key, ``None`` when it is not an input."""
+        for leaf, prefix in self._prefixes.items():
+            if key.startswith(prefix) and "/" not in key[len(prefix) :]:
+                return leaf, self.options.vehicle
+        return None
+
+    def declare_extras(self, session: zenoh.Session) -> list[Any]:
+        """The node and subscription liveliness tokens."""
+        o, zid = self.options, str(session.info.zid())
+        tokens = [node_token(o.domain_id, zid, 0, NODE_NAME)]
+        tokens.append(endpoint_token(o.domain_id, zid, 0, 1, "MS", NODE_NAME, o.tracks_topic, types.TRACKED_OBJECTS))
+        tokens.append(endpoint_token(o.domain_id, zid, 0, 2, "MS", NODE_NAME, o.ego_topic, types.ODOMETRY))
+        return [session.liveliness().declare_token(t) for t in tokens]
+
+    def declare_publisher(self, session: zenoh.Session, vehicle: str) -> Ros2Publisher:
+        """The vehicle's predictions publisher."""
+        self._entities += 1
+        o = self.options
+        return Ros2Publisher(session, o.domain_id, o.predictions_topic, types.CROSSING_PREDICTIONS, 0, self._entities)
+
+    def side_input(self, leaf: str, payload: bytes) -> None:
+        """An ego sample (on a zenoh thread).
+
+        Raises:
+            GraphsimInputError: The CDR does not decode.
+        """
+        self._ego.add(cdr.decode_odometry(payload, f"Odometry on '{self.options.ego_topic}'"))
+
+    def vehicle_decoder(self) -> _VehicleDecoder:
+        """A new vehicle's decoder."""
+        return _VehicleDecoder(self.options, self._ego)
+
+
+# --- replay ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Ros2ReplaySummary:
+    """What one ROS 2 replay published.
+
+    Attributes:
+        frames: Tracks messages published.
+        ego_messages: Ego (Odometry) messages published.
+        log_span_s: Log time from the first to the last published message, s.
+        wall_s: Wall time of the same, s.
+        subscriber_matched: Whether a subscriber matched the tracks key before publishing.
+    """
+
+    frames: int
+    ego_messages: int
+    log_span_s: float
+    wall_s: float
+    subscriber_matched: bool
+
+
+def replay_ros2(
+    path: str | Path,
+    zenoh_settings: ZenohSettings,
+    options: Ros2StreamOptions | None = None,
+    speed: float = 1.0,
+    wait_subscriber_s: float = 10.0,
+    stop: threading.Event | None = None,
+    on_frame: Callable[[int], None] | None = None,
+) -> Ros2ReplaySummary:
+    """Publish a ROS 2 bag's tracks and ego messages on their rmw_zenoh keys (raw CDR, never
+    re-encoded), in log-time order, paced by the log times divided by ``speed``.
+
+    Raises:
+        GraphsimInputError: The bag is unreadable, or the topics carry other types.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    options = options or Ros2StreamOptions()
+    if not speed > 0:
+        raise GraphsimInputError(f"replay speed must be > 0, got {speed}")
+    path = Path(path)
+    if not path.is_file():
+        raise GraphsimInputError(f"{path}: bag not found")
+    wanted = {options.tracks_topic: types.TRACKED_OBJECTS, options.ego_topic: types.ODOMETRY}
+    session = open_session(zenoh_settings)
+    frames = egos = 0
+    first_log = last_log = None
+    t_start = t_end = time.monotonic()
+    try:
+        zid = str(session.info.zid())
+        pubs = {
+            topic: Ros2Publisher(session, options.domain_id, topic, typename, 0, k + 1)
+            for k, (topic, typename) in enumerate(wanted.items())
+        }
+        node = session.liveliness().declare_token(node_token(options.domain_id, zid, 0, "graphsim_replay"))
+        matched = wait_for_subscriber(pubs[options.tracks_topic].publisher, wait_subscriber_s)
+        if matched:
+            wait_for_subscriber(pubs[options.ego_topic].publisher, wait_subscriber_s)
+        else:
+            log.warning(
+                "no subscriber on %s after %.1f s; publishing anyway", pubs[options.tracks_topic].key, wait_subscriber_s
+            )
+        index = 0
+        try:
+            with open(path, "rb") as f:
+                for schema, channel, message in make_reader(f).iter_messages(topics=list(wanted)):
+                    index += 1
+                    if schema is None or schema.name != wanted[channel.topic]:
+                        raise GraphsimInputError(
+                            f"{path}: channel '{channel.topic}' has type "
+                            f"'{None if schema is None else schema.name}', expected '{wanted[channel.topic]}'"
+                        )
+                    if stop is not None and stop.is_set():
+                        break
+                    if first_log is None:
+                        first_log, t_start = message.log_time, time.monotonic()
+                    delay = t_start + (message.log_time - first_log) / 1e9 / speed - time.monotonic()
+                    if delay > 0 and (stop.wait(delay) if stop is not None else time.sleep(delay) or False):
+                        break
+                    pubs[channel.topic].put(bytes(message.data))
+                    last_log, t_end = message.log_time, time.monotonic()
+                    if channel.topic == options.tracks_topic:
+                        frames += 1
+                        if on_frame is not None:
+                            on_frame(frames)
+                    else:
+                        egos += 1
+        except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
+            if isinstance(exc, GraphsimInputError):
+                raise
+            raise GraphsimInputError(
+                f"{path}: corrupt or truncated mcap after {index} messages: {type(exc).__name__}: {exc}"
+            ) from exc
+        node.undeclare()
+        for p in pubs.values():
+            p.undeclare()
+    finally:
+        session.close()
+    span = 0.0 if first_log is None else (last_log - first_log) / 1e9
+    return Ros2ReplaySummary(frames, egos, span, t_end - t_start if first_log is not None else 0.0, matched)
