@@ -80,7 +80,7 @@ def test_frames_decode_back_to_the_graphsim_frame(frames):
             assert (b.length, b.width) == pytest.approx((a.length, a.width), abs=1e-6)  # float32 footprints
 
 
-def test_every_truncation_of_a_message_is_a_named_input_error(frames):
+def test_truncated_messages_are_named_input_errors(frames):
     data = encoder(types.TRACKED_OBJECTS)(tracked_objects_dict(frames[1], footprint=True))
     cuts = sorted({*range(0, 200), *range(0, len(data) - 1, 97), len(data) - 1})
     for cut in cuts:
