@@ -1,0 +1,252 @@
+"""ROS 2 input costs: CDR decode against protobuf decode, and the rmw_zenoh stream against the protobuf one.
+
+``decode``: per (P, N) scene frame, side by side in one loop (same process, same frames, A and
+B interleaved so machine load hits both alike): protobuf ``ParseFromString`` of the graphsim.v1
+frame; the CDR path the ROS 2 input runs (Autoware ``TrackedObjects`` + ``Odometry`` CDR → the same
+graphsim.v1 frame); and a whole frame (``VehicleState.update_bytes``: decode, preprocess,
+inference, encode). The goal is CDR decode ≤ 20 % of the frame.
+
+``stream``: ``graphsim-stream`` subprocesses on loopback, first the protobuf stream
+(:func:`graphsim.tools.bench.zenoh_bench.bench_zenoh_latency`), then ``graphsim-stream --ros2`` fed
+CDR ``Odometry`` + ``TrackedObjects`` on their rmw_zenoh keys at the same rate and scene, each
+timed from ``put`` to the ``CrossingPredictions`` arriving here. Prints lost frames and
+latency percentiles of both.
+
+``python -m graphsim.tools.bench.ros2_bench {decode,stream}`` prints JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.predictor import Predictor, VehicleState
+from graphsim.runtime.proto import pb
+from graphsim.runtime.ros2 import cdr, convert, types
+from graphsim.runtime.ros2.lanelet2 import read_lanelet2, write_lanelet2
+from graphsim.runtime.ros2.options import TOPIC_AUTOWARE_KINEMATIC_STATE, TOPIC_AUTOWARE_TRACKS, TOPIC_ROS2_CROSSING
+from graphsim.runtime.ros2.rmw_zenoh import topic_key
+from graphsim.runtime.timing import percentiles
+from graphsim.runtime.zenohio import declare_publisher, open_session, wait_for_subscriber
+from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency, free_tcp_port, loopback_settings, query_status
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _pct(samples_ms: Sequence[float]) -> dict[str, float]:
+    p = percentiles(np.asarray(samples_ms, dtype=np.float64))
+    return {"median": p.median, "p99": p.p99, "max": float(np.max(samples_ms))}
+
+
+def _cdr_frames(frames: Sequence[pb.TrackedObjects]) -> list[tuple[bytes, bytes]]:
+    return [
+        (
+            types.serialize(convert.odometry_message(f), types.ODOMETRY),
+            types.serialize(convert.tracked_objects_message(f), types.TRACKED_OBJECTS),
+        )
+        for f in frames
+    ]
+
+
+def bench_decode(
+    pedestrians: int = 20, objects: int = 100, frames: int = 300, model: str | None = None
+) -> dict[str, Any]:
+    """Decode times of the same frames as protobuf and as CDR, and whole-frame times, ms."""
+    scene = list(synthetic_scene(pedestrians, objects, frames, seed=0))
+    pb_bytes = [f.SerializeToString() for f in scene]
+    ros = _cdr_frames(scene)
+    ego = convert.EgoOptions(track_id=scene[0].ego.track_id, length_m=scene[0].ego.length, width_m=scene[0].ego.width)
+    state = VehicleState(Predictor(model), grid_lane_map())
+    pb_ms, cdr_ms, frame_ms = [], [], []
+    for k in range(frames):
+        t0 = time.perf_counter()
+        pb.TrackedObjects().ParseFromString(pb_bytes[k])
+        t1 = time.perf_counter()
+        odom, tracks = ros[k]
+        pose = cdr.decode_odometry(odom)
+        msg = pb.TrackedObjects()
+        msg.ParseFromString(convert.tracks_pb_bytes(*cdr.decode_tracked_objects(tracks), pose, ego, "bench"))
+        t2 = time.perf_counter()
+        state.update_bytes(pb_bytes[k])
+        t3 = time.perf_counter()
+        pb_ms.append((t1 - t0) * 1e3)
+        cdr_ms.append((t2 - t1) * 1e3)
+        frame_ms.append((t3 - t2) * 1e3)
+    warm = slice(10, None)  # the first frames have no full window (no inference) and cold caches
+    frame = _pct(frame_ms[warm])
+    cdr_pct = _pct(cdr_ms[warm])
+    return {
+        "cpu": _cpu(),
+        "pedestrians": pedestrians,
+        "objects": objects,
+        "frames": frames,
+        "protobuf_decode_ms": _pct(pb_ms[warm]),
+        "cdr_decode_ms": cdr_pct,
+        "frame_ms": frame,
+        "cdr_decode_share_of_frame": cdr_pct["median"] / frame["median"],
+        "payload_bytes": {"protobuf": len(pb_bytes[-1]), "cdr": len(ros[-1][1]) + len(ros[-1][0])},
+    }
+
+
+def bench_ros2_stream(
+    rate_hz: float = 10.0,
+    duration_s: float = 60.0,
+    pedestrians: int = 20,
+    objects: int = 100,
+    model: str | None = None,
+    startup_timeout_s: float = 60.0,
+) -> dict[str, Any]:
+    """Lost frames and put → answer latency of ``graphsim-stream --ros2`` on loopback."""
+    n = max(1, round(duration_s * rate_hz))
+    scene = list(synthetic_scene(pedestrians, objects, n, rate_hz=rate_hz, seed=0))
+    ros = _cdr_frames(scene)
+    port = free_tcp_port()
+    sent: dict[int, int] = {}
+    received: dict[int, int] = {}
+    lock = threading.Lock()
+    with tempfile.TemporaryDirectory(prefix="graphsim-ros2bench-") as tmp:
+        osm = write_lanelet2(grid_lane_map(), Path(tmp) / "map.osm")
+        read_lanelet2(osm)  # fail here, not in the subprocess
+        cmd = [
+            sys.executable,
+            "-m",
+            "graphsim.runtime.stream_cli",
+            "--ros2",
+            "--map",
+            str(osm),
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--no-multicast-scouting",
+            "--no-gossip",
+            "--prefix",
+            "graphsim-bench",
+        ]
+        if model is not None:
+            cmd += ["--model", model]
+        stderr_path = Path(tmp) / "stream.stderr"
+        with open(stderr_path, "wb") as stderr:
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, env={**os.environ})
+        session = open_session(loopback_settings(port, listen=False))
+        try:
+            deadline = time.monotonic() + startup_timeout_s
+            while query_status(session, "graphsim-bench/status", timeout_s=0.5) is None:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise GraphsimInputError(f"graphsim-stream --ros2 did not start: {stderr_path.read_text()}")
+
+            def on_answer(sample: Any) -> None:
+                now = time.monotonic_ns()
+                data = sample.payload.to_bytes()
+                sec, nanosec = np.frombuffer(data, dtype="<i4", count=2, offset=4)
+                with lock:
+                    received[int(sec) * 1_000_000_000 + int(nanosec) % (1 << 32)] = now
+
+            h = types.type_hash
+            sub = session.declare_subscriber(
+                topic_key(0, TOPIC_ROS2_CROSSING, types.CROSSING_PREDICTIONS, h(types.CROSSING_PREDICTIONS)), on_answer
+            )
+            odom_pub = declare_publisher(
+                session, topic_key(0, TOPIC_AUTOWARE_KINEMATIC_STATE, types.ODOMETRY, h(types.ODOMETRY))
+            )
+            tracks_pub = declare_publisher(
+                session, topic_key(0, TOPIC_AUTOWARE_TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS))
+            )
+            wait_for_subscriber(odom_pub, 10.0)
+            wait_for_subscriber(tracks_pub, 10.0)
+            time.sleep(0.5)
+            period_s, start_s = 1.0 / rate_hz, time.perf_counter()
+            for k, (odom, tracks) in enumerate(ros):
+                delay = start_s + k * period_s - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                odom_pub.put(odom)
+                with lock:
+                    sent[scene[k].timestamp_ns] = time.monotonic_ns()
+                tracks_pub.put(tracks)
+            end = time.monotonic() + 5.0
+            while time.monotonic() < end:
+                with lock:
+                    if len(received) >= len(sent):
+                        break
+                time.sleep(0.01)
+            server = query_status(session, "graphsim-bench/status") or {}
+            sub.undeclare()
+        finally:
+            session.close()
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+            try:
+                exit_code = proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                exit_code = proc.wait()
+    warm = {f.timestamp_ns for f in scene[5:]}
+    lat = [(received[t] - sent[t]) / 1e6 for t in sent if t in received and t in warm]
+    return {
+        "frames_sent": len(sent),
+        "frames_answered": sum(1 for t in sent if t in received),
+        "latency_ms": _pct(lat) if lat else {},
+        "server_dropped": server.get("dropped", {}),
+        "server_stage_ms": server.get("stage_ms", {}),
+        "stream_exit_code": exit_code,
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Print the JSON of one benchmark."""
+    parser = argparse.ArgumentParser(prog="python -m graphsim.tools.bench.ros2_bench", description=__doc__)
+    parser.add_argument("benchmark", choices=("decode", "stream"))
+    parser.add_argument("--pedestrians", type=int, default=20)
+    parser.add_argument("--objects", type=int, default=100)
+    parser.add_argument("--frames", type=int, default=300, help="decode: frames")
+    parser.add_argument("--duration-s", type=float, default=60.0, help="stream: seconds at --rate-hz")
+    parser.add_argument("--rate-hz", type=float, default=10.0)
+    parser.add_argument("--model", default=None)
+    args = parser.parse_args(argv)
+    if args.benchmark == "decode":
+        print(json.dumps(bench_decode(args.pedestrians, args.objects, args.frames, args.model), indent=2))
+        return 0
+    common = {
+        "rate_hz": args.rate_hz,
+        "duration_s": args.duration_s,
+        "pedestrians": args.pedestrians,
+        "objects": args.objects,
+    }
+    protobuf = bench_zenoh_latency(args.model, **common)
+    ros2 = bench_ros2_stream(model=args.model, **common)
+    out = {
+        "cpu": _cpu(),
+        **common,
+        "protobuf": {k: protobuf[k] for k in ("frames_sent", "frames_answered", "latency_ms", "server_dropped")},
+        "ros2": ros2,
+        "p99_difference_ms": ros2["latency_ms"].get("p99", float("nan")) - protobuf["latency_ms"]["p99"],
+    }
+    print(json.dumps(out, indent=2))
+    lost = out["ros2"]["frames_sent"] - out["ros2"]["frames_answered"]
+    return 0 if lost == 0 and ros2["stream_exit_code"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
