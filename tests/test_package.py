@@ -78,6 +78,7 @@ def test_wheel_contains_all_four_packages(tmp_path):
         assert f"graphsim/{package}/__init__.py" in names
     assert "graphsim/runtime/proto/graphsim_pb2.py" in names
     assert "graphsim/runtime/proto/graphsim.proto" in names
+    assert "graphsim/runtime/ros2/msg/graphsim_msgs/msg/CrossingPredictions.msg" in names
     assert not any(name.startswith("tests/") for name in names)
 
 
