@@ -300,19 +300,24 @@ class StreamServer:
         self._worker = threading.Thread(target=self._work, name="graphsim-stream-worker", daemon=True)
         self._worker.start()
         s = self._session
-        self._declared = [
+        if self.adapter is None:
             # REMOTE: this session's own crossing publications must not come back to it.
-            s.declare_subscriber(f"{prefix}/*/*", self._on_input, allowed_origin=zenoh.Locality.REMOTE),
-            s.declare_queryable(f"{prefix}/{STATUS}", self._on_process_status),
-            s.declare_queryable(f"{prefix}/*/{STATUS}", self._on_vehicle_status),
-        ]
-        if self.adapter is not None:
+            self._declared = [
+                s.declare_subscriber(f"{prefix}/*/*", self._on_input, allowed_origin=zenoh.Locality.REMOTE)
+            ]
+        else:  # the adapter's keys replace graphsim's inputs (its vehicles answer in its encoding)
+            self._declared = []
             for key in self.adapter.subscriptions():
                 self._declared.append(
                     s.declare_subscriber(key, self._on_adapter_input, allowed_origin=zenoh.Locality.REMOTE)
                 )
             self._declared += self.adapter.declare_extras(s)
-        log.info("graphsim-stream listening on %s/*/%s (model %s)", prefix, TRACKS, self.predictor.model_id)
+        self._declared += [
+            s.declare_queryable(f"{prefix}/{STATUS}", self._on_process_status),
+            s.declare_queryable(f"{prefix}/*/{STATUS}", self._on_vehicle_status),
+        ]
+        keys = self.adapter.subscriptions() if self.adapter is not None else [f"{prefix}/*/{TRACKS}"]
+        log.info("graphsim-stream listening on %s (model %s)", ", ".join(keys), self.predictor.model_id)
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Undeclare everything, stop the worker (messages still queued are discarded), close."""
