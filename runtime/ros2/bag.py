@@ -192,7 +192,8 @@ class Ros2TracksCodec:
             except AttributeError as exc:
                 raise GraphsimInputError(f"{what}: the bag's {types.TRACKED_OBJECTS} lacks a field: {exc}") from exc
         self.frame_id = frame_id or self.frame_id
-        return convert.to_proto(stamp_ns, frame_id, rows, self.ego.at(stamp_ns), self.options.ego, what)
+        ego = self.ego.at(stamp_ns, round(2e9 * self.options.ego.max_age_s))
+        return convert.to_proto(stamp_ns, frame_id, rows, ego, self.options.ego, what)
 
     def write_predictions(
         self, writer: Any, predictions: pb.CrossingPredictions, log_time: int, publish_time: int

@@ -39,11 +39,12 @@ class EgoBuffer:
         self._poses.clear()
         self._stamps.clear()
 
-    def at(self, stamp_ns: int) -> PoseStamp | None:
+    def at(self, stamp_ns: int, max_gap_ns: int | None = None) -> PoseStamp | None:
         """The pose at ``stamp_ns`` (stamped ``stamp_ns`` when interpolated), ``None`` when empty.
 
-        The age check (how far the nearest pose may be) is the caller's: the returned pose keeps
-        the stamp of the nearest real pose when it is held rather than interpolated.
+        Two poses further apart than ``max_gap_ns`` are not interpolated between: the nearer one
+        is returned. The age check (how far the nearest pose may be) is the caller's: a pose held
+        rather than interpolated keeps its own stamp.
         """
         if not self._stamps:
             return None
@@ -57,5 +58,7 @@ class EgoBuffer:
         a, b = self._poses[k - 1], self._poses[k]
         f = (stamp_ns - a.stamp_ns) / (b.stamp_ns - a.stamp_ns)
         near = a if f <= 0.5 else b
+        if max_gap_ns is not None and b.stamp_ns - a.stamp_ns > max_gap_ns:
+            return near
         pos = tuple(pa + f * (pb - pa) for pa, pb in zip(a.position_m, b.position_m, strict=True))
         return PoseStamp(stamp_ns, near.frame_id, near.child_frame_id, pos, near.orientation, near.twist_linear_mps)

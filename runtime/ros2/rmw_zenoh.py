@@ -178,11 +178,11 @@ class _SharedEgo:
             self._newest_ns = pose.stamp_ns
             self._changed.notify_all()
 
-    def at(self, stamp_ns: int, wait_s: float) -> PoseStamp | None:
+    def at(self, stamp_ns: int, wait_s: float, max_gap_ns: int) -> PoseStamp | None:
         """The pose at ``stamp_ns``, first waiting up to ``wait_s`` for one stamped at or after it."""
         with self._changed:
             self._changed.wait_for(lambda: self._newest_ns is not None and self._newest_ns >= stamp_ns, wait_s)
-            return self._buffer.at(stamp_ns)
+            return self._buffer.at(stamp_ns, max_gap_ns)
 
 
 class _VehicleDecoder:
@@ -204,7 +204,7 @@ class _VehicleDecoder:
         what = f"TrackedObjects on '{self.options.tracks_topic}'"
         try:
             stamp_ns, frame_id, rows = cdr.decode_tracked_objects(payload, what)
-            ego = self.ego.at(stamp_ns, self.options.ego_wait_s)
+            ego = self.ego.at(stamp_ns, self.options.ego_wait_s, round(2e9 * self.options.ego.max_age_s))
             frame = tracks_pb_bytes(stamp_ns, frame_id, rows, ego, self.options.ego, what)
         except GraphsimInputError as exc:
             raise FrameRejectedError(str(exc), DropReason.MALFORMED) from exc
