@@ -77,20 +77,9 @@ class EgoOptions:
             raise GraphsimInputError(f"ego max_age_s must be > 0, got {self.max_age_s}")
 
 
-def yaw_of(q: Sequence[float]) -> float:
-    """Heading about +z of a quaternion (x, y, z, w), rad."""
-    x, y, z, w = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def uuid_hex(uuid: bytes) -> str:
-    """A UUID's 16 bytes as the graphsim track id (32 hex digits)."""
-    return uuid.hex()
-
-
 def uuid_of_track(track_id: str) -> bytes:
     """The 16 UUID bytes of a graphsim track id: its own bytes when it is 32 hex digits (the
-    inverse of :func:`uuid_hex`), else a name-based UUID (RFC 4122 version 5) of the id."""
+    inverse of the hex track ids of decoded frames), else a name-based UUID (RFC 4122 version 5) of the id."""
     if len(track_id) == 32:
         try:
             return bytes.fromhex(track_id)
@@ -410,16 +399,3 @@ def predictions_message(predictions: pb.CrossingPredictions, frame_id: str) -> A
             for p in predictions.pedestrians
         ],
     )
-
-
-def predictions_from_message(message: Any) -> pb.CrossingPredictions:
-    """A ``graphsim.v1.CrossingPredictions`` of a ``graphsim_msgs/msg/CrossingPredictions`` (track ids as hex)."""
-    h = message.header
-    out = pb.CrossingPredictions(timestamp_ns=h.stamp.sec * 1_000_000_000 + h.stamp.nanosec, model_id=message.model_id)
-    for p in message.pedestrians:
-        out.pedestrians.add(
-            track_id=bytes(np.asarray(p.object_id.uuid, dtype=np.uint8)).hex(),
-            probability=p.probability,
-            crossing=bool(p.crossing),
-        )
-    return out
