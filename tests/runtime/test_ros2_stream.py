@@ -1,5 +1,6 @@
 """graphsim-stream --ros2 and graphsim replay --ros2 over real zenoh sessions on loopback."""
 
+import json
 import struct
 import threading
 from pathlib import Path
@@ -8,12 +9,13 @@ import pytest
 from mcap_ros2._dynamic import generate_dynamic
 
 from graphsim.runtime.annotate import annotate_file
+from graphsim.runtime.cli import main
 from graphsim.runtime.logio import TOPIC_CROSSING, iter_tracks, read_map
 from graphsim.runtime.predictor import Predictor
 from graphsim.runtime.ros2 import types
 from graphsim.runtime.ros2.lanelet2 import read_lanelet2
 from graphsim.runtime.ros2.options import TOPIC_ROS2_CROSSING
-from graphsim.runtime.ros2.rmw_zenoh import Ros2StreamAdapter, Ros2StreamOptions, replay_ros2, topic_key
+from graphsim.runtime.ros2.rmw_zenoh import Ros2StreamAdapter, Ros2StreamOptions, topic_key
 from graphsim.runtime.stream import StreamConfig, StreamServer
 from graphsim.runtime.zenohio import open_session
 from tests.runtime.ros2_helpers import ODOM, TRACKS, odometry_dict, ros2_ids, same_scene, tracked_objects_dict
@@ -53,7 +55,7 @@ class RosListener:
         self.session.close()
 
 
-def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predictor):
+def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predictor, capsys):
     frames = list(iter_tracks(DEMO))[:40]
     log, bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
     annotate_file(log, tmp_path / "v1.mcap", predictor=predictor)
@@ -80,8 +82,10 @@ def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predict
             f"autoware_perception_msgs::msg::dds_::TrackedObjects_/{types.type_hash(types.TRACKED_OBJECTS)}/::,:,:,:,,"
         )
         assert tracks_token in tokens
-        summary = replay_ros2(bag, loopback_settings(port, listen=False), speed=20.0, wait_subscriber_s=10.0)
-        assert summary.frames == 40 and summary.ego_messages == 40 and summary.subscriber_matched
+        connect = ["--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--no-gossip"]
+        assert main(["replay", str(bag), "--ros2", "--speed", "20", "--no-progress", *connect]) == 0
+        summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert summary["frames"] == 40 and summary["ego_messages"] == 40 and summary["subscriber_matched"]
         assert wait_until(lambda: len(listener.answers) == 40)
         s = status(listener.session, "graphsim/status")
         assert s["frames_received"] == 40 and s["predictions_published"] == 40 and s["dropped_total"] == 0
