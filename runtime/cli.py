@@ -43,6 +43,7 @@ _EXTRA_OF_MODULE = {
     "libsumo": "sim",
     "pyarrow": "convert",
     "ray": "fleet",
+    "rosbags": "ros2",
 }
 
 
