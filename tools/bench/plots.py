@@ -9,6 +9,7 @@ import numpy as np
 
 from graphsim.runtime.errors import require_extra
 from graphsim.runtime.timing import STAGES
+from graphsim.tools.bench.machine import describe
 
 
 def _pyplot() -> Any:
@@ -47,7 +48,7 @@ def plot_preprocess(result: dict[str, Any], path: str | Path) -> Path:
     ax.set_xticks(list(x), _case_labels(cases))
     ax.set_yscale("log")
     ax.set_ylabel("ms per window (one thread)")
-    ax.set_title(f"Graph-SIM preprocessing, {result['windows']} windows per case")
+    ax.set_title(f"Graph-SIM preprocessing, {result['windows']} windows per case\n{describe(result['machine'])}")
     ax.legend()
     return _save(plt, fig, path)
 
@@ -90,7 +91,7 @@ def plot_runtime(result: dict[str, Any], path: str | Path) -> Path:
     )
     ax.set_xticks(x, _case_labels(cases))
     ax.set_ylabel("ms per frame (one thread)")
-    ax.set_title("graphsim runtime latency per frame (median)")
+    ax.set_title(f"graphsim runtime latency per frame (median)\n{describe(result['machine'])}")
     ax.legend(fontsize=8)
     return _save(plt, fig, path)
 
