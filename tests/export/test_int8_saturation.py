@@ -47,10 +47,14 @@ def test_the_exact_weight_bound_is_the_int16_limit():
 
 def test_shipped_int8_weights_are_all_within_the_exact_range(shipped_int8):
     weights = int8_product_weights(shipped_int8)
+    # the check sees every int8 weight of the model: each int8 initializer is one of a product's weights
+    int8_inits = {i.name for i in shipped_int8.graph.initializer if i.data_type == onnx.TensorProto.INT8}
+    seen = {name for pairs in weights.values() for name, values in pairs if values.size > 1}
+    assert seen == {i.name for i in shipped_int8.graph.initializer if i.name in int8_inits and len(i.dims) > 1}
     ops = {n.name: n.op_type for n in shipped_int8.graph.node}
-    # the five st-gcn products and the three LSTMs (W and R each) are int8: the check sees all of them
-    assert sorted(ops[name] for name in weights) == ["Conv"] * 3 + ["DynamicQuantizeLSTM"] * 3 + ["MatMul"] * 2
-    assert sum(a.size for pairs in weights.values() for _, a in pairs) > 1_000_000
+    assert {ops[name] for name in weights} >= {"Conv", "MatMul", "DynamicQuantizeLSTM"}
+    lstms = [n for n in shipped_int8.graph.node if n.op_type == "DynamicQuantizeLSTM"]
+    assert lstms and all(len(weights[n.name]) == 2 for n in lstms)  # W and R of every LSTM
     assert saturation_prone_weights(shipped_int8) == []
     # the check itself can fail: one full-range weight is named with its node
     broken = onnx.ModelProto()
