@@ -118,3 +118,21 @@ def test_net_scenario_runs_sim_annotate_eval_train_without_a_refusal(tmp_path, c
     capsys.readouterr()
     assert graphsim_main(["train", "--data", str(out), "--out", str(tmp_path / "run"), "--model", "logreg",
                           "--no-cache", "--no-progress"]) == 0  # fmt: skip
+
+
+@pytest.mark.parametrize(("min_crossings", "egos"), [(0, 1), (2, 1), (3, 0)])
+def test_ego_min_crossings_keeps_only_routes_passing_enough_crossings(tmp_path, min_crossings, egos):
+    from graphsim.tools.sim.runner import RunSpec, route_crossing_counts, run_scenario, sumo_file_args
+
+    from .scenes import build_junction
+
+    net_path, routes = build_junction(tmp_path)
+    net = read_net(net_path)
+    counts = route_crossing_counts(net)
+    # the ego drives WJ JE: one crossing over each arm it uses
+    assert counts["WJ"] == 1 and counts["JE"] == 1
+    spec = RunSpec(sumo_args=sumo_file_args(net_path, [routes], []), begin_s=0.0, end_s=15.0, max_egos=1,
+                   ego_min_route_m=100.0, ego_min_frames=10, seed=1, log_dir=tmp_path / "logs", log_prefix="j",
+                   ego_min_crossings=min_crossings)  # fmt: skip
+    result = run_scenario(spec, net, export_lane_map_counted(net)[0])
+    assert len(result.logs) == egos

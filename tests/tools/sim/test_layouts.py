@@ -136,3 +136,24 @@ def test_leave_one_family_out_from_sim_to_the_trainer(tmp_path):
     assert read_manifest_splits(out, "spider") == {f: Split(s) for s, fs in spider_out.items() for f in fs}
     with pytest.raises(GraphsimInputError, match="test family 'arterial' has no scene"):
         read_manifest_splits(out, "arterial")
+
+
+def test_presets_and_family_options(tmp_path):
+    import argparse
+
+    from graphsim.tools.sim.cli import add_arguments, config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    default = config_from_args(parser.parse_args(["--out", "x"]))
+    assert default.network.families == tuple(f.value for f in LayoutFamily) and len(default.network.families) >= 5
+    grid = config_from_args(parser.parse_args(["--out", "x", "--preset", "grid"]))
+    assert grid.network.families == ("grid",) and grid.scenes == 8
+    picked = config_from_args(parser.parse_args(["--out", "x", "--families", "spider,arterial", "--test-family",
+                                                 "arterial"]))  # fmt: skip
+    assert picked.network.families == ("spider", "arterial") and picked.test_family == "arterial"
+    with pytest.raises(GraphsimInputError, match="unknown sim preset 'city'"):
+        config_from_args(parser.parse_args(["--out", "x", "--preset", "city"]))
+    (tmp_path / "c.json").write_text("{}")
+    with pytest.raises(GraphsimInputError, match="--config or --preset"):
+        config_from_args(parser.parse_args(["--out", "x", "--preset", "grid", "--config", str(tmp_path / "c.json")]))
