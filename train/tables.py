@@ -280,20 +280,34 @@ def tables_markdown(results: dict[str, VariantResult], tables: Sequence[str]) ->
             "",
             "Ours: test split, mean ± sample std over the seeds listed per row. "
             "Paper: PePScenes (a different dataset), for orientation only. "
-            "AUC (thr.) = ROC-AUC on thresholded predictions (the paper's AUC); ROC-AUC on probabilities beside it.",
+            "AUC (thr.) = ROC-AUC on thresholded predictions (the paper's AUC); ROC-AUC on probabilities beside it, "
+            "then average precision (PR-AUC) and the expected calibration error; thresholded metrics at each "
+            "model's threshold (its train config's rule).",
             "",
-            "| Row | Seeds | Acc | AUC (thr.) | F1 | Prec | Recall | ROC-AUC "
+            "| Row | Seeds | Acc | AUC (thr.) | F1 | Prec | Recall | ROC-AUC | PR-AUC | ECE "
             "| Paper Acc | Paper AUC | Paper F1 | Paper Prec |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for label, key, paper in rows:
             res = results.get(key)
             if res is None:
-                lines.append(f"| {label} | not run yet |" + " |" * 10)
+                lines.append(f"| {label} | not run yet |" + " |" * 12)
                 continue
             ours = [
                 str(len(res.seeds)),
-                *[_cell(res, n) for n in ("accuracy", "auc_thresholded", "f1", "precision", "recall", "roc_auc")],
+                *[
+                    _cell(res, n)
+                    for n in (
+                        "accuracy",
+                        "auc_thresholded",
+                        "f1",
+                        "precision",
+                        "recall",
+                        "roc_auc",
+                        "average_precision",
+                        "ece",
+                    )
+                ],
             ]
             theirs = [f"{v:.3f}" for v in paper] if paper else ["—"] * 4
             lines.append("| " + " | ".join([label, *ours, *theirs]) + " |")
