@@ -33,6 +33,7 @@ import importlib.resources
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import onnxruntime as ort
@@ -45,6 +46,9 @@ from graphsim.runtime.inputs import INPUT_NAMES, OUTPUT_NAME, GraphInputs, Model
 from graphsim.runtime.proto import pb
 from graphsim.runtime.timing import StageTimes
 from graphsim.runtime.tracks import Frame, frame_from_proto
+
+if TYPE_CHECKING:
+    from graphsim.runtime.preprocess import Preprocessor
 
 # Models shipped as package data, by the name the CLIs' --model accepts. "default" is the paper
 # architecture in fp32; "default-int8" the same run quantised (int8 st-gcn and LSTMs, calibrated on the
@@ -234,6 +238,21 @@ class StateConfig:
             raise GraphsimInputError(f"restart_after_backward_s must be > 0, got {self.restart_after_backward_s}")
 
 
+@dataclass(frozen=True)
+class AcceptedFrame:
+    """A frame committed to a :class:`VehicleState`'s history, not yet answered.
+
+    Attributes:
+        frame: The validated frame.
+        slots: (N,) int64 history slot of each of its rows.
+        decode_ms: Time spent decoding, validating and committing it, ms.
+    """
+
+    frame: Frame
+    slots: np.ndarray
+    decode_ms: float
+
+
 class VehicleState:
     """One vehicle's track history and its predictions, frame by frame.
 
@@ -277,6 +296,8 @@ class VehicleState:
         self.last_window_ms = 0.0
         self.last_inputs: GraphInputs | None = None
         self.restarts = 0
+        self._prepare_ms = 0.0
+        self._inference_ms = 0.0
         if lane_map is not None:
             self.set_map(lane_map)
 
@@ -294,6 +315,18 @@ class VehicleState:
         if not lane_map.lanes:
             raise GraphsimInputError("the lane map has no lanes (field 'lanes')")
         self._preprocessor = Preprocessor(lane_map, self.predictor.metadata.preprocess)
+
+    def use_preprocessor(self, preprocessor: Preprocessor) -> None:
+        """Use a map already built for another state from the next frame on (a ``Preprocessor`` is
+        immutable, so vehicles sharing one map share it instead of each building the lane index)."""
+        if preprocessor.config != self.predictor.metadata.preprocess:
+            raise GraphsimInputError("the preprocessor's config differs from the model's")
+        self._preprocessor = preprocessor
+
+    @property
+    def preprocessor(self) -> Preprocessor | None:
+        """The map's preprocessing (``None`` without a map)."""
+        return self._preprocessor
 
     @property
     def has_map(self) -> bool:
@@ -328,7 +361,9 @@ class VehicleState:
         """
         start = time.perf_counter()
         frame, slots = self._accept(msg)
-        return self._predict_frame(frame, slots, start, serialise=False)[0]
+        accepted = AcceptedFrame(frame, slots, (time.perf_counter() - start) * 1e3)
+        inputs = self.prepare(accepted)
+        return self.finish(accepted, inputs, self._predict(inputs), serialise=False)[0]
 
     def update_bytes(self, data: bytes) -> bytes:
         """:meth:`update` on a serialised ``TrackedObjects``; returns the serialised answer.
@@ -337,6 +372,19 @@ class VehicleState:
 
         Raises:
             FrameRejectedError: As :meth:`update`; undecodable bytes are ``MALFORMED``.
+        """
+        accepted = self.accept_bytes(data)
+        inputs = self.prepare(accepted)
+        return self.finish(accepted, inputs, self._predict(inputs))[1]
+
+    def accept_bytes(self, data: bytes) -> AcceptedFrame:
+        """Decode, validate and commit a serialised frame to the history, without predicting.
+
+        A frame that is not to be answered (a newer one of the vehicle waits) still goes
+        through here: the windows of later frames need it.
+
+        Raises:
+            FrameRejectedError: As :meth:`update_bytes`; the state is then unchanged.
         """
         start = time.perf_counter()
         msg = pb.TrackedObjects()
@@ -347,7 +395,73 @@ class VehicleState:
                 f"tracks message of {len(data)} bytes does not decode: {exc}", DropReason.MALFORMED
             ) from exc
         frame, slots = self._accept(msg)
-        return self._predict_frame(frame, slots, start, serialise=True)[1]
+        return AcceptedFrame(frame, slots, (time.perf_counter() - start) * 1e3)
+
+    def prepare(self, accepted: AcceptedFrame) -> GraphInputs | None:
+        """The model inputs of ``accepted``, which must be the latest frame committed.
+
+        Returns:
+            ``None`` without a map or without a target pedestrian.
+
+        Raises:
+            FrameRejectedError: The inputs are not finite (``MALFORMED``; the frame stays in
+                the history, which only holds bounded, finite values).
+        """
+        start = time.perf_counter()
+        inputs = None
+        t_window = start
+        if self._preprocessor is not None:
+            window, targets = self._history.grid_window(accepted.frame, accepted.slots)
+            t_window = time.perf_counter()
+            if targets:
+                inputs = self._preprocessor.prepare(window, targets=targets)
+                try:
+                    require_finite(inputs)
+                except GraphsimInputError as exc:
+                    raise FrameRejectedError(
+                        f"frame {accepted.frame.timestamp_ns}: {exc}", DropReason.MALFORMED
+                    ) from exc
+        self._prepare_ms = (time.perf_counter() - start) * 1e3
+        self.last_window_ms = (t_window - start) * 1e3
+        return inputs
+
+    def finish(
+        self, accepted: AcceptedFrame, inputs: GraphInputs | None, probs: np.ndarray, serialise: bool = True
+    ) -> tuple[pb.CrossingPredictions, bytes]:
+        """The answer to ``accepted`` from the probabilities of its inputs (:meth:`prepare`).
+
+        Args:
+            accepted: The frame.
+            inputs: Its inputs, ``None`` for an answer without pedestrians.
+            probs: (P,) probabilities of ``inputs`` (empty for ``None``).
+            serialise: Also return the serialised message (else ``b""``).
+        """
+        t_inf = time.perf_counter()
+        self.last_inputs = inputs
+        frame = accepted.frame
+        out = pb.CrossingPredictions(timestamp_ns=frame.timestamp_ns, model_id=self.predictor.model_id)
+        if inputs is not None:
+            threshold = self.predictor.threshold
+            for tid, p in zip(inputs.target_track_ids, probs.tolist(), strict=True):
+                out.pedestrians.add(track_id=tid, probability=p, crossing=p >= threshold)
+        data = out.SerializeToString(deterministic=True) if serialise else b""
+        self.last_timing = StageTimes(
+            decode_ms=accepted.decode_ms,
+            preprocess_ms=self._prepare_ms,
+            inference_ms=self._inference_ms,
+            encode_ms=(time.perf_counter() - t_inf) * 1e3,
+        )
+        return out, data
+
+    def record_inference_ms(self, inference_ms: float) -> None:
+        """The inference time of the next :meth:`finish` (the share of a batched session run)."""
+        self._inference_ms = inference_ms
+
+    def _predict(self, inputs: GraphInputs | None) -> np.ndarray:
+        start = time.perf_counter()
+        probs = self.predictor.predict(inputs) if inputs is not None else np.zeros(0, dtype=np.float32)
+        self._inference_ms = (time.perf_counter() - start) * 1e3
+        return probs
 
     # --- internals --------------------------------------------------------------------------
 
@@ -387,37 +501,6 @@ class VehicleState:
         slots = self._history.commit(frame)
         self._last_ns = t
         return frame, slots
-
-    def _predict_frame(
-        self, frame: Frame, slots: np.ndarray, start: float, serialise: bool
-    ) -> tuple[pb.CrossingPredictions, bytes]:
-        t_decoded = time.perf_counter()
-        inputs = None
-        t_window = t_decoded
-        if self._preprocessor is not None:
-            window, targets = self._history.grid_window(frame, slots)
-            t_window = time.perf_counter()
-            if targets:
-                inputs = self._preprocessor.prepare(window, targets=targets)
-        t_pre = time.perf_counter()
-        probs = self.predictor.predict(inputs) if inputs is not None else np.zeros(0, dtype=np.float32)
-        t_inf = time.perf_counter()
-        self.last_inputs = inputs
-        out = pb.CrossingPredictions(timestamp_ns=frame.timestamp_ns, model_id=self.predictor.model_id)
-        if inputs is not None:
-            threshold = self.predictor.threshold
-            for tid, p in zip(inputs.target_track_ids, probs.tolist(), strict=True):
-                out.pedestrians.add(track_id=tid, probability=p, crossing=p >= threshold)
-        data = out.SerializeToString(deterministic=True) if serialise else b""
-        t_end = time.perf_counter()
-        self.last_timing = StageTimes(
-            decode_ms=(t_decoded - start) * 1e3,
-            preprocess_ms=(t_pre - t_decoded) * 1e3,
-            inference_ms=(t_inf - t_pre) * 1e3,
-            encode_ms=(t_end - t_inf) * 1e3,
-        )
-        self.last_window_ms = (t_window - t_decoded) * 1e3
-        return out, data
 
 
 def predictions_by_track(msg: pb.CrossingPredictions) -> dict[str, float]:

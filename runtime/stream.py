@@ -37,10 +37,9 @@ import gc
 import json
 import logging
 import math
-import queue
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,10 +48,13 @@ import numpy as np
 import zenoh
 from google.protobuf.message import DecodeError
 
+from graphsim.runtime.batching import predict_together
 from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.inputs import GraphInputs
 from graphsim.runtime.logio import TOPIC_MAP, read_map
-from graphsim.runtime.predictor import FrameRejectedError, Predictor, StateConfig, VehicleState
+from graphsim.runtime.predictor import AcceptedFrame, FrameRejectedError, Predictor, StateConfig, VehicleState
 from graphsim.runtime.proto import pb
+from graphsim.runtime.stream_queues import MessageKind, PutResult, QueuedMessage, VehicleQueues
 from graphsim.runtime.timing import STAGES, StageTimes, percentiles
 from graphsim.runtime.zenohio import (
     CROSSING,
@@ -76,14 +78,21 @@ class DropReason(enum.Enum):
     """Why the stream dropped a message (keys of the status ``dropped`` mapping)."""
 
     QUEUE_FULL = "queue_full"  # the worker was ``queue_size`` messages or ``max_queued_bytes`` behind
+    SHED = "shed"  # more than ``max_waiting_frames`` of the vehicle waited: its oldest was dropped unread
     PAYLOAD_TOO_LARGE = "payload_too_large"  # more than ``max_payload_bytes``
-    VEHICLE_CAP = "vehicle_cap"  # a new vehicle while ``max_vehicles`` are held
     MALFORMED = "malformed"  # undecodable, or a field fails validation (NaN, missing ego, ...)
     OVERSIZED = "oversized"  # more than ``max_objects_per_frame`` objects
     OUT_OF_ORDER = "out_of_order"  # timestamp before the vehicle's last accepted frame
     DUPLICATE = "duplicate"  # timestamp equal to the vehicle's last accepted frame
     BAD_MAP = "bad_map"  # a map message that does not decode or fails validation
     INTERNAL_ERROR = "internal_error"  # an unexpected exception (logged with its traceback)
+
+
+class AnswerPolicy(enum.Enum):
+    """Which accepted frames get an answer when several of a vehicle wait."""
+
+    NEWEST = "newest"  # only the newest; the older ones feed the history and count as ``stale``
+    EVERY = "every"  # every one, oldest first (a vehicle's backlog delays its answers)
 
 
 @dataclass(frozen=True)
@@ -96,8 +105,13 @@ class StreamConfig:
         max_payload_bytes: Larger samples are dropped in the zenoh callback, before any copy.
         max_objects_per_frame: Frames with more objects (ego excluded) are dropped.
         max_tracks_per_vehicle: Tracks held per vehicle; the least recently seen go first.
-        max_vehicles: Vehicles held at once; messages of further vehicles are dropped.
-        idle_eviction_s: A vehicle without messages for this long (wall clock) is forgotten.
+        max_vehicles: Established vehicles (ones that sent two messages or more) held at once.
+        max_new_vehicles: Vehicles held that sent one message so far; a further newcomer takes
+            the place of the least recently seen of them, so a flood of one-message ids can
+            neither fill the table nor lock a real vehicle out.
+        idle_eviction_s: An established vehicle without messages for this long (wall clock)
+            is forgotten.
+        new_vehicle_idle_s: A vehicle that sent one message is forgotten after this long.
         track_idle_timeout_s: A track unseen for this long (frame time) is forgotten.
         restart_after_backward_s: A frame this much older than the vehicle's last one means
             its publisher restarted (e.g. a replay started again): history is cleared and the
@@ -105,6 +119,15 @@ class StreamConfig:
         map_query_interval_s: While a vehicle has no map, ask ``<prefix>/<vehicle>/map`` for one
             (a zenoh get; ``graphsim replay`` answers it) at most this often. This recovers the
             map a publisher sent once before this process (re)started.
+        min_map_interval_s: A vehicle's map changes at most this often (building one costs
+            milliseconds on the answer path); a newer map waits, replacing any waiting one
+            (``maps_superseded``). A vehicle's first map is used at once.
+        answer_policy: Answer only each vehicle's newest waiting frame (default) or every frame.
+        max_answer_age_ms: A frame that waited longer than this since its arrival is not
+            answered (``expired``; it still feeds the history): an answer that late is worthless.
+        max_waiting_frames: Tracks frames waiting per vehicle; a newer one sheds the oldest (``shed``).
+        batch_inference: Run the frames of the vehicles served in one round through one
+            onnxruntime call instead of one call each.
         queue_size: Messages waiting for the worker; more are dropped as ``queue_full``.
         max_queued_bytes: Payload bytes waiting for the worker; more are dropped as
             ``queue_full`` (``queue_size`` full-size payloads alone could hold gigabytes).
@@ -121,10 +144,17 @@ class StreamConfig:
     max_objects_per_frame: int = 2000
     max_tracks_per_vehicle: int = 4096
     max_vehicles: int = 64
+    max_new_vehicles: int = 16
     idle_eviction_s: float = 30.0
+    new_vehicle_idle_s: float = 2.0
     track_idle_timeout_s: float = 2.0
     restart_after_backward_s: float = 2.0
     map_query_interval_s: float = 1.0
+    min_map_interval_s: float = 1.0
+    answer_policy: AnswerPolicy = AnswerPolicy.NEWEST
+    max_answer_age_ms: float = 500.0
+    max_waiting_frames: int = 16
+    batch_inference: bool = True
     queue_size: int = 1024
     max_queued_bytes: int = 64 << 20
     latency_samples: int = 2048
@@ -136,6 +166,8 @@ class StreamConfig:
         for name in (
             "max_payload_bytes",
             "max_vehicles",
+            "max_new_vehicles",
+            "max_waiting_frames",
             "queue_size",
             "max_queued_bytes",
             "latency_samples",
@@ -143,9 +175,20 @@ class StreamConfig:
         ):
             if getattr(self, name) < 1:
                 raise GraphsimInputError(f"stream config field '{name}' must be >= 1, got {getattr(self, name)}")
-        for name in ("idle_eviction_s", "track_idle_timeout_s", "restart_after_backward_s", "map_query_interval_s"):
+        for name in (
+            "idle_eviction_s",
+            "new_vehicle_idle_s",
+            "track_idle_timeout_s",
+            "restart_after_backward_s",
+            "map_query_interval_s",
+            "max_answer_age_ms",
+        ):
             if not getattr(self, name) > 0:
                 raise GraphsimInputError(f"stream config field '{name}' must be > 0, got {getattr(self, name)}")
+        if not self.min_map_interval_s >= 0:
+            raise GraphsimInputError(
+                f"stream config field 'min_map_interval_s' must be >= 0, got {self.min_map_interval_s}"
+            )
         if self.max_queued_bytes < self.max_payload_bytes:
             raise GraphsimInputError(
                 f"stream config field 'max_queued_bytes' ({self.max_queued_bytes}) must be >= "
@@ -164,6 +207,20 @@ class StreamConfig:
 
 
 MAX_ERROR_CHARS = 500  # last_error is a hint for operators; a hostile payload must not bloat it
+# Vehicle ids whose messages are counted (least recently seen forgotten first): an id seen twice is
+# established, even if it was forgotten or refused in between, which one-message flood ids never are.
+_REMEMBERED_IDS = 4096
+# New vehicles (one message so far) served per round: the work a flood of fresh ids adds to a round.
+_NEW_VEHICLES_PER_ROUND = 2
+
+
+@dataclass
+class _Sighting:
+    """What is remembered of a vehicle id, held or not."""
+
+    messages: int = 0
+    refused: int = 0  # messages refused (queue_full) while it was not held
+    evicted_while_new: int = 0
 
 
 class Counters:
@@ -175,6 +232,10 @@ class Counters:
         self.predictions_published = 0
         self.frames_without_map = 0
         self.restarts = 0
+        self.stale = 0
+        self.expired = 0
+        self.map_changes = 0
+        self.maps_superseded = 0
         self.dropped: dict[DropReason, int] = {}
         self.latency_ms: deque[float] = deque(maxlen=latency_samples)
         self.stage_ms: dict[str, deque[float]] = {name: deque(maxlen=latency_samples) for name in STAGES}
@@ -201,6 +262,10 @@ class Counters:
             "predictions_published": self.predictions_published,
             "frames_without_map": self.frames_without_map,
             "restarts": self.restarts,
+            "stale": self.stale,
+            "expired": self.expired,
+            "map_changes": self.map_changes,
+            "maps_superseded": self.maps_superseded,
             "dropped": {r.value: n for r, n in sorted(self.dropped.items(), key=lambda kv: kv[0].value)},
             "dropped_total": sum(self.dropped.values()),
             "latency_ms": _percentiles(self.latency_ms),
@@ -230,16 +295,26 @@ class _Vehicle:
         self.map_bytes: bytes | None = None
         self.last_seen_s = now_s
         self.map_query_s = -math.inf  # when the map was last asked for
+        self.messages_seen = 0  # including those seen before it was last forgotten while new
+        self.evicted_while_new = 0  # times it was forgotten to make room for a newcomer
+        self.waiting_map: bytes | None = None  # a newer map held back by min_map_interval_s
+        self.map_changed_s = -math.inf  # when its own map was last set (-inf: never)
+
+    @property
+    def established(self) -> bool:
+        """Sent two messages or more (a one-message id may be a flood's)."""
+        return self.messages_seen >= 2
 
 
-@dataclass(frozen=True)
-class _Item:
-    """One sample handed from a zenoh callback to the worker."""
+@dataclass
+class _Job:
+    """One frame to answer in a round."""
 
-    leaf: str
-    vehicle: str
-    payload: bytes
-    received_ns: int  # time.monotonic_ns() in the zenoh callback
+    vehicle: _Vehicle
+    message: QueuedMessage
+    accepted: AcceptedFrame
+    restarts_before: int
+    inputs: GraphInputs | None = None
 
 
 class StreamServer:
@@ -259,13 +334,23 @@ class StreamServer:
         self.predictor = predictor
         self.default_map = default_map
         self._default_map_bytes = None if default_map is None else default_map.SerializeToString(deterministic=True)
+        # Built once: every vehicle without a map of its own shares it.
+        self._default_preprocessor = None if default_map is None else VehicleState(predictor, default_map).preprocessor
         self._state_config = config.state_config()
-        self._queue: queue.Queue[_Item] = queue.Queue(maxsize=config.queue_size)
-        self._queued_bytes = 0  # payload bytes in the queue, guarded by _lock
+        self._queues = VehicleQueues(
+            config.queue_size,
+            config.max_queued_bytes,
+            config.max_waiting_frames,
+            max_new_messages=config.max_new_vehicles,
+            new_per_round=_NEW_VEHICLES_PER_ROUND,
+        )
         self._lock = threading.Lock()  # guards counters and the vehicle table
         self._vehicles: dict[str, _Vehicle] = {}
+        self._sightings: OrderedDict[str, _Sighting] = OrderedDict()  # guarded by _lock
         self._totals = Counters(config.latency_samples)
         self._evicted = 0
+        self._evicted_new = 0
+        self._retired: list[_Vehicle] = []  # forgotten in this round; publishers undeclared after it
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
         self._session: zenoh.Session | None = None
@@ -308,8 +393,8 @@ class StreamServer:
         if self._worker is not None:
             self._worker.join(timeout_s)
             self._worker = None
-        if not self._queue.empty():
-            log.info("shutting down with %d queued messages unanswered", self._queue.qsize())
+        if self._queues.depth:
+            log.info("shutting down with %d queued messages unanswered", self._queues.depth)
         with self._lock:
             for v in self._vehicles.values():
                 v.publisher.undeclare()
@@ -336,11 +421,13 @@ class StreamServer:
                 uptime_s=time.monotonic() - self._started_s,
                 vehicles=len(self._vehicles),
                 vehicle_ids=sorted(self._vehicles),
+                new_vehicles=sum(not v.established for v in self._vehicles.values()),
                 tracks=sum(v.state.num_tracks for v in self._vehicles.values()),
                 evicted_vehicles=self._evicted,
-                queue_depth=self._queue.qsize(),
+                evicted_new_vehicles=self._evicted_new,
+                queue_depth=self._queues.depth,
                 queue_size=self.config.queue_size,
-                queued_bytes=self._queued_bytes,
+                queued_bytes=self._queues.queued_bytes,
             )
         return out
 
@@ -355,8 +442,11 @@ class StreamServer:
                 vehicle=vehicle,
                 tracks=v.state.num_tracks,
                 has_map=v.state.has_map,
+                map_waiting=v.waiting_map is not None,
                 last_timestamp_ns=v.state.last_timestamp_ns,
                 idle_s=time.monotonic() - v.last_seen_s,
+                established=v.established,
+                evicted_while_new=v.evicted_while_new,
             )
         return out
 
@@ -391,36 +481,60 @@ class StreamServer:
         vehicle = vehicle_of(self.config.prefix, str(sample.key_expr), leaf)
         if vehicle is None:  # the subscription's wildcard guarantees the form; defensive only
             return
-        size = len(sample.payload)
+        self.offer(MessageKind(leaf), vehicle, sample.payload, received_ns)
+
+    def offer(self, kind: MessageKind, vehicle: str, payload: Any, received_ns: int) -> None:
+        """Queue one message from any transport thread (zenoh here; the one entry of the core).
+
+        Args:
+            kind: Tracks frame or lane map.
+            vehicle: The vehicle id.
+            payload: The raw protobuf bytes (``bytes`` or anything with ``len()`` and ``to_bytes()``,
+                which is called only when the size is within ``max_payload_bytes``).
+            received_ns: ``time.monotonic_ns()`` at arrival.
+        """
+        size = len(payload)
         if size > self.config.max_payload_bytes:
             self._count_early_drop(
                 vehicle,
-                leaf,
+                kind,
                 DropReason.PAYLOAD_TOO_LARGE,
-                f"{leaf} payload of {size} bytes exceeds max_payload_bytes {self.config.max_payload_bytes}",
+                f"{kind.value} payload of {size} bytes exceeds max_payload_bytes {self.config.max_payload_bytes}",
             )
             return
+        data = payload if isinstance(payload, bytes) else payload.to_bytes()
         with self._lock:
-            fits = self._queued_bytes + size <= self.config.max_queued_bytes
-            if fits:
-                self._queued_bytes += size
-        if fits:
-            try:
-                self._queue.put_nowait(_Item(leaf, vehicle, sample.payload.to_bytes(), received_ns))
-                return
-            except queue.Full:
-                with self._lock:
-                    self._queued_bytes -= size
-        self._count_early_drop(vehicle, leaf, DropReason.QUEUE_FULL, "worker queue full")
+            sighting = self._sightings.get(vehicle)
+            if sighting is None:
+                sighting = self._sightings[vehicle] = _Sighting()
+                if len(self._sightings) > _REMEMBERED_IDS:
+                    self._sightings.popitem(last=False)
+            else:
+                self._sightings.move_to_end(vehicle)
+            sighting.messages += 1
+            known = sighting.messages >= 2
+        result, shed = self._queues.put(QueuedMessage(kind, vehicle, data, received_ns), known=known)
+        if result is PutResult.FULL:
+            with self._lock:
+                if vehicle not in self._vehicles:
+                    sighting.refused += 1
+            self._count_early_drop(vehicle, kind, DropReason.QUEUE_FULL, "worker queue full")
+        elif shed is not None:
+            self._count_early_drop(
+                vehicle,
+                MessageKind.TRACKS,
+                DropReason.SHED,
+                f"more than max_waiting_frames {self.config.max_waiting_frames} frames waited; the oldest was dropped",
+            )
 
-    def _count_early_drop(self, vehicle: str, leaf: str, reason: DropReason, error: str) -> None:
+    def _count_early_drop(self, vehicle: str, kind: MessageKind, reason: DropReason, error: str) -> None:
         with self._lock:
             targets = [self._totals]
             v = self._vehicles.get(vehicle)
             if v is not None:
                 targets.append(v.counters)
             for c in targets:
-                if leaf == TRACKS:
+                if kind is MessageKind.TRACKS:
                     c.frames_received += 1
                 else:
                     c.maps_received += 1
@@ -429,94 +543,201 @@ class StreamServer:
     # --- worker -------------------------------------------------------------------------------
 
     def _work(self) -> None:
-        next_eviction_s = time.monotonic() + 1.0
+        next_eviction_s = time.monotonic() + 0.5
+        every = self.config.answer_policy is AnswerPolicy.EVERY
         while not self._stop.is_set():
-            try:
-                item = self._queue.get(timeout=0.1)
-            except queue.Empty:
-                item = None
-            if item is not None:
-                # (wall, thread CPU) at dequeue, only for the timing attachment
-                dequeued = (time.monotonic_ns(), time.thread_time_ns()) if self.config.timing_attachment else None
-                with self._lock:
-                    self._queued_bytes -= len(item.payload)
+            served = self._queues.take_round(0.1, max_frames_per_vehicle=1 if every else None)
+            if served:
                 try:
-                    self._handle(item, dequeued)
-                except Exception as exc:  # never let one message stop the stream
-                    log.exception("unexpected error on %s/%s", item.vehicle, item.leaf)
-                    self._count(item, DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
+                    self._serve_round(served)
+                except Exception as exc:  # never let one round stop the stream
+                    log.exception("unexpected error in a round of %d vehicles", len(served))
+                    with self._lock:
+                        self._totals.drop(DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
             now_s = time.monotonic()
+            self._apply_waiting_maps(now_s)
             if now_s >= next_eviction_s:
                 self._evict_idle(now_s)
-                next_eviction_s = now_s + 1.0
+                next_eviction_s = now_s + 0.5
 
-    def _count(self, item: _Item, reason: DropReason, error: str) -> None:
+    def _serve_round(self, served: list[tuple[str, list[QueuedMessage]]]) -> None:
+        """Absorb every served vehicle's messages, then answer each one's newest fresh frame."""
+        # (wall, thread CPU) at dequeue, only for the timing attachment
+        dequeued = (time.monotonic_ns(), time.thread_time_ns()) if self.config.timing_attachment else None
+        jobs = []
+        for name, messages in served:
+            v = self._admit(name, len(messages))
+            try:
+                job = self._absorb(v, messages)
+            except Exception as exc:  # one vehicle's failure must not cost the others their answers
+                log.exception("unexpected error on vehicle '%s'", name)
+                self._count(v, DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
+                continue
+            if job is not None:
+                jobs.append(job)
+        try:
+            self._answer(jobs, dequeued)
+        finally:
+            with self._lock:
+                retired, self._retired = self._retired, []
+            for v in retired:
+                v.publisher.undeclare()
+
+    def _count(self, v: _Vehicle, reason: DropReason, error: str) -> None:
         with self._lock:
-            v = self._vehicles.get(item.vehicle)
-            for c in (self._totals, *(() if v is None else (v.counters,))):
+            for c in (self._totals, v.counters):
                 c.drop(reason, error)
 
-    def _vehicle(self, name: str) -> _Vehicle | None:
-        """The vehicle's entry, created on first use; ``None`` when the vehicle cap is reached."""
+    def _admit(self, name: str, messages: int) -> _Vehicle:
+        """The vehicle's entry, created on first use; a newcomer may take a new vehicle's place."""
         now_s = time.monotonic()
         with self._lock:
             v = self._vehicles.get(name)
             if v is not None:
                 v.last_seen_s = now_s
+                v.messages_seen += messages
                 return v
-            if len(self._vehicles) >= self.config.max_vehicles:
-                return None
+            sighting = self._sightings.get(name) or _Sighting(messages=messages)
+            established = sum(u.established for u in self._vehicles.values())
+            if sighting.messages < 2 or established >= self.config.max_vehicles:
+                new = [u for u in self._vehicles.values() if not u.established]
+                if len(new) >= self.config.max_new_vehicles:
+                    self._forget_new(min(new, key=lambda u: u.last_seen_s))
+            refused, sighting.refused = sighting.refused, 0
         # Building the state (map validation) and declaring the publisher happen unlocked.
-        state = VehicleState(self.predictor, self.default_map, self._state_config)
+        state = VehicleState(self.predictor, None, self._state_config)
+        if self._default_preprocessor is not None:
+            state.use_preprocessor(self._default_preprocessor)
         publisher = declare_publisher(self._session, vehicle_key(self.config.prefix, name, CROSSING))
         v = _Vehicle(name, state, publisher, self.config.latency_samples, now_s)
         v.map_bytes = self._default_map_bytes
+        v.messages_seen = max(sighting.messages, messages)
+        v.evicted_while_new = sighting.evicted_while_new
+        if refused:
+            v.counters.dropped[DropReason.QUEUE_FULL] = refused
         with self._lock:
             self._vehicles[name] = v
         return v
 
-    def _handle(self, item: _Item, dequeued: tuple[int, int] | None) -> None:
-        v = self._vehicle(item.vehicle)
-        if v is None:
-            with self._lock:
-                if item.leaf == TRACKS:
-                    self._totals.frames_received += 1
-                else:
-                    self._totals.maps_received += 1
-                self._totals.drop(
-                    DropReason.VEHICLE_CAP, f"vehicle '{item.vehicle}': max_vehicles {self.config.max_vehicles} held"
-                )
-            return
-        if item.leaf == MAP:
-            self._handle_map(v, item)
-        else:
-            self._handle_tracks(v, item, dequeued)
+    def _forget_new(self, v: _Vehicle) -> None:
+        """Forget a vehicle that sent one message (called with the lock held)."""
+        del self._vehicles[v.name]
+        sighting = self._sightings.get(v.name)
+        if sighting is not None:
+            sighting.evicted_while_new += 1
+        self._evicted_new += 1
+        self._retired.append(v)  # its answer of this round may still be published
 
-    def _handle_map(self, v: _Vehicle, item: _Item) -> None:
+    def _absorb(self, v: _Vehicle, messages: list[QueuedMessage]) -> _Job | None:
+        """Apply a vehicle's maps and feed its frames in arrival order; the job of its newest accepted frame.
+
+        Every accepted frame goes into the history (the windows of later frames need it); only the
+        newest is answered, and only if it waited at most ``max_answer_age_ms``.
+        """
+        job = None
+        for m in messages:
+            if m.kind is MessageKind.MAP:
+                self._take_map(v, m)
+                continue
+            with self._lock:
+                for c in (self._totals, v.counters):
+                    c.frames_received += 1
+            self._apply_waiting_map(v, time.monotonic())
+            restarts_before = v.state.restarts if job is None else job.restarts_before
+            try:
+                accepted = v.state.accept_bytes(m.payload)
+            except FrameRejectedError as exc:
+                self._count(v, DropReason(exc.reason.value), f"vehicle '{v.name}': {exc}")
+                continue
+            if job is not None:  # a newer frame of the vehicle was accepted: the older one is not answered
+                self._count_skipped(v, stale=True)
+            job = _Job(v, m, accepted, restarts_before)
+        if job is not None and (time.monotonic_ns() - job.message.received_ns) / 1e6 > self.config.max_answer_age_ms:
+            self._count_skipped(v, stale=False)
+            self._add_restarts(v, job.restarts_before)
+            return None
+        return job
+
+    def _count_skipped(self, v: _Vehicle, *, stale: bool) -> None:
+        with self._lock:
+            for c in (self._totals, v.counters):
+                if stale:
+                    c.stale += 1
+                else:
+                    c.expired += 1
+
+    def _add_restarts(self, v: _Vehicle, restarts_before: int) -> None:
+        with self._lock:
+            for c in (self._totals, v.counters):
+                c.restarts += v.state.restarts - restarts_before
+
+    def _take_map(self, v: _Vehicle, m: QueuedMessage) -> None:
+        """A map message: ignored if it is the one held or waiting, else it waits for its turn."""
         with self._lock:
             for c in (self._totals, v.counters):
                 c.maps_received += 1
-        if item.payload == v.map_bytes:
+            if m.payload in (v.map_bytes, v.waiting_map):
+                return
+            if v.waiting_map is not None:
+                for c in (self._totals, v.counters):
+                    c.maps_superseded += 1
+            v.waiting_map = m.payload
+        self._apply_waiting_map(v, time.monotonic())
+
+    def _apply_waiting_map(self, v: _Vehicle, now_s: float) -> None:
+        """Use the vehicle's waiting map if ``min_map_interval_s`` has passed since its last change."""
+        data = v.waiting_map
+        if data is None or now_s - v.map_changed_s < self.config.min_map_interval_s:
             return
+        v.waiting_map = None
         lane_map = pb.LaneMap()
         try:
-            lane_map.ParseFromString(item.payload)
+            lane_map.ParseFromString(data)
             v.state.set_map(lane_map)
         except (DecodeError, GraphsimInputError) as exc:
-            self._count(item, DropReason.BAD_MAP, f"vehicle '{v.name}' map of {len(item.payload)} bytes: {exc}")
+            self._count(v, DropReason.BAD_MAP, f"vehicle '{v.name}' map of {len(data)} bytes: {exc}")
             return
-        v.map_bytes = item.payload
-
-    def _handle_tracks(self, v: _Vehicle, item: _Item, dequeued: tuple[int, int] | None) -> None:
+        v.map_bytes = data
+        v.map_changed_s = now_s
         with self._lock:
             for c in (self._totals, v.counters):
-                c.frames_received += 1
-        restarts_before = v.state.restarts
-        try:
-            answer = v.state.update_bytes(item.payload)
-        except FrameRejectedError as exc:
-            self._count(item, DropReason(exc.reason.value), f"vehicle '{v.name}': {exc}")
-            return
+                c.map_changes += 1
+
+    def _apply_waiting_maps(self, now_s: float) -> None:
+        """Maps held back by the interval are used once it has passed, even if no frame follows."""
+        with self._lock:
+            waiting = [v for v in self._vehicles.values() if v.waiting_map is not None]
+        for v in waiting:
+            self._apply_waiting_map(v, now_s)
+
+    def _answer(self, jobs: list[_Job], dequeued: tuple[int, int] | None) -> None:
+        """Preprocess every job, run inference (one call for all with ``batch_inference``), publish."""
+        ready = []
+        for job in jobs:
+            try:
+                job.inputs = job.vehicle.state.prepare(job.accepted)
+            except FrameRejectedError as exc:
+                self._count(job.vehicle, DropReason(exc.reason.value), f"vehicle '{job.vehicle.name}': {exc}")
+                self._add_restarts(job.vehicle, job.restarts_before)
+                continue
+            ready.append(job)
+        if self.config.batch_inference:
+            start = time.perf_counter()
+            all_probs = predict_together(self.predictor, [job.inputs for job in ready])
+            inference_ms = (time.perf_counter() - start) * 1e3
+            for job, probs in zip(ready, all_probs, strict=True):
+                job.vehicle.state.record_inference_ms(inference_ms)
+                self._publish(job, probs, dequeued)
+        else:
+            for job in ready:
+                start = time.perf_counter()
+                probs = predict_together(self.predictor, [job.inputs])[0]
+                job.vehicle.state.record_inference_ms((time.perf_counter() - start) * 1e3)
+                self._publish(job, probs, dequeued)
+
+    def _publish(self, job: _Job, probs: np.ndarray, dequeued: tuple[int, int] | None) -> None:
+        v, item = job.vehicle, job.message
+        _, answer = v.state.finish(job.accepted, job.inputs, probs)
         if dequeued is not None:
             dequeued_ns, dequeued_cpu_ns = dequeued
             computed_ns = time.monotonic_ns()
@@ -542,7 +763,7 @@ class StreamServer:
         with self._lock:
             for c in (self._totals, v.counters):
                 c.record(latency_ms, v.state.last_timing)
-                c.restarts += v.state.restarts - restarts_before
+                c.restarts += v.state.restarts - job.restarts_before
                 if not v.state.has_map:
                     c.frames_without_map += 1
 
@@ -560,7 +781,12 @@ class StreamServer:
 
     def _evict_idle(self, now_s: float) -> None:
         with self._lock:
-            idle = [name for name, v in self._vehicles.items() if now_s - v.last_seen_s > self.config.idle_eviction_s]
+            idle = [
+                name
+                for name, v in self._vehicles.items()
+                if now_s - v.last_seen_s
+                > (self.config.idle_eviction_s if v.established else self.config.new_vehicle_idle_s)
+            ]
             gone = [self._vehicles.pop(name) for name in idle]
             self._evicted += len(gone)
         for v in gone:

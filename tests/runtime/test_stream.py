@@ -19,7 +19,7 @@ from graphsim.runtime.logio import TOPIC_CROSSING, iter_log
 from graphsim.runtime.predictor import Predictor, VehicleState
 from graphsim.runtime.proto import pb
 from graphsim.runtime.replay import ReplayConfig, replay
-from graphsim.runtime.stream import StreamConfig, StreamServer, load_map
+from graphsim.runtime.stream import AnswerPolicy, StreamConfig, StreamServer, load_map
 from graphsim.runtime.stream_cli import add_arguments, stream_config_from_args
 from graphsim.runtime.zenohio import ServerTiming, ZenohSettings, declare_publisher, wait_for_subscriber
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
@@ -34,6 +34,10 @@ from tests.runtime.zenoh_helpers import (
 )
 
 pytestmark = pytest.mark.timeout(120)
+
+# Tests of what happens to each frame answer every frame, however fast they arrive (a loaded
+# test machine would otherwise answer only the newest of a burst); no frame is too old for them.
+EVERY = {"answer_policy": AnswerPolicy.EVERY, "max_waiting_frames": 256, "max_answer_age_ms": 60_000.0}
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +66,7 @@ def test_stream_and_annotate_give_identical_predictions(tmp_path, predictor, mod
     summary = annotate_file(log, tmp_path / "annotated.mcap", AnnotateOptions(model_path=str(model_path)))
     annotated = [m.message for m in iter_log(tmp_path / "annotated.mcap", topics=[TOPIC_CROSSING])]
     assert summary.frames == 40 and len(annotated) == 40
-    with stream(predictor, port) as (server, collector):
+    with stream(predictor, port, **EVERY) as (server, collector):
         result = replay(log, ReplayConfig(vehicle="car", speed=20.0, zenoh=loopback_settings(port, listen=False)))
         assert result.frames == 40 and result.map_published
         streamed = collector.wait_for("car", 40)
@@ -80,7 +84,7 @@ def test_no_message_lost_8_vehicles_10hz_30s(predictor, port):
     scenes = {
         f"car{i}": [m.SerializeToString() for m in synthetic_scene(2, 6, frames, seed=i)] for i in range(vehicles)
     }
-    with stream(predictor, port, default_map=grid_lane_map()) as (server, collector):
+    with stream(predictor, port, default_map=grid_lane_map(), **EVERY) as (server, collector):
         client = collector.session
         pubs = {v: publisher(client, f"graphsim/{v}/tracks") for v in scenes}
         start = time.perf_counter()
@@ -150,7 +154,7 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
     assert huge.ByteSize() > StreamConfig().max_payload_bytes
     assert too_many.ByteSize() < StreamConfig().max_payload_bytes
 
-    with stream(predictor, port, default_map=grid_lane_map()) as (server, collector):
+    with stream(predictor, port, default_map=grid_lane_map(), **EVERY) as (server, collector):
         client = collector.session
         pub = publisher(client, "graphsim/bad/tracks")
         for m in good[:6]:
@@ -194,7 +198,7 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
 def test_publisher_restart_is_picked_up(tmp_path, predictor, port):
     log = write_log(tmp_path / "scene.mcap", frames=25)
     config = ReplayConfig(vehicle="car", speed=20.0, zenoh=loopback_settings(port, listen=False))
-    with stream(predictor, port) as (server, collector):
+    with stream(predictor, port, **EVERY) as (server, collector):
         assert replay(log, config).frames == 25
         first = list(collector.wait_for("car", 25))
         assert replay(log, config).frames == 25  # a new zenoh session, the log from its start
@@ -214,7 +218,8 @@ def _burst_until_accounted(server, collector, key, frames) -> dict:
 
     def accounted() -> bool:
         st = server.status()
-        return st["predictions_published"] + st["dropped"].get("queue_full", 0) == len(frames)
+        skipped = st["stale"] + st["expired"] + st["dropped"].get("queue_full", 0) + st["dropped"].get("shed", 0)
+        return st["predictions_published"] + skipped == len(frames)
 
     assert wait_until(accounted), server.status()
     return server.status()
@@ -267,7 +272,7 @@ def test_a_map_published_before_the_frames_is_used_for_all_of_them(predictor, po
     frames = [m.SerializeToString() for m in synthetic_scene(2, 4, 6)]
     map_bytes = grid_lane_map().SerializeToString()
     vehicles = [f"m{i}" for i in range(10)]
-    with stream(predictor, port) as (server, collector):
+    with stream(predictor, port, **EVERY) as (server, collector):
         client = collector.session
         pubs = {
             v: (publisher(client, f"graphsim/{v}/map"), publisher(client, f"graphsim/{v}/tracks")) for v in vehicles
@@ -285,7 +290,7 @@ def test_a_map_published_before_the_frames_is_used_for_all_of_them(predictor, po
 
 def test_frames_before_the_map_are_answered_and_history_kept(predictor, port):
     frames = list(synthetic_scene(2, 4, 10))
-    with stream(predictor, port) as (server, collector):
+    with stream(predictor, port, **EVERY) as (server, collector):
         client = collector.session
         pub = publisher(client, "graphsim/late/tracks")
         for m in frames[:3]:
@@ -305,7 +310,7 @@ def test_frames_before_the_map_are_answered_and_history_kept(predictor, port):
 def test_a_missing_map_is_fetched_from_the_map_queryable(predictor, port):
     frames = list(synthetic_scene(2, 4, 10))
     map_bytes = grid_lane_map().SerializeToString()
-    with stream(predictor, port) as (server, collector):
+    with stream(predictor, port, **EVERY) as (server, collector):
         client = collector.session
         queryable = client.declare_queryable("graphsim/q/map", lambda q: q.reply("graphsim/q/map", map_bytes))
         pub = publisher(client, "graphsim/q/tracks")
@@ -320,17 +325,20 @@ def test_a_missing_map_is_fetched_from_the_map_queryable(predictor, port):
     assert vehicle["frames_without_map"] == 1 and vehicle["maps_received"] == 1
 
 
-def test_vehicle_cap_idle_eviction_and_track_cap(predictor, port):
+def test_new_vehicles_are_capped_idle_ones_evicted_and_tracks_capped(predictor, port):
     with stream(
         predictor,
         port,
         default_map=grid_lane_map(),
         max_vehicles=2,
+        max_new_vehicles=1,
         # Long enough that "a" is surely still held when "c" arrives (a loaded machine), short
-        # enough to wait for: eviction runs about once a second.
+        # enough to wait for: eviction runs about twice a second.
         idle_eviction_s=2.0,
+        new_vehicle_idle_s=1.0,
         max_objects_per_frame=10,
         max_tracks_per_vehicle=11,
+        **EVERY,
     ) as (server, collector):
         client = collector.session
         for v in ("a", "b"):
@@ -341,15 +349,61 @@ def test_vehicle_cap_idle_eviction_and_track_cap(predictor, port):
                 pub.put(m.SerializeToString())
             collector.wait_for(v, 5)
         assert server.vehicle_status("a")["tracks"] <= 11
-        pub_c = publisher(client, "graphsim/c/tracks")
-        pub_c.put(synthetic_scene(1, 2, 1)[0].SerializeToString())
-        assert wait_until(lambda: server.status()["dropped"].get("vehicle_cap") == 1)
-        assert collector.count("c") == 0
+        assert server.vehicle_status("a")["established"]
+        # Two one-frame vehicles beyond the two established ones: each is answered, the second
+        # takes the first's place among the new vehicles.
+        for v in ("c", "d"):
+            publisher(client, f"graphsim/{v}/tracks").put(synthetic_scene(1, 2, 1)[0].SerializeToString())
+            assert len(collector.wait_for(v, 1)) == 1
+        assert server.status()["evicted_new_vehicles"] == 1
+        assert server.status()["vehicle_ids"] == ["a", "b", "d"]
         assert wait_until(lambda: server.status()["vehicles"] == 0, timeout_s=10.0)
-        assert server.status()["evicted_vehicles"] == 2
-        pub_c.put(synthetic_scene(1, 2, 1)[0].SerializeToString())
-        assert len(collector.wait_for("c", 1)) == 1
-        assert server.status()["vehicle_ids"] == ["c"]
+        assert server.status()["evicted_vehicles"] == 3
+        assert server.status()["dropped"] == {}
+
+
+def test_a_flood_of_one_frame_ids_does_not_lock_out_a_real_vehicle(predictor, port):
+    frames = [m.SerializeToString() for m in synthetic_scene(2, 4, 10)]
+    one_frame = synthetic_scene(1, 2, 1)[0].SerializeToString()
+    with stream(predictor, port, default_map=grid_lane_map(), max_vehicles=4, max_new_vehicles=4) as (
+        server,
+        collector,
+    ):
+        client = collector.session
+        flood_key = "graphsim/flood{}/tracks"
+        stop = threading.Event()
+
+        def flood() -> None:
+            k = 0
+            while not stop.is_set():
+                client.put(flood_key.format(k), one_frame)  # a fresh id every time, as a churning source
+                k += 1
+                time.sleep(0.001)
+
+        flooder = threading.Thread(target=flood)
+        flooder.start()
+        try:
+            assert wait_until(lambda: server.status()["evicted_new_vehicles"] >= 20)
+            pub = publisher(client, "graphsim/real/tracks")
+            for data in frames:
+                pub.put(data)
+                time.sleep(0.1)
+            collector.wait_for("real", 10, timeout_s=5.0)
+            answers = collector.wait_for("real", 9)
+            real = server.vehicle_status("real")
+        finally:
+            stop.set()
+            flooder.join()
+        total = server.status()
+    # The real vehicle's first frame competes with the flood's for the few places of vehicles not
+    # seen before and may be refused (counted in its own status); from its second frame on it is
+    # established: every frame is answered and predictions start with its fifth answer (its sixth
+    # if it was forgotten once after its first frame, to make room for the flood's newcomers).
+    counts = [len(a.pedestrians) for a in answers]
+    assert len(counts) >= 9 and counts[:4] == [0] * 4 and counts[4] in (0, 2) and set(counts[5:]) == {2}, counts
+    assert real["established"] and real["evicted_while_new"] <= 1
+    assert real["predictions_published"] + real["dropped"].get("queue_full", 0) == 10, real
+    assert total["vehicles"] <= 4 + 4 and total["evicted_new_vehicles"] >= 20
 
 
 def test_status_of_unknown_vehicle_is_an_error_reply(predictor, port):
@@ -418,6 +472,7 @@ def test_signal_gives_clean_exit(tmp_path, model_path, port, signum):
         pub = publisher(collector.session, "graphsim/sig/tracks")
         for m in synthetic_scene(1, 3, 6):
             pub.put(m.SerializeToString())
+            time.sleep(0.1)  # at the frame rate: a burst would get only its newest frame answered
         assert len(collector.wait_for("sig", 6)) == 6
         # The periodic status line (every 0.2 s) reports the six answers.
         assert wait_until(lambda: "vehicles=1 tracks=4 frames=6 published=6 dropped=0 " in log_path.read_text()), (
