@@ -153,7 +153,7 @@ class StreamConfig:
     min_map_interval_s: float = 1.0
     answer_policy: AnswerPolicy = AnswerPolicy.NEWEST
     max_answer_age_ms: float = 500.0
-    max_waiting_frames: int = 16
+    max_waiting_frames: int = 4
     batch_inference: bool = True
     queue_size: int = 1024
     max_queued_bytes: int = 64 << 20
@@ -689,17 +689,18 @@ class StreamServer:
         data = v.waiting_map
         if data is None or now_s - v.map_changed_s < self.config.min_map_interval_s:
             return
-        v.waiting_map = None
         lane_map = pb.LaneMap()
         try:
             lane_map.ParseFromString(data)
             v.state.set_map(lane_map)
         except (DecodeError, GraphsimInputError) as exc:
+            v.waiting_map = None
             self._count(v, DropReason.BAD_MAP, f"vehicle '{v.name}' map of {len(data)} bytes: {exc}")
             return
-        v.map_bytes = data
-        v.map_changed_s = now_s
-        with self._lock:
+        with self._lock:  # status sees the map either waiting or changed, never neither
+            v.waiting_map = None
+            v.map_bytes = data
+            v.map_changed_s = now_s
             for c in (self._totals, v.counters):
                 c.map_changes += 1
 

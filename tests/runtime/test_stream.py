@@ -145,6 +145,9 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
     nan_frame = pb.TrackedObjects()
     nan_frame.CopyFrom(good[6])
     nan_frame.objects[0].x = math.nan
+    far_frame = pb.TrackedObjects()
+    far_frame.CopyFrom(good[6])
+    far_frame.objects[1].y = 1e300  # finite, but float32 model inputs would overflow to inf
     huge = pb.TrackedObjects(timestamp_ns=good[6].timestamp_ns, ego=good[6].ego)
     for i in range(100_000):
         o = huge.objects.add()
@@ -160,7 +163,8 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
         for m in good[:6]:
             pub.put(m.SerializeToString())
         collector.wait_for("bad", 6)
-        for blob in [*random_blobs, *truncated, nan_frame.SerializeToString(), huge.SerializeToString()]:
+        bad = [nan_frame.SerializeToString(), far_frame.SerializeToString(), huge.SerializeToString()]
+        for blob in [*random_blobs, *truncated, *bad]:
             pub.put(blob)
         pub.put(good[5].SerializeToString())  # duplicate
         pub.put(good[3].SerializeToString())  # out of order (0.2 s back)
@@ -176,7 +180,7 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
         process = status(client, "graphsim/status")
 
     expected_drops = {
-        "malformed": 8,
+        "malformed": 9,
         "payload_too_large": 1,
         "duplicate": 1,
         "out_of_order": 1,
@@ -185,7 +189,7 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
     }
     for s in (vehicle, process):
         assert s["dropped"] == expected_drops
-        assert s["frames_received"] == 12 + 12
+        assert s["frames_received"] == 12 + 13
         assert s["maps_received"] == 2
         assert s["predictions_published"] == 12
     assert vehicle["last_error"].split(":")[0] in expected_drops
@@ -247,6 +251,81 @@ def test_queued_bytes_are_capped(predictor, port):
     assert total["frames_received"] == 60
     assert total["dropped"].get("queue_full", 0) > 0
     assert total["queued_bytes"] == 0
+
+
+def test_only_the_newest_waiting_frame_is_answered_and_the_skipped_ones_feed_the_history(predictor, port):
+    scene = list(synthetic_scene(10, 40, 60))
+    frames = [m.SerializeToString() for m in scene]
+    overrides = {"max_waiting_frames": 64, "max_answer_age_ms": 60_000.0}
+    with stream(predictor, port, default_map=grid_lane_map(), **overrides) as (server, collector):
+        total = _burst_until_accounted(server, collector, "graphsim/newest/tracks", frames)
+        answers = collector.wait_for("newest", total["predictions_published"])
+    # A burst far faster than the worker: some frames waited behind newer ones of the vehicle.
+    assert total["stale"] > 0 and total["dropped"] == {} and total["expired"] == 0
+    assert total["predictions_published"] + total["stale"] == 60 == total["frames_received"]
+    assert answers[-1].timestamp_ns == scene[-1].timestamp_ns  # the newest frame is always answered
+    # Each answer is what a state fed every frame gives: the skipped frames went into the history.
+    reference = VehicleState(predictor, grid_lane_map(), StreamConfig().state_config())
+    expected = {m.timestamp_ns: reference.update(m).SerializeToString() for m in scene}
+    assert sum(len(a.pedestrians) for a in answers) > 0
+    for a in answers:
+        assert a.SerializeToString() == expected[a.timestamp_ns]
+
+
+def test_a_bursting_neighbour_costs_a_calm_vehicle_no_frame(predictor, port):
+    calm = [m.SerializeToString() for m in synthetic_scene(2, 6, 20, seed=1)]
+    burst = [m.SerializeToString() for m in synthetic_scene(10, 40, 1500, seed=2)]
+    with stream(predictor, port, default_map=grid_lane_map()) as (server, collector):
+        client = collector.session
+        calm_pub, burst_pub = publisher(client, "graphsim/calm/tracks"), publisher(client, "graphsim/burst/tracks")
+
+        def flood() -> None:
+            for data in burst:
+                burst_pub.put(data)
+
+        burster = threading.Thread(target=flood)
+        burster.start()
+        for data in calm:
+            calm_pub.put(data)
+            time.sleep(0.1)
+        burster.join()
+        collector.wait_for("calm", 20)
+        calm_status, burst_status = server.vehicle_status("calm"), server.vehicle_status("burst")
+    # The calm vehicle's frames never wait behind the burst: each is answered, none stale or too old.
+    # No calm frame is lost or answered later than max_answer_age_ms (the burst alone would take
+    # seconds to answer). On a loaded machine a round may outlast the calm vehicle's frame period,
+    # and then its newer frame is answered in place of the older one (stale, never lost).
+    assert calm_status["predictions_published"] + calm_status["stale"] == 20 == calm_status["frames_received"]
+    assert calm_status["dropped"] == {} and calm_status["expired"] == 0
+    assert calm_status["predictions_published"] >= 10, calm_status
+    answered = burst_status["predictions_published"]
+    skipped = burst_status["stale"] + burst_status["expired"] + burst_status["dropped_total"]
+    assert 0 < answered < 1500 and answered + skipped == 1500, burst_status
+
+
+def test_a_map_flood_changes_the_map_at_most_once_a_second_and_the_last_one_wins(predictor, port):
+    maps = []
+    for k in range(30):
+        m = grid_lane_map()
+        m.lanes[0].centerline[0].x += 1e-3 * (k + 1)  # 30 distinct valid maps
+        maps.append(m.SerializeToString())
+    frames = [m.SerializeToString() for m in synthetic_scene(2, 4, 30, rate_hz=20.0)]
+    with stream(predictor, port, min_map_interval_s=1.0) as (server, collector):
+        client = collector.session
+        map_pub, tracks_pub = publisher(client, "graphsim/mf/map"), publisher(client, "graphsim/mf/tracks")
+        start = time.monotonic()
+        for map_bytes, data in zip(maps, frames, strict=True):
+            map_pub.put(map_bytes)
+            tracks_pub.put(data)
+            time.sleep(0.05)
+        elapsed_s = time.monotonic() - start
+        # The last map waits for its turn (at most a second), then is used even though no frame follows.
+        assert wait_until(lambda: not server.vehicle_status("mf")["map_waiting"])
+        vehicle = server.vehicle_status("mf")
+    assert vehicle["maps_received"] == 30 and vehicle["dropped"] == {}
+    assert vehicle["map_changes"] + vehicle["maps_superseded"] == 30
+    assert 2 <= vehicle["map_changes"] <= 2 + math.ceil(elapsed_s)
+    assert vehicle["predictions_published"] + vehicle["stale"] + vehicle["expired"] == 30
 
 
 def test_a_restarted_stream_recovers_the_map_from_a_running_replay(tmp_path, predictor, port):
