@@ -123,11 +123,13 @@ class StreamConfig:
             milliseconds on the answer path); a newer map waits, replacing any waiting one
             (``maps_superseded``). A vehicle's first map is used at once.
         answer_policy: Answer only each vehicle's newest waiting frame (default) or every frame.
-        max_answer_age_ms: A frame that waited longer than this since its arrival is not
-            answered (``expired``; it still feeds the history): an answer that late is worthless.
+        max_answer_age_ms: No answer is published later than this after its frame's arrival
+            (checked when the frame is taken and again before publishing; counted ``expired``,
+            the frame still feeds the history): an answer that late is worthless.
         max_waiting_frames: Tracks frames waiting per vehicle; a newer one sheds the oldest (``shed``).
         batch_inference: Run the frames of the vehicles served in one round through one
-            onnxruntime call instead of one call each.
+            onnxruntime call instead of one call each. Off by default: every vehicle then waits
+            for the whole round's inference, and one vehicle's large graphs pad everyone's targets.
         queue_size: Messages waiting for the worker; more are dropped as ``queue_full``.
         max_queued_bytes: Payload bytes waiting for the worker; more are dropped as
             ``queue_full`` (``queue_size`` full-size payloads alone could hold gigabytes).
@@ -154,7 +156,7 @@ class StreamConfig:
     answer_policy: AnswerPolicy = AnswerPolicy.NEWEST
     max_answer_age_ms: float = 500.0
     max_waiting_frames: int = 4
-    batch_inference: bool = True
+    batch_inference: bool = False
     queue_size: int = 1024
     max_queued_bytes: int = 64 << 20
     latency_samples: int = 2048
@@ -739,6 +741,11 @@ class StreamServer:
     def _publish(self, job: _Job, probs: np.ndarray, dequeued: tuple[int, int] | None) -> None:
         v, item = job.vehicle, job.message
         _, answer = v.state.finish(job.accepted, job.inputs, probs)
+        if (time.monotonic_ns() - item.received_ns) / 1e6 > self.config.max_answer_age_ms:
+            # Computing it took the frame past the bound: still no answer that late.
+            self._count_skipped(v, stale=False)
+            self._add_restarts(v, job.restarts_before)
+            return
         if dequeued is not None:
             dequeued_ns, dequeued_cpu_ns = dequeued
             computed_ns = time.monotonic_ns()

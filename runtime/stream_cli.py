@@ -25,10 +25,15 @@ _CONFIG_FLAGS = {
     "max_objects_per_frame": int,
     "max_tracks_per_vehicle": int,
     "max_vehicles": int,
+    "max_new_vehicles": int,
     "idle_eviction_s": float,
+    "new_vehicle_idle_s": float,
     "track_idle_timeout_s": float,
     "restart_after_backward_s": float,
     "map_query_interval_s": float,
+    "min_map_interval_s": float,
+    "max_answer_age_ms": float,
+    "max_waiting_frames": int,
     "queue_size": int,
     "max_queued_bytes": int,
     "intra_op_threads": int,
@@ -97,11 +102,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="attach the server-side timing of each frame to its answer (for latency benchmarks)",
     )
+    parser.add_argument(
+        "--answer-policy",
+        choices=("newest", "every"),
+        help="answer only each vehicle's newest waiting frame (default) or every frame",
+    )
+    parser.add_argument(
+        "--batch-inference",
+        action="store_true",
+        help="one onnxruntime call per round of waiting vehicles instead of one per vehicle",
+    )
     add_zenoh_arguments(parser)
     caps = parser.add_argument_group("caps and intervals (StreamConfig fields)")
     for dest, kind in _CONFIG_FLAGS.items():
         caps.add_argument(
-            "--" + dest.replace("_", "-"), dest=dest, type=kind, metavar="S" if dest.endswith("_s") else "N"
+            "--" + dest.replace("_", "-"),
+            dest=dest,
+            type=kind,
+            metavar="S" if dest.endswith("_s") else "MS" if dest.endswith("_ms") else "N",
         )
 
 
@@ -115,6 +133,10 @@ def stream_config_from_args(args: argparse.Namespace) -> Any:
         base["prefix"] = args.prefix
     if args.timing_attachment:
         base["timing_attachment"] = True
+    if args.answer_policy is not None:
+        base["answer_policy"] = args.answer_policy
+    if args.batch_inference:
+        base["batch_inference"] = True
     for dest in _CONFIG_FLAGS:
         if getattr(args, dest) is not None:
             base[dest] = getattr(args, dest)

@@ -15,3 +15,52 @@ def test_server_timing_round_trips_and_rejects_bad_attachments():
         ServerTiming.from_bytes(data[:-1])
     with pytest.raises(GraphsimInputError, match="out of order"):
         ServerTiming(10, 20, 15, 31, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def _endpoints(config, key):
+    import json
+
+    return json.loads(config.get_json(key))
+
+
+def test_without_flags_a_peer_listens_on_loopback_only_and_does_not_scout_by_multicast():
+    from graphsim.runtime.zenohio import DEFAULT_STREAM_ENDPOINT, ZenohSettings, make_config
+
+    stream = make_config(ZenohSettings(), default_listen=(DEFAULT_STREAM_ENDPOINT,))
+    assert _endpoints(stream, "listen/endpoints") == ["tcp/127.0.0.1:7447"]
+    assert _endpoints(stream, "scouting/multicast/enabled") is False
+    replay = make_config(ZenohSettings(), default_connect=(DEFAULT_STREAM_ENDPOINT,))
+    assert _endpoints(replay, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert _endpoints(replay, "connect/endpoints") == ["tcp/127.0.0.1:7447"]
+    # --listen alone changes the endpoint, not the scouting.
+    listen = make_config(ZenohSettings(listen=("tcp/127.0.0.1:9000",)))
+    assert _endpoints(listen, "listen/endpoints") == ["tcp/127.0.0.1:9000"]
+    assert _endpoints(listen, "scouting/multicast/enabled") is False
+    assert _endpoints(make_config(ZenohSettings(multicast_scouting=True)), "scouting/multicast/enabled") is True
+
+
+def test_a_zenoh_config_file_keeps_its_own_endpoints_and_scouting_unless_a_flag_overrides(tmp_path):
+    from graphsim.runtime.zenohio import ZenohSettings, make_config
+
+    cfg = tmp_path / "zenoh.json5"
+    cfg.write_text('{ listen: { endpoints: ["tls/127.0.0.1:7448"] }, scouting: { multicast: { enabled: true } } }\n')
+    kept = make_config(ZenohSettings(config_file=str(cfg)), default_listen=("tcp/127.0.0.1:7447",))
+    assert _endpoints(kept, "listen/endpoints") == ["tls/127.0.0.1:7448"]
+    assert _endpoints(kept, "scouting/multicast/enabled") is True
+    off = make_config(ZenohSettings(config_file=str(cfg), multicast_scouting=False))
+    assert _endpoints(off, "scouting/multicast/enabled") is False
+
+
+def test_the_stream_cli_exposes_nothing_beyond_loopback_by_default():
+    import argparse
+
+    from graphsim.runtime.stream_cli import add_arguments, stream_config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    config = stream_config_from_args(parser.parse_args([]))
+    assert config.zenoh.listen == () and config.zenoh.multicast_scouting is None  # -> the loopback defaults
+    assert stream_config_from_args(parser.parse_args(["--multicast-scouting"])).zenoh.multicast_scouting is True
+    assert stream_config_from_args(parser.parse_args(["--no-multicast-scouting"])).zenoh.multicast_scouting is False
+    zc = stream_config_from_args(parser.parse_args(["--zenoh-config", "z.json5"])).zenoh
+    assert zc.config_file == "z.json5"

@@ -1,0 +1,309 @@
+"""Soak / load probe of ``graphsim-stream`` on loopback: many vehicles, a bursting and a churning neighbour.
+
+Each scenario starts its own ``graphsim-stream`` subprocess (its own process and GIL, as deployed)
+on a free loopback port with a fresh ``HOME``, publishes synthetic (pedestrians, objects) frames
+from this process and times every frame from ``put`` to its ``CrossingPredictions`` arriving here
+(one clock). Scenarios, each ``duration_s`` long:
+
+- ``one``: one vehicle at ``rate_hz`` (the reference p99);
+- ``fleet``: ``vehicles`` vehicles at ``rate_hz``;
+- ``burst``: ``vehicles - 1`` calm vehicles and one that publishes ``burst_frames`` frames at
+  once every second;
+- ``churn``: ``vehicles - 1`` calm vehicles and a source publishing one frame under a fresh
+  vehicle id every ``1 / churn_hz`` s;
+- ``fleet_batched`` (with ``compare_batching``): ``fleet`` with one inference call per round.
+
+Per scenario the JSON gives, over the calm vehicles' frames after their first window: frames
+sent, answered, skipped (``stale`` / ``expired`` / dropped, from the stream's own per-vehicle
+status) and lost (neither answered nor counted), end-to-end latency percentiles, and the files
+the stream wrote under its ``HOME`` (none expected). ``goals`` checks the stream's targets: no
+calm frame lost or expired, fleet p99 within 2x the one-vehicle p99 (or, where compute cannot keep
+up, only the newest frames answered and the rest counted), and burst / churn p99 within 20 % of
+the fleet's. Loopback only: every session listens on or connects to 127.0.0.1, no scouting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.proto import pb
+from graphsim.runtime.timing import percentiles
+from graphsim.runtime.zenohio import CROSSING, STATUS, declare_publisher, open_session, vehicle_of, wait_for_subscriber
+from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+from graphsim.tools.bench.zenoh_bench import free_tcp_port, loopback_settings, query_status
+
+SCENARIOS = ("one", "fleet", "burst", "churn")
+_WARM_FRAMES = 5  # frames before a pedestrian's first full window: left out of the latencies
+_BURSTER, _CHURN = "burster", "churn"
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _stream_command(port: int, prefix: str, map_path: Path, model: str | None, extra: Sequence[str]) -> list[str]:
+    cmd = [sys.executable, "-m", "graphsim.runtime.stream_cli", "--listen", f"tcp/127.0.0.1:{port}"]
+    cmd += ["--prefix", prefix, "--map", str(map_path), *extra]
+    return cmd + (["--model", model] if model else [])
+
+
+def run_scenario(
+    name: str,
+    *,
+    vehicles: int,
+    rate_hz: float,
+    duration_s: float,
+    pedestrians: int,
+    objects: int,
+    burst_frames: int,
+    churn_hz: float,
+    model: str | None,
+    stream_flags: Sequence[str] = (),
+    startup_timeout_s: float = 60.0,
+) -> dict[str, Any]:
+    """One scenario against a fresh stream subprocess (see the module docstring)."""
+    prefix = "graphsim-soak"
+    calm = ["v0"] if name == "one" else [f"v{i}" for i in range(vehicles - (name in ("burst", "churn")))]
+    num_frames = max(_WARM_FRAMES + 1, round(duration_s * rate_hz))
+    scenes = {
+        v: [m.SerializeToString() for m in synthetic_scene(pedestrians, objects, num_frames, seed=i)]
+        for i, v in enumerate(calm)
+    }
+    timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
+    burst = (
+        [m.SerializeToString() for m in synthetic_scene(pedestrians, objects, burst_frames, seed=99)]
+        if name == "burst"
+        else []
+    )
+    one_frame = synthetic_scene(pedestrians, objects, 1, seed=98)[0].SerializeToString()
+    port = free_tcp_port()
+    with tempfile.TemporaryDirectory(prefix="graphsim-soak-") as tmp:
+        home = Path(tmp) / "home"
+        home.mkdir()
+        map_path = Path(tmp) / "map.pb"
+        map_path.write_bytes(grid_lane_map().SerializeToString())
+        cmd = _stream_command(port, prefix, map_path, model, stream_flags)
+        env = {**os.environ, "HOME": str(home)}
+        env.pop("ORT_DISABLE_TELEMETRY", None)  # the stream must turn telemetry off by itself
+        stderr_path = Path(tmp) / "stream.stderr"
+        with open(stderr_path, "wb") as stderr:
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, env=env)
+        sent: dict[tuple[str, int], int] = {}
+        received: dict[tuple[str, int], int] = {}
+        lock = threading.Lock()
+
+        def on_crossing(sample: Any) -> None:
+            now_ns = time.monotonic_ns()
+            vehicle = vehicle_of(prefix, str(sample.key_expr), CROSSING)
+            answer = pb.CrossingPredictions.FromString(sample.payload.to_bytes())
+            with lock:
+                received[(vehicle, answer.timestamp_ns)] = now_ns
+
+        session = open_session(loopback_settings(port, listen=False))
+        try:
+            deadline = time.monotonic() + startup_timeout_s
+            while query_status(session, f"{prefix}/{STATUS}", timeout_s=0.5) is None:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise GraphsimInputError(f"graphsim-stream did not come up: {stderr_path.read_text()}")
+            subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", on_crossing)
+            pubs = {v: declare_publisher(session, f"{prefix}/{v}/tracks") for v in calm}
+            burster = declare_publisher(session, f"{prefix}/{_BURSTER}/tracks") if name == "burst" else None
+            for p in [*pubs.values(), *([burster] if burster else [])]:
+                wait_for_subscriber(p, 10.0)
+            stop = threading.Event()
+            noise = threading.Thread(
+                target=_neighbour, args=(name, session, prefix, burster, burst, one_frame, churn_hz, stop), daemon=True
+            )
+            noise.start()
+            start = time.perf_counter()
+            for k in range(num_frames):
+                delay = start + k / rate_hz - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                for v, p in pubs.items():
+                    with lock:
+                        sent[(v, timestamps[k])] = time.monotonic_ns()
+                    p.put(scenes[v][k])
+            stop.set()
+            noise.join()
+            time.sleep(1.0)  # the last answers
+            per_vehicle = {
+                v: query_status(session, f"{prefix}/{v}/{STATUS}", timeout_s=5.0) or {} for v in [*calm, _BURSTER]
+            }
+            process = query_status(session, f"{prefix}/{STATUS}", timeout_s=5.0) or {}
+            subscriber.undeclare()
+        finally:
+            session.close()
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+            try:
+                exit_code = proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                exit_code = proc.wait()
+        home_files = sorted(str(p.relative_to(home)) for p in home.rglob("*"))
+    warm = set(timestamps[_WARM_FRAMES:])
+    timed = [(received[k] - sent[k]) / 1e6 for k in sent if k in received and k[1] in warm]
+    answered = sum(1 for k in sent if k in received)
+    skipped = sum(
+        s.get("stale", 0) + s.get("expired", 0) + s.get("dropped_total", 0) for v, s in per_vehicle.items() if v in calm
+    )
+    pct = percentiles(timed)
+    return {
+        "scenario": name,
+        "calm_vehicles": len(calm),
+        "frames_sent": len(sent),
+        "frames_answered": answered,
+        "frames_skipped": skipped,
+        "frames_lost": len(sent) - answered - skipped,
+        "expired": sum(per_vehicle[v].get("expired", 0) for v in calm),
+        "stale": sum(per_vehicle[v].get("stale", 0) for v in calm),
+        "latency_ms": {"median": pct.median, "p99": pct.p99, "max": max(timed) if timed else float("nan")},
+        "neighbour": {k: per_vehicle[_BURSTER].get(k) for k in ("predictions_published", "stale", "dropped")}
+        if name == "burst"
+        else None,
+        "evicted_new_vehicles": process.get("evicted_new_vehicles"),
+        "process_dropped": process.get("dropped", {}),
+        "files_written_under_home": home_files,
+        "stream_exit_code": exit_code,
+    }
+
+
+def _neighbour(
+    name: str,
+    session: Any,
+    prefix: str,
+    burster: Any,
+    burst: list[bytes],
+    one_frame: bytes,
+    churn_hz: float,
+    stop: threading.Event,
+) -> None:
+    """The misbehaving neighbour of the ``burst`` and ``churn`` scenarios (a thread)."""
+    k = 0
+    while not stop.is_set():
+        if name == "burst":
+            for data in burst:
+                burster.put(data)
+            stop.wait(1.0)
+        elif name == "churn":
+            session.put(f"{prefix}/{_CHURN}{k}/tracks", one_frame)
+            k += 1
+            stop.wait(1.0 / churn_hz)
+        else:
+            return
+
+
+def soak(
+    *,
+    vehicles: int = 8,
+    rate_hz: float = 10.0,
+    duration_s: float = 60.0,
+    pedestrians: int = 20,
+    objects: int = 100,
+    burst_frames: int = 300,
+    churn_hz: float = 200.0,
+    model: str | None = None,
+    scenarios: Sequence[str] = SCENARIOS,
+    compare_batching: bool = False,
+) -> dict[str, Any]:
+    """Run the scenarios one after the other; the JSON-ready result with the goals checked."""
+    from tqdm import tqdm
+
+    common = {
+        "vehicles": vehicles,
+        "rate_hz": rate_hz,
+        "duration_s": duration_s,
+        "pedestrians": pedestrians,
+        "objects": objects,
+        "burst_frames": burst_frames,
+        "churn_hz": churn_hz,
+        "model": model,
+    }
+    runs = [(s, s, ()) for s in scenarios]
+    if compare_batching:
+        runs.append(("fleet_batched", "fleet", ("--batch-inference",)))
+    results = {}
+    for label, scenario, flags in tqdm(runs, desc="soak scenarios", unit="scenario"):
+        results[label] = run_scenario(scenario, stream_flags=flags, **common)
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), **common, "scenarios": results, "goals": goals(results)}
+
+
+def goals(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The stream's load targets, checked where the scenarios they compare were run."""
+    out: dict[str, Any] = {}
+    for label, r in results.items():
+        out[f"{label}_no_frame_lost"] = r["frames_lost"] == 0
+        out[f"{label}_none_expired"] = r["expired"] == 0
+        out[f"{label}_nothing_written_under_home"] = r["files_written_under_home"] == []
+    one, fleet = results.get("one"), results.get("fleet")
+    if one and fleet:
+        ratio = fleet["latency_ms"]["p99"] / one["latency_ms"]["p99"]
+        out["fleet_p99_over_one_p99"] = ratio
+        # Where compute cannot keep up, the goal is that only the newest frames were answered.
+        newest_answered = fleet["frames_lost"] == 0 and fleet["stale"] > 0
+        out["fleet_p99_within_2x_or_newest_answered"] = ratio <= 2.0 or newest_answered
+    for noisy in ("burst", "churn"):
+        if fleet and noisy in results:
+            change = results[noisy]["latency_ms"]["p99"] / fleet["latency_ms"]["p99"] - 1.0
+            out[f"{noisy}_p99_change_vs_fleet"] = change
+            out[f"{noisy}_p99_within_20_percent"] = change <= 0.2
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m graphsim.tools.bench.stream_soak``: print the JSON of :func:`soak`; 1 if a goal failed."""
+    parser = argparse.ArgumentParser(prog="python -m graphsim.tools.bench.stream_soak", description=__doc__)
+    parser.add_argument("--vehicles", type=int, default=8)
+    parser.add_argument("--rate-hz", type=float, default=10.0)
+    parser.add_argument("--duration-s", type=float, default=60.0, help="per scenario")
+    parser.add_argument("--pedestrians", type=int, default=20)
+    parser.add_argument("--objects", type=int, default=100)
+    parser.add_argument("--burst-frames", type=int, default=300, help="frames the bursting neighbour sends each second")
+    parser.add_argument("--churn-hz", type=float, default=200.0, help="fresh vehicle ids per second of the churner")
+    parser.add_argument("--model", help="ONNX file or shipped model name")
+    parser.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated subset of the scenarios")
+    parser.add_argument("--compare-batching", action="store_true", help="also run the fleet with batched inference")
+    args = parser.parse_args(argv)
+    scenarios = [s for s in args.scenarios.split(",") if s]
+    unknown = sorted(set(scenarios) - set(SCENARIOS))
+    if unknown:
+        parser.error(f"unknown scenarios {unknown}")
+    result = soak(
+        vehicles=args.vehicles,
+        rate_hz=args.rate_hz,
+        duration_s=args.duration_s,
+        pedestrians=args.pedestrians,
+        objects=args.objects,
+        burst_frames=args.burst_frames,
+        churn_hz=args.churn_hz,
+        model=args.model,
+        scenarios=scenarios,
+        compare_batching=args.compare_batching,
+    )
+    print(json.dumps(result, indent=2))
+    return 0 if all(v for k, v in result["goals"].items() if isinstance(v, bool)) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
