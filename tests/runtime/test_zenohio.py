@@ -64,3 +64,20 @@ def test_the_stream_cli_exposes_nothing_beyond_loopback_by_default():
     assert stream_config_from_args(parser.parse_args(["--no-multicast-scouting"])).zenoh.multicast_scouting is False
     zc = stream_config_from_args(parser.parse_args(["--zenoh-config", "z.json5"])).zenoh
     assert zc.config_file == "z.json5"
+
+
+def test_the_documented_tls_config_is_valid_zenoh_json5_and_no_example_listens_on_every_interface(tmp_path):
+    import re
+    from pathlib import Path
+
+    import zenoh
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "runtime.md").read_text()
+    (block,) = re.findall(r"```json5\n(.*?)```", doc, flags=re.S)
+    path = tmp_path / "stream-tls.json5"
+    path.write_text(block)
+    config = zenoh.Config.from_file(str(path))
+    assert _endpoints(config, "transport/link/tls/enable_mtls") is True
+    assert _endpoints(config, "access_control/default_permission") == "deny"
+    assert _endpoints(config, "scouting/multicast/enabled") is False
+    assert "0.0.0.0" not in doc and "[::]" not in doc
