@@ -192,13 +192,14 @@ class _VehicleDecoder:
         self.options = options
         self.ego = ego
         self.frame_id = "map"
+        self._decode_ms = 0.0
 
-    def answer(self, state: VehicleState, payload: bytes) -> bytes:
-        """The CDR ``CrossingPredictions`` answering a CDR ``TrackedObjects``.
+    def decode(self, payload: bytes) -> bytes:
+        """The ``graphsim.v1`` ``TrackedObjects`` bytes of a CDR ``TrackedObjects`` (its ego from the
+        shared ego poses); :meth:`encode` adds the time this took to the answer's timing.
 
         Raises:
-            FrameRejectedError: Undecodable CDR or no ego pose (``MALFORMED``), or as
-                :meth:`VehicleState.update_bytes`.
+            FrameRejectedError: Undecodable CDR or no ego pose (``MALFORMED``).
         """
         start = time.perf_counter()
         what = f"TrackedObjects on '{self.options.tracks_topic}'"
@@ -209,10 +210,15 @@ class _VehicleDecoder:
         except GraphsimInputError as exc:
             raise FrameRejectedError(str(exc), DropReason.MALFORMED) from exc
         self.frame_id = frame_id or self.frame_id
-        decode_ms = (time.perf_counter() - start) * 1e3
-        answer = pb.CrossingPredictions()
-        answer.ParseFromString(state.update_bytes(frame))
+        self._decode_ms = (time.perf_counter() - start) * 1e3
+        return frame
+
+    def encode(self, state: VehicleState, answer_bytes: bytes) -> bytes:
+        """The CDR ``CrossingPredictions`` of a ``graphsim.v1`` answer; the decode and encode times are
+        added to ``state.last_timing``."""
         t0 = time.perf_counter()
+        answer = pb.CrossingPredictions()
+        answer.ParseFromString(answer_bytes)
         data = cdr.encode_crossing_predictions(
             answer.timestamp_ns,
             self.frame_id,
@@ -222,7 +228,7 @@ class _VehicleDecoder:
         timing = state.last_timing
         state.last_timing = dataclasses.replace(
             timing,
-            decode_ms=timing.decode_ms + decode_ms,
+            decode_ms=timing.decode_ms + self._decode_ms,
             encode_ms=timing.encode_ms + (time.perf_counter() - t0) * 1e3,
         )
         return data

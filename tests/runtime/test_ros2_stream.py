@@ -16,7 +16,7 @@ from graphsim.runtime.ros2 import types
 from graphsim.runtime.ros2.lanelet2 import read_lanelet2
 from graphsim.runtime.ros2.options import TOPIC_ROS2_CROSSING
 from graphsim.runtime.ros2.rmw_zenoh import Ros2StreamAdapter, Ros2StreamOptions, topic_key
-from graphsim.runtime.stream import StreamConfig, StreamServer
+from graphsim.runtime.stream import AnswerPolicy, StreamConfig, StreamServer
 from graphsim.runtime.zenohio import open_session
 from tests.runtime.ros2_helpers import ODOM, TRACKS, odometry_dict, ros2_ids, same_scene, tracked_objects_dict
 from tests.runtime.zenoh_helpers import free_tcp_port, loopback_settings, status, wait_until
@@ -68,7 +68,17 @@ def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predict
     port = free_tcp_port()
     adapter = Ros2StreamAdapter(Ros2StreamOptions())
     server = StreamServer(
-        StreamConfig(zenoh=loopback_settings(port, listen=True)), predictor, read_lanelet2(osm), adapter
+        # every frame answered, as annotate answers them: a 20x replay outruns newest-only answers,
+        # the waiting-frame cap and the freshness bound, which this comparison is not about
+        StreamConfig(
+            zenoh=loopback_settings(port, listen=True),
+            answer_policy=AnswerPolicy.EVERY,
+            max_waiting_frames=64,
+            max_answer_age_ms=600_000.0,
+        ),
+        predictor,
+        read_lanelet2(osm),
+        adapter,
     )
     server.start()
     listener = RosListener(port)
@@ -121,9 +131,14 @@ def test_bad_ros2_payloads_are_counted_and_the_stream_goes_on(tmp_path, predicto
     enc_o = serialize_dynamic(types.ODOMETRY, types.msgdef(types.ODOMETRY))[types.ODOMETRY]
     port = free_tcp_port()
     adapter = Ros2StreamAdapter(Ros2StreamOptions())
-    server = StreamServer(
-        StreamConfig(zenoh=loopback_settings(port, listen=True)), predictor, read_lanelet2(osm), adapter
+    # every frame answered: the burst below is about counting bad payloads, not newest-only answers
+    config = StreamConfig(
+        zenoh=loopback_settings(port, listen=True),
+        answer_policy=AnswerPolicy.EVERY,
+        max_waiting_frames=64,
+        max_answer_age_ms=600_000.0,
     )
+    server = StreamServer(config, predictor, read_lanelet2(osm), adapter)
     server.start()
     listener = RosListener(port)
     try:

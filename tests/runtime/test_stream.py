@@ -19,7 +19,7 @@ from graphsim.runtime.logio import TOPIC_CROSSING, iter_log
 from graphsim.runtime.predictor import Predictor, VehicleState
 from graphsim.runtime.proto import pb
 from graphsim.runtime.replay import ReplayConfig, replay
-from graphsim.runtime.stream import StreamConfig, StreamServer, load_map
+from graphsim.runtime.stream import AnswerPolicy, StreamConfig, StreamServer, load_map
 from graphsim.runtime.stream_cli import add_arguments, stream_config_from_args
 from graphsim.runtime.zenohio import ServerTiming, ZenohSettings, declare_publisher, wait_for_subscriber
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
@@ -34,6 +34,10 @@ from tests.runtime.zenoh_helpers import (
 )
 
 pytestmark = pytest.mark.timeout(120)
+
+# Tests of what happens to each frame answer every frame, however fast they arrive (a loaded
+# test machine would otherwise answer only the newest of a burst); no frame is too old for them.
+EVERY = {"answer_policy": AnswerPolicy.EVERY, "max_waiting_frames": 256, "max_answer_age_ms": 60_000.0}
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +66,7 @@ def test_stream_and_annotate_give_identical_predictions(tmp_path, predictor, mod
     summary = annotate_file(log, tmp_path / "annotated.mcap", AnnotateOptions(model_path=str(model_path)))
     annotated = [m.message for m in iter_log(tmp_path / "annotated.mcap", topics=[TOPIC_CROSSING])]
     assert summary.frames == 40 and len(annotated) == 40
-    with stream(predictor, port) as (server, collector):
+    with stream(predictor, port, **EVERY) as (server, collector):
         result = replay(log, ReplayConfig(vehicle="car", speed=20.0, zenoh=loopback_settings(port, listen=False)))
         assert result.frames == 40 and result.map_published
         streamed = collector.wait_for("car", 40)
@@ -80,7 +84,7 @@ def test_no_message_lost_8_vehicles_10hz_30s(predictor, port):
     scenes = {
         f"car{i}": [m.SerializeToString() for m in synthetic_scene(2, 6, frames, seed=i)] for i in range(vehicles)
     }
-    with stream(predictor, port, default_map=grid_lane_map()) as (server, collector):
+    with stream(predictor, port, default_map=grid_lane_map(), **EVERY) as (server, collector):
         client = collector.session
         pubs = {v: publisher(client, f"graphsim/{v}/tracks") for v in scenes}
         start = time.perf_counter()
@@ -141,6 +145,9 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
     nan_frame = pb.TrackedObjects()
     nan_frame.CopyFrom(good[6])
     nan_frame.objects[0].x = math.nan
+    far_frame = pb.TrackedObjects()
+    far_frame.CopyFrom(good[6])
+    far_frame.objects[1].y = 1e300  # finite, but float32 model inputs would overflow to inf
     huge = pb.TrackedObjects(timestamp_ns=good[6].timestamp_ns, ego=good[6].ego)
     for i in range(100_000):
         o = huge.objects.add()
@@ -150,13 +157,14 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
     assert huge.ByteSize() > StreamConfig().max_payload_bytes
     assert too_many.ByteSize() < StreamConfig().max_payload_bytes
 
-    with stream(predictor, port, default_map=grid_lane_map()) as (server, collector):
+    with stream(predictor, port, default_map=grid_lane_map(), **EVERY) as (server, collector):
         client = collector.session
         pub = publisher(client, "graphsim/bad/tracks")
         for m in good[:6]:
             pub.put(m.SerializeToString())
         collector.wait_for("bad", 6)
-        for blob in [*random_blobs, *truncated, nan_frame.SerializeToString(), huge.SerializeToString()]:
+        bad = [nan_frame.SerializeToString(), far_frame.SerializeToString(), huge.SerializeToString()]
+        for blob in [*random_blobs, *truncated, *bad]:
             pub.put(blob)
         pub.put(good[5].SerializeToString())  # duplicate
         pub.put(good[3].SerializeToString())  # out of order (0.2 s back)
@@ -172,7 +180,7 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
         process = status(client, "graphsim/status")
 
     expected_drops = {
-        "malformed": 8,
+        "malformed": 9,
         "payload_too_large": 1,
         "duplicate": 1,
         "out_of_order": 1,
@@ -181,7 +189,7 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
     }
     for s in (vehicle, process):
         assert s["dropped"] == expected_drops
-        assert s["frames_received"] == 12 + 12
+        assert s["frames_received"] == 12 + 13
         assert s["maps_received"] == 2
         assert s["predictions_published"] == 12
     assert vehicle["last_error"].split(":")[0] in expected_drops
@@ -194,7 +202,7 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
 def test_publisher_restart_is_picked_up(tmp_path, predictor, port):
     log = write_log(tmp_path / "scene.mcap", frames=25)
     config = ReplayConfig(vehicle="car", speed=20.0, zenoh=loopback_settings(port, listen=False))
-    with stream(predictor, port) as (server, collector):
+    with stream(predictor, port, **EVERY) as (server, collector):
         assert replay(log, config).frames == 25
         first = list(collector.wait_for("car", 25))
         assert replay(log, config).frames == 25  # a new zenoh session, the log from its start
@@ -214,7 +222,8 @@ def _burst_until_accounted(server, collector, key, frames) -> dict:
 
     def accounted() -> bool:
         st = server.status()
-        return st["predictions_published"] + st["dropped"].get("queue_full", 0) == len(frames)
+        skipped = st["stale"] + st["expired"] + st["dropped"].get("queue_full", 0) + st["dropped"].get("shed", 0)
+        return st["predictions_published"] + skipped == len(frames)
 
     assert wait_until(accounted), server.status()
     return server.status()
@@ -244,6 +253,81 @@ def test_queued_bytes_are_capped(predictor, port):
     assert total["queued_bytes"] == 0
 
 
+def test_only_the_newest_waiting_frame_is_answered_and_the_skipped_ones_feed_the_history(predictor, port):
+    scene = list(synthetic_scene(10, 40, 60))
+    frames = [m.SerializeToString() for m in scene]
+    overrides = {"max_waiting_frames": 64, "max_answer_age_ms": 60_000.0}
+    with stream(predictor, port, default_map=grid_lane_map(), **overrides) as (server, collector):
+        total = _burst_until_accounted(server, collector, "graphsim/newest/tracks", frames)
+        answers = collector.wait_for("newest", total["predictions_published"])
+    # A burst far faster than the worker: some frames waited behind newer ones of the vehicle.
+    assert total["stale"] > 0 and total["dropped"] == {} and total["expired"] == 0
+    assert total["predictions_published"] + total["stale"] == 60 == total["frames_received"]
+    assert answers[-1].timestamp_ns == scene[-1].timestamp_ns  # the newest frame is always answered
+    # Each answer is what a state fed every frame gives: the skipped frames went into the history.
+    reference = VehicleState(predictor, grid_lane_map(), StreamConfig().state_config())
+    expected = {m.timestamp_ns: reference.update(m).SerializeToString() for m in scene}
+    assert sum(len(a.pedestrians) for a in answers) > 0
+    for a in answers:
+        assert a.SerializeToString() == expected[a.timestamp_ns]
+
+
+def test_a_bursting_neighbour_costs_a_calm_vehicle_no_frame(predictor, port):
+    calm = [m.SerializeToString() for m in synthetic_scene(2, 6, 20, seed=1)]
+    burst = [m.SerializeToString() for m in synthetic_scene(10, 40, 1500, seed=2)]
+    with stream(predictor, port, default_map=grid_lane_map()) as (server, collector):
+        client = collector.session
+        calm_pub, burst_pub = publisher(client, "graphsim/calm/tracks"), publisher(client, "graphsim/burst/tracks")
+
+        def flood() -> None:
+            for data in burst:
+                burst_pub.put(data)
+
+        burster = threading.Thread(target=flood)
+        burster.start()
+        for data in calm:
+            calm_pub.put(data)
+            time.sleep(0.1)
+        burster.join()
+        collector.wait_for("calm", 20)
+        calm_status, burst_status = server.vehicle_status("calm"), server.vehicle_status("burst")
+    # The calm vehicle's frames never wait behind the burst: each is answered, none stale or too old.
+    # No calm frame is lost or answered later than max_answer_age_ms (the burst alone would take
+    # seconds to answer). On a loaded machine a round may outlast the calm vehicle's frame period,
+    # and then its newer frame is answered in place of the older one (stale, never lost).
+    assert calm_status["predictions_published"] + calm_status["stale"] == 20 == calm_status["frames_received"]
+    assert calm_status["dropped"] == {} and calm_status["expired"] == 0
+    assert calm_status["predictions_published"] >= 10, calm_status
+    answered = burst_status["predictions_published"]
+    skipped = burst_status["stale"] + burst_status["expired"] + burst_status["dropped_total"]
+    assert 0 < answered < 1500 and answered + skipped == 1500, burst_status
+
+
+def test_a_map_flood_changes_the_map_at_most_once_a_second_and_the_last_one_wins(predictor, port):
+    maps = []
+    for k in range(30):
+        m = grid_lane_map()
+        m.lanes[0].centerline[0].x += 1e-3 * (k + 1)  # 30 distinct valid maps
+        maps.append(m.SerializeToString())
+    frames = [m.SerializeToString() for m in synthetic_scene(2, 4, 30, rate_hz=20.0)]
+    with stream(predictor, port, min_map_interval_s=1.0) as (server, collector):
+        client = collector.session
+        map_pub, tracks_pub = publisher(client, "graphsim/mf/map"), publisher(client, "graphsim/mf/tracks")
+        start = time.monotonic()
+        for map_bytes, data in zip(maps, frames, strict=True):
+            map_pub.put(map_bytes)
+            tracks_pub.put(data)
+            time.sleep(0.05)
+        elapsed_s = time.monotonic() - start
+        # The last map waits for its turn (at most a second), then is used even though no frame follows.
+        assert wait_until(lambda: not server.vehicle_status("mf")["map_waiting"])
+        vehicle = server.vehicle_status("mf")
+    assert vehicle["maps_received"] == 30 and vehicle["dropped"] == {}
+    assert vehicle["map_changes"] + vehicle["maps_superseded"] == 30
+    assert 2 <= vehicle["map_changes"] <= 2 + math.ceil(elapsed_s)
+    assert vehicle["predictions_published"] + vehicle["stale"] + vehicle["expired"] == 30
+
+
 def test_a_restarted_stream_recovers_the_map_from_a_running_replay(tmp_path, predictor, port):
     log = write_log(tmp_path / "scene.mcap", frames=60)  # 6 s at the recorded rate: time to reconnect
     config = ReplayConfig(vehicle="car", zenoh=loopback_settings(port, listen=False))
@@ -267,7 +351,7 @@ def test_a_map_published_before_the_frames_is_used_for_all_of_them(predictor, po
     frames = [m.SerializeToString() for m in synthetic_scene(2, 4, 6)]
     map_bytes = grid_lane_map().SerializeToString()
     vehicles = [f"m{i}" for i in range(10)]
-    with stream(predictor, port) as (server, collector):
+    with stream(predictor, port, **EVERY) as (server, collector):
         client = collector.session
         pubs = {
             v: (publisher(client, f"graphsim/{v}/map"), publisher(client, f"graphsim/{v}/tracks")) for v in vehicles
@@ -285,7 +369,7 @@ def test_a_map_published_before_the_frames_is_used_for_all_of_them(predictor, po
 
 def test_frames_before_the_map_are_answered_and_history_kept(predictor, port):
     frames = list(synthetic_scene(2, 4, 10))
-    with stream(predictor, port) as (server, collector):
+    with stream(predictor, port, **EVERY) as (server, collector):
         client = collector.session
         pub = publisher(client, "graphsim/late/tracks")
         for m in frames[:3]:
@@ -305,7 +389,7 @@ def test_frames_before_the_map_are_answered_and_history_kept(predictor, port):
 def test_a_missing_map_is_fetched_from_the_map_queryable(predictor, port):
     frames = list(synthetic_scene(2, 4, 10))
     map_bytes = grid_lane_map().SerializeToString()
-    with stream(predictor, port) as (server, collector):
+    with stream(predictor, port, **EVERY) as (server, collector):
         client = collector.session
         queryable = client.declare_queryable("graphsim/q/map", lambda q: q.reply("graphsim/q/map", map_bytes))
         pub = publisher(client, "graphsim/q/tracks")
@@ -320,17 +404,20 @@ def test_a_missing_map_is_fetched_from_the_map_queryable(predictor, port):
     assert vehicle["frames_without_map"] == 1 and vehicle["maps_received"] == 1
 
 
-def test_vehicle_cap_idle_eviction_and_track_cap(predictor, port):
+def test_new_vehicles_are_capped_idle_ones_evicted_and_tracks_capped(predictor, port):
     with stream(
         predictor,
         port,
         default_map=grid_lane_map(),
         max_vehicles=2,
+        max_new_vehicles=1,
         # Long enough that "a" is surely still held when "c" arrives (a loaded machine), short
-        # enough to wait for: eviction runs about once a second.
+        # enough to wait for: eviction runs about twice a second.
         idle_eviction_s=2.0,
+        new_vehicle_idle_s=1.0,
         max_objects_per_frame=10,
         max_tracks_per_vehicle=11,
+        **EVERY,
     ) as (server, collector):
         client = collector.session
         for v in ("a", "b"):
@@ -341,15 +428,61 @@ def test_vehicle_cap_idle_eviction_and_track_cap(predictor, port):
                 pub.put(m.SerializeToString())
             collector.wait_for(v, 5)
         assert server.vehicle_status("a")["tracks"] <= 11
-        pub_c = publisher(client, "graphsim/c/tracks")
-        pub_c.put(synthetic_scene(1, 2, 1)[0].SerializeToString())
-        assert wait_until(lambda: server.status()["dropped"].get("vehicle_cap") == 1)
-        assert collector.count("c") == 0
+        assert server.vehicle_status("a")["established"]
+        # Two one-frame vehicles beyond the two established ones: each is answered, the second
+        # takes the first's place among the new vehicles.
+        for v in ("c", "d"):
+            publisher(client, f"graphsim/{v}/tracks").put(synthetic_scene(1, 2, 1)[0].SerializeToString())
+            assert len(collector.wait_for(v, 1)) == 1
+        assert server.status()["evicted_new_vehicles"] == 1
+        assert server.status()["vehicle_ids"] == ["a", "b", "d"]
         assert wait_until(lambda: server.status()["vehicles"] == 0, timeout_s=10.0)
-        assert server.status()["evicted_vehicles"] == 2
-        pub_c.put(synthetic_scene(1, 2, 1)[0].SerializeToString())
-        assert len(collector.wait_for("c", 1)) == 1
-        assert server.status()["vehicle_ids"] == ["c"]
+        assert server.status()["evicted_vehicles"] == 3
+        assert server.status()["dropped"] == {}
+
+
+def test_a_flood_of_one_frame_ids_does_not_lock_out_a_real_vehicle(predictor, port):
+    frames = [m.SerializeToString() for m in synthetic_scene(2, 4, 10)]
+    one_frame = synthetic_scene(1, 2, 1)[0].SerializeToString()
+    with stream(predictor, port, default_map=grid_lane_map(), max_vehicles=4, max_new_vehicles=4) as (
+        server,
+        collector,
+    ):
+        client = collector.session
+        flood_key = "graphsim/flood{}/tracks"
+        stop = threading.Event()
+
+        def flood() -> None:
+            k = 0
+            while not stop.is_set():
+                client.put(flood_key.format(k), one_frame)  # a fresh id every time, as a churning source
+                k += 1
+                time.sleep(0.001)
+
+        flooder = threading.Thread(target=flood)
+        flooder.start()
+        try:
+            assert wait_until(lambda: server.status()["evicted_new_vehicles"] >= 20)
+            pub = publisher(client, "graphsim/real/tracks")
+            for data in frames:
+                pub.put(data)
+                time.sleep(0.1)
+            collector.wait_for("real", 10, timeout_s=5.0)
+            answers = collector.wait_for("real", 9)
+            real = server.vehicle_status("real")
+        finally:
+            stop.set()
+            flooder.join()
+        total = server.status()
+    # The real vehicle's first frame competes with the flood's for the few places of vehicles not
+    # seen before and may be refused (counted in its own status); from its second frame on it is
+    # established: every frame is answered and predictions start with its fifth answer (its sixth
+    # if it was forgotten once after its first frame, to make room for the flood's newcomers).
+    counts = [len(a.pedestrians) for a in answers]
+    assert len(counts) >= 9 and counts[:4] == [0] * 4 and counts[4] in (0, 2) and set(counts[5:]) == {2}, counts
+    assert real["established"] and real["evicted_while_new"] <= 1
+    assert real["predictions_published"] + real["dropped"].get("queue_full", 0) == 10, real
+    assert total["vehicles"] <= 4 + 4 and total["evicted_new_vehicles"] >= 20
 
 
 def test_status_of_unknown_vehicle_is_an_error_reply(predictor, port):
@@ -418,6 +551,7 @@ def test_signal_gives_clean_exit(tmp_path, model_path, port, signum):
         pub = publisher(collector.session, "graphsim/sig/tracks")
         for m in synthetic_scene(1, 3, 6):
             pub.put(m.SerializeToString())
+            time.sleep(0.1)  # at the frame rate: a burst would get only its newest frame answered
         assert len(collector.wait_for("sig", 6)) == 6
         # The periodic status line (every 0.2 s) reports the six answers.
         assert wait_until(lambda: "vehicles=1 tracks=4 frames=6 published=6 dropped=0 " in log_path.read_text()), (
