@@ -481,7 +481,9 @@ def test_a_flood_of_one_frame_ids_does_not_lock_out_a_real_vehicle(predictor, po
     counts = [len(a.pedestrians) for a in answers]
     assert len(counts) >= 9 and counts[:4] == [0] * 4 and counts[4] in (0, 2) and set(counts[5:]) == {2}, counts
     assert real["established"] and real["evicted_while_new"] <= 1
-    assert real["predictions_published"] + real["dropped"].get("queue_full", 0) == 10, real
+    # Each frame answered or, at most the first, refused and counted in its own status (an answer
+    # given before it was forgotten once is not in the status of its second admission).
+    assert len(answers) + real["dropped"].get("queue_full", 0) == 10, real
     assert total["vehicles"] <= 4 + 4 and total["evicted_new_vehicles"] >= 20
 
 
