@@ -7,13 +7,21 @@ The server takes ``<prefix>/*/tracks`` and ``<prefix>/*/map`` (key layout in
 Threading: zenoh delivers samples on its own threads. One subscriber on ``<prefix>/*/*``
 takes both tracks and maps: zenoh-python runs each subscriber's callback on its own thread,
 so with two subscribers a vehicle's map could overtake, or fall behind, the frames published
-after it; one subscriber keeps each link's order. The callback only checks the payload
-size and put the raw bytes on one bounded FIFO queue; a single worker thread decodes, runs
-the :class:`~graphsim.runtime.predictor.VehicleState` of the sample's vehicle and publishes.
-So inference never blocks zenoh, per-vehicle order is kept (one FIFO, one consumer), and
-when the worker falls behind by ``queue_size`` messages or ``max_queued_bytes`` bytes the
-newest are dropped and counted as ``queue_full`` rather than growing memory. One worker is deliberate: the deployment
-target is one core per stream; ``intra_op_threads`` parallelises inside inference.
+after it; one subscriber keeps each link's order. The callback only checks the payload size
+and hands the raw bytes to :meth:`StreamServer.offer` (the transport-agnostic entry of the
+core), which puts them on the vehicle's own queue (:mod:`graphsim.runtime.stream_queues`).
+A single worker thread serves rounds: every vehicle with something waiting, in turn. Each
+vehicle's maps and frames are applied in arrival order, every accepted frame feeds its
+history, and only its newest is answered (older ones count as ``stale``), unless it is older
+than ``max_answer_age_ms`` (``expired``). So inference never blocks zenoh, per-vehicle order
+is kept, one vehicle's burst costs the others at most one round, and a worker that falls
+behind answers fresh frames and counts the rest instead of building a queue seconds deep.
+One worker is deliberate: the deployment target is one core per stream; ``intra_op_threads``
+parallelises inside inference.
+
+Admission: an id that sent one message is *new* and competes only with other new ids for
+``max_new_vehicles`` places (and a few queue places and turns per round); an id seen twice is
+established (up to ``max_vehicles``), so a flood of one-message ids cannot lock real vehicles out.
 
 Bad input never stops the process: every refused message is counted under a
 :class:`DropReason` (per vehicle and process-wide, readable from the status queryables) and
@@ -27,7 +35,8 @@ predictions start with the first frame after the map arrives. They are counted a
 ``frames_without_map``, and meanwhile the server asks ``<prefix>/<vehicle>/map`` for the map
 with a zenoh query, since a map published once before this process started is gone. A map
 message identical to the held one is ignored (publishers may repeat it); a different one
-replaces it from the next frame on, keeping the track history.
+replaces it from the next frame on, keeping the track history, at most once per
+``min_map_interval_s`` (a newer map waits for its turn, superseding any waiting one).
 """
 
 from __future__ import annotations
