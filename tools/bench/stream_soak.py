@@ -226,6 +226,7 @@ def soak(
     model: str | None = None,
     scenarios: Sequence[str] = SCENARIOS,
     compare_batching: bool = False,
+    intra_op_threads: int = 1,
 ) -> dict[str, Any]:
     """Run the scenarios one after the other; the JSON-ready result with the goals checked."""
     from tqdm import tqdm
@@ -240,13 +241,21 @@ def soak(
         "churn_hz": churn_hz,
         "model": model,
     }
-    runs = [(s, s, ()) for s in scenarios]
+    threads = ("--intra-op-threads", str(intra_op_threads))
+    runs = [(s, s, threads) for s in scenarios]
     if compare_batching:
-        runs.append(("fleet_batched", "fleet", ("--batch-inference",)))
+        runs.append(("fleet_batched", "fleet", (*threads, "--batch-inference")))
     results = {}
     for label, scenario, flags in tqdm(runs, desc="soak scenarios", unit="scenario"):
         results[label] = run_scenario(scenario, stream_flags=flags, **common)
-    return {"cpu": cpu_model(), "cores": os.cpu_count(), **common, "scenarios": results, "goals": goals(results)}
+    return {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "intra_op_threads": intra_op_threads,
+        **common,
+        "scenarios": results,
+        "goals": goals(results),
+    }
 
 
 def goals(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -284,6 +293,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--model", help="ONNX file or shipped model name")
     parser.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated subset of the scenarios")
     parser.add_argument("--compare-batching", action="store_true", help="also run the fleet with batched inference")
+    parser.add_argument("--intra-op-threads", type=int, default=1, help="onnxruntime threads of the stream")
     args = parser.parse_args(argv)
     scenarios = [s for s in args.scenarios.split(",") if s]
     unknown = sorted(set(scenarios) - set(SCENARIOS))
@@ -300,6 +310,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         model=args.model,
         scenarios=scenarios,
         compare_batching=args.compare_batching,
+        intra_op_threads=args.intra_op_threads,
     )
     print(json.dumps(result, indent=2))
     return 0 if all(v for k, v in result["goals"].items() if isinstance(v, bool)) else 1
