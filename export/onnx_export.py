@@ -3,7 +3,7 @@
 A training run folder RUN holds ``RUN/checkpoint.pt`` (:func:`save_checkpoint`): plain dicts,
 strings, floats and tensors only, so it loads with ``torch.load(weights_only=True)`` — no
 pickled classes as an interface. :func:`export_onnx` writes a model whose inputs are
-:data:`graphsim.runtime.inputs.INPUT_NAMES` with dynamic batch (P) and node (N) axes and whose
+:data:`graphsim.runtime.preprocessing.inputs.INPUT_NAMES` with dynamic batch (P) and node (N) axes and whose
 ``metadata_props`` are :meth:`ModelMetadata.to_props` (preprocessing config with feature scales,
 threshold, window length, frame rate, input / output names and shapes, training data hash,
 versions).
@@ -28,12 +28,12 @@ import onnx
 import torch
 from torch import nn
 
-from graphsim.runtime.config import PreprocessConfig
-from graphsim.runtime.configio import from_dict, to_dict
-from graphsim.runtime.errors import GraphsimInputError, require_extra
-from graphsim.runtime.inputs import DYNAMICS_DIM, INPUT_NAMES, OUTPUT_NAME, ModelMetadata
-from graphsim.train.model_config import ModelConfig
-from graphsim.train.models import build_model
+from graphsim.runtime.common.configio import from_dict, to_dict
+from graphsim.runtime.common.errors import GraphsimInputError, require_extra
+from graphsim.runtime.preprocessing.config import PreprocessConfig
+from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, INPUT_NAMES, OUTPUT_NAME, ModelMetadata
+from graphsim.train.models.config import ModelConfig
+from graphsim.train.models.registry import build_model
 
 if TYPE_CHECKING:
     from graphsim.export.quantize import Int8Form
@@ -77,7 +77,7 @@ def save_checkpoint(
         training_data_hash: Hash of the training windows.
         model_id: Human-readable identifier.
         metrics: Validation metrics, name -> value.
-        threshold_rule: How ``threshold`` was chosen (``graphsim.train.threshold.ThresholdRule``).
+        threshold_rule: How ``threshold`` was chosen (``graphsim.train.eval.threshold.ThresholdRule``).
 
     Returns:
         The checkpoint file written.
@@ -227,8 +227,8 @@ def export_onnx(model: nn.Module, metadata: ModelMetadata, output: str | Path, o
     """
     require_extra("onnxscript", "train")
     # Imported here, not at module level: a training process that loaded an older
-    # graphsim.train.models before this file changed still imports save_checkpoint from here.
-    from graphsim.train.models import inference_copy
+    # graphsim.train.models.registry before this file changed still imports save_checkpoint from here.
+    from graphsim.train.models.registry import inference_copy
 
     if opset < 17:
         raise GraphsimInputError(f"opset must be >= 17, got {opset}")

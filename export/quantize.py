@@ -54,8 +54,8 @@ from pathlib import Path
 import numpy as np
 import onnx
 
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.preprocessing.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
 
 INT8_SUFFIX = "-int8"
 # Calibration windows drawn (seeded) from the data's validation split, and windows per batch.
@@ -116,7 +116,7 @@ def calibration_feeds(
         GraphsimInputError: No validation or training windows in ``data_dir``, or ``windows`` /
             ``batch_size`` < 1.
     """
-    from graphsim.train.data import DataConfig, Split, prepare_dataset
+    from graphsim.train.data.windows import DataConfig, Split, prepare_dataset
 
     if windows < 1 or batch_size < 1:
         raise GraphsimInputError(f"calibration windows and batch size must be >= 1, got {windows}, {batch_size}")

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from graphsim.runtime.predictor import default_model_path
+from graphsim.runtime.inference.predictor import default_model_path
 
 
 def _export_untrained_model(path: Path) -> Path:
@@ -12,11 +12,11 @@ def _export_untrained_model(path: Path) -> Path:
     import torch
 
     from graphsim.export.onnx_export import export_onnx
-    from graphsim.runtime.config import PreprocessConfig
-    from graphsim.runtime.configio import to_dict
-    from graphsim.runtime.inputs import ModelMetadata
-    from graphsim.train.model_config import ModelKind
-    from graphsim.train.models import build_model, model_config_for
+    from graphsim.runtime.common.configio import to_dict
+    from graphsim.runtime.preprocessing.config import PreprocessConfig
+    from graphsim.runtime.preprocessing.inputs import ModelMetadata
+    from graphsim.train.models.config import ModelKind
+    from graphsim.train.models.registry import build_model, model_config_for
 
     torch.set_num_threads(1)
     pre = PreprocessConfig()

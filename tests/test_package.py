@@ -14,7 +14,7 @@ import sys
 class _Block:
     def find_spec(self, name, path=None, target=None):
         if name.split('.')[0] in {'torch', 'sklearn', 'libsumo', 'sumolib', 'onnx', 'pyarrow', 'matplotlib'}:
-            raise ImportError('blocked for this test: ' + name)
+            raise ModuleNotFoundError('blocked for this test: ' + name, name=name)  # as a missing module does
         return None
 sys.meta_path.insert(0, _Block())
 """
@@ -24,21 +24,21 @@ sys.meta_path.insert(0, _Block())
     "module",
     [
         "graphsim.runtime",
-        "graphsim.runtime.preprocess",
-        "graphsim.runtime.logio",
-        "graphsim.runtime.cli",
-        "graphsim.runtime.predictor",
-        "graphsim.runtime.timing",
-        "graphsim.runtime.annotate",
-        "graphsim.runtime.annotate_cli",
-        "graphsim.runtime.foxglove_scene",
-        "graphsim.runtime.demo",
-        "graphsim.runtime.demo_cli",
-        "graphsim.runtime.stream",
-        "graphsim.runtime.stream_cli",
-        "graphsim.runtime.replay",
-        "graphsim.runtime.replay_cli",
-        "graphsim.runtime.zenohio",
+        "graphsim.runtime.preprocessing.preprocessor",
+        "graphsim.runtime.io.mcap_log",
+        "graphsim.runtime.apps.cli",
+        "graphsim.runtime.inference.predictor",
+        "graphsim.runtime.common.timing",
+        "graphsim.runtime.apps.annotate",
+        "graphsim.runtime.apps.annotate_cli",
+        "graphsim.runtime.io.foxglove_scene",
+        "graphsim.tools.demo.demo",
+        "graphsim.tools.demo.cli",
+        "graphsim.runtime.apps.stream",
+        "graphsim.runtime.apps.stream_cli",
+        "graphsim.runtime.apps.replay",
+        "graphsim.runtime.apps.replay_cli",
+        "graphsim.runtime.io.zenoh_keys",
     ],
 )
 def test_runtime_imports_without_heavy_dependencies(module):
@@ -49,7 +49,7 @@ def test_runtime_imports_without_heavy_dependencies(module):
 
 
 def test_cli_help_works_without_heavy_dependencies():
-    code = BLOCK_HEAVY + "from graphsim.runtime.cli import main\nraise SystemExit(main(['--help']))"
+    code = BLOCK_HEAVY + "from graphsim.runtime.apps.cli import main\nraise SystemExit(main(['--help']))"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     for sub in ("sim", "convert", "train", "eval", "export", "annotate", "replay", "bench", "demo"):
@@ -58,7 +58,7 @@ def test_cli_help_works_without_heavy_dependencies():
 
 def test_cli_rejects_unknown_subcommand():
     result = subprocess.run(
-        [sys.executable, "-m", "graphsim.runtime.cli", "frobnicate"], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "graphsim.runtime.apps.cli", "frobnicate"], capture_output=True, text=True, timeout=60
     )
     assert result.returncode == 2
     assert "frobnicate" in result.stderr
@@ -98,7 +98,7 @@ def test_subcommand_with_a_missing_extra_names_the_extra(tmp_path, args, extra):
     for name in ("annotations.feather", "city_SE3_egovehicle.feather", "map/log_map_archive_x.json"):
         (log / name).write_bytes(b"")
     argv = [a.format(tmp=tmp_path) for a in args]
-    code = BLOCK_HEAVY + f"from graphsim.runtime.cli import main\nraise SystemExit(main({argv!r}))"
+    code = BLOCK_HEAVY + f"from graphsim.runtime.apps.cli import main\nraise SystemExit(main({argv!r}))"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 3, result.stderr
     assert f"graphsim[{extra}]" in result.stderr

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from graphsim.runtime.predictor import default_model_path
+from graphsim.runtime.inference.predictor import default_model_path
 from graphsim.tools.bench.scenes import grid_lane_map
 from graphsim.tools.bench.zenoh_bench import free_tcp_port
 from tests.runtime.zenoh_helpers import write_log
@@ -54,7 +54,7 @@ def test_annotate_writes_only_its_output(tmp_path):
     home.mkdir()
     log = write_log(tmp_path / "in" / "scene.mcap", frames=8)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "graphsim.runtime.cli", "annotate", str(log), "-o", str(out / "annotated.mcap")]
+    cmd = [sys.executable, "-m", "graphsim.runtime.apps.cli", "annotate", str(log), "-o", str(out / "annotated.mcap")]
     result = subprocess.run(cmd, env=clean_env(home), capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert files_under(home) == []
@@ -96,7 +96,7 @@ def test_stream_process_sends_no_dns_query_and_writes_nothing(tmp_path):
         # SIGTERM after 14 s (onnxruntime's first lookup came about 10 s after start-up); the
         # stream's exit status passes through timeout and strace.
         *("timeout", "--preserve-status", "-s", "TERM", "14"),
-        *(sys.executable, "-m", "graphsim.runtime.stream_cli"),
+        *(sys.executable, "-m", "graphsim.runtime.apps.stream_cli"),
         *("--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--map", str(map_path)),
     ]
     result = subprocess.run(cmd, env=clean_env(home), capture_output=True, text=True, timeout=90, cwd=tmp_path)

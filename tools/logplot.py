@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError, require_extra
-from graphsim.runtime.logio import iter_tracks, read_labels, read_map
+from graphsim.runtime.common.errors import GraphsimInputError, require_extra
+from graphsim.runtime.io.mcap_log import iter_tracks, read_labels, read_map
 from graphsim.runtime.proto import pb
 
 Path2 = list[tuple[float, float]]

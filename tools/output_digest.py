@@ -24,13 +24,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+# the console scripts of this interpreter's environment: the same names in every layout
+BIN = Path(sys.executable).parent
+
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-c", "import sys; from graphsim.runtime.cli import main; sys.exit(main())", *args]
+    return [str(BIN / "graphsim"), *args]
 
 
 def annotate_digest(log: Path, model: str, work: Path) -> str:
@@ -54,8 +57,10 @@ def stream_digest(log: Path, model: str, timeout_s: float = 120.0) -> dict[str, 
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     scouting = ["--no-multicast-scouting", "--no-gossip"]
+    # every frame answered, however loaded the machine: a digest compares outputs, not freshness
+    every = ["--answer-policy", "every", "--max-answer-age-ms", "1e9", "--max-waiting-frames", "100000"]
     server = subprocess.Popen(
-        [sys.executable, "-m", "graphsim.runtime.stream_cli", "--listen", endpoint, *scouting, "--model", model],
+        [str(BIN / "graphsim-stream"), "--listen", endpoint, *scouting, *every, "--model", model],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )

@@ -13,9 +13,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.preprocessing.tracks import MAX_ABS_COORDINATE_M
 from graphsim.runtime.proto import pb
-from graphsim.runtime.tracks import MAX_ABS_COORDINATE_M
 
 # Padding entries point at a sentinel segment / edge this far away: finite, so no inf - inf = nan
 # reaches an argmin, and its squared distance (~1e60) stays far below float64 overflow.

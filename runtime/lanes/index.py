@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.lanes.corridors import (
     CorridorTable,
     at_first_min,
@@ -17,10 +17,10 @@ from graphsim.runtime.lanes.corridors import (
     project,
     stack_tables,
 )
+from graphsim.runtime.lanes.degenerate import DroppedGeometry, drop_degenerate
 from graphsim.runtime.lanes.geometry import CHUNK_PAIRS, as_points, ring_array, seg_dist2_xy
 from graphsim.runtime.lanes.polygons import PolygonIndex
 from graphsim.runtime.lanes.segment_grid import SegmentGrid, Segments, grid_nearest
-from graphsim.runtime.mapgeometry import DroppedGeometry, drop_degenerate
 from graphsim.runtime.proto import pb
 
 # At most this many grid levels for the nearest-segment search (radii grow 4x per level).
@@ -165,7 +165,7 @@ class LaneIndex:
 
         Degenerate elements (zero-length lanes, polygons with fewer than 3 distinct points or zero
         area) are dropped with one warning and counted in :attr:`dropped_geometry`
-        (:func:`graphsim.runtime.mapgeometry.drop_degenerate`).
+        (:func:`graphsim.runtime.lanes.degenerate.drop_degenerate`).
 
         Raises:
             GraphsimInputError: Naming the lane (or polygon) id and field: an empty or duplicate lane

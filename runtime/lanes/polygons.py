@@ -7,7 +7,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.common.ragged import repeat_arange
 from graphsim.runtime.lanes.geometry import (
     FAR_M,
     MAX_CELLS,
@@ -18,7 +19,6 @@ from graphsim.runtime.lanes.geometry import (
     ring_array,
 )
 from graphsim.runtime.proto import pb
-from graphsim.runtime.ragged import repeat_arange
 
 # At most this many rows (distinct edge end y values) and cells in a polygon index's cell table.
 _MAX_CELL_ROWS = 1 << 10

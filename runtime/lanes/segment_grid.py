@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from graphsim.runtime.common.ragged import repeat_arange
 from graphsim.runtime.lanes.geometry import (
     CHUNK_PAIRS,
     FAR_M,
@@ -18,7 +19,6 @@ from graphsim.runtime.lanes.geometry import (
     seg_dist2,
     seg_dist2_xy,
 )
-from graphsim.runtime.ragged import repeat_arange
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """ROS 2 bags (mcap, profile ``ros2``) in ``graphsim annotate``: the tracks codec and a bag writer.
 
-:class:`Ros2TracksCodec` is what :mod:`graphsim.runtime.annotate` asks, record by record, when
+:class:`Ros2TracksCodec` is what :mod:`graphsim.runtime.apps.annotate` asks, record by record, when
 the input's profile is ``ros2``: which channel holds the tracks and which the ego, what graphsim
 frame a tracks message is, and how predictions are written (``graphsim_msgs/msg/CrossingPredictions``
 in CDR, its definition embedded as a ``ros2msg`` schema; optionally ``graphsim.v1`` protobuf too).
@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.logio import file_descriptor_set, partial_path
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.io.mcap_log import file_descriptor_set, partial_path
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import cdr, convert, types
 from graphsim.runtime.ros2.ego import EgoBuffer

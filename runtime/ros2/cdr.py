@@ -17,7 +17,7 @@ import struct
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 
 _KIND_LITTLE = {b"\x00\x01": True, b"\x00\x00": False, b"\x00\x03": True, b"\x00\x02": False}
 

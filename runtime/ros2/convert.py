@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import types
 from graphsim.runtime.ros2.cdr import PoseStamp, TrackedRow

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 
 VEHICLE_SUBTYPES = frozenset({"road", "highway", "play_street", "bus_lane", "emergency_lane", "road_shoulder"})

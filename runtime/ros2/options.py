@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.ros2.convert import EgoOptions
 from graphsim.runtime.ros2.lanelet2 import MapOptions
 

@@ -29,8 +29,9 @@ from typing import Any
 
 import zenoh
 
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.predictor import DropReason, FrameRejectedError, VehicleState
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.inference.predictor import DropReason, FrameRejectedError, VehicleState
+from graphsim.runtime.io.zenoh_keys import TRACKS, ZenohSettings, declare_publisher, open_session, wait_for_subscriber
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import cdr, types
 from graphsim.runtime.ros2.cdr import PoseStamp
@@ -41,7 +42,6 @@ from graphsim.runtime.ros2.options import (
     TOPIC_AUTOWARE_TRACKS,
     TOPIC_ROS2_CROSSING,
 )
-from graphsim.runtime.zenohio import TRACKS, ZenohSettings, declare_publisher, open_session, wait_for_subscriber
 
 log = logging.getLogger(__name__)
 
@@ -235,7 +235,7 @@ class _VehicleDecoder:
 
 
 class Ros2StreamAdapter:
-    """What :class:`~graphsim.runtime.stream.StreamServer` asks when it speaks rmw_zenoh instead
+    """What :class:`~graphsim.runtime.apps.stream.StreamServer` asks when it speaks rmw_zenoh instead
     of graphsim keys: which keys to subscribe, which stream leaf and vehicle a key is, how a
     vehicle publishes and how its frames are decoded and answered."""
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2.lanelet2 import MapOptions, read_lanelet2
 from graphsim.runtime.ros2.options import TOPIC_AUTOWARE_KINEMATIC_STATE, TOPIC_AUTOWARE_TRACKS, parse_origin

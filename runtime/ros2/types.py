@@ -15,7 +15,7 @@ import functools
 import importlib.resources
 from typing import Any
 
-from graphsim.runtime.errors import require_extra
+from graphsim.runtime.common.errors import require_extra
 
 TRACKED_OBJECTS = "autoware_perception_msgs/msg/TrackedObjects"
 ODOMETRY = "nav_msgs/msg/Odometry"

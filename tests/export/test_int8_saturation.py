@@ -17,9 +17,9 @@ from graphsim.export.saturation import (
     int8_product_weights,
     saturation_prone_weights,
 )
-from graphsim.runtime.predictor import shipped_model_path
-from graphsim.runtime.preprocess import Preprocessor
-from graphsim.runtime.tracks import frame_from_proto
+from graphsim.runtime.inference.predictor import shipped_model_path
+from graphsim.runtime.preprocessing.preprocessor import Preprocessor
+from graphsim.runtime.preprocessing.tracks import frame_from_proto
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
 from .int8_checks import first_layer_avx2_vs_exact
@@ -78,6 +78,6 @@ def test_shipped_first_layer_matches_exact_int32_arithmetic_under_avx2_emulation
 
 
 def _fp32_preprocess(model):
-    from graphsim.runtime.inputs import ModelMetadata
+    from graphsim.runtime.preprocessing.inputs import ModelMetadata
 
     return ModelMetadata.from_props({p.key: p.value for p in model.metadata_props}).preprocess

@@ -23,15 +23,15 @@ import pytest
 import torch
 
 from graphsim.export.onnx_export import export_run, save_checkpoint
-from graphsim.runtime.config import DynamicsFrame, FeatureFrame, PreprocessConfig
-from graphsim.runtime.logio import iter_tracks, read_map
-from graphsim.runtime.predictor import Predictor, VehicleState, predictions_by_track, shipped_model_path
-from graphsim.runtime.preprocess import Preprocessor
+from graphsim.runtime.inference.predictor import Predictor, VehicleState, predictions_by_track, shipped_model_path
+from graphsim.runtime.io.mcap_log import iter_tracks, read_map
+from graphsim.runtime.preprocessing.config import DynamicsFrame, FeatureFrame, PreprocessConfig
+from graphsim.runtime.preprocessing.preprocessor import Preprocessor
+from graphsim.runtime.preprocessing.rigid import RigidMotion, move_lane_map, move_tracks
+from graphsim.runtime.preprocessing.tracks import frame_from_proto
 from graphsim.runtime.proto import pb
-from graphsim.runtime.rigid import RigidMotion, move_lane_map, move_tracks
-from graphsim.runtime.tracks import frame_from_proto
-from graphsim.train.model_config import ModelConfig
-from graphsim.train.models import build_model
+from graphsim.train.models.config import ModelConfig
+from graphsim.train.models.registry import build_model
 
 from .test_onnx_export import _trained_like
 

@@ -18,15 +18,15 @@ import torch
 
 from graphsim.export.onnx_export import EXPORT_CHECK_ATOL, export_onnx, load_checkpoint, save_checkpoint
 from graphsim.export.saturation import saturation_prone_weights
-from graphsim.runtime import cli
-from graphsim.runtime.config import PreprocessConfig
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
-from graphsim.runtime.logio import iter_tracks, read_map
-from graphsim.runtime.preprocess import Preprocessor
-from graphsim.runtime.tracks import frame_from_proto
-from graphsim.train.model_config import ModelConfig, ModelKind
-from graphsim.train.models import build_model, fit_input_normalization
+from graphsim.runtime.apps import cli
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.io.mcap_log import iter_tracks, read_map
+from graphsim.runtime.preprocessing.config import PreprocessConfig
+from graphsim.runtime.preprocessing.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
+from graphsim.runtime.preprocessing.preprocessor import Preprocessor
+from graphsim.runtime.preprocessing.tracks import frame_from_proto
+from graphsim.train.models.config import ModelConfig, ModelKind
+from graphsim.train.models.registry import build_model, fit_input_normalization
 
 from . import scene
 from .int8_checks import first_layer_avx2_vs_exact
@@ -207,7 +207,7 @@ def test_bad_runs_are_refused_with_the_file_named(tmp_path, capsys):
 
 
 def test_bench_inference_reports_both_backends(exported):
-    from graphsim.train.bench import bench_inference
+    from graphsim.tools.bench.torch_compare import bench_inference
 
     run, path = exported
     model, meta = load_checkpoint(run)
@@ -223,7 +223,7 @@ def test_bench_inference_reports_both_backends(exported):
 
 
 def test_compare_onnx_cpu_times_every_model_on_the_same_inputs(exported):
-    from graphsim.train.bench import compare_onnx_cpu
+    from graphsim.tools.bench.torch_compare import compare_onnx_cpu
 
     run, path = exported
     _, meta = load_checkpoint(run)

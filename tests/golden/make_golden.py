@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from graphsim.runtime.config import DynamicsFrame, PreprocessConfig
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.logio import TOPIC_MAP, TOPIC_TRACKS, iter_log
-from graphsim.runtime.preprocess import Preprocessor
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.io.mcap_log import TOPIC_MAP, TOPIC_TRACKS, iter_log
+from graphsim.runtime.preprocessing.config import DynamicsFrame, PreprocessConfig
+from graphsim.runtime.preprocessing.preprocessor import Preprocessor
+from graphsim.runtime.preprocessing.tracks import Category, frame_from_proto, window_from_frames
 from graphsim.runtime.proto import pb
-from graphsim.runtime.tracks import Category, frame_from_proto, window_from_frames
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
 GOLDEN = Path(__file__).with_name("preprocess.npz")

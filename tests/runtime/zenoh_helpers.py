@@ -10,10 +10,10 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from graphsim.runtime.predictor import Predictor
+from graphsim.runtime.apps.stream import StreamConfig, StreamServer
+from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.io.zenoh_keys import CROSSING, open_session, vehicle_of
 from graphsim.runtime.proto import pb
-from graphsim.runtime.stream import StreamConfig, StreamServer
-from graphsim.runtime.zenohio import CROSSING, open_session, vehicle_of
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene, write_scene_log
 from graphsim.tools.bench.zenoh_bench import free_tcp_port, loopback_settings, query_status
 

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graphsim.runtime.logio import LogWriter
+from graphsim.runtime.io.mcap_log import LogWriter
 from graphsim.runtime.proto import pb
 from tests.runtime.helpers import frame, obj, straight_lane_map
 

@@ -4,7 +4,7 @@ A frame's P targets are padded to the largest node count N among them, and the m
 st-gcn layer (its three convolutions and the N x N aggregation) runs on every padded node; from
 the second layer on only node 0 is computed, so padding costs nothing else. This bench runs
 each frame of the runtime bench's scenes three ways, interleaved on the same inputs: one
-session call (what :class:`~graphsim.runtime.predictor.Predictor` does), and the targets sorted
+session call (what :class:`~graphsim.runtime.inference.predictor.Predictor` does), and the targets sorted
 by node count and cut into the 2 or 3 contiguous groups with the fewest padded node rows, one
 call per group with N trimmed to the group's largest count. Outputs: thread CPU medians, the
 padded node rows, and the max |Δp| of the split calls against the single call.
@@ -22,11 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from graphsim.runtime.inputs import INPUT_NAMES
-from graphsim.runtime.predictor import Predictor
-from graphsim.runtime.preprocess import Preprocessor
-from graphsim.runtime.timing import percentiles
-from graphsim.runtime.tracks import frame_from_proto
+from graphsim.runtime.common.timing import percentiles
+from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.preprocessing.inputs import INPUT_NAMES
+from graphsim.runtime.preprocessing.preprocessor import Preprocessor
+from graphsim.runtime.preprocessing.tracks import frame_from_proto
 from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.preprocess_bench import SCENE_FRAMES
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene

@@ -6,7 +6,7 @@ import argparse
 import json
 from typing import Any
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.tools.bench.preprocess_bench import CASES
 
 

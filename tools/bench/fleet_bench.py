@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from graphsim.runtime.annotate import AnnotateOptions, Engine, annotate_many
-from graphsim.runtime.logio import LogWriter
+from graphsim.runtime.apps.annotate import AnnotateOptions, Engine, annotate_many
+from graphsim.runtime.io.mcap_log import LogWriter
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
 
@@ -76,7 +76,7 @@ def run(logs_count: int, frames: int, pedestrians: int, objects: int, model: str
     "Ray, 2 workers" submits them all. "Here" and "Ray, 1 worker" alternate log by log, so the
     overhead per log compares two runs of the same log a few seconds apart on the same load.
     """
-    from graphsim.runtime.fleet import ray_session
+    from graphsim.runtime.apps.fleet import ray_session
 
     options = AnnotateOptions(model_path=model)
     walls: dict[str, list[float]] = {

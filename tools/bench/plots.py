@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from graphsim.runtime.errors import require_extra
-from graphsim.runtime.timing import STAGES
+from graphsim.runtime.common.errors import require_extra
+from graphsim.runtime.common.timing import STAGES
 from graphsim.tools.bench.machine import describe
 
 

@@ -2,7 +2,7 @@
 
 For each (targets P, objects N) case, windows of T frames are cut (sliding, stride 1) from
 short synthetic scenes on the grid lane map (:mod:`graphsim.tools.bench.scenes`) and each is
-prepared with :class:`~graphsim.runtime.preprocess.Preprocessor` for all its P pedestrians.
+prepared with :class:`~graphsim.runtime.preprocessing.preprocessor.Preprocessor` for all its P pedestrians.
 Only ``prepare`` is timed (wall and thread CPU time); frames and windows are built beforehand.
 """
 
@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from graphsim.runtime.config import PreprocessConfig
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.preprocess import Preprocessor
-from graphsim.runtime.timing import percentiles
-from graphsim.runtime.tracks import Window, frame_from_proto, window_from_frames
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.common.timing import percentiles
+from graphsim.runtime.preprocessing.config import PreprocessConfig
+from graphsim.runtime.preprocessing.preprocessor import Preprocessor
+from graphsim.runtime.preprocessing.tracks import Window, frame_from_proto, window_from_frames
 from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 

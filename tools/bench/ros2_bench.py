@@ -33,15 +33,15 @@ from typing import Any
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.predictor import Predictor, VehicleState
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.common.timing import percentiles
+from graphsim.runtime.inference.predictor import Predictor, VehicleState
+from graphsim.runtime.io.zenoh_keys import declare_publisher, open_session, wait_for_subscriber
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import cdr, convert, types
 from graphsim.runtime.ros2.lanelet2 import read_lanelet2, write_lanelet2
 from graphsim.runtime.ros2.options import TOPIC_AUTOWARE_KINEMATIC_STATE, TOPIC_AUTOWARE_TRACKS, TOPIC_ROS2_CROSSING
 from graphsim.runtime.ros2.rmw_zenoh import topic_key
-from graphsim.runtime.timing import percentiles
-from graphsim.runtime.zenohio import declare_publisher, open_session, wait_for_subscriber
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency, free_tcp_port, loopback_settings, query_status
 
@@ -133,7 +133,7 @@ def bench_ros2_stream(
         cmd = [
             sys.executable,
             "-m",
-            "graphsim.runtime.stream_cli",
+            "graphsim.runtime.apps.stream_cli",
             "--ros2",
             "--map",
             str(osm),

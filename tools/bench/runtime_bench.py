@@ -2,7 +2,7 @@
 
 Per (targets P, objects N) case, serialised ``TrackedObjects`` frames of short synthetic
 scenes (:mod:`graphsim.tools.bench.scenes`, 10 Hz) go through
-:meth:`~graphsim.runtime.predictor.VehicleState.update_bytes` exactly as ``graphsim-stream``
+:meth:`~graphsim.runtime.inference.predictor.VehicleState.update_bytes` exactly as ``graphsim-stream``
 runs them: decode (protobuf parse, validation, history), preprocess (resampling and window
 assembly, reported as "window", then graph features, "prepare"), inference (onnxruntime) and
 encode (``CrossingPredictions`` serialised). Frames before a pedestrian's first full window are
@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.inputs import GraphInputs
-from graphsim.runtime.predictor import Predictor, VehicleState
-from graphsim.runtime.timing import STAGES, TimingStats, percentiles
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.common.timing import STAGES, TimingStats, percentiles
+from graphsim.runtime.inference.predictor import Predictor, VehicleState
+from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.preprocess_bench import CASES, SCENE_FRAMES
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
@@ -42,7 +42,7 @@ class TorchEager:
     """
 
     def __init__(self, predictor: Predictor, checkpoint: str | Path | None = None) -> None:
-        from graphsim.runtime.errors import require_extra
+        from graphsim.runtime.common.errors import require_extra
 
         require_extra("torch", "train")
         import torch
@@ -55,9 +55,9 @@ class TorchEager:
             self.model, _ = load_checkpoint(checkpoint)
             self.source = f"checkpoint {checkpoint}"
         else:
-            from graphsim.runtime.configio import from_dict
-            from graphsim.train.model_config import ModelConfig
-            from graphsim.train.models import build_model
+            from graphsim.runtime.common.configio import from_dict
+            from graphsim.train.models.config import ModelConfig
+            from graphsim.train.models.registry import build_model
 
             if not predictor.metadata.model_config:
                 raise GraphsimInputError(f"{predictor.model_path}: no model_config metadata to rebuild the model")
@@ -188,8 +188,8 @@ def bench_case(
 
 def bench_annotate_throughput(model_path: str | None, log: Path | None = None) -> dict[str, Any]:
     """``graphsim annotate`` on one log (default the bundled demo log) in this process, one thread."""
-    from graphsim.runtime.annotate import AnnotateOptions, annotate_file
-    from graphsim.runtime.demo import bundled_demo_log
+    from graphsim.runtime.apps.annotate import AnnotateOptions, annotate_file
+    from graphsim.tools.demo.demo import bundled_demo_log
 
     log = log or bundled_demo_log()
     with tempfile.TemporaryDirectory(prefix="graphsim-bench-") as tmp:

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.logio import LogWriter
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.io.mcap_log import LogWriter
 from graphsim.runtime.proto import pb
 
 LANE_WIDTH_M = 3.5

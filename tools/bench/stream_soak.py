@@ -38,10 +38,17 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.common.timing import percentiles
+from graphsim.runtime.io.zenoh_keys import (
+    CROSSING,
+    STATUS,
+    declare_publisher,
+    open_session,
+    vehicle_of,
+    wait_for_subscriber,
+)
 from graphsim.runtime.proto import pb
-from graphsim.runtime.timing import percentiles
-from graphsim.runtime.zenohio import CROSSING, STATUS, declare_publisher, open_session, vehicle_of, wait_for_subscriber
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 from graphsim.tools.bench.zenoh_bench import free_tcp_port, loopback_settings, query_status
 
@@ -62,7 +69,7 @@ def cpu_model() -> str:
 
 
 def _stream_command(port: int, prefix: str, map_path: Path, model: str | None, extra: Sequence[str]) -> list[str]:
-    cmd = [sys.executable, "-m", "graphsim.runtime.stream_cli", "--listen", f"tcp/127.0.0.1:{port}"]
+    cmd = [sys.executable, "-m", "graphsim.runtime.apps.stream_cli", "--listen", f"tcp/127.0.0.1:{port}"]
     cmd += ["--prefix", prefix, "--map", str(map_path), *extra]
     return cmd + (["--model", model] if model else [])
 

@@ -30,10 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.proto import pb
-from graphsim.runtime.timing import percentiles
-from graphsim.runtime.zenohio import (
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.common.timing import percentiles
+from graphsim.runtime.io.zenoh_keys import (
     CROSSING,
     STATUS,
     TRACKS,
@@ -45,6 +44,7 @@ from graphsim.runtime.zenohio import (
     vehicle_of,
     wait_for_subscriber,
 )
+from graphsim.runtime.proto import pb
 from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
@@ -82,7 +82,7 @@ def stream_command(
     cmd = [
         sys.executable,
         "-m",
-        "graphsim.runtime.stream_cli",
+        "graphsim.runtime.apps.stream_cli",
         "--listen",
         f"tcp/127.0.0.1:{port}",
         "--no-multicast-scouting",

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError, require_extra
+from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.tools.convert import quaternions
 from graphsim.tools.convert.categories import AV2_CATEGORIES, ClutterPolicy, map_category
 from graphsim.tools.convert.ego import AV2_EGO, EgoShape, ego_trajectory

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import enum
 
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.tracks import Category
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.preprocessing.tracks import Category
 
 
 class ClutterPolicy(enum.Enum):

@@ -7,13 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from graphsim.runtime.configio import load_config
-from graphsim.runtime.protocol import ProtocolConfig
+from graphsim.runtime.common.configio import load_config
+from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.tools.convert.av2 import Av2Config
 from graphsim.tools.convert.categories import ClutterPolicy
 from graphsim.tools.convert.nuscenes import NuScenesConfig
 from graphsim.tools.convert.pipeline import DEFAULT_SPLIT, convert_av2, convert_nuscenes
-from graphsim.tools.labeling import LabelConfig
+from graphsim.tools.dataset.labeling import LabelConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

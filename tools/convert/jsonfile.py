@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 
 
 def read_json(path: Path, what: str, missing: str) -> Any:

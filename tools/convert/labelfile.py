@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 
 _TRUE = {"1", "true", "yes", "y", "t"}

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.preprocessing.tracks import EGO_TRACK_ID, Category
 from graphsim.runtime.proto import pb
-from graphsim.runtime.tracks import EGO_TRACK_ID, Category
 
 
 @dataclass(frozen=True)

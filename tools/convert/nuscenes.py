@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.tools.convert import quaternions
 from graphsim.tools.convert.categories import NUSCENES_CATEGORIES, ClutterPolicy, map_category
 from graphsim.tools.convert.ego import NUSCENES_EGO, EgoShape, ego_trajectory

@@ -11,22 +11,22 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from graphsim.runtime.configio import to_dict
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.configio import to_dict
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.lanes import LaneIndex
+from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.runtime.proto import pb
-from graphsim.runtime.protocol import ProtocolConfig
 from graphsim.tools.convert.av2 import Av2Config, find_logs, log_tracks
 from graphsim.tools.convert.av2_map import find_map_file, read_av2_map
+from graphsim.tools.convert.convert_manifest import CONVERTER_VERSION, build_manifest
 from graphsim.tools.convert.labelfile import FileLabel, apply_file_labels, read_label_file
 from graphsim.tools.convert.logdata import LogTracks
-from graphsim.tools.convert.manifest import CONVERTER_VERSION, build_manifest
 from graphsim.tools.convert.nuscenes import NuScenesConfig, index_scenes, scene_tracks
 from graphsim.tools.convert.nuscenes_map import lane_map_from_expansion, read_map_expansion
 from graphsim.tools.convert.nuscenes_tables import load_tables
 from graphsim.tools.convert.output import ConvertedLog, convert_all
-from graphsim.tools.labeling import LabelConfig, derive_labels
-from graphsim.tools.manifest import check_split_fractions, prepare_output_dir, write_manifest
+from graphsim.tools.dataset.labeling import LabelConfig, derive_labels
+from graphsim.tools.dataset.manifest import check_split_fractions, prepare_output_dir, write_manifest
 
 # train / val / test shares of the logs in the manifest's "splits" (the simulator's default)
 DEFAULT_SPLIT = (0.7, 0.15, 0.15)

@@ -8,13 +8,13 @@ import json
 import sys
 from pathlib import Path
 
-from graphsim.runtime.configio import load_config
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.tools.manifest import prepare_output_dir
+from graphsim.runtime.common.configio import load_config
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.tools.dataset.manifest import prepare_output_dir
 from graphsim.tools.sim.config import SimConfig
-from graphsim.tools.sim.manifest import LOG_SUBDIR
 from graphsim.tools.sim.presets import preset
 from graphsim.tools.sim.runner import load_libsumo
+from graphsim.tools.sim.sim_manifest import LOG_SUBDIR
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -102,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         for note in manifest["overrides"]:
             print(f"graphsim sim: {note}", file=sys.stderr)
     else:
-        from graphsim.tools.sim.benchmark import generate_benchmark
+        from graphsim.tools.sim.dataset import generate_benchmark
 
         prepare_output_dir(args.out, args.out / LOG_SUBDIR, args.overwrite)
         manifest = generate_benchmark(config, args.out, show_progress=not args.no_progress)

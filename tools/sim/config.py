@@ -1,4 +1,4 @@
-"""Configuration of the simulated benchmark (loaded and saved via ``graphsim.runtime.configio``).
+"""Configuration of the simulated benchmark (loaded and saved via ``graphsim.runtime.common.configio``).
 
 Every randomised quantity is drawn from a range given here, per scene, from a numpy generator
 seeded by ``(seed, scene index)``, so a config plus a seed fully determines the benchmark.
@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.tools.manifest import check_split_fractions
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.tools.dataset.manifest import check_split_fractions
 from graphsim.tools.sim.families import DEFAULT_FAMILIES, FAMILY_NAMES
 
 STEP_LENGTH_S = 0.1  # 10 Hz: the paper's frame rate; SUMO is stepped at exactly this
@@ -254,10 +254,10 @@ class SimConfig:
         ego_min_crossings: An ego's route must pass at least this many pedestrian crossings (0: any
             route); raises the positive rate of scenarios whose cars rarely meet crossings.
         split: Fractions of scenes for train / val / test (fixed by scene index; a bring-your-own
-            scenario splits its ego logs instead), see :func:`graphsim.tools.manifest.split_sizes`.
+            scenario splits its ego logs instead), see :func:`graphsim.tools.dataset.manifest.split_sizes`.
         test_family: Leave-one-family-out: the scenes of this layout family are the whole test
             split and the others split into train / val by scene with ``split``'s train and val
-            shares (``""``: split by scene). See :func:`graphsim.tools.manifest.family_split`.
+            shares (``""``: split by scene). See :func:`graphsim.tools.dataset.manifest.family_split`.
         network: Network generation.
         demand: Traffic demand.
         perception: What each ego perceives.

@@ -8,7 +8,7 @@ that stay on the carriageway (the frame it leaves it). The front-view span runs 
 to the last frame inside the sector. Only pedestrians that enter the front view get a label;
 the others have no event under the window protocol. Positions are ground truth (perception
 noise does not move labels). The front-view sector test is shared with the converters' derived
-labels (:func:`graphsim.tools.labeling.in_front_view`).
+labels (:func:`graphsim.tools.dataset.labeling.in_front_view`).
 """
 
 from __future__ import annotations

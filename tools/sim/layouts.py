@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.tools.sim.config import NetworkConfig
 from graphsim.tools.sim.families import LayoutFamily
 from graphsim.tools.sim.network import (

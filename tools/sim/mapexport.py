@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from graphsim.runtime.mapgeometry import distinct_points, lane_defect, polygon_defect
+from graphsim.runtime.lanes.degenerate import distinct_points, lane_defect, polygon_defect
 from graphsim.runtime.proto import pb
 from graphsim.tools.sim.sumonet import LaneKind, SumoNet
 

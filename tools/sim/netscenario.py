@@ -18,7 +18,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.tools.sim.config import SimConfig
 from graphsim.tools.sim.demand import write_demand
 from graphsim.tools.sim.sumonet import LaneKind, SumoNet, read_net

@@ -22,7 +22,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError, require_extra
+from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.tools.sim.config import NetworkConfig
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.tools.sim.config import NetworkConfig, SimConfig
 from graphsim.tools.sim.families import LayoutFamily
 

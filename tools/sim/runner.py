@@ -2,7 +2,7 @@
 
 Every step reads all road users through libsumo subscriptions, converts them to graphsim's
 conventions (box centre, yaw), and hands each active ego what it perceives; each ego's
-:class:`EgoRecorder` writes its frame to its own :class:`~graphsim.runtime.logio.LogWriter` at
+:class:`EgoRecorder` writes its frame to its own :class:`~graphsim.runtime.io.mcap_log.LogWriter` at
 once, so memory depends on the number of road users, not on simulated time. Teleported
 vehicles are dropped from then on (an ego that teleports ends its log); collisions are counted.
 """
@@ -18,12 +18,12 @@ from types import ModuleType
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError, require_extra
-from graphsim.runtime.logio import LogWriter
+from graphsim.runtime.common.errors import GraphsimInputError, require_extra
+from graphsim.runtime.io.mcap_log import LogWriter
+from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.runtime.proto import pb
-from graphsim.runtime.protocol import ProtocolConfig
-from graphsim.tools.labeling import in_front_view
-from graphsim.tools.manifest import count_windows
+from graphsim.tools.dataset.labeling import in_front_view
+from graphsim.tools.dataset.manifest import count_windows
 from graphsim.tools.sim.config import STEP_LENGTH_S, LabelConfig, PerceptionConfig
 from graphsim.tools.sim.conventions import box_centre, yaw_from_compass
 from graphsim.tools.sim.labels import CrossingLabeler

@@ -17,13 +17,13 @@ from typing import Any
 
 from tqdm import tqdm
 
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.protocol import ProtocolConfig
-from graphsim.tools.manifest import prepare_output_dir, removing_new_logs_on_failure, write_manifest
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.preprocessing.protocol import ProtocolConfig
+from graphsim.tools.dataset.manifest import prepare_output_dir, removing_new_logs_on_failure, write_manifest
 from graphsim.tools.sim.config import STEP_LENGTH_S, SimConfig, steps_of
-from graphsim.tools.sim.manifest import LOG_SUBDIR, SceneRecord, build_manifest
 from graphsim.tools.sim.mapexport import export_lane_map_counted
 from graphsim.tools.sim.runner import RECORDING_OPTIONS, RunSpec, run_scenario
+from graphsim.tools.sim.sim_manifest import LOG_SUBDIR, SceneRecord, build_manifest
 from graphsim.tools.sim.sumonet import read_net
 
 

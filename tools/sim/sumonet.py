@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 
 # vehicle classes whose lanes count as carriageway (road users the ego shares the road with)
 CARRIAGEWAY_CLASSES = frozenset({"passenger", "bus", "truck", "delivery", "taxi", "private", "coach", "evehicle"})

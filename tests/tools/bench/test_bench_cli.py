@@ -2,7 +2,7 @@ import json
 
 import onnxruntime as ort
 
-from graphsim.runtime.cli import main
+from graphsim.runtime.apps.cli import main
 from graphsim.tools.bench.machine import machine_info
 
 

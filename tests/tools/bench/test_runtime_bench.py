@@ -1,6 +1,6 @@
 import pytest
 
-from graphsim.runtime.predictor import Predictor
+from graphsim.runtime.inference.predictor import Predictor
 from graphsim.tools.bench.runtime_bench import TorchEager, bench_case
 
 

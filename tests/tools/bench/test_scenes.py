@@ -1,7 +1,7 @@
 import numpy as np
 
 from graphsim.runtime.lanes import LaneIndex
-from graphsim.runtime.tracks import Category, frame_from_proto
+from graphsim.runtime.preprocessing.tracks import Category, frame_from_proto
 from graphsim.tools.bench.scenes import GridSpec, grid_lane_map, synthetic_scene
 
 

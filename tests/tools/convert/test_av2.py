@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graphsim.runtime.cli import main
-from graphsim.runtime.logio import iter_tracks, read_labels, read_map
+from graphsim.runtime.apps.cli import main
+from graphsim.runtime.io.mcap_log import iter_tracks, read_labels, read_map
 from graphsim.runtime.proto import pb
 
 pa = pytest.importorskip("pyarrow")

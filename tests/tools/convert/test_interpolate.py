@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.tools.convert import quaternions
 from graphsim.tools.convert.interpolate import lerp_at, slerp_at, track_frames, upsample_timestamps
 from graphsim.tools.convert.nuscenes import NuScenesConfig, index_scenes, scene_tracks

@@ -1,6 +1,6 @@
 import pytest
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.tools.convert.jsonfile import read_json
 
 

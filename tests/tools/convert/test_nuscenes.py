@@ -4,22 +4,22 @@ import re
 import numpy as np
 import pytest
 
-from graphsim.runtime.cli import main
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.runtime.logio import TOPIC_LABELS, TOPIC_MAP, TOPIC_TRACKS, iter_log, iter_tracks, read_labels
+from graphsim.runtime.apps.cli import main
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.io.mcap_log import TOPIC_LABELS, TOPIC_MAP, TOPIC_TRACKS, iter_log, iter_tracks, read_labels
+from graphsim.runtime.preprocessing.protocol import ProtocolConfig
+from graphsim.runtime.preprocessing.tracks import Category, frame_from_proto
 from graphsim.runtime.proto import pb
-from graphsim.runtime.protocol import ProtocolConfig
-from graphsim.runtime.tracks import Category, frame_from_proto
 from graphsim.tools.convert.labelfile import read_label_file
 from graphsim.tools.convert.nuscenes import NuScenesConfig, index_scenes, scene_tracks
 from graphsim.tools.convert.nuscenes_map import MapConfig, lane_map_from_expansion, read_map_expansion
 from graphsim.tools.convert.nuscenes_tables import load_tables
 from graphsim.tools.convert.output import ConvertedLog, convert_all
 from graphsim.tools.convert.pipeline import label_log
-from graphsim.tools.labeling import LabelConfig
-from graphsim.train.data import Split
+from graphsim.tools.dataset.labeling import LabelConfig
+from graphsim.train.data.windows import Split
+from tests.tools.dataset.test_manifest import assert_trainer_reads_manifest
 
-from ..test_manifest import assert_trainer_reads_manifest
 from . import nuscenes_fixture as fx
 
 TOK = fx._tok

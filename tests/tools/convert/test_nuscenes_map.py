@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.tools.convert.nuscenes_map import MapConfig, arcline_points, lane_map_from_expansion, read_map_expansion
 
 from . import nuscenes_fixture as fx

@@ -12,9 +12,9 @@ import pytest
 
 pytest.importorskip("libsumo")
 
-from graphsim.runtime.cli import main as graphsim_main
+from graphsim.runtime.apps.cli import main as graphsim_main
+from graphsim.runtime.io.mcap_log import LogWriter, iter_tracks, read_labels, read_map
 from graphsim.runtime.lanes import LaneIndex
-from graphsim.runtime.logio import LogWriter, iter_tracks, read_labels, read_map
 from graphsim.runtime.proto import pb
 from graphsim.tools.sim.mapexport import export_lane_map_counted
 from graphsim.tools.sim.sumonet import LaneKind, read_net

@@ -11,16 +11,16 @@ import pytest
 
 pytest.importorskip("libsumo")
 
-from graphsim.runtime.cli import main as graphsim_main
-from graphsim.runtime.errors import GraphsimInputError
-from graphsim.tools.manifest import family_split, manifest_family_splits
+from graphsim.runtime.apps.cli import main as graphsim_main
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.tools.dataset.manifest import family_split, manifest_family_splits
 from graphsim.tools.sim.config import NetworkConfig, SimConfig
 from graphsim.tools.sim.families import LayoutFamily
 from graphsim.tools.sim.layouts import draw_layout, family_of_scene
 from graphsim.tools.sim.mapexport import export_lane_map_counted
 from graphsim.tools.sim.network import build_networks
 from graphsim.tools.sim.sumonet import LaneKind, read_net
-from graphsim.train.data import Split, read_manifest_splits
+from graphsim.train.data.windows import Split, read_manifest_splits
 
 SMALL = dataclasses.replace(
     NetworkConfig(), grid_columns=(3, 3), grid_rows=(3, 3), spider_circles=(2, 2), random_iterations=(10, 10)
@@ -114,7 +114,7 @@ def _tiny(**kw) -> SimConfig:
 
 def test_leave_one_family_out_from_sim_to_the_trainer(tmp_path):
     config = tmp_path / "sim.json"
-    from graphsim.runtime.configio import to_dict
+    from graphsim.runtime.common.configio import to_dict
 
     config.write_text(json.dumps(to_dict(_tiny())))
     out = tmp_path / "lofo"

@@ -15,24 +15,32 @@ pytest.importorskip("libsumo")
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from graphsim.runtime.cli import main as graphsim_main
-from graphsim.runtime.errors import GraphsimInputError
+from graphsim.runtime.apps.cli import main as graphsim_main
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.io.mcap_log import (
+    TOPIC_LABELS,
+    TOPIC_MAP,
+    TOPIC_TRACKS,
+    iter_log,
+    iter_tracks,
+    read_labels,
+    read_map,
+)
 from graphsim.runtime.lanes import LaneIndex
-from graphsim.runtime.logio import TOPIC_LABELS, TOPIC_MAP, TOPIC_TRACKS, iter_log, iter_tracks, read_labels, read_map
+from graphsim.runtime.preprocessing.tracks import frame_from_proto
 from graphsim.runtime.proto import pb
-from graphsim.runtime.tracks import frame_from_proto
-from graphsim.tools.labeling import derive_labels
-from graphsim.tools.sim.benchmark import generate_benchmark
+from graphsim.tools.dataset.labeling import derive_labels
 from graphsim.tools.sim.config import NetworkConfig, PerceptionConfig, SimConfig
 from graphsim.tools.sim.conventions import box_centre, yaw_from_compass
+from graphsim.tools.sim.dataset import generate_benchmark
 from graphsim.tools.sim.mapexport import export_lane_map
 from graphsim.tools.sim.network import build_networks, draw_network
 from graphsim.tools.sim.runner import RunSpec, run_scenario, sumo_file_args
 from graphsim.tools.sim.scenario import read_sumocfg
 from graphsim.tools.sim.sumonet import LaneKind, read_net
-from graphsim.train.data import Split
+from graphsim.train.data.windows import Split
+from tests.tools.dataset.test_manifest import assert_trainer_reads_manifest
 
-from ..test_manifest import assert_trainer_reads_manifest
 from .scenes import build_junction, write_sumocfg
 
 GROUND_TRUTH = PerceptionConfig(position_noise=False, dropouts=False)
@@ -367,13 +375,13 @@ def test_malformed_network_is_a_clear_error_before_sumo_sees_it(tmp_path):
 
 
 def test_bundled_demo_log_is_reproduced_by_the_demo_generator(tmp_path):
-    from graphsim.runtime.demo import bundled_demo_log
-    from graphsim.tools.sim.demo import write_demo_log
+    from graphsim.tools.demo.demo import bundled_demo_log
+    from graphsim.tools.sim.demo_scene import write_demo_log
 
     bundled = bundled_demo_log()
     fresh = write_demo_log(tmp_path / "demo.mcap")
     assert fresh.read_bytes() == bundled.read_bytes(), (
-        "regenerate: python -m graphsim.tools.sim.demo runtime/data/demo.mcap"
+        "regenerate: python -m graphsim.tools.sim.demo_scene runtime/data/demo.mcap"
     )
     assert bundled.stat().st_size < 1_000_000
     _check_decodes(bundled)

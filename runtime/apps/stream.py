@@ -1,0 +1,930 @@
+"""``graphsim-stream``: crossing predictions over zenoh, live, one predictor state per vehicle.
+
+The server takes ``<prefix>/*/tracks`` and ``<prefix>/*/map`` (key layout in
+:mod:`graphsim.runtime.io.zenoh_keys`) and answers every tracks frame it accepts with one
+``CrossingPredictions`` on ``<prefix>/<vehicle>/crossing``, stamped with the frame's time.
+
+Threading: zenoh delivers samples on its own threads. One subscriber on ``<prefix>/*/*``
+takes both tracks and maps: zenoh-python runs each subscriber's callback on its own thread,
+so with two subscribers a vehicle's map could overtake, or fall behind, the frames published
+after it; one subscriber keeps each link's order. The callback only checks the payload size
+and hands the raw bytes to :meth:`StreamServer.offer` (the transport-agnostic entry of the
+core), which puts them on the vehicle's own queue (:mod:`graphsim.runtime.apps.stream_queues`).
+A single worker thread serves rounds: every vehicle with something waiting, in turn. Each
+vehicle's maps and frames are applied in arrival order, every accepted frame feeds its
+history, and only its newest is answered (older ones count as ``stale``), unless it is older
+than ``max_answer_age_ms`` (``expired``). So inference never blocks zenoh, per-vehicle order
+is kept, one vehicle's burst costs the others at most one round, and a worker that falls
+behind answers fresh frames and counts the rest instead of building a queue seconds deep.
+One worker is deliberate: the deployment target is one core per stream; ``intra_op_threads``
+parallelises inside inference.
+
+Admission: an id that sent one message is *new* and competes only with other new ids for
+``max_new_vehicles`` places (and a few queue places and turns per round); an id seen twice is
+established (up to ``max_vehicles``), so a flood of one-message ids cannot lock real vehicles out.
+
+Bad input never stops the process: every refused message is counted under a
+:class:`DropReason` (per vehicle and process-wide, readable from the status queryables) and
+the last error text is kept. Memory is bounded: payload bytes, queue length, objects per
+frame, tracks per vehicle and vehicles are capped, and a vehicle silent for
+``idle_eviction_s`` is forgotten (its state, map and counters; process totals keep them).
+
+Frames that arrive before any map is known (no ``--map``, no ``<prefix>/<vehicle>/map`` yet)
+are accepted and answered with an empty prediction: the vehicle's history builds up so that
+predictions start with the first frame after the map arrives. They are counted as
+``frames_without_map``, and meanwhile the server asks ``<prefix>/<vehicle>/map`` for the map
+with a zenoh query, since a map published once before this process started is gone. A map
+message identical to the held one is ignored (publishers may repeat it); a different one
+replaces it from the next frame on, keeping the track history, at most once per
+``min_map_interval_s`` (a newer map waits for its turn, superseding any waiting one).
+"""
+
+from __future__ import annotations
+
+import enum
+import gc
+import json
+import logging
+import math
+import threading
+import time
+from collections import OrderedDict, deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+from google.protobuf.message import DecodeError
+
+from graphsim.runtime.apps.stream_queues import MessageKind, PutResult, QueuedMessage, VehicleQueues
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.common.timing import STAGES, StageTimes, percentiles
+from graphsim.runtime.inference.batching import predict_together
+from graphsim.runtime.inference.predictor import AcceptedFrame, FrameRejectedError, Predictor, StateConfig, VehicleState
+from graphsim.runtime.io.mcap_log import TOPIC_MAP, read_map
+from graphsim.runtime.io.zenoh_keys import (
+    CROSSING,
+    DEFAULT_STREAM_ENDPOINT,
+    MAP,
+    STATUS,
+    TRACKS,
+    ServerTiming,
+    ZenohSettings,
+    check_prefix,
+    declare_publisher,
+    open_session,
+    vehicle_key,
+    vehicle_of,
+)
+from graphsim.runtime.preprocessing.inputs import GraphInputs
+from graphsim.runtime.proto import pb
+
+log = logging.getLogger(__name__)
+
+
+class DropReason(enum.Enum):
+    """Why the stream dropped a message (keys of the status ``dropped`` mapping)."""
+
+    QUEUE_FULL = "queue_full"  # the worker was ``queue_size`` messages or ``max_queued_bytes`` behind
+    SHED = "shed"  # more than ``max_waiting_frames`` of the vehicle waited: its oldest was dropped unread
+    PAYLOAD_TOO_LARGE = "payload_too_large"  # more than ``max_payload_bytes``
+    MALFORMED = "malformed"  # undecodable, or a field fails validation (NaN, missing ego, ...)
+    OVERSIZED = "oversized"  # more than ``max_objects_per_frame`` objects
+    OUT_OF_ORDER = "out_of_order"  # timestamp before the vehicle's last accepted frame
+    DUPLICATE = "duplicate"  # timestamp equal to the vehicle's last accepted frame
+    BAD_MAP = "bad_map"  # a map message that does not decode or fails validation
+    INTERNAL_ERROR = "internal_error"  # an unexpected exception (logged with its traceback)
+
+
+class AnswerPolicy(enum.Enum):
+    """Which accepted frames get an answer when several of a vehicle wait."""
+
+    NEWEST = "newest"  # only the newest; the older ones feed the history and count as ``stale``
+    EVERY = "every"  # every one, oldest first (a vehicle's backlog delays its answers)
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """Settings of :class:`StreamServer` (load from JSON / YAML with ``configio.load_config``).
+
+    Attributes:
+        prefix: Key prefix; the server listens on ``<prefix>/*/tracks`` and ``<prefix>/*/map``.
+        zenoh: How to open the zenoh session.
+        max_payload_bytes: Larger samples are dropped in the zenoh callback, before any copy.
+        max_objects_per_frame: Frames with more objects (ego excluded) are dropped.
+        max_tracks_per_vehicle: Tracks held per vehicle; the least recently seen go first.
+        max_vehicles: Established vehicles (ones that sent two messages or more) held at once.
+        max_new_vehicles: Vehicles held that sent one message so far; a further newcomer takes
+            the place of the least recently seen of them, so a flood of one-message ids can
+            neither fill the table nor lock a real vehicle out.
+        idle_eviction_s: An established vehicle without messages for this long (wall clock)
+            is forgotten.
+        new_vehicle_idle_s: A vehicle that sent one message is forgotten after this long.
+        track_idle_timeout_s: A track unseen for this long (frame time) is forgotten.
+        restart_after_backward_s: A frame this much older than the vehicle's last one means
+            its publisher restarted (e.g. a replay started again): history is cleared and the
+            frame accepted. Smaller backward steps are dropped as ``out_of_order``.
+        map_query_interval_s: While a vehicle has no map, ask ``<prefix>/<vehicle>/map`` for one
+            (a zenoh get; ``graphsim replay`` answers it) at most this often. This recovers the
+            map a publisher sent once before this process (re)started.
+        min_map_interval_s: A vehicle's map changes at most this often (building one costs
+            milliseconds on the answer path); a newer map waits, replacing any waiting one
+            (``maps_superseded``). A vehicle's first map is used at once.
+        answer_policy: Answer only each vehicle's newest waiting frame (default) or every frame.
+        max_answer_age_ms: No answer is published later than this after its frame's arrival
+            (checked when the frame is taken and again before publishing; counted ``expired``,
+            the frame still feeds the history): an answer that late is worthless.
+        max_waiting_frames: Tracks frames waiting per vehicle; a newer one sheds the oldest (``shed``).
+        batch_inference: Run the frames of the vehicles served in one round through one
+            onnxruntime call instead of one call each. Off by default: every vehicle then waits
+            for the whole round's inference, and one vehicle's large graphs pad everyone's targets.
+        queue_size: Messages waiting for the worker; more are dropped as ``queue_full``.
+        max_queued_bytes: Payload bytes waiting for the worker; more are dropped as
+            ``queue_full`` (``queue_size`` full-size payloads alone could hold gigabytes).
+        latency_samples: Recent latencies kept per vehicle and process for the percentiles.
+        intra_op_threads: onnxruntime intra-op threads.
+        timing_attachment: Attach a :class:`~graphsim.runtime.io.zenoh_keys.ServerTiming` to every
+            answer (arrival, dequeue, compute-done and publish instants plus the stage times) so
+            a publisher on the same host can split its end-to-end latency (``graphsim bench``).
+    """
+
+    prefix: str = "graphsim"
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    max_payload_bytes: int = 4 << 20
+    max_objects_per_frame: int = 2000
+    max_tracks_per_vehicle: int = 4096
+    max_vehicles: int = 64
+    max_new_vehicles: int = 16
+    idle_eviction_s: float = 30.0
+    new_vehicle_idle_s: float = 2.0
+    track_idle_timeout_s: float = 2.0
+    restart_after_backward_s: float = 2.0
+    map_query_interval_s: float = 1.0
+    min_map_interval_s: float = 1.0
+    answer_policy: AnswerPolicy = AnswerPolicy.NEWEST
+    max_answer_age_ms: float = 500.0
+    max_waiting_frames: int = 4
+    batch_inference: bool = False
+    queue_size: int = 1024
+    max_queued_bytes: int = 64 << 20
+    latency_samples: int = 2048
+    intra_op_threads: int = 1
+    timing_attachment: bool = False
+
+    def __post_init__(self) -> None:
+        check_prefix(self.prefix)
+        for name in (
+            "max_payload_bytes",
+            "max_vehicles",
+            "max_new_vehicles",
+            "max_waiting_frames",
+            "queue_size",
+            "max_queued_bytes",
+            "latency_samples",
+            "intra_op_threads",
+        ):
+            if getattr(self, name) < 1:
+                raise GraphsimInputError(f"stream config field '{name}' must be >= 1, got {getattr(self, name)}")
+        for name in (
+            "idle_eviction_s",
+            "new_vehicle_idle_s",
+            "track_idle_timeout_s",
+            "restart_after_backward_s",
+            "map_query_interval_s",
+            "max_answer_age_ms",
+        ):
+            if not getattr(self, name) > 0:
+                raise GraphsimInputError(f"stream config field '{name}' must be > 0, got {getattr(self, name)}")
+        if not self.min_map_interval_s >= 0:
+            raise GraphsimInputError(
+                f"stream config field 'min_map_interval_s' must be >= 0, got {self.min_map_interval_s}"
+            )
+        if self.max_queued_bytes < self.max_payload_bytes:
+            raise GraphsimInputError(
+                f"stream config field 'max_queued_bytes' ({self.max_queued_bytes}) must be >= "
+                f"max_payload_bytes ({self.max_payload_bytes}) so a payload within the cap can be queued"
+            )
+        self.state_config()  # validates the per-vehicle caps
+
+    def state_config(self) -> StateConfig:
+        """The per-vehicle predictor state bounds."""
+        return StateConfig(
+            max_objects_per_frame=self.max_objects_per_frame,
+            max_tracks=self.max_tracks_per_vehicle,
+            idle_timeout_s=self.track_idle_timeout_s,
+            restart_after_backward_s=self.restart_after_backward_s,
+        )
+
+
+MAX_ERROR_CHARS = 500  # last_error is a hint for operators; a hostile payload must not bloat it
+# Vehicle ids whose messages are counted (least recently seen forgotten first): an id seen twice is
+# established, even if it was forgotten or refused in between, which one-message flood ids never are.
+_REMEMBERED_IDS = 4096
+# New vehicles (one message so far) served per round: the work a flood of fresh ids adds to a round.
+_NEW_VEHICLES_PER_ROUND = 2
+
+
+@dataclass
+class _Sighting:
+    """What is remembered of a vehicle id, held or not."""
+
+    messages: int = 0
+    refused: int = 0  # messages refused (queue_full) while it was not held
+    evicted_while_new: int = 0
+
+
+class Counters:
+    """Message counters and recent latencies of one vehicle or of the whole process."""
+
+    def __init__(self, latency_samples: int) -> None:
+        self.frames_received = 0
+        self.maps_received = 0
+        self.predictions_published = 0
+        self.frames_without_map = 0
+        self.restarts = 0
+        self.stale = 0
+        self.expired = 0
+        self.map_changes = 0
+        self.maps_superseded = 0
+        self.dropped: dict[DropReason, int] = {}
+        self.latency_ms: deque[float] = deque(maxlen=latency_samples)
+        self.stage_ms: dict[str, deque[float]] = {name: deque(maxlen=latency_samples) for name in STAGES}
+        self.last_error = ""
+
+    def drop(self, reason: DropReason, error: str = "") -> None:
+        """Count one dropped message."""
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
+        if error:
+            self.last_error = f"{reason.value}: {error}"[:MAX_ERROR_CHARS]
+
+    def record(self, latency_ms: float, times: StageTimes) -> None:
+        """Count one published prediction and its latency (arrival to publish) and stage times."""
+        self.predictions_published += 1
+        self.latency_ms.append(latency_ms)
+        for name in STAGES:
+            self.stage_ms[name].append(getattr(times, f"{name}_ms"))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready counters; latency percentiles are ``null`` before the first prediction."""
+        return {
+            "frames_received": self.frames_received,
+            "maps_received": self.maps_received,
+            "predictions_published": self.predictions_published,
+            "frames_without_map": self.frames_without_map,
+            "restarts": self.restarts,
+            "stale": self.stale,
+            "expired": self.expired,
+            "map_changes": self.map_changes,
+            "maps_superseded": self.maps_superseded,
+            "dropped": {r.value: n for r, n in sorted(self.dropped.items(), key=lambda kv: kv[0].value)},
+            "dropped_total": sum(self.dropped.values()),
+            "latency_ms": _percentiles(self.latency_ms),
+            "stage_ms": {name: _percentiles(samples) for name, samples in self.stage_ms.items()},
+            "last_error": self.last_error,
+        }
+
+
+def _percentiles(samples_ms: deque[float]) -> dict[str, float | int | None]:
+    """``{"p50", "p99", "samples"}`` of recent latencies, ms; ``None`` percentiles when empty (JSON null)."""
+    if not samples_ms:
+        return {"p50": None, "p99": None, "samples": 0}
+    pct = percentiles(np.asarray(samples_ms, dtype=np.float64))
+    return {"p50": pct.median, "p99": pct.p99, "samples": len(samples_ms)}
+
+
+class _Vehicle:
+    """Everything held for one vehicle; created on its first message."""
+
+    def __init__(
+        self, name: str, state: VehicleState, publisher: zenoh.Publisher, latency_samples: int, now_s: float
+    ) -> None:
+        self.name = name
+        self.state = state
+        self.publisher = publisher
+        self.counters = Counters(latency_samples)
+        self.map_bytes: bytes | None = None
+        self.decoder: Any = None  # the adapter's per-vehicle decoder (ROS 2), else None
+        self.last_seen_s = now_s
+        self.map_query_s = -math.inf  # when the map was last asked for
+        self.messages_seen = 0  # including those seen before it was last forgotten while new
+        self.evicted_while_new = 0  # times it was forgotten to make room for a newcomer
+        self.waiting_map: bytes | None = None  # a newer map held back by min_map_interval_s
+        self.map_changed_s = -math.inf  # when its own map was last set (-inf: never)
+
+    @property
+    def established(self) -> bool:
+        """Sent two messages or more (a one-message id may be a flood's)."""
+        return self.messages_seen >= 2
+
+
+@dataclass
+class _Job:
+    """One frame to answer in a round."""
+
+    vehicle: _Vehicle
+    message: QueuedMessage
+    accepted: AcceptedFrame
+    restarts_before: int
+    inputs: GraphInputs | None = None
+
+
+class StreamServer:
+    """The zenoh subscriber / publisher around per-vehicle :class:`VehicleState`.
+
+    Use :meth:`start` / :meth:`stop` or the context manager; :func:`serve` runs one until a
+    stop event (the CLI sets it on SIGINT / SIGTERM).
+
+    Args:
+        config: Stream settings.
+        predictor: The model, shared by all vehicles.
+        default_map: Lane map for vehicles that have not published one (``--map``).
+        adapter: Speaks another key layout and payload encoding instead of graphsim's (e.g.
+            :class:`~graphsim.runtime.ros2.rmw_zenoh.Ros2StreamAdapter`): its keys are subscribed,
+            each routed to a leaf and vehicle, its publishers answer, its decoders turn payloads
+            into frames. Queues, caps, counters and status stay the same.
+    """
+
+    def __init__(
+        self,
+        config: StreamConfig,
+        predictor: Predictor,
+        default_map: pb.LaneMap | None = None,
+        adapter: Any = None,
+    ) -> None:
+        self.config = config
+        self.adapter = adapter
+        self.predictor = predictor
+        self.default_map = default_map
+        self._default_map_bytes = None if default_map is None else default_map.SerializeToString(deterministic=True)
+        # Built once: every vehicle without a map of its own shares it.
+        self._default_preprocessor = None if default_map is None else VehicleState(predictor, default_map).preprocessor
+        self._state_config = config.state_config()
+        self._queues = VehicleQueues(
+            config.queue_size,
+            config.max_queued_bytes,
+            config.max_waiting_frames,
+            max_new_messages=config.max_new_vehicles,
+            new_per_round=_NEW_VEHICLES_PER_ROUND,
+        )
+        self._lock = threading.Lock()  # guards counters and the vehicle table
+        self._vehicles: dict[str, _Vehicle] = {}
+        self._sightings: OrderedDict[str, _Sighting] = OrderedDict()  # guarded by _lock
+        self._totals = Counters(config.latency_samples)
+        self._evicted = 0
+        self._evicted_new = 0
+        self._retired: list[_Vehicle] = []  # forgotten in this round; publishers undeclared after it
+        self._stop = threading.Event()
+        self._worker: threading.Thread | None = None
+        self._session: zenoh.Session | None = None
+        self._declared: list[Any] = []
+        self._started_s = time.monotonic()
+
+    # --- lifecycle ----------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Open the zenoh session, declare subscribers and queryables, start the worker.
+
+        Raises:
+            GraphsimInputError: The zenoh session cannot be opened.
+        """
+        if self._session is not None:
+            return
+        prefix = self.config.prefix
+        self._session = open_session(self.config.zenoh, default_listen=(DEFAULT_STREAM_ENDPOINT,))
+        self._started_s = time.monotonic()
+        self._stop.clear()
+        self._worker = threading.Thread(target=self._work, name="graphsim-stream-worker", daemon=True)
+        self._worker.start()
+        s = self._session
+        if self.adapter is None:
+            # REMOTE: this session's own crossing publications must not come back to it.
+            self._declared = [
+                s.declare_subscriber(f"{prefix}/*/*", self._on_input, allowed_origin=zenoh.Locality.REMOTE)
+            ]
+        else:  # the adapter's keys replace graphsim's inputs (its vehicles answer in its encoding)
+            self._declared = []
+            for key in self.adapter.subscriptions():
+                self._declared.append(
+                    s.declare_subscriber(key, self._on_adapter_input, allowed_origin=zenoh.Locality.REMOTE)
+                )
+            self._declared += self.adapter.declare_extras(s)
+        self._declared += [
+            s.declare_queryable(f"{prefix}/{STATUS}", self._on_process_status),
+            s.declare_queryable(f"{prefix}/*/{STATUS}", self._on_vehicle_status),
+        ]
+        keys = self.adapter.subscriptions() if self.adapter is not None else [f"{prefix}/*/{TRACKS}"]
+        log.info("graphsim-stream listening on %s (model %s)", ", ".join(keys), self.predictor.model_id)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Undeclare everything, stop the worker (messages still queued are discarded), close."""
+        if self._session is None:
+            return
+        for entity in self._declared:
+            entity.undeclare()
+        self._declared = []
+        self._stop.set()
+        if self._worker is not None:
+            self._worker.join(timeout_s)
+            self._worker = None
+        if self._queues.depth:
+            log.info("shutting down with %d queued messages unanswered", self._queues.depth)
+        with self._lock:
+            for v in self._vehicles.values():
+                v.publisher.undeclare()
+            self._vehicles.clear()
+        self._session.close()
+        self._session = None
+
+    def __enter__(self) -> StreamServer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # --- status -------------------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        """Process-wide status (what ``<prefix>/status`` replies, as a dict)."""
+        with self._lock:
+            out = self._totals.to_dict()
+            out.update(
+                prefix=self.config.prefix,
+                model_id=self.predictor.model_id,
+                uptime_s=time.monotonic() - self._started_s,
+                vehicles=len(self._vehicles),
+                vehicle_ids=sorted(self._vehicles),
+                new_vehicles=sum(not v.established for v in self._vehicles.values()),
+                tracks=sum(v.state.num_tracks for v in self._vehicles.values()),
+                evicted_vehicles=self._evicted,
+                evicted_new_vehicles=self._evicted_new,
+                queue_depth=self._queues.depth,
+                queue_size=self.config.queue_size,
+                queued_bytes=self._queues.queued_bytes,
+            )
+        return out
+
+    def vehicle_status(self, vehicle: str) -> dict[str, Any] | None:
+        """One vehicle's status (what ``<prefix>/<vehicle>/status`` replies), ``None`` if not held."""
+        with self._lock:
+            v = self._vehicles.get(vehicle)
+            if v is None:
+                return None
+            out = v.counters.to_dict()
+            out.update(
+                vehicle=vehicle,
+                tracks=v.state.num_tracks,
+                has_map=v.state.has_map,
+                map_waiting=v.waiting_map is not None,
+                last_timestamp_ns=v.state.last_timestamp_ns,
+                idle_s=time.monotonic() - v.last_seen_s,
+                established=v.established,
+                evicted_while_new=v.evicted_while_new,
+            )
+        return out
+
+    def _on_process_status(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, json.dumps(self.status()))
+
+    def _on_vehicle_status(self, query: zenoh.Query) -> None:
+        asked = zenoh.KeyExpr(str(query.key_expr))
+        with self._lock:
+            names = sorted(self._vehicles)
+        answered = False
+        for name in names:
+            key = vehicle_key(self.config.prefix, name, STATUS)
+            if asked.intersects(zenoh.KeyExpr(key)):
+                status = self.vehicle_status(name)
+                if status is not None:
+                    query.reply(key, json.dumps(status))
+                    answered = True
+        if not answered and "*" not in str(asked):
+            query.reply_err(json.dumps({"error": f"vehicle not held: {asked}"}))
+
+    # --- zenoh callbacks (zenoh threads: no decoding, no inference) --------------------------
+
+    def _on_input(self, sample: zenoh.Sample) -> None:
+        """Every sample under ``<prefix>/*/*``: tracks and maps go on, anything else is not ours."""
+        leaf = str(sample.key_expr).rsplit("/", 1)[-1]
+        if leaf in (TRACKS, MAP):
+            self._on_sample(sample, leaf)
+
+    def _on_adapter_input(self, sample: zenoh.Sample) -> None:
+        """A sample on one of the adapter's keys: routed by the adapter to a leaf and vehicle.
+
+        Tracks and maps are queued as usual. A side input (the ROS 2 ego) is handed to the adapter
+        at once on this zenoh thread: it arrives on another subscriber than the frames it must
+        precede, and queueing it could put it behind them.
+        """
+        route = self.adapter.route(str(sample.key_expr))
+        if route is None:
+            return
+        leaf, vehicle = route
+        if leaf in (TRACKS, MAP):
+            self._on_sample(sample, leaf, vehicle)
+            return
+        size = len(sample.payload)
+        if size > self.config.max_payload_bytes:
+            self._count_early_drop(
+                vehicle, None, DropReason.PAYLOAD_TOO_LARGE, f"{leaf} payload of {size} bytes exceeds max_payload_bytes"
+            )
+            return
+        try:
+            self.adapter.side_input(leaf, sample.payload.to_bytes())
+        except GraphsimInputError as exc:
+            self._count_early_drop(vehicle, None, DropReason.MALFORMED, f"vehicle '{vehicle}' {leaf}: {exc}")
+
+    def _on_sample(self, sample: zenoh.Sample, leaf: str, vehicle: str | None = None) -> None:
+        received_ns = time.monotonic_ns()
+        if vehicle is None:
+            vehicle = vehicle_of(self.config.prefix, str(sample.key_expr), leaf)
+        if vehicle is None:  # the subscription's wildcard guarantees the form; defensive only
+            return
+        self.offer(MessageKind(leaf), vehicle, sample.payload, received_ns)
+
+    def offer(self, kind: MessageKind, vehicle: str, payload: Any, received_ns: int) -> None:
+        """Queue one message from any transport thread (zenoh here; the one entry of the core).
+
+        Args:
+            kind: Tracks frame or lane map.
+            vehicle: The vehicle id.
+            payload: The raw protobuf bytes (``bytes`` or anything with ``len()`` and ``to_bytes()``,
+                which is called only when the size is within ``max_payload_bytes``).
+            received_ns: ``time.monotonic_ns()`` at arrival.
+        """
+        size = len(payload)
+        if size > self.config.max_payload_bytes:
+            self._count_early_drop(
+                vehicle,
+                kind,
+                DropReason.PAYLOAD_TOO_LARGE,
+                f"{kind.value} payload of {size} bytes exceeds max_payload_bytes {self.config.max_payload_bytes}",
+            )
+            return
+        data = payload if isinstance(payload, bytes) else payload.to_bytes()
+        with self._lock:
+            sighting = self._sightings.get(vehicle)
+            if sighting is None:
+                sighting = self._sightings[vehicle] = _Sighting()
+                if len(self._sightings) > _REMEMBERED_IDS:
+                    self._sightings.popitem(last=False)
+            else:
+                self._sightings.move_to_end(vehicle)
+            sighting.messages += 1
+            known = sighting.messages >= 2
+        result, shed = self._queues.put(QueuedMessage(kind, vehicle, data, received_ns), known=known)
+        if result is PutResult.FULL:
+            with self._lock:
+                if vehicle not in self._vehicles:
+                    sighting.refused += 1
+            self._count_early_drop(vehicle, kind, DropReason.QUEUE_FULL, "worker queue full")
+        elif shed is not None:
+            self._count_early_drop(
+                vehicle,
+                MessageKind.TRACKS,
+                DropReason.SHED,
+                f"more than max_waiting_frames {self.config.max_waiting_frames} frames waited; the oldest was dropped",
+            )
+
+    def _count_early_drop(self, vehicle: str, kind: MessageKind | None, reason: DropReason, error: str) -> None:
+        """Count a message dropped before it was queued (``kind`` None: a side input, no frame or map)."""
+        with self._lock:
+            targets = [self._totals]
+            v = self._vehicles.get(vehicle)
+            if v is not None:
+                targets.append(v.counters)
+            for c in targets:
+                if kind is MessageKind.TRACKS:
+                    c.frames_received += 1
+                elif kind is MessageKind.MAP:
+                    c.maps_received += 1
+                c.drop(reason, error)
+
+    # --- worker -------------------------------------------------------------------------------
+
+    def _work(self) -> None:
+        next_eviction_s = time.monotonic() + 0.5
+        every = self.config.answer_policy is AnswerPolicy.EVERY
+        while not self._stop.is_set():
+            served = self._queues.take_round(0.1, max_frames_per_vehicle=1 if every else None)
+            if served:
+                try:
+                    self._serve_round(served)
+                except Exception as exc:  # never let one round stop the stream
+                    log.exception("unexpected error in a round of %d vehicles", len(served))
+                    with self._lock:
+                        self._totals.drop(DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
+            now_s = time.monotonic()
+            self._apply_waiting_maps(now_s)
+            if now_s >= next_eviction_s:
+                self._evict_idle(now_s)
+                next_eviction_s = now_s + 0.5
+
+    def _serve_round(self, served: list[tuple[str, list[QueuedMessage]]]) -> None:
+        """Absorb every served vehicle's messages, then answer each one's newest fresh frame."""
+        # (wall, thread CPU) at dequeue, only for the timing attachment
+        dequeued = (time.monotonic_ns(), time.thread_time_ns()) if self.config.timing_attachment else None
+        jobs = []
+        for name, messages in served:
+            v = self._admit(name, len(messages))
+            try:
+                job = self._absorb(v, messages)
+            except Exception as exc:  # one vehicle's failure must not cost the others their answers
+                log.exception("unexpected error on vehicle '%s'", name)
+                self._count(v, DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
+                continue
+            if job is not None:
+                jobs.append(job)
+        try:
+            self._answer(jobs, dequeued)
+        finally:
+            with self._lock:
+                retired, self._retired = self._retired, []
+            for v in retired:
+                v.publisher.undeclare()
+
+    def _count(self, v: _Vehicle, reason: DropReason, error: str) -> None:
+        with self._lock:
+            for c in (self._totals, v.counters):
+                c.drop(reason, error)
+
+    def _admit(self, name: str, messages: int) -> _Vehicle:
+        """The vehicle's entry, created on first use; a newcomer may take a new vehicle's place."""
+        now_s = time.monotonic()
+        with self._lock:
+            v = self._vehicles.get(name)
+            if v is not None:
+                v.last_seen_s = now_s
+                v.messages_seen += messages
+                return v
+            sighting = self._sightings.get(name) or _Sighting(messages=messages)
+            established = sum(u.established for u in self._vehicles.values())
+            if sighting.messages < 2 or established >= self.config.max_vehicles:
+                new = [u for u in self._vehicles.values() if not u.established]
+                if len(new) >= self.config.max_new_vehicles:
+                    self._forget_new(min(new, key=lambda u: u.last_seen_s))
+            refused, sighting.refused = sighting.refused, 0
+        # Building the state (map validation) and declaring the publisher happen unlocked.
+        state = VehicleState(self.predictor, None, self._state_config)
+        if self._default_preprocessor is not None:
+            state.use_preprocessor(self._default_preprocessor)
+        if self.adapter is not None:
+            publisher = self.adapter.declare_publisher(self._session, name)
+        else:
+            publisher = declare_publisher(self._session, vehicle_key(self.config.prefix, name, CROSSING))
+        v = _Vehicle(name, state, publisher, self.config.latency_samples, now_s)
+        v.map_bytes = self._default_map_bytes
+        if self.adapter is not None:
+            v.decoder = self.adapter.vehicle_decoder()
+        v.messages_seen = max(sighting.messages, messages)
+        v.evicted_while_new = sighting.evicted_while_new
+        if refused:
+            v.counters.dropped[DropReason.QUEUE_FULL] = refused
+        with self._lock:
+            self._vehicles[name] = v
+        return v
+
+    def _forget_new(self, v: _Vehicle) -> None:
+        """Forget a vehicle that sent one message (called with the lock held)."""
+        del self._vehicles[v.name]
+        sighting = self._sightings.get(v.name)
+        if sighting is not None:
+            sighting.evicted_while_new += 1
+        self._evicted_new += 1
+        self._retired.append(v)  # its answer of this round may still be published
+
+    def _absorb(self, v: _Vehicle, messages: list[QueuedMessage]) -> _Job | None:
+        """Apply a vehicle's maps and feed its frames in arrival order; the job of its newest accepted frame.
+
+        Every accepted frame goes into the history (the windows of later frames need it); only the
+        newest is answered, and only if it waited at most ``max_answer_age_ms``.
+        """
+        job = None
+        for m in messages:
+            if m.kind is MessageKind.MAP:
+                self._take_map(v, m)
+                continue
+            with self._lock:
+                for c in (self._totals, v.counters):
+                    c.frames_received += 1
+            self._apply_waiting_map(v, time.monotonic())
+            restarts_before = v.state.restarts if job is None else job.restarts_before
+            try:
+                payload = m.payload if v.decoder is None else v.decoder.decode(m.payload)
+                accepted = v.state.accept_bytes(payload)
+            except FrameRejectedError as exc:
+                self._count(v, DropReason(exc.reason.value), f"vehicle '{v.name}': {exc}")
+                continue
+            if job is not None:  # a newer frame of the vehicle was accepted: the older one is not answered
+                self._count_skipped(v, stale=True)
+            job = _Job(v, m, accepted, restarts_before)
+        if job is not None and (time.monotonic_ns() - job.message.received_ns) / 1e6 > self.config.max_answer_age_ms:
+            self._count_skipped(v, stale=False)
+            self._add_restarts(v, job.restarts_before)
+            return None
+        return job
+
+    def _count_skipped(self, v: _Vehicle, *, stale: bool) -> None:
+        with self._lock:
+            for c in (self._totals, v.counters):
+                if stale:
+                    c.stale += 1
+                else:
+                    c.expired += 1
+
+    def _add_restarts(self, v: _Vehicle, restarts_before: int) -> None:
+        with self._lock:
+            for c in (self._totals, v.counters):
+                c.restarts += v.state.restarts - restarts_before
+
+    def _take_map(self, v: _Vehicle, m: QueuedMessage) -> None:
+        """A map message: ignored if it is the one held or waiting, else it waits for its turn."""
+        with self._lock:
+            for c in (self._totals, v.counters):
+                c.maps_received += 1
+            if m.payload in (v.map_bytes, v.waiting_map):
+                return
+            if v.waiting_map is not None:
+                for c in (self._totals, v.counters):
+                    c.maps_superseded += 1
+            v.waiting_map = m.payload
+        self._apply_waiting_map(v, time.monotonic())
+
+    def _apply_waiting_map(self, v: _Vehicle, now_s: float) -> None:
+        """Use the vehicle's waiting map if ``min_map_interval_s`` has passed since its last change."""
+        data = v.waiting_map
+        if data is None or now_s - v.map_changed_s < self.config.min_map_interval_s:
+            return
+        lane_map = pb.LaneMap()
+        try:
+            lane_map.ParseFromString(data)
+            v.state.set_map(lane_map)
+        except (DecodeError, GraphsimInputError) as exc:
+            v.waiting_map = None
+            self._count(v, DropReason.BAD_MAP, f"vehicle '{v.name}' map of {len(data)} bytes: {exc}")
+            return
+        with self._lock:  # status sees the map either waiting or changed, never neither
+            v.waiting_map = None
+            v.map_bytes = data
+            v.map_changed_s = now_s
+            for c in (self._totals, v.counters):
+                c.map_changes += 1
+
+    def _apply_waiting_maps(self, now_s: float) -> None:
+        """Maps held back by the interval are used once it has passed, even if no frame follows."""
+        with self._lock:
+            waiting = [v for v in self._vehicles.values() if v.waiting_map is not None]
+        for v in waiting:
+            self._apply_waiting_map(v, now_s)
+
+    def _answer(self, jobs: list[_Job], dequeued: tuple[int, int] | None) -> None:
+        """Preprocess every job, run inference (one call for all with ``batch_inference``), publish."""
+        ready = []
+        for job in jobs:
+            try:
+                job.inputs = job.vehicle.state.prepare(job.accepted)
+            except FrameRejectedError as exc:
+                self._count(job.vehicle, DropReason(exc.reason.value), f"vehicle '{job.vehicle.name}': {exc}")
+                self._add_restarts(job.vehicle, job.restarts_before)
+                continue
+            ready.append(job)
+        if self.config.batch_inference:
+            start = time.perf_counter()
+            all_probs = predict_together(self.predictor, [job.inputs for job in ready])
+            inference_ms = (time.perf_counter() - start) * 1e3
+            for job, probs in zip(ready, all_probs, strict=True):
+                job.vehicle.state.record_inference_ms(inference_ms)
+                self._publish(job, probs, dequeued)
+        else:
+            for job in ready:
+                start = time.perf_counter()
+                probs = predict_together(self.predictor, [job.inputs])[0]
+                job.vehicle.state.record_inference_ms((time.perf_counter() - start) * 1e3)
+                self._publish(job, probs, dequeued)
+
+    def _publish(self, job: _Job, probs: np.ndarray, dequeued: tuple[int, int] | None) -> None:
+        v, item = job.vehicle, job.message
+        _, answer = v.state.finish(job.accepted, job.inputs, probs)
+        if v.decoder is not None:
+            answer = v.decoder.encode(v.state, answer)
+        if (time.monotonic_ns() - item.received_ns) / 1e6 > self.config.max_answer_age_ms:
+            # Computing it took the frame past the bound: still no answer that late.
+            self._count_skipped(v, stale=False)
+            self._add_restarts(v, job.restarts_before)
+            return
+        if dequeued is not None:
+            dequeued_ns, dequeued_cpu_ns = dequeued
+            computed_ns = time.monotonic_ns()
+            compute_cpu_ms = (time.thread_time_ns() - dequeued_cpu_ns) / 1e6
+            t = v.state.last_timing
+            timing = ServerTiming(
+                item.received_ns,
+                dequeued_ns,
+                computed_ns,
+                time.monotonic_ns(),
+                t.decode_ms,
+                t.preprocess_ms,
+                t.inference_ms,
+                t.encode_ms,
+                compute_cpu_ms,
+            )
+            v.publisher.put(answer, attachment=timing.to_bytes())
+        else:
+            v.publisher.put(answer)
+        latency_ms = (time.monotonic_ns() - item.received_ns) / 1e6
+        if not v.state.has_map:
+            self._ask_for_map(v)
+        with self._lock:
+            for c in (self._totals, v.counters):
+                c.record(latency_ms, v.state.last_timing)
+                c.restarts += v.state.restarts - job.restarts_before
+                if not v.state.has_map:
+                    c.frames_without_map += 1
+
+    def _ask_for_map(self, v: _Vehicle) -> None:
+        """Query ``<prefix>/<vehicle>/map`` (non-blocking); a reply arrives like a map sample."""
+        now_s = time.monotonic()
+        if now_s - v.map_query_s < self.config.map_query_interval_s:
+            return
+        v.map_query_s = now_s
+        self._session.get(
+            vehicle_key(self.config.prefix, v.name, MAP),
+            lambda reply: None if reply.ok is None else self._on_sample(reply.ok, MAP),
+            timeout=self.config.map_query_interval_s,
+        )
+
+    def _evict_idle(self, now_s: float) -> None:
+        with self._lock:
+            idle = [
+                name
+                for name, v in self._vehicles.items()
+                if now_s - v.last_seen_s
+                > (self.config.idle_eviction_s if v.established else self.config.new_vehicle_idle_s)
+            ]
+            gone = [self._vehicles.pop(name) for name in idle]
+            self._evicted += len(gone)
+        for v in gone:
+            v.publisher.undeclare()
+            log.info("evicted idle vehicle '%s'", v.name)
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def load_map(path: str | Path) -> pb.LaneMap:
+    """Read a lane map from a serialised ``LaneMap`` protobuf file or an mcap log holding one.
+
+    Raises:
+        GraphsimInputError: The file is unreadable, does not decode, or holds no map / no lanes.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise GraphsimInputError(f"{path}: cannot open map ({exc.strerror})") from exc
+    if head == MCAP_MAGIC:
+        lane_map = read_map(path)
+        if lane_map is None:
+            raise GraphsimInputError(f"{path}: the log has no '{TOPIC_MAP}' LaneMap message")
+    else:
+        lane_map = pb.LaneMap()
+        try:
+            lane_map.ParseFromString(path.read_bytes())
+        except DecodeError as exc:
+            raise GraphsimInputError(f"{path}: neither an mcap log nor a LaneMap protobuf: {exc}") from exc
+    if not lane_map.lanes:
+        raise GraphsimInputError(f"{path}: the lane map has no lanes (field 'lanes')")
+    return lane_map
+
+
+def serve(server: StreamServer, stop: threading.Event, status_every_s: float = 0.0) -> None:
+    """Run ``server`` until ``stop`` is set, logging a status line every ``status_every_s`` (0: never).
+
+    After start-up the process's objects so far (modules, model, zenoh session) are frozen out of
+    the garbage collector: they live as long as the process, and a full collection that scanned
+    them would stall the frame it hits (7.9 ms measured for the ~32 000 start-up objects, against
+    < 0.01 ms once frozen).
+    """
+    server.start()
+    gc.collect()
+    gc.freeze()
+    try:
+        while not stop.wait(status_every_s if status_every_s > 0 else 0.5):
+            if status_every_s > 0:
+                log.info("%s", status_line(server.status()))
+    finally:
+        server.stop()
+
+
+def status_line(status: dict[str, Any]) -> str:
+    """One human-readable line of a process status."""
+    lat = status["latency_ms"]
+    p50 = "-" if lat["p50"] is None else f"{lat['p50']:.2f}"
+    p99 = "-" if lat["p99"] is None else f"{lat['p99']:.2f}"
+    return (
+        f"vehicles={status['vehicles']} tracks={status['tracks']} frames={status['frames_received']} "
+        f"published={status['predictions_published']} dropped={status['dropped_total']} "
+        f"latency_ms p50={p50} p99={p99} queue={status['queue_depth']}/{status['queue_size']}"
+    )

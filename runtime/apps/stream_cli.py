@@ -1,0 +1,202 @@
+"""``graphsim-stream``: the live zenoh subscriber (a thin wrapper over :mod:`graphsim.runtime.apps.stream`).
+
+Settings come from ``--config FILE`` (a :class:`~graphsim.runtime.apps.stream.StreamConfig` as
+JSON / YAML) with any flag given on the command line taking precedence. SIGINT and SIGTERM
+stop the server cleanly (exit code 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from types import FrameType
+from typing import Any
+
+from graphsim.runtime.common.configio import from_dict, load_config, to_dict
+from graphsim.runtime.io.zenoh_keys import ZenohMode
+
+# flag dest -> StreamConfig field (top level)
+_CONFIG_FLAGS = {
+    "max_payload_bytes": int,
+    "max_objects_per_frame": int,
+    "max_tracks_per_vehicle": int,
+    "max_vehicles": int,
+    "max_new_vehicles": int,
+    "idle_eviction_s": float,
+    "new_vehicle_idle_s": float,
+    "track_idle_timeout_s": float,
+    "restart_after_backward_s": float,
+    "map_query_interval_s": float,
+    "min_map_interval_s": float,
+    "max_answer_age_ms": float,
+    "max_waiting_frames": int,
+    "queue_size": int,
+    "max_queued_bytes": int,
+    "intra_op_threads": int,
+}
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """The zenoh session flags shared by ``graphsim-stream``, ``graphsim replay`` and the bench."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--prefix", help="key prefix (default graphsim)")
+    group.add_argument("--mode", choices=[m.value for m in ZenohMode], help="zenoh session mode (default peer)")
+    group.add_argument("--connect", action="append", metavar="ENDPOINT", help="endpoint to connect to (repeatable)")
+    group.add_argument("--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on (repeatable)")
+    group.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="zenoh JSON5 config file (TLS / mTLS, access control, ...); the flags here override its values",
+    )
+    scouting = group.add_mutually_exclusive_group()
+    scouting.add_argument(
+        "--multicast-scouting",
+        action="store_true",
+        default=None,
+        help="discover peers by UDP multicast on the local network (default: off, unless --zenoh-config turns it on)",
+    )
+    scouting.add_argument(
+        "--no-multicast-scouting",
+        dest="multicast_scouting",
+        action="store_false",
+        default=None,
+        help="do not discover peers by UDP multicast, even if --zenoh-config turns it on",
+    )
+    group.add_argument("--no-gossip", action="store_true", help="do not learn peers from peers")
+
+
+def zenoh_overrides(args: argparse.Namespace, base: dict[str, Any]) -> dict[str, Any]:
+    """``base`` (a ``ZenohSettings`` dict) with the zenoh flags that were given applied."""
+    out = dict(base)
+    if args.mode is not None:
+        out["mode"] = args.mode
+    if args.connect:
+        out["connect"] = list(args.connect)
+    if args.listen:
+        out["listen"] = list(args.listen)
+    if args.zenoh_config is not None:
+        out["config_file"] = args.zenoh_config
+    if args.multicast_scouting is not None:
+        out["multicast_scouting"] = args.multicast_scouting
+    if args.no_gossip:
+        out["gossip_scouting"] = False
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``graphsim-stream``."""
+    parser.add_argument("--config", metavar="FILE", help="StreamConfig JSON / YAML; flags override it")
+    parser.add_argument("--model", metavar="ONNX", help="ONNX file or shipped model (default | default-int8)")
+    parser.add_argument(
+        "--map", metavar="FILE", help="lane map for every vehicle: a LaneMap protobuf file or an mcap log holding one"
+    )
+    parser.add_argument(
+        "--status-every-s", type=float, default=0.0, metavar="S", help="log a status line every S seconds (0: never)"
+    )
+    parser.add_argument(
+        "--timing-attachment",
+        action="store_true",
+        help="attach the server-side timing of each frame to its answer (for latency benchmarks)",
+    )
+    parser.add_argument(
+        "--answer-policy",
+        choices=("newest", "every"),
+        help="answer only each vehicle's newest waiting frame (default) or every frame",
+    )
+    parser.add_argument(
+        "--batch-inference",
+        action="store_true",
+        help="one onnxruntime call per round of waiting vehicles instead of one per vehicle",
+    )
+    add_zenoh_arguments(parser)
+    ros2 = parser.add_argument_group("ROS 2 over rmw_zenoh (docs/ros2.md)")
+    ros2.add_argument(
+        "--ros2",
+        action="store_true",
+        help="subscribe Autoware TrackedObjects + Odometry on rmw_zenoh keys, publish "
+        "graphsim_msgs/CrossingPredictions (--map is then a Lanelet2 .osm)",
+    )
+    ros2.add_argument("--domain-id", type=int, default=0, metavar="N", help="ROS_DOMAIN_ID (default 0)")
+    ros2.add_argument("--ros2-tracks-topic", default=None, metavar="TOPIC", help="Autoware tracks topic")
+    ros2.add_argument("--ego-topic", default=None, metavar="TOPIC", help="nav_msgs/Odometry topic of the ego")
+    ros2.add_argument("--map-origin", metavar="LAT,LON[,ALT]", help="origin of a lat/lon Lanelet2 map")
+    ros2.add_argument(
+        "--exact-type-hash", action="store_true", help="subscribe only to the shipped definitions' RIHS01 hashes"
+    )
+    caps = parser.add_argument_group("caps and intervals (StreamConfig fields)")
+    for dest, kind in _CONFIG_FLAGS.items():
+        caps.add_argument(
+            "--" + dest.replace("_", "-"),
+            dest=dest,
+            type=kind,
+            metavar="S" if dest.endswith("_s") else "MS" if dest.endswith("_ms") else "N",
+        )
+
+
+def stream_config_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`StreamConfig` of a parsed command line."""
+    from graphsim.runtime.apps.stream import StreamConfig
+
+    base = to_dict(load_config(StreamConfig, args.config) if args.config else StreamConfig())
+    base["zenoh"] = zenoh_overrides(args, base["zenoh"])
+    if args.prefix is not None:
+        base["prefix"] = args.prefix
+    if args.timing_attachment:
+        base["timing_attachment"] = True
+    if args.answer_policy is not None:
+        base["answer_policy"] = args.answer_policy
+    if args.batch_inference:
+        base["batch_inference"] = True
+    for dest in _CONFIG_FLAGS:
+        if getattr(args, dest) is not None:
+            base[dest] = getattr(args, dest)
+    return from_dict(StreamConfig, base)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve until SIGINT / SIGTERM; 0 on a clean shutdown."""
+    from graphsim.runtime.apps.stream import StreamServer, load_map, serve
+    from graphsim.runtime.inference.predictor import Predictor
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s graphsim-stream %(levelname)s %(message)s")
+    config = stream_config_from_args(args)
+    predictor = Predictor(args.model, intra_op_threads=config.intra_op_threads)
+    adapter = None
+    if args.ros2:
+        from graphsim.runtime.ros2.stream_setup import ros2_adapter_and_map
+
+        adapter, default_map = ros2_adapter_and_map(args)
+    else:
+        default_map = None if args.map is None else load_map(args.map)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        logging.getLogger(__name__).info("received %s, shutting down", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    server = StreamServer(config, predictor, default_map, adapter)
+    serve(server, stop, status_every_s=args.status_every_s)
+    logging.getLogger(__name__).info("stopped cleanly")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``graphsim-stream``."""
+    from graphsim.runtime.apps.cli import run_module
+
+    return run_module(
+        "graphsim-stream",
+        __name__,
+        "Crossing predictions over zenoh: subscribe <prefix>/*/tracks, publish <prefix>/<vehicle>/crossing.",
+        sys.argv[1:] if argv is None else argv,
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(main())

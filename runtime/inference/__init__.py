@@ -1,0 +1,1 @@
+"""The onnxruntime predictor, its model metadata checks, and per-vehicle track history."""

@@ -1,0 +1,1 @@
+"""Bytes in and out: mcap logs, the zenoh key layout, Foxglove scene output. No model math."""

@@ -1,0 +1,450 @@
+"""Graph-SIM preprocessing (Sections III-C to III-F): a T-frame window to model inputs.
+
+One call prepares every target pedestrian of a window: clustering runs once per window and is
+shared, lane projections for all targets go through one batched query, and the per-target
+graphs are padded to a common node count with a mask. The same code runs in training and in
+the runtime, so a deployed model sees exactly the inputs it was trained on.
+
+Choices the paper leaves open are fields of :class:`~graphsim.runtime.preprocessing.config.PreprocessConfig`;
+the ones made here, in code, are:
+
+- Nodes (NOTES item 11): the target (node 0), the ego (node 1, with ``ego_always_node``), then
+  every pedestrian, vehicle or bicycle within ``node_radius_m`` of the target in any frame,
+  nearest first (minimum distance over the window, ties broken by track id so input order never
+  matters), at most ``max_nodes`` in all. ``OTHER`` objects (static clutter) are not nodes: the
+  paper's five feature sections have no place for them.
+- Speeds use the window's nominal frame rate (the runtime resamples input onto that grid); an
+  object absent in the previous frame has speed 0, like the paper's first frame.
+- An object absent in a frame has zero features and is isolated (1 on the diagonal).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+
+import numpy as np
+
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.lanes import LaneIndex
+from graphsim.runtime.preprocessing.clustering import cluster_window
+from graphsim.runtime.preprocessing.config import (
+    AdjacencyNorm,
+    DynamicsFrame,
+    EdgeWeights,
+    NodeFeatures,
+    PreprocessConfig,
+    RelativeXY,
+    SpeedMode,
+    TargetEdgeRule,
+)
+from graphsim.runtime.preprocessing.frames import frame_angles_rad, rotate_into_frame
+from graphsim.runtime.preprocessing.importance import target_importance
+from graphsim.runtime.preprocessing.inputs import GraphInputs
+from graphsim.runtime.preprocessing.tracks import Category, Frame, Window, window_from_frames
+from graphsim.runtime.proto import pb
+
+FEATURES_PER_SECTION = 7
+SECTION_TARGET, SECTION_EGO, SECTION_PEDESTRIAN, SECTION_VEHICLE, SECTION_BICYCLE = range(5)
+_PEDESTRIAN = int(Category.PEDESTRIAN)
+_INT16_MAX = int(np.iinfo(np.int16).max)
+_SECTION_OF_CATEGORY = np.array([-1, SECTION_PEDESTRIAN, SECTION_VEHICLE, SECTION_BICYCLE, -1], dtype=np.int64)
+
+
+def speeds_mps(xy_m: np.ndarray, present: np.ndarray, config: PreprocessConfig) -> np.ndarray:
+    """Eq. 1 speeds.
+
+    Args:
+        xy_m: (T, U, 2) positions, m.
+        present: (T, U) bool.
+        config: ``speed_mode`` and ``frame_rate_hz``.
+
+    Returns:
+        (T, U) speeds; 0 in the first frame and wherever the previous frame is missing.
+        ``SpeedMode.MPS``: displacement × frame rate (m/s); ``PAPER``: displacement / frame rate.
+    """
+    speed = np.zeros(present.shape)
+    step = xy_m[1:] - xy_m[:-1]  # what np.diff computes, on the contiguous array
+    dx, dy = step[..., 0], step[..., 1]
+    disp_m = np.sqrt(dx * dx + dy * dy)  # what np.linalg.norm computes, without its overhead
+    both = present[1:] & present[:-1]
+    factor = config.frame_rate_hz if config.speed_mode is SpeedMode.MPS else 1.0 / config.frame_rate_hz
+    speed[1:] = np.where(both, disp_m * factor, 0.0)
+    return speed
+
+
+def scale_relative_xy(dxy_m: np.ndarray, config: PreprocessConfig) -> np.ndarray:
+    """Eq. 7 applied to signed x, y offsets from the target (NOTES item 6)."""
+    d = config.d_thresh_m
+    if config.relative_xy is RelativeXY.SIGNED:
+        return np.minimum(np.maximum(dxy_m, -d), d) / d  # np.clip's values, without its Python wrapper
+    if config.relative_xy is RelativeXY.UNIT:
+        return (np.minimum(np.maximum(dxy_m, -d), d) + d) / (2 * d)
+    return np.minimum(dxy_m, d) / d
+
+
+def normalise_adjacency(adj: np.ndarray, norm: AdjacencyNorm) -> np.ndarray:
+    """NOTES item 10 on a stack of square matrices (..., N, N); float32 in, float32 out.
+
+    ``SYMMETRIC``: D^-1/2 A D^-1/2 on A as given (Graph-SIM's A has ones on its diagonal).
+    ``LAPLACIAN``: I - D^-1/2 A' D^-1/2 with A' = A without self loops, as networkx's
+    ``normalized_laplacian_matrix`` (Social-STGCNN); isolated nodes keep their diagonal of A.
+    """
+    adj = np.asarray(adj, dtype=np.float32)
+    if norm is AdjacencyNorm.NONE:
+        return adj
+    n = adj.shape[-1]
+    if norm is AdjacencyNorm.LAPLACIAN:
+        eye = np.eye(n, dtype=bool)
+        off = np.where(eye, np.float32(0), adj)
+        deg = off.sum(-1)
+        inv = np.where(deg > 0, 1.0 / np.sqrt(np.where(deg > 0, deg, 1.0)), 0.0).astype(np.float32)
+        lap = -off * inv[..., :, None] * inv[..., None, :]
+        diag = np.where(deg > 0, 1.0, np.diagonal(adj, axis1=-2, axis2=-1))
+        return (lap + eye * diag[..., :, None]).astype(np.float32)
+    deg = adj @ np.ones(n, dtype=np.float32)  # a matmul beats sum(-1) on short rows
+    inv = np.where(deg > 0, 1.0 / np.sqrt(np.where(deg > 0, deg, 1.0)), 0.0).astype(np.float32)
+    out = adj * inv[..., :, None]
+    out *= inv[..., None, :]
+    return out
+
+
+def _track_rank(track_ids: Sequence[str]) -> np.ndarray:
+    """(U,) rank of each track id in sorted order: an input-order-free tie breaker."""
+    # Python's sort of the ids beats an argsort of an object array (ids are unique: no ties)
+    order = sorted(range(len(track_ids)), key=track_ids.__getitem__)
+    rank = np.empty(len(track_ids), dtype=np.int64)
+    rank[order] = np.arange(len(track_ids))
+    return rank
+
+
+class Preprocessor:
+    """Prepares Graph-SIM model inputs for the target pedestrians of a window.
+
+    Args:
+        lane_map: The lane map; its spatial index is built once here.
+        config: Preprocessing parameters.
+    """
+
+    def __init__(self, lane_map: pb.LaneMap, config: PreprocessConfig | None = None) -> None:
+        self.config = config or PreprocessConfig()
+        self.lanes = LaneIndex.from_proto(lane_map)
+        # now rather than on the first window
+        self.lanes.prepare_corridors(self.config.d_thresh_m)
+        self.lanes.prepare_lane_search(self.config.lane_search_radius_m)
+
+    def prepare_frames(self, frames: Sequence[Frame], targets: Sequence[str] | None = None) -> GraphInputs:
+        """Align ``frames`` (exactly T, in time order) and :meth:`prepare` them."""
+        return self.prepare(window_from_frames(frames, min_frames=self.config.window_frames), targets)
+
+    def select_targets(self, window: Window, targets: Sequence[str] | None) -> np.ndarray:
+        """Column indices of the target pedestrians.
+
+        ``None`` selects every pedestrian observed in all T frames, in track-id order.
+
+        Raises:
+            GraphsimInputError: A requested target is unknown, not a pedestrian, or not observed
+                in every frame of the window.
+        """
+        is_ped = window.category == _PEDESTRIAN  # an int: comparing with the IntEnum member is slower
+        full = window.present.all(axis=0)
+        if targets is None:
+            candidate = is_ped & full
+            candidate[0] = False  # the ego is never a target
+            cols = candidate.nonzero()[0].tolist()
+            return np.array(sorted(cols, key=window.track_ids.__getitem__), dtype=np.int64)
+        column = {tid: i for i, tid in enumerate(window.track_ids)}
+        out = []
+        for tid in targets:
+            col = column.get(tid)
+            if col is None or col == 0:
+                raise GraphsimInputError(f"target track '{tid}' is not in the window")
+            if not is_ped[col]:
+                raise GraphsimInputError(f"target track '{tid}' is not a pedestrian (category {window.category[col]})")
+            if not full[col]:
+                raise GraphsimInputError(
+                    f"target track '{tid}' is observed in {int(window.present[:, col].sum())} of "
+                    f"{window.num_frames} frames; a target needs all of them"
+                )
+            out.append(col)
+        return np.asarray(out, dtype=np.int64)
+
+    def prepare(self, window: Window, targets: Sequence[str] | None = None) -> GraphInputs:
+        """Model inputs for the targets of ``window``.
+
+        Args:
+            window: Exactly ``config.window_frames`` frames (column 0 the ego).
+            targets: Target pedestrian track ids; ``None`` for every pedestrian observed in all
+                frames. A window without such pedestrians gives zero targets.
+
+        Returns:
+            The padded arrays of :class:`~graphsim.runtime.preprocessing.inputs.GraphInputs`.
+        """
+        cfg = self.config
+        t_frames = cfg.window_frames
+        if window.num_frames != t_frames:
+            raise GraphsimInputError(f"window has {window.num_frames} frames, the model needs {t_frames}")
+        tgt = self.select_targets(window, targets)
+        if len(tgt) == 0:
+            return _empty_inputs(cfg)
+
+        speed = speeds_mps(window.xy_m, window.present, cfg)
+        t_frames, u = window.present.shape
+        p = len(tgt)
+        # Offsets of every object from every target, (2, P, T, U) x and y planes: node selection
+        # needs them all, the nodes' offsets and distances are gathered from them.
+        planes_m = window.xy_m.transpose(2, 0, 1)  # (2, T, U)
+        off = planes_m[:, None] - planes_m.take(tgt, axis=2).transpose(0, 2, 1)[..., None]
+        dist2 = off[0] * off[0]
+        dist2 += off[1] * off[1]
+        idx, valid = self._select_nodes(window, dist2, tgt)  # (P, N)
+        safe = np.where(valid, idx, 0)
+        # (P, T, N) layout throughout, so the outputs need no transpose: arrays are gathered
+        # through one flat index into a C-contiguous block
+        flat = np.arange(0, t_frames * u, u)[:, None] + safe[:, None, :]  # into (T, U)
+        by_target = flat + np.arange(0, p * t_frames * u, t_frames * u)[:, None, None]  # into (P, T, U)
+        # ndarray.take, not np.take: the function's Python wrapper costs as much as a small gather
+        present = window.present.take(flat) & valid[:, None, :]
+        rel_m = off.reshape(2, -1).take(by_target, axis=1)  # (2, P, T, N)
+        dist = np.sqrt(dist2.take(by_target))  # (P, T, N)
+        angle = frame_angles_rad(window, tgt, cfg.feature_frame)
+        if angle is not None:
+            rel_m = rotate_into_frame(rel_m, angle)
+
+        nodes = self._node_features(window, speed, safe, valid, flat, present, rel_m)
+        if cfg.edge_weights is EdgeWeights.IMPORTANCE:
+            labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)
+            adj = self._importance_adjacency(window, labels, tgt, safe, flat, present, dist)
+        else:
+            adj = normalise_adjacency(self._inverse_distance_adjacency(present, dist), cfg.adjacency_norm)
+
+        ped_dyn, ego_dyn = self._dynamics(window, tgt, angle)
+        tids = window.track_ids
+        return GraphInputs(
+            target_track_ids=tuple(tids[c] for c in tgt.tolist()),
+            nodes=nodes,
+            adjacency=adj,
+            node_mask=valid.astype(np.float32),
+            ped_dynamics=ped_dyn,
+            ego_dynamics=ego_dyn,
+            node_columns=np.where(valid, idx, -1),
+            window_track_ids=tids,
+        )
+
+    def _select_nodes(self, window: Window, dist2: np.ndarray, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Node columns per target, (P, N) int64, and their validity mask (P, N) bool, from the
+        squared distances (P, T, U) of every object to every target, m²."""
+        cfg = self.config
+        p = len(tgt)
+        # sqrt is monotonic and correctly rounded: the root of the minimum is the minimum of the roots
+        d = np.sqrt(np.where(window.present, dist2, np.inf).min(axis=1))  # (P, U)
+        eligible = _SECTION_OF_CATEGORY[window.category] >= 0
+        key = np.where(eligible[None, :] & (d <= cfg.node_radius_m), d, np.inf)
+        if cfg.ego_always_node:
+            key[:, 0] = -1.0
+        key[np.arange(p), tgt] = -2.0
+        # key, then track id. Equal finite keys (objects at exactly the same distance) are rare, so
+        # sort by key alone and redo the sort with the columns in track-id order only if there are any.
+        order = key.argsort(axis=-1, kind="stable")
+        u = key.shape[1]
+        sorted_key = key.take(order + np.arange(0, p * u, u)[:, None])
+        if ((sorted_key[:, 1:] == sorted_key[:, :-1]) & np.isfinite(sorted_key[:, 1:])).any():
+            by_id = np.argsort(_track_rank(window.track_ids))
+            order = by_id[np.argsort(key[:, by_id], axis=-1, kind="stable")]
+        count = np.isfinite(key).sum(axis=1)  # finite keys sort first
+        n = int(min(cfg.max_nodes, count.max()))
+        return np.ascontiguousarray(order[:, :n]), np.arange(n) < count[:, None]
+
+    def _node_features(
+        self,
+        window: Window,
+        speed: np.ndarray,
+        safe: np.ndarray,
+        valid: np.ndarray,
+        flat: np.ndarray,
+        present: np.ndarray,
+        rel_m: np.ndarray,
+    ) -> np.ndarray:
+        """(P, T, N, Q) float32 node features (Section III-D); zero where absent or padded.
+
+        ``flat`` (P, T, N) indexes the flattened (T, U) arrays; ``rel_m`` (2, P, T, N) holds the x
+        and y offsets from the target, m.
+        """
+        cfg = self.config
+        rel_scaled = scale_relative_xy(rel_m, cfg).astype(np.float32)
+        rel_scaled *= present
+        if cfg.node_features is NodeFeatures.LOCATION:
+            return np.stack([rel_scaled[0], rel_scaled[1]], axis=-1)
+        p, t_frames, n = present.shape
+        q = cfg.num_node_features
+        # Everything but x, y depends on the object alone: one gather of per-object rows (with
+        # each object's 7 values already in its section) builds all targets' nodes; padded nodes
+        # take the zero row after the last object.
+        table, section = _object_rows(window, speed, cfg)
+        out = table.take(np.where(valid[:, None, :], flat, table.shape[0] - 1), axis=0)  # (P, T, N, Q)
+        target = out[:, :, 0]
+        target[:, :, :FEATURES_PER_SECTION] = target[:, :, _PEDESTRIAN_COLUMNS]
+        target[:, :, _PEDESTRIAN_COLUMNS] = 0.0
+        node_section = section[safe]  # (P, N)
+        node_section[:, 0] = SECTION_TARGET
+        x_at = (
+            _row_starts(p * t_frames * n, q).reshape(p, t_frames, n)
+            + (node_section * FEATURES_PER_SECTION + 2)[:, None, :]
+        )
+        flat_out = out.reshape(-1)
+        flat_out[x_at] = rel_scaled[0]  # fancy assignment: several times faster than np.put
+        x_at += 1
+        flat_out[x_at] = rel_scaled[1]
+        return out
+
+    def _importance_adjacency(
+        self,
+        window: Window,
+        labels: np.ndarray,
+        tgt: np.ndarray,
+        safe: np.ndarray,
+        flat: np.ndarray,
+        present: np.ndarray,
+        dist: np.ndarray,
+    ) -> np.ndarray:
+        """(P, T, N, N) float32 A = (1 - B) ⊙ (1 - D), absent and padded nodes isolated, normalised
+        by ``config.adjacency_norm``.
+
+        Between non-target nodes A is 1 within a cluster and 0 otherwise; the diagonal is 1.
+        """
+        cfg = self.config
+        n = present.shape[-1]
+        # absent / padded nodes get a label of their own, so they only match themselves
+        lab = np.where(present, labels.take(flat), -1 - np.arange(n))  # (P, T, N) in [-N, 2U)
+        # narrow labels: the (P, T, N, N) comparison below is memory-bound
+        dtype = np.int16 if 2 * len(window.track_ids) + n < _INT16_MAX else np.int32
+        narrow = lab.astype(dtype)
+        p, t_frames = present.shape[:2]
+        # (P, T, N, N) 1.0 where two nodes share a cluster: the comparison writes float32 directly
+        # (no bool mask to convert), and the normalisation below scales it in place
+        out = np.empty((p, t_frames, n, n), dtype=np.float32)
+        np.equal(narrow[..., :, None], narrow[..., None, :], out=out)
+
+        b0 = target_importance(self.lanes, window, tgt, safe, flat, dist, cfg)  # (P, T, N)
+        w0 = (1.0 - b0) * (1.0 - np.minimum(dist, cfg.d_thresh_m) / cfg.d_thresh_m)
+        if cfg.target_edge_rule is TargetEdgeRule.CLUSTER:
+            w0 = np.where(narrow[..., :1] == narrow, 1.0, w0)
+        w0 = np.where(present, w0, 0.0).astype(np.float32)
+        w0[..., 0] = 1.0
+        if cfg.adjacency_norm is not AdjacencyNorm.SYMMETRIC:
+            out[..., 0, :] = w0
+            out[..., :, 0] = w0
+            return normalise_adjacency(out, cfg.adjacency_norm)
+        # D^-1/2 A D^-1/2 without materialising A: a non-target row's degree is its cluster size
+        # among nodes 1.. (itself included, so >= 1) plus its target edge; the target's is sum(w0).
+        span = 2 * len(window.track_ids) + n  # labels lie in [-N, 2U)
+        key = np.arange(0, p * t_frames * span, span).reshape(p, t_frames, 1) + (lab + n)  # (P, T, N)
+        size = np.bincount(key[..., 1:].ravel(), minlength=p * t_frames * span)[key]
+        deg = np.add(size, w0, dtype=np.float32, casting="unsafe")  # size.astype(np.float32) + w0
+        deg[..., 0] = w0.sum(-1)
+        inv = np.float32(1.0) / np.sqrt(deg)
+        # inv_i * inv_j inside a cluster, 0 elsewhere (the same float32 product in either order)
+        out *= inv[..., :, None]
+        out *= inv[..., None, :]
+        # the target's row and column: (w0 * inv_row) * inv_col, the order normalise_adjacency uses
+        out[..., 0, :] = (w0 * inv[..., :1]) * inv
+        out[..., :, 0] = (w0 * inv) * inv[..., :1]
+        return out
+
+    def _inverse_distance_adjacency(self, present: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """(P, T, N, N) float32 Social-STGCNN star graph: 1 / ||l_0 - l_i|| on the target's edges.
+
+        No self loops, except the paper's 1 on the diagonal of absent and padded nodes.
+        """
+        p, t_frames, n = present.shape
+        w = np.where(present & (dist > 0), 1.0 / np.where(dist > 0, dist, 1.0), 0.0).astype(np.float32)
+        w[..., 0] = 0.0
+        adj = np.zeros((p, t_frames, n, n), dtype=np.float32)
+        adj[..., 0, :] = w
+        adj[..., :, 0] = w
+        diag = np.einsum("...ii->...i", adj)
+        diag[...] = ~present
+        return adj
+
+    def _dynamics(self, window: Window, tgt: np.ndarray, angle_rad: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """(P, T, 4) float32 target and ego [x, y, vx, vy] (Section III-F, NOTES item 9), in map
+        axes or, with ``angle_rad`` (P,), in each target's rotated frame."""
+        cfg = self.config
+        ped = window.xy_m.take(tgt, axis=1)  # (T, P, 2)
+        ego = window.xy_m[:, 0]  # (T, 2), the same for every target
+        if cfg.dynamics_frame is DynamicsFrame.GLOBAL:
+            origin = np.zeros((len(tgt), 2))
+            vscale = cfg.velocity_scale
+        else:
+            origin = ped[-1]  # (P, 2)
+            vscale = cfg.frame_rate_hz
+        ped_dyn = np.zeros((len(tgt), window.num_frames, 4), dtype=np.float32)  # velocity 0 in the first frame
+        ego_dyn = np.zeros_like(ped_dyn)
+        ped_pos = ped - origin  # (T, P, 2) float64
+        ped_vel = (ped[1:] - ped[:-1]) * vscale  # (T - 1, P, 2)
+        ego_pos = ego[:, None, :] - origin  # (T, P, 2)
+        ego_vel = np.broadcast_to(((ego[1:] - ego[:-1]) * vscale)[:, None, :], ped_vel.shape)
+        if angle_rad is not None:  # rotate in float64, before the float32 cast
+            ped_pos, ped_vel, ego_pos, ego_vel = (
+                rotate_into_frame(v.transpose(2, 1, 0), angle_rad).transpose(2, 1, 0)
+                for v in (ped_pos, ped_vel, ego_pos, ego_vel)
+            )
+        # float32 casts on assignment, after the float64 arithmetic
+        ped_dyn[..., :2] = ped_pos.transpose(1, 0, 2)
+        ped_dyn[:, 1:, 2:] = ped_vel.transpose(1, 0, 2)
+        ego_dyn[..., :2] = ego_pos.transpose(1, 0, 2)
+        ego_dyn[:, 1:, 2:] = ego_vel.transpose(1, 0, 2)
+        return ped_dyn, ego_dyn
+
+
+_PEDESTRIAN_COLUMNS = slice(SECTION_PEDESTRIAN * FEATURES_PER_SECTION, (SECTION_PEDESTRIAN + 1) * FEATURES_PER_SECTION)
+
+
+def _object_rows(window: Window, speed: np.ndarray, config: PreprocessConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per-object node feature rows, x and y left 0, and each object's section.
+
+    Returns:
+        ``(T * U + 1, Q)`` float32 rows, row ``t * U + u`` the object in frame t (0 where absent),
+        the last row 0; and ``(U,)`` int64 sections (the ego column ``SECTION_EGO``).
+    """
+    t_frames, u = window.present.shape
+    category = window.category
+    thr = config.speed_threshold_mps
+    class_thr = np.array([np.inf, thr.pedestrian, thr.vehicle, thr.bicycle, np.inf])[category]
+    moving = speed >= class_thr
+    sc = config.scales
+    # the float32 casts happen on assignment, after the float64 arithmetic
+    values = np.empty((t_frames, u, FEATURES_PER_SECTION), dtype=np.float32)
+    values[..., 0] = ~moving
+    values[..., 1] = moving
+    values[..., 2:4] = 0.0
+    values[..., 4] = speed / sc.speed_mps
+    values[..., 5] = window.size_m[..., 0] / sc.length_m
+    values[..., 6] = window.size_m[..., 1] / sc.width_m
+    values *= window.present[..., None]
+    section = np.maximum(_SECTION_OF_CATEGORY[category], 0)  # OTHER objects are never nodes
+    section[0] = SECTION_EGO
+    table = np.zeros((t_frames * u + 1, 5 * FEATURES_PER_SECTION), dtype=np.float32)
+    table[:-1].reshape(t_frames, u, 5, FEATURES_PER_SECTION)[:, np.arange(u), section] = values
+    return table, section
+
+
+@functools.lru_cache(maxsize=16)
+def _row_starts(rows: int, width: int) -> np.ndarray:
+    """(rows,) read-only flat offsets of the rows of a (rows, width) array."""
+    starts = np.arange(0, rows * width, width)
+    starts.flags.writeable = False
+    return starts
+
+
+def _empty_inputs(cfg: PreprocessConfig) -> GraphInputs:
+    t, q = cfg.window_frames, cfg.num_node_features
+    z = np.zeros
+    return GraphInputs(
+        target_track_ids=(),
+        nodes=z((0, t, 0, q), np.float32),
+        adjacency=z((0, t, 0, 0), np.float32),
+        node_mask=z((0, 0), np.float32),
+        ped_dynamics=z((0, t, 4), np.float32),
+        ego_dynamics=z((0, t, 4), np.float32),
+    )

@@ -1,0 +1,169 @@
+"""graphsim-stream --ros2 and graphsim replay --ros2 over real zenoh sessions on loopback."""
+
+import json
+import struct
+import threading
+from pathlib import Path
+
+import pytest
+from mcap_ros2._dynamic import generate_dynamic
+
+from graphsim.runtime.apps.annotate import annotate_file
+from graphsim.runtime.apps.cli import main
+from graphsim.runtime.apps.stream import AnswerPolicy, StreamConfig, StreamServer
+from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, iter_tracks, read_map
+from graphsim.runtime.io.zenoh_keys import open_session
+from graphsim.runtime.ros2 import types
+from graphsim.runtime.ros2.lanelet2 import read_lanelet2
+from graphsim.runtime.ros2.options import TOPIC_ROS2_CROSSING
+from graphsim.runtime.ros2.rmw_zenoh import Ros2StreamAdapter, Ros2StreamOptions, topic_key
+from tests.runtime.ros2.helpers import ODOM, TRACKS, odometry_dict, ros2_ids, same_scene, tracked_objects_dict
+from tests.runtime.zenoh_helpers import free_tcp_port, loopback_settings, status, wait_until
+
+DEMO = Path(__file__).resolve().parents[3] / "runtime" / "data" / "demo.mcap"
+PREDICTIONS_KEY = topic_key(
+    0, TOPIC_ROS2_CROSSING, types.CROSSING_PREDICTIONS, types.type_hash(types.CROSSING_PREDICTIONS)
+)
+
+
+@pytest.fixture(scope="module")
+def predictor():
+    return Predictor()
+
+
+class RosListener:
+    """A second loopback session: subscribes the predictions' rmw_zenoh key, decodes from the msgdef."""
+
+    def __init__(self, port: int) -> None:
+        self.session = open_session(loopback_settings(port, listen=False))
+        self.decode = generate_dynamic(types.CROSSING_PREDICTIONS, types.msgdef(types.CROSSING_PREDICTIONS))[
+            types.CROSSING_PREDICTIONS
+        ]
+        self.lock = threading.Lock()
+        self.answers: list = []
+        self.attachments: list[bytes] = []
+        self.sub = self.session.declare_subscriber(PREDICTIONS_KEY, self._on)
+
+    def _on(self, sample) -> None:
+        with self.lock:
+            self.answers.append(self.decode(sample.payload.to_bytes()))
+            self.attachments.append(sample.attachment.to_bytes())
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predictor, capsys):
+    frames = list(iter_tracks(DEMO))[:40]
+    log, bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
+    annotate_file(log, tmp_path / "v1.mcap", predictor=predictor)
+    from graphsim.runtime.io.mcap_log import iter_log
+
+    expected = {
+        m.message.timestamp_ns: {p.track_id: p.probability for p in m.message.pedestrians}
+        for m in iter_log(tmp_path / "v1.mcap", topics=[TOPIC_CROSSING])
+    }
+    port = free_tcp_port()
+    adapter = Ros2StreamAdapter(Ros2StreamOptions())
+    server = StreamServer(
+        # every frame answered, as annotate answers them: a 20x replay outruns newest-only answers,
+        # the waiting-frame cap and the freshness bound, which this comparison is not about
+        StreamConfig(
+            zenoh=loopback_settings(port, listen=True),
+            answer_policy=AnswerPolicy.EVERY,
+            max_waiting_frames=64,
+            max_answer_age_ms=600_000.0,
+        ),
+        predictor,
+        read_lanelet2(osm),
+        adapter,
+    )
+    server.start()
+    listener = RosListener(port)
+    try:
+        assert wait_until(lambda: status(listener.session, "graphsim/status") is not None)
+        tokens = [str(r.ok.key_expr) for r in listener.session.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok]
+        zid = str(server._session.info.zid())
+        assert f"@ros2_lv/0/{zid}/0/0/NN/%/%/graphsim_stream" in tokens
+        tracks_token = (
+            f"@ros2_lv/0/{zid}/0/1/MS/%/%/graphsim_stream/%perception%object_recognition%tracking%objects/"
+            f"autoware_perception_msgs::msg::dds_::TrackedObjects_/{types.type_hash(types.TRACKED_OBJECTS)}/::,:,:,:,,"
+        )
+        assert tracks_token in tokens
+        connect = ["--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--no-gossip"]
+        assert main(["replay", str(bag), "--ros2", "--speed", "20", "--no-progress", *connect]) == 0
+        summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert summary["frames"] == 40 and summary["ego_messages"] == 40 and summary["subscriber_matched"]
+        assert wait_until(lambda: len(listener.answers) == 40)
+        s = status(listener.session, "graphsim/status")
+        assert s["frames_received"] == 40 and s["predictions_published"] == 40 and s["dropped_total"] == 0
+        tokens = [str(r.ok.key_expr) for r in listener.session.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok]
+        assert any(
+            t.startswith(f"@ros2_lv/0/{zid}/0/") and "/MP/%/%/graphsim_stream/%graphsim%crossing/" in t for t in tokens
+        )
+    finally:
+        listener.close()
+        server.stop()
+    got = {
+        a.header.stamp.sec * 1_000_000_000 + a.header.stamp.nanosec: {
+            bytes(p.object_id.uuid).hex(): p.probability for p in a.pedestrians
+        }
+        for a in listener.answers
+    }
+    assert got.keys() == expected.keys()
+    for stamp, probs in expected.items():
+        assert got[stamp].keys() == probs.keys(), (stamp, set(got[stamp]) ^ set(probs), len(got[stamp]), len(probs))
+        assert got[stamp] == pytest.approx(probs, abs=1e-5)
+    assert sum(len(p) for p in expected.values()) > 50
+    sequences = [struct.unpack_from("<q", a)[0] for a in listener.attachments]
+    assert sorted(sequences) == list(range(1, 41))
+    assert all(len(a) == 8 + 8 + 1 + 16 and a[16] == 16 for a in listener.attachments)
+
+
+def test_bad_ros2_payloads_are_counted_and_the_stream_goes_on(tmp_path, predictor):
+    frames = ros2_ids(list(iter_tracks(DEMO))[:12])
+    _log, _bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    enc_t = serialize_dynamic(types.TRACKED_OBJECTS, types.msgdef(types.TRACKED_OBJECTS))[types.TRACKED_OBJECTS]
+    enc_o = serialize_dynamic(types.ODOMETRY, types.msgdef(types.ODOMETRY))[types.ODOMETRY]
+    port = free_tcp_port()
+    adapter = Ros2StreamAdapter(Ros2StreamOptions())
+    # every frame answered: the burst below is about counting bad payloads, not newest-only answers
+    config = StreamConfig(
+        zenoh=loopback_settings(port, listen=True),
+        answer_policy=AnswerPolicy.EVERY,
+        max_waiting_frames=64,
+        max_answer_age_ms=600_000.0,
+    )
+    server = StreamServer(config, predictor, read_lanelet2(osm), adapter)
+    server.start()
+    listener = RosListener(port)
+    try:
+        assert wait_until(lambda: status(listener.session, "graphsim/status") is not None)
+        s = listener.session
+        h = types.type_hash
+        tracks_pub = s.declare_publisher(topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
+        odom_pub = s.declare_publisher(topic_key(0, ODOM, types.ODOMETRY, h(types.ODOMETRY)))
+        assert wait_until(lambda: tracks_pub.matching_status.matching and odom_pub.matching_status.matching)
+        tracks_pub.put(enc_t(tracked_objects_dict(frames[0])))  # no ego at all: malformed after the ego wait
+        assert wait_until(lambda: status(s, "graphsim/status")["dropped_total"] == 1)
+        for i, fr in enumerate(frames[1:], start=1):
+            odom_pub.put(enc_o(odometry_dict(fr)))
+            data = enc_t(tracked_objects_dict(fr))
+            tracks_pub.put(data[: len(data) // 3] if i == 4 else data)  # truncated CDR
+        odom_pub.put(b"\x00\x01\x00\x00\x01")  # truncated odometry
+        tracks_pub.put(b"\x07\x07\x00\x00")  # unknown encapsulation
+        assert wait_until(lambda: status(s, "graphsim/status")["frames_received"] == 13)
+        assert wait_until(lambda: status(s, "graphsim/status")["dropped_total"] == 4)
+        st = status(s, "graphsim/status")
+        assert st["dropped"] == {"malformed": 4} and st["predictions_published"] == 10
+        assert "unknown CDR encapsulation 0707" in st["last_error"]
+        v = status(s, "graphsim/domain0/status")
+        assert v["predictions_published"] == 10
+        assert wait_until(lambda: len(listener.answers) == 10)
+    finally:
+        listener.close()
+        server.stop()

@@ -1,0 +1,107 @@
+"""The dataset-folder rules shared by ``graphsim sim`` and ``graphsim convert`` (graphsim.tools.dataset.manifest)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.preprocessing.protocol import ProtocolConfig
+from graphsim.runtime.proto import pb
+from graphsim.tools.dataset.manifest import (
+    count_windows,
+    prepare_output_dir,
+    removing_new_logs_on_failure,
+    split_files,
+    split_of_index,
+    split_sizes,
+    write_manifest,
+)
+from graphsim.train.data.windows import Split, discover_logs, read_manifest_splits
+
+DEFAULT = (0.7, 0.15, 0.15)
+
+
+@pytest.mark.parametrize(
+    ("n", "fractions", "sizes"),
+    [
+        (0, DEFAULT, (0, 0, 0)),
+        (1, DEFAULT, (1, 0, 0)),  # one log cannot be split by log: it trains
+        (2, DEFAULT, (1, 0, 1)),  # two: one to test, so the data can be evaluated
+        (3, DEFAULT, (1, 1, 1)),
+        (8, DEFAULT, (6, 1, 1)),  # the default benchmark's 8 scenes
+        (10, DEFAULT, (6, 2, 2)),  # round(1.5) == 2
+        (64, DEFAULT, (44, 10, 10)),
+        (3, (1.0, 0.0, 0.0), (3, 0, 0)),
+        (3, (0.0, 0.0, 1.0), (0, 0, 3)),  # an evaluation-only dataset
+        (3, (0.5, 0.5, 0.0), (1, 2, 0)),
+    ],
+)
+def test_split_sizes(n, fractions, sizes):
+    assert split_sizes(n, fractions) == sizes
+    assert [split_of_index(i, n, fractions) for i in range(n)] == (
+        ["train"] * sizes[0] + ["val"] * sizes[1] + ["test"] * sizes[2]
+    )
+
+
+def test_split_files_keeps_the_given_order_and_rejects_bad_shares():
+    files = [f"log{i}.mcap" for i in (3, 1, 2)]
+    assert split_files(files, DEFAULT) == {"train": ["log3.mcap"], "val": ["log1.mcap"], "test": ["log2.mcap"]}
+    with pytest.raises(GraphsimInputError, match="sum to 1"):
+        split_files(files, (0.7, 0.2, 0.2))
+    with pytest.raises(GraphsimInputError, match=">= 0"):
+        split_sizes(3, (1.2, -0.1, -0.1))
+
+
+def test_count_windows_follows_the_protocol():
+    ts = np.arange(1, 41, dtype=np.int64) * 100_000_000  # 40 frames at 10 Hz
+    crossing = pb.PedestrianLabel(
+        track_id="a", crossing=True, crossing_start_ns=int(ts[30]), crossing_end_ns=int(ts[35])
+    )
+    walker = pb.PedestrianLabel(track_id="b", front_view_start_ns=int(ts[0]), front_view_end_ns=int(ts[25]))
+    unseen = pb.PedestrianLabel(track_id="c")  # never in the front view: no event, no window
+    present = {"a": np.ones(40, dtype=bool), "b": np.ones(40, dtype=bool), "c": np.ones(40, dtype=bool)}
+    present["b"][10:13] = False  # a dropout removes the windows that span it
+    # tte 20, 18, ..., 10 frames: 6 windows per pedestrian with an event
+    assert count_windows(ts, [crossing], present.__getitem__, ProtocolConfig()) == (6, 0)
+    pos, neg = count_windows(ts, [crossing, walker, unseen], present.__getitem__, ProtocolConfig())
+    assert (pos, neg) == (6, 3)  # walker windows end at frames 5, 7, 9 (11, 13, 15 touch the dropout)
+
+
+def test_prepare_output_dir_refuses_a_dataset_unless_overwriting(tmp_path):
+    out, logs = tmp_path / "out", tmp_path / "out" / "logs"
+    prepare_output_dir(out, logs, overwrite=False)
+    assert logs.is_dir()
+    (logs / "old.mcap").write_bytes(b"x")
+    write_manifest(out, {"splits": {"train": ["logs/old.mcap"]}})
+    with pytest.raises(GraphsimInputError, match=r"already holds a dataset \(1 logs, manifest.json\).*--overwrite"):
+        prepare_output_dir(out, logs, overwrite=False)
+    assert (logs / "old.mcap").exists()
+    prepare_output_dir(out, logs, overwrite=True)
+    assert list(out.rglob("*.mcap")) == [] and not (out / "manifest.json").exists()
+
+
+def test_a_failed_run_leaves_only_what_was_there(tmp_path):
+    (tmp_path / "kept.mcap").write_bytes(b"x")
+    with pytest.raises(RuntimeError), removing_new_logs_on_failure(tmp_path):
+        (tmp_path / "new.mcap").write_bytes(b"y")
+        (tmp_path / "half.mcap.partial").write_bytes(b"z")
+        raise RuntimeError("scene 2 failed")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kept.mcap"]
+
+
+def test_manifest_is_written_atomically_with_sorted_keys(tmp_path):
+    path = write_manifest(tmp_path, {"b": 1, "a": [2]})
+    assert path.read_text() == json.dumps({"a": [2], "b": 1}, indent=2) + "\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["manifest.json"]
+
+
+def assert_trainer_reads_manifest(data_dir: Path) -> dict[str, Split]:
+    """The trainer's reader accepts the manifest and it lists every log the trainer discovers, once."""
+    splits = read_manifest_splits(data_dir)
+    assert splits is not None
+    assert set(splits) == {p.relative_to(data_dir).as_posix() for p in discover_logs(data_dir)}
+    return splits

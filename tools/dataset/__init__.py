@@ -1,0 +1,1 @@
+"""The labelled dataset folder shared by the simulator and the converters: manifest, splits, label rules."""

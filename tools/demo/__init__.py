@@ -1,0 +1,1 @@
+"""``graphsim demo``: simulate a short scene, annotate it, summarise."""

@@ -1,0 +1,1 @@
+"""Training windows from labelled logs: preparation, caching, splits, batching."""

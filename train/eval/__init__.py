@@ -1,0 +1,1 @@
+"""Evaluation: metrics, evaluating runs and ONNX models, the paper's tables, ``graphsim eval``."""

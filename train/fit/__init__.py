@@ -1,0 +1,1 @@
+"""Fitting: the trainer, training runs on disk, ``graphsim train``."""

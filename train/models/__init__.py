@@ -1,0 +1,1 @@
+"""Model configs and the models built from them: Graph-SIM, its baselines, the logistic floor."""

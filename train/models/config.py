@@ -1,0 +1,123 @@
+"""Architecture configuration of Graph-SIM and its baselines (Section III-F, Section V-B).
+
+Sizes the paper leaves open (NOTES item 12: LSTM hidden size, attention form, the first GCN
+layer's width) are fields here with documented defaults; the 512-dim graph embedding is the
+paper's. Serialised with :mod:`graphsim.runtime.common.configio` into checkpoints and ONNX metadata.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from graphsim.runtime.common.errors import GraphsimInputError
+
+
+class ModelKind(enum.Enum):
+    """Which network :func:`graphsim.train.models.registry.build_model` builds."""
+
+    GRAPHSIM = "graphsim"  # two st-gcn layers (node 0 only in layer 2) + 3 LSTMs + attention + dense
+    SOCIAL_STGCNN = "social_stgcnn"  # Graph-SIM's architecture on location-only nodes and a 1/d star graph
+    SF_GRU = "sf_gru"  # stacked fusion GRUs over pedestrian trajectory, then ego motion
+
+
+class DynamicsFeatures(enum.Enum):
+    """Which columns of a [x, y, vx, vy] dynamics vector feed its LSTM (Tables I and III)."""
+
+    NONE = "none"  # the stream (and its LSTM) is dropped
+    LOCATION = "location"  # x, y
+    VELOCITY = "velocity"  # vx, vy
+    LOCATION_VELOCITY = "location_velocity"  # all four (the paper's complete model)
+
+    @property
+    def columns(self) -> tuple[int, ...]:
+        """Indices into the 4-vector."""
+        return {"none": (), "location": (0, 1), "velocity": (2, 3), "location_velocity": (0, 1, 2, 3)}[self.value]
+
+
+class AttentionKind(enum.Enum):
+    """Form of the attention layer over the concatenated LSTM hidden states (unspecified in III-F)."""
+
+    ADDITIVE = "additive"  # Bahdanau-style additive attention over the T time steps (default)
+    LAST_STATE = "last_state"  # no attention: the last time step's concatenated hidden state
+
+
+class GraphNorm(enum.Enum):
+    """Normalisation inside the st-gcn blocks (Social-STGCNN uses BatchNorm2d)."""
+
+    MASKED_BATCH = "masked_batch"  # BatchNorm whose batch statistics exclude padded nodes (default)
+    LAYER = "layer"  # per node and frame LayerNorm over channels (independent of the batch)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture hyper-parameters.
+
+    Attributes:
+        kind: Which network.
+        num_node_features: Q, must equal ``PreprocessConfig.num_node_features`` (35, or 2 for
+            Social-STGCNN).
+        window_frames: T, must equal ``PreprocessConfig.window_frames``.
+        gcn_hidden_channels: Output width of the first st-gcn layer (NOTES item 12).
+        embedding_dim: Width of the target embedding P (512 in the paper).
+        temporal_kernel: Temporal convolution kernel (3 in the paper); odd.
+        graph_norm: Normalisation in the st-gcn blocks.
+        dropout: Dropout after the temporal convolution (Social-STGCNN's default is 0).
+        lstm_hidden_size: Hidden size of each of the three LSTMs (NOTES item 12).
+        attention: Attention form.
+        attention_dim: Width of the additive attention's hidden layer.
+        ped_dynamics: Pedestrian dynamics columns; NONE drops the pedestrian LSTM (Graph+Veh.).
+        ego_dynamics: Ego dynamics columns; NONE drops the ego LSTM (Graph+Ped.).
+        gru_hidden_size: SF-GRU's GRU width (256 as in its code).
+    """
+
+    kind: ModelKind = ModelKind.GRAPHSIM
+    num_node_features: int = 35
+    window_frames: int = 5
+    gcn_hidden_channels: int = 64
+    embedding_dim: int = 512
+    temporal_kernel: int = 3
+    graph_norm: GraphNorm = GraphNorm.MASKED_BATCH
+    dropout: float = 0.0
+    lstm_hidden_size: int = 128
+    attention: AttentionKind = AttentionKind.ADDITIVE
+    attention_dim: int = 128
+    ped_dynamics: DynamicsFeatures = DynamicsFeatures.LOCATION_VELOCITY
+    ego_dynamics: DynamicsFeatures = DynamicsFeatures.LOCATION_VELOCITY
+    gru_hidden_size: int = 256
+
+    def __post_init__(self) -> None:
+        sizes = {
+            "num_node_features": self.num_node_features,
+            "window_frames": self.window_frames,
+            "gcn_hidden_channels": self.gcn_hidden_channels,
+            "embedding_dim": self.embedding_dim,
+            "lstm_hidden_size": self.lstm_hidden_size,
+            "attention_dim": self.attention_dim,
+            "gru_hidden_size": self.gru_hidden_size,
+        }
+        for name, value in sizes.items():
+            if value < 1:
+                raise GraphsimInputError(f"model config '{name}' must be >= 1, got {value}")
+        if self.temporal_kernel < 1 or self.temporal_kernel % 2 == 0:
+            raise GraphsimInputError(f"model config 'temporal_kernel' must be odd and >= 1, got {self.temporal_kernel}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise GraphsimInputError(f"model config 'dropout' must lie in [0, 1), got {self.dropout}")
+        if self.kind is ModelKind.SOCIAL_STGCNN and self.num_node_features != 2:
+            raise GraphsimInputError(
+                f"model config: social_stgcnn uses location-only nodes (num_node_features=2), "
+                f"got {self.num_node_features}"
+            )
+        if self.kind is ModelKind.SF_GRU and DynamicsFeatures.NONE in (self.ped_dynamics, self.ego_dynamics):
+            raise GraphsimInputError("model config: sf_gru needs both ped_dynamics and ego_dynamics")
+
+
+# Named architectures. "paper" is Section III-F as written (512-dim target embedding). "compact"
+# deviates from the paper for the edge latency budget (issue 6: a (20 targets, 100 objects) frame
+# in <= 2 ms on one core): the 512x512x3 temporal conv of the second st-gcn layer and the
+# 512-input graph LSTM cost ~6 M MACs per target; 128 / 64 widths cut that ~6x
+# (measurements and accuracy: docs/results.md "Compact model").
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    "paper": ModelConfig(),
+    "compact": ModelConfig(gcn_hidden_channels=32, embedding_dim=128, lstm_hidden_size=64, attention_dim=64),
+}

@@ -1,0 +1,1 @@
+"""Torch layers: the spatio-temporal graph convolution, attention, input normalisation."""
