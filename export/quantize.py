@@ -50,12 +50,15 @@ import os
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import onnx
 
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
+
+if TYPE_CHECKING:  # onnx (the train extra) is imported where used: `graphsim export --help` needs only the enums
+    import onnx
 
 INT8_SUFFIX = "-int8"
 # Calibration windows drawn (seeded) from the data's validation split, and windows per batch.
@@ -180,6 +183,7 @@ def quantize_int8(
     Raises:
         GraphsimInputError: No calibration feeds.
     """
+    import onnx
     from onnxruntime.quantization import (
         CalibrationDataReader,
         QuantFormat,
@@ -274,6 +278,8 @@ def quantize_onnx_int8(
     Raises:
         GraphsimInputError: ``fp32_path`` is missing, not a graphsim model, or already int8.
     """
+    import onnx
+
     fp32_path = Path(fp32_path)
     if not fp32_path.is_file():
         raise GraphsimInputError(f"{fp32_path}: model file does not exist")
