@@ -91,7 +91,7 @@ def _rewrite_with_raw_map(src: Path, dst: Path, net) -> None:
 def test_net_scenario_runs_sim_annotate_eval_train_without_a_refusal(tmp_path, capsys):
     net_path = build_osm_network(tmp_path / "osm")
     config = tmp_path / "sim.json"
-    config.write_text(json.dumps({"warmup_s": 5.0, "duration_s": 40.0, "ego_min_route_m": 150.0,
+    config.write_text(json.dumps({"warmup_s": 5.0, "duration_s": 30.0, "ego_min_route_m": 150.0,
                                   "ego_min_frames": 20}))  # fmt: skip
     out = tmp_path / "data"
     argv = ["sim", "--net", str(net_path), "--out", str(out), "--config", str(config), "--egos", "3", "--no-progress"]
