@@ -14,6 +14,7 @@ inside (``graphsim sim``'s map export repairs them before they are written).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -22,8 +23,8 @@ import numpy as np
 from graphsim.runtime.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 
-# below this area (m²) a polygon covers nothing a road user could stand on
-MIN_POLYGON_AREA_M2 = 1e-6
+# a polygon whose points all lie within this distance of one line covers nothing a road user stands on
+MIN_POLYGON_WIDTH_M = 1e-6
 
 
 @dataclass(frozen=True)
@@ -84,18 +85,20 @@ def distinct_points(points_m: np.ndarray, closed: bool = False) -> np.ndarray:
     return out
 
 
-def ring_area_m2(ring_m: np.ndarray) -> float:
-    """Absolute shoelace area of an (n, 2) ring (not closed), m² (self-intersections net out)."""
-    x, y = ring_m[:, 0] - ring_m[:, 0].mean(), ring_m[:, 1] - ring_m[:, 1].mean()
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+def collinear(points_m: np.ndarray) -> bool:
+    """Whether (n, 2) points lie on one line (within :data:`MIN_POLYGON_WIDTH_M`): a ring of them covers nothing."""
+    centred = points_m - points_m.mean(axis=0)
+    return float(np.linalg.svd(centred, compute_uv=False)[-1]) < MIN_POLYGON_WIDTH_M * math.sqrt(len(points_m))
 
 
 def polygon_defect(ring_m: np.ndarray) -> str | None:
-    """Why an (n, 2) ring is degenerate (fewer than 3 distinct points, zero area), or ``None``."""
+    """Why an (n, 2) ring is degenerate (fewer than 3 distinct points; zero area: all points on one line), or
+    ``None``. A self-intersecting ring is not degenerate (e.g. a bow-tie, whose signed area may be 0)."""
     ring = distinct_points(ring_m, closed=True)
-    if len(np.unique(ring, axis=0)) < 3:
-        return f"{len(np.unique(ring, axis=0))} distinct points, needs >= 3"
-    if ring_area_m2(ring) < MIN_POLYGON_AREA_M2:
+    distinct = len(np.unique(ring, axis=0))
+    if distinct < 3:
+        return f"{distinct} distinct points, needs >= 3"
+    if collinear(ring):
         return "zero area"
     return None
 
