@@ -55,14 +55,29 @@ def _value(root: ET.Element, key: str) -> str | None:
     return None if el is None else el.get("value")
 
 
+def parse_sumo_time_s(text: str) -> float:
+    """A SUMO time value in seconds: ``"90.5"``, or clock notation ``"h:m:s"`` / ``"d:h:m:s"``.
+
+    Raises:
+        ValueError: Neither.
+    """
+    parts = text.strip().split(":")
+    if len(parts) == 1:
+        return float(parts[0])
+    if len(parts) not in (3, 4):
+        raise ValueError(text)
+    weights = (86400.0, 3600.0, 60.0, 1.0)[4 - len(parts) :]
+    return sum(w * float(p) for w, p in zip(weights, parts, strict=True))
+
+
 def _time(root: ET.Element, key: str, path: Path) -> float | None:
     text = _value(root, key)
     if text is None:
         return None
     try:
-        return float(text)
+        return parse_sumo_time_s(text)
     except ValueError as exc:
-        raise GraphsimInputError(f"{path}: option '{key}' is not a number of seconds: {text!r}") from exc
+        raise GraphsimInputError(f"{path}: option '{key}' is not a time (seconds or h:m:s): {text!r}") from exc
 
 
 def _files(root: ET.Element, key: str, path: Path) -> tuple[Path, ...]:

@@ -136,3 +136,19 @@ def test_ego_min_crossings_keeps_only_routes_passing_enough_crossings(tmp_path, 
                    ego_min_crossings=min_crossings)  # fmt: skip
     result = run_scenario(spec, net, export_lane_map_counted(net)[0])
     assert len(result.logs) == egos
+
+
+def test_sumocfg_times_in_clock_notation_are_read(tmp_path):
+    from graphsim.runtime.errors import GraphsimInputError
+    from graphsim.tools.sim.scenario import parse_sumo_time_s, read_sumocfg
+
+    from .scenes import write_sumocfg
+
+    assert parse_sumo_time_s("90.5") == 90.5 and parse_sumo_time_s("15:0:0") == 54000.0
+    assert parse_sumo_time_s("1:2:03:04.5") == 86400 + 7200 + 184.5
+    cfg = write_sumocfg(tmp_path)
+    cfg.write_text(cfg.read_text().replace('<begin value="0"/>', '<begin value="0:0:5"/>'))
+    assert read_sumocfg(cfg).begin_s == 5.0
+    cfg.write_text(cfg.read_text().replace('<begin value="0:0:5"/>', '<begin value="5:00"/>'))
+    with pytest.raises(GraphsimInputError, match=r"option 'begin' is not a time \(seconds or h:m:s\): '5:00'"):
+        read_sumocfg(cfg)
