@@ -541,6 +541,7 @@ def _annotate_one(
 
 
 def outcome_of_error(src: str | Path, dst: str | Path, exc: Exception) -> LogOutcome:
+    """A ``FAILED`` outcome for an exception (a bad input's message, else ``internal error <type>``)."""
     return LogOutcome(str(src), str(dst), LogStatus.FAILED, _failure(src, exc).error)
 
 

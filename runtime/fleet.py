@@ -81,13 +81,17 @@ def import_ray() -> Any:
 @contextlib.contextmanager
 def ray_session(address: str | None, num_cpus: int | None) -> Any:
     """Use the Ray this process is already connected to, else connect to ``address`` or start a
-    local Ray bound to 127.0.0.1 with ``num_cpus`` CPUs (no dashboard); disconnect on exit only
-    from a Ray this call connected to."""
+    local Ray bound to 127.0.0.1 with ``num_cpus`` CPUs (no dashboard, workers at this process's
+    priority unless ``RAY_worker_niceness`` says otherwise); disconnect on exit only from a Ray
+    this call connected to."""
     ray = import_ray()
     if ray.is_initialized():
         yield ray
         return
     if address is None:
+        # Ray runs its workers at nice 15 by default; a local Ray of this run's own runs them at
+        # this process's priority, as the process engine does (else any other load starves them).
+        os.environ.setdefault("RAY_worker_niceness", "0")
         ray.init(
             address="local",  # a new Ray of this run's own, never another user's found on the machine
             num_cpus=num_cpus,
