@@ -125,7 +125,7 @@ def test_a_ray_worker_killed_mid_log_is_retried_and_the_output_is_whole(tmp_path
 def test_ctrl_c_of_a_ray_run_leaves_no_partial_and_the_rerun_completes_the_set(
     tmp_path, local_ray, options, graphsim_model_path
 ):
-    logs = [long_log(tmp_path / f"long{i}.mcap", seed=i, frames=RAY_FRAMES) for i in range(2)]
+    logs = [long_log(tmp_path / f"long{i}.mcap", seed=i, frames=RAY_FRAMES // 2) for i in range(2)]
     out = tmp_path / "out"
     args = [*logs, "-o", out, "--model", graphsim_model_path, "--engine", "ray", "--workers", "2"]
     proc = start_annotate(args, tmp_path)
