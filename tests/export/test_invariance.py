@@ -149,7 +149,7 @@ def test_heading_frames_ignore_translation_track_ids_and_object_order(demo, mode
 
 def test_the_shipped_model_ignores_translation_track_ids_and_object_order(demo):
     """The shipped (map-axes) model: translation and naming invariant; rotation is measured in
-    ``python -m graphsim.train.invariance_bench`` (docs/results.md), not asserted."""
+    ``python -m graphsim.train.generalisation_bench`` (docs/results.md), not asserted."""
     lane_map, messages = demo
     shipped = Predictor(shipped_model_path("default"))
     reference = _predict(shipped, lane_map, messages)
