@@ -46,10 +46,15 @@ from graphsim.runtime.proto import pb
 from graphsim.runtime.timing import StageTimes
 from graphsim.runtime.tracks import Frame, frame_from_proto
 
-# Models shipped as package data, by the name the CLIs' --model accepts. "default" is the paper
-# architecture in fp32; "default-int8" the same run quantised (int8 st-gcn and LSTMs, calibrated on the
-# validation split: docs/results.md "Shipped model"), about 2x faster on CPUs with int8 dot products.
-SHIPPED_MODELS: dict[str, str] = {"default": "graphsim_default.onnx", "default-int8": "graphsim_default_int8.onnx"}
+# Models shipped as package data, by the name the CLIs' --model accepts. "default" is the compact
+# architecture with ego-heading inputs in fp32, the best on layouts it never saw within the frame budget;
+# "default-int8" the same run quantised (int8 st-gcn and LSTMs, calibrated on the validation split);
+# "paper" the paper's architecture in the paper's map-axes frame (docs/results.md "Generalisation").
+SHIPPED_MODELS: dict[str, str] = {
+    "default": "graphsim_default.onnx",
+    "default-int8": "graphsim_default_int8.onnx",
+    "paper": "graphsim_paper.onnx",
+}
 
 
 def shipped_model_path(name: str = "default") -> Path:

@@ -147,15 +147,26 @@ def test_heading_frames_ignore_translation_track_ids_and_object_order(demo, mode
     _assert_same({(k, new_id[tid]): p for (k, tid), p in reference.items()}, got)
 
 
-def test_the_shipped_model_ignores_translation_track_ids_and_object_order(demo):
-    """The shipped (map-axes) model: translation and naming invariant; rotation is measured in
-    ``python -m graphsim.train.generalisation_bench`` (docs/results.md), not asserted."""
+def test_the_shipped_default_model_gives_the_same_probabilities_in_a_randomly_moved_world(demo):
     lane_map, messages = demo
     shipped = Predictor(shipped_model_path("default"))
+    assert shipped.metadata.preprocess.feature_frame is FeatureFrame.EGO_HEADING
     reference = _predict(shipped, lane_map, messages)
-    _assert_same(reference, _predict(shipped, *_moved(lane_map, messages, RigidMotion(tx_m=2500.0, ty_m=-1250.0))))
+    _assert_same(reference, _predict(shipped, *_moved(lane_map, messages, _random_motion(np.random.default_rng(21)))))
     renamed, new_id = _renamed_and_shuffled(messages, seed=5)
     _assert_same({(k, new_id[t]): p for (k, t), p in reference.items()}, _predict(shipped, lane_map, renamed))
+
+
+def test_the_shipped_paper_model_ignores_translation_track_ids_and_object_order(demo):
+    """The paper's map-axes frame: translation and naming invariant; its rotation dependence is
+    measured by ``python -m graphsim.train.generalisation_bench`` (docs/results.md), not asserted."""
+    lane_map, messages = demo
+    paper = Predictor(shipped_model_path("paper"))
+    assert paper.metadata.preprocess.feature_frame is FeatureFrame.MAP
+    reference = _predict(paper, lane_map, messages)
+    _assert_same(reference, _predict(paper, *_moved(lane_map, messages, RigidMotion(tx_m=2500.0, ty_m=-1250.0))))
+    renamed, new_id = _renamed_and_shuffled(messages, seed=5)
+    _assert_same({(k, new_id[t]): p for (k, t), p in reference.items()}, _predict(paper, lane_map, renamed))
 
 
 def _window_inputs(lane_map, messages, cfg):
