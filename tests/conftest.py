@@ -15,8 +15,8 @@ def _export_untrained_model(path: Path) -> Path:
     from graphsim.runtime.common.configio import to_dict
     from graphsim.runtime.preprocessing.config import PreprocessConfig
     from graphsim.runtime.preprocessing.inputs import ModelMetadata
-    from graphsim.train.models.config import ModelKind
-    from graphsim.train.models.registry import build_model, model_config_for
+    from graphsim.train.models.registry.config import ModelKind
+    from graphsim.train.models.registry.registry import build_model, model_config_for
 
     torch.set_num_threads(1)
     pre = PreprocessConfig()

@@ -30,8 +30,8 @@ from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.rigid import RigidMotion, move_lane_map, move_tracks
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
 from graphsim.runtime.proto import pb
-from graphsim.train.models.config import ModelConfig
-from graphsim.train.models.registry import build_model
+from graphsim.train.models.registry.config import ModelConfig
+from graphsim.train.models.registry.registry import build_model
 
 from .test_onnx_export import _trained_like
 
@@ -159,7 +159,7 @@ def test_the_shipped_default_model_gives_the_same_probabilities_in_a_randomly_mo
 
 def test_the_shipped_paper_model_ignores_translation_track_ids_and_object_order(demo):
     """The paper's map-axes frame: translation and naming invariant; its rotation dependence is
-    measured by ``python -m graphsim.train.generalisation_bench`` (docs/results.md), not asserted."""
+    measured by ``python -m graphsim.train.eval.generalisation`` (docs/results.md), not asserted."""
     lane_map, messages = demo
     paper = Predictor(shipped_model_path("paper"))
     assert paper.metadata.preprocess.feature_frame is FeatureFrame.MAP

@@ -139,7 +139,7 @@ def test_ego_min_crossings_keeps_only_routes_passing_enough_crossings(tmp_path, 
 
 
 def test_sumocfg_times_in_clock_notation_are_read(tmp_path):
-    from graphsim.runtime.errors import GraphsimInputError
+    from graphsim.runtime.common.errors import GraphsimInputError
     from graphsim.tools.sim.scenario import parse_sumo_time_s, read_sumocfg
 
     from .scenes import write_sumocfg
