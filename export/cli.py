@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     if precision is Precision.INT8:
         if args.calibration_data is None:
             raise GraphsimInputError("--precision int8 needs --calibration-data DIR (labelled .mcap logs)")
-        from graphsim.train.data.windows.windows import default_cache_dir
+        from graphsim.train.data.windows import default_cache_dir
 
         cache = args.cache_dir or default_cache_dir()
         if from_onnx:

@@ -32,8 +32,8 @@ from graphsim.runtime.common.configio import from_dict, to_dict
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, INPUT_NAMES, OUTPUT_NAME, ModelMetadata
-from graphsim.train.models.registry.config import ModelConfig
-from graphsim.train.models.registry.registry import build_model
+from graphsim.train.models.config import ModelConfig
+from graphsim.train.models.registry import build_model
 
 if TYPE_CHECKING:
     from graphsim.export.quantize import Int8Form
@@ -227,8 +227,8 @@ def export_onnx(model: nn.Module, metadata: ModelMetadata, output: str | Path, o
     """
     require_extra("onnxscript", "train")
     # Imported here, not at module level: a training process that loaded an older
-    # graphsim.train.models.registry.registry before this file changed still imports save_checkpoint from here.
-    from graphsim.train.models.registry.registry import inference_copy
+    # graphsim.train.models.registry before this file changed still imports save_checkpoint from here.
+    from graphsim.train.models.registry import inference_copy
 
     if opset < 17:
         raise GraphsimInputError(f"opset must be >= 17, got {opset}")

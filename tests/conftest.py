@@ -3,8 +3,14 @@
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from graphsim.runtime.inference.predictor import default_model_path
+
+# Property tests draw the same examples on every machine and run (no example database carried
+# between runs): a CI result never depends on which random examples a run happened to draw.
+settings.register_profile("graphsim", derandomize=True, database=None, print_blob=True)
+settings.load_profile("graphsim")
 
 
 def _export_untrained_model(path: Path) -> Path:
@@ -15,8 +21,8 @@ def _export_untrained_model(path: Path) -> Path:
     from graphsim.runtime.common.configio import to_dict
     from graphsim.runtime.preprocessing.config import PreprocessConfig
     from graphsim.runtime.preprocessing.inputs import ModelMetadata
-    from graphsim.train.models.registry.config import ModelKind
-    from graphsim.train.models.registry.registry import build_model, model_config_for
+    from graphsim.train.models.config import ModelKind
+    from graphsim.train.models.registry import build_model, model_config_for
 
     torch.set_num_threads(1)
     pre = PreprocessConfig()

@@ -30,8 +30,8 @@ from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.rigid import RigidMotion, move_lane_map, move_tracks
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
 from graphsim.runtime.proto import pb
-from graphsim.train.models.registry.config import ModelConfig
-from graphsim.train.models.registry.registry import build_model
+from graphsim.train.models.config import ModelConfig
+from graphsim.train.models.registry import build_model
 
 from .test_onnx_export import _trained_like
 

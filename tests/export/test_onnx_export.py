@@ -25,8 +25,8 @@ from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
 from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
-from graphsim.train.models.registry.config import ModelConfig, ModelKind
-from graphsim.train.models.registry.registry import build_model, fit_input_normalization
+from graphsim.train.models.config import ModelConfig, ModelKind
+from graphsim.train.models.registry import build_model, fit_input_normalization
 
 from . import scene
 from .int8_checks import first_layer_avx2_vs_exact

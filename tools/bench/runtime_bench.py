@@ -56,8 +56,8 @@ class TorchEager:
             self.source = f"checkpoint {checkpoint}"
         else:
             from graphsim.runtime.common.configio import from_dict
-            from graphsim.train.models.registry.config import ModelConfig
-            from graphsim.train.models.registry.registry import build_model
+            from graphsim.train.models.config import ModelConfig
+            from graphsim.train.models.registry import build_model
 
             if not predictor.metadata.model_config:
                 raise GraphsimInputError(f"{predictor.model_path}: no model_config metadata to rebuild the model")

@@ -30,8 +30,8 @@ from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
-from graphsim.train.models.registry.config import MODEL_PRESETS
-from graphsim.train.models.registry.registry import build_model
+from graphsim.train.models.config import MODEL_PRESETS
+from graphsim.train.models.registry import build_model
 
 BATCH_SIZES = (1, 16, 64)
 

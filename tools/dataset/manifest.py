@@ -1,6 +1,6 @@
 """The dataset folder ``graphsim sim`` and ``graphsim convert`` write: labelled logs plus ``manifest.json``.
 
-One implementation of what both tools share, so the trainer (``graphsim.train.data.windows.windows``, which
+One implementation of what both tools share, so the trainer (``graphsim.train.data.windows``, which
 reads the manifest's ``splits``: ``train`` / ``val`` / ``test`` -> log paths relative to the
 folder) sees the same layout whichever tool made the data:
 

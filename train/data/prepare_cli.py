@@ -1,6 +1,6 @@
 """``graphsim prepare``: fill the prepared-window cache that ``graphsim train`` / ``eval`` read.
 
-The same preparation those commands run on a cache miss (:func:`graphsim.train.data.windows.windows.prepare_dataset`,
+The same preparation those commands run on a cache miss (:func:`graphsim.train.data.windows.prepare_dataset`,
 the same cache key for the same data, preprocessing and split settings), here or with
 ``--engine ray`` one Ray task per log for reading and for both preparation passes.
 """
@@ -15,7 +15,7 @@ from pathlib import Path
 from graphsim.runtime.common.configio import load_config
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
-from graphsim.train.data.windows.windows import DataConfig, Split, cache_path, default_cache_dir, prepare_dataset
+from graphsim.train.data.windows import DataConfig, Split, cache_path, default_cache_dir, prepare_dataset
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -22,7 +22,7 @@ import numpy as np
 from graphsim.runtime.common.configio import from_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
-from graphsim.train.data.windows.windows import DataConfig, Split, WindowSet, prepare_dataset
+from graphsim.train.data.windows import DataConfig, Split, WindowSet, prepare_dataset
 from graphsim.train.eval.metrics import binary_metrics
 
 
@@ -66,7 +66,7 @@ def _onnx_scorer(path: Path) -> Scorer:
 
 def _run_scorer(run_dir: Path) -> Scorer:
     from graphsim.train.fit.runs import read_run_config
-    from graphsim.train.models.registry.logreg import LOGREG_FILE, LogisticModel
+    from graphsim.train.models.logreg import LOGREG_FILE, LogisticModel
 
     config = read_run_config(run_dir)
     try:

@@ -24,11 +24,11 @@ from tqdm import tqdm
 from graphsim.runtime.common.configio import to_dict, to_json
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import Clustering, ImportanceSign, PreprocessConfig
-from graphsim.train.data.windows.windows import DataConfig, PreparedData, Split, prepare_dataset
+from graphsim.train.data.windows import DataConfig, PreparedData, Split, prepare_dataset
 from graphsim.train.eval.metrics import METRIC_NAMES, binary_metrics, precision_recall_curve, roc_curve
 from graphsim.train.fit.runs import ModelChoice, fit, preprocess_for
 from graphsim.train.fit.trainer import TrainConfig
-from graphsim.train.models.registry.config import DynamicsFeatures
+from graphsim.train.models.config import DynamicsFeatures
 
 LV = DynamicsFeatures.LOCATION_VELOCITY
 

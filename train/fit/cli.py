@@ -10,7 +10,7 @@ from pathlib import Path
 from graphsim.runtime.common.configio import load_config
 from graphsim.runtime.common.errors import require_extra
 from graphsim.runtime.preprocessing.config import PreprocessConfig
-from graphsim.train.data.windows.windows import DataConfig, default_cache_dir
+from graphsim.train.data.windows import DataConfig, default_cache_dir
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,7 +48,7 @@ def _overrides_file(path: Path | None) -> dict:
     """ModelConfig fields set in ``path`` (validated: unknown keys and bad values are errors)."""
     if path is None:
         return {}
-    from graphsim.train.models.registry.config import ModelConfig
+    from graphsim.train.models.config import ModelConfig
 
     cfg = load_config(ModelConfig, path)
     import yaml  # JSON is YAML: one reader gives the keys the file sets

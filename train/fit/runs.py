@@ -25,13 +25,13 @@ import numpy as np
 from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import DynamicsFrame, PreprocessConfig, RelativeXY
-from graphsim.train.data.windows.windows import DataConfig, PreparedData, Split, WindowSet, prepare_dataset
+from graphsim.train.data.windows import DataConfig, PreparedData, Split, WindowSet, prepare_dataset
 from graphsim.train.eval.metrics import BinaryMetrics, binary_metrics
 from graphsim.train.eval.threshold import ThresholdRule, choose_threshold
 from graphsim.train.fit.augment import Augmentation
 from graphsim.train.fit.trainer import TrainConfig, TrainResult, history_to_json, predict, train_model
-from graphsim.train.models.registry.config import ModelConfig, ModelKind
-from graphsim.train.models.registry.logreg import LogisticModel, fit_logreg
+from graphsim.train.models.config import ModelConfig, ModelKind
+from graphsim.train.models.logreg import LogisticModel, fit_logreg
 
 
 class ModelChoice(enum.Enum):
@@ -51,7 +51,7 @@ class ModelChoice(enum.Enum):
 def preprocess_for(choice: ModelChoice, base: PreprocessConfig) -> PreprocessConfig:
     """The preprocessing a model choice trains on: Social-STGCNN swaps in its own node features and edges."""
     if choice is ModelChoice.SOCIAL_STGCNN:
-        from graphsim.train.models.registry.baselines import baseline_preprocess
+        from graphsim.train.models.baselines import baseline_preprocess
 
         return baseline_preprocess(base)
     return base
@@ -138,7 +138,7 @@ def fit(
         fitted = with_chosen_threshold(fitted, data, train_config)
         fitted.logreg = dataclasses.replace(model, threshold=fitted.threshold)
         return fitted
-    from graphsim.train.models.registry.registry import build_model, fit_input_normalization, model_config_for
+    from graphsim.train.models.registry import build_model, fit_input_normalization, model_config_for
 
     assert choice.kind is not None
     model_config = model_config_for(choice.kind, data.preprocess, **(model_overrides or {}))

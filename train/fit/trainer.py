@@ -30,7 +30,7 @@ import numpy as np
 from graphsim.runtime.common.configio import load_config
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.runtime.preprocessing.inputs import GraphInputs
-from graphsim.train.data.windows.windows import WindowSet
+from graphsim.train.data.windows import WindowSet
 from graphsim.train.eval.metrics import BinaryMetrics, binary_metrics
 from graphsim.train.eval.threshold import ThresholdRule
 from graphsim.train.fit.augment import Augmentation, rotate_windows

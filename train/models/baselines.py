@@ -1,7 +1,7 @@
 """The paper's baselines, adapted to bird's-eye-view data (Section V-B).
 
 Social-STGCNN: "modified for action prediction using our architecture" — Graph-SIM's network
-(:class:`~graphsim.train.models.registry.graphsim.GraphSimModel`) on location-only nodes (Q = 2) with the
+(:class:`~graphsim.train.models.graphsim.GraphSimModel`) on location-only nodes (Q = 2) with the
 pedestrian-centric 1/d star graph and no clustering. Those inputs come from preprocessing
 (:func:`baseline_preprocess`); the network is Graph-SIM's with ``num_node_features = 2``.
 The star graph has no self loops, so Graph-SIM's symmetric normalisation would drop every
@@ -24,8 +24,8 @@ import torch
 from torch import nn
 
 from graphsim.runtime.preprocessing.config import AdjacencyNorm, Clustering, EdgeWeights, NodeFeatures, PreprocessConfig
-from graphsim.train.models.registry.config import ModelConfig
-from graphsim.train.models.registry.graphsim import CrossingModel, dynamics_slice
+from graphsim.train.models.config import ModelConfig
+from graphsim.train.models.graphsim import CrossingModel, dynamics_slice
 from graphsim.train.nn.normalization import DynamicsNormalizer
 
 # Original SF-GRU modalities absent from BEV tracks (no camera images, no poses).

@@ -14,7 +14,7 @@ from graphsim.runtime.common.errors import GraphsimInputError
 
 
 class ModelKind(enum.Enum):
-    """Which network :func:`graphsim.train.models.registry.registry.build_model` builds."""
+    """Which network :func:`graphsim.train.models.registry.build_model` builds."""
 
     GRAPHSIM = "graphsim"  # two st-gcn layers (node 0 only in layer 2) + 3 LSTMs + attention + dense
     SOCIAL_STGCNN = "social_stgcnn"  # Graph-SIM's architecture on location-only nodes and a 1/d star graph

@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from graphsim.train.models.registry.config import DynamicsFeatures, ModelConfig
+from graphsim.train.models.config import DynamicsFeatures, ModelConfig
 from graphsim.train.nn.attention import build_attention
 from graphsim.train.nn.gcn import StGcnBlock
 from graphsim.train.nn.normalization import DynamicsNormalizer

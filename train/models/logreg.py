@@ -16,7 +16,7 @@ import numpy as np
 from graphsim.runtime.common.configio import from_dict, to_dict
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.runtime.preprocessing.config import PreprocessConfig
-from graphsim.train.data.windows.windows import WindowSet
+from graphsim.train.data.windows import WindowSet
 
 LOGREG_FILE = "logreg.json"
 

@@ -13,9 +13,9 @@ from torch import nn
 
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import GraphInputs
-from graphsim.train.models.registry.baselines import SfGruModel
-from graphsim.train.models.registry.config import GraphNorm, ModelConfig, ModelKind
-from graphsim.train.models.registry.graphsim import GraphSimModel
+from graphsim.train.models.baselines import SfGruModel
+from graphsim.train.models.config import GraphNorm, ModelConfig, ModelKind
+from graphsim.train.models.graphsim import GraphSimModel
 from graphsim.train.nn.gcn import FoldedEmbedding, GraphBlockGemm, fold_block_norms
 from graphsim.train.nn.normalization import DynamicsNormalizer
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from graphsim.train.models.registry.config import AttentionKind
+from graphsim.train.models.config import AttentionKind
 
 
 class TemporalAttention(nn.Module):

@@ -25,7 +25,7 @@ import copy
 import torch
 from torch import nn
 
-from graphsim.train.models.registry.config import GraphNorm
+from graphsim.train.models.config import GraphNorm
 from graphsim.train.nn.normalization import ChannelShift, MaskedBatchNorm, NodeLayerNorm
 
 

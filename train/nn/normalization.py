@@ -113,7 +113,7 @@ class DynamicsNormalizer(nn.Module):
     With the paper's global coordinates (NOTES item 9) x, y are ~1e3 m and velocities are
     displacements ×1000, far from unit scale; an LSTM fed these saturates. The mean and
     standard deviation are fitted once on the training windows
-    (:func:`graphsim.train.models.registry.registry.fit_input_normalization`) and stored as buffers, so they
+    (:func:`graphsim.train.models.registry.fit_input_normalization`) and stored as buffers, so they
     travel with the state dict and are baked into the ONNX graph. Until fitted they are the
     identity (mean 0, std 1).
     """

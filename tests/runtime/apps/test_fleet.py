@@ -169,7 +169,7 @@ def test_the_edge_runtime_never_imports_ray(tmp_path, graphsim_model_path):
 def test_graphsim_prepare_on_ray_fills_the_cache_train_reads_with_the_same_windows(tmp_path, local_ray, capsys):
     from graphsim.runtime.apps.cli import main
     from graphsim.runtime.preprocessing.config import PreprocessConfig
-    from graphsim.train.data.windows.windows import prepare_dataset
+    from graphsim.train.data.windows import prepare_dataset
     from tests.train.synth import write_dataset
 
     data_dir = write_dataset(tmp_path / "data", num_logs=3, num_pedestrians=4, seed=3)

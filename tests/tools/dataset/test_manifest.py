@@ -20,7 +20,7 @@ from graphsim.tools.dataset.manifest import (
     split_sizes,
     write_manifest,
 )
-from graphsim.train.data.windows.windows import Split, discover_logs, read_manifest_splits
+from graphsim.train.data.windows import Split, discover_logs, read_manifest_splits
 
 DEFAULT = (0.7, 0.15, 0.15)
 

@@ -4,14 +4,14 @@ import shutil
 import numpy as np
 import pytest
 
-import graphsim.train.data.windows.windows as data_mod
+import graphsim.train.data.windows as data_mod
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.io.mcap_log import LogWriter
 from graphsim.runtime.preprocessing.config import Clustering, FeatureScales, PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.tracks import window_from_frames
-from graphsim.train.data.windows.windows import (
+from graphsim.train.data.windows import (
     DataConfig,
     Split,
     cache_path,
@@ -171,7 +171,7 @@ def test_preparing_one_split_gives_the_same_windows(synth_data):
 
 
 def test_p99_scales_are_the_percentile_of_the_nonzero_training_values(synth_data):
-    from graphsim.train.data.windows.windows import ScaleStatistic
+    from graphsim.train.data.windows import ScaleStatistic
 
     unit = PreprocessConfig(scales=FeatureScales(1.0, 1.0, 1.0))
     raw = prepare_dataset(synth_data, unit, DataConfig(fit_scales=False), progress=False).get(Split.TRAIN)

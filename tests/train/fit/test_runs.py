@@ -5,7 +5,7 @@ import torch
 
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.train.fit.runs import FittedModel, ModelChoice
-from graphsim.train.models.registry.logreg import LogisticModel
+from graphsim.train.models.logreg import LogisticModel
 
 
 def _logreg(coef: list[float]) -> FittedModel:

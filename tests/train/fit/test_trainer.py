@@ -6,7 +6,7 @@ import torch
 
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
-from graphsim.train.data.windows.windows import Split, prepare_dataset
+from graphsim.train.data.windows import Split, prepare_dataset
 from graphsim.train.fit.runs import ModelChoice, fit
 from graphsim.train.fit.trainer import (
     TRAIN_CONFIGS,

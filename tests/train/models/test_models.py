@@ -7,8 +7,8 @@ import yaml
 from graphsim.runtime.common.configio import from_dict, to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
-from graphsim.train.models.registry.baselines import SF_GRU_MISSING_MODALITIES, baseline_preprocess
-from graphsim.train.models.registry.config import (
+from graphsim.train.models.baselines import SF_GRU_MISSING_MODALITIES, baseline_preprocess
+from graphsim.train.models.config import (
     MODEL_PRESETS,
     AttentionKind,
     DynamicsFeatures,
@@ -16,7 +16,7 @@ from graphsim.train.models.registry.config import (
     ModelConfig,
     ModelKind,
 )
-from graphsim.train.models.registry.registry import (
+from graphsim.train.models.registry import (
     build_model,
     fit_input_normalization,
     inference_copy,

@@ -2,7 +2,7 @@ import pytest
 import torch
 from torch import nn
 
-from graphsim.train.models.registry.config import GraphNorm
+from graphsim.train.models.config import GraphNorm
 from graphsim.train.nn.gcn import (
     FoldedEmbedding,
     GraphBlockGemm,
