@@ -193,6 +193,8 @@ class Ros2TracksCodec:
                 raise GraphsimInputError(f"{what}: the bag's {types.TRACKED_OBJECTS} lacks a field: {exc}") from exc
         self.frame_id = frame_id or self.frame_id
         ego = self.ego.at(stamp_ns, round(2e9 * self.options.ego.max_age_s))
+        if ego is None:
+            raise GraphsimInputError(f"{what}: no ego pose on '{self.options.ego_topic}' before this tracks frame")
         return convert.to_proto(stamp_ns, frame_id, rows, ego, self.options.ego, what)
 
     def write_predictions(

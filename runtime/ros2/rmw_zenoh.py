@@ -205,6 +205,8 @@ class _VehicleDecoder:
         try:
             stamp_ns, frame_id, rows = cdr.decode_tracked_objects(payload, what)
             ego = self.ego.at(stamp_ns, self.options.ego_wait_s, round(2e9 * self.options.ego.max_age_s))
+            if ego is None:
+                raise GraphsimInputError(f"{what}: no ego pose on '{self.options.ego_topic}' yet")
             frame = tracks_pb_bytes(stamp_ns, frame_id, rows, ego, self.options.ego, what)
         except GraphsimInputError as exc:
             raise FrameRejectedError(str(exc), DropReason.MALFORMED) from exc

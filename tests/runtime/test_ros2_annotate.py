@@ -248,7 +248,7 @@ def test_missing_ego_and_missing_map_are_clear_errors(tmp_path, predictor, demo)
     with pytest.raises(GraphsimInputError, match="needs the Lanelet2 map"):
         annotate_file(bag, tmp_path / "o.mcap", predictor=predictor)
     opts = AnnotateOptions(ros2=Ros2Options(map_file=str(osm), ego_topic="/nope"))
-    with pytest.raises(GraphsimInputError, match="no ego pose received before this tracks frame"):
+    with pytest.raises(GraphsimInputError, match="no ego pose on '/nope' before this tracks frame"):
         annotate_file(bag, tmp_path / "o.mcap", opts, predictor=predictor)
     empty = tmp_path / "empty.osm"
     empty.write_text(
