@@ -40,7 +40,8 @@ from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.common.shutdown import die_with_parent, stop_processes, worker_task
 from graphsim.runtime.common.timing import TimingStats
-from graphsim.runtime.inference.predictor import FrameRejectedError, Predictor, StateConfig, VehicleState
+from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.inference.state import FrameRejectedError, StateConfig, VehicleState
 from graphsim.runtime.io.foxglove_scene import TOPIC_SCENE, TOPIC_SCENE_MAP, map_scene, pedestrian_scene
 from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, TOPIC_MAP, TOPIC_TRACKS, file_descriptor_set, partial_path
 from graphsim.runtime.lanes.degenerate import drop_degenerate

@@ -41,28 +41,27 @@ replaces it from the next frame on, keeping the track history, at most once per
 
 from __future__ import annotations
 
-import enum
 import gc
 import json
 import logging
 import math
 import threading
 import time
-from collections import OrderedDict, deque
-from dataclasses import dataclass, field
-from pathlib import Path
+from collections import OrderedDict
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import zenoh
 from google.protobuf.message import DecodeError
 
+from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
 from graphsim.runtime.apps.stream_queues import MessageKind, PutResult, QueuedMessage, VehicleQueues
+from graphsim.runtime.apps.stream_status import Counters, status_line
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.common.timing import STAGES, StageTimes, percentiles
 from graphsim.runtime.inference.batching import predict_together
-from graphsim.runtime.inference.predictor import AcceptedFrame, FrameRejectedError, Predictor, StateConfig, VehicleState
-from graphsim.runtime.io.mcap_log import TOPIC_MAP, read_map
+from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.inference.state import AcceptedFrame, DropReason, FrameRejectedError, VehicleState
 from graphsim.runtime.io.zenoh_keys import (
     CROSSING,
     DEFAULT_STREAM_ENDPOINT,
@@ -70,8 +69,6 @@ from graphsim.runtime.io.zenoh_keys import (
     STATUS,
     TRACKS,
     ServerTiming,
-    ZenohSettings,
-    check_prefix,
     declare_publisher,
     open_session,
     vehicle_key,
@@ -83,141 +80,6 @@ from graphsim.runtime.proto import pb
 log = logging.getLogger(__name__)
 
 
-class DropReason(enum.Enum):
-    """Why the stream dropped a message (keys of the status ``dropped`` mapping)."""
-
-    QUEUE_FULL = "queue_full"  # the worker was ``queue_size`` messages or ``max_queued_bytes`` behind
-    SHED = "shed"  # more than ``max_waiting_frames`` of the vehicle waited: its oldest was dropped unread
-    PAYLOAD_TOO_LARGE = "payload_too_large"  # more than ``max_payload_bytes``
-    MALFORMED = "malformed"  # undecodable, or a field fails validation (NaN, missing ego, ...)
-    OVERSIZED = "oversized"  # more than ``max_objects_per_frame`` objects
-    OUT_OF_ORDER = "out_of_order"  # timestamp before the vehicle's last accepted frame
-    DUPLICATE = "duplicate"  # timestamp equal to the vehicle's last accepted frame
-    BAD_MAP = "bad_map"  # a map message that does not decode or fails validation
-    INTERNAL_ERROR = "internal_error"  # an unexpected exception (logged with its traceback)
-
-
-class AnswerPolicy(enum.Enum):
-    """Which accepted frames get an answer when several of a vehicle wait."""
-
-    NEWEST = "newest"  # only the newest; the older ones feed the history and count as ``stale``
-    EVERY = "every"  # every one, oldest first (a vehicle's backlog delays its answers)
-
-
-@dataclass(frozen=True)
-class StreamConfig:
-    """Settings of :class:`StreamServer` (load from JSON / YAML with ``configio.load_config``).
-
-    Attributes:
-        prefix: Key prefix; the server listens on ``<prefix>/*/tracks`` and ``<prefix>/*/map``.
-        zenoh: How to open the zenoh session.
-        max_payload_bytes: Larger samples are dropped in the zenoh callback, before any copy.
-        max_objects_per_frame: Frames with more objects (ego excluded) are dropped.
-        max_tracks_per_vehicle: Tracks held per vehicle; the least recently seen go first.
-        max_vehicles: Established vehicles (ones that sent two messages or more) held at once.
-        max_new_vehicles: Vehicles held that sent one message so far; a further newcomer takes
-            the place of the least recently seen of them, so a flood of one-message ids can
-            neither fill the table nor lock a real vehicle out.
-        idle_eviction_s: An established vehicle without messages for this long (wall clock)
-            is forgotten.
-        new_vehicle_idle_s: A vehicle that sent one message is forgotten after this long.
-        track_idle_timeout_s: A track unseen for this long (frame time) is forgotten.
-        restart_after_backward_s: A frame this much older than the vehicle's last one means
-            its publisher restarted (e.g. a replay started again): history is cleared and the
-            frame accepted. Smaller backward steps are dropped as ``out_of_order``.
-        map_query_interval_s: While a vehicle has no map, ask ``<prefix>/<vehicle>/map`` for one
-            (a zenoh get; ``graphsim replay`` answers it) at most this often. This recovers the
-            map a publisher sent once before this process (re)started.
-        min_map_interval_s: A vehicle's map changes at most this often (building one costs
-            milliseconds on the answer path); a newer map waits, replacing any waiting one
-            (``maps_superseded``). A vehicle's first map is used at once.
-        answer_policy: Answer only each vehicle's newest waiting frame (default) or every frame.
-        max_answer_age_ms: No answer is published later than this after its frame's arrival
-            (checked when the frame is taken and again before publishing; counted ``expired``,
-            the frame still feeds the history): an answer that late is worthless.
-        max_waiting_frames: Tracks frames waiting per vehicle; a newer one sheds the oldest (``shed``).
-        batch_inference: Run the frames of the vehicles served in one round through one
-            onnxruntime call instead of one call each. Off by default: every vehicle then waits
-            for the whole round's inference, and one vehicle's large graphs pad everyone's targets.
-        queue_size: Messages waiting for the worker; more are dropped as ``queue_full``.
-        max_queued_bytes: Payload bytes waiting for the worker; more are dropped as
-            ``queue_full`` (``queue_size`` full-size payloads alone could hold gigabytes).
-        latency_samples: Recent latencies kept per vehicle and process for the percentiles.
-        intra_op_threads: onnxruntime intra-op threads.
-        timing_attachment: Attach a :class:`~graphsim.runtime.io.zenoh_keys.ServerTiming` to every
-            answer (arrival, dequeue, compute-done and publish instants plus the stage times) so
-            a publisher on the same host can split its end-to-end latency (``graphsim bench``).
-    """
-
-    prefix: str = "graphsim"
-    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
-    max_payload_bytes: int = 4 << 20
-    max_objects_per_frame: int = 2000
-    max_tracks_per_vehicle: int = 4096
-    max_vehicles: int = 64
-    max_new_vehicles: int = 16
-    idle_eviction_s: float = 30.0
-    new_vehicle_idle_s: float = 2.0
-    track_idle_timeout_s: float = 2.0
-    restart_after_backward_s: float = 2.0
-    map_query_interval_s: float = 1.0
-    min_map_interval_s: float = 1.0
-    answer_policy: AnswerPolicy = AnswerPolicy.NEWEST
-    max_answer_age_ms: float = 500.0
-    max_waiting_frames: int = 4
-    batch_inference: bool = False
-    queue_size: int = 1024
-    max_queued_bytes: int = 64 << 20
-    latency_samples: int = 2048
-    intra_op_threads: int = 1
-    timing_attachment: bool = False
-
-    def __post_init__(self) -> None:
-        check_prefix(self.prefix)
-        for name in (
-            "max_payload_bytes",
-            "max_vehicles",
-            "max_new_vehicles",
-            "max_waiting_frames",
-            "queue_size",
-            "max_queued_bytes",
-            "latency_samples",
-            "intra_op_threads",
-        ):
-            if getattr(self, name) < 1:
-                raise GraphsimInputError(f"stream config field '{name}' must be >= 1, got {getattr(self, name)}")
-        for name in (
-            "idle_eviction_s",
-            "new_vehicle_idle_s",
-            "track_idle_timeout_s",
-            "restart_after_backward_s",
-            "map_query_interval_s",
-            "max_answer_age_ms",
-        ):
-            if not getattr(self, name) > 0:
-                raise GraphsimInputError(f"stream config field '{name}' must be > 0, got {getattr(self, name)}")
-        if not self.min_map_interval_s >= 0:
-            raise GraphsimInputError(
-                f"stream config field 'min_map_interval_s' must be >= 0, got {self.min_map_interval_s}"
-            )
-        if self.max_queued_bytes < self.max_payload_bytes:
-            raise GraphsimInputError(
-                f"stream config field 'max_queued_bytes' ({self.max_queued_bytes}) must be >= "
-                f"max_payload_bytes ({self.max_payload_bytes}) so a payload within the cap can be queued"
-            )
-        self.state_config()  # validates the per-vehicle caps
-
-    def state_config(self) -> StateConfig:
-        """The per-vehicle predictor state bounds."""
-        return StateConfig(
-            max_objects_per_frame=self.max_objects_per_frame,
-            max_tracks=self.max_tracks_per_vehicle,
-            idle_timeout_s=self.track_idle_timeout_s,
-            restart_after_backward_s=self.restart_after_backward_s,
-        )
-
-
-MAX_ERROR_CHARS = 500  # last_error is a hint for operators; a hostile payload must not bloat it
 # Vehicle ids whose messages are counted (least recently seen forgotten first): an id seen twice is
 # established, even if it was forgotten or refused in between, which one-message flood ids never are.
 _REMEMBERED_IDS = 4096
@@ -232,65 +94,6 @@ class _Sighting:
     messages: int = 0
     refused: int = 0  # messages refused (queue_full) while it was not held
     evicted_while_new: int = 0
-
-
-class Counters:
-    """Message counters and recent latencies of one vehicle or of the whole process."""
-
-    def __init__(self, latency_samples: int) -> None:
-        self.frames_received = 0
-        self.maps_received = 0
-        self.predictions_published = 0
-        self.frames_without_map = 0
-        self.restarts = 0
-        self.stale = 0
-        self.expired = 0
-        self.map_changes = 0
-        self.maps_superseded = 0
-        self.dropped: dict[DropReason, int] = {}
-        self.latency_ms: deque[float] = deque(maxlen=latency_samples)
-        self.stage_ms: dict[str, deque[float]] = {name: deque(maxlen=latency_samples) for name in STAGES}
-        self.last_error = ""
-
-    def drop(self, reason: DropReason, error: str = "") -> None:
-        """Count one dropped message."""
-        self.dropped[reason] = self.dropped.get(reason, 0) + 1
-        if error:
-            self.last_error = f"{reason.value}: {error}"[:MAX_ERROR_CHARS]
-
-    def record(self, latency_ms: float, times: StageTimes) -> None:
-        """Count one published prediction and its latency (arrival to publish) and stage times."""
-        self.predictions_published += 1
-        self.latency_ms.append(latency_ms)
-        for name in STAGES:
-            self.stage_ms[name].append(getattr(times, f"{name}_ms"))
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready counters; latency percentiles are ``null`` before the first prediction."""
-        return {
-            "frames_received": self.frames_received,
-            "maps_received": self.maps_received,
-            "predictions_published": self.predictions_published,
-            "frames_without_map": self.frames_without_map,
-            "restarts": self.restarts,
-            "stale": self.stale,
-            "expired": self.expired,
-            "map_changes": self.map_changes,
-            "maps_superseded": self.maps_superseded,
-            "dropped": {r.value: n for r, n in sorted(self.dropped.items(), key=lambda kv: kv[0].value)},
-            "dropped_total": sum(self.dropped.values()),
-            "latency_ms": _percentiles(self.latency_ms),
-            "stage_ms": {name: _percentiles(samples) for name, samples in self.stage_ms.items()},
-            "last_error": self.last_error,
-        }
-
-
-def _percentiles(samples_ms: deque[float]) -> dict[str, float | int | None]:
-    """``{"p50", "p99", "samples"}`` of recent latencies, ms; ``None`` percentiles when empty (JSON null)."""
-    if not samples_ms:
-        return {"p50": None, "p99": None, "samples": 0}
-    pct = percentiles(np.asarray(samples_ms, dtype=np.float64))
-    return {"p50": pct.median, "p99": pct.p99, "samples": len(samples_ms)}
 
 
 class _Vehicle:
@@ -714,7 +517,7 @@ class StreamServer:
                 payload = m.payload if v.decoder is None else v.decoder.decode(m.payload)
                 accepted = v.state.accept_bytes(payload)
             except FrameRejectedError as exc:
-                self._count(v, DropReason(exc.reason.value), f"vehicle '{v.name}': {exc}")
+                self._count(v, exc.reason, f"vehicle '{v.name}': {exc}")
                 continue
             if job is not None:  # a newer frame of the vehicle was accepted: the older one is not answered
                 self._count_skipped(v, stale=True)
@@ -785,7 +588,7 @@ class StreamServer:
             try:
                 job.inputs = job.vehicle.state.prepare(job.accepted)
             except FrameRejectedError as exc:
-                self._count(job.vehicle, DropReason(exc.reason.value), f"vehicle '{job.vehicle.name}': {exc}")
+                self._count(job.vehicle, exc.reason, f"vehicle '{job.vehicle.name}': {exc}")
                 self._add_restarts(job.vehicle, job.restarts_before)
                 continue
             ready.append(job)
@@ -869,36 +672,6 @@ class StreamServer:
             log.info("evicted idle vehicle '%s'", v.name)
 
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-
-def load_map(path: str | Path) -> pb.LaneMap:
-    """Read a lane map from a serialised ``LaneMap`` protobuf file or an mcap log holding one.
-
-    Raises:
-        GraphsimInputError: The file is unreadable, does not decode, or holds no map / no lanes.
-    """
-    path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            head = f.read(len(MCAP_MAGIC))
-    except OSError as exc:
-        raise GraphsimInputError(f"{path}: cannot open map ({exc.strerror})") from exc
-    if head == MCAP_MAGIC:
-        lane_map = read_map(path)
-        if lane_map is None:
-            raise GraphsimInputError(f"{path}: the log has no '{TOPIC_MAP}' LaneMap message")
-    else:
-        lane_map = pb.LaneMap()
-        try:
-            lane_map.ParseFromString(path.read_bytes())
-        except DecodeError as exc:
-            raise GraphsimInputError(f"{path}: neither an mcap log nor a LaneMap protobuf: {exc}") from exc
-    if not lane_map.lanes:
-        raise GraphsimInputError(f"{path}: the lane map has no lanes (field 'lanes')")
-    return lane_map
-
-
 def serve(server: StreamServer, stop: threading.Event, status_every_s: float = 0.0) -> None:
     """Run ``server`` until ``stop`` is set, logging a status line every ``status_every_s`` (0: never).
 
@@ -916,15 +689,3 @@ def serve(server: StreamServer, stop: threading.Event, status_every_s: float = 0
                 log.info("%s", status_line(server.status()))
     finally:
         server.stop()
-
-
-def status_line(status: dict[str, Any]) -> str:
-    """One human-readable line of a process status."""
-    lat = status["latency_ms"]
-    p50 = "-" if lat["p50"] is None else f"{lat['p50']:.2f}"
-    p99 = "-" if lat["p99"] is None else f"{lat['p99']:.2f}"
-    return (
-        f"vehicles={status['vehicles']} tracks={status['tracks']} frames={status['frames_received']} "
-        f"published={status['predictions_published']} dropped={status['dropped_total']} "
-        f"latency_ms p50={p50} p99={p99} queue={status['queue_depth']}/{status['queue_size']}"
-    )

@@ -139,7 +139,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def stream_config_from_args(args: argparse.Namespace) -> Any:
     """The :class:`StreamConfig` of a parsed command line."""
-    from graphsim.runtime.apps.stream import StreamConfig
+    from graphsim.runtime.apps.stream_config import StreamConfig
 
     base = to_dict(load_config(StreamConfig, args.config) if args.config else StreamConfig())
     base["zenoh"] = zenoh_overrides(args, base["zenoh"])
@@ -159,8 +159,9 @@ def stream_config_from_args(args: argparse.Namespace) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Serve until SIGINT / SIGTERM; 0 on a clean shutdown."""
-    from graphsim.runtime.apps.stream import StreamServer, load_map, serve
+    from graphsim.runtime.apps.stream import StreamServer, serve
     from graphsim.runtime.inference.predictor import Predictor
+    from graphsim.runtime.io.mcap_log import load_map
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s graphsim-stream %(levelname)s %(message)s")
     config = stream_config_from_args(args)

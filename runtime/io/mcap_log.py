@@ -269,3 +269,33 @@ def read_map(path: str | Path, topic: str = TOPIC_MAP) -> pb.LaneMap | None:
 def read_labels(path: str | Path, topic: str = TOPIC_LABELS) -> pb.CrossingLabels | None:
     """The first ``CrossingLabels`` of a log, or ``None`` if it has none."""
     return _first(path, topic, pb.CrossingLabels)
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def load_map(path: str | Path) -> pb.LaneMap:
+    """Read a lane map from a serialised ``LaneMap`` protobuf file or an mcap log holding one.
+
+    Raises:
+        GraphsimInputError: The file is unreadable, does not decode, or holds no map / no lanes.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise GraphsimInputError(f"{path}: cannot open map ({exc.strerror})") from exc
+    if head == MCAP_MAGIC:
+        lane_map = read_map(path)
+        if lane_map is None:
+            raise GraphsimInputError(f"{path}: the log has no '{TOPIC_MAP}' LaneMap message")
+    else:
+        lane_map = pb.LaneMap()
+        try:
+            lane_map.ParseFromString(path.read_bytes())
+        except DecodeError as exc:
+            raise GraphsimInputError(f"{path}: neither an mcap log nor a LaneMap protobuf: {exc}") from exc
+    if not lane_map.lanes:
+        raise GraphsimInputError(f"{path}: the lane map has no lanes (field 'lanes')")
+    return lane_map

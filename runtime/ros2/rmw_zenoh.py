@@ -30,7 +30,7 @@ from typing import Any
 import zenoh
 
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.inference.predictor import DropReason, FrameRejectedError, VehicleState
+from graphsim.runtime.inference.state import DropReason, FrameRejectedError, VehicleState
 from graphsim.runtime.io.zenoh_keys import TRACKS, ZenohSettings, declare_publisher, open_session, wait_for_subscriber
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import cdr, types

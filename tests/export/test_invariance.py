@@ -23,7 +23,8 @@ import pytest
 import torch
 
 from graphsim.export.onnx_export import export_run, save_checkpoint
-from graphsim.runtime.inference.predictor import Predictor, VehicleState, predictions_by_track, shipped_model_path
+from graphsim.runtime.inference.predictor import Predictor, shipped_model_path
+from graphsim.runtime.inference.state import VehicleState, predictions_by_track
 from graphsim.runtime.io.mcap_log import iter_tracks, read_map
 from graphsim.runtime.preprocessing.config import DynamicsFrame, FeatureFrame, PreprocessConfig
 from graphsim.runtime.preprocessing.preprocessor import Preprocessor

@@ -10,7 +10,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from graphsim.runtime.apps.stream import StreamConfig, StreamServer
+from graphsim.runtime.apps.stream import StreamServer
+from graphsim.runtime.apps.stream_config import StreamConfig
 from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.io.zenoh_keys import CROSSING, open_session, vehicle_of
 from graphsim.runtime.proto import pb

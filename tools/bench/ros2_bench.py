@@ -35,7 +35,8 @@ import numpy as np
 
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.common.timing import percentiles
-from graphsim.runtime.inference.predictor import Predictor, VehicleState
+from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.inference.state import VehicleState
 from graphsim.runtime.io.zenoh_keys import declare_publisher, open_session, wait_for_subscriber
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import cdr, convert, types

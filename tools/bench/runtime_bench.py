@@ -2,7 +2,7 @@
 
 Per (targets P, objects N) case, serialised ``TrackedObjects`` frames of short synthetic
 scenes (:mod:`graphsim.tools.bench.scenes`, 10 Hz) go through
-:meth:`~graphsim.runtime.inference.predictor.VehicleState.update_bytes` exactly as ``graphsim-stream``
+:meth:`~graphsim.runtime.inference.state.VehicleState.update_bytes` exactly as ``graphsim-stream``
 runs them: decode (protobuf parse, validation, history), preprocess (resampling and window
 assembly, reported as "window", then graph features, "prepare"), inference (onnxruntime) and
 encode (``CrossingPredictions`` serialised). Frames before a pedestrian's first full window are
@@ -24,7 +24,8 @@ from tqdm import tqdm
 
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.common.timing import STAGES, TimingStats, percentiles
-from graphsim.runtime.inference.predictor import Predictor, VehicleState
+from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.inference.state import VehicleState
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.preprocess_bench import CASES, SCENE_FRAMES

@@ -17,7 +17,8 @@ from graphsim.runtime.apps.annotate import (
 from graphsim.runtime.apps.cli import main
 from graphsim.runtime.apps.provenance import RECORD_NAME
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.inference.predictor import Predictor, VehicleState
+from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.inference.state import VehicleState
 from graphsim.runtime.io.foxglove_scene import TOPIC_SCENE, TOPIC_SCENE_MAP
 from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, LogWriter, iter_log
 from graphsim.runtime.proto import pb

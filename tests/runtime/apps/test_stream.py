@@ -15,11 +15,13 @@ import pytest
 
 from graphsim.runtime.apps.annotate import AnnotateOptions, annotate_file
 from graphsim.runtime.apps.replay import ReplayConfig, replay
-from graphsim.runtime.apps.stream import AnswerPolicy, StreamConfig, StreamServer, load_map
+from graphsim.runtime.apps.stream import StreamServer
 from graphsim.runtime.apps.stream_cli import add_arguments, stream_config_from_args
+from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.inference.predictor import Predictor, VehicleState
-from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, iter_log
+from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.inference.state import VehicleState
+from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, iter_log, load_map
 from graphsim.runtime.io.zenoh_keys import ServerTiming, ZenohSettings, declare_publisher, wait_for_subscriber
 from graphsim.runtime.proto import pb
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene

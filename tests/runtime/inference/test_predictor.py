@@ -9,10 +9,10 @@ from graphsim.runtime import PREPROCESS_VERSION
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference import predictor as predictor_module
 from graphsim.runtime.inference.history import resample_window
-from graphsim.runtime.inference.predictor import (
+from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.inference.state import (
     DropReason,
     FrameRejectedError,
-    Predictor,
     StateConfig,
     VehicleState,
     predictions_by_track,

@@ -10,7 +10,8 @@ from mcap_ros2._dynamic import generate_dynamic
 
 from graphsim.runtime.apps.annotate import annotate_file
 from graphsim.runtime.apps.cli import main
-from graphsim.runtime.apps.stream import AnswerPolicy, StreamConfig, StreamServer
+from graphsim.runtime.apps.stream import StreamServer
+from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
 from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, iter_tracks, read_map
 from graphsim.runtime.io.zenoh_keys import open_session

@@ -1,0 +1,134 @@
+"""Settings of the live stream: :class:`StreamConfig` and :class:`AnswerPolicy`.
+
+Loaded from JSON / YAML with ``configio.load_config`` (unknown keys refused) or built by
+``graphsim-stream``'s flags; :mod:`graphsim.runtime.apps.stream` runs a server with them.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.inference.state import StateConfig
+from graphsim.runtime.io.zenoh_keys import ZenohSettings, check_prefix
+
+
+class AnswerPolicy(enum.Enum):
+    """Which accepted frames get an answer when several of a vehicle wait."""
+
+    NEWEST = "newest"  # only the newest; the older ones feed the history and count as ``stale``
+    EVERY = "every"  # every one, oldest first (a vehicle's backlog delays its answers)
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """Settings of :class:`StreamServer` (load from JSON / YAML with ``configio.load_config``).
+
+    Attributes:
+        prefix: Key prefix; the server listens on ``<prefix>/*/tracks`` and ``<prefix>/*/map``.
+        zenoh: How to open the zenoh session.
+        max_payload_bytes: Larger samples are dropped in the zenoh callback, before any copy.
+        max_objects_per_frame: Frames with more objects (ego excluded) are dropped.
+        max_tracks_per_vehicle: Tracks held per vehicle; the least recently seen go first.
+        max_vehicles: Established vehicles (ones that sent two messages or more) held at once.
+        max_new_vehicles: Vehicles held that sent one message so far; a further newcomer takes
+            the place of the least recently seen of them, so a flood of one-message ids can
+            neither fill the table nor lock a real vehicle out.
+        idle_eviction_s: An established vehicle without messages for this long (wall clock)
+            is forgotten.
+        new_vehicle_idle_s: A vehicle that sent one message is forgotten after this long.
+        track_idle_timeout_s: A track unseen for this long (frame time) is forgotten.
+        restart_after_backward_s: A frame this much older than the vehicle's last one means
+            its publisher restarted (e.g. a replay started again): history is cleared and the
+            frame accepted. Smaller backward steps are dropped as ``out_of_order``.
+        map_query_interval_s: While a vehicle has no map, ask ``<prefix>/<vehicle>/map`` for one
+            (a zenoh get; ``graphsim replay`` answers it) at most this often. This recovers the
+            map a publisher sent once before this process (re)started.
+        min_map_interval_s: A vehicle's map changes at most this often (building one costs
+            milliseconds on the answer path); a newer map waits, replacing any waiting one
+            (``maps_superseded``). A vehicle's first map is used at once.
+        answer_policy: Answer only each vehicle's newest waiting frame (default) or every frame.
+        max_answer_age_ms: No answer is published later than this after its frame's arrival
+            (checked when the frame is taken and again before publishing; counted ``expired``,
+            the frame still feeds the history): an answer that late is worthless.
+        max_waiting_frames: Tracks frames waiting per vehicle; a newer one sheds the oldest (``shed``).
+        batch_inference: Run the frames of the vehicles served in one round through one
+            onnxruntime call instead of one call each. Off by default: every vehicle then waits
+            for the whole round's inference, and one vehicle's large graphs pad everyone's targets.
+        queue_size: Messages waiting for the worker; more are dropped as ``queue_full``.
+        max_queued_bytes: Payload bytes waiting for the worker; more are dropped as
+            ``queue_full`` (``queue_size`` full-size payloads alone could hold gigabytes).
+        latency_samples: Recent latencies kept per vehicle and process for the percentiles.
+        intra_op_threads: onnxruntime intra-op threads.
+        timing_attachment: Attach a :class:`~graphsim.runtime.io.zenoh_keys.ServerTiming` to every
+            answer (arrival, dequeue, compute-done and publish instants plus the stage times) so
+            a publisher on the same host can split its end-to-end latency (``graphsim bench``).
+    """
+
+    prefix: str = "graphsim"
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    max_payload_bytes: int = 4 << 20
+    max_objects_per_frame: int = 2000
+    max_tracks_per_vehicle: int = 4096
+    max_vehicles: int = 64
+    max_new_vehicles: int = 16
+    idle_eviction_s: float = 30.0
+    new_vehicle_idle_s: float = 2.0
+    track_idle_timeout_s: float = 2.0
+    restart_after_backward_s: float = 2.0
+    map_query_interval_s: float = 1.0
+    min_map_interval_s: float = 1.0
+    answer_policy: AnswerPolicy = AnswerPolicy.NEWEST
+    max_answer_age_ms: float = 500.0
+    max_waiting_frames: int = 4
+    batch_inference: bool = False
+    queue_size: int = 1024
+    max_queued_bytes: int = 64 << 20
+    latency_samples: int = 2048
+    intra_op_threads: int = 1
+    timing_attachment: bool = False
+
+    def __post_init__(self) -> None:
+        check_prefix(self.prefix)
+        for name in (
+            "max_payload_bytes",
+            "max_vehicles",
+            "max_new_vehicles",
+            "max_waiting_frames",
+            "queue_size",
+            "max_queued_bytes",
+            "latency_samples",
+            "intra_op_threads",
+        ):
+            if getattr(self, name) < 1:
+                raise GraphsimInputError(f"stream config field '{name}' must be >= 1, got {getattr(self, name)}")
+        for name in (
+            "idle_eviction_s",
+            "new_vehicle_idle_s",
+            "track_idle_timeout_s",
+            "restart_after_backward_s",
+            "map_query_interval_s",
+            "max_answer_age_ms",
+        ):
+            if not getattr(self, name) > 0:
+                raise GraphsimInputError(f"stream config field '{name}' must be > 0, got {getattr(self, name)}")
+        if not self.min_map_interval_s >= 0:
+            raise GraphsimInputError(
+                f"stream config field 'min_map_interval_s' must be >= 0, got {self.min_map_interval_s}"
+            )
+        if self.max_queued_bytes < self.max_payload_bytes:
+            raise GraphsimInputError(
+                f"stream config field 'max_queued_bytes' ({self.max_queued_bytes}) must be >= "
+                f"max_payload_bytes ({self.max_payload_bytes}) so a payload within the cap can be queued"
+            )
+        self.state_config()  # validates the per-vehicle caps
+
+    def state_config(self) -> StateConfig:
+        """The per-vehicle predictor state bounds."""
+        return StateConfig(
+            max_objects_per_frame=self.max_objects_per_frame,
+            max_tracks=self.max_tracks_per_vehicle,
+            idle_timeout_s=self.track_idle_timeout_s,
+            restart_after_backward_s=self.restart_after_backward_s,
+        )
