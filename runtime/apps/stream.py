@@ -4,6 +4,13 @@ The server takes ``<prefix>/*/tracks`` and ``<prefix>/*/map`` (key layout in
 :mod:`graphsim.runtime.io.zenoh_keys`) and answers every tracks frame it accepts with one
 ``CrossingPredictions`` on ``<prefix>/<vehicle>/crossing``, stamped with the frame's time.
 
+This module owns the transport: :class:`StreamServer` (zenoh session, subscribers, status
+queryables) and :func:`serve`. The rest is beside it: settings in
+:mod:`~graphsim.runtime.apps.stream_config`, admission, rounds and answers in
+:mod:`~graphsim.runtime.apps.stream_core`, the per-vehicle queues in
+:mod:`~graphsim.runtime.apps.stream_queues`, counters and status lines in
+:mod:`~graphsim.runtime.apps.stream_status`.
+
 Threading: zenoh delivers samples on its own threads. One subscriber on ``<prefix>/*/*``
 takes both tracks and maps: zenoh-python runs each subscriber's callback on its own thread,
 so with two subscribers a vehicle's map could overtake, or fall behind, the frames published
@@ -44,95 +51,30 @@ from __future__ import annotations
 import gc
 import json
 import logging
-import math
 import threading
 import time
-from collections import OrderedDict
-from dataclasses import dataclass
-from typing import Any
 
-import numpy as np
 import zenoh
-from google.protobuf.message import DecodeError
 
-from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
-from graphsim.runtime.apps.stream_queues import MessageKind, PutResult, QueuedMessage, VehicleQueues
-from graphsim.runtime.apps.stream_status import Counters, status_line
+from graphsim.runtime.apps.stream_core import StreamCore
+from graphsim.runtime.apps.stream_queues import MessageKind
+from graphsim.runtime.apps.stream_status import status_line
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.inference.batching import predict_together
-from graphsim.runtime.inference.predictor import Predictor
-from graphsim.runtime.inference.state import AcceptedFrame, DropReason, FrameRejectedError, VehicleState
+from graphsim.runtime.inference.state import DropReason
 from graphsim.runtime.io.zenoh_keys import (
-    CROSSING,
     DEFAULT_STREAM_ENDPOINT,
     MAP,
     STATUS,
     TRACKS,
-    ServerTiming,
-    declare_publisher,
     open_session,
     vehicle_key,
     vehicle_of,
 )
-from graphsim.runtime.preprocessing.inputs import GraphInputs
-from graphsim.runtime.proto import pb
 
 log = logging.getLogger(__name__)
 
 
-# Vehicle ids whose messages are counted (least recently seen forgotten first): an id seen twice is
-# established, even if it was forgotten or refused in between, which one-message flood ids never are.
-_REMEMBERED_IDS = 4096
-# New vehicles (one message so far) served per round: the work a flood of fresh ids adds to a round.
-_NEW_VEHICLES_PER_ROUND = 2
-
-
-@dataclass
-class _Sighting:
-    """What is remembered of a vehicle id, held or not."""
-
-    messages: int = 0
-    refused: int = 0  # messages refused (queue_full) while it was not held
-    evicted_while_new: int = 0
-
-
-class _Vehicle:
-    """Everything held for one vehicle; created on its first message."""
-
-    def __init__(
-        self, name: str, state: VehicleState, publisher: zenoh.Publisher, latency_samples: int, now_s: float
-    ) -> None:
-        self.name = name
-        self.state = state
-        self.publisher = publisher
-        self.counters = Counters(latency_samples)
-        self.map_bytes: bytes | None = None
-        self.decoder: Any = None  # the adapter's per-vehicle decoder (ROS 2), else None
-        self.last_seen_s = now_s
-        self.map_query_s = -math.inf  # when the map was last asked for
-        self.messages_seen = 0  # including those seen before it was last forgotten while new
-        self.evicted_while_new = 0  # times it was forgotten to make room for a newcomer
-        self.waiting_map: bytes | None = None  # a newer map held back by min_map_interval_s
-        self.map_changed_s = -math.inf  # when its own map was last set (-inf: never)
-
-    @property
-    def established(self) -> bool:
-        """Sent two messages or more (a one-message id may be a flood's)."""
-        return self.messages_seen >= 2
-
-
-@dataclass
-class _Job:
-    """One frame to answer in a round."""
-
-    vehicle: _Vehicle
-    message: QueuedMessage
-    accepted: AcceptedFrame
-    restarts_before: int
-    inputs: GraphInputs | None = None
-
-
-class StreamServer:
+class StreamServer(StreamCore):
     """The zenoh subscriber / publisher around per-vehicle :class:`VehicleState`.
 
     Use :meth:`start` / :meth:`stop` or the context manager; :func:`serve` runs one until a
@@ -147,41 +89,6 @@ class StreamServer:
             each routed to a leaf and vehicle, its publishers answer, its decoders turn payloads
             into frames. Queues, caps, counters and status stay the same.
     """
-
-    def __init__(
-        self,
-        config: StreamConfig,
-        predictor: Predictor,
-        default_map: pb.LaneMap | None = None,
-        adapter: Any = None,
-    ) -> None:
-        self.config = config
-        self.adapter = adapter
-        self.predictor = predictor
-        self.default_map = default_map
-        self._default_map_bytes = None if default_map is None else default_map.SerializeToString(deterministic=True)
-        # Built once: every vehicle without a map of its own shares it.
-        self._default_preprocessor = None if default_map is None else VehicleState(predictor, default_map).preprocessor
-        self._state_config = config.state_config()
-        self._queues = VehicleQueues(
-            config.queue_size,
-            config.max_queued_bytes,
-            config.max_waiting_frames,
-            max_new_messages=config.max_new_vehicles,
-            new_per_round=_NEW_VEHICLES_PER_ROUND,
-        )
-        self._lock = threading.Lock()  # guards counters and the vehicle table
-        self._vehicles: dict[str, _Vehicle] = {}
-        self._sightings: OrderedDict[str, _Sighting] = OrderedDict()  # guarded by _lock
-        self._totals = Counters(config.latency_samples)
-        self._evicted = 0
-        self._evicted_new = 0
-        self._retired: list[_Vehicle] = []  # forgotten in this round; publishers undeclared after it
-        self._stop = threading.Event()
-        self._worker: threading.Thread | None = None
-        self._session: zenoh.Session | None = None
-        self._declared: list[Any] = []
-        self._started_s = time.monotonic()
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -246,46 +153,7 @@ class StreamServer:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    # --- status -------------------------------------------------------------------------------
-
-    def status(self) -> dict[str, Any]:
-        """Process-wide status (what ``<prefix>/status`` replies, as a dict)."""
-        with self._lock:
-            out = self._totals.to_dict()
-            out.update(
-                prefix=self.config.prefix,
-                model_id=self.predictor.model_id,
-                uptime_s=time.monotonic() - self._started_s,
-                vehicles=len(self._vehicles),
-                vehicle_ids=sorted(self._vehicles),
-                new_vehicles=sum(not v.established for v in self._vehicles.values()),
-                tracks=sum(v.state.num_tracks for v in self._vehicles.values()),
-                evicted_vehicles=self._evicted,
-                evicted_new_vehicles=self._evicted_new,
-                queue_depth=self._queues.depth,
-                queue_size=self.config.queue_size,
-                queued_bytes=self._queues.queued_bytes,
-            )
-        return out
-
-    def vehicle_status(self, vehicle: str) -> dict[str, Any] | None:
-        """One vehicle's status (what ``<prefix>/<vehicle>/status`` replies), ``None`` if not held."""
-        with self._lock:
-            v = self._vehicles.get(vehicle)
-            if v is None:
-                return None
-            out = v.counters.to_dict()
-            out.update(
-                vehicle=vehicle,
-                tracks=v.state.num_tracks,
-                has_map=v.state.has_map,
-                map_waiting=v.waiting_map is not None,
-                last_timestamp_ns=v.state.last_timestamp_ns,
-                idle_s=time.monotonic() - v.last_seen_s,
-                established=v.established,
-                evicted_while_new=v.evicted_while_new,
-            )
-        return out
+    # --- status queryables ---------------------------------------------------------------------
 
     def _on_process_status(self, query: zenoh.Query) -> None:
         query.reply(query.key_expr, json.dumps(self.status()))
@@ -345,331 +213,6 @@ class StreamServer:
         if vehicle is None:  # the subscription's wildcard guarantees the form; defensive only
             return
         self.offer(MessageKind(leaf), vehicle, sample.payload, received_ns)
-
-    def offer(self, kind: MessageKind, vehicle: str, payload: Any, received_ns: int) -> None:
-        """Queue one message from any transport thread (zenoh here; the one entry of the core).
-
-        Args:
-            kind: Tracks frame or lane map.
-            vehicle: The vehicle id.
-            payload: The raw protobuf bytes (``bytes`` or anything with ``len()`` and ``to_bytes()``,
-                which is called only when the size is within ``max_payload_bytes``).
-            received_ns: ``time.monotonic_ns()`` at arrival.
-        """
-        size = len(payload)
-        if size > self.config.max_payload_bytes:
-            self._count_early_drop(
-                vehicle,
-                kind,
-                DropReason.PAYLOAD_TOO_LARGE,
-                f"{kind.value} payload of {size} bytes exceeds max_payload_bytes {self.config.max_payload_bytes}",
-            )
-            return
-        data = payload if isinstance(payload, bytes) else payload.to_bytes()
-        with self._lock:
-            sighting = self._sightings.get(vehicle)
-            if sighting is None:
-                sighting = self._sightings[vehicle] = _Sighting()
-                if len(self._sightings) > _REMEMBERED_IDS:
-                    self._sightings.popitem(last=False)
-            else:
-                self._sightings.move_to_end(vehicle)
-            sighting.messages += 1
-            known = sighting.messages >= 2
-        result, shed = self._queues.put(QueuedMessage(kind, vehicle, data, received_ns), known=known)
-        if result is PutResult.FULL:
-            with self._lock:
-                if vehicle not in self._vehicles:
-                    sighting.refused += 1
-            self._count_early_drop(vehicle, kind, DropReason.QUEUE_FULL, "worker queue full")
-        elif shed is not None:
-            self._count_early_drop(
-                vehicle,
-                MessageKind.TRACKS,
-                DropReason.SHED,
-                f"more than max_waiting_frames {self.config.max_waiting_frames} frames waited; the oldest was dropped",
-            )
-
-    def _count_early_drop(self, vehicle: str, kind: MessageKind | None, reason: DropReason, error: str) -> None:
-        """Count a message dropped before it was queued (``kind`` None: a side input, no frame or map)."""
-        with self._lock:
-            targets = [self._totals]
-            v = self._vehicles.get(vehicle)
-            if v is not None:
-                targets.append(v.counters)
-            for c in targets:
-                if kind is MessageKind.TRACKS:
-                    c.frames_received += 1
-                elif kind is MessageKind.MAP:
-                    c.maps_received += 1
-                c.drop(reason, error)
-
-    # --- worker -------------------------------------------------------------------------------
-
-    def _work(self) -> None:
-        next_eviction_s = time.monotonic() + 0.5
-        every = self.config.answer_policy is AnswerPolicy.EVERY
-        while not self._stop.is_set():
-            served = self._queues.take_round(0.1, max_frames_per_vehicle=1 if every else None)
-            if served:
-                try:
-                    self._serve_round(served)
-                except Exception as exc:  # never let one round stop the stream
-                    log.exception("unexpected error in a round of %d vehicles", len(served))
-                    with self._lock:
-                        self._totals.drop(DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
-            now_s = time.monotonic()
-            self._apply_waiting_maps(now_s)
-            if now_s >= next_eviction_s:
-                self._evict_idle(now_s)
-                next_eviction_s = now_s + 0.5
-
-    def _serve_round(self, served: list[tuple[str, list[QueuedMessage]]]) -> None:
-        """Absorb every served vehicle's messages, then answer each one's newest fresh frame."""
-        # (wall, thread CPU) at dequeue, only for the timing attachment
-        dequeued = (time.monotonic_ns(), time.thread_time_ns()) if self.config.timing_attachment else None
-        jobs = []
-        for name, messages in served:
-            v = self._admit(name, len(messages))
-            try:
-                job = self._absorb(v, messages)
-            except Exception as exc:  # one vehicle's failure must not cost the others their answers
-                log.exception("unexpected error on vehicle '%s'", name)
-                self._count(v, DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
-                continue
-            if job is not None:
-                jobs.append(job)
-        try:
-            self._answer(jobs, dequeued)
-        finally:
-            with self._lock:
-                retired, self._retired = self._retired, []
-            for v in retired:
-                v.publisher.undeclare()
-
-    def _count(self, v: _Vehicle, reason: DropReason, error: str) -> None:
-        with self._lock:
-            for c in (self._totals, v.counters):
-                c.drop(reason, error)
-
-    def _admit(self, name: str, messages: int) -> _Vehicle:
-        """The vehicle's entry, created on first use; a newcomer may take a new vehicle's place."""
-        now_s = time.monotonic()
-        with self._lock:
-            v = self._vehicles.get(name)
-            if v is not None:
-                v.last_seen_s = now_s
-                v.messages_seen += messages
-                return v
-            sighting = self._sightings.get(name) or _Sighting(messages=messages)
-            established = sum(u.established for u in self._vehicles.values())
-            if sighting.messages < 2 or established >= self.config.max_vehicles:
-                new = [u for u in self._vehicles.values() if not u.established]
-                if len(new) >= self.config.max_new_vehicles:
-                    self._forget_new(min(new, key=lambda u: u.last_seen_s))
-            refused, sighting.refused = sighting.refused, 0
-        # Building the state (map validation) and declaring the publisher happen unlocked.
-        state = VehicleState(self.predictor, None, self._state_config)
-        if self._default_preprocessor is not None:
-            state.use_preprocessor(self._default_preprocessor)
-        if self.adapter is not None:
-            publisher = self.adapter.declare_publisher(self._session, name)
-        else:
-            publisher = declare_publisher(self._session, vehicle_key(self.config.prefix, name, CROSSING))
-        v = _Vehicle(name, state, publisher, self.config.latency_samples, now_s)
-        v.map_bytes = self._default_map_bytes
-        if self.adapter is not None:
-            v.decoder = self.adapter.vehicle_decoder()
-        v.messages_seen = max(sighting.messages, messages)
-        v.evicted_while_new = sighting.evicted_while_new
-        if refused:
-            v.counters.dropped[DropReason.QUEUE_FULL] = refused
-        with self._lock:
-            self._vehicles[name] = v
-        return v
-
-    def _forget_new(self, v: _Vehicle) -> None:
-        """Forget a vehicle that sent one message (called with the lock held)."""
-        del self._vehicles[v.name]
-        sighting = self._sightings.get(v.name)
-        if sighting is not None:
-            sighting.evicted_while_new += 1
-        self._evicted_new += 1
-        self._retired.append(v)  # its answer of this round may still be published
-
-    def _absorb(self, v: _Vehicle, messages: list[QueuedMessage]) -> _Job | None:
-        """Apply a vehicle's maps and feed its frames in arrival order; the job of its newest accepted frame.
-
-        Every accepted frame goes into the history (the windows of later frames need it); only the
-        newest is answered, and only if it waited at most ``max_answer_age_ms``.
-        """
-        job = None
-        for m in messages:
-            if m.kind is MessageKind.MAP:
-                self._take_map(v, m)
-                continue
-            with self._lock:
-                for c in (self._totals, v.counters):
-                    c.frames_received += 1
-            self._apply_waiting_map(v, time.monotonic())
-            restarts_before = v.state.restarts if job is None else job.restarts_before
-            try:
-                payload = m.payload if v.decoder is None else v.decoder.decode(m.payload)
-                accepted = v.state.accept_bytes(payload)
-            except FrameRejectedError as exc:
-                self._count(v, exc.reason, f"vehicle '{v.name}': {exc}")
-                continue
-            if job is not None:  # a newer frame of the vehicle was accepted: the older one is not answered
-                self._count_skipped(v, stale=True)
-            job = _Job(v, m, accepted, restarts_before)
-        if job is not None and (time.monotonic_ns() - job.message.received_ns) / 1e6 > self.config.max_answer_age_ms:
-            self._count_skipped(v, stale=False)
-            self._add_restarts(v, job.restarts_before)
-            return None
-        return job
-
-    def _count_skipped(self, v: _Vehicle, *, stale: bool) -> None:
-        with self._lock:
-            for c in (self._totals, v.counters):
-                if stale:
-                    c.stale += 1
-                else:
-                    c.expired += 1
-
-    def _add_restarts(self, v: _Vehicle, restarts_before: int) -> None:
-        with self._lock:
-            for c in (self._totals, v.counters):
-                c.restarts += v.state.restarts - restarts_before
-
-    def _take_map(self, v: _Vehicle, m: QueuedMessage) -> None:
-        """A map message: ignored if it is the one held or waiting, else it waits for its turn."""
-        with self._lock:
-            for c in (self._totals, v.counters):
-                c.maps_received += 1
-            if m.payload in (v.map_bytes, v.waiting_map):
-                return
-            if v.waiting_map is not None:
-                for c in (self._totals, v.counters):
-                    c.maps_superseded += 1
-            v.waiting_map = m.payload
-        self._apply_waiting_map(v, time.monotonic())
-
-    def _apply_waiting_map(self, v: _Vehicle, now_s: float) -> None:
-        """Use the vehicle's waiting map if ``min_map_interval_s`` has passed since its last change."""
-        data = v.waiting_map
-        if data is None or now_s - v.map_changed_s < self.config.min_map_interval_s:
-            return
-        lane_map = pb.LaneMap()
-        try:
-            lane_map.ParseFromString(data)
-            v.state.set_map(lane_map)
-        except (DecodeError, GraphsimInputError) as exc:
-            v.waiting_map = None
-            self._count(v, DropReason.BAD_MAP, f"vehicle '{v.name}' map of {len(data)} bytes: {exc}")
-            return
-        with self._lock:  # status sees the map either waiting or changed, never neither
-            v.waiting_map = None
-            v.map_bytes = data
-            v.map_changed_s = now_s
-            for c in (self._totals, v.counters):
-                c.map_changes += 1
-
-    def _apply_waiting_maps(self, now_s: float) -> None:
-        """Maps held back by the interval are used once it has passed, even if no frame follows."""
-        with self._lock:
-            waiting = [v for v in self._vehicles.values() if v.waiting_map is not None]
-        for v in waiting:
-            self._apply_waiting_map(v, now_s)
-
-    def _answer(self, jobs: list[_Job], dequeued: tuple[int, int] | None) -> None:
-        """Preprocess every job, run inference (one call for all with ``batch_inference``), publish."""
-        ready = []
-        for job in jobs:
-            try:
-                job.inputs = job.vehicle.state.prepare(job.accepted)
-            except FrameRejectedError as exc:
-                self._count(job.vehicle, exc.reason, f"vehicle '{job.vehicle.name}': {exc}")
-                self._add_restarts(job.vehicle, job.restarts_before)
-                continue
-            ready.append(job)
-        if self.config.batch_inference:
-            start = time.perf_counter()
-            all_probs = predict_together(self.predictor, [job.inputs for job in ready])
-            inference_ms = (time.perf_counter() - start) * 1e3
-            for job, probs in zip(ready, all_probs, strict=True):
-                job.vehicle.state.record_inference_ms(inference_ms)
-                self._publish(job, probs, dequeued)
-        else:
-            for job in ready:
-                start = time.perf_counter()
-                probs = predict_together(self.predictor, [job.inputs])[0]
-                job.vehicle.state.record_inference_ms((time.perf_counter() - start) * 1e3)
-                self._publish(job, probs, dequeued)
-
-    def _publish(self, job: _Job, probs: np.ndarray, dequeued: tuple[int, int] | None) -> None:
-        v, item = job.vehicle, job.message
-        _, answer = v.state.finish(job.accepted, job.inputs, probs)
-        if v.decoder is not None:
-            answer = v.decoder.encode(v.state, answer)
-        if (time.monotonic_ns() - item.received_ns) / 1e6 > self.config.max_answer_age_ms:
-            # Computing it took the frame past the bound: still no answer that late.
-            self._count_skipped(v, stale=False)
-            self._add_restarts(v, job.restarts_before)
-            return
-        if dequeued is not None:
-            dequeued_ns, dequeued_cpu_ns = dequeued
-            computed_ns = time.monotonic_ns()
-            compute_cpu_ms = (time.thread_time_ns() - dequeued_cpu_ns) / 1e6
-            t = v.state.last_timing
-            timing = ServerTiming(
-                item.received_ns,
-                dequeued_ns,
-                computed_ns,
-                time.monotonic_ns(),
-                t.decode_ms,
-                t.preprocess_ms,
-                t.inference_ms,
-                t.encode_ms,
-                compute_cpu_ms,
-            )
-            v.publisher.put(answer, attachment=timing.to_bytes())
-        else:
-            v.publisher.put(answer)
-        latency_ms = (time.monotonic_ns() - item.received_ns) / 1e6
-        if not v.state.has_map:
-            self._ask_for_map(v)
-        with self._lock:
-            for c in (self._totals, v.counters):
-                c.record(latency_ms, v.state.last_timing)
-                c.restarts += v.state.restarts - job.restarts_before
-                if not v.state.has_map:
-                    c.frames_without_map += 1
-
-    def _ask_for_map(self, v: _Vehicle) -> None:
-        """Query ``<prefix>/<vehicle>/map`` (non-blocking); a reply arrives like a map sample."""
-        now_s = time.monotonic()
-        if now_s - v.map_query_s < self.config.map_query_interval_s:
-            return
-        v.map_query_s = now_s
-        self._session.get(
-            vehicle_key(self.config.prefix, v.name, MAP),
-            lambda reply: None if reply.ok is None else self._on_sample(reply.ok, MAP),
-            timeout=self.config.map_query_interval_s,
-        )
-
-    def _evict_idle(self, now_s: float) -> None:
-        with self._lock:
-            idle = [
-                name
-                for name, v in self._vehicles.items()
-                if now_s - v.last_seen_s
-                > (self.config.idle_eviction_s if v.established else self.config.new_vehicle_idle_s)
-            ]
-            gone = [self._vehicles.pop(name) for name in idle]
-            self._evicted += len(gone)
-        for v in gone:
-            v.publisher.undeclare()
-            log.info("evicted idle vehicle '%s'", v.name)
 
 
 def serve(server: StreamServer, stop: threading.Event, status_every_s: float = 0.0) -> None:
