@@ -11,259 +11,47 @@ message's log and publish times so players show them together.
 The output is written to ``<out>.partial`` and renamed only when the whole input was read and
 the log finished, so a truncated or corrupt input never leaves an output that looks complete.
 Its last data record says what it was made from (:mod:`graphsim.runtime.apps.provenance`), so a rerun
-skips the logs whose output is finished and current and redoes the rest (:func:`run_log`).
-Several inputs run in a spawn-safe process pool whose workers die with their parent, or on Ray
-(:mod:`graphsim.runtime.apps.fleet`); one failing input does not stop the others.
+skips the logs whose output is finished and current and redoes the rest.
+
+This module owns one log (:func:`annotate_file`); options and summaries live in
+:mod:`graphsim.runtime.apps.annotate_options`, many logs (resume, process pool) in
+:mod:`graphsim.runtime.apps.annotate_pool`, Ray in :mod:`graphsim.runtime.apps.fleet`.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
-import enum
-import functools
-import multiprocessing
 import os
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from google.protobuf.message import DecodeError
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from graphsim.runtime.apps.provenance import RECORD_NAME, HashingReader, make_provenance, stale_reason
-from graphsim.runtime.common.configio import to_dict
+from graphsim.runtime.apps.annotate_options import (
+    AnnotateOptions,
+    AnnotateSummary,
+    BadFramePolicy,
+)
+from graphsim.runtime.apps.provenance import RECORD_NAME, HashingReader, make_provenance
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.common.shutdown import die_with_parent, stop_processes, worker_task
-from graphsim.runtime.common.timing import TimingStats
 from graphsim.runtime.inference.predictor import Predictor
-from graphsim.runtime.inference.state import FrameRejectedError, StateConfig, VehicleState
+from graphsim.runtime.inference.state import FrameRejectedError, VehicleState
 from graphsim.runtime.io.foxglove_scene import TOPIC_SCENE, TOPIC_SCENE_MAP, map_scene, pedestrian_scene
-from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, TOPIC_MAP, TOPIC_TRACKS, file_descriptor_set, partial_path
+from graphsim.runtime.io.mcap_log import (
+    TOPIC_CROSSING,
+    TRACKS_SCHEMA,
+    file_descriptor_set,
+    find_map,
+    iter_records,
+    partial_path,
+)
 from graphsim.runtime.lanes.degenerate import drop_degenerate
 from graphsim.runtime.proto import pb
-from graphsim.runtime.ros2.options import Ros2Options
-
-TRACKS_SCHEMA = "graphsim.v1.TrackedObjects"
-MAP_SCHEMA = "graphsim.v1.LaneMap"
-
-
-class BadFramePolicy(enum.Enum):
-    """What a tracks frame the predictor refuses (malformed, duplicate, ...) does to a log."""
-
-    FAIL = "fail"  # the input fails with an error naming the message (default: no silent gaps)
-    SKIP = "skip"  # the frame gets no prediction and is counted by reason in the summary
-
-
-class Engine(enum.Enum):
-    """Where several logs run."""
-
-    PROCESSES = "processes"  # this process, or a process pool on this machine
-    RAY = "ray"  # one Ray task per log, on a local Ray or a cluster (graphsim[fleet])
-
-
-class LogStatus(enum.Enum):
-    """What a run did with one log."""
-
-    DONE = "done"  # annotated, the output written
-    SKIPPED = "skipped"  # the output was already finished and current
-    FAILED = "failed"  # no output written; the error names the file
-
-
-@dataclass(frozen=True)
-class AnnotateOptions:
-    """How to annotate a log.
-
-    Attributes:
-        model_path: ONNX model; ``None`` for the shipped default.
-        tracks_topic: Channel holding ``graphsim.v1.TrackedObjects``.
-        map_topic: Channel holding the ``graphsim.v1.LaneMap``.
-        foxglove: Also write a ``foxglove.SceneUpdate`` channel drawing the predictions.
-        bad_frames: :class:`BadFramePolicy`.
-        intra_op_threads: onnxruntime threads per process.
-        state: The predictor's history bounds.
-        chunk_size: Output mcap chunk size, bytes.
-        ros2: How to read ROS 2 bags (profile ``ros2``: Autoware tracks, a Lanelet2 map); a ROS 2
-            bag needs it, a graphsim log refuses it (``tracks_topic`` / ``map_topic`` apply to those).
-    """
-
-    model_path: str | None = None
-    tracks_topic: str = TOPIC_TRACKS
-    map_topic: str = TOPIC_MAP
-    foxglove: bool = False
-    bad_frames: BadFramePolicy = BadFramePolicy.FAIL
-    intra_op_threads: int = 1
-    state: StateConfig = field(default_factory=StateConfig)
-    chunk_size: int = 1 << 20
-    ros2: Ros2Options | None = None
-
-    def __post_init__(self) -> None:
-        if self.chunk_size < 1024:
-            raise GraphsimInputError(f"chunk_size must be >= 1024, got {self.chunk_size}")
-
-    def output_settings(self) -> dict[str, Any]:
-        """The options that change the output bytes (the model is recorded by its hash; onnxruntime
-        threads are left out, a rerun with another thread count reuses current outputs)."""
-        return {
-            "tracks_topic": self.tracks_topic,
-            "map_topic": self.map_topic,
-            "foxglove": self.foxglove,
-            "bad_frames": self.bad_frames.value,
-            "state": to_dict(self.state),
-            "chunk_size": self.chunk_size,
-            "ros2": None if self.ros2 is None else to_dict(self.ros2),
-        }
-
-
-@dataclass(frozen=True)
-class LogOutcome:
-    """One log of a run.
-
-    Attributes:
-        input: The input log.
-        output: Its output path.
-        status: :class:`LogStatus`.
-        detail: Failed: the error (naming the file). Done: why it was (re)made. Skipped: empty.
-    """
-
-    input: str
-    output: str
-    status: LogStatus
-    detail: str = ""
-
-    def __post_init__(self) -> None:
-        if self.status is LogStatus.FAILED and not self.detail:
-            raise ValueError(f"{self.input}: a failed log needs its error")
-
-    def to_dict(self) -> dict[str, str]:
-        """JSON-ready record."""
-        out = {"input": self.input, "output": self.output, "status": self.status.value}
-        if self.status is LogStatus.FAILED:
-            out["error"] = self.detail
-        elif self.detail:
-            out["reason"] = self.detail
-        return out
-
-
-@dataclass
-class AnnotateSummary:
-    """What annotating one or several logs did.
-
-    Attributes:
-        inputs: Input logs.
-        outputs: Written logs (complete ones only).
-        frames: Tracks frames answered with a prediction message.
-        pedestrians: Distinct pedestrian track ids, summed over logs.
-        predictions: Pedestrian predictions written.
-        positives: Of which ``crossing`` is true.
-        dropped: Refused tracks frames by reason (``BadFramePolicy.SKIP``).
-        dropped_geometry: Degenerate map elements left out, by layer (``lanes``,
-            ``drivable_areas``, ``crosswalks``), summed over logs.
-        timing: Per-frame stage times.
-        wall_s: Wall time of the annotation, s.
-        skipped: Outputs left as they were (finished and current), not counted above.
-        logs: Every log of the run in input order, done, skipped or failed.
-    """
-
-    inputs: list[str] = field(default_factory=list)
-    outputs: list[str] = field(default_factory=list)
-    frames: int = 0
-    pedestrians: int = 0
-    predictions: int = 0
-    positives: int = 0
-    dropped: dict[str, int] = field(default_factory=dict)
-    dropped_geometry: dict[str, int] = field(default_factory=dict)
-    timing: TimingStats = field(default_factory=TimingStats)
-    wall_s: float = 0.0
-    skipped: list[str] = field(default_factory=list)
-    logs: list[LogOutcome] = field(default_factory=list)
-
-    def merge(self, other: AnnotateSummary) -> None:
-        """Add another log's summary (wall time is not summed: logs may run in parallel)."""
-        self.inputs += other.inputs
-        self.outputs += other.outputs
-        self.frames += other.frames
-        self.pedestrians += other.pedestrians
-        self.predictions += other.predictions
-        self.positives += other.positives
-        self.dropped = dict(Counter(self.dropped) + Counter(other.dropped))
-        self.dropped_geometry = {
-            k: self.dropped_geometry.get(k, 0) + other.dropped_geometry.get(k, 0)
-            for k in sorted({*self.dropped_geometry, *other.dropped_geometry})
-        }
-        self.timing.extend(other.timing)
-        self.skipped += other.skipped
-        self.logs += other.logs
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready summary with latency percentiles (ms)."""
-        return {
-            "inputs": self.inputs,
-            "outputs": self.outputs,
-            "frames": self.frames,
-            "pedestrians": self.pedestrians,
-            "predictions": self.predictions,
-            "positives": self.positives,
-            "dropped": self.dropped,
-            "dropped_geometry": self.dropped_geometry,
-            "latency": self.timing.summary(),
-            "wall_s": self.wall_s,
-            "frames_per_s": self.frames / self.wall_s if self.wall_s > 0 else float("nan"),
-            "skipped": self.skipped,
-            "logs": [o.to_dict() for o in self.logs],
-        }
-
-
-@dataclass(frozen=True)
-class AnnotateFailure:
-    """An input that could not be annotated; no output was left for it."""
-
-    input: str
-    error: str
-
-
-def _records(f: IO[bytes], path: Path) -> Iterator[Any]:
-    """Raw mcap records of a file in order, any reader failure as a :class:`GraphsimInputError`."""
-    reader = StreamReader(f, validate_crcs=True)
-    records = reader.records
-    index = 0
-    while True:
-        try:
-            record = next(records)
-        except StopIteration:
-            return
-        except Exception as exc:  # the mcap reader, zstd and struct raise many types on bad bytes
-            raise GraphsimInputError(
-                f"{path}: corrupt or truncated mcap at byte {f.tell()} after {index} records: "
-                f"{type(exc).__name__}: {exc}"
-            ) from exc
-        index += 1
-        yield record
-
-
-def find_map(path: Path, map_topic: str) -> pb.LaneMap | None:
-    """The first ``LaneMap`` on ``map_topic``, read as a stream (stops at the first)."""
-    with open(path, "rb") as f:
-        schemas: dict[int, str] = {}
-        map_channels: set[int] = set()
-        for record in _records(f, path):
-            if isinstance(record, Schema):
-                schemas[record.id] = record.name
-            elif isinstance(record, Channel):
-                if record.topic == map_topic and schemas.get(record.schema_id) == MAP_SCHEMA:
-                    map_channels.add(record.id)
-            elif isinstance(record, Message) and record.channel_id in map_channels:
-                lane_map = pb.LaneMap()
-                try:
-                    lane_map.ParseFromString(record.data)
-                except DecodeError as exc:
-                    raise GraphsimInputError(f"{path}: LaneMap on '{map_topic}' does not decode: {exc}") from exc
-                return lane_map
-    return None
 
 
 class _Output:
@@ -510,7 +298,7 @@ def annotate_file(
         raise GraphsimInputError(f"{src}: {map_source}: {exc}") from exc
     with open(src, "rb") as raw:
         f = HashingReader(raw)  # the input's SHA-256 for the provenance record, in the same pass
-        records = _records(f, src)  # type: ignore[arg-type]  # read() and tell() are all it needs
+        records = iter_records(f, src)  # type: ignore[arg-type]  # read() and tell() are all it needs
         header = next(records, None)
         if not isinstance(header, Header):
             raise GraphsimInputError(f"{src}: mcap has no header record")
@@ -553,7 +341,7 @@ def _ros2_codec(path: Path, options: AnnotateOptions) -> Any:
         GraphsimInputError: A ROS 2 bag without ROS 2 options (no map), or a graphsim log with them.
     """
     with open(path, "rb") as f:
-        header = next(_records(f, path), None)
+        header = next(iter_records(f, path), None)
     if not isinstance(header, Header):
         raise GraphsimInputError(f"{path}: mcap has no header record")
     if header.profile != "ros2":
@@ -568,273 +356,3 @@ def _ros2_codec(path: Path, options: AnnotateOptions) -> Any:
 
     foxglove = (TOPIC_SCENE, TOPIC_SCENE_MAP) if options.foxglove else ()
     return Ros2TracksCodec(path, options.ros2, foxglove)
-
-
-def output_paths(inputs: Sequence[str | Path], out: str | Path) -> list[Path]:
-    """Where each input's annotated log goes.
-
-    One input: ``out`` is the output file, or a directory (existing, or ending in a separator)
-    that receives a file of the input's name. Several inputs: ``out`` is a directory.
-
-    Raises:
-        GraphsimInputError: Two inputs with the same name, or an output equal to its input.
-    """
-    out_s = str(out)
-    out = Path(out)
-    srcs = [Path(p) for p in inputs]
-    if not srcs:
-        raise GraphsimInputError("no input logs given")
-    as_dir = len(srcs) > 1 or out.is_dir() or out_s.endswith(os.sep)
-    if len(srcs) > 1 and out.exists() and not out.is_dir():
-        raise GraphsimInputError(f"{out}: several inputs need an output directory, not a file")
-    dsts = [out / s.name for s in srcs] if as_dir else [out]
-    names = [d.resolve() for d in dsts]
-    if len(set(names)) != len(names):
-        raise GraphsimInputError("two inputs share a file name; annotate them into different directories")
-    for s, d in zip(srcs, dsts, strict=True):
-        if s.resolve() == d.resolve():
-            raise GraphsimInputError(f"{s}: output path is the input itself; choose another -o")
-    return dsts
-
-
-def _failure(src: str | Path, exc: Exception) -> AnnotateFailure:
-    """An input's failure; an unexpected exception (a bug, not bad input) keeps its type in the text."""
-    if isinstance(exc, GraphsimInputError):
-        return AnnotateFailure(input=str(src), error=str(exc))
-    return AnnotateFailure(input=str(src), error=f"{src}: internal error {type(exc).__name__}: {exc}")
-
-
-def _annotate_one(
-    src: str | Path,
-    dst: str | Path,
-    options: AnnotateOptions,
-    predictor: Predictor | None = None,
-    progress: Callable[[int], None] | None = None,
-) -> AnnotateSummary | AnnotateFailure:
-    """:func:`annotate_file` with failures as values, so one input never stops the others.
-
-    Any exception counts (not only bad input): its output was already removed by
-    :func:`annotate_file`, and the run still exits non-zero through the failure.
-    """
-    try:
-        return annotate_file(src, dst, options, predictor=predictor, progress=progress)
-    except Exception as exc:
-        return _failure(src, exc)
-
-
-def outcome_of_error(src: str | Path, dst: str | Path, exc: Exception) -> LogOutcome:
-    """A ``FAILED`` outcome for an exception (a bad input's message, else ``internal error <type>``)."""
-    return LogOutcome(str(src), str(dst), LogStatus.FAILED, _failure(src, exc).error)
-
-
-LogResult = tuple[LogOutcome, AnnotateSummary | None]  # the summary of a log that was annotated
-
-
-def run_log(
-    src: str | Path,
-    dst: str | Path,
-    options: AnnotateOptions,
-    predictor: Predictor,
-    resume: bool = True,
-    progress: Callable[[int], None] | None = None,
-) -> LogResult:
-    """One log of a run, the same in this process, a pool worker or a Ray task.
-
-    A ``<dst>.partial`` left by a killed run is removed first (a run owns its outputs). With
-    ``resume``, an output that is finished and current (:func:`graphsim.runtime.apps.provenance.stale_reason`)
-    is kept and the log skipped; else it is annotated. Never raises on a bad log (the outcome
-    says ``FAILED`` with the error); ``KeyboardInterrupt`` and ``TerminatedError`` pass through.
-    """
-    try:
-        partial_path(Path(dst)).unlink(missing_ok=True)  # left by a killed run
-        reason: str | None = "overwrite asked"
-        if resume:
-            reason = stale_reason(
-                Path(dst), Path(src), predictor.model_path, predictor.model_id, options.output_settings()
-            )
-            if reason is None:
-                return LogOutcome(str(src), str(dst), LogStatus.SKIPPED), None
-    except OSError as exc:  # e.g. an unreadable input: annotating it names the file
-        reason = f"could not check the output: {exc.strerror or exc}"
-    except Exception as exc:
-        return outcome_of_error(src, dst, exc), None
-    result = _annotate_one(src, dst, options, predictor=predictor, progress=progress)
-    if isinstance(result, AnnotateFailure):
-        return LogOutcome(str(src), str(dst), LogStatus.FAILED, result.error), None
-    return LogOutcome(str(src), str(dst), LogStatus.DONE, reason or ""), result
-
-
-@functools.lru_cache(maxsize=4)
-def cached_predictor(model_path: str | None, intra_op_threads: int) -> Predictor:
-    """One loaded model per (model, threads) and process, reused by every log a worker runs."""
-    return Predictor(model_path, intra_op_threads=intra_op_threads)
-
-
-def _pool_task(src: str, dst: str, options: AnnotateOptions, resume: bool) -> LogResult:
-    """A log in a pool worker (started with :func:`die_with_parent`)."""
-    with worker_task():
-        try:
-            predictor = cached_predictor(options.model_path, options.intra_op_threads)
-        except Exception as exc:
-            return outcome_of_error(src, dst, exc), None
-        return run_log(src, dst, options, predictor, resume)
-
-
-def _count_frames(path: Path, topic: str) -> int | None:
-    """Messages on ``topic`` per the log's summary statistics (the progress bar's total), else ``None``."""
-    from graphsim.runtime.apps.replay import count_messages
-
-    return count_messages(path, topic)
-
-
-def _run_pool(
-    srcs: Sequence[str], dsts: Sequence[Path], options: AnnotateOptions, workers: int, resume: bool, show_progress: bool
-) -> list[LogResult]:
-    """Logs on a spawn process pool whose workers stop with this process.
-
-    On any exception here (Ctrl-C, SIGTERM as ``TerminatedError``) the queued logs are cancelled
-    and the workers get SIGTERM, which unwinds their log and removes its ``.partial``; a worker
-    that has not exited after a grace period is killed and its partial removed from here.
-    """
-    from tqdm import tqdm
-
-    before = set(multiprocessing.active_children())
-    results: dict[int, LogResult] = {}
-    pool = concurrent.futures.ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=die_with_parent,
-        initargs=(os.getpid(),),
-    )
-    try:
-        with tqdm(total=len(dsts), unit="log", desc="annotate", disable=not show_progress) as bar:
-            futures = {
-                pool.submit(_pool_task, s, str(d), options, resume): i
-                for i, (s, d) in enumerate(zip(srcs, dsts, strict=True))
-            }
-            for future in concurrent.futures.as_completed(futures):
-                i = futures[future]
-                try:
-                    results[i] = future.result()
-                except Exception as exc:  # the worker process died (e.g. killed for memory)
-                    results[i] = outcome_of_error(srcs[i], dsts[i], exc), None
-                bar.update(1)
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        stop_processes(set(multiprocessing.active_children()) - before)
-        for i, d in enumerate(dsts):
-            if i not in results:
-                partial_path(d).unlink(missing_ok=True)
-        raise
-    finally:
-        pool.shutdown(wait=True)
-    return [results[i] for i in range(len(dsts))]
-
-
-def _run_here(
-    srcs: Sequence[str], dsts: Sequence[Path], options: AnnotateOptions, resume: bool, show_progress: bool
-) -> list[LogResult]:
-    from tqdm import tqdm
-
-    predictor = cached_predictor(options.model_path, options.intra_op_threads)
-    results = []
-    for src, dst in zip(srcs, dsts, strict=True):
-        topic = options.ros2.tracks_topic if options.ros2 is not None else options.tracks_topic
-        frames = _count_frames(Path(src), topic) if show_progress else None
-        with tqdm(total=frames, unit="frame", desc=Path(src).name, disable=not show_progress) as bar:
-            results.append(run_log(src, dst, options, predictor, resume, progress=bar.update))
-    return results
-
-
-def annotate_many(
-    inputs: Sequence[str | Path],
-    out: str | Path,
-    options: AnnotateOptions | None = None,
-    workers: int | None = None,
-    show_progress: bool = True,
-    engine: Engine = Engine.PROCESSES,
-    resume: bool = True,
-    ray_address: str | None = None,
-    cpus_per_task: int = 1,
-) -> tuple[AnnotateSummary, list[AnnotateFailure]]:
-    """Annotate several logs, skipping those whose output is finished and current.
-
-    Args:
-        inputs: Input logs.
-        out: See :func:`output_paths`.
-        options: Annotation options.
-        workers: ``Engine.PROCESSES`` pool size; ``None``: min(inputs, CPU count); 1 runs in
-            this process. ``Engine.RAY``: the CPUs of a local Ray (``None``: all), ignored
-            with ``ray_address``.
-        show_progress: A tqdm bar (frames for one input or one worker, logs otherwise).
-        engine: :class:`Engine`.
-        resume: Keep outputs that are finished and current (see :func:`run_log`); ``False``
-            redoes every log.
-        ray_address: ``Engine.RAY``: an existing cluster (``ray://host:10001``, ``auto``);
-            ``None`` starts a local Ray.
-        cpus_per_task: ``Engine.RAY``: CPUs per log, also its onnxruntime intra-op threads.
-
-    Returns:
-        The merged summary of the logs annotated (``logs`` lists every log), and the failures.
-
-    Raises:
-        GraphsimInputError: The model cannot be loaded or the output paths are invalid (before
-            any log is touched).
-        MissingExtraError: ``Engine.RAY`` without ``graphsim[fleet]``.
-    """
-    options = options or AnnotateOptions()
-    dsts = output_paths(inputs, out)
-    srcs = [str(s) for s in inputs]
-    start = time.perf_counter()
-    if engine is Engine.RAY:
-        from graphsim.runtime.apps.fleet import annotate_on_ray
-
-        cached_predictor(options.model_path, 1)  # fail fast, before a cluster is started or reached
-        results = annotate_on_ray(
-            srcs,
-            dsts,
-            options,
-            address=ray_address,
-            num_cpus=workers,
-            cpus_per_task=cpus_per_task,
-            resume=resume,
-            show_progress=show_progress,
-        )
-    else:
-        cached_predictor(options.model_path, options.intra_op_threads)  # fail fast
-        workers = min(len(dsts), os.cpu_count() or 1) if workers is None else max(1, workers)
-        if workers == 1 or len(dsts) == 1:
-            results = _run_here(srcs, dsts, options, resume, show_progress)
-        else:
-            results = _run_pool(srcs, dsts, options, workers, resume, show_progress)
-    total = AnnotateSummary()
-    for outcome, summary in results:
-        if summary is not None:
-            total.merge(summary)
-        if outcome.status is LogStatus.SKIPPED:
-            total.skipped.append(outcome.output)
-        total.logs.append(outcome)
-    total.wall_s = time.perf_counter() - start
-    failures = [AnnotateFailure(o.input, o.detail) for o in total.logs if o.status is LogStatus.FAILED]
-    return total, failures
-
-
-def format_summary(summary: AnnotateSummary, failures: Sequence[AnnotateFailure]) -> str:
-    """Human-readable summary lines."""
-    lat = summary.timing.summary()
-    lines = [
-        f"logs: {len(summary.outputs)} annotated, {len(summary.skipped)} skipped (output current), "
-        f"{len(failures)} failed",
-        f"frames: {summary.frames}  pedestrians: {summary.pedestrians}  predictions: {summary.predictions}  "
-        f"positives: {summary.positives}",
-        "latency per frame (ms, median / p99): "
-        + "  ".join(f"{k[:-3]} {v['median']:.3f} / {v['p99']:.3f}" for k, v in lat.items()),
-    ]
-    if summary.wall_s > 0:
-        lines.append(f"throughput: {summary.frames / summary.wall_s:.1f} frames/s over {summary.wall_s:.2f} s")
-    if summary.dropped:
-        lines.append("dropped frames: " + ", ".join(f"{k} {v}" for k, v in sorted(summary.dropped.items())))
-    lines += [f"  -> {o}" for o in summary.outputs]
-    lines += [f"  == {o} (current, skipped)" for o in summary.skipped]
-    lines += [f"FAILED: {f.error}" for f in failures]  # the error names the file
-    return "\n".join(lines)

@@ -6,7 +6,8 @@ import argparse
 import json
 import sys
 
-from graphsim.runtime.apps.annotate import AnnotateOptions, BadFramePolicy, Engine, annotate_many, format_summary
+from graphsim.runtime.apps.annotate_options import AnnotateOptions, BadFramePolicy, Engine, format_summary
+from graphsim.runtime.apps.annotate_pool import annotate_many
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.common.shutdown import sigterm_raises
 from graphsim.runtime.io.mcap_log import TOPIC_MAP, TOPIC_TRACKS

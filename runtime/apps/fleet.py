@@ -3,7 +3,7 @@
 Used by ``graphsim annotate --engine ray`` (:func:`annotate_on_ray`) and, for the per-log jobs
 of window preparation, by ``graphsim prepare --engine ray`` (:func:`map_on_ray`).
 
-Each task runs :func:`graphsim.runtime.apps.annotate.run_log`, the function the process engine runs:
+Each task runs :func:`graphsim.runtime.apps.annotate_pool.run_log`, the function the process engine runs:
 the same resume check, the same atomic ``.partial`` → rename, the same output bytes. A Ray worker
 process keeps its loaded model across the logs it runs (:func:`cached_predictor`), with as many
 onnxruntime intra-op threads as the task was given CPUs.
@@ -32,15 +32,8 @@ from typing import Any
 
 from google.protobuf.message import Message
 
-from graphsim.runtime.apps.annotate import (
-    AnnotateOptions,
-    LogOutcome,
-    LogResult,
-    LogStatus,
-    cached_predictor,
-    outcome_of_error,
-    run_log,
-)
+from graphsim.runtime.apps.annotate_options import AnnotateOptions, LogOutcome, LogStatus
+from graphsim.runtime.apps.annotate_pool import LogResult, cached_predictor, outcome_of_error, run_log
 from graphsim.runtime.common.errors import MissingExtraError, install_hint
 from graphsim.runtime.io.mcap_log import partial_path
 from graphsim.runtime.proto import pb
@@ -145,7 +138,7 @@ def annotate_on_ray(
 
     Args:
         srcs: Input logs.
-        dsts: Their outputs (:func:`graphsim.runtime.apps.annotate.output_paths`).
+        dsts: Their outputs (:func:`graphsim.runtime.apps.annotate_pool.output_paths`).
         options: Annotation options (``intra_op_threads`` is replaced by ``cpus_per_task``).
         address: An existing Ray cluster; ``None`` starts a local Ray (unless this process is
             already connected to one, which is then used).

@@ -21,6 +21,9 @@ from google.protobuf.descriptor import Descriptor, FileDescriptor
 from google.protobuf.message import DecodeError, Message
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, Schema
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from graphsim.runtime.common.errors import GraphsimInputError
@@ -31,6 +34,9 @@ TOPIC_MAP = "/graphsim/map"
 TOPIC_LABELS = "/graphsim/labels"
 TOPIC_CROSSING = "/graphsim/crossing"
 PROFILE = "graphsim"
+# Schema names of the graphsim.v1 messages, as written by LogWriter and matched by readers.
+TRACKS_SCHEMA = "graphsim.v1.TrackedObjects"
+MAP_SCHEMA = "graphsim.v1.LaneMap"
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
     "graphsim.v1.TrackedObjects": pb.TrackedObjects,
@@ -299,3 +305,43 @@ def load_map(path: str | Path) -> pb.LaneMap:
     if not lane_map.lanes:
         raise GraphsimInputError(f"{path}: the lane map has no lanes (field 'lanes')")
     return lane_map
+
+
+def iter_records(f: IO[bytes], path: Path) -> Iterator[Any]:
+    """Raw mcap records of a file in order, any reader failure as a :class:`GraphsimInputError`."""
+    reader = StreamReader(f, validate_crcs=True)
+    records = reader.records
+    index = 0
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return
+        except Exception as exc:  # the mcap reader, zstd and struct raise many types on bad bytes
+            raise GraphsimInputError(
+                f"{path}: corrupt or truncated mcap at byte {f.tell()} after {index} records: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
+        index += 1
+        yield record
+
+
+def find_map(path: Path, map_topic: str) -> pb.LaneMap | None:
+    """The first ``LaneMap`` on ``map_topic``, read as a stream (stops at the first)."""
+    with open(path, "rb") as f:
+        schemas: dict[int, str] = {}
+        map_channels: set[int] = set()
+        for record in iter_records(f, path):
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                if record.topic == map_topic and schemas.get(record.schema_id) == MAP_SCHEMA:
+                    map_channels.add(record.id)
+            elif isinstance(record, McapMessage) and record.channel_id in map_channels:
+                lane_map = pb.LaneMap()
+                try:
+                    lane_map.ParseFromString(record.data)
+                except DecodeError as exc:
+                    raise GraphsimInputError(f"{path}: LaneMap on '{map_topic}' does not decode: {exc}") from exc
+                return lane_map
+    return None

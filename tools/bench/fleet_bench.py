@@ -21,7 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from graphsim.runtime.apps.annotate import AnnotateOptions, Engine, annotate_many
+from graphsim.runtime.apps.annotate_options import AnnotateOptions, Engine
+from graphsim.runtime.apps.annotate_pool import annotate_many
 from graphsim.runtime.io.mcap_log import LogWriter
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 

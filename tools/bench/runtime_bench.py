@@ -189,7 +189,8 @@ def bench_case(
 
 def bench_annotate_throughput(model_path: str | None, log: Path | None = None) -> dict[str, Any]:
     """``graphsim annotate`` on one log (default the bundled demo log) in this process, one thread."""
-    from graphsim.runtime.apps.annotate import AnnotateOptions, annotate_file
+    from graphsim.runtime.apps.annotate import annotate_file
+    from graphsim.runtime.apps.annotate_options import AnnotateOptions
     from graphsim.tools.demo.demo import bundled_demo_log
 
     log = log or bundled_demo_log()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from graphsim.runtime.apps.annotate import format_summary
+from graphsim.runtime.apps.annotate_options import format_summary
 from graphsim.tools.demo.demo import run_demo
 
 

@@ -14,7 +14,8 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from graphsim.runtime.apps.annotate import AnnotateOptions, AnnotateSummary, annotate_many
+from graphsim.runtime.apps.annotate_options import AnnotateOptions, AnnotateSummary
+from graphsim.runtime.apps.annotate_pool import annotate_many
 from graphsim.runtime.common.errors import GraphsimInputError, MissingExtraError
 from graphsim.runtime.inference.predictor import Predictor
 

@@ -7,13 +7,9 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from graphsim.runtime.apps.annotate import (
-    AnnotateOptions,
-    BadFramePolicy,
-    annotate_file,
-    annotate_many,
-    output_paths,
-)
+from graphsim.runtime.apps.annotate import annotate_file
+from graphsim.runtime.apps.annotate_options import AnnotateOptions, BadFramePolicy
+from graphsim.runtime.apps.annotate_pool import annotate_many, output_paths
 from graphsim.runtime.apps.cli import main
 from graphsim.runtime.apps.provenance import RECORD_NAME
 from graphsim.runtime.common.errors import GraphsimInputError
@@ -332,7 +328,7 @@ def test_foxglove_colour_turns_at_the_model_threshold():
 def test_a_rerun_skips_only_outputs_that_are_finished_and_current(tmp_path, options):
     from dataclasses import replace
 
-    from graphsim.runtime.apps.annotate import LogStatus
+    from graphsim.runtime.apps.annotate_options import LogStatus
 
     logs = [write_log(tmp_path / f"log{i}.mcap", frames=6, seed=i, extras=False) for i in range(4)]
     out = tmp_path / "out"

@@ -12,7 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graphsim.runtime.apps.annotate import AnnotateOptions, Engine, LogStatus, annotate_file, annotate_many
+from graphsim.runtime.apps.annotate import annotate_file
+from graphsim.runtime.apps.annotate_options import AnnotateOptions, Engine, LogStatus
+from graphsim.runtime.apps.annotate_pool import annotate_many
 from graphsim.runtime.apps.fleet import import_ray
 from graphsim.runtime.common.errors import MissingExtraError
 from tests.runtime.apps.test_annotate import write_log

@@ -13,7 +13,8 @@ import time
 import numpy as np
 import pytest
 
-from graphsim.runtime.apps.annotate import AnnotateOptions, annotate_file
+from graphsim.runtime.apps.annotate import annotate_file
+from graphsim.runtime.apps.annotate_options import AnnotateOptions
 from graphsim.runtime.apps.replay import ReplayConfig, replay
 from graphsim.runtime.apps.stream import StreamServer
 from graphsim.runtime.apps.stream_cli import add_arguments, stream_config_from_args

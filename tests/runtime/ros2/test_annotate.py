@@ -6,7 +6,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from graphsim.runtime.apps.annotate import AnnotateOptions, BadFramePolicy, annotate_file
+from graphsim.runtime.apps.annotate import annotate_file
+from graphsim.runtime.apps.annotate_options import AnnotateOptions, BadFramePolicy
 from graphsim.runtime.apps.cli import main
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.predictor import Predictor
