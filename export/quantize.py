@@ -119,7 +119,8 @@ def calibration_feeds(
         GraphsimInputError: No validation or training windows in ``data_dir``, or ``windows`` /
             ``batch_size`` < 1.
     """
-    from graphsim.train.data.windows import DataConfig, Split, prepare_dataset
+    from graphsim.train.data.config import DataConfig, Split
+    from graphsim.train.data.windows import prepare_dataset
 
     if windows < 1 or batch_size < 1:
         raise GraphsimInputError(f"calibration windows and batch size must be >= 1, got {windows}, {batch_size}")

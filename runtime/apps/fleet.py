@@ -236,7 +236,7 @@ def map_on_ray(
 
 
 def ray_log_map(address: str | None = None, num_cpus: int | None = None, show_progress: bool = True) -> Any:
-    """A ``graphsim.train.data.windows.LogMap`` on Ray: ``prepare_dataset(..., map_logs=ray_log_map())``.
+    """A ``graphsim.train.data.sampling.LogMap`` on Ray: ``prepare_dataset(..., map_logs=ray_log_map())``.
 
     Call it inside :func:`ray_session` so that the several maps of one preparation share one Ray.
     """

@@ -45,6 +45,8 @@ from graphsim.runtime.preprocessing.tracks import Category, Frame, Window, windo
 from graphsim.runtime.proto import pb
 
 FEATURES_PER_SECTION = 7
+# Columns of the three scaled values inside each section (Section III-D; training fits their scales).
+COLUMN_SPEED, COLUMN_LENGTH, COLUMN_WIDTH = 4, 5, 6
 SECTION_TARGET, SECTION_EGO, SECTION_PEDESTRIAN, SECTION_VEHICLE, SECTION_BICYCLE = range(5)
 _PEDESTRIAN = int(Category.PEDESTRIAN)
 _INT16_MAX = int(np.iinfo(np.int16).max)
@@ -418,9 +420,9 @@ def _object_rows(window: Window, speed: np.ndarray, config: PreprocessConfig) ->
     values[..., 0] = ~moving
     values[..., 1] = moving
     values[..., 2:4] = 0.0
-    values[..., 4] = speed / sc.speed_mps
-    values[..., 5] = window.size_m[..., 0] / sc.length_m
-    values[..., 6] = window.size_m[..., 1] / sc.width_m
+    values[..., COLUMN_SPEED] = speed / sc.speed_mps
+    values[..., COLUMN_LENGTH] = window.size_m[..., 0] / sc.length_m
+    values[..., COLUMN_WIDTH] = window.size_m[..., 1] / sc.width_m
     values *= window.present[..., None]
     section = np.maximum(_SECTION_OF_CATEGORY[category], 0)  # OTHER objects are never nodes
     section[0] = SECTION_EGO

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.train.data.windows import DataConfig
+from graphsim.train.data.config import DataConfig
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -15,7 +15,8 @@ from pathlib import Path
 from graphsim.runtime.common.configio import load_config
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
-from graphsim.train.data.windows import DataConfig, Split, cache_path, default_cache_dir, prepare_dataset
+from graphsim.train.data.config import DataConfig, Split
+from graphsim.train.data.windows import cache_path, default_cache_dir, prepare_dataset
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -21,95 +21,56 @@ Reading the logs and both preparation passes run one job per log through a :data
 same arrays either way: each window is prepared on its own and the scale fit is a maximum.
 
 Windows are stored ragged (each its own node count) and padded per batch by :func:`collate`.
+
+This module owns the prepared sets (:class:`WindowSet`, :class:`PreparedData`, :func:`collate`),
+the cache and :func:`prepare_dataset`; the settings are :mod:`graphsim.train.data.config`, reading
+logs and splits :mod:`graphsim.train.data.logs`, sampling and the per-log jobs
+:mod:`graphsim.train.data.sampling`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import enum
 import functools
 import hashlib
 import json
 import math
 import os
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from graphsim.runtime import PREPROCESS_VERSION
 from graphsim.runtime.common.configio import from_dict, to_dict, to_json
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.io.mcap_log import iter_tracks, read_labels, read_map
 from graphsim.runtime.preprocessing.config import FeatureScales, NodeFeatures, PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, GraphInputs
-from graphsim.runtime.preprocessing.preprocessor import FEATURES_PER_SECTION, Preprocessor
-from graphsim.runtime.preprocessing.protocol import ProtocolConfig, WindowSpec, sample_windows
-from graphsim.runtime.preprocessing.rigid import RigidMotion, move_frame, move_lane_map
-from graphsim.runtime.preprocessing.tracks import Frame, Window, frame_from_proto, window_from_frames
-from graphsim.runtime.proto import pb
-
-# (function, one item per log, description) -> the results in order.
-LogMap = Callable[[Callable[[object], object], Sequence[object], str], list]
+from graphsim.runtime.preprocessing.rigid import RigidMotion
+from graphsim.train.data.config import DataConfig, ScaleStatistic, Split
+from graphsim.train.data.logs import (
+    MANIFEST_NAME,
+    LogData,
+    discover_logs,
+    load_log,
+    moved_log,
+    read_manifest_splits,
+)
+from graphsim.train.data.sampling import (
+    LogMap,
+    PendingWindows,
+    fit_scales,
+    log_jobs,
+    log_maxima,
+    log_values,
+    map_here,
+    prepare_log,
+    sample_windows_of_logs,
+)
 
 # Bumped whenever the cached arrays change meaning for the same inputs.
 CACHE_FORMAT_VERSION = 1
-MANIFEST_NAME = "manifest.json"
-# Offsets of speed, length and width inside each 7-value feature section (Section III-D).
-_SPEED, _LENGTH, _WIDTH = 4, 5, 6
-
-
-class Split(enum.Enum):
-    """Which part of the data a pedestrian belongs to."""
-
-    TRAIN = "train"
-    VAL = "val"
-    TEST = "test"
-
-
-class ScaleStatistic(enum.Enum):
-    """Which statistic of the training windows' raw speed / length / width sets the feature scales."""
-
-    MAX = "max"  # the maximum (Section III-D, literal): one track jump (a tracker glitch) sets the speed scale
-    P99 = "p99"  # the 99th percentile of the non-zero values: robust to a few glitches
-
-
-@dataclass(frozen=True)
-class DataConfig:
-    """How windows are sampled and split.
-
-    Attributes:
-        protocol: The window protocol (T, time to event, overlap).
-        train_fraction: Share of pedestrians in the training split when there is no manifest.
-        split_seed: Seed of the stratified pedestrian split.
-        use_manifest: Use ``manifest.json``'s per-log split when present.
-        test_family: Leave-one-family-out: re-split a generated benchmark's manifest so this
-            layout family is the whole test split (``""``: the manifest's own split).
-        fit_scales: Fit :class:`FeatureScales` on the training windows (else keep the config's).
-        scale_statistic: The statistic fitted (:class:`ScaleStatistic`).
-        world_rotation_deg: Rotate every log's world (tracks, ego, lane map) about the map origin
-            by this angle before sampling (evaluation of orientation dependence; 0 = as recorded).
-        max_frame_gap: A window whose consecutive frames are more than this many nominal frame
-            periods apart is skipped (and counted): speeds assume the nominal grid.
-    """
-
-    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
-    train_fraction: float = 0.7
-    split_seed: int = 0
-    use_manifest: bool = True
-    test_family: str = ""
-    fit_scales: bool = True
-    scale_statistic: ScaleStatistic = ScaleStatistic.MAX
-    max_frame_gap: float = 1.5
-    world_rotation_deg: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.train_fraction < 1.0:
-            raise GraphsimInputError(f"train_fraction must lie in (0, 1), got {self.train_fraction}")
-        if self.max_frame_gap < 1.0:
-            raise GraphsimInputError(f"max_frame_gap must be >= 1, got {self.max_frame_gap}")
 
 
 @dataclass(frozen=True)
@@ -276,156 +237,6 @@ class PreparedData:
         return h.hexdigest()
 
 
-@dataclass(frozen=True)
-class LogData:
-    """One labelled log in memory.
-
-    Attributes:
-        path: The file.
-        name: Its path relative to the data folder (pedestrian keys and the manifest use it).
-        lane_map: Its lane map.
-        labels: Pedestrian labels by track id.
-        frames: Its tracks frames in time order.
-    """
-
-    path: Path
-    name: str
-    lane_map: pb.LaneMap
-    labels: dict[str, pb.PedestrianLabel]
-    frames: tuple[Frame, ...]
-
-    @property
-    def timestamps_ns(self) -> np.ndarray:
-        """(F,) int64 frame times."""
-        return np.fromiter((f.timestamp_ns for f in self.frames), dtype=np.int64, count=len(self.frames))
-
-    def presence(self, track_id: str) -> np.ndarray:
-        """(F,) bool, whether ``track_id`` is observed in each frame."""
-        return np.fromiter((track_id in f.track_ids for f in self.frames), dtype=bool, count=len(self.frames))
-
-
-def _moved_log(log: LogData, motion: RigidMotion) -> LogData:
-    """``log`` with its tracks and lane map moved together (labels are times: unchanged)."""
-    return dataclasses.replace(
-        log, lane_map=move_lane_map(log.lane_map, motion), frames=tuple(move_frame(f, motion) for f in log.frames)
-    )
-
-
-def discover_logs(data_dir: Path) -> list[Path]:
-    """Every ``*.mcap`` under ``data_dir``, sorted by relative path.
-
-    Raises:
-        GraphsimInputError: The folder does not exist or holds no log.
-    """
-    if not data_dir.is_dir():
-        raise GraphsimInputError(f"{data_dir}: data folder does not exist")
-    logs = sorted(p for p in data_dir.rglob("*.mcap") if p.is_file())
-    if not logs:
-        raise GraphsimInputError(f"{data_dir}: no .mcap logs found")
-    return logs
-
-
-def load_log(path: Path, data_dir: Path) -> LogData:
-    """Read one log's frames, lane map and labels.
-
-    Raises:
-        GraphsimInputError: The log has no lane map, no labels, or frames out of time order.
-    """
-    lane_map = read_map(path)
-    if lane_map is None:
-        raise GraphsimInputError(f"{path}: no LaneMap on the map topic; training needs labelled logs with a map")
-    labels = read_labels(path)
-    if labels is None:
-        raise GraphsimInputError(f"{path}: no CrossingLabels on the labels topic; training needs labelled logs")
-    frames = []
-    for msg in iter_tracks(path):
-        try:
-            frames.append(frame_from_proto(msg))
-        except GraphsimInputError as exc:
-            raise GraphsimInputError(f"{path}: {exc}") from exc
-    stamps = np.fromiter((f.timestamp_ns for f in frames), dtype=np.int64, count=len(frames))
-    if len(stamps) > 1 and not (np.diff(stamps) > 0).all():
-        bad = int(np.flatnonzero(np.diff(stamps) <= 0)[0]) + 1
-        raise GraphsimInputError(f"{path}: tracks frame {bad} field 'timestamp_ns' is not after the previous frame")
-    by_track: dict[str, pb.PedestrianLabel] = {}
-    for label in labels.pedestrians:
-        if label.track_id in by_track:
-            raise GraphsimInputError(f"{path}: labels field 'track_id' '{label.track_id}' appears twice")
-        by_track[label.track_id] = label
-    return LogData(
-        path=path,
-        name=path.relative_to(data_dir).as_posix(),
-        lane_map=lane_map,
-        labels=by_track,
-        frames=tuple(frames),
-    )
-
-
-def read_manifest_splits(data_dir: Path, test_family: str = "") -> dict[str, Split] | None:
-    """Per-log splits from ``data_dir/manifest.json``, or ``None`` without a manifest.
-
-    The manifest (written by ``graphsim sim``, ``tools/sim/sim_manifest.py``) has a field
-    ``"splits"`` mapping ``train`` / ``val`` / ``test`` to lists of log paths relative to the
-    data folder. With ``test_family``, the splits are derived from its scenes' layout families
-    instead (:func:`graphsim.tools.dataset.manifest.manifest_family_splits`).
-
-    Raises:
-        GraphsimInputError: The manifest is malformed, names an unknown split or lists a log twice,
-            or (``test_family``) has no scene of that family.
-    """
-    path = data_dir / MANIFEST_NAME
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise GraphsimInputError(f"{path}: not readable JSON: {exc}") from exc
-    splits = data.get("splits") if isinstance(data, dict) else None
-    if test_family:
-        from graphsim.tools.dataset.manifest import manifest_family_splits
-
-        splits = manifest_family_splits(data, test_family, str(path))
-    if not isinstance(splits, dict):
-        raise GraphsimInputError(f"{path}: field 'splits' must map train/val/test to lists of log files")
-    out: dict[str, Split] = {}
-    for name, files in splits.items():
-        try:
-            split = Split(name)
-        except ValueError:
-            raise GraphsimInputError(f"{path}: field 'splits' has unknown split '{name}' (train/val/test)") from None
-        if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
-            raise GraphsimInputError(f"{path}: field 'splits.{name}' must be a list of file names")
-        for f in files:
-            if f in out:
-                raise GraphsimInputError(f"{path}: log '{f}' is listed in two splits")
-            out[f] = split
-    return out
-
-
-def split_pedestrians(pedestrians: Sequence[tuple[str, bool]], train_fraction: float, seed: int) -> dict[str, Split]:
-    """Stratified split by pedestrian: each label class is shuffled and cut at ``train_fraction``.
-
-    Args:
-        pedestrians: (key, crossing) per pedestrian; keys must be unique.
-        train_fraction: Share of each class that goes to training (rounded to the nearest count).
-        seed: Shuffle seed.
-
-    Returns:
-        TRAIN or TEST per key; the crossing ratio of both parts matches the whole up to rounding.
-    """
-    rng = np.random.default_rng(seed)
-    out: dict[str, Split] = {}
-    for cls in (False, True):
-        keys = sorted(k for k, c in pedestrians if c is cls)
-        order = rng.permutation(len(keys))
-        n_train = round(train_fraction * len(keys))
-        for rank, i in enumerate(order):
-            out[keys[i]] = Split.TRAIN if rank < n_train else Split.TEST
-    if len(out) != len(pedestrians):
-        raise GraphsimInputError("pedestrian keys must be unique")
-    return out
-
-
 def file_sha256(path: Path) -> str:
     """SHA-256 of a file's content."""
     h = hashlib.sha256()
@@ -480,157 +291,18 @@ def default_cache_dir() -> Path:
     return base / "graphsim" / "windows"
 
 
-@dataclass
-class _Pending:
-    """Windows sampled in pass 1, waiting for pass 2."""
-
-    windows: list[Window] = field(default_factory=list)
-    specs: list[WindowSpec] = field(default_factory=list)
-    keys: list[str] = field(default_factory=list)
-    splits: list[Split] = field(default_factory=list)
-    log_index: list[int] = field(default_factory=list)
-
-
-def _regular(window: Window, config: PreprocessConfig, max_gap: float) -> bool:
-    gaps = np.diff(window.timestamps_ns) / config.frame_period_ns
-    return bool((gaps <= max_gap).all())
-
-
-def _feature_columns(inputs: GraphInputs) -> np.ndarray:
-    """(K, 3) raw [speed, length, width] of every section of unit-scaled GRAPHSIM features."""
-    q = inputs.nodes.shape[-1]
-    sections = inputs.nodes.reshape(*inputs.nodes.shape[:-1], q // FEATURES_PER_SECTION, FEATURES_PER_SECTION)
-    return sections[..., [_SPEED, _LENGTH, _WIDTH]].reshape(-1, 3)
-
-
-def _feature_maxima(inputs: GraphInputs) -> np.ndarray:
-    """[speed, length, width] maxima (0 without nodes)."""
-    columns = _feature_columns(inputs)
-    return columns.max(axis=0) if columns.size else np.zeros(3)
-
-
-def _feature_values(inputs: GraphInputs) -> list[np.ndarray]:
-    """The non-zero speed, length and width values."""
-    return [col[col > 0] for col in _feature_columns(inputs).T]
-
-
-def fit_scales(maxima: np.ndarray, fallback: FeatureScales) -> FeatureScales:
-    """Scales from raw [speed, length, width] maxima; a zero maximum keeps the fallback value."""
-    values = [float(m) if m > 0 else d for m, d in zip(maxima, to_dict(fallback).values(), strict=True)]
-    return FeatureScales(speed_mps=values[0], length_m=values[1], width_m=values[2])
-
-
-def _sample(
-    logs: Sequence[LogData],
-    manifest: dict[str, Split] | None,
-    data_config: DataConfig,
-    preprocess: PreprocessConfig,
-) -> tuple[_Pending, dict[str, int]]:
-    if data_config.protocol.window_frames != preprocess.window_frames:
-        raise GraphsimInputError(
-            f"protocol window_frames {data_config.protocol.window_frames} differs from the "
-            f"preprocessing's {preprocess.window_frames}"
-        )
-    t = preprocess.window_frames
-    pending = _Pending()
-    stats = {"logs": len(logs), "pedestrians": 0, "windows": 0, "skipped_irregular": 0}
-    peds: list[tuple[str, bool]] = []
-    for li, log in enumerate(logs):
-        stamps = log.timestamps_ns
-        for tid, label in sorted(log.labels.items()):
-            specs = sample_windows(stamps, log.presence(tid), label, data_config.protocol)
-            if not specs:
-                continue
-            key = f"{log.name}::{tid}"
-            peds.append((key, bool(label.crossing)))
-            for spec in specs:
-                window = window_from_frames(log.frames[spec.end_index - t + 1 : spec.end_index + 1], min_frames=t)
-                if not _regular(window, preprocess, data_config.max_frame_gap):
-                    stats["skipped_irregular"] += 1
-                    continue
-                pending.windows.append(window)
-                pending.specs.append(spec)
-                pending.keys.append(key)
-                pending.log_index.append(li)
-    stats["pedestrians"] = len(peds)
-    stats["windows"] = len(pending.windows)
-    if manifest is not None:
-        by_log = {}
-        for log in logs:
-            if log.name not in manifest:
-                raise GraphsimInputError(f"{log.path}: not listed in the manifest {MANIFEST_NAME}")
-            by_log[log.name] = manifest[log.name]
-        pending.splits = [by_log[logs[li].name] for li in pending.log_index]
-    else:
-        ped_split = split_pedestrians(peds, data_config.train_fraction, data_config.split_seed)
-        pending.splits = [ped_split[k] for k in pending.keys]
-    return pending, stats
-
-
-@dataclass(frozen=True)
-class _LogWindows:
-    """Windows of one log to prepare with one config (a per-log job)."""
-
-    lane_map: pb.LaneMap
-    config: PreprocessConfig
-    windows: tuple[Window, ...]
-    track_ids: tuple[str, ...]
-
-
-def _prepare_log(job: _LogWindows) -> list[GraphInputs]:
-    pre = Preprocessor(job.lane_map, job.config)
-    return [pre.prepare(w, targets=[tid]) for w, tid in zip(job.windows, job.track_ids, strict=True)]
-
-
-def _log_maxima(job: _LogWindows) -> np.ndarray:
-    """[speed, length, width] maxima over one log's windows prepared with unit scales."""
-    return functools.reduce(np.maximum, map(_feature_maxima, _prepare_log(job)), np.zeros(3))
-
-
-def _log_values(job: _LogWindows) -> list[np.ndarray]:
-    """The non-zero [speed, length, width] values of one log's windows prepared with unit scales."""
-    values = [_feature_values(g) for g in _prepare_log(job)]
-    return [np.concatenate([np.zeros(0), *(v[k] for v in values)]) for k in range(3)]
-
-
-def _jobs(
-    logs: Sequence[LogData], pending: _Pending, indices: Sequence[int], config: PreprocessConfig
-) -> tuple[list[list[int]], list[_LogWindows]]:
-    """Windows ``indices`` grouped per log (in first-seen order), and one job per group."""
-    by_log: dict[int, list[int]] = {}
-    for i in indices:
-        by_log.setdefault(pending.log_index[i], []).append(i)
-    jobs = [
-        _LogWindows(
-            logs[li].lane_map,
-            config,
-            tuple(pending.windows[i] for i in idx),
-            tuple(pending.specs[i].track_id for i in idx),
-        )
-        for li, idx in by_log.items()
-    ]
-    return list(by_log.values()), jobs
-
-
-def _map_here(progress: bool) -> LogMap:
-    def run(fn: Callable[[object], object], items: Sequence[object], desc: str) -> list:
-        return [fn(x) for x in tqdm(items, desc=desc, unit="log", disable=not progress, leave=False)]
-
-    return run
-
-
 def _build_set(
     logs: Sequence[LogData],
-    pending: _Pending,
+    pending: PendingWindows,
     indices: Sequence[int],
     config: PreprocessConfig,
     map_logs: LogMap,
     desc: str,
 ) -> WindowSet:
-    groups, jobs = _jobs(logs, pending, indices, config)
+    groups, jobs = log_jobs(logs, pending, indices, config)
     prepared = {
         i: g
-        for idx, gs in zip(groups, map_logs(_prepare_log, jobs, desc), strict=True)
+        for idx, gs in zip(groups, map_logs(prepare_log, jobs, desc), strict=True)
         for i, g in zip(idx, gs, strict=True)
     }
     nodes, masks, adjs, ped, ego = [], [], [], [], []
@@ -736,12 +408,12 @@ def prepare_dataset(
             return _load_cache(entry)
 
     manifest = read_manifest_splits(data_dir, data_config.test_family) if data_config.use_manifest else None
-    map_logs = map_logs or _map_here(progress)
+    map_logs = map_logs or map_here(progress)
     logs = map_logs(functools.partial(load_log, data_dir=data_dir), logs_paths, "read logs")
     if data_config.world_rotation_deg != 0.0:
         motion = RigidMotion(angle_rad=math.radians(data_config.world_rotation_deg))
-        logs = [_moved_log(log, motion) for log in logs]
-    pending, stats = _sample(logs, manifest, data_config, preprocess)
+        logs = [moved_log(log, motion) for log in logs]
+    pending, stats = sample_windows_of_logs(logs, manifest, data_config, preprocess)
     if not pending.windows:
         raise GraphsimInputError(f"{data_dir}: no labelled pedestrian has a window under the protocol")
     by_split = {s: [i for i, si in enumerate(pending.splits) if si is s] for s in Split}
@@ -749,11 +421,11 @@ def prepare_dataset(
     fitted = preprocess
     if data_config.fit_scales and preprocess.node_features is NodeFeatures.GRAPHSIM and by_split[Split.TRAIN]:
         unit = dataclasses.replace(preprocess, scales=FeatureScales(1.0, 1.0, 1.0))
-        _, jobs = _jobs(logs, pending, by_split[Split.TRAIN], unit)
+        _, jobs = log_jobs(logs, pending, by_split[Split.TRAIN], unit)
         if data_config.scale_statistic is ScaleStatistic.MAX:
-            maxima = functools.reduce(np.maximum, map_logs(_log_maxima, jobs, "fit scales"), np.zeros(3))
+            maxima = functools.reduce(np.maximum, map_logs(log_maxima, jobs, "fit scales"), np.zeros(3))
         else:  # the 99th percentile of every non-zero value, robust to a few track jumps
-            per_log = map_logs(_log_values, jobs, "fit scales")
+            per_log = map_logs(log_values, jobs, "fit scales")
             columns = [np.concatenate([np.zeros(0), *c]) for c in zip(*per_log, strict=True)] if per_log else []
             maxima = np.array([np.quantile(c, 0.99) if c.size else 0.0 for c in columns] or np.zeros(3))
         fitted = dataclasses.replace(preprocess, scales=fit_scales(maxima, preprocess.scales))

@@ -22,7 +22,8 @@ import numpy as np
 from graphsim.runtime.common.configio import from_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
-from graphsim.train.data.windows import DataConfig, Split, WindowSet, prepare_dataset
+from graphsim.train.data.config import DataConfig, Split
+from graphsim.train.data.windows import WindowSet, prepare_dataset
 from graphsim.train.eval.metrics import binary_metrics
 
 

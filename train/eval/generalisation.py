@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.train.data.windows import DataConfig, Split, default_cache_dir
+from graphsim.train.data.config import DataConfig, Split
+from graphsim.train.data.windows import default_cache_dir
 from graphsim.train.eval.evaluate import evaluate_model, load_scorer
 from graphsim.train.eval.metrics import binary_metrics
 from graphsim.train.eval.threshold import ThresholdRule, choose_threshold

@@ -24,7 +24,8 @@ from tqdm import tqdm
 from graphsim.runtime.common.configio import to_dict, to_json
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import Clustering, ImportanceSign, PreprocessConfig
-from graphsim.train.data.windows import DataConfig, PreparedData, Split, prepare_dataset
+from graphsim.train.data.config import DataConfig, Split
+from graphsim.train.data.windows import PreparedData, prepare_dataset
 from graphsim.train.eval.metrics import METRIC_NAMES, binary_metrics, precision_recall_curve, roc_curve
 from graphsim.train.fit.runs import ModelChoice, fit, preprocess_for
 from graphsim.train.fit.trainer import TrainConfig

@@ -10,7 +10,8 @@ from pathlib import Path
 from graphsim.runtime.common.configio import load_config
 from graphsim.runtime.common.errors import require_extra
 from graphsim.runtime.preprocessing.config import PreprocessConfig
-from graphsim.train.data.windows import DataConfig, default_cache_dir
+from graphsim.train.data.config import DataConfig
+from graphsim.train.data.windows import default_cache_dir
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -25,7 +25,8 @@ import numpy as np
 from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import DynamicsFrame, PreprocessConfig, RelativeXY
-from graphsim.train.data.windows import DataConfig, PreparedData, Split, WindowSet, prepare_dataset
+from graphsim.train.data.config import DataConfig, Split
+from graphsim.train.data.windows import PreparedData, WindowSet, prepare_dataset
 from graphsim.train.eval.metrics import BinaryMetrics, binary_metrics
 from graphsim.train.eval.threshold import ThresholdRule, choose_threshold
 from graphsim.train.fit.augment import Augmentation

@@ -17,7 +17,7 @@ from graphsim.tools.convert.nuscenes_tables import load_tables
 from graphsim.tools.convert.output import ConvertedLog, convert_all
 from graphsim.tools.convert.pipeline import label_log
 from graphsim.tools.dataset.labeling import LabelConfig
-from graphsim.train.data.windows import Split
+from graphsim.train.data.config import Split
 from tests.tools.dataset.test_manifest import assert_trainer_reads_manifest
 
 from . import nuscenes_fixture as fx

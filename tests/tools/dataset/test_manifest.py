@@ -20,7 +20,8 @@ from graphsim.tools.dataset.manifest import (
     split_sizes,
     write_manifest,
 )
-from graphsim.train.data.windows import Split, discover_logs, read_manifest_splits
+from graphsim.train.data.config import Split
+from graphsim.train.data.logs import discover_logs, read_manifest_splits
 
 DEFAULT = (0.7, 0.15, 0.15)
 

@@ -20,7 +20,8 @@ from graphsim.tools.sim.layouts import draw_layout, family_of_scene
 from graphsim.tools.sim.mapexport import export_lane_map_counted
 from graphsim.tools.sim.network import build_networks
 from graphsim.tools.sim.sumonet import LaneKind, read_net
-from graphsim.train.data.windows import Split, read_manifest_splits
+from graphsim.train.data.config import Split
+from graphsim.train.data.logs import read_manifest_splits
 
 SMALL = dataclasses.replace(
     NetworkConfig(), grid_columns=(3, 3), grid_rows=(3, 3), spider_circles=(2, 2), random_iterations=(10, 10)

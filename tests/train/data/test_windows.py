@@ -11,15 +11,9 @@ from graphsim.runtime.preprocessing.config import Clustering, FeatureScales, Pre
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.tracks import window_from_frames
-from graphsim.train.data.windows import (
-    DataConfig,
-    Split,
-    cache_path,
-    collate,
-    load_log,
-    prepare_dataset,
-    split_pedestrians,
-)
+from graphsim.train.data.config import DataConfig, Split
+from graphsim.train.data.logs import load_log, split_pedestrians
+from graphsim.train.data.windows import cache_path, collate, prepare_dataset
 from tests.runtime.helpers import frame, straight_lane_map
 
 
@@ -171,7 +165,7 @@ def test_preparing_one_split_gives_the_same_windows(synth_data):
 
 
 def test_p99_scales_are_the_percentile_of_the_nonzero_training_values(synth_data):
-    from graphsim.train.data.windows import ScaleStatistic
+    from graphsim.train.data.config import ScaleStatistic
 
     unit = PreprocessConfig(scales=FeatureScales(1.0, 1.0, 1.0))
     raw = prepare_dataset(synth_data, unit, DataConfig(fit_scales=False), progress=False).get(Split.TRAIN)

@@ -6,7 +6,8 @@ import torch
 
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
-from graphsim.train.data.windows import Split, prepare_dataset
+from graphsim.train.data.config import Split
+from graphsim.train.data.windows import prepare_dataset
 from graphsim.train.fit.runs import ModelChoice, fit
 from graphsim.train.fit.trainer import (
     TRAIN_CONFIGS,
