@@ -20,6 +20,7 @@ from graphsim.runtime.lanes.corridors import (
 from graphsim.runtime.lanes.degenerate import DroppedGeometry, drop_degenerate
 from graphsim.runtime.lanes.geometry import CHUNK_PAIRS, as_points, ring_array, seg_dist2_xy
 from graphsim.runtime.lanes.polygons import PolygonIndex
+from graphsim.runtime.lanes.references import lane_index_of, lane_successors
 from graphsim.runtime.lanes.segment_grid import SegmentGrid, Segments, grid_nearest
 from graphsim.runtime.proto import pb
 
@@ -175,33 +176,12 @@ class LaneIndex:
         lane_map, dropped_geometry = drop_degenerate(lane_map)
         if dropped_geometry.total:
             warnings.warn(dropped_geometry.message(), stacklevel=2)
-        index_of: dict[str, int] = {}
-        for i, lane in enumerate(lane_map.lanes):
-            if not lane.id:
-                raise GraphsimInputError(f"lane_map.lanes[{i}] field 'id' is empty")
-            if lane.id in index_of:
-                raise GraphsimInputError(
-                    f"lane_map.lanes[{i}] field 'id': duplicate lane id '{lane.id}' (also lanes[{index_of[lane.id]}])"
-                )
-            index_of[lane.id] = i
+        index_of = lane_index_of(lane_map)
         lines = [
             ring_array(lane.centerline, f"lane '{lane.id}' (lanes[{i}]) field 'centerline'", 2)
             for i, lane in enumerate(lane_map.lanes)
         ]
-        succ: list[list[int]] = [[] for _ in lane_map.lanes]
-        dangling = []
-        for i, lane in enumerate(lane_map.lanes):
-            for field_name, refs in (("successors", lane.successors), ("predecessors", lane.predecessors)):
-                for ref in refs:
-                    j = index_of.get(ref)
-                    if j is None:
-                        if strict:
-                            raise GraphsimInputError(f"lane '{lane.id}' field '{field_name}': no lane with id '{ref}'")
-                        dangling.append((lane.id, field_name, ref))
-                    elif field_name == "successors":
-                        succ[i].append(j)
-                    else:
-                        succ[j].append(i)
+        succ, dangling = lane_successors(lane_map, index_of, strict)
         if dangling:
             warnings.warn(
                 f"lane map: dropped {len(dangling)} successor/predecessor reference(s) to lanes not in the map, "
