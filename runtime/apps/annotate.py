@@ -46,9 +46,9 @@ from graphsim.runtime.io.mcap_log import (
     TOPIC_CROSSING,
     TRACKS_SCHEMA,
     file_descriptor_set,
-    find_map,
     iter_records,
     partial_path,
+    read_map,
 )
 from graphsim.runtime.lanes.degenerate import drop_degenerate
 from graphsim.runtime.proto import pb
@@ -287,7 +287,7 @@ def annotate_file(
     if codec is not None:
         lane_map, map_source = codec.lane_map, options.ros2.map_file
     else:
-        lane_map, map_source = find_map(src, options.map_topic), f"LaneMap on '{options.map_topic}'"
+        lane_map, map_source = read_map(src, options.map_topic), f"LaneMap on '{options.map_topic}'"
         if lane_map is None:
             raise GraphsimInputError(
                 f"{src}: no graphsim.v1.LaneMap on '{options.map_topic}'; predictions need the map"

@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,7 +24,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.io.mcap_log import TOPIC_MAP, TOPIC_TRACKS
+from graphsim.runtime.io.mcap_log import MAP_SCHEMA, TOPIC_MAP, TOPIC_TRACKS, TRACKS_SCHEMA, iter_raw
 from graphsim.runtime.io.zenoh_keys import (
     DEFAULT_STREAM_ENDPOINT,
     MAP,
@@ -39,8 +39,6 @@ from graphsim.runtime.io.zenoh_keys import (
 )
 
 log = logging.getLogger(__name__)
-
-_SCHEMAS = {"tracks": "graphsim.v1.TrackedObjects", "map": "graphsim.v1.LaneMap"}
 
 
 @dataclass(frozen=True)
@@ -93,37 +91,6 @@ class ReplaySummary:
     subscriber_matched: bool
 
 
-def iter_raw(path: Path, topic: str, kind: str) -> Iterator[tuple[int, bytes]]:
-    """``(log_time_ns, raw bytes)`` of every message on ``topic``, in log-time order.
-
-    Raises:
-        GraphsimInputError: The log is unreadable, corrupt or truncated, or the channel carries
-            another schema than graphsim's ``kind`` message.
-    """
-    try:
-        f = open(path, "rb")  # noqa: SIM115 - closed below
-    except OSError as exc:
-        raise GraphsimInputError(f"{path}: cannot open ({exc.strerror})") from exc
-    index = 0
-    try:
-        for schema, channel, message in make_reader(f).iter_messages(topics=[topic]):
-            index += 1
-            if schema is None or schema.name != _SCHEMAS[kind]:
-                raise GraphsimInputError(
-                    f"{path}: channel '{channel.topic}' carries schema "
-                    f"'{None if schema is None else schema.name}', expected '{_SCHEMAS[kind]}'"
-                )
-            yield message.log_time, bytes(message.data)
-    except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
-        if isinstance(exc, GraphsimInputError):
-            raise
-        raise GraphsimInputError(
-            f"{path}: corrupt or truncated mcap after {index} messages on '{topic}': {type(exc).__name__}: {exc}"
-        ) from exc
-    finally:
-        f.close()
-
-
 def count_messages(path: Path, topic: str) -> int | None:
     """Messages on ``topic`` per the log's summary, ``None`` if it has no statistics."""
     try:
@@ -157,7 +124,7 @@ def replay(
     path = Path(path)
     if not path.is_file():
         raise GraphsimInputError(f"{path}: log not found")
-    map_bytes = next((data for _, data in iter_raw(path, config.map_topic, "map")), None)
+    map_bytes = next((data for _, data in iter_raw(path, config.map_topic, MAP_SCHEMA)), None)
     session = open_session(config.zenoh, default_connect=(DEFAULT_STREAM_ENDPOINT,))
     try:
         tracks_pub = declare_publisher(session, vehicle_key(config.prefix, config.vehicle, TRACKS))
@@ -180,7 +147,7 @@ def replay(
         frames = 0
         first_log_ns = last_log_ns = 0
         start_s = end_s = time.perf_counter()
-        for log_time_ns, data in iter_raw(path, config.tracks_topic, "tracks"):
+        for log_time_ns, data in iter_raw(path, config.tracks_topic, TRACKS_SCHEMA):
             if stop is not None and stop.is_set():
                 break
             if frames == 0:

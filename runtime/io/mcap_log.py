@@ -213,6 +213,32 @@ def _decode(schema_name: str, data: bytes, where: str) -> Message:
     return msg
 
 
+def _iter_mcap(path: Path, topics: Iterable[str] | None, what: str = "") -> Iterator[tuple[int, Any, Any, Any]]:
+    """``(index, schema, channel, message)`` of every mcap message on ``topics``, in log-time order
+    (``index`` counts from 1). The one place a log is opened for :func:`iter_log` and :func:`iter_raw`.
+
+    Raises:
+        GraphsimInputError: The file is unreadable, corrupt or truncated (``what`` ends the message).
+    """
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise GraphsimInputError(f"{path}: cannot open ({exc.strerror})") from exc
+    index = 0
+    try:
+        for schema, channel, message in make_reader(f).iter_messages(topics=topics):
+            index += 1
+            yield index, schema, channel, message
+    except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
+        if isinstance(exc, GraphsimInputError):
+            raise
+        raise GraphsimInputError(
+            f"{path}: corrupt or truncated mcap after {index} messages{what}: {type(exc).__name__}: {exc}"
+        ) from exc
+    finally:
+        f.close()
+
+
 def iter_log(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[LogMessage]:
     """Stream the graphsim messages of a log in log-time order.
 
@@ -225,32 +251,32 @@ def iter_log(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[
     """
     path = Path(path)
     wanted = None if topics is None else set(topics)
-    try:
-        f = open(path, "rb")  # noqa: SIM115 - closed below
-    except OSError as exc:
-        raise GraphsimInputError(f"{path}: cannot open ({exc.strerror})") from exc
-    index = 0
-    try:
-        reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(topics=wanted):
-            index += 1
-            if schema is None or schema.name not in MESSAGE_TYPES:
-                continue
-            where = f"{path}: message {index} on '{channel.topic}' at log time {message.log_time}"
-            yield LogMessage(
-                topic=channel.topic,
-                log_time_ns=message.log_time,
-                publish_time_ns=message.publish_time,
-                message=_decode(schema.name, message.data, where),
+    for index, schema, channel, message in _iter_mcap(path, wanted):
+        if schema is None or schema.name not in MESSAGE_TYPES:
+            continue
+        where = f"{path}: message {index} on '{channel.topic}' at log time {message.log_time}"
+        yield LogMessage(
+            topic=channel.topic,
+            log_time_ns=message.log_time,
+            publish_time_ns=message.publish_time,
+            message=_decode(schema.name, message.data, where),
+        )
+
+
+def iter_raw(path: str | Path, topic: str, schema_name: str) -> Iterator[tuple[int, bytes]]:
+    """``(log_time_ns, raw bytes)`` of every message on ``topic``, in log-time order, undecoded.
+
+    Raises:
+        GraphsimInputError: The log is unreadable, corrupt or truncated, or the channel carries
+            another schema than ``schema_name`` (e.g. :data:`TRACKS_SCHEMA`).
+    """
+    for _, schema, channel, message in _iter_mcap(Path(path), [topic], f" on '{topic}'"):
+        if schema is None or schema.name != schema_name:
+            raise GraphsimInputError(
+                f"{path}: channel '{channel.topic}' carries schema "
+                f"'{None if schema is None else schema.name}', expected '{schema_name}'"
             )
-    except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
-        if isinstance(exc, GraphsimInputError):
-            raise
-        raise GraphsimInputError(
-            f"{path}: corrupt or truncated mcap after {index} messages: {type(exc).__name__}: {exc}"
-        ) from exc
-    finally:
-        f.close()
+        yield message.log_time, bytes(message.data)
 
 
 def iter_tracks(path: str | Path, topic: str = TOPIC_TRACKS) -> Iterator[pb.TrackedObjects]:
@@ -265,11 +291,6 @@ def _first(path: str | Path, topic: str, cls: type[Message]) -> Any:
         if isinstance(item.message, cls):
             return item.message
     return None
-
-
-def read_map(path: str | Path, topic: str = TOPIC_MAP) -> pb.LaneMap | None:
-    """The first ``LaneMap`` of a log, or ``None`` if it has none."""
-    return _first(path, topic, pb.LaneMap)
 
 
 def read_labels(path: str | Path, topic: str = TOPIC_LABELS) -> pb.CrossingLabels | None:
@@ -326,9 +347,21 @@ def iter_records(f: IO[bytes], path: Path) -> Iterator[Any]:
         yield record
 
 
-def find_map(path: Path, map_topic: str) -> pb.LaneMap | None:
-    """The first ``LaneMap`` on ``map_topic``, read as a stream (stops at the first)."""
-    with open(path, "rb") as f:
+def read_map(path: str | Path, map_topic: str = TOPIC_MAP) -> pb.LaneMap | None:
+    """The first ``LaneMap`` on ``map_topic`` in file order, or ``None`` if the log has none.
+
+    Read as a stream of raw records that stops at the map, so a log truncated after its map
+    still gives it. (:func:`load_map` also takes a bare ``LaneMap`` protobuf file.)
+
+    Raises:
+        GraphsimInputError: The log is unreadable or corrupt before the map, or the map does not decode.
+    """
+    path = Path(path)
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed by the with below
+    except OSError as exc:
+        raise GraphsimInputError(f"{path}: cannot open ({exc.strerror})") from exc
+    with f:
         schemas: dict[int, str] = {}
         map_channels: set[int] = set()
         for record in iter_records(f, path):
