@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 
 from graphsim.runtime.inference.predictor import default_model_path
+from graphsim.runtime.io.zenoh_keys import free_tcp_port
 from graphsim.tools.bench.scenes import grid_lane_map
-from graphsim.tools.bench.zenoh_bench import free_tcp_port
 from tests.runtime.zenoh_helpers import write_log
 
 

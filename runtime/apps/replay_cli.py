@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from graphsim.runtime.apps.stream_cli import add_zenoh_arguments, zenoh_overrides
+from graphsim.runtime.apps.zenoh_args import add_zenoh_arguments, zenoh_overrides
 from graphsim.runtime.common.configio import from_dict, to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.io.mcap_log import TOPIC_MAP, TOPIC_TRACKS

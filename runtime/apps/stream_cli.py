@@ -1,6 +1,6 @@
 """``graphsim-stream``: the live zenoh subscriber (a thin wrapper over :mod:`graphsim.runtime.apps.stream`).
 
-Settings come from ``--config FILE`` (a :class:`~graphsim.runtime.apps.stream.StreamConfig` as
+Settings come from ``--config FILE`` (a :class:`~graphsim.runtime.apps.stream_config.StreamConfig` as
 JSON / YAML) with any flag given on the command line taking precedence. SIGINT and SIGTERM
 stop the server cleanly (exit code 0).
 """
@@ -16,8 +16,8 @@ from collections.abc import Sequence
 from types import FrameType
 from typing import Any
 
+from graphsim.runtime.apps.zenoh_args import add_zenoh_arguments, zenoh_overrides
 from graphsim.runtime.common.configio import from_dict, load_config, to_dict
-from graphsim.runtime.io.zenoh_keys import ZenohMode
 
 # flag dest -> StreamConfig field (top level)
 _CONFIG_FLAGS = {
@@ -38,53 +38,6 @@ _CONFIG_FLAGS = {
     "max_queued_bytes": int,
     "intra_op_threads": int,
 }
-
-
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """The zenoh session flags shared by ``graphsim-stream``, ``graphsim replay`` and the bench."""
-    group = parser.add_argument_group("zenoh")
-    group.add_argument("--prefix", help="key prefix (default graphsim)")
-    group.add_argument("--mode", choices=[m.value for m in ZenohMode], help="zenoh session mode (default peer)")
-    group.add_argument("--connect", action="append", metavar="ENDPOINT", help="endpoint to connect to (repeatable)")
-    group.add_argument("--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on (repeatable)")
-    group.add_argument(
-        "--zenoh-config",
-        metavar="FILE",
-        help="zenoh JSON5 config file (TLS / mTLS, access control, ...); the flags here override its values",
-    )
-    scouting = group.add_mutually_exclusive_group()
-    scouting.add_argument(
-        "--multicast-scouting",
-        action="store_true",
-        default=None,
-        help="discover peers by UDP multicast on the local network (default: off, unless --zenoh-config turns it on)",
-    )
-    scouting.add_argument(
-        "--no-multicast-scouting",
-        dest="multicast_scouting",
-        action="store_false",
-        default=None,
-        help="do not discover peers by UDP multicast, even if --zenoh-config turns it on",
-    )
-    group.add_argument("--no-gossip", action="store_true", help="do not learn peers from peers")
-
-
-def zenoh_overrides(args: argparse.Namespace, base: dict[str, Any]) -> dict[str, Any]:
-    """``base`` (a ``ZenohSettings`` dict) with the zenoh flags that were given applied."""
-    out = dict(base)
-    if args.mode is not None:
-        out["mode"] = args.mode
-    if args.connect:
-        out["connect"] = list(args.connect)
-    if args.listen:
-        out["listen"] = list(args.listen)
-    if args.zenoh_config is not None:
-        out["config_file"] = args.zenoh_config
-    if args.multicast_scouting is not None:
-        out["multicast_scouting"] = args.multicast_scouting
-    if args.no_gossip:
-        out["gossip_scouting"] = False
-    return out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -7,16 +7,21 @@ Key layout under a prefix (default ``graphsim``), one chunk per vehicle id::
     <prefix>/<vehicle>/crossing   CrossingPredictions (raw protobuf bytes), out
     <prefix>/<vehicle>/status     queryable: that vehicle's counters as JSON
     <prefix>/status               queryable: the whole process's counters as JSON
+
+Also the loopback helpers of local runs (:func:`free_tcp_port`, :func:`loopback_settings`,
+:func:`query_status`), used by the benchmarks and the tests.
 """
 
 from __future__ import annotations
 
 import enum
 import json
+import socket
 import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -251,3 +256,32 @@ class ServerTiming:
         if len(data) != _TIMING_FORMAT.size:
             raise GraphsimInputError(f"server timing attachment must be {_TIMING_FORMAT.size} bytes, got {len(data)}")
         return cls(*_TIMING_FORMAT.unpack(data))
+
+
+# Loopback helpers for local runs (benchmarks, tests): peers on 127.0.0.1, scouting off.
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def loopback_settings(port: int, *, listen: bool) -> ZenohSettings:
+    """Peer settings on ``tcp/127.0.0.1:<port>`` with multicast and gossip scouting off."""
+    endpoint = (f"tcp/127.0.0.1:{port}",)
+    return ZenohSettings(
+        listen=endpoint if listen else (),
+        connect=() if listen else endpoint,
+        multicast_scouting=False,
+        gossip_scouting=False,
+    )
+
+
+def query_status(session: Any, key: str, timeout_s: float = 2.0) -> dict[str, Any] | None:
+    """The JSON reply of a status queryable, ``None`` if nothing answered."""
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+    return None

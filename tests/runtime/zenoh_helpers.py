@@ -13,10 +13,16 @@ from pathlib import Path
 from graphsim.runtime.apps.stream import StreamServer
 from graphsim.runtime.apps.stream_config import StreamConfig
 from graphsim.runtime.inference.predictor import Predictor
-from graphsim.runtime.io.zenoh_keys import CROSSING, open_session, vehicle_of
+from graphsim.runtime.io.zenoh_keys import (
+    CROSSING,
+    free_tcp_port,
+    loopback_settings,
+    open_session,
+    query_status,
+    vehicle_of,
+)
 from graphsim.runtime.proto import pb
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene, write_scene_log
-from graphsim.tools.bench.zenoh_bench import free_tcp_port, loopback_settings, query_status
 
 __all__ = ["Collector", "free_tcp_port", "loopback_settings", "running_server", "status", "stream", "write_log"]
 

@@ -37,14 +37,21 @@ from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.common.timing import percentiles
 from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.inference.state import VehicleState
-from graphsim.runtime.io.zenoh_keys import declare_publisher, open_session, wait_for_subscriber
+from graphsim.runtime.io.zenoh_keys import (
+    declare_publisher,
+    free_tcp_port,
+    loopback_settings,
+    open_session,
+    query_status,
+    wait_for_subscriber,
+)
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import cdr, convert, types
 from graphsim.runtime.ros2.lanelet2 import read_lanelet2, write_lanelet2
 from graphsim.runtime.ros2.options import TOPIC_AUTOWARE_KINEMATIC_STATE, TOPIC_AUTOWARE_TRACKS, TOPIC_ROS2_CROSSING
 from graphsim.runtime.ros2.rmw_zenoh import topic_key
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
-from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency, free_tcp_port, loopback_settings, query_status
+from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency
 
 
 def _cpu() -> str:

@@ -44,13 +44,15 @@ from graphsim.runtime.io.zenoh_keys import (
     CROSSING,
     STATUS,
     declare_publisher,
+    free_tcp_port,
+    loopback_settings,
     open_session,
+    query_status,
     vehicle_of,
     wait_for_subscriber,
 )
 from graphsim.runtime.proto import pb
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
-from graphsim.tools.bench.zenoh_bench import free_tcp_port, loopback_settings, query_status
 
 SCENARIOS = ("one", "fleet", "burst", "churn")
 _WARM_FRAMES = 5  # frames before a pedestrian's first full window: left out of the latencies

@@ -18,7 +18,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -37,9 +36,11 @@ from graphsim.runtime.io.zenoh_keys import (
     STATUS,
     TRACKS,
     ServerTiming,
-    ZenohSettings,
     declare_publisher,
+    free_tcp_port,
+    loopback_settings,
     open_session,
+    query_status,
     vehicle_key,
     vehicle_of,
     wait_for_subscriber,
@@ -47,32 +48,6 @@ from graphsim.runtime.io.zenoh_keys import (
 from graphsim.runtime.proto import pb
 from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
-
-
-def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def loopback_settings(port: int, *, listen: bool) -> ZenohSettings:
-    """Peer settings on ``tcp/127.0.0.1:<port>`` with multicast and gossip scouting off."""
-    endpoint = (f"tcp/127.0.0.1:{port}",)
-    return ZenohSettings(
-        listen=endpoint if listen else (),
-        connect=() if listen else endpoint,
-        multicast_scouting=False,
-        gossip_scouting=False,
-    )
-
-
-def query_status(session: Any, key: str, timeout_s: float = 2.0) -> dict[str, Any] | None:
-    """The JSON reply of a status queryable, ``None`` if nothing answered."""
-    for reply in session.get(key, timeout=timeout_s):
-        if reply.ok is not None:
-            return json.loads(reply.ok.payload.to_bytes())
-    return None
 
 
 def stream_command(
