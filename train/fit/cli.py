@@ -10,6 +10,7 @@ from pathlib import Path
 from graphsim.runtime.common.configio import load_config
 from graphsim.runtime.common.errors import require_extra
 from graphsim.runtime.preprocessing.config import PreprocessConfig
+from graphsim.train.data.arguments import add_window_arguments
 from graphsim.train.data.config import DataConfig
 from graphsim.train.data.windows import default_cache_dir
 
@@ -32,17 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data-config", type=Path, default=None, help="DataConfig .json/.yaml file (split, protocol)")
     parser.add_argument("--model-config", type=Path, default=None, help="ModelConfig field overrides, .json/.yaml")
     parser.add_argument("--model-id", default=None, help="identifier stored in the checkpoint")
-    parser.add_argument(
-        "--ignore-manifest", action="store_true", help="split 70/30 by pedestrian even when manifest.json exists"
-    )
-    parser.add_argument(
-        "--test-family",
-        default=None,
-        help="leave-one-family-out: this layout family of a `graphsim sim` benchmark is the test split",
-    )
-    parser.add_argument("--cache-dir", type=Path, default=None, help="prepared-window cache (default ~/.cache)")
-    parser.add_argument("--no-cache", action="store_true", help="do not read or write the window cache")
-    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    add_window_arguments(parser)
 
 
 def _overrides_file(path: Path | None) -> dict:
