@@ -21,6 +21,9 @@ from google.protobuf.descriptor import Descriptor, FileDescriptor
 from google.protobuf.message import DecodeError, Message
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, Schema
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from graphsim.runtime.common.errors import GraphsimInputError
@@ -31,6 +34,9 @@ TOPIC_MAP = "/graphsim/map"
 TOPIC_LABELS = "/graphsim/labels"
 TOPIC_CROSSING = "/graphsim/crossing"
 PROFILE = "graphsim"
+# Schema names of the graphsim.v1 messages, as written by LogWriter and matched by readers.
+TRACKS_SCHEMA = "graphsim.v1.TrackedObjects"
+MAP_SCHEMA = "graphsim.v1.LaneMap"
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
     "graphsim.v1.TrackedObjects": pb.TrackedObjects,
@@ -207,6 +213,32 @@ def _decode(schema_name: str, data: bytes, where: str) -> Message:
     return msg
 
 
+def _iter_mcap(path: Path, topics: Iterable[str] | None, what: str = "") -> Iterator[tuple[int, Any, Any, Any]]:
+    """``(index, schema, channel, message)`` of every mcap message on ``topics``, in log-time order
+    (``index`` counts from 1). The one place a log is opened for :func:`iter_log` and :func:`iter_raw`.
+
+    Raises:
+        GraphsimInputError: The file is unreadable, corrupt or truncated (``what`` ends the message).
+    """
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise GraphsimInputError(f"{path}: cannot open ({exc.strerror})") from exc
+    index = 0
+    try:
+        for schema, channel, message in make_reader(f).iter_messages(topics=topics):
+            index += 1
+            yield index, schema, channel, message
+    except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
+        if isinstance(exc, GraphsimInputError):
+            raise
+        raise GraphsimInputError(
+            f"{path}: corrupt or truncated mcap after {index} messages{what}: {type(exc).__name__}: {exc}"
+        ) from exc
+    finally:
+        f.close()
+
+
 def iter_log(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[LogMessage]:
     """Stream the graphsim messages of a log in log-time order.
 
@@ -219,32 +251,32 @@ def iter_log(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[
     """
     path = Path(path)
     wanted = None if topics is None else set(topics)
-    try:
-        f = open(path, "rb")  # noqa: SIM115 - closed below
-    except OSError as exc:
-        raise GraphsimInputError(f"{path}: cannot open ({exc.strerror})") from exc
-    index = 0
-    try:
-        reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(topics=wanted):
-            index += 1
-            if schema is None or schema.name not in MESSAGE_TYPES:
-                continue
-            where = f"{path}: message {index} on '{channel.topic}' at log time {message.log_time}"
-            yield LogMessage(
-                topic=channel.topic,
-                log_time_ns=message.log_time,
-                publish_time_ns=message.publish_time,
-                message=_decode(schema.name, message.data, where),
+    for index, schema, channel, message in _iter_mcap(path, wanted):
+        if schema is None or schema.name not in MESSAGE_TYPES:
+            continue
+        where = f"{path}: message {index} on '{channel.topic}' at log time {message.log_time}"
+        yield LogMessage(
+            topic=channel.topic,
+            log_time_ns=message.log_time,
+            publish_time_ns=message.publish_time,
+            message=_decode(schema.name, message.data, where),
+        )
+
+
+def iter_raw(path: str | Path, topic: str, schema_name: str) -> Iterator[tuple[int, bytes]]:
+    """``(log_time_ns, raw bytes)`` of every message on ``topic``, in log-time order, undecoded.
+
+    Raises:
+        GraphsimInputError: The log is unreadable, corrupt or truncated, or the channel carries
+            another schema than ``schema_name`` (e.g. :data:`TRACKS_SCHEMA`).
+    """
+    for _, schema, channel, message in _iter_mcap(Path(path), [topic], f" on '{topic}'"):
+        if schema is None or schema.name != schema_name:
+            raise GraphsimInputError(
+                f"{path}: channel '{channel.topic}' carries schema "
+                f"'{None if schema is None else schema.name}', expected '{schema_name}'"
             )
-    except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
-        if isinstance(exc, GraphsimInputError):
-            raise
-        raise GraphsimInputError(
-            f"{path}: corrupt or truncated mcap after {index} messages: {type(exc).__name__}: {exc}"
-        ) from exc
-    finally:
-        f.close()
+        yield message.log_time, bytes(message.data)
 
 
 def iter_tracks(path: str | Path, topic: str = TOPIC_TRACKS) -> Iterator[pb.TrackedObjects]:
@@ -261,11 +293,88 @@ def _first(path: str | Path, topic: str, cls: type[Message]) -> Any:
     return None
 
 
-def read_map(path: str | Path, topic: str = TOPIC_MAP) -> pb.LaneMap | None:
-    """The first ``LaneMap`` of a log, or ``None`` if it has none."""
-    return _first(path, topic, pb.LaneMap)
-
-
 def read_labels(path: str | Path, topic: str = TOPIC_LABELS) -> pb.CrossingLabels | None:
     """The first ``CrossingLabels`` of a log, or ``None`` if it has none."""
     return _first(path, topic, pb.CrossingLabels)
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def load_map(path: str | Path) -> pb.LaneMap:
+    """Read a lane map from a serialised ``LaneMap`` protobuf file or an mcap log holding one.
+
+    Raises:
+        GraphsimInputError: The file is unreadable, does not decode, or holds no map / no lanes.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise GraphsimInputError(f"{path}: cannot open map ({exc.strerror})") from exc
+    if head == MCAP_MAGIC:
+        lane_map = read_map(path)
+        if lane_map is None:
+            raise GraphsimInputError(f"{path}: the log has no '{TOPIC_MAP}' LaneMap message")
+    else:
+        lane_map = pb.LaneMap()
+        try:
+            lane_map.ParseFromString(path.read_bytes())
+        except DecodeError as exc:
+            raise GraphsimInputError(f"{path}: neither an mcap log nor a LaneMap protobuf: {exc}") from exc
+    if not lane_map.lanes:
+        raise GraphsimInputError(f"{path}: the lane map has no lanes (field 'lanes')")
+    return lane_map
+
+
+def iter_records(f: IO[bytes], path: Path) -> Iterator[Any]:
+    """Raw mcap records of a file in order, any reader failure as a :class:`GraphsimInputError`."""
+    reader = StreamReader(f, validate_crcs=True)
+    records = reader.records
+    index = 0
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return
+        except Exception as exc:  # the mcap reader, zstd and struct raise many types on bad bytes
+            raise GraphsimInputError(
+                f"{path}: corrupt or truncated mcap at byte {f.tell()} after {index} records: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
+        index += 1
+        yield record
+
+
+def read_map(path: str | Path, map_topic: str = TOPIC_MAP) -> pb.LaneMap | None:
+    """The first ``LaneMap`` on ``map_topic`` in file order, or ``None`` if the log has none.
+
+    Read as a stream of raw records that stops at the map, so a log truncated after its map
+    still gives it. (:func:`load_map` also takes a bare ``LaneMap`` protobuf file.)
+
+    Raises:
+        GraphsimInputError: The log is unreadable or corrupt before the map, or the map does not decode.
+    """
+    path = Path(path)
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed by the with below
+    except OSError as exc:
+        raise GraphsimInputError(f"{path}: cannot open ({exc.strerror})") from exc
+    with f:
+        schemas: dict[int, str] = {}
+        map_channels: set[int] = set()
+        for record in iter_records(f, path):
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                if record.topic == map_topic and schemas.get(record.schema_id) == MAP_SCHEMA:
+                    map_channels.add(record.id)
+            elif isinstance(record, McapMessage) and record.channel_id in map_channels:
+                lane_map = pb.LaneMap()
+                try:
+                    lane_map.ParseFromString(record.data)
+                except DecodeError as exc:
+                    raise GraphsimInputError(f"{path}: LaneMap on '{map_topic}' does not decode: {exc}") from exc
+                return lane_map
+    return None
