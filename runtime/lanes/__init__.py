@@ -1,4 +1,4 @@
-"""Lane-map geometry for Graph-SIM's relative-importance matrix B (Section III-E, NOTES item 8).
+"""Lane-map geometry for Graph-SIM's relative-importance matrix B (Section III-E, method.md item 8).
 
 B[0, i] needs "the distance along the road closest to the pedestrian, in the direction of
 traffic" and whether object i stands on the drivable area. :class:`LaneIndex` answers the four

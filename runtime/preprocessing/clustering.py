@@ -13,7 +13,7 @@ test ``dx² + dy² <= eps²``. DBSCAN and the pedestrian closure are connected c
 the resulting edge lists, and 2-means scores every candidate split of every cluster at once.
 The only Python loops run over a few fixed-point iterations, never over objects or pairs.
 
-Choices the paper leaves open (``../shared/NOTES.md``):
+Choices the paper leaves open (``docs/method.md``):
 
 - Item 2: the ego (column 0) is a vehicle if ``config.ego_in_clustering``, else a singleton.
 - Item 4: the pairwise pedestrian rule becomes a partition by ``config.ped_orientation_closure``.

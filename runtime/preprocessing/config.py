@@ -1,6 +1,6 @@
 """Preprocessing configuration: every choice the Graph-SIM paper leaves open, in one place.
 
-Each field names the ``../shared/NOTES.md`` item it settles. Defaults follow the paper where
+Each field names the ``docs/method.md`` item it settles. Defaults follow the paper where
 its literal reading is meaningful and document the choice where it is not; the alternatives
 are named enum values so the ablations (``graphsim eval --tables``) can measure them. The
 config travels inside every exported model (ONNX metadata), so a deployed model always
@@ -16,14 +16,14 @@ from graphsim.runtime.common.errors import GraphsimInputError
 
 
 class SpeedMode(enum.Enum):
-    """NOTES item 1: eq. 1 divides displacement by the frame rate."""
+    """method.md item 1: eq. 1 divides displacement by the frame rate."""
 
     MPS = "mps"  # displacement × frame rate: m/s, what the 0.2 / 2 / 2 m/s thresholds mean
     PAPER = "paper"  # displacement / frame rate, the literal equation
 
 
 class TargetEdgeRule(enum.Enum):
-    """NOTES item 3: which rule sets the target's row/column when it shares a cluster."""
+    """method.md item 3: which rule sets the target's row/column when it shares a cluster."""
 
     IMPORTANCE = "importance"  # B[0,i], D[0,i] from the relative-importance formula always
     CLUSTER = "cluster"  # B = D = 0 (A = 1) with objects in the target's own cluster
@@ -38,21 +38,21 @@ class Clustering(enum.Enum):
 
 
 class PedOrientationClosure(enum.Enum):
-    """NOTES item 4: making the pairwise facing/approaching rule a partition."""
+    """method.md item 4: making the pairwise facing/approaching rule a partition."""
 
     COMPONENTS = "components"  # connected components of "together" among DBSCAN-neighbour pairs
     CLUSTER_COMPONENTS = "cluster_components"  # components of "together" among all pairs of a cluster
 
 
 class VehicleSplit(enum.Enum):
-    """NOTES item 5: 2-means on unit orientation vectors of vehicle / bicycle clusters."""
+    """method.md item 5: 2-means on unit orientation vectors of vehicle / bicycle clusters."""
 
     KMEANS = "kmeans"  # literal: every cluster with two distinct headings is split
     ANGLE_THRESHOLD = "angle_threshold"  # split only if the two centroids differ > split_angle_deg
 
 
 class RelativeXY(enum.Enum):
-    """NOTES item 6: eq. 7 maps signed x, y offsets "to range from 0 to 1"."""
+    """method.md item 6: eq. 7 maps signed x, y offsets "to range from 0 to 1"."""
 
     SIGNED = "signed"  # clip(d, -20, 20) / 20 ∈ [-1, 1]
     UNIT = "unit"  # (clip(d, -20, 20) + 20) / 40 ∈ [0, 1]
@@ -60,14 +60,14 @@ class RelativeXY(enum.Enum):
 
 
 class ImportanceSign(enum.Enum):
-    """NOTES item 7: sign convention of the along-lane distance in B[0, i]."""
+    """method.md item 7: sign convention of the along-lane distance in B[0, i]."""
 
     PAPER = "paper"  # d > 0 approaching ⇒ larger B ⇒ smaller edge weight (literal)
     FLIPPED = "flipped"  # d > 0 passed ⇒ approaching objects get the larger edge weight
 
 
 class DynamicsFrame(enum.Enum):
-    """NOTES item 9: coordinates of the pedestrian / ego dynamics vectors (III-F)."""
+    """method.md item 9: coordinates of the pedestrian / ego dynamics vectors (III-F)."""
 
     GLOBAL = "global"  # map x, y and per-frame displacement × 1000 (literal)
     TARGET_RELATIVE = "target_relative"  # relative to the target's last position, velocity in m/s
@@ -88,7 +88,7 @@ class FeatureFrame(enum.Enum):
 
 
 class AdjacencyNorm(enum.Enum):
-    """NOTES item 10: normalisation of A before Z = A V W."""
+    """method.md item 10: normalisation of A before Z = A V W."""
 
     SYMMETRIC = "symmetric"  # D^-1/2 A D^-1/2 (A already has ones on the diagonal; Kipf & Welling)
     LAPLACIAN = "laplacian"  # I - D^-1/2 A D^-1/2 of A without self loops (Social-STGCNN code)
@@ -145,31 +145,31 @@ class PreprocessConfig:
     Attributes:
         window_frames: T, observed frames per window.
         frame_rate_hz: Frame rate of the window grid, Hz.
-        speed_mode: NOTES item 1.
+        speed_mode: method.md item 1.
         speed_threshold_mps: Moving if speed >= threshold (0.2 / 2 / 2 m/s).
         dbscan_eps_m: DBSCAN neighbourhood radius (1.5 / 10 / 5 m), MinPts = 1.
-        ego_in_clustering: NOTES item 2: the ego takes part in vehicle clustering.
+        ego_in_clustering: method.md item 2: the ego takes part in vehicle clustering.
         clustering: Which clustering stages run.
-        ped_orientation_closure: NOTES item 4.
-        vehicle_split: NOTES item 5.
+        ped_orientation_closure: method.md item 4.
+        vehicle_split: method.md item 5.
         split_angle_deg: Threshold for ``VehicleSplit.ANGLE_THRESHOLD``.
-        target_edge_rule: NOTES item 3.
+        target_edge_rule: method.md item 3.
         d_thresh_m: The 20 m threshold of eq. 7 and of B and D.
-        relative_xy: NOTES item 6.
-        importance_sign: NOTES item 7.
+        relative_xy: method.md item 6.
+        importance_sign: method.md item 7.
         off_road_importance: B[0, i] for objects off the drivable area (0.5).
-        lane_search_radius_m: NOTES item 8: a target farther than this from every lane has no
+        lane_search_radius_m: method.md item 8: a target farther than this from every lane has no
             reference lane and all its B[0, i] are ``off_road_importance``.
-        dynamics_frame: NOTES item 9.
+        dynamics_frame: method.md item 9.
         velocity_scale: Factor on the per-frame displacement in ``GLOBAL`` dynamics (1000).
         feature_frame: Axes of node offsets and dynamics; a heading frame needs
             ``TARGET_RELATIVE`` dynamics (global positions are not invariant in any axes).
-        adjacency_norm: NOTES item 10.
+        adjacency_norm: method.md item 10.
         edge_weights: Graph-SIM's A or the Social-STGCNN 1/d star graph.
         node_features: 35-value Graph-SIM features or 2-value locations.
-        node_radius_m: NOTES item 11: objects within this distance of the target in any frame
+        node_radius_m: method.md item 11: objects within this distance of the target in any frame
             of the window become nodes.
-        max_nodes: NOTES item 11: at most this many nodes per target (target and ego
+        max_nodes: method.md item 11: at most this many nodes per target (target and ego
             included); the nearest (minimum distance over the window) are kept.
         ego_always_node: The ego is a node whatever its distance (its own feature section).
         scales: Feature scales (speed, length, width maxima).

@@ -16,7 +16,7 @@ from graphsim.runtime.preprocessing.tracks import Window
 def importance_from_along_lane(d_m: np.ndarray, config: PreprocessConfig) -> np.ndarray:
     """B[0, i] from the along-lane distance, d > 0 for approaching objects (Section III-E).
 
-    ``ImportanceSign.PAPER`` is the literal formula; ``FLIPPED`` negates d (NOTES item 7).
+    ``ImportanceSign.PAPER`` is the literal formula; ``FLIPPED`` negates d (method.md item 7).
     """
     d = config.d_thresh_m
     signed = d_m if config.importance_sign is ImportanceSign.PAPER else -d_m
@@ -35,7 +35,7 @@ def target_importance(
     dist: np.ndarray,
     config: PreprocessConfig,
 ) -> np.ndarray:
-    """(P, T, N) B[0, i]: along-lane importance on the target's nearest lane (NOTES item 8).
+    """(P, T, N) B[0, i]: along-lane importance on the target's nearest lane (method.md item 8).
 
     ``flat`` (P, T, N) indexes the flattened (T, U) arrays, node 0 being the target; ``dist``
     (P, T, N) is the distance to the target, m. B matters only where D < 1 (A = (1 - B) ⊙ (1 - D)

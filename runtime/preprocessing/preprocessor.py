@@ -8,7 +8,7 @@ the runtime, so a deployed model sees exactly the inputs it was trained on.
 Choices the paper leaves open are fields of :class:`~graphsim.runtime.preprocessing.config.PreprocessConfig`;
 the ones made here, in code, are:
 
-- Nodes (NOTES item 11): the target (node 0), the ego (node 1, with ``ego_always_node``), then
+- Nodes (method.md item 11): the target (node 0), the ego (node 1, with ``ego_always_node``), then
   every pedestrian, vehicle or bicycle within ``node_radius_m`` of the target in any frame,
   nearest first (minimum distance over the window, ties broken by track id so input order never
   matters), at most ``max_nodes`` in all. ``OTHER`` objects (static clutter) are not nodes: the
@@ -74,7 +74,7 @@ def speeds_mps(xy_m: np.ndarray, present: np.ndarray, config: PreprocessConfig) 
 
 
 def scale_relative_xy(dxy_m: np.ndarray, config: PreprocessConfig) -> np.ndarray:
-    """Eq. 7 applied to signed x, y offsets from the target (NOTES item 6)."""
+    """Eq. 7 applied to signed x, y offsets from the target (method.md item 6)."""
     d = config.d_thresh_m
     if config.relative_xy is RelativeXY.SIGNED:
         return np.minimum(np.maximum(dxy_m, -d), d) / d  # np.clip's values, without its Python wrapper
@@ -84,7 +84,7 @@ def scale_relative_xy(dxy_m: np.ndarray, config: PreprocessConfig) -> np.ndarray
 
 
 def normalise_adjacency(adj: np.ndarray, norm: AdjacencyNorm) -> np.ndarray:
-    """NOTES item 10 on a stack of square matrices (..., N, N); float32 in, float32 out.
+    """method.md item 10 on a stack of square matrices (..., N, N); float32 in, float32 out.
 
     ``SYMMETRIC``: D^-1/2 A D^-1/2 on A as given (Graph-SIM's A has ones on its diagonal).
     ``LAPLACIAN``: I - D^-1/2 A' D^-1/2 with A' = A without self loops, as networkx's
@@ -367,7 +367,7 @@ class Preprocessor:
         return adj
 
     def _dynamics(self, window: Window, tgt: np.ndarray, angle_rad: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """(P, T, 4) float32 target and ego [x, y, vx, vy] (Section III-F, NOTES item 9), in map
+        """(P, T, 4) float32 target and ego [x, y, vx, vy] (Section III-F, method.md item 9), in map
         axes or, with ``angle_rad`` (P,), in each target's rotated frame."""
         cfg = self.config
         ped = window.xy_m.take(tgt, axis=1)  # (T, P, 2)

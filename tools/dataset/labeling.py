@@ -1,4 +1,4 @@
-"""Crossing labels derived from geometry, with the simulator's rule (issue 3 "Labels").
+"""Crossing labels derived from geometry, with the simulator's rule (docs/data.md, "The label").
 
 A real log has no route, so "the ego's route" is the ego's own future trajectory in the log
 (the positions it drives through later). A pedestrian is *crossing* in a frame when, while it

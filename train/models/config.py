@@ -1,6 +1,6 @@
 """Architecture configuration of Graph-SIM and its baselines (Section III-F, Section V-B).
 
-Sizes the paper leaves open (NOTES item 12: LSTM hidden size, attention form, the first GCN
+Sizes the paper leaves open (method.md item 12: LSTM hidden size, attention form, the first GCN
 layer's width) are fields here with documented defaults; the 512-dim graph embedding is the
 paper's. Serialised with :mod:`graphsim.runtime.common.configio` into checkpoints and ONNX metadata.
 """
@@ -58,12 +58,12 @@ class ModelConfig:
         num_node_features: Q, must equal ``PreprocessConfig.num_node_features`` (35, or 2 for
             Social-STGCNN).
         window_frames: T, must equal ``PreprocessConfig.window_frames``.
-        gcn_hidden_channels: Output width of the first st-gcn layer (NOTES item 12).
+        gcn_hidden_channels: Output width of the first st-gcn layer (method.md item 12).
         embedding_dim: Width of the target embedding P (512 in the paper).
         temporal_kernel: Temporal convolution kernel (3 in the paper); odd.
         graph_norm: Normalisation in the st-gcn blocks.
         dropout: Dropout after the temporal convolution (Social-STGCNN's default is 0).
-        lstm_hidden_size: Hidden size of each of the three LSTMs (NOTES item 12).
+        lstm_hidden_size: Hidden size of each of the three LSTMs (method.md item 12).
         attention: Attention form.
         attention_dim: Width of the additive attention's hidden layer.
         ped_dynamics: Pedestrian dynamics columns; NONE drops the pedestrian LSTM (Graph+Veh.).
@@ -113,10 +113,10 @@ class ModelConfig:
 
 
 # Named architectures. "paper" is Section III-F as written (512-dim target embedding). "compact"
-# deviates from the paper for the edge latency budget (issue 6: a (20 targets, 100 objects) frame
-# in <= 2 ms on one core): the 512x512x3 temporal conv of the second st-gcn layer and the
+# deviates from the paper for the edge latency budget (a (20 targets, 100 objects) frame in a few
+# ms on one core): the 512x512x3 temporal conv of the second st-gcn layer and the
 # 512-input graph LSTM cost ~6 M MACs per target; 128 / 64 widths cut that ~6x
-# (measurements and accuracy: docs/results.md "Compact model").
+# (quality against latency: docs/results.md; the shipped default is compact).
 MODEL_PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(),
     "compact": ModelConfig(gcn_hidden_channels=32, embedding_dim=128, lstm_hidden_size=64, attention_dim=64),

@@ -12,7 +12,7 @@ on the adjacency as preprocessing normalised it (``PreprocessConfig.adjacency_no
 
 Graph-SIM only uses the target's (node 0's) output, so a block built with
 ``target_only=True`` aggregates with row 0 of A alone (``A[:, :, 0, :] @ H``) and returns a
-single node: the second layer costs O(N) instead of O(N²) (NOTES item 12).
+single node: the second layer costs O(N) instead of O(N²) (method.md item 12).
 
 Padding: adjacency columns of padded nodes are zeroed and padded outputs are set to 0, and the
 normalisation skips padded nodes, so padded nodes change nothing real.
@@ -230,7 +230,7 @@ class FoldedEmbedding(nn.Module):
     both with MaskedBatchNorm) as one inference module, laid out for onnxruntime's CPU kernels.
 
     The same function as ``block2(block1(x))`` up to float rounding, fastest of the layouts
-    measured (docs/benchmarks.md "Inference optimisation (session 2)"):
+    measured (docs/history/benchmarks-2026-12.md, "Inference optimisation"):
 
     - Layer 1 aggregates the (B, T, N, Q) node features as they arrive: one MatMul
       A diag(m) [X, 1] gives A_m X and the row sums A_m 1 together, so the spatial bias scaled

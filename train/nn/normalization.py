@@ -110,7 +110,7 @@ class NodeLayerNorm(nn.Module):
 class DynamicsNormalizer(nn.Module):
     """Fixed per-feature shift/scale of the (P, T, 4) dynamics vectors.
 
-    With the paper's global coordinates (NOTES item 9) x, y are ~1e3 m and velocities are
+    With the paper's global coordinates (method.md item 9) x, y are ~1e3 m and velocities are
     displacements ×1000, far from unit scale; an LSTM fed these saturates. The mean and
     standard deviation are fitted once on the training windows
     (:func:`graphsim.train.models.registry.fit_input_normalization`) and stored as buffers, so they

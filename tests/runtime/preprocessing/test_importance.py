@@ -70,7 +70,7 @@ def _case(rng: np.random.Generator, t_frames: int, u: int, p: int, n: int):
 
 def _reference(lanes: LaneIndex, window: Window, tgt, safe, dist, cfg: PreprocessConfig) -> np.ndarray:
     """B[0, i] node by node: the target's nearest lane, the object's drivability and presence, its
-    distance along the lane's corridor (NOTES item 8)."""
+    distance along the lane's corridor (method.md item 8)."""
     p, n = safe.shape
     out = np.full((p, window.present.shape[0], n), cfg.off_road_importance)
     for i in range(p):

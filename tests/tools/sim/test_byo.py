@@ -1,6 +1,7 @@
 """Bring-your-own SUMO networks: an OSM-style import, every network shipped in the SUMO packages and the
-real-city networks (when ``../shared`` is present) export clean maps, the runtime survives their raw
-degenerate geometry, and ``--net`` scenarios go sim -> annotate -> eval -> train without a refusal."""
+real-city networks (when the shared data folder beside the checkout has them) export clean maps, the runtime
+survives their raw degenerate geometry, and ``--net`` scenarios go sim -> annotate -> eval -> train without a
+refusal."""
 
 from __future__ import annotations
 
