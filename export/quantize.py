@@ -2,8 +2,8 @@
 
 Opt-in and a deviation from the trained fp32 function (named as such: the model id gets an
 ``-int8`` suffix): the weights are int8 and the activations are rounded to uint8 between the
-layers, so probabilities move by up to a few hundredths (docs/results.md "The int8 export" gives
-the measured |Δp| and the test-split metrics). What is quantised, and how:
+layers, so probabilities move by up to a few hundredths (docs/benchmarks.md "int8: the form, and the
+saturation invariant" gives the measured |Δp| and the test-split metrics). What is quantised, and how:
 
 - every MatMul and Conv with a constant weight in the st-gcn layers: static QDQ,
   per-output-channel symmetric **7-bit** weights (int8 in [-64, 64]), uint8 activations with

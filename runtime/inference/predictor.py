@@ -53,7 +53,7 @@ if TYPE_CHECKING:
 # Models shipped as package data, by the name the CLIs' --model accepts. "default" is the compact
 # architecture with ego-heading inputs in fp32, the best on layouts it never saw within the frame budget;
 # "default-int8" the same run quantised (int8 st-gcn and LSTMs, calibrated on the validation split);
-# "paper" the paper's architecture in the paper's map-axes frame (docs/results.md "Generalisation").
+# "paper" the paper's architecture in the paper's map-axes frame (docs/results.md "Shipped models").
 SHIPPED_MODELS: dict[str, str] = {
     "default": "graphsim_default.onnx",
     "default-int8": "graphsim_default_int8.onnx",
