@@ -294,12 +294,18 @@ def test_a_bursting_neighbour_costs_a_calm_vehicle_no_frame(predictor, port):
         burster.join()
         collector.wait_for("calm", 20)
 
-        def burst_accounted() -> int:  # the last burst frames may still be in flight or queued
-            st = server.vehicle_status("burst")
-            return st["predictions_published"] + st["stale"] + st["expired"] + st["dropped_total"]
+        calm_status = server.vehicle_status("calm")  # now: an idle vehicle is evicted later
+        burst_status: dict = {}
 
-        wait_until(lambda: burst_accounted() == 1500, timeout_s=60.0)
-        calm_status, burst_status = server.vehicle_status("calm"), server.vehicle_status("burst")
+        def burst_settled() -> bool:  # every burst frame the stream received is answered or counted
+            st = server.vehicle_status("burst")  # None while the burst's id is not (or no longer) held
+            if st is not None:
+                burst_status.clear()
+                burst_status.update(st)
+            keys = ("predictions_published", "stale", "expired", "dropped_total")
+            return bool(burst_status) and sum(burst_status[k] for k in keys) == burst_status["frames_received"]
+
+        wait_until(burst_settled, timeout_s=60.0)
     # The calm vehicle's frames never wait behind the burst: each is answered, none stale or too old.
     # No calm frame is lost or answered later than max_answer_age_ms (the burst alone would take
     # seconds to answer). On a loaded machine a round may outlast the calm vehicle's frame period,
@@ -309,7 +315,8 @@ def test_a_bursting_neighbour_costs_a_calm_vehicle_no_frame(predictor, port):
     assert calm_status["predictions_published"] >= 10, calm_status
     answered = burst_status["predictions_published"]
     skipped = burst_status["stale"] + burst_status["expired"] + burst_status["dropped_total"]
-    assert 0 < answered < 1500 and answered + skipped == 1500, burst_status
+    # frames refused before the burst's id was held count in the process totals, not in its status
+    assert 0 < answered < 1500 and answered + skipped == burst_status["frames_received"] <= 1500, burst_status
 
 
 def test_a_map_flood_changes_the_map_at_most_once_a_second_and_the_last_one_wins(predictor, port):
