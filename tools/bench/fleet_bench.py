@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -24,18 +23,8 @@ from typing import Any
 from graphsim.runtime.apps.annotate_options import AnnotateOptions, Engine
 from graphsim.runtime.apps.annotate_pool import annotate_many
 from graphsim.runtime.io.mcap_log import LogWriter
+from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
-
-
-def cpu_name() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), else the platform's processor string."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def write_logs(folder: Path, count: int, frames: int, pedestrians: int, objects: int) -> list[Path]:
@@ -110,7 +99,8 @@ def run(logs_count: int, frames: int, pedestrians: int, objects: int, model: str
     results = {k: _rate(v, logs_count) | {"rounds_wall_s": v} for k, v in walls.items()}
     one, two = results["ray_1_worker"], results["ray_2_workers"]
     return {
-        "cpu": cpu_name(),
+        "cpu": machine_info()["cpu_model"],
+        "machine": machine_info(),
         "cpus": os.cpu_count(),
         "load_average_1min_at_end": os.getloadavg()[0],
         "logs": logs_count,

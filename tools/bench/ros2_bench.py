@@ -20,8 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import signal
 import subprocess
 import sys
 import tempfile
@@ -50,18 +48,9 @@ from graphsim.runtime.ros2 import cdr, convert, types
 from graphsim.runtime.ros2.lanelet2 import read_lanelet2, write_lanelet2
 from graphsim.runtime.ros2.options import TOPIC_AUTOWARE_KINEMATIC_STATE, TOPIC_AUTOWARE_TRACKS, TOPIC_ROS2_CROSSING
 from graphsim.runtime.ros2.rmw_zenoh import topic_key
+from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
-from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency, stop_stream
 
 
 def _pct(samples_ms: Sequence[float]) -> dict[str, float]:
@@ -107,7 +96,8 @@ def bench_decode(
     frame = _pct(frame_ms[warm])
     cdr_pct = _pct(cdr_ms[warm])
     return {
-        "cpu": _cpu(),
+        "cpu": machine_info()["cpu_model"],
+        "machine": machine_info(),
         "pedestrians": pedestrians,
         "objects": objects,
         "frames": frames,
@@ -203,13 +193,7 @@ def bench_ros2_stream(
             sub.undeclare()
         finally:
             session.close()
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-            try:
-                exit_code = proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                exit_code = proc.wait()
+            exit_code = stop_stream(proc)
     warm = {f.timestamp_ns for f in scene[5:]}
     lat = [(received[t] - sent[t]) / 1e6 for t in sent if t in received and t in warm]
     return {
@@ -228,11 +212,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("benchmark", choices=("decode", "stream"))
     parser.add_argument("--pedestrians", type=int, default=20)
     parser.add_argument("--objects", type=int, default=100)
-    parser.add_argument("--frames", type=int, default=300, help="decode: frames")
+    parser.add_argument("--frames", type=int, default=300, help="decode: frames (> 10: the first 10 warm up)")
     parser.add_argument("--duration-s", type=float, default=60.0, help="stream: seconds at --rate-hz")
     parser.add_argument("--rate-hz", type=float, default=10.0)
     parser.add_argument("--model", default=None)
     args = parser.parse_args(argv)
+    if args.frames <= 10:
+        parser.error(f"--frames must be > 10 (the first 10 frames warm up and are not timed), got {args.frames}")
     if args.benchmark == "decode":
         print(json.dumps(bench_decode(args.pedestrians, args.objects, args.frames, args.model), indent=2))
         return 0
@@ -245,7 +231,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     protobuf = bench_zenoh_latency(args.model, **common)
     ros2 = bench_ros2_stream(model=args.model, **common)
     out = {
-        "cpu": _cpu(),
+        "cpu": machine_info()["cpu_model"],
+        "machine": machine_info(),
         **common,
         "protobuf": {k: protobuf[k] for k in ("frames_sent", "frames_answered", "latency_ms", "server_dropped")},
         "ros2": ros2,

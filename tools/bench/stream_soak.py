@@ -27,8 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import signal
 import subprocess
 import sys
 import tempfile
@@ -52,22 +50,13 @@ from graphsim.runtime.io.zenoh_keys import (
     wait_for_subscriber,
 )
 from graphsim.runtime.proto import pb
+from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+from graphsim.tools.bench.zenoh_bench import stop_stream
 
 SCENARIOS = ("one", "fleet", "burst", "churn")
 _WARM_FRAMES = 5  # frames before a pedestrian's first full window: left out of the latencies
 _BURSTER, _CHURN = "burster", "churn"
-
-
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _stream_command(port: int, prefix: str, map_path: Path, model: str | None, extra: Sequence[str]) -> list[str]:
@@ -163,13 +152,7 @@ def run_scenario(
             subscriber.undeclare()
         finally:
             session.close()
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-            try:
-                exit_code = proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                exit_code = proc.wait()
+            exit_code = stop_stream(proc)
         home_files = sorted(str(p.relative_to(home)) for p in home.rglob("*"))
     warm = set(timestamps[_WARM_FRAMES:])
     timed = [(received[k] - sent[k]) / 1e6 for k in sent if k in received and k[1] in warm]
@@ -258,7 +241,8 @@ def soak(
     for label, scenario, flags in tqdm(runs, desc="soak scenarios", unit="scenario"):
         results[label] = run_scenario(scenario, stream_flags=flags, **common)
     return {
-        "cpu": cpu_model(),
+        "cpu": machine_info()["cpu_model"],
+        "machine": machine_info(),
         "cores": os.cpu_count(),
         "intra_op_threads": intra_op_threads,
         **common,

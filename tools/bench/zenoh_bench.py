@@ -50,6 +50,17 @@ from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
 
+def stop_stream(proc: subprocess.Popen, timeout_s: float = 20.0) -> int:
+    """SIGTERM a ``graphsim-stream`` subprocess, SIGKILL it if it has not exited after ``timeout_s``; its exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        return proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
+
+
 def stream_command(
     port: int, prefix: str, map_path: Path, model_path: str | Path | None, intra_op_threads: int
 ) -> list[str]:
@@ -142,13 +153,7 @@ def bench_zenoh_latency(
                 stderr_path,
             )
         finally:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-            try:
-                exit_code = proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                exit_code = proc.wait()
+            exit_code = stop_stream(proc)
     result.update(stream_exit_code=exit_code, command=" ".join(cmd[1:]))
     if not return_samples:
         del result["samples_ms"]
