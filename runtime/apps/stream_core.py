@@ -50,6 +50,7 @@ class _Sighting:
 
     messages: int = 0
     refused: int = 0  # messages refused (queue_full) while it was not held
+    shed: int = 0  # its frames shed (shed) while it was not held
     evicted_while_new: int = 0
 
 
@@ -206,6 +207,9 @@ class StreamCore:
                     sighting.refused += 1
             self._count_early_drop(vehicle, kind, DropReason.QUEUE_FULL, "worker queue full")
         elif shed is not None:
+            with self._lock:
+                if vehicle not in self._vehicles:
+                    sighting.shed += 1
             self._count_early_drop(
                 vehicle,
                 MessageKind.TRACKS,
@@ -290,7 +294,6 @@ class StreamCore:
                 new = [u for u in self._vehicles.values() if not u.established]
                 if len(new) >= self.config.max_new_vehicles:
                     self._forget_new(min(new, key=lambda u: u.last_seen_s))
-            refused, sighting.refused = sighting.refused, 0
         # Building the state (map validation) and declaring the publisher happen unlocked.
         state = VehicleState(self.predictor, None, self._state_config)
         if self._default_preprocessor is not None:
@@ -305,9 +308,11 @@ class StreamCore:
             v.decoder = self.adapter.vehicle_decoder()
         v.messages_seen = max(sighting.messages, messages)
         v.evicted_while_new = sighting.evicted_while_new
-        if refused:
-            v.counters.dropped[DropReason.QUEUE_FULL] = refused
-        with self._lock:
+        with self._lock:  # what was dropped before it was held is its own, up to this instant
+            for reason, n in ((DropReason.QUEUE_FULL, sighting.refused), (DropReason.SHED, sighting.shed)):
+                if n:
+                    v.counters.dropped[reason] = n
+            sighting.refused = sighting.shed = 0
             self._vehicles[name] = v
         return v
 
