@@ -297,13 +297,13 @@ def test_a_bursting_neighbour_costs_a_calm_vehicle_no_frame(predictor, port):
         calm_status = server.vehicle_status("calm")  # now: an idle vehicle is evicted later
         burst_status: dict = {}
 
-        def burst_settled() -> bool:  # every burst frame the stream received is answered or counted
+        def burst_settled() -> bool:  # every burst frame is answered or counted in the burst's own status
             st = server.vehicle_status("burst")  # None while the burst's id is not (or no longer) held
             if st is not None:
                 burst_status.clear()
                 burst_status.update(st)
             keys = ("predictions_published", "stale", "expired", "dropped_total")
-            return bool(burst_status) and sum(burst_status[k] for k in keys) == burst_status["frames_received"]
+            return bool(burst_status) and sum(burst_status[k] for k in keys) == 1500
 
         wait_until(burst_settled, timeout_s=60.0)
     # The calm vehicle's frames never wait behind the burst: each is answered, none stale or too old.
@@ -315,8 +315,8 @@ def test_a_bursting_neighbour_costs_a_calm_vehicle_no_frame(predictor, port):
     assert calm_status["predictions_published"] >= 10, calm_status
     answered = burst_status["predictions_published"]
     skipped = burst_status["stale"] + burst_status["expired"] + burst_status["dropped_total"]
-    # frames refused before the burst's id was held count in the process totals, not in its status
-    assert 0 < answered < 1500 and answered + skipped == burst_status["frames_received"] <= 1500, burst_status
+    # frames refused or shed before the burst's id was held count in its status too
+    assert 0 < answered < 1500 and answered + skipped == 1500, burst_status
 
 
 def test_a_map_flood_changes_the_map_at_most_once_a_second_and_the_last_one_wins(predictor, port):
