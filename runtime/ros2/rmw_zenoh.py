@@ -314,6 +314,74 @@ class Ros2ReplaySummary:
     subscriber_matched: bool
 
 
+def _wait_for_readers(pubs: dict[str, Ros2Publisher], options: Ros2StreamOptions, wait_subscriber_s: float) -> bool:
+    """Wait for a subscriber on the tracks key (then on the ego key); whether the tracks one matched."""
+    matched = wait_for_subscriber(pubs[options.tracks_topic].publisher, wait_subscriber_s)
+    if matched:
+        wait_for_subscriber(pubs[options.ego_topic].publisher, wait_subscriber_s)
+    else:
+        log.warning(
+            "no subscriber on %s after %.1f s; publishing anyway", pubs[options.tracks_topic].key, wait_subscriber_s
+        )
+    return matched
+
+
+def _publish_bag(
+    path: Path,
+    pubs: dict[str, Ros2Publisher],
+    wanted: dict[str, str],
+    tracks_topic: str,
+    speed: float,
+    stop: threading.Event | None,
+    on_frame: Callable[[int], None] | None,
+) -> tuple[int, int, float, float]:
+    """Publish the bag's ``wanted`` topics (topic -> type name) paced by log time / ``speed``.
+
+    Returns:
+        (tracks messages, other messages, log span s, wall span s) of what was published.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    frames = egos = 0
+    first_log = last_log = None
+    t_start = t_end = time.monotonic()
+    index = 0
+    try:
+        with open(path, "rb") as f:
+            for schema, channel, message in make_reader(f).iter_messages(topics=list(wanted)):
+                index += 1
+                if schema is None or schema.name != wanted[channel.topic]:
+                    raise GraphsimInputError(
+                        f"{path}: channel '{channel.topic}' has type "
+                        f"'{None if schema is None else schema.name}', expected '{wanted[channel.topic]}'"
+                    )
+                if stop is not None and stop.is_set():
+                    break
+                if first_log is None:
+                    first_log, t_start = message.log_time, time.monotonic()
+                delay = t_start + (message.log_time - first_log) / 1e9 / speed - time.monotonic()
+                if delay > 0 and (stop.wait(delay) if stop is not None else time.sleep(delay) or False):
+                    break
+                pubs[channel.topic].put(bytes(message.data))
+                last_log, t_end = message.log_time, time.monotonic()
+                if channel.topic == tracks_topic:
+                    frames += 1
+                    if on_frame is not None:
+                        on_frame(frames)
+                else:
+                    egos += 1
+    except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
+        if isinstance(exc, GraphsimInputError):
+            raise
+        raise GraphsimInputError(
+            f"{path}: corrupt or truncated mcap after {index} messages: {type(exc).__name__}: {exc}"
+        ) from exc
+    if first_log is None:
+        return frames, egos, 0.0, 0.0
+    return frames, egos, (last_log - first_log) / 1e9, t_end - t_start
+
+
 def replay_ros2(
     path: str | Path,
     zenoh_settings: ZenohSettings,
@@ -329,9 +397,6 @@ def replay_ros2(
     Raises:
         GraphsimInputError: The bag is unreadable, or the topics carry other types.
     """
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-
     options = options or Ros2StreamOptions()
     if not speed > 0:
         raise GraphsimInputError(f"replay speed must be > 0, got {speed}")
@@ -340,9 +405,6 @@ def replay_ros2(
         raise GraphsimInputError(f"{path}: bag not found")
     wanted = {options.tracks_topic: types.TRACKED_OBJECTS, options.ego_topic: types.ODOMETRY}
     session = open_session(zenoh_settings)
-    frames = egos = 0
-    first_log = last_log = None
-    t_start = t_end = time.monotonic()
     try:
         zid = str(session.info.zid())
         pubs = {
@@ -350,48 +412,11 @@ def replay_ros2(
             for k, (topic, typename) in enumerate(wanted.items())
         }
         node = session.liveliness().declare_token(node_token(options.domain_id, zid, 0, "graphsim_replay"))
-        matched = wait_for_subscriber(pubs[options.tracks_topic].publisher, wait_subscriber_s)
-        if matched:
-            wait_for_subscriber(pubs[options.ego_topic].publisher, wait_subscriber_s)
-        else:
-            log.warning(
-                "no subscriber on %s after %.1f s; publishing anyway", pubs[options.tracks_topic].key, wait_subscriber_s
-            )
-        index = 0
-        try:
-            with open(path, "rb") as f:
-                for schema, channel, message in make_reader(f).iter_messages(topics=list(wanted)):
-                    index += 1
-                    if schema is None or schema.name != wanted[channel.topic]:
-                        raise GraphsimInputError(
-                            f"{path}: channel '{channel.topic}' has type "
-                            f"'{None if schema is None else schema.name}', expected '{wanted[channel.topic]}'"
-                        )
-                    if stop is not None and stop.is_set():
-                        break
-                    if first_log is None:
-                        first_log, t_start = message.log_time, time.monotonic()
-                    delay = t_start + (message.log_time - first_log) / 1e9 / speed - time.monotonic()
-                    if delay > 0 and (stop.wait(delay) if stop is not None else time.sleep(delay) or False):
-                        break
-                    pubs[channel.topic].put(bytes(message.data))
-                    last_log, t_end = message.log_time, time.monotonic()
-                    if channel.topic == options.tracks_topic:
-                        frames += 1
-                        if on_frame is not None:
-                            on_frame(frames)
-                    else:
-                        egos += 1
-        except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
-            if isinstance(exc, GraphsimInputError):
-                raise
-            raise GraphsimInputError(
-                f"{path}: corrupt or truncated mcap after {index} messages: {type(exc).__name__}: {exc}"
-            ) from exc
+        matched = _wait_for_readers(pubs, options, wait_subscriber_s)
+        frames, egos, span_s, wall_s = _publish_bag(path, pubs, wanted, options.tracks_topic, speed, stop, on_frame)
         node.undeclare()
         for p in pubs.values():
             p.undeclare()
     finally:
         session.close()
-    span = 0.0 if first_log is None else (last_log - first_log) / 1e9
-    return Ros2ReplaySummary(frames, egos, span, t_end - t_start if first_log is not None else 0.0, matched)
+    return Ros2ReplaySummary(frames, egos, span_s, wall_s, matched)

@@ -164,17 +164,8 @@ def _number(el: ET.Element, name: str, where: str, default: str | None = None) -
         raise GraphsimInputError(f"{where}: attribute '{name}' is not a number: {text!r}") from None
 
 
-def read_net(path: str | Path) -> SumoNet:
-    """Parse a ``.net.xml`` (or ``.net.xml.gz``).
-
-    Checked before SUMO sees the file (SUMO 1.28 crashes on some malformed networks, e.g. an
-    edge without ``from`` / ``to``).
-
-    Raises:
-        GraphsimInputError: The file is missing or not a SUMO network, or an element lacks an
-            attribute it needs (the message names the file, element and attribute).
-    """
-    path = Path(path)
+def _read_root(path: Path) -> ET.Element:
+    """The root ``<net>`` element of a (possibly gzipped) network file."""
     try:
         if path.suffix == ".gz":  # SUMO reads gzipped networks too
             with gzip.open(path, "rb") as f:
@@ -185,38 +176,44 @@ def read_net(path: str | Path) -> SumoNet:
         raise GraphsimInputError(f"{path}: cannot read SUMO network: {exc}") from exc
     if root.tag != "net":
         raise GraphsimInputError(f"{path}: not a SUMO network (root element '{root.tag}')")
-    lanes: dict[str, LaneInfo] = {}
-    edges: dict[str, EdgeInfo] = {}
-    for e in root.iter("edge"):
-        function = e.get("function", "normal")
-        edge_id = _attr(e, "id", f"{path}: an edge")
-        where_edge = f"{path}: edge '{edge_id}'"
-        if function == "normal":
-            _attr(e, "from", where_edge)
-            _attr(e, "to", where_edge)
-        lane_ids = []
-        for ln in e.iter("lane"):
-            lane_id = _attr(ln, "id", f"{where_edge}: a lane")
-            where = f"{path}: lane '{lane_id}'"
-            lanes[lane_id] = LaneInfo(
-                lane_id=lane_id,
-                edge_id=edge_id,
-                kind=_lane_kind(function, _allowed(ln, _ALL_CLASSES)),
-                shape_m=parse_shape(_attr(ln, "shape", where), where),
-                width_m=_number(ln, "width", where, default="3.2"),
-                length_m=_number(ln, "length", where),
-            )
-            lane_ids.append(lane_id)
-        if not lane_ids:
-            raise GraphsimInputError(f"{where_edge}: has no lane")
-        edges[edge_id] = EdgeInfo(
+    return root
+
+
+def _parse_edge(e: ET.Element, path: Path, lanes: dict[str, LaneInfo]) -> EdgeInfo:
+    """One ``<edge>``; its lanes are added to ``lanes``."""
+    function = e.get("function", "normal")
+    edge_id = _attr(e, "id", f"{path}: an edge")
+    where_edge = f"{path}: edge '{edge_id}'"
+    if function == "normal":
+        _attr(e, "from", where_edge)
+        _attr(e, "to", where_edge)
+    lane_ids = []
+    for ln in e.iter("lane"):
+        lane_id = _attr(ln, "id", f"{where_edge}: a lane")
+        where = f"{path}: lane '{lane_id}'"
+        lanes[lane_id] = LaneInfo(
+            lane_id=lane_id,
             edge_id=edge_id,
-            function=function,
-            from_node=e.get("from", ""),
-            to_node=e.get("to", ""),
-            lane_ids=tuple(lane_ids),
-            crossing_edges=tuple(e.get("crossingEdges", "").split()),
+            kind=_lane_kind(function, _allowed(ln, _ALL_CLASSES)),
+            shape_m=parse_shape(_attr(ln, "shape", where), where),
+            width_m=_number(ln, "width", where, default="3.2"),
+            length_m=_number(ln, "length", where),
         )
+        lane_ids.append(lane_id)
+    if not lane_ids:
+        raise GraphsimInputError(f"{where_edge}: has no lane")
+    return EdgeInfo(
+        edge_id=edge_id,
+        function=function,
+        from_node=e.get("from", ""),
+        to_node=e.get("to", ""),
+        lane_ids=tuple(lane_ids),
+        crossing_edges=tuple(e.get("crossingEdges", "").split()),
+    )
+
+
+def _parse_junctions(root: ET.Element, path: Path) -> dict[str, JunctionInfo]:
+    """The non-internal ``<junction>`` elements by id."""
     junctions = {}
     for j in root.iter("junction"):
         junction_id = _attr(j, "id", f"{path}: a junction")
@@ -228,10 +225,19 @@ def read_net(path: str | Path) -> SumoNet:
             junction_type=j.get("type", ""),
             shape_m=parse_shape(shape, f"{path}: junction '{junction_id}'") if shape else np.zeros((0, 2)),
         )
+    return junctions
+
+
+def _check_edge_nodes(edges: dict[str, EdgeInfo], junctions: dict[str, JunctionInfo], path: Path) -> None:
+    """Every normal edge's end nodes are junctions of the network."""
     for edge in edges.values():
         for node in (edge.from_node, edge.to_node) if edge.function == "normal" else ():
             if node not in junctions:
                 raise GraphsimInputError(f"{path}: edge '{edge.edge_id}' names junction '{node}', which is not in it")
+
+
+def _parse_connections(root: ET.Element, path: Path) -> tuple[Connection, ...]:
+    """The ``<connection>`` elements, lane to lane, in file order."""
     connections = []
     for k, c in enumerate(root.iter("connection")):
         where = f"{path}: connection {k}"
@@ -242,6 +248,29 @@ def read_net(path: str | Path) -> SumoNet:
                 via=c.get("via", ""),
             )
         )
+    return tuple(connections)
+
+
+def read_net(path: str | Path) -> SumoNet:
+    """Parse a ``.net.xml`` (or ``.net.xml.gz``).
+
+    Checked before SUMO sees the file (SUMO 1.28 crashes on some malformed networks, e.g. an
+    edge without ``from`` / ``to``).
+
+    Raises:
+        GraphsimInputError: The file is missing or not a SUMO network, or an element lacks an
+            attribute it needs (the message names the file, element and attribute).
+    """
+    path = Path(path)
+    root = _read_root(path)
+    lanes: dict[str, LaneInfo] = {}
+    edges: dict[str, EdgeInfo] = {}
+    for e in root.iter("edge"):
+        edge = _parse_edge(e, path, lanes)
+        edges[edge.edge_id] = edge
+    junctions = _parse_junctions(root, path)
+    _check_edge_nodes(edges, junctions, path)
+    connections = _parse_connections(root, path)
     if not edges:
         raise GraphsimInputError(f"{path}: a SUMO network without edges")
-    return SumoNet(lanes=lanes, edges=edges, junctions=junctions, connections=tuple(connections))
+    return SumoNet(lanes=lanes, edges=edges, junctions=junctions, connections=connections)
