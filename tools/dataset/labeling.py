@@ -173,6 +173,58 @@ def _crossing_end(on_road: np.ndarray, present: np.ndarray, start: int) -> int:
     return int(seen[off[0] - 1]) if off.size else int(seen[on_road[seen]][-1])
 
 
+def _on_path(
+    pts: np.ndarray,
+    path: np.ndarray,
+    drivable: np.ndarray,
+    in_cw: np.ndarray,
+    lanes: LaneIndex,
+    config: LabelConfig,
+    arc_min: float,
+    arc_max: float,
+) -> np.ndarray:
+    """(N,) bool: the (N, 2) points ``pts`` (m) lie on the ego's (K, 2) ``path`` between ``arc_min``
+    and ``arc_max`` m of arc, on drivable ground within the corridor or on a crosswalk the path
+    crosses there (``drivable``: (N,) bool, ``in_cw``: (N, C) bool per crosswalk)."""
+    on_path = np.zeros(pts.shape[0], dtype=bool)
+    if path.shape[0] >= 2:
+        dist, arc = project_onto_polyline(pts, path)
+        on_path = drivable & (dist <= config.corridor_half_width_m) & (arc >= arc_min) & (arc <= arc_max)
+        if in_cw.any():
+            samples, arcs = _resample(path, config.path_resample_m)
+            ahead = (arcs >= arc_min) & (arcs <= arc_max)
+            crosswalk_on_path = lanes.crosswalks.mask(samples[ahead]).any(axis=0)
+            on_path |= (in_cw & crosswalk_on_path[None, :]).any(axis=1)
+    return on_path
+
+
+def _label_of(
+    track_id: str,
+    timestamps_ns: np.ndarray,
+    front: np.ndarray,
+    crossing: np.ndarray,
+    on_road: np.ndarray,
+    present: np.ndarray,
+) -> pb.PedestrianLabel | None:
+    """One pedestrian's ``derived`` label from its (F,) bool per-frame masks; None if never in front view."""
+    fv_frames = np.flatnonzero(front)
+    if not fv_frames.size:
+        return None
+    label = pb.PedestrianLabel(
+        track_id=track_id,
+        front_view_start_ns=int(timestamps_ns[fv_frames[0]]),
+        front_view_end_ns=int(timestamps_ns[fv_frames[-1]]),
+        derived=True,
+    )
+    cross_frames = np.flatnonzero(crossing)
+    if cross_frames.size:
+        start = int(cross_frames[0])
+        label.crossing = True
+        label.crossing_start_ns = int(timestamps_ns[start])
+        label.crossing_end_ns = int(timestamps_ns[_crossing_end(on_road, present, start)])
+    return label
+
+
 def derive_labels(
     timestamps_ns: np.ndarray,
     ego_xy_m: np.ndarray,
@@ -206,8 +258,6 @@ def derive_labels(
         raise GraphsimInputError("pedestrian arrays disagree with (P, F)")
     bumper_m = 0.5 * ego_length_m
     arc_min, arc_max = bumper_m + config.path_ahead_min_m, bumper_m + config.path_ahead_max_m
-    front = np.zeros((num_p, num_f), dtype=bool)
-    crossing = np.zeros((num_p, num_f), dtype=bool)
     on_road = np.zeros((num_p, num_f), dtype=bool)
     p_idx, f_idx = np.nonzero(ped_present)
     points = ped_xy_m[p_idx, f_idx]
@@ -216,6 +266,8 @@ def derive_labels(
     if config.crosswalk_extent is CrosswalkExtent.DRIVABLE:
         in_cw &= drivable[:, None]
     on_road[p_idx, f_idx] = drivable | in_cw.any(axis=1)
+    front = np.zeros((num_p, num_f), dtype=bool)
+    crossing = np.zeros((num_p, num_f), dtype=bool)
     for f in np.unique(f_idx):
         sel = np.flatnonzero(f_idx == f)
         pts = points[sel]
@@ -227,33 +279,11 @@ def derive_labels(
         path = ego_path(
             ego_xy_m, ego_yaw_rad, int(f), arc_max + config.corridor_half_width_m, config.extend_path_straight
         )
-        on_path = np.zeros(sel.size, dtype=bool)
-        if path.shape[0] >= 2:
-            dist, arc = project_onto_polyline(pts, path)
-            on_path = drivable[sel] & (dist <= config.corridor_half_width_m) & (arc >= arc_min) & (arc <= arc_max)
-            if in_cw[sel].any():
-                samples, arcs = _resample(path, config.path_resample_m)
-                ahead = (arcs >= arc_min) & (arcs <= arc_max)
-                crosswalk_on_path = lanes.crosswalks.mask(samples[ahead]).any(axis=0)
-                on_path |= (in_cw[sel] & crosswalk_on_path[None, :]).any(axis=1)
+        on_path = _on_path(pts, path, drivable[sel], in_cw[sel], lanes, config, arc_min, arc_max)
         front[p_idx[sel], f] = fv
         crossing[p_idx[sel], f] = fv & on_path
-    labels = []
-    for p, track_id in enumerate(ped_ids):
-        fv_frames = np.flatnonzero(front[p])
-        if not fv_frames.size:
-            continue
-        label = pb.PedestrianLabel(
-            track_id=track_id,
-            front_view_start_ns=int(timestamps_ns[fv_frames[0]]),
-            front_view_end_ns=int(timestamps_ns[fv_frames[-1]]),
-            derived=True,
-        )
-        cross_frames = np.flatnonzero(crossing[p])
-        if cross_frames.size:
-            start = int(cross_frames[0])
-            label.crossing = True
-            label.crossing_start_ns = int(timestamps_ns[start])
-            label.crossing_end_ns = int(timestamps_ns[_crossing_end(on_road[p], ped_present[p], start)])
-        labels.append(label)
-    return labels
+    return [
+        label
+        for p, track_id in enumerate(ped_ids)
+        if (label := _label_of(track_id, timestamps_ns, front[p], crossing[p], on_road[p], ped_present[p])) is not None
+    ]
