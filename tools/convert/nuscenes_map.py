@@ -11,6 +11,7 @@ the points lie exactly on the path.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -131,6 +132,93 @@ def _bbox_near(points: np.ndarray, bbox: tuple[float, float, float, float] | Non
     return bool(lo[0] <= x1 and hi[0] >= x0 and lo[1] <= y1 and hi[1] >= y0)
 
 
+def _ring(
+    nodes: dict[str, tuple[float, float]], polygons: dict[str, Any], polygon_token: str, path: Path, where: str
+) -> np.ndarray:
+    """(K, 2) exterior ring of a polygon record, m, without a repeated closing node (K >= 3)."""
+    poly = polygons.get(polygon_token)
+    if poly is None:
+        raise GraphsimInputError(f"{path}: {where}: field 'polygon_token' refers to missing polygon '{polygon_token}'")
+    pts = []
+    for node in poly.get("exterior_node_tokens", []):
+        if node not in nodes:
+            raise GraphsimInputError(f"{path}: polygon '{polygon_token}': refers to missing node '{node}'")
+        pts.append(nodes[node])
+    arr = np.array(pts, dtype=np.float64).reshape(-1, 2)
+    if arr.shape[0] > 1 and np.allclose(arr[0], arr[-1]):
+        arr = arr[:-1]
+    if arr.shape[0] < 3:
+        raise GraphsimInputError(f"{path}: polygon '{polygon_token}' has fewer than 3 exterior nodes")
+    return arr
+
+
+def _centerline(paths: list[Any], resolution_m: float, where: str) -> np.ndarray:
+    """(N, 2) centre line of a lane's arcline paths, m, without repeated points."""
+    pieces = [arcline_points(a, resolution_m, where) for a in paths]
+    line = np.vstack(pieces)
+    step = np.linalg.norm(np.diff(line, axis=0), axis=1)
+    return line[np.concatenate([[True], step > 1e-6])]
+
+
+def _kept_lanes(
+    data: dict[str, Any],
+    arclines: dict[str, Any],
+    ring: Callable[[str, str], np.ndarray],
+    path: Path,
+    config: MapConfig,
+    crop_bbox: tuple[float, float, float, float] | None,
+) -> list[tuple[str, np.ndarray, float]]:
+    """(token, (N, 2) centre line m, width m) of every lane and lane connector near ``crop_bbox``."""
+    kept: list[tuple[str, np.ndarray, float]] = []
+    for layer in ("lane", "lane_connector"):
+        for record in data[layer]:
+            token = record.get("token")
+            where = f"{layer} '{token}'"
+            paths = arclines.get(token)
+            if not paths:
+                raise GraphsimInputError(f"{path}: {where}: no arcline_path_3 record")
+            line = _centerline(paths, config.resolution_m, f"{path}: arcline_path_3 '{token}'")
+            if line.shape[0] < 2 or not _bbox_near(line, crop_bbox):
+                continue
+            length = float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
+            polygon_token = record.get("polygon_token")
+            width = config.default_lane_width_m
+            if polygon_token:
+                width = _ring_area_m2(ring(polygon_token, where)) / length
+            kept.append((token, line, width))
+    return kept
+
+
+def _add_lanes(lane_map: pb.LaneMap, kept: list[tuple[str, np.ndarray, float]], connectivity: dict[str, Any]) -> None:
+    """Add the kept lanes, linked to the kept ones among their successors and predecessors."""
+    kept_ids = {token for token, _, _ in kept}
+    for token, line, width in kept:
+        lane = lane_map.lanes.add(id=token, width=width)
+        for x, y in line:
+            lane.centerline.add(x=float(x), y=float(y))
+        links = connectivity.get(token, {"incoming": [], "outgoing": []})
+        lane.successors.extend(t for t in links.get("outgoing", []) if t in kept_ids)
+        lane.predecessors.extend(t for t in links.get("incoming", []) if t in kept_ids)
+
+
+def _add_areas(
+    lane_map: pb.LaneMap,
+    data: dict[str, Any],
+    ring: Callable[[str, str], np.ndarray],
+    crop_bbox: tuple[float, float, float, float] | None,
+) -> None:
+    """Add the drivable areas and pedestrian crossings near ``crop_bbox``."""
+    for record in data["drivable_area"]:
+        for i, polygon_token in enumerate(record.get("polygon_tokens", [])):
+            arr = ring(polygon_token, f"drivable_area '{record.get('token')}'")
+            if _bbox_near(arr, crop_bbox):
+                _add_polygon(lane_map.drivable_areas, f"{record.get('token')}:{i}", arr)
+    for record in data["ped_crossing"]:
+        arr = ring(record.get("polygon_token"), f"ped_crossing '{record.get('token')}'")
+        if _bbox_near(arr, crop_bbox):
+            _add_polygon(lane_map.crosswalks, record["token"], arr)
+
+
 def lane_map_from_expansion(
     data: dict[str, Any],
     path: Path,
@@ -157,63 +245,13 @@ def lane_map_from_expansion(
         raise GraphsimInputError(f"{path}: unreadable node/polygon layer: {exc}") from exc
 
     def ring(polygon_token: str, where: str) -> np.ndarray:
-        poly = polygons.get(polygon_token)
-        if poly is None:
-            raise GraphsimInputError(
-                f"{path}: {where}: field 'polygon_token' refers to missing polygon '{polygon_token}'"
-            )
-        pts = []
-        for node in poly.get("exterior_node_tokens", []):
-            if node not in nodes:
-                raise GraphsimInputError(f"{path}: polygon '{polygon_token}': refers to missing node '{node}'")
-            pts.append(nodes[node])
-        arr = np.array(pts, dtype=np.float64).reshape(-1, 2)
-        if arr.shape[0] > 1 and np.allclose(arr[0], arr[-1]):
-            arr = arr[:-1]
-        if arr.shape[0] < 3:
-            raise GraphsimInputError(f"{path}: polygon '{polygon_token}' has fewer than 3 exterior nodes")
-        return arr
+        return _ring(nodes, polygons, polygon_token, path, where)
 
     lane_map = pb.LaneMap(frame_id=frame_id)
     arclines = data["arcline_path_3"]
     connectivity = data["connectivity"]
-    kept: list[tuple[str, np.ndarray, float]] = []
-    for layer in ("lane", "lane_connector"):
-        for record in data[layer]:
-            token = record.get("token")
-            where = f"{layer} '{token}'"
-            paths = arclines.get(token)
-            if not paths:
-                raise GraphsimInputError(f"{path}: {where}: no arcline_path_3 record")
-            pieces = [arcline_points(a, config.resolution_m, f"{path}: arcline_path_3 '{token}'") for a in paths]
-            line = np.vstack(pieces)
-            step = np.linalg.norm(np.diff(line, axis=0), axis=1)
-            line = line[np.concatenate([[True], step > 1e-6])]
-            if line.shape[0] < 2 or not _bbox_near(line, crop_bbox):
-                continue
-            length = float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
-            polygon_token = record.get("polygon_token")
-            width = config.default_lane_width_m
-            if polygon_token:
-                width = _ring_area_m2(ring(polygon_token, where)) / length
-            kept.append((token, line, width))
-    kept_ids = {token for token, _, _ in kept}
-    for token, line, width in kept:
-        lane = lane_map.lanes.add(id=token, width=width)
-        for x, y in line:
-            lane.centerline.add(x=float(x), y=float(y))
-        links = connectivity.get(token, {"incoming": [], "outgoing": []})
-        lane.successors.extend(t for t in links.get("outgoing", []) if t in kept_ids)
-        lane.predecessors.extend(t for t in links.get("incoming", []) if t in kept_ids)
-    for record in data["drivable_area"]:
-        for i, polygon_token in enumerate(record.get("polygon_tokens", [])):
-            arr = ring(polygon_token, f"drivable_area '{record.get('token')}'")
-            if _bbox_near(arr, crop_bbox):
-                _add_polygon(lane_map.drivable_areas, f"{record.get('token')}:{i}", arr)
-    for record in data["ped_crossing"]:
-        arr = ring(record.get("polygon_token"), f"ped_crossing '{record.get('token')}'")
-        if _bbox_near(arr, crop_bbox):
-            _add_polygon(lane_map.crosswalks, record["token"], arr)
+    _add_lanes(lane_map, _kept_lanes(data, arclines, ring, path, config, crop_bbox), connectivity)
+    _add_areas(lane_map, data, ring, crop_bbox)
     return lane_map
 
 
