@@ -123,17 +123,8 @@ _OBJECT_PREFIX = bytes([0x22, _OBJECT.size])
 _DOUBLE_TAGS = tuple((n << 3) | 1 for n in range(3, 12))
 
 
-def tracks_pb_bytes(
-    stamp_ns: int, frame_id: str, rows: Sequence[TrackedRow], ego: PoseStamp | None, options: EgoOptions, what: str
-) -> bytes:
-    """The serialised ``graphsim.v1.TrackedObjects`` of one Autoware tracks frame and the ego pose.
-
-    Written straight as protobuf wire bytes (one ``struct.pack`` per object): building the message
-    field by field costs more than the whole CDR decode.
-
-    Raises:
-        GraphsimInputError: No ego pose, or one further than ``options.max_age_s`` from the frame.
-    """
+def _check_ego(stamp_ns: int, ego: PoseStamp | None, options: EgoOptions, what: str) -> None:
+    """Refuse a missing ego pose, or one further than ``options.max_age_s`` from ``stamp_ns``."""
     if ego is None:
         raise GraphsimInputError(f"{what}: no ego pose received before this tracks frame")
     if abs(stamp_ns - ego.stamp_ns) > options.max_age_s * 1e9:
@@ -141,18 +132,18 @@ def tracks_pb_bytes(
             f"{what}: the latest ego pose (stamp {ego.stamp_ns}) is {(stamp_ns - ego.stamp_ns) / 1e9:.3f} s from "
             f"the tracks frame (stamp {stamp_ns}), more than max_age_s {options.max_age_s}"
         )
-    t3, t4, t5, t6, t7, t8, t9, t10, t11 = _DOUBLE_TAGS
+
+
+def _ego_object_bytes(ego: PoseStamp, options: EgoOptions) -> bytes:
+    """The wire bytes of the ego's ``TrackedObject`` (map-frame velocity, box from ``options``)."""
+    t3, t4, t5, t6, t7, t8, t9, t10, _ = _DOUBLE_TAGS
     cos, sin, atan2 = math.cos, math.sin, math.atan2
-    pack = _OBJECT.pack
-    prefix, head = _OBJECT_PREFIX, b"\x0a\x20"
-    category_of = CATEGORY_OF_LABEL.get
-    parts = [b"\x08" + _varint(int(stamp_ns)), _field_bytes(0x12, frame_id.encode())]
     x, y, z, w = ego.orientation
     yaw = atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     c, s = cos(yaw), sin(yaw)
     lx, ly, _ = ego.twist_linear_mps
     px, py, pz = ego.position_m
-    ego_bytes = (
+    return (
         _field_bytes(0x0A, options.track_id.encode())
         + bytes([0x10, pb.VEHICLE])
         + struct.pack(
@@ -175,7 +166,27 @@ def tracks_pb_bytes(
             options.width_m,
         )
     )
-    parts.append(_field_bytes(0x1A, ego_bytes))
+
+
+def tracks_pb_bytes(
+    stamp_ns: int, frame_id: str, rows: Sequence[TrackedRow], ego: PoseStamp | None, options: EgoOptions, what: str
+) -> bytes:
+    """The serialised ``graphsim.v1.TrackedObjects`` of one Autoware tracks frame and the ego pose.
+
+    Written straight as protobuf wire bytes (one ``struct.pack`` per object): building the message
+    field by field costs more than the whole CDR decode.
+
+    Raises:
+        GraphsimInputError: No ego pose, or one further than ``options.max_age_s`` from the frame.
+    """
+    _check_ego(stamp_ns, ego, options, what)
+    t3, t4, t5, t6, t7, t8, t9, t10, t11 = _DOUBLE_TAGS
+    cos, sin, atan2 = math.cos, math.sin, math.atan2
+    pack = _OBJECT.pack
+    prefix, head = _OBJECT_PREFIX, b"\x0a\x20"
+    category_of = CATEGORY_OF_LABEL.get
+    parts = [b"\x08" + _varint(int(stamp_ns)), _field_bytes(0x12, frame_id.encode())]
+    parts.append(_field_bytes(0x1A, _ego_object_bytes(ego, options)))
     for row in rows:
         x, y, z, w = row.orientation
         yaw = atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
