@@ -160,6 +160,66 @@ def bench_zenoh_latency(
     return result
 
 
+def _wait_for_stream(
+    proc: subprocess.Popen, session: Any, prefix: str, startup_timeout_s: float, stderr_path: Path
+) -> None:
+    """Poll the stream's status key until it answers; refuse a stream that exits or stays silent."""
+    deadline = time.monotonic() + startup_timeout_s
+    status = None
+    while status is None and time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise GraphsimInputError(f"graphsim-stream exited with {proc.returncode}: {stderr_path.read_text()}")
+        status = query_status(session, f"{prefix}/{STATUS}", timeout_s=0.5)
+    if status is None:
+        raise GraphsimInputError(f"graphsim-stream did not answer within {startup_timeout_s} s")
+
+
+def _send_frames(
+    names: Sequence[str],
+    publishers: Sequence[Any],
+    scenes: Sequence[Sequence[bytes]],
+    timestamps: Sequence[int],
+    num_frames: int,
+    rate_hz: float,
+    sent_ns: dict[tuple[str, int], int],
+    lock: threading.Lock,
+) -> list[float]:
+    """Put frame k of every vehicle's scene at k / ``rate_hz`` s, recording send times in ``sent_ns``.
+
+    Returns:
+        Per frame, how much later than scheduled it went out, ms.
+    """
+    send_late_ms: list[float] = []
+    period_s = 1.0 / rate_hz
+    start_s = time.perf_counter()
+    for k in range(num_frames):
+        due_s = start_s + k * period_s
+        delay_s = due_s - time.perf_counter()
+        if delay_s > 0:
+            time.sleep(delay_s)
+        send_late_ms.append((time.perf_counter() - due_s) * 1e3)
+        for v, p, scene in zip(names, publishers, scenes, strict=True):
+            with lock:
+                sent_ns[(v, timestamps[k])] = time.monotonic_ns()
+            p.put(scene[k])
+    return send_late_ms
+
+
+def _wait_for_answers(
+    sent_ns: dict[tuple[str, int], int],
+    received_ns: dict[tuple[str, int], int],
+    lock: threading.Lock,
+    answer_timeout_s: float,
+) -> None:
+    """Wait until every sent frame is answered, or ``answer_timeout_s`` has passed."""
+    wait_deadline = time.monotonic() + answer_timeout_s
+    while time.monotonic() < wait_deadline:
+        with lock:
+            if len(received_ns) >= len(sent_ns):
+                break
+        time.sleep(0.01)
+
+
 def _run_publisher(
     proc: subprocess.Popen,
     port: int,
@@ -177,7 +237,6 @@ def _run_publisher(
     sent_ns: dict[tuple[str, int], int] = {}
     received_ns: dict[tuple[str, int], int] = {}
     server_timing: dict[tuple[str, int], ServerTiming] = {}
-    send_late_ms: list[float] = []  # per frame: how much later than scheduled it went out
     lock = threading.Lock()
 
     def on_crossing(sample: Any) -> None:
@@ -192,14 +251,7 @@ def _run_publisher(
                 server_timing[(vehicle, answer.timestamp_ns)] = timing
 
     try:
-        deadline = time.monotonic() + startup_timeout_s
-        status = None
-        while status is None and time.monotonic() < deadline:
-            if proc.poll() is not None:
-                raise GraphsimInputError(f"graphsim-stream exited with {proc.returncode}: {stderr_path.read_text()}")
-            status = query_status(session, f"{prefix}/{STATUS}", timeout_s=0.5)
-        if status is None:
-            raise GraphsimInputError(f"graphsim-stream did not answer within {startup_timeout_s} s")
+        _wait_for_stream(proc, session, prefix, startup_timeout_s, stderr_path)
         subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", on_crossing)
         publishers = [declare_publisher(session, vehicle_key(prefix, v, TRACKS)) for v in names]
         for p in publishers:
@@ -209,28 +261,30 @@ def _run_publisher(
             for i in range(len(names))
         ]
         timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
-        period_s = 1.0 / rate_hz
-        start_s = time.perf_counter()
-        for k in range(num_frames):
-            due_s = start_s + k * period_s
-            delay_s = due_s - time.perf_counter()
-            if delay_s > 0:
-                time.sleep(delay_s)
-            send_late_ms.append((time.perf_counter() - due_s) * 1e3)
-            for v, p, scene in zip(names, publishers, scenes, strict=True):
-                with lock:
-                    sent_ns[(v, timestamps[k])] = time.monotonic_ns()
-                p.put(scene[k])
-        wait_deadline = time.monotonic() + answer_timeout_s
-        while time.monotonic() < wait_deadline:
-            with lock:
-                if len(received_ns) >= len(sent_ns):
-                    break
-            time.sleep(0.01)
+        send_late_ms = _send_frames(names, publishers, scenes, timestamps, num_frames, rate_hz, sent_ns, lock)
+        _wait_for_answers(sent_ns, received_ns, lock, answer_timeout_s)
         server = query_status(session, f"{prefix}/{STATUS}") or {}
         subscriber.undeclare()
     finally:
         session.close()
+    return _publisher_result(
+        rate_hz, names, pedestrians, objects, timestamps, sent_ns, received_ns, server_timing, server, send_late_ms
+    )
+
+
+def _publisher_result(
+    rate_hz: float,
+    names: Sequence[str],
+    pedestrians: int,
+    objects: int,
+    timestamps: Sequence[int],
+    sent_ns: dict[tuple[str, int], int],
+    received_ns: dict[tuple[str, int], int],
+    server_timing: dict[tuple[str, int], ServerTiming],
+    server: dict[str, Any],
+    send_late_ms: list[float],
+) -> dict[str, Any]:
+    """The run's JSON record; latencies over the frames after the first five (warm-up)."""
     warm = set(timestamps[5:])
     timed = [key for key in sent_ns if key in received_ns and key[1] in warm]
     latencies_ms = [(received_ns[key] - sent_ns[key]) / 1e6 for key in timed]
