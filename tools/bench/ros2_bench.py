@@ -109,6 +109,66 @@ def bench_decode(
     }
 
 
+def _stream_cmd(osm: Path, port: int, model: str | None) -> list[str]:
+    """The ``graphsim-stream --ros2`` command line, listening on loopback ``port`` only."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "graphsim.runtime.apps.stream_cli",
+        "--ros2",
+        "--map",
+        str(osm),
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--no-multicast-scouting",
+        "--no-gossip",
+        "--prefix",
+        "graphsim-bench",
+    ]
+    if model is not None:
+        cmd += ["--model", model]
+    return cmd
+
+
+def _wait_started(proc: subprocess.Popen, session: Any, startup_timeout_s: float, stderr_path: Path) -> None:
+    """Poll the stream's status key until it answers; refuse a stream that exits or stays silent."""
+    deadline = time.monotonic() + startup_timeout_s
+    while query_status(session, "graphsim-bench/status", timeout_s=0.5) is None:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise GraphsimInputError(f"graphsim-stream --ros2 did not start: {stderr_path.read_text()}")
+
+
+def _send_paced(
+    ros: Sequence[tuple[bytes, bytes]],
+    timestamps_ns: Sequence[int],
+    rate_hz: float,
+    odom_pub: Any,
+    tracks_pub: Any,
+    sent: dict[int, int],
+    lock: threading.Lock,
+) -> None:
+    """Put each (odometry, tracks) CDR pair at k / ``rate_hz`` s, recording tracks send times in ``sent``."""
+    period_s, start_s = 1.0 / rate_hz, time.perf_counter()
+    for k, (odom, tracks) in enumerate(ros):
+        delay = start_s + k * period_s - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        odom_pub.put(odom)
+        with lock:
+            sent[timestamps_ns[k]] = time.monotonic_ns()
+        tracks_pub.put(tracks)
+
+
+def _wait_answered(sent: dict[int, int], received: dict[int, int], lock: threading.Lock, timeout_s: float) -> None:
+    """Wait until every sent frame is answered, or ``timeout_s`` has passed."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        with lock:
+            if len(received) >= len(sent):
+                break
+        time.sleep(0.01)
+
+
 def bench_ros2_stream(
     rate_hz: float = 10.0,
     duration_s: float = 60.0,
@@ -128,31 +188,13 @@ def bench_ros2_stream(
     with tempfile.TemporaryDirectory(prefix="graphsim-ros2bench-") as tmp:
         osm = write_lanelet2(grid_lane_map(), Path(tmp) / "map.osm")
         read_lanelet2(osm)  # fail here, not in the subprocess
-        cmd = [
-            sys.executable,
-            "-m",
-            "graphsim.runtime.apps.stream_cli",
-            "--ros2",
-            "--map",
-            str(osm),
-            "--listen",
-            f"tcp/127.0.0.1:{port}",
-            "--no-multicast-scouting",
-            "--no-gossip",
-            "--prefix",
-            "graphsim-bench",
-        ]
-        if model is not None:
-            cmd += ["--model", model]
+        cmd = _stream_cmd(osm, port, model)
         stderr_path = Path(tmp) / "stream.stderr"
         with open(stderr_path, "wb") as stderr:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, env={**os.environ})
         session = open_session(loopback_settings(port, listen=False))
         try:
-            deadline = time.monotonic() + startup_timeout_s
-            while query_status(session, "graphsim-bench/status", timeout_s=0.5) is None:
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise GraphsimInputError(f"graphsim-stream --ros2 did not start: {stderr_path.read_text()}")
+            _wait_started(proc, session, startup_timeout_s, stderr_path)
 
             def on_answer(sample: Any) -> None:
                 now = time.monotonic_ns()
@@ -174,21 +216,8 @@ def bench_ros2_stream(
             wait_for_subscriber(odom_pub, 10.0)
             wait_for_subscriber(tracks_pub, 10.0)
             time.sleep(0.5)
-            period_s, start_s = 1.0 / rate_hz, time.perf_counter()
-            for k, (odom, tracks) in enumerate(ros):
-                delay = start_s + k * period_s - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-                odom_pub.put(odom)
-                with lock:
-                    sent[scene[k].timestamp_ns] = time.monotonic_ns()
-                tracks_pub.put(tracks)
-            end = time.monotonic() + 5.0
-            while time.monotonic() < end:
-                with lock:
-                    if len(received) >= len(sent):
-                        break
-                time.sleep(0.01)
+            _send_paced(ros, [f.timestamp_ns for f in scene], rate_hz, odom_pub, tracks_pub, sent, lock)
+            _wait_answered(sent, received, lock, 5.0)
             server = query_status(session, "graphsim-bench/status") or {}
             sub.undeclare()
         finally:
