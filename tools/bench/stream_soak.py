@@ -65,6 +65,35 @@ def _stream_command(port: int, prefix: str, map_path: Path, model: str | None, e
     return cmd + (["--model", model] if model else [])
 
 
+def _wait_up(proc: subprocess.Popen, session: Any, prefix: str, startup_timeout_s: float, stderr_path: Path) -> None:
+    """Poll the stream's status key until it answers; refuse a stream that exits or stays silent."""
+    deadline = time.monotonic() + startup_timeout_s
+    while query_status(session, f"{prefix}/{STATUS}", timeout_s=0.5) is None:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise GraphsimInputError(f"graphsim-stream did not come up: {stderr_path.read_text()}")
+
+
+def _send_calm(
+    pubs: dict[str, Any],
+    scenes: dict[str, list[bytes]],
+    timestamps: Sequence[int],
+    num_frames: int,
+    rate_hz: float,
+    sent: dict[tuple[str, int], int],
+    lock: threading.Lock,
+) -> None:
+    """Put frame k of every calm vehicle's scene at k / ``rate_hz`` s, recording send times in ``sent``."""
+    start = time.perf_counter()
+    for k in range(num_frames):
+        delay = start + k / rate_hz - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        for v, p in pubs.items():
+            with lock:
+                sent[(v, timestamps[k])] = time.monotonic_ns()
+            p.put(scenes[v][k])
+
+
 def run_scenario(
     name: str,
     *,
@@ -119,10 +148,7 @@ def run_scenario(
 
         session = open_session(loopback_settings(port, listen=False))
         try:
-            deadline = time.monotonic() + startup_timeout_s
-            while query_status(session, f"{prefix}/{STATUS}", timeout_s=0.5) is None:
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise GraphsimInputError(f"graphsim-stream did not come up: {stderr_path.read_text()}")
+            _wait_up(proc, session, prefix, startup_timeout_s, stderr_path)
             subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", on_crossing)
             pubs = {v: declare_publisher(session, f"{prefix}/{v}/tracks") for v in calm}
             burster = declare_publisher(session, f"{prefix}/{_BURSTER}/tracks") if name == "burst" else None
@@ -133,15 +159,7 @@ def run_scenario(
                 target=_neighbour, args=(name, session, prefix, burster, burst, one_frame, churn_hz, stop), daemon=True
             )
             noise.start()
-            start = time.perf_counter()
-            for k in range(num_frames):
-                delay = start + k / rate_hz - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-                for v, p in pubs.items():
-                    with lock:
-                        sent[(v, timestamps[k])] = time.monotonic_ns()
-                    p.put(scenes[v][k])
+            _send_calm(pubs, scenes, timestamps, num_frames, rate_hz, sent, lock)
             stop.set()
             noise.join()
             time.sleep(1.0)  # the last answers
@@ -154,6 +172,21 @@ def run_scenario(
             session.close()
             exit_code = stop_stream(proc)
         home_files = sorted(str(p.relative_to(home)) for p in home.rglob("*"))
+    return _scenario_result(name, calm, timestamps, sent, received, per_vehicle, process, home_files, exit_code)
+
+
+def _scenario_result(
+    name: str,
+    calm: Sequence[str],
+    timestamps: Sequence[int],
+    sent: dict[tuple[str, int], int],
+    received: dict[tuple[str, int], int],
+    per_vehicle: dict[str, dict[str, Any]],
+    process: dict[str, Any],
+    home_files: list[str],
+    exit_code: int,
+) -> dict[str, Any]:
+    """The scenario's JSON record; latencies over the calm vehicles' frames after the warm-up."""
     warm = set(timestamps[_WARM_FRAMES:])
     timed = [(received[k] - sent[k]) / 1e6 for k in sent if k in received and k[1] in warm]
     answered = sum(1 for k in sent if k in received)
