@@ -333,6 +333,10 @@ def _split_headings(
     optimal partition never separates equal vectors), so m distinct headings give m(m - 1)/2
     candidates: vehicles on the same lanes share headings exactly.
 
+    Kept as one function on purpose: it runs once per window on the measured hot path, and its
+    steps share vectorised intermediates that helpers would recompute or pass around (fewer
+    numpy calls per window).
+
     Args:
         labels: (n,) int64 cluster ids of objects, in [0, n).
         oriented: (n,) bool, the objects that take part (vehicles and bicycles).
