@@ -62,22 +62,14 @@ def sumo_version() -> str:
     return str(load_libsumo().getVersion()[1])
 
 
-def build_manifest(
+def _scene_items(
     scenes: list[SceneRecord],
-    config: Any,
-    protocol: ProtocolConfig,
-    overrides: list[str] | None = None,
-    log_split: tuple[float, float, float] | None = None,
-) -> dict[str, Any]:
-    """The manifest as plain JSON values (see ``docs/data.md`` for the fields).
+) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, int], list[str], dict[str, str]]:
+    """Per-scene manifest entries and the run's totals.
 
-    Args:
-        scenes: The dataset's scenes.
-        config: The run's :class:`~graphsim.tools.sim.config.SimConfig`.
-        protocol: The protocol of the window counts.
-        overrides: Scenario settings recording changed (sentences).
-        log_split: Split the logs one by one with these (train, val, test) shares, in file
-            order, instead of by scene (a bring-your-own scenario is a single scene).
+    Returns:
+        (scene entries, totals, summed map geometry, log files in order, scene split of each file
+        whose scene has one).
     """
     scene_items = []
     totals = dict.fromkeys(
@@ -119,7 +111,19 @@ def build_manifest(
                 **({"map_geometry": sc.map_geometry} if sc.map_geometry is not None else {}),
             }
         )
-    test_family = getattr(config, "test_family", "")
+    return scene_items, totals, geometry, files, by_file
+
+
+def _splits(
+    scenes: list[SceneRecord],
+    scene_items: list[dict[str, Any]],
+    files: list[str],
+    by_file: dict[str, str],
+    config: Any,
+    test_family: str,
+    log_split: tuple[float, float, float] | None,
+) -> dict[str, list[str]]:
+    """The files of each split (by log, by held-out family or by scene); writes each entry's split."""
     if log_split is not None:
         splits = split_files(files, log_split)
     elif test_family:
@@ -137,9 +141,11 @@ def build_manifest(
     for item in scene_items:
         for log in item["logs"]:
             log["split"] = split_of[log["file"]]
-    windows = totals["positive_windows"] + totals["negative_windows"]
-    totals["positive_window_rate"] = round(totals["positive_windows"] / windows, 4) if windows else 0.0
-    totals["map_geometry"] = dict(sorted(geometry.items()))
+    return splits
+
+
+def _family_totals(scenes: list[SceneRecord], scene_items: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Scene, log and window counts per layout family (scenes without a layout left out)."""
     by_family: dict[str, dict[str, Any]] = {}
     for sc, item in zip(scenes, scene_items, strict=True):
         if sc.layout is None:
@@ -153,6 +159,33 @@ def build_manifest(
     for fam in by_family.values():
         w = fam["positive_windows"] + fam["negative_windows"]
         fam["positive_window_rate"] = round(fam["positive_windows"] / w, 4) if w else 0.0
+    return by_family
+
+
+def build_manifest(
+    scenes: list[SceneRecord],
+    config: Any,
+    protocol: ProtocolConfig,
+    overrides: list[str] | None = None,
+    log_split: tuple[float, float, float] | None = None,
+) -> dict[str, Any]:
+    """The manifest as plain JSON values (see ``docs/data.md`` for the fields).
+
+    Args:
+        scenes: The dataset's scenes.
+        config: The run's :class:`~graphsim.tools.sim.config.SimConfig`.
+        protocol: The protocol of the window counts.
+        overrides: Scenario settings recording changed (sentences).
+        log_split: Split the logs one by one with these (train, val, test) shares, in file
+            order, instead of by scene (a bring-your-own scenario is a single scene).
+    """
+    scene_items, totals, geometry, files, by_file = _scene_items(scenes)
+    test_family = getattr(config, "test_family", "")
+    splits = _splits(scenes, scene_items, files, by_file, config, test_family, log_split)
+    windows = totals["positive_windows"] + totals["negative_windows"]
+    totals["positive_window_rate"] = round(totals["positive_windows"] / windows, 4) if windows else 0.0
+    totals["map_geometry"] = dict(sorted(geometry.items()))
+    by_family = _family_totals(scenes, scene_items)
     return {
         "format": MANIFEST_FORMAT,
         "generator": {
