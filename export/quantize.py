@@ -158,6 +158,78 @@ def _nodes_to_quantize(model: onnx.ModelProto) -> tuple[list[str], list[str]]:
     return quantized, kept
 
 
+def _quantize_static_qdq(
+    prepared: Path,
+    static: Path,
+    feeds: list[Mapping[str, np.ndarray]],
+    quantized: list[str],
+    kept: list[str],
+    form: Int8Form,
+) -> None:
+    """Static QDQ quantisation of the MatMul / Conv / Add nodes in ``quantized``, calibrated on ``feeds``."""
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+
+    class Reader(CalibrationDataReader):
+        """onnxruntime's calibration protocol over ``feeds``."""
+
+        def __init__(self) -> None:
+            self.feeds: Iterator[Mapping[str, np.ndarray]] = iter(feeds)
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            feed = next(self.feeds, None)
+            return None if feed is None else {name: np.asarray(feed[name], np.float32) for name in INPUT_NAMES}
+
+    quantize_static(
+        str(prepared),
+        str(static),
+        Reader(),
+        quant_format=QuantFormat.QDQ,
+        op_types_to_quantize=["MatMul", "Conv", "Add"],
+        nodes_to_quantize=quantized,
+        nodes_to_exclude=kept,
+        per_channel=True,
+        reduce_range=form.reduce_range,
+        activation_type=QuantType.QInt8 if form is Int8Form.S8S8 else QuantType.QUInt8,
+        weight_type=QuantType.QUInt8 if form is Int8Form.U8U8 else QuantType.QInt8,
+    )
+
+
+def _quantize_lstms(static: Path, partial: Path, form: Int8Form) -> None:
+    """Dynamic quantisation of the LSTMs of ``static`` into ``partial`` (removed on failure)."""
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    # quantize_dynamic warns on the root logger that the (QDQ) model "is already quantized": it
+    # is, on purpose, and only the LSTMs are left for it.
+    root, level = logging.getLogger(), logging.getLogger().level
+    root.setLevel(logging.ERROR)
+    try:
+        quantize_dynamic(
+            str(static),
+            str(partial),
+            op_types_to_quantize=["LSTM"],
+            reduce_range=form.reduce_range,
+            weight_type=QuantType.QUInt8 if form is Int8Form.U8U8 else QuantType.QInt8,
+        )
+    except Exception:
+        partial.unlink(missing_ok=True)
+        raise
+    finally:
+        root.setLevel(level)
+
+
+def _write_int8_metadata(partial: Path, metadata: ModelMetadata) -> ModelMetadata:
+    """Replace the model properties of ``partial`` by the int8 metadata (``-int8`` model id); that metadata."""
+    import onnx
+
+    model = onnx.load(str(partial))
+    int8 = dataclasses.replace(metadata, model_id=metadata.model_id + INT8_SUFFIX)
+    del model.metadata_props[:]
+    onnx.helper.set_model_props(model, int8.to_props())
+    model.doc_string = f"graphsim crossing model {int8.model_id} (int8 weights, uint8 activations)"
+    onnx.save(model, str(partial))
+    return int8
+
+
 def quantize_int8(
     fp32_path: str | Path,
     output: str | Path,
@@ -185,13 +257,6 @@ def quantize_int8(
         GraphsimInputError: No calibration feeds.
     """
     import onnx
-    from onnxruntime.quantization import (
-        CalibrationDataReader,
-        QuantFormat,
-        QuantType,
-        quantize_dynamic,
-        quantize_static,
-    )
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     feeds = list(calibration)
@@ -206,54 +271,10 @@ def quantize_int8(
         prepared, static = Path(tmp) / "prepared.onnx", Path(tmp) / "static.onnx"
         quant_pre_process(str(fp32_path), str(prepared))
         quantized, kept = _nodes_to_quantize(onnx.load(str(prepared)))
-
-        class Reader(CalibrationDataReader):
-            """onnxruntime's calibration protocol over ``feeds``."""
-
-            def __init__(self) -> None:
-                self.feeds: Iterator[Mapping[str, np.ndarray]] = iter(feeds)
-
-            def get_next(self) -> dict[str, np.ndarray] | None:
-                feed = next(self.feeds, None)
-                return None if feed is None else {name: np.asarray(feed[name], np.float32) for name in INPUT_NAMES}
-
-        quantize_static(
-            str(prepared),
-            str(static),
-            Reader(),
-            quant_format=QuantFormat.QDQ,
-            op_types_to_quantize=["MatMul", "Conv", "Add"],
-            nodes_to_quantize=quantized,
-            nodes_to_exclude=kept,
-            per_channel=True,
-            reduce_range=form.reduce_range,
-            activation_type=QuantType.QInt8 if form is Int8Form.S8S8 else QuantType.QUInt8,
-            weight_type=QuantType.QUInt8 if form is Int8Form.U8U8 else QuantType.QInt8,
-        )
-        # quantize_dynamic warns on the root logger that the (QDQ) model "is already quantized": it
-        # is, on purpose, and only the LSTMs are left for it.
-        root, level = logging.getLogger(), logging.getLogger().level
-        root.setLevel(logging.ERROR)
-        try:
-            quantize_dynamic(
-                str(static),
-                str(partial),
-                op_types_to_quantize=["LSTM"],
-                reduce_range=form.reduce_range,
-                weight_type=QuantType.QUInt8 if form is Int8Form.U8U8 else QuantType.QInt8,
-            )
-        except Exception:
-            partial.unlink(missing_ok=True)
-            raise
-        finally:
-            root.setLevel(level)
+        _quantize_static_qdq(prepared, static, feeds, quantized, kept, form)
+        _quantize_lstms(static, partial, form)
     try:
-        model = onnx.load(str(partial))
-        int8 = dataclasses.replace(metadata, model_id=metadata.model_id + INT8_SUFFIX)
-        del model.metadata_props[:]
-        onnx.helper.set_model_props(model, int8.to_props())
-        model.doc_string = f"graphsim crossing model {int8.model_id} (int8 weights, uint8 activations)"
-        onnx.save(model, str(partial))
+        int8 = _write_int8_metadata(partial, metadata)
         max_diff = _max_diff(fp32_path, partial, feeds)
     except Exception:
         partial.unlink(missing_ok=True)
