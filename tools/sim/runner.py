@@ -316,6 +316,115 @@ def _ego_slots(spec: RunSpec) -> list[float]:
     return [spec.begin_s + k * span / spec.max_egos for k in range(spec.max_egos)]
 
 
+def _sumo_args(spec: RunSpec) -> list[str]:
+    """The SUMO command line of a run (fixed step, seed and end; recording options)."""
+    return [
+        "sumo",
+        *spec.sumo_args,
+        "--step-length", f"{STEP_LENGTH_S}",
+        "--seed", str(spec.seed),
+        "--end", f"{spec.end_s}",
+        "--no-step-log", "true",
+        "--no-warnings", "true",
+        *RECORDING_OPTIONS,
+    ]  # fmt: skip
+
+
+def _is_ego_candidate(
+    traci: ModuleType,
+    vid: str,
+    spec: RunSpec,
+    chosen: int,
+    slots: Sequence[float],
+    now_s: float,
+    edge_length_m: dict[str, float],
+    crossings_over: dict[str, int],
+) -> bool:
+    """Whether a just departed vehicle becomes the next ego: a free slot that has opened, a
+    passenger car, and a route long enough and over enough crossings."""
+    return (
+        chosen < spec.max_egos
+        and now_s >= slots[chosen]
+        and traci.vehicle.getVehicleClass(vid) == "passenger"
+        and sum(edge_length_m.get(e, 0.0) for e in traci.vehicle.getRoute(vid)) >= spec.ego_min_route_m
+        and (
+            spec.ego_min_crossings == 0
+            or sum(crossings_over.get(e, 0) for e in traci.vehicle.getRoute(vid)) >= spec.ego_min_crossings
+        )
+    )
+
+
+def _simulate(
+    traci: ModuleType,
+    tc: ModuleType,
+    spec: RunSpec,
+    net: SumoNet,
+    lane_map: pb.LaneMap,
+    egos: dict[str, EgoRecorder],
+    close: Callable[[str], None],
+    progress: Callable[[int], None] | None,
+) -> tuple[int, int]:
+    """Step the started simulation to its end, opening ego recorders in ``egos`` and calling
+    ``close`` on each ego that teleports or arrives.
+
+    Returns:
+        (teleports, collisions counted once per pair).
+    """
+    veh_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
+    ped_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_VEHICLE]
+    catalogue = _Catalogue(traci)
+    static: dict[str, tuple[int, float, float, float]] = {}
+    dropped: set[str] = set()
+    slots = _ego_slots(spec)
+    chosen = 0
+    teleports = 0
+    collided: set[tuple[str, str]] = set()
+    edge_length = {eid: net.lanes[e.lane_ids[0]].length_m for eid, e in net.edges.items() if e.lane_ids}
+    crossings_over = route_crossing_counts(net)
+
+    def distance(ego: str, edge: str, pos: float) -> float:
+        return float(traci.vehicle.getDrivingDistance(ego, edge, pos))
+
+    while True:
+        traci.simulationStep()
+        now_s = round(traci.simulation.getTime(), 3)
+        for vid in traci.simulation.getDepartedIDList():
+            traci.vehicle.subscribe(vid, veh_vars)
+            static[f"veh:{vid}"] = catalogue.of(traci.vehicle.getTypeID(vid))
+            if _is_ego_candidate(traci, vid, spec, chosen, slots, now_s, edge_length, crossings_over):
+                path = spec.log_dir / f"{spec.log_prefix}_ego{chosen:02d}.mcap"
+                egos[vid] = EgoRecorder(path, vid, lane_map, net, spec, chosen)
+                chosen += 1
+        for pid in traci.simulation.getDepartedPersonIDList():
+            traci.person.subscribe(pid, ped_vars)
+            static[f"ped:{pid}"] = catalogue.of(traci.person.getTypeID(pid))
+        for vid in traci.simulation.getStartingTeleportIDList():
+            teleports += 1
+            dropped.add(f"veh:{vid}")
+            if vid in egos:
+                close(vid)
+        # a collision persists over steps; count each pair once (person-person contacts are not collisions)
+        collided.update(
+            (c.collider, c.victim) for c in traci.simulation.getCollisions() if c.colliderType != "pedestrian"
+        )
+        for vid in traci.simulation.getArrivedIDList():
+            static.pop(f"veh:{vid}", None)
+            if vid in egos:
+                close(vid)
+        if now_s >= spec.begin_s and egos:
+            world = _world(traci, tc, now_s, static, dropped)
+            rows = {tid: i for i, tid in enumerate(world.track_ids)}
+            for vid in sorted(egos):
+                row = rows.get(f"veh:{vid}")
+                if row is not None:
+                    egos[vid].record(world, row, distance)
+        if progress is not None:
+            progress(1)
+        if now_s >= spec.end_s - 1e-6 or traci.simulation.getMinExpectedNumber() <= 0:
+            break
+    return teleports, len(collided)
+
+
 def run_scenario(
     spec: RunSpec,
     net: SumoNet,
@@ -339,36 +448,13 @@ def run_scenario(
     from libsumo import constants as tc
 
     protocol = protocol or ProtocolConfig()
-    args = [
-        "sumo",
-        *spec.sumo_args,
-        "--step-length", f"{STEP_LENGTH_S}",
-        "--seed", str(spec.seed),
-        "--end", f"{spec.end_s}",
-        "--no-step-log", "true",
-        "--no-warnings", "true",
-        *RECORDING_OPTIONS,
-    ]  # fmt: skip
     try:
-        traci.start(args)
+        traci.start(_sumo_args(spec))
     except traci.TraCIException as exc:
         raise GraphsimInputError(f"SUMO refused the scenario ({' '.join(spec.sumo_args)}): {exc}") from exc
-    veh_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
-    ped_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_VEHICLE]
-    catalogue = _Catalogue(traci)
-    static: dict[str, tuple[int, float, float, float]] = {}
-    dropped: set[str] = set()
     egos: dict[str, EgoRecorder] = {}
-    slots = _ego_slots(spec)
-    chosen = 0
     summaries: list[LogSummary] = []
-    teleports = discarded = 0
-    collided: set[tuple[str, str]] = set()
-    edge_length = {eid: net.lanes[e.lane_ids[0]].length_m for eid, e in net.edges.items() if e.lane_ids}
-    crossings_over = route_crossing_counts(net)
-
-    def distance(ego: str, edge: str, pos: float) -> float:
-        return float(traci.vehicle.getDrivingDistance(ego, edge, pos))
+    discarded = 0
 
     def close(vid: str) -> None:
         nonlocal discarded
@@ -379,53 +465,7 @@ def run_scenario(
             summaries.append(summary)
 
     try:
-        while True:
-            traci.simulationStep()
-            now_s = round(traci.simulation.getTime(), 3)
-            for vid in traci.simulation.getDepartedIDList():
-                traci.vehicle.subscribe(vid, veh_vars)
-                static[f"veh:{vid}"] = catalogue.of(traci.vehicle.getTypeID(vid))
-                eligible = (
-                    chosen < spec.max_egos
-                    and now_s >= slots[chosen]
-                    and traci.vehicle.getVehicleClass(vid) == "passenger"
-                    and sum(edge_length.get(e, 0.0) for e in traci.vehicle.getRoute(vid)) >= spec.ego_min_route_m
-                    and (
-                        spec.ego_min_crossings == 0
-                        or sum(crossings_over.get(e, 0) for e in traci.vehicle.getRoute(vid)) >= spec.ego_min_crossings
-                    )
-                )
-                if eligible:
-                    path = spec.log_dir / f"{spec.log_prefix}_ego{chosen:02d}.mcap"
-                    egos[vid] = EgoRecorder(path, vid, lane_map, net, spec, chosen)
-                    chosen += 1
-            for pid in traci.simulation.getDepartedPersonIDList():
-                traci.person.subscribe(pid, ped_vars)
-                static[f"ped:{pid}"] = catalogue.of(traci.person.getTypeID(pid))
-            for vid in traci.simulation.getStartingTeleportIDList():
-                teleports += 1
-                dropped.add(f"veh:{vid}")
-                if vid in egos:
-                    close(vid)
-            # a collision persists over steps; count each pair once (person-person contacts are not collisions)
-            collided.update(
-                (c.collider, c.victim) for c in traci.simulation.getCollisions() if c.colliderType != "pedestrian"
-            )
-            for vid in traci.simulation.getArrivedIDList():
-                static.pop(f"veh:{vid}", None)
-                if vid in egos:
-                    close(vid)
-            if now_s >= spec.begin_s and egos:
-                world = _world(traci, tc, now_s, static, dropped)
-                rows = {tid: i for i, tid in enumerate(world.track_ids)}
-                for vid in sorted(egos):
-                    row = rows.get(f"veh:{vid}")
-                    if row is not None:
-                        egos[vid].record(world, row, distance)
-            if progress is not None:
-                progress(1)
-            if now_s >= spec.end_s - 1e-6 or traci.simulation.getMinExpectedNumber() <= 0:
-                break
+        teleports, collisions = _simulate(traci, tc, spec, net, lane_map, egos, close, progress)
         for vid in sorted(egos):
             close(vid)
     except BaseException:
@@ -435,7 +475,7 @@ def run_scenario(
     finally:
         traci.close()
     summaries.sort(key=lambda s: s.file)
-    return RunResult(tuple(summaries), len(collided), teleports, discarded)
+    return RunResult(tuple(summaries), collisions, teleports, discarded)
 
 
 def route_crossing_counts(net: SumoNet) -> dict[str, int]:
