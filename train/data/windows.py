@@ -45,6 +45,7 @@ import numpy as np
 from graphsim.runtime import PREPROCESS_VERSION
 from graphsim.runtime.common.configio import from_dict, to_dict, to_json
 from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.inference.batching import concat_inputs
 from graphsim.runtime.preprocessing.config import FeatureScales, NodeFeatures, PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, GraphInputs
 from graphsim.runtime.preprocessing.rigid import RigidMotion
@@ -167,36 +168,12 @@ class WindowSet:
 
 
 def collate(items: Sequence[GraphInputs]) -> GraphInputs:
-    """Stack inputs (each with any number of targets) padded to a common node count.
-
-    Padded nodes get zero features, zero adjacency rows and columns with 1 on the diagonal,
-    and mask 0 — the same padding the preprocessor applies within one frame.
-    """
+    """Stack inputs (each with any number of targets) padded to a common node count
+    (:func:`~graphsim.runtime.inference.batching.concat_inputs`, the padding the preprocessor applies
+    within one frame)."""
     if not items:
         raise GraphsimInputError("cannot collate zero windows")
-    n = max(g.nodes.shape[2] for g in items)
-    t, q = items[0].nodes.shape[1], items[0].nodes.shape[3]
-    p = sum(g.num_targets for g in items)
-    nodes = np.zeros((p, t, n, q), dtype=np.float32)
-    adjacency = np.zeros((p, t, n, n), dtype=np.float32)
-    mask = np.zeros((p, n), dtype=np.float32)
-    row = 0
-    for g in items:
-        k, ni = g.num_targets, g.nodes.shape[2]
-        nodes[row : row + k, :, :ni] = g.nodes
-        adjacency[row : row + k, :, :ni, :ni] = g.adjacency
-        pad = np.arange(ni, n)
-        adjacency[row : row + k, :, pad, pad] = 1.0
-        mask[row : row + k, :ni] = g.node_mask
-        row += k
-    return GraphInputs(
-        target_track_ids=tuple(tid for g in items for tid in g.target_track_ids),
-        nodes=nodes,
-        adjacency=adjacency,
-        node_mask=mask,
-        ped_dynamics=np.concatenate([g.ped_dynamics for g in items]),
-        ego_dynamics=np.concatenate([g.ego_dynamics for g in items]),
-    )
+    return concat_inputs(items)
 
 
 @dataclass(frozen=True)
