@@ -245,9 +245,12 @@ def annotate_many(
     Raises:
         GraphsimInputError: The model cannot be loaded or the output paths are invalid (before
             any log is touched).
+        GraphsimInputError: Also ``workers`` < 1.
         MissingExtraError: ``Engine.RAY`` without ``graphsim[fleet]``.
     """
     options = options or AnnotateOptions()
+    if workers is not None and workers < 1:  # a Ray of 0 CPUs would never schedule a log
+        raise GraphsimInputError(f"--workers (workers) must be >= 1, got {workers}")
     dsts = output_paths(inputs, out)
     srcs = [str(s) for s in inputs]
     start = time.perf_counter()
@@ -267,7 +270,7 @@ def annotate_many(
         )
     else:
         cached_predictor(options.model_path, options.intra_op_threads)  # fail fast
-        workers = min(len(dsts), os.cpu_count() or 1) if workers is None else max(1, workers)
+        workers = min(len(dsts), os.cpu_count() or 1) if workers is None else workers
         if workers == 1 or len(dsts) == 1:
             results = _run_here(srcs, dsts, options, resume, show_progress)
         else:

@@ -34,7 +34,7 @@ from google.protobuf.message import Message
 
 from graphsim.runtime.apps.annotate_options import AnnotateOptions, LogOutcome, LogStatus
 from graphsim.runtime.apps.annotate_pool import LogResult, cached_predictor, outcome_of_error, run_log
-from graphsim.runtime.common.errors import MissingExtraError, install_hint
+from graphsim.runtime.common.errors import GraphsimInputError, MissingExtraError, install_hint
 from graphsim.runtime.io.mcap_log import partial_path
 from graphsim.runtime.proto import pb
 
@@ -151,7 +151,7 @@ def annotate_on_ray(
     from tqdm import tqdm
 
     if cpus_per_task < 1:
-        raise ValueError(f"cpus_per_task must be >= 1, got {cpus_per_task}")
+        raise GraphsimInputError(f"--cpus-per-task (cpus_per_task) must be >= 1, got {cpus_per_task}")
     results: dict[int, LogResult] = {}
     try:
         with ray_session(address, num_cpus) as ray:

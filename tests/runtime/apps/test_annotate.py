@@ -355,3 +355,23 @@ def test_a_rerun_skips_only_outputs_that_are_finished_and_current(tmp_path, opti
     assert {s for s, _ in rerun(replace(options, foxglove=True))} == {LogStatus.DONE}
     assert {d for _, d in rerun()} == {"output was made with another options"}
     assert {s for s, _ in rerun(resume=False)} == {LogStatus.DONE}
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "flag"),
+    [
+        ({"workers": 0}, "--workers"),
+        ({"workers": 0, "engine": "ray"}, "--workers"),
+        ({"engine": "ray", "cpus_per_task": 0}, "--cpus-per-task"),
+    ],
+    ids=["pool-0-workers", "ray-0-cpus", "ray-0-cpus-per-task"],
+)
+def test_zero_workers_or_cpus_are_refused_by_name_before_any_log_is_touched(tmp_path, options, kwargs, flag):
+    from graphsim.runtime.apps.annotate_options import Engine
+
+    log = write_log(tmp_path / "log.mcap", frames=4)
+    if "engine" in kwargs:
+        kwargs = {**kwargs, "engine": Engine(kwargs["engine"])}
+    with pytest.raises(GraphsimInputError, match=flag):  # a Ray of 0 CPUs would wait forever
+        annotate_many([log], tmp_path / "out", options, show_progress=False, **kwargs)
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
