@@ -11,9 +11,10 @@ onnxruntime intra-op threads as the task was given CPUs.
 Failures: a worker process that dies mid-log (killed, out of memory, its node lost) is a system
 failure, so Ray reruns the task elsewhere (``max_retries``); the rerun first removes the dead
 attempt's ``.partial``. A bad log is not an exception but a ``FAILED`` outcome, never retried,
-and the other logs go on. On Ctrl-C or SIGTERM the driver cancels every unfinished task (a
-running one gets ``KeyboardInterrupt``, which removes its partial), waits a grace period, and
-removes what partials are left.
+and the other logs go on. On Ctrl-C or SIGTERM the driver stops the Ray it started or connected
+to (which ends this job's tasks) and removes what partials are left; on a Ray that outlives the
+call (the process was connected already) it cancels every unfinished task instead (a running one
+gets ``KeyboardInterrupt``, which removes its partial) and waits a grace period first.
 
 Inputs, outputs and the model are paths: on a cluster every node must see them (a shared
 filesystem) and have graphsim installed. Ray is imported only here, only for this engine.
@@ -153,6 +154,10 @@ def annotate_on_ray(
     if cpus_per_task < 1:
         raise GraphsimInputError(f"--cpus-per-task (cpus_per_task) must be >= 1, got {cpus_per_task}")
     results: dict[int, LogResult] = {}
+    # A Ray this call starts or connects to is shut down on the way out, which ends every task of
+    # this job; cancelling them first races with tasks finishing (a Ray bug that aborts the driver
+    # process), so only a Ray that outlives this call gets its tasks cancelled.
+    cancel_on_stop = import_ray().is_initialized()
     try:
         with ray_session(address, num_cpus) as ray:
             remote = ray.remote(annotate_task).options(
@@ -173,15 +178,16 @@ def annotate_on_ray(
                                 results[i] = _lost(srcs[i], dsts[i], exc)
                             bar.update(1)
             except BaseException:
-                for ref in pending:
+                if cancel_on_stop:
+                    for ref in pending:
+                        with contextlib.suppress(Exception):
+                            ray.cancel(ref)  # a running task gets KeyboardInterrupt: its partial is removed
                     with contextlib.suppress(Exception):
-                        ray.cancel(ref)  # a running task gets KeyboardInterrupt: its partial is removed
-                with contextlib.suppress(Exception):
-                    ray.wait(list(pending), num_returns=len(pending), timeout=CANCEL_GRACE_S)
+                        ray.wait(list(pending), num_returns=len(pending), timeout=CANCEL_GRACE_S)
                 raise
     except BaseException:
-        # After the cancelled tasks unwound (and a Ray started here stopped): a worker that did not
-        # unwind in time left its partial.
+        # After the cancelled tasks unwound, or Ray stopped: a worker that did not unwind in time, or
+        # was killed by the shutdown, left its partial.
         for i, d in enumerate(dsts):
             if i not in results:
                 partial_path(d).unlink(missing_ok=True)
@@ -228,9 +234,8 @@ def map_on_ray(
                             raise (cause if isinstance(cause, Exception) else exc) from None
                         bar.update(1)
         except BaseException:
-            for ref in pending:
-                with contextlib.suppress(Exception):
-                    ray.cancel(ref)
+            # The tasks are pure (no files): the shutdown of the session that owns this Ray ends
+            # them, and cancelling them here would race with their completion (see annotate_on_ray).
             raise
     return [results[i] for i in range(len(refs))]
 
