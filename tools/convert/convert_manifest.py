@@ -13,18 +13,11 @@ from __future__ import annotations
 from typing import Any
 
 from graphsim.runtime import __version__
-from graphsim.tools.dataset.manifest import split_files
+from graphsim.tools.dataset.manifest import COUNT_KEYS, positive_window_rate, split_files, split_of_file, summed_counts
 
 CONVERTER_VERSION = 1
-COUNT_KEYS = (
-    "frames",
-    "objects",
-    "pedestrians",
-    "labelled_pedestrians",
-    "crossing_pedestrians",
-    "positive_windows",
-    "negative_windows",
-)
+# the shared per-log counts, with the converters' object count after the frames
+CONVERT_COUNT_KEYS = (COUNT_KEYS[0], "objects", *COUNT_KEYS[1:])
 SINGLE_LOG_NOTE = (
     "a single log cannot be split by log: it is all in 'train'; pass --ignore-manifest to graphsim train / eval "
     "to split its pedestrians 70/30 instead"
@@ -47,13 +40,12 @@ def build_manifest(
         logs: Per-log entries from :func:`graphsim.tools.convert.output.convert_all`.
         split_fractions: (train, val, test) shares of the logs, assigned in file-name order.
     """
-    totals = {key: sum(int(log[key]) for log in logs) for key in COUNT_KEYS}
+    totals: dict[str, Any] = summed_counts(logs, CONVERT_COUNT_KEYS)
     totals["logs"] = len(logs)
-    windows = totals["positive_windows"] + totals["negative_windows"]
-    totals["positive_window_rate"] = round(totals["positive_windows"] / windows, 4) if windows else 0.0
+    totals["positive_window_rate"] = positive_window_rate(totals)
     files = [log["file"] for log in logs]
     splits = split_files(sorted(files), split_fractions)
-    split_of = {f: s for s, names in splits.items() for f in names}
+    split_of = split_of_file(splits)
     return {
         "generator": f"graphsim convert {dataset}",
         "graphsim_version": __version__,

@@ -18,7 +18,7 @@ from graphsim.runtime.io.mcap_log import LogWriter
 from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.runtime.proto import pb
 from graphsim.tools.convert.logdata import LogTracks
-from graphsim.tools.dataset.manifest import count_windows, removing_new_logs_on_failure
+from graphsim.tools.dataset.manifest import label_counts, removing_new_logs_on_failure
 
 T = TypeVar("T")
 
@@ -59,15 +59,11 @@ def log_counts(log: ConvertedLog, protocol: ProtocolConfig) -> dict[str, int]:
     ids, present, _ = log.tracks.pedestrians()
     row = {track_id: i for i, track_id in enumerate(ids)}
     timestamps = log.tracks.ego.timestamps_ns
-    positive, negative = count_windows(timestamps, log.labels.pedestrians, lambda tid: present[row[tid]], protocol)
     return {
         "frames": int(timestamps.size),
         "objects": len(log.tracks.objects.track_ids),
         "pedestrians": len(ids),
-        "labelled_pedestrians": len(log.labels.pedestrians),
-        "crossing_pedestrians": sum(label.crossing for label in log.labels.pedestrians),
-        "positive_windows": positive,
-        "negative_windows": negative,
+        **label_counts(timestamps, log.labels.pedestrians, lambda tid: present[row[tid]], protocol),
         "lanes": len(log.lane_map.lanes),
         "crosswalks": len(log.lane_map.crosswalks),
         "drivable_areas": len(log.lane_map.drivable_areas),

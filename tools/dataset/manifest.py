@@ -4,8 +4,10 @@ One implementation of what both tools share, so the trainer (``graphsim.train.da
 reads the manifest's ``splits``: ``train`` / ``val`` / ``test`` -> log paths relative to the
 folder) sees the same layout whichever tool made the data:
 
-* the split rule (whole scenes or logs, in order, to train / val / test),
-* the per-log window counts under the paper's protocol,
+* the split rule (whole scenes or logs, in order, to train / val / test) and the split of each
+  log file it implies,
+* the per-log counts (frames, pedestrians, labels, windows under the paper's protocol) and
+  their totals with the positive-window rate,
 * folder hygiene: a folder that already holds a dataset is refused unless overwriting, a
   failed run removes the logs it wrote, and the manifest is written last and atomically, so
   a manifest only ever describes a complete folder.
@@ -29,6 +31,15 @@ from graphsim.runtime.proto import pb
 
 MANIFEST_NAME = "manifest.json"
 SPLITS = ("train", "val", "test")
+# the per-log counts every dataset manifest gives (a tool may add its own, e.g. the converters' objects)
+COUNT_KEYS = (
+    "frames",
+    "pedestrians",
+    "labelled_pedestrians",
+    "crossing_pedestrians",
+    "positive_windows",
+    "negative_windows",
+)
 
 
 def check_split_fractions(fractions: Sequence[float], what: str = "split fractions") -> None:
@@ -139,10 +150,25 @@ def manifest_family_splits(manifest: Any, test_family: str, where: str) -> dict[
         split = family_split(families, test_family, fractions)
     except GraphsimInputError as exc:
         raise GraphsimInputError(f"{where}: {exc}") from None
+    return group_splits(files, split)
+
+
+def group_splits(groups: Sequence[Sequence[str]], split_of_group: Sequence[str]) -> dict[str, list[str]]:
+    """Log files of whole groups (scenes) to the split of their group, in group then file order.
+
+    Args:
+        groups: Per group, its log files.
+        split_of_group: Per group, ``"train"``, ``"val"`` or ``"test"``.
+    """
     out: dict[str, list[str]] = {s: [] for s in SPLITS}
-    for s, names in zip(split, files, strict=True):
+    for s, names in zip(split_of_group, groups, strict=True):
         out[s].extend(names)
     return out
+
+
+def split_of_file(splits: dict[str, list[str]]) -> dict[str, str]:
+    """Log file -> its split, from a manifest's ``splits``."""
+    return {f: s for s, names in splits.items() for f in names}
 
 
 def count_windows(
@@ -170,6 +196,40 @@ def count_windows(
         else:
             negative += len(windows)
     return positive, negative
+
+
+def label_counts(
+    timestamps_ns: np.ndarray,
+    labels: Sequence[pb.PedestrianLabel],
+    presence: Callable[[str], np.ndarray],
+    protocol: ProtocolConfig,
+) -> dict[str, int]:
+    """The label and window counts of one log (``labelled_pedestrians`` ... ``negative_windows``).
+
+    Args: as :func:`count_windows`.
+    """
+    positive, negative = count_windows(timestamps_ns, labels, presence, protocol)
+    return {
+        "labelled_pedestrians": len(labels),
+        "crossing_pedestrians": sum(1 for label in labels if label.crossing),
+        "positive_windows": positive,
+        "negative_windows": negative,
+    }
+
+
+def summed_counts(entries: Iterable[dict[str, Any]], keys: Sequence[str] = COUNT_KEYS) -> dict[str, int]:
+    """Per key of ``keys`` (in that order), its sum over the entries (per-log manifest items)."""
+    totals = dict.fromkeys(keys, 0)
+    for entry in entries:
+        for key in keys:
+            totals[key] += int(entry[key])
+    return totals
+
+
+def positive_window_rate(counts: dict[str, Any]) -> float:
+    """Share of positive windows in counts with ``positive_windows`` / ``negative_windows``, to 4 places (0 if none)."""
+    windows = counts["positive_windows"] + counts["negative_windows"]
+    return round(counts["positive_windows"] / windows, 4) if windows else 0.0
 
 
 def _existing_logs(log_dir: Path) -> list[Path]:

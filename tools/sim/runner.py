@@ -23,7 +23,7 @@ from graphsim.runtime.io.mcap_log import LogWriter
 from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.runtime.proto import pb
 from graphsim.tools.dataset.labeling import in_front_view
-from graphsim.tools.dataset.manifest import count_windows
+from graphsim.tools.dataset.manifest import label_counts
 from graphsim.tools.sim.config import STEP_LENGTH_S, LabelConfig, PerceptionConfig
 from graphsim.tools.sim.conventions import box_centre, yaw_from_compass
 from graphsim.tools.sim.labels import CrossingLabeler
@@ -261,7 +261,6 @@ class EgoRecorder:
         self._writer.write_labels(labels, self._timestamps_ns[-1])
         self._writer.close()
         ts = np.asarray(self._timestamps_ns, dtype=np.int64)
-        positive, negative = count_windows(ts, labels.pedestrians, self._presence, protocol)
         return LogSummary(
             file=self.path.name,
             ego_id=self.ego_track_id,
@@ -269,10 +268,7 @@ class EgoRecorder:
             start_ns=int(ts[0]),
             end_ns=int(ts[-1]),
             pedestrians=len(self._present),
-            labelled_pedestrians=len(labels.pedestrians),
-            crossing_pedestrians=sum(1 for p in labels.pedestrians if p.crossing),
-            positive_windows=positive,
-            negative_windows=negative,
+            **label_counts(ts, labels.pedestrians, self._presence, protocol),
         )
 
     def _presence(self, track_id: str) -> np.ndarray:

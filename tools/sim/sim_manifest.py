@@ -1,8 +1,10 @@
 """``manifest.json`` of a simulated dataset: files, seeds, per-log counts, split, generator version.
 
 Written with sorted keys and no wall-clock values, so the same arguments give the same bytes.
-The split rule, window counts, output-folder checks and the atomic write are shared with the
-converters (:mod:`graphsim.tools.dataset.manifest`).
+What is simulation's own lives here: scene records, layout families, SUMO provenance and the
+choice of split unit (scene, held-out family or log). The split rule, per-log counts and their
+totals, output-folder checks and the atomic write are shared with the converters
+(:mod:`graphsim.tools.dataset.manifest`).
 """
 
 from __future__ import annotations
@@ -13,20 +15,22 @@ from typing import Any
 from graphsim.runtime import __version__
 from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.preprocessing.protocol import ProtocolConfig
-from graphsim.tools.dataset.manifest import SPLITS, family_split, split_files
+from graphsim.tools.dataset.manifest import (
+    COUNT_KEYS,
+    family_split,
+    group_splits,
+    positive_window_rate,
+    split_files,
+    split_of_file,
+    summed_counts,
+)
 from graphsim.tools.sim.runner import RunResult, load_libsumo
 
 LOG_SUBDIR = "logs"
 # 2: "pedestrians" counts every pedestrian track, "labelled_pedestrians" the labelled ones (as the converters)
 MANIFEST_FORMAT = "graphsim-sim-manifest/2"
-COUNT_KEYS = (
-    "frames",
-    "pedestrians",
-    "labelled_pedestrians",
-    "crossing_pedestrians",
-    "positive_windows",
-    "negative_windows",
-)
+# per-scene run counts, summed into the manifest's totals beside the per-log COUNT_KEYS
+RUN_KEYS = ("collisions", "teleports", "discarded_short_logs")
 # bumped whenever the same arguments would produce different logs (2: layout families)
 SIM_GENERATOR_VERSION = 2
 
@@ -62,82 +66,61 @@ def sumo_version() -> str:
     return str(load_libsumo().getVersion()[1])
 
 
-def _scene_items(
-    scenes: list[SceneRecord],
-) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, int], list[str], dict[str, str]]:
-    """Per-scene manifest entries and the run's totals.
+def _scene_item(sc: SceneRecord) -> dict[str, Any]:
+    """The manifest entry of one scene, its logs' files relative to the dataset folder."""
+    logs = []
+    for log in sc.result.logs:
+        item = asdict(log)
+        item["file"] = f"{sc.log_subdir}/{log.file}" if sc.log_subdir else log.file
+        logs.append(item)
+    return {
+        "scene": sc.scene,
+        "split": sc.split,
+        "seed": sc.seed,
+        "sumo_seed": sc.sumo_seed,
+        "collisions": sc.result.collisions,
+        "teleports": sc.result.teleports,
+        "discarded_short_logs": sc.result.discarded_short_logs,
+        "logs": logs,
+        **({"layout": sc.layout} if sc.layout is not None else {}),
+        **({"map_geometry": sc.map_geometry} if sc.map_geometry is not None else {}),
+    }
 
-    Returns:
-        (scene entries, totals, summed map geometry, log files in order, scene split of each file
-        whose scene has one).
-    """
-    scene_items = []
-    totals = dict.fromkeys(
-        ("logs", "frames", "pedestrians", "labelled_pedestrians", "crossing_pedestrians", "positive_windows",
-         "negative_windows",
-         "collisions", "teleports", "discarded_short_logs"), 0,
-    )  # fmt: skip
+
+def _totals(scenes: list[SceneRecord], scene_items: list[dict[str, Any]]) -> dict[str, Any]:
+    """The run's totals: logs, per-log counts, run counts, positive-window rate, summed map geometry."""
+    totals: dict[str, Any] = summed_counts([log for item in scene_items for log in item["logs"]])
+    totals["logs"] = sum(len(item["logs"]) for item in scene_items)
+    totals.update(summed_counts(scene_items, RUN_KEYS))
+    totals["positive_window_rate"] = positive_window_rate(totals)
     geometry: dict[str, int] = {}
-    files: list[str] = []
-    by_file: dict[str, str] = {}
     for sc in scenes:
-        logs = []
-        for log in sc.result.logs:
-            item = asdict(log)
-            item["file"] = f"{sc.log_subdir}/{log.file}" if sc.log_subdir else log.file
-            logs.append(item)
-            files.append(item["file"])
-            if sc.split is not None:
-                by_file[item["file"]] = sc.split
-            for key in COUNT_KEYS:
-                totals[key] += item[key]
-        totals["logs"] += len(logs)
-        totals["collisions"] += sc.result.collisions
-        totals["teleports"] += sc.result.teleports
-        totals["discarded_short_logs"] += sc.result.discarded_short_logs
         for key, value in (sc.map_geometry or {}).items():
             geometry[key] = geometry.get(key, 0) + value
-        scene_items.append(
-            {
-                "scene": sc.scene,
-                "split": sc.split,
-                "seed": sc.seed,
-                "sumo_seed": sc.sumo_seed,
-                "collisions": sc.result.collisions,
-                "teleports": sc.result.teleports,
-                "discarded_short_logs": sc.result.discarded_short_logs,
-                "logs": logs,
-                **({"layout": sc.layout} if sc.layout is not None else {}),
-                **({"map_geometry": sc.map_geometry} if sc.map_geometry is not None else {}),
-            }
-        )
-    return scene_items, totals, geometry, files, by_file
+    totals["map_geometry"] = dict(sorted(geometry.items()))
+    return totals
 
 
 def _splits(
     scenes: list[SceneRecord],
     scene_items: list[dict[str, Any]],
-    files: list[str],
-    by_file: dict[str, str],
     config: Any,
     test_family: str,
     log_split: tuple[float, float, float] | None,
 ) -> dict[str, list[str]]:
     """The files of each split (by log, by held-out family or by scene); writes each entry's split."""
+    groups = [[log["file"] for log in item["logs"]] for item in scene_items]
     if log_split is not None:
-        splits = split_files(files, log_split)
-    elif test_family:
-        split_of_scene = family_split([sc.layout["family"] for sc in scenes], test_family, config.split)
-        splits = {
-            s: [log["file"] for item, ss in zip(scene_items, split_of_scene, strict=True) if ss == s
-                for log in item["logs"]]
-            for s in SPLITS
-        }  # fmt: skip
-        for item, ss in zip(scene_items, split_of_scene, strict=True):
-            item["split"] = ss
+        splits = split_files([f for files in groups for f in files], log_split)
     else:
-        splits = {s: [f for f in files if by_file[f] == s] for s in SPLITS}
-    split_of = {f: s for s, names in splits.items() for f in names}
+        if test_family:
+            split_of_scene = family_split([sc.layout["family"] for sc in scenes], test_family, config.split)
+            for item, ss in zip(scene_items, split_of_scene, strict=True):
+                item["split"] = ss
+        else:
+            split_of_scene = [sc.split for sc in scenes]
+        splits = group_splits(groups, split_of_scene)
+    split_of = split_of_file(splits)
     for item in scene_items:
         for log in item["logs"]:
             log["split"] = split_of[log["file"]]
@@ -145,7 +128,7 @@ def _splits(
 
 
 def _family_totals(scenes: list[SceneRecord], scene_items: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    """Scene, log and window counts per layout family (scenes without a layout left out)."""
+    """Scene, log and per-log counts and the positive-window rate per layout family (scenes without one left out)."""
     by_family: dict[str, dict[str, Any]] = {}
     for sc, item in zip(scenes, scene_items, strict=True):
         if sc.layout is None:
@@ -153,12 +136,10 @@ def _family_totals(scenes: list[SceneRecord], scene_items: list[dict[str, Any]])
         fam = by_family.setdefault(sc.layout["family"], dict.fromkeys(("scenes", "logs", *COUNT_KEYS), 0))
         fam["scenes"] += 1
         fam["logs"] += len(item["logs"])
-        for log in item["logs"]:
-            for key in COUNT_KEYS:
-                fam[key] += log[key]
+        for key, value in summed_counts(item["logs"]).items():
+            fam[key] += value
     for fam in by_family.values():
-        w = fam["positive_windows"] + fam["negative_windows"]
-        fam["positive_window_rate"] = round(fam["positive_windows"] / w, 4) if w else 0.0
+        fam["positive_window_rate"] = positive_window_rate(fam)
     return by_family
 
 
@@ -179,12 +160,10 @@ def build_manifest(
         log_split: Split the logs one by one with these (train, val, test) shares, in file
             order, instead of by scene (a bring-your-own scenario is a single scene).
     """
-    scene_items, totals, geometry, files, by_file = _scene_items(scenes)
+    scene_items = [_scene_item(sc) for sc in scenes]
     test_family = getattr(config, "test_family", "")
-    splits = _splits(scenes, scene_items, files, by_file, config, test_family, log_split)
-    windows = totals["positive_windows"] + totals["negative_windows"]
-    totals["positive_window_rate"] = round(totals["positive_windows"] / windows, 4) if windows else 0.0
-    totals["map_geometry"] = dict(sorted(geometry.items()))
+    splits = _splits(scenes, scene_items, config, test_family, log_split)
+    totals = _totals(scenes, scene_items)
     by_family = _family_totals(scenes, scene_items)
     return {
         "format": MANIFEST_FORMAT,
@@ -197,7 +176,7 @@ def build_manifest(
         "config": to_dict(config),
         "protocol": to_dict(protocol),
         "overrides": list(overrides or []),
-        "files": files,
+        "files": [log["file"] for item in scene_items for log in item["logs"]],
         "split_unit": "log" if log_split is not None else ("family" if test_family else "scene"),
         "test_family": test_family if log_split is None else "",
         "families": by_family,

@@ -13,11 +13,16 @@ from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.runtime.proto import pb
 from graphsim.tools.dataset.manifest import (
     count_windows,
+    group_splits,
+    label_counts,
+    positive_window_rate,
     prepare_output_dir,
     removing_new_logs_on_failure,
     split_files,
+    split_of_file,
     split_of_index,
     split_sizes,
+    summed_counts,
     write_manifest,
 )
 from graphsim.train.data.config import Split
@@ -70,6 +75,39 @@ def test_count_windows_follows_the_protocol():
     assert count_windows(ts, [crossing], present.__getitem__, ProtocolConfig()) == (6, 0)
     pos, neg = count_windows(ts, [crossing, walker, unseen], present.__getitem__, ProtocolConfig())
     assert (pos, neg) == (6, 3)  # walker windows end at frames 5, 7, 9 (11, 13, 15 touch the dropout)
+    counts = label_counts(ts, [crossing, walker, unseen], present.__getitem__, ProtocolConfig())
+    assert counts == {
+        "labelled_pedestrians": 3,
+        "crossing_pedestrians": 1,
+        "positive_windows": 6,
+        "negative_windows": 3,
+    }
+
+
+def test_group_splits_keeps_whole_groups_in_order_and_split_of_file_inverts_it():
+    groups = [["s0/a.mcap", "s0/b.mcap"], ["s1/a.mcap"], [], ["s3/a.mcap"]]
+    splits = group_splits(groups, ["train", "test", "val", "train"])
+    assert splits == {"train": ["s0/a.mcap", "s0/b.mcap", "s3/a.mcap"], "val": [], "test": ["s1/a.mcap"]}
+    assert split_of_file(splits) == {"s0/a.mcap": "train", "s0/b.mcap": "train", "s3/a.mcap": "train",
+                                     "s1/a.mcap": "test"}  # fmt: skip
+    with pytest.raises(ValueError):
+        group_splits(groups, ["train"])  # one split per group
+
+
+def test_summed_counts_and_positive_window_rate():
+    logs = [
+        {"frames": 10, "pedestrians": 2, "labelled_pedestrians": 2, "crossing_pedestrians": 1,
+         "positive_windows": 3, "negative_windows": 4, "objects": 7},
+        {"frames": 5, "pedestrians": 1, "labelled_pedestrians": 0, "crossing_pedestrians": 0,
+         "positive_windows": 0, "negative_windows": 2, "objects": 1},
+    ]  # fmt: skip
+    totals = summed_counts(logs)
+    assert list(totals) == ["frames", "pedestrians", "labelled_pedestrians", "crossing_pedestrians",
+                            "positive_windows", "negative_windows"]  # fmt: skip
+    assert totals["frames"] == 15 and totals["positive_windows"] == 3 and totals["negative_windows"] == 6
+    assert summed_counts(logs, ("objects",)) == {"objects": 8}
+    assert positive_window_rate(totals) == 0.3333  # 3 / 9, four places
+    assert positive_window_rate({"positive_windows": 0, "negative_windows": 0}) == 0.0
 
 
 def test_prepare_output_dir_refuses_a_dataset_unless_overwriting(tmp_path):
