@@ -7,9 +7,10 @@ removes what this run wrote, and the manifest comes last.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
@@ -30,6 +31,7 @@ from graphsim.tools.dataset.manifest import check_split_fractions, prepare_outpu
 
 # train / val / test shares of the logs in the manifest's "splits" (the simulator's default)
 DEFAULT_SPLIT = (0.7, 0.15, 0.15)
+T = TypeVar("T")
 
 
 def label_log(tracks: LogTracks, lane_map: pb.LaneMap, config: LabelConfig) -> list[pb.PedestrianLabel]:
@@ -50,6 +52,97 @@ def _labels(
         return pb.CrossingLabels(pedestrians=derived)
     ped_ids = tracks.pedestrians()[0]
     return pb.CrossingLabels(pedestrians=apply_file_labels(ped_ids, derived, file_labels, tracks.ego.timestamps_ns))
+
+
+@dataclass(frozen=True)
+class SourceLog:
+    """One scene / log as a converter reads it, before labelling.
+
+    Attributes:
+        name: File stem (scene name or log id).
+        source: Where it came from (scene token, log folder), for the manifest.
+        tracks: Ego and object boxes.
+        lane_map: The map (its ``frame_id`` is the tracks' frame).
+    """
+
+    name: str
+    source: str
+    tracks: LogTracks
+    lane_map: pb.LaneMap
+
+
+@dataclass(frozen=True)
+class Labelling:
+    """How a conversion labels its logs.
+
+    Attributes:
+        config: The derivation's parameters.
+        file_labels: Labels of a label file that override derived ones (``None``: derived only).
+        source: ``"derived"`` or the label file's path, for the logs and the manifest.
+    """
+
+    config: LabelConfig
+    file_labels: dict[str, FileLabel] | None = None
+    source: str = "derived"
+
+
+def _run_conversion(
+    dataset: str,
+    src: Path,
+    out_dir: Path,
+    items: Sequence[T],
+    read_one: Callable[[T], SourceLog],
+    *,
+    desc: str,
+    source_options: dict[str, Any],
+    labelling: Labelling,
+    protocol: ProtocolConfig,
+    split_fractions: tuple[float, float, float],
+    progress: bool,
+    overwrite: bool,
+) -> dict[str, Any]:
+    """What every converter does once its inputs are read and checked: label, write, manifest.
+
+    Args:
+        dataset: Converter name in the manifest and log metadata (``"nuscenes"``, ``"av2"``).
+        src: The source path given on the command line.
+        out_dir: The output folder (refused if it holds a dataset, unless ``overwrite``).
+        items: What ``read_one`` converts, one log each, in output order.
+        read_one: The converter's own part: one item -> its tracks and map.
+        desc: Progress bar label.
+        source_options: The converter's own manifest options (its config, table version, ...).
+        labelling: Label derivation and label file.
+        protocol: Window protocol of the counts.
+        split_fractions: (train, val, test) shares of the logs.
+        progress: Show a progress bar.
+        overwrite: Replace a dataset already in ``out_dir``.
+
+    Returns:
+        The manifest (also written to ``out_dir``, last).
+    """
+
+    def one(item: T) -> ConvertedLog:
+        log = read_one(item)
+        return ConvertedLog(
+            name=log.name,
+            source=log.source,
+            tracks=log.tracks,
+            lane_map=log.lane_map,
+            labels=_labels(log.tracks, log.lane_map, labelling.config, labelling.file_labels),
+            label_source=labelling.source,
+        )
+
+    prepare_output_dir(out_dir, out_dir, overwrite)
+    logs = convert_all(items, one, out_dir, protocol, _metadata(dataset), desc, progress)
+    options = {
+        **source_options,
+        "labels": to_dict(labelling.config),
+        "protocol": to_dict(protocol),
+        "split_fractions": list(split_fractions),
+    }
+    manifest = build_manifest(dataset, str(src), options, logs, split_fractions)
+    write_manifest(out_dir, manifest)
+    return manifest
 
 
 def find_version_dir(src: Path, version: str | None) -> Path:
@@ -104,9 +197,9 @@ def convert_nuscenes(
             path = src / "maps" / "expansion" / f"{location}.json"
             maps[location] = (path, read_map_expansion(path))
     file_labels = read_label_file(label_file) if label_file is not None else None
-    label_source = str(label_file) if label_file is not None else "derived"
+    labelling = Labelling(label_config, file_labels, str(label_file) if label_file is not None else "derived")
 
-    def one(scene: dict[str, Any]) -> ConvertedLog:
+    def read_one(scene: dict[str, Any]) -> SourceLog:
         tracks = scene_tracks(tables, scene, index, config)
         location = tables.tables["log"][scene["log_token"]]["location"]
         map_path, map_data = maps[location]
@@ -114,28 +207,14 @@ def convert_nuscenes(
         margin = config.map.crop_margin_m
         bbox = (xy[:, 0].min() - margin, xy[:, 1].min() - margin, xy[:, 0].max() + margin, xy[:, 1].max() + margin)
         lane_map = lane_map_from_expansion(map_data, map_path, location, config.map, bbox)
-        return ConvertedLog(
-            name=scene["name"],
-            source=f"scene {scene['token']}",
-            tracks=tracks,
-            lane_map=lane_map,
-            labels=_labels(tracks, lane_map, label_config, file_labels),
-            label_source=label_source,
-        )
+        return SourceLog(name=scene["name"], source=f"scene {scene['token']}", tracks=tracks, lane_map=lane_map)
 
-    prepare_output_dir(out_dir, out_dir, overwrite)
-    logs = convert_all(scenes, one, out_dir, protocol, _metadata("nuscenes"), "nuScenes scenes", progress)
-    options = {
-        "version": tables.root.name,
-        "nuscenes": to_dict(config),
-        "labels": to_dict(label_config),
-        "label_file": label_source,
-        "protocol": to_dict(protocol),
-        "split_fractions": list(split_fractions),
-    }
-    manifest = build_manifest("nuscenes", str(src), options, logs, split_fractions)
-    write_manifest(out_dir, manifest)
-    return manifest
+    options = {"version": tables.root.name, "nuscenes": to_dict(config), "label_file": labelling.source}
+    return _run_conversion(
+        "nuscenes", src, out_dir, scenes, read_one, desc="nuScenes scenes", source_options=options,
+        labelling=labelling, protocol=protocol, split_fractions=split_fractions, progress=progress,
+        overwrite=overwrite,
+    )  # fmt: skip
 
 
 def convert_av2(
@@ -158,26 +237,13 @@ def convert_av2(
     log_dirs = find_logs(src)
     map_files = {d: find_map_file(d) for d in log_dirs}
 
-    def one(log_dir: Path) -> ConvertedLog:
+    def read_one(log_dir: Path) -> SourceLog:
         tracks = log_tracks(log_dir, config)
         lane_map = read_av2_map(map_files[log_dir], config.map_resolution_m)
-        return ConvertedLog(
-            name=log_dir.name,
-            source=f"log {log_dir.name}",
-            tracks=tracks,
-            lane_map=lane_map,
-            labels=_labels(tracks, lane_map, label_config, None),
-            label_source="derived",
-        )
+        return SourceLog(name=log_dir.name, source=f"log {log_dir.name}", tracks=tracks, lane_map=lane_map)
 
-    prepare_output_dir(out_dir, out_dir, overwrite)
-    logs = convert_all(log_dirs, one, out_dir, protocol, _metadata("av2"), "AV2 logs", progress)
-    options = {
-        "av2": to_dict(config),
-        "labels": to_dict(label_config),
-        "protocol": to_dict(protocol),
-        "split_fractions": list(split_fractions),
-    }
-    manifest = build_manifest("av2", str(src), options, logs, split_fractions)
-    write_manifest(out_dir, manifest)
-    return manifest
+    return _run_conversion(
+        "av2", src, out_dir, log_dirs, read_one, desc="AV2 logs", source_options={"av2": to_dict(config)},
+        labelling=Labelling(label_config), protocol=protocol, split_fractions=split_fractions, progress=progress,
+        overwrite=overwrite,
+    )  # fmt: skip
