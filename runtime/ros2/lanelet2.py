@@ -25,6 +25,7 @@ origin (east, north in m: Lanelet2's ``LocalCartesianProjector``), ``Projection.
 from __future__ import annotations
 
 import enum
+import itertools
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -305,6 +306,113 @@ def _link(lane_map: pb.LaneMap, lanelets: Sequence[_Lanelet], tolerance_m: float
             lane_map.lanes[j].predecessors.append(a.id)
 
 
+def _lane_bounds_m(centerline_xy_m: np.ndarray, width_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) left and right bounds, m: the centreline offset by half the width along each vertex's normal.
+
+    A vertex's normal is that of its tangent: the mean direction of its two segments (the one
+    segment at either end), so the offset of a bend is the same on both sides.
+    """
+    d = np.diff(centerline_xy_m, axis=0)
+    d /= np.hypot(*d.T)[:, None]
+    t = np.concatenate([d[:1], d[:-1] + d[1:], d[-1:]]) if len(d) > 1 else np.concatenate([d, d])
+    t /= np.hypot(*t.T)[:, None]
+    normal = np.stack([-t[:, 1], t[:, 0]], axis=1) * (width_m / 2)
+    return centerline_xy_m + normal, centerline_xy_m - normal
+
+
+def _tagged(element: ET.Element, tags: dict[str, str]) -> ET.Element:
+    for k, v in tags.items():
+        ET.SubElement(element, "tag", k=k, v=v)
+    return element
+
+
+def _way_element(way_id: int, node_ids: Sequence[int], tags: dict[str, str]) -> ET.Element:
+    """``<way>``: its ``nd`` references in order, then its tags."""
+    w = ET.Element("way", id=str(way_id))
+    for n in node_ids:
+        ET.SubElement(w, "nd", ref=str(n))
+    return _tagged(w, tags)
+
+
+def _relation_element(relation_id: int, members: Sequence[tuple[str, int]], tags: dict[str, str]) -> ET.Element:
+    """``<relation>`` of (role, way id) members, then its tags."""
+    r = ET.Element("relation", id=str(relation_id))
+    for role, ref in members:
+        ET.SubElement(r, "member", type="way", ref=str(ref), role=role)
+    return _tagged(r, tags)
+
+
+def _node_element(node_id: int, x_m: float, y_m: float, lat_deg: float, lon_deg: float) -> ET.Element:
+    """``<node>`` with ``lat`` / ``lon`` to 12 places and exact ``local_x`` / ``local_y`` tags."""
+    n = ET.Element("node", id=str(node_id), lat=f"{lat_deg:.12f}", lon=f"{lon_deg:.12f}")
+    return _tagged(n, {"local_x": repr(float(x_m)), "local_y": repr(float(y_m))})
+
+
+class _OsmParts:
+    """Ids in the order the parts are made (nodes, ways and relations share one sequence from 1)."""
+
+    def __init__(self) -> None:
+        self._ids = itertools.count(1)
+        self.nodes: list[tuple[int, float, float]] = []
+        self.elements: list[ET.Element] = []  # ways and relations, in the order made
+        self._ends: dict[tuple[float, float], int] = {}
+
+    def node(self, x_m: float, y_m: float) -> int:
+        nid = next(self._ids)
+        self.nodes.append((nid, x_m, y_m))
+        return nid
+
+    def end_node(self, x_m: float, y_m: float) -> int:
+        """A bound's end node, shared by every bound that ends at the same point (to 1e-9 m): lanes join."""
+        key = (round(x_m, 9), round(y_m, 9))
+        if key not in self._ends:
+            self._ends[key] = self.node(x_m, y_m)
+        return self._ends[key]
+
+    def way(self, node_ids: Sequence[int], **tags: str) -> int:
+        wid = next(self._ids)
+        self.elements.append(_way_element(wid, node_ids, tags))
+        return wid
+
+    def relation(self, members: Sequence[tuple[str, int]], **tags: str) -> int:
+        rid = next(self._ids)
+        self.elements.append(_relation_element(rid, members, tags))
+        return rid
+
+
+def _add_lane(parts: _OsmParts, lane: pb.Lane) -> None:
+    sides = []
+    for pts in _lane_bounds_m(np.array([(p.x, p.y) for p in lane.centerline]), lane.width):
+        sides.append([parts.end_node(*pts[0]), *(parts.node(*p) for p in pts[1:-1]), parts.end_node(*pts[-1])])
+    left, right = parts.way(sides[0], type="line_thin"), parts.way(sides[1], type="line_thin")
+    parts.relation([("left", left), ("right", right)], type="lanelet", subtype="road", location="urban")
+
+
+def _add_crosswalk(parts: _OsmParts, crosswalk: pb.Polygon) -> None:
+    p = [(q.x, q.y) for q in crosswalk.points]
+    left = parts.way([parts.node(*p[0]), parts.node(*p[1])], type="line_thin")
+    right = parts.way([parts.node(*p[-1]), parts.node(*p[-2])], type="line_thin")
+    parts.relation([("left", left), ("right", right)], type="lanelet", subtype="crosswalk")
+
+
+def _add_area(parts: _OsmParts, area: pb.Polygon) -> None:
+    ring = [parts.node(q.x, q.y) for q in area.points]
+    parts.relation([("outer", parts.way([*ring, ring[0]]))], type="multipolygon", subtype="road")
+
+
+def _osm_document(parts: _OsmParts, origin: tuple[float, float] | None) -> ET.Element:
+    """``<osm>``: every node first (lat / lon 0 without ``origin``), then the ways and relations."""
+    if origin is not None:
+        lat, lon = _inverse_local_cartesian(np.array([(x, y) for _, x, y in parts.nodes]), origin)
+    else:
+        lat = lon = np.zeros(len(parts.nodes))
+    osm = ET.Element("osm", version="0.6", generator="graphsim")
+    for k, (nid, x, y) in enumerate(parts.nodes):
+        osm.append(_node_element(nid, x, y, lat[k], lon[k]))
+    osm.extend(parts.elements)
+    return osm
+
+
 def write_lanelet2(lane_map: pb.LaneMap, path: str | Path, origin: tuple[float, float] | None = None) -> Path:
     """Write a lane map as a Lanelet2 ``.osm`` map (the inverse of :func:`read_lanelet2` for maps of
     straight-offset bounds; for examples and tests).
@@ -316,79 +424,15 @@ def write_lanelet2(lane_map: pb.LaneMap, path: str | Path, origin: tuple[float, 
     they are the inverse of the tangent-plane projection (to 1e-9 degrees).
     """
     path = Path(path)
-    osm = ET.Element("osm", version="0.6", generator="graphsim")
-    ids = iter(range(1, 1 << 40))
-    nodes: list[tuple[int, float, float]] = []
-    lane_nodes: dict[str, tuple[list[int], list[int]]] = {}
-
-    def node(x: float, y: float) -> int:
-        nid = next(ids)
-        nodes.append((nid, x, y))
-        return nid
-
-    def way(node_ids: Sequence[int], **tags: str) -> int:
-        wid = next(ids)
-        w = ET.SubElement(osm, "way", id=str(wid))
-        for n in node_ids:
-            ET.SubElement(w, "nd", ref=str(n))
-        for k, v in tags.items():
-            ET.SubElement(w, "tag", k=k, v=v)
-        return wid
-
-    def relation(members: Sequence[tuple[str, int]], **tags: str) -> int:
-        rid = next(ids)
-        r = ET.SubElement(osm, "relation", id=str(rid))
-        for role, ref in members:
-            ET.SubElement(r, "member", type="way", ref=str(ref), role=role)
-        for k, v in tags.items():
-            ET.SubElement(r, "tag", k=k, v=v)
-        return rid
-
-    ends: dict[tuple[float, float], int] = {}
-
-    def shared(x: float, y: float) -> int:
-        key = (round(x, 9), round(y, 9))
-        if key not in ends:
-            ends[key] = node(x, y)
-        return ends[key]
-
+    parts = _OsmParts()
     for lane in lane_map.lanes:
-        c = np.array([(p.x, p.y) for p in lane.centerline])
-        d = np.diff(c, axis=0)
-        d /= np.hypot(*d.T)[:, None]
-        t = np.concatenate([d[:1], d[:-1] + d[1:], d[-1:]]) if len(d) > 1 else np.concatenate([d, d])
-        t /= np.hypot(*t.T)[:, None]
-        normal = np.stack([-t[:, 1], t[:, 0]], axis=1) * (lane.width / 2)
-        sides = []
-        for sign in (1, -1):
-            pts = c + sign * normal
-            sides.append([shared(*pts[0]), *(node(*p) for p in pts[1:-1]), shared(*pts[-1])])
-        lane_nodes[lane.id] = (sides[0], sides[1])
-        relation(
-            [("left", way(sides[0], type="line_thin")), ("right", way(sides[1], type="line_thin"))],
-            type="lanelet",
-            subtype="road",
-            location="urban",
-        )
+        _add_lane(parts, lane)
     for cw in lane_map.crosswalks:
-        p = [(q.x, q.y) for q in cw.points]
-        left = way([node(*p[0]), node(*p[1])], type="line_thin")
-        right = way([node(*p[-1]), node(*p[-2])], type="line_thin")
-        relation([("left", left), ("right", right)], type="lanelet", subtype="crosswalk")
+        _add_crosswalk(parts, cw)
     for area in lane_map.drivable_areas:
-        ring = [node(q.x, q.y) for q in area.points]
-        relation([("outer", way([*ring, ring[0]]))], type="multipolygon", subtype="road")
-    if origin is not None:
-        lat, lon = _inverse_local_cartesian(np.array([(x, y) for _, x, y in nodes]), origin)
-    else:
-        lat = lon = np.zeros(len(nodes))
-    for k, (nid, x, y) in enumerate(nodes):
-        n = ET.Element("node", id=str(nid), lat=f"{lat[k]:.12f}", lon=f"{lon[k]:.12f}")
-        ET.SubElement(n, "tag", k="local_x", v=repr(float(x)))
-        ET.SubElement(n, "tag", k="local_y", v=repr(float(y)))
-        osm.insert(k, n)
+        _add_area(parts, area)
     path.parent.mkdir(parents=True, exist_ok=True)
-    ET.ElementTree(osm).write(path, encoding="utf-8", xml_declaration=True)
+    ET.ElementTree(_osm_document(parts, origin)).write(path, encoding="utf-8", xml_declaration=True)
     return path
 
 

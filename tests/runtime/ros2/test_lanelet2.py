@@ -7,6 +7,7 @@ import pytest
 
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.io.mcap_log import read_map
+from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2.lanelet2 import MapOptions, Projection, local_cartesian, read_lanelet2, write_lanelet2
 from tests.runtime.ros2.test_annotate import DEMO
 
@@ -146,3 +147,64 @@ def test_bad_maps_name_the_element(tmp_path, text, match):
 def test_missing_file_is_an_input_error(tmp_path):
     with pytest.raises(GraphsimInputError, match="cannot open map"):
         read_lanelet2(tmp_path / "nope.osm")
+
+
+def _node_xml(nid: int, x: str, y: str) -> str:
+    zero = "0.000000000000"
+    return f'<node id="{nid}" lat="{zero}" lon="{zero}"><tag k="local_x" v="{x}" /><tag k="local_y" v="{y}" /></node>'
+
+
+def _way_xml(wid: int, refs: list[int], **tags: str) -> str:
+    nds = "".join(f'<nd ref="{r}" />' for r in refs)
+    return f'<way id="{wid}">{nds}' + "".join(f'<tag k="{k}" v="{v}" />' for k, v in tags.items()) + "</way>"
+
+
+def _relation_xml(rid: int, members: list[tuple[str, int]], **tags: str) -> str:
+    refs = "".join(f'<member type="way" ref="{ref}" role="{role}" />' for role, ref in members)
+    return f'<relation id="{rid}">{refs}' + "".join(f'<tag k="{k}" v="{v}" />' for k, v in tags.items()) + "</relation>"
+
+
+def test_written_osm_is_exactly_the_documented_layout(tmp_path):
+    """Two joined lanes, a crosswalk, an area: every id, node, reference and tag of the file, in order."""
+    lane_map = pb.LaneMap(
+        lanes=[
+            pb.Lane(id="a", centerline=[pb.Point2(x=0, y=0), pb.Point2(x=5, y=0), pb.Point2(x=10, y=0)], width=4),
+            pb.Lane(id="b", centerline=[pb.Point2(x=10, y=0), pb.Point2(x=20, y=0)], width=4),
+        ],
+        crosswalks=[
+            pb.Polygon(id="c", points=[pb.Point2(x=x, y=y) for x, y in ((12, -3), (12, 3), (14, 3), (14, -3))])
+        ],
+        drivable_areas=[pb.Polygon(id="d", points=[pb.Point2(x=x, y=y) for x, y in ((0, -5), (20, -5), (20, 5))])],
+    )
+    road = {"type": "lanelet", "subtype": "road", "location": "urban"}
+    line = {"type": "line_thin"}
+    # lane a: left bound nodes 1-3, right 4-6 (ends shared with b, which only adds its far ends 10, 11)
+    nodes = [(1, "0.0", "2.0"), (2, "5.0", "2.0"), (3, "10.0", "2.0"), (4, "0.0", "-2.0"), (5, "5.0", "-2.0")]
+    nodes += [(6, "10.0", "-2.0"), (10, "20.0", "2.0"), (11, "20.0", "-2.0")]
+    nodes += [(15, "12.0", "-3.0"), (16, "12.0", "3.0"), (18, "14.0", "-3.0"), (19, "14.0", "3.0")]
+    nodes += [(22, "0.0", "-5.0"), (23, "20.0", "-5.0"), (24, "20.0", "5.0")]
+    rest = [
+        _way_xml(7, [1, 2, 3], **line), _way_xml(8, [4, 5, 6], **line),
+        _relation_xml(9, [("left", 7), ("right", 8)], **road),
+        _way_xml(12, [3, 10], **line), _way_xml(13, [6, 11], **line),
+        _relation_xml(14, [("left", 12), ("right", 13)], **road),
+        _way_xml(17, [15, 16], **line), _way_xml(20, [18, 19], **line),
+        _relation_xml(21, [("left", 17), ("right", 20)], type="lanelet", subtype="crosswalk"),
+        _way_xml(25, [22, 23, 24, 22]), _relation_xml(26, [("outer", 25)], type="multipolygon", subtype="road"),
+    ]  # fmt: skip
+    expected = (
+        "<?xml version='1.0' encoding='utf-8'?>\n"
+        '<osm version="0.6" generator="graphsim">'
+        + "".join(_node_xml(*n) for n in sorted(nodes))
+        + "".join(rest)
+        + "</osm>"
+    )
+    path = write_lanelet2(lane_map, tmp_path / "nested" / "m.osm")
+    assert path.read_text(encoding="utf-8") == expected
+    # and it reads back as the same lanes, joined
+    back = read_lanelet2(path)
+    assert [[(p.x, p.y) for p in lane.centerline] for lane in back.lanes] == [
+        [(0, 0), (5, 0), (10, 0)],
+        [(10, 0), (20, 0)],
+    ]
+    assert list(back.lanes[0].successors) == [back.lanes[1].id]
