@@ -25,8 +25,7 @@ from torch import nn
 
 from graphsim.runtime.preprocessing.config import AdjacencyNorm, Clustering, EdgeWeights, NodeFeatures, PreprocessConfig
 from graphsim.train.models.config import ModelConfig
-from graphsim.train.models.graphsim import CrossingModel, dynamics_slice
-from graphsim.train.nn.normalization import DynamicsNormalizer
+from graphsim.train.models.graphsim import CrossingModel
 
 # Original SF-GRU modalities absent from BEV tracks (no camera images, no poses).
 SF_GRU_MISSING_MODALITIES = ("local_box", "local_context", "pose")
@@ -59,11 +58,8 @@ class SfGruModel(CrossingModel):
     """
 
     def __init__(self, config: ModelConfig) -> None:
-        super().__init__()
-        self.config = config
+        super().__init__(config)
         hidden = config.gru_hidden_size
-        self.ped_normalizer = DynamicsNormalizer()
-        self.ego_normalizer = DynamicsNormalizer()
         self.ped_gru = nn.GRU(len(config.ped_dynamics.columns), hidden, batch_first=True)
         self.ego_gru = nn.GRU(hidden + len(config.ego_dynamics.columns), hidden, batch_first=True)
         self.classifier = nn.Linear(hidden, 1)
@@ -78,8 +74,6 @@ class SfGruModel(CrossingModel):
     ) -> torch.Tensor:
         """Pre-sigmoid scores (P,); same arguments as :meth:`forward`."""
         del nodes, adjacency, node_mask  # SF-GRU sees no graph; the signature is shared by all models
-        ped = self.ped_normalizer(ped_dynamics)[..., dynamics_slice(self.config.ped_dynamics)]
-        ego = self.ego_normalizer(ego_dynamics)[..., dynamics_slice(self.config.ego_dynamics)]
-        ped_seq, _ = self.ped_gru(ped)
-        _, final = self.ego_gru(torch.cat([ped_seq, ego], dim=-1))
+        ped_seq, _ = self.ped_gru(self.ped_input(ped_dynamics))
+        _, final = self.ego_gru(torch.cat([ped_seq, self.ego_input(ego_dynamics)], dim=-1))
         return self.classifier(final[-1])[:, 0]

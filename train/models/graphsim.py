@@ -27,7 +27,29 @@ def dynamics_slice(features: DynamicsFeatures) -> slice:
 
 
 class CrossingModel(nn.Module):
-    """Base of every model: subclasses define :meth:`logits`; :meth:`forward` is its sigmoid."""
+    """Base of every model: subclasses define :meth:`logits`; :meth:`forward` is its sigmoid.
+
+    Every model has the two dynamics normalisers (fitted on the training data by
+    :func:`graphsim.train.models.registry.fit_input_normalization`) and reads the columns of the
+    dynamics its config selects through :meth:`ped_input` / :meth:`ego_input`.
+
+    Args:
+        config: Architecture (``ped_dynamics`` / ``ego_dynamics`` choose the columns).
+    """
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.ped_normalizer = DynamicsNormalizer()
+        self.ego_normalizer = DynamicsNormalizer()
+
+    def ped_input(self, ped_dynamics: torch.Tensor) -> torch.Tensor:
+        """(P, T, 4) target [x, y, vx, vy] -> (P, T, C) normalised columns of ``config.ped_dynamics``."""
+        return self.ped_normalizer(ped_dynamics)[..., dynamics_slice(self.config.ped_dynamics)]
+
+    def ego_input(self, ego_dynamics: torch.Tensor) -> torch.Tensor:
+        """(P, T, 4) ego [x, y, vx, vy] -> (P, T, C) normalised columns of ``config.ego_dynamics``."""
+        return self.ego_normalizer(ego_dynamics)[..., dynamics_slice(self.config.ego_dynamics)]
 
     def logits(
         self,
@@ -71,10 +93,7 @@ class GraphSimModel(CrossingModel):
     """
 
     def __init__(self, config: ModelConfig) -> None:
-        super().__init__()
-        self.config = config
-        self.ped_normalizer = DynamicsNormalizer()
-        self.ego_normalizer = DynamicsNormalizer()
+        super().__init__(config)
         self.gcn1 = StGcnBlock(
             config.num_node_features,
             config.gcn_hidden_channels,
@@ -131,10 +150,8 @@ class GraphSimModel(CrossingModel):
         """Pre-sigmoid scores (B,) for BCE-with-logits; arguments as in :meth:`forward`."""
         sequences = [self.graph_lstm(self.embed_target(nodes, adjacency, node_mask))[0]]
         if self.ped_lstm is not None:
-            ped = self.ped_normalizer(ped_dynamics)[..., dynamics_slice(self.config.ped_dynamics)]
-            sequences.append(self.ped_lstm(ped)[0])
+            sequences.append(self.ped_lstm(self.ped_input(ped_dynamics))[0])
         if self.ego_lstm is not None:
-            ego = self.ego_normalizer(ego_dynamics)[..., dynamics_slice(self.config.ego_dynamics)]
-            sequences.append(self.ego_lstm(ego)[0])
+            sequences.append(self.ego_lstm(self.ego_input(ego_dynamics))[0])
         summary = self.attention(torch.cat(sequences, dim=-1))
         return self.classifier(summary)[:, 0]
