@@ -11,12 +11,25 @@ import enum
 import json
 import types
 import typing
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, TypeVar
 
 from graphsim.runtime.common.errors import GraphsimInputError
 
 T = TypeVar("T")
+
+
+def check_at_least(config: object, names: Iterable[str], minimum: float, what: str) -> None:
+    """Raise unless every named field of ``config`` is >= ``minimum`` (a config's ``__post_init__`` check).
+
+    Raises:
+        GraphsimInputError: ``"{what} '{name}' must be >= {minimum}, got {value}"`` for the first field below it.
+    """
+    for name in names:
+        value = getattr(config, name)
+        if value < minimum:
+            raise GraphsimInputError(f"{what} '{name}' must be >= {minimum}, got {value}")
 
 
 def to_dict(obj: Any) -> Any:

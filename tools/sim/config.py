@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from graphsim.runtime.common.configio import check_at_least
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.tools.dataset.manifest import check_split_fractions
 from graphsim.tools.sim.families import DEFAULT_FAMILIES, FAMILY_NAMES
@@ -174,9 +175,8 @@ class DemandConfig:
     pedestrian_prefill_s: float = 40.0
 
     def __post_init__(self) -> None:
-        for name in ("car_rate_per_s", "bicycle_rate_per_s", "pedestrian_rate_per_s", "parked_per_edge"):
-            if getattr(self, name) < 0:
-                raise GraphsimInputError(f"sim config '{name}' must be >= 0, got {getattr(self, name)}")
+        rates = ("car_rate_per_s", "bicycle_rate_per_s", "pedestrian_rate_per_s", "parked_per_edge")
+        check_at_least(self, rates, 0, "sim config")
         for name in (
             "risky_fraction",
             "curb_stander_fraction",

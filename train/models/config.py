@@ -10,6 +10,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
+from graphsim.runtime.common.configio import check_at_least
 from graphsim.runtime.common.errors import GraphsimInputError
 
 
@@ -87,18 +88,16 @@ class ModelConfig:
     gru_hidden_size: int = 256
 
     def __post_init__(self) -> None:
-        sizes = {
-            "num_node_features": self.num_node_features,
-            "window_frames": self.window_frames,
-            "gcn_hidden_channels": self.gcn_hidden_channels,
-            "embedding_dim": self.embedding_dim,
-            "lstm_hidden_size": self.lstm_hidden_size,
-            "attention_dim": self.attention_dim,
-            "gru_hidden_size": self.gru_hidden_size,
-        }
-        for name, value in sizes.items():
-            if value < 1:
-                raise GraphsimInputError(f"model config '{name}' must be >= 1, got {value}")
+        sizes = (
+            "num_node_features",
+            "window_frames",
+            "gcn_hidden_channels",
+            "embedding_dim",
+            "lstm_hidden_size",
+            "attention_dim",
+            "gru_hidden_size",
+        )
+        check_at_least(self, sizes, 1, "model config")
         if self.temporal_kernel < 1 or self.temporal_kernel % 2 == 0:
             raise GraphsimInputError(f"model config 'temporal_kernel' must be odd and >= 1, got {self.temporal_kernel}")
         if not 0.0 <= self.dropout < 1.0:

@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from graphsim.runtime.common.configio import from_dict, load_config, to_dict, to_json
+from graphsim.runtime.common.configio import check_at_least, from_dict, load_config, to_dict, to_json
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import (
     ClassThresholds,
@@ -57,3 +57,13 @@ def test_load_config_names_the_file(tmp_path):
     path.write_text('{"unknown": 1}')
     with pytest.raises(GraphsimInputError, match=r"broken\.json"):
         load_config(PreprocessConfig, path)
+
+
+def test_check_at_least_names_the_first_field_below_the_minimum():
+    class Sizes:
+        a, b, c = 3, 0, -1
+
+    check_at_least(Sizes(), ("a",), 1, "demo config")
+    check_at_least(Sizes(), ("a", "b"), 0, "demo config")
+    with pytest.raises(GraphsimInputError, match=r"^demo config 'b' must be >= 1, got 0$"):
+        check_at_least(Sizes(), ("a", "b", "c"), 1, "demo config")

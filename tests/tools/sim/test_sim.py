@@ -30,7 +30,7 @@ from graphsim.runtime.lanes import LaneIndex
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
 from graphsim.runtime.proto import pb
 from graphsim.tools.dataset.labeling import derive_labels
-from graphsim.tools.sim.config import NetworkConfig, PerceptionConfig, SimConfig
+from graphsim.tools.sim.config import DemandConfig, NetworkConfig, PerceptionConfig, SimConfig
 from graphsim.tools.sim.conventions import box_centre, yaw_from_compass
 from graphsim.tools.sim.dataset import generate_benchmark
 from graphsim.tools.sim.mapexport import export_lane_map
@@ -206,6 +206,12 @@ def test_yaw_and_box_centre_conventions():
                                [0.0, math.pi / 2, -math.pi / 2, -math.pi, math.pi / 4], atol=1e-12)  # fmt: skip
     north = box_centre(np.array([[10.0, 20.0]]), np.array([math.pi / 2]), np.array([4.0]))
     np.testing.assert_allclose(north, [[10.0, 18.0]], atol=1e-12)
+
+
+def test_demand_config_rejects_a_negative_rate_by_name():
+    with pytest.raises(GraphsimInputError, match=r"^sim config 'parked_per_edge' must be >= 0, got -0.5$"):
+        DemandConfig(parked_per_edge=-0.5)
+    assert DemandConfig(car_rate_per_s=0.0).car_rate_per_s == 0.0  # no cars is allowed
 
 
 def test_exported_centrelines_follow_sumo_lane_shapes_and_direction(junction):

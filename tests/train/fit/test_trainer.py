@@ -32,7 +32,7 @@ def test_paper_config_is_the_papers():
     assert resolve_train_config("tuned") is TRAIN_CONFIGS["tuned"]
     with pytest.raises(GraphsimInputError, match="unknown train config"):
         resolve_train_config("fast")
-    with pytest.raises(GraphsimInputError):
+    with pytest.raises(GraphsimInputError, match=r"^train config 'batch_size' must be >= 1, got 0$"):
         TrainConfig(batch_size=0)
 
 

@@ -176,6 +176,8 @@ def test_model_config_roundtrip_and_validation():
         ModelConfig(kind=ModelKind.SF_GRU, ego_dynamics=D.NONE)
     with pytest.raises(GraphsimInputError, match="unknown config key"):
         from_dict(ModelConfig, {"lstm_size": 3})
+    with pytest.raises(GraphsimInputError, match=r"^model config 'attention_dim' must be >= 1, got 0$"):
+        ModelConfig(attention_dim=0)
 
 
 def test_model_config_for_matches_preprocessing():
