@@ -1,11 +1,12 @@
 """Digest of what graphsim writes for fixed inputs, to show a refactor changed no output byte.
 
-``python -m graphsim.tools.output_digest LOG.mcap... [--model default] [--stream]`` prints JSON:
-the sha256 of ``graphsim annotate``'s output for each log (with the Foxglove channel), and with
-``--stream`` the sha256 of the answers ``graphsim-stream`` publishes while ``graphsim replay``
+``python -m graphsim.tools.output_digest LOG.mcap... [--model default] [--stream] [--folder DIR]``
+prints JSON: the sha256 of ``graphsim annotate``'s output for each log (with the Foxglove channel),
+with ``--stream`` the sha256 of the answers ``graphsim-stream`` publishes while ``graphsim replay``
 plays each log over loopback zenoh (answer payloads in arrival order, which is frame order for
-one vehicle). Only the command lines are used, so the same script digests two checkouts of
-different layouts: run it in each and compare the JSON.
+one vehicle), and with ``--folder`` the sha256 of every file under a folder (what ``graphsim sim``
+or ``graphsim convert`` wrote). Only the command lines are used, so the same script digests two
+checkouts of different layouts: run it in each and compare the JSON.
 """
 
 from __future__ import annotations
@@ -30,6 +31,11 @@ BIN = Path(sys.executable).parent
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def folder_digest(folder: Path) -> dict[str, str]:
+    """sha256 of every file under ``folder``, by its path relative to it (sorted)."""
+    return {p.relative_to(folder).as_posix(): _sha256(p) for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def _cli(*args: str) -> list[str]:
@@ -101,10 +107,18 @@ def stream_digest(log: Path, model: str, timeout_s: float = 120.0) -> dict[str, 
 def main(argv: Sequence[str] | None = None) -> int:
     """Print the digest JSON of the given logs."""
     parser = argparse.ArgumentParser(prog="python -m graphsim.tools.output_digest", description=__doc__)
-    parser.add_argument("logs", nargs="+", type=Path, metavar="LOG.mcap")
+    parser.add_argument("logs", nargs="*", type=Path, metavar="LOG.mcap")
     parser.add_argument("--model", action="append", default=None, help="shipped model or .onnx (repeatable)")
     parser.add_argument("--stream", action="store_true", help="also digest the stream's answers to a replay")
+    parser.add_argument(
+        "--folder", type=Path, action="append", default=[], help="digest every file under this folder (repeatable)"
+    )
     args = parser.parse_args(argv)
+    if not args.logs and not args.folder:
+        parser.error("give LOG.mcap files, --folder DIR, or both")
+    missing = [str(f) for f in args.folder if not f.is_dir()]
+    if missing:
+        parser.error(f"--folder: not a folder: {', '.join(missing)}")
     os.environ.setdefault("ORT_DISABLE_TELEMETRY", "1")
     models = args.model or ["default", "default-int8"]
     report: dict[str, Any] = {}
@@ -116,6 +130,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if args.stream:
                     entry[f"stream:{model}"] = stream_digest(log, model)
             report[str(log)] = entry
+    for folder in args.folder:
+        report[f"folder:{folder}"] = folder_digest(folder)
     print(json.dumps(report, indent=1, sort_keys=True))
     return 0
 
