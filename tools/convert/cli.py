@@ -12,7 +12,7 @@ from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.tools.convert.av2 import Av2Config
 from graphsim.tools.convert.categories import ClutterPolicy
 from graphsim.tools.convert.nuscenes import NuScenesConfig
-from graphsim.tools.convert.pipeline import DEFAULT_SPLIT, convert_av2, convert_nuscenes
+from graphsim.tools.convert.pipeline import DEFAULT_SPLIT, ConvertOutput, convert_av2, convert_nuscenes
 from graphsim.tools.dataset.labeling import LabelConfig
 
 
@@ -59,33 +59,21 @@ def run(args: argparse.Namespace) -> int:
     """Run the conversion and print the manifest totals as JSON."""
     label_config = load_config(LabelConfig, args.label_config) if args.label_config else LabelConfig()
     clutter = ClutterPolicy(args.clutter)
-    progress = not args.no_progress
     split = (args.split[0], args.split[1], args.split[2])
-    if args.dataset == "nuscenes":
+    nuscenes = args.dataset == "nuscenes"
+    # the source config is checked before the split fractions (the order of errors a user sees)
+    source_config = (
+        NuScenesConfig(clutter=clutter, max_gap_samples=args.max_gap_samples)
+        if nuscenes
+        else Av2Config(clutter=clutter)
+    )
+    output = ConvertOutput(args.out, label_config, ProtocolConfig(), split, not args.no_progress, args.overwrite)
+    if nuscenes:
         manifest = convert_nuscenes(
-            args.src,
-            args.out,
-            NuScenesConfig(clutter=clutter, max_gap_samples=args.max_gap_samples),
-            label_config,
-            ProtocolConfig(),
-            version=args.version,
-            scene_names=args.scenes,
-            label_file=args.labels,
-            split_fractions=split,
-            progress=progress,
-            overwrite=args.overwrite,
+            args.src, source_config, output, version=args.version, scene_names=args.scenes, label_file=args.labels
         )
     else:
-        manifest = convert_av2(
-            args.src,
-            args.out,
-            Av2Config(clutter=clutter),
-            label_config,
-            ProtocolConfig(),
-            split,
-            progress,
-            args.overwrite,
-        )
+        manifest = convert_av2(args.src, source_config, output)
     for note in manifest["notes"]:
         print(f"graphsim convert: note: {note}", file=sys.stderr)
     print(json.dumps(manifest["totals"]))

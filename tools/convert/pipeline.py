@@ -72,53 +72,64 @@ class SourceLog:
 
 
 @dataclass(frozen=True)
-class Labelling:
-    """How a conversion labels its logs.
+class ConvertOutput:
+    """Where and how every converter writes: the output folder, labels, counts and splits.
 
     Attributes:
-        config: The derivation's parameters.
-        file_labels: Labels of a label file that override derived ones (``None``: derived only).
-        source: ``"derived"`` or the label file's path, for the logs and the manifest.
+        out_dir: Folder of the ``.mcap`` logs and ``manifest.json``.
+        label_config: The label derivation's parameters.
+        protocol: Window protocol of the manifest's counts.
+        split_fractions: (train, val, test) shares of whole logs, assigned in file-name order.
+        progress: Show a progress bar.
+        overwrite: Replace a dataset already in ``out_dir`` instead of refusing.
+
+    Raises:
+        GraphsimInputError: The split fractions are not three shares >= 0 summing to 1 (checked
+            here, before any input is read).
     """
 
-    config: LabelConfig
-    file_labels: dict[str, FileLabel] | None = None
-    source: str = "derived"
+    out_dir: Path
+    label_config: LabelConfig
+    protocol: ProtocolConfig
+    split_fractions: tuple[float, float, float] = DEFAULT_SPLIT
+    progress: bool = True
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        check_split_fractions(self.split_fractions)
 
 
 def _run_conversion(
     dataset: str,
     src: Path,
-    out_dir: Path,
     items: Sequence[T],
     read_one: Callable[[T], SourceLog],
+    output: ConvertOutput,
     *,
     desc: str,
     source_options: dict[str, Any],
-    labelling: Labelling,
-    protocol: ProtocolConfig,
-    split_fractions: tuple[float, float, float],
-    progress: bool,
-    overwrite: bool,
+    file_labels: dict[str, FileLabel] | None = None,
+    label_source: str = "derived",
 ) -> dict[str, Any]:
     """What every converter does once its inputs are read and checked: label, write, manifest.
 
     Args:
         dataset: Converter name in the manifest and log metadata (``"nuscenes"``, ``"av2"``).
         src: The source path given on the command line.
-        out_dir: The output folder (refused if it holds a dataset, unless ``overwrite``).
         items: What ``read_one`` converts, one log each, in output order.
         read_one: The converter's own part: one item -> its tracks and map.
+        output: Output folder, labels, protocol and splits.
         desc: Progress bar label.
         source_options: The converter's own manifest options (its config, table version, ...).
-        labelling: Label derivation and label file.
-        protocol: Window protocol of the counts.
-        split_fractions: (train, val, test) shares of the logs.
-        progress: Show a progress bar.
-        overwrite: Replace a dataset already in ``out_dir``.
+        file_labels: Labels of a label file that override derived ones (``None``: derived only).
+        label_source: ``"derived"`` or the label file's path, for the logs and the manifest.
 
     Returns:
-        The manifest (also written to ``out_dir``, last).
+        The manifest (also written to ``output.out_dir``, last).
+
+    Raises:
+        GraphsimInputError: ``out_dir`` already holds a dataset and ``overwrite`` is false, or an
+            item fails to convert (the logs this run wrote are removed).
     """
 
     def one(item: T) -> ConvertedLog:
@@ -128,19 +139,20 @@ def _run_conversion(
             source=log.source,
             tracks=log.tracks,
             lane_map=log.lane_map,
-            labels=_labels(log.tracks, log.lane_map, labelling.config, labelling.file_labels),
-            label_source=labelling.source,
+            labels=_labels(log.tracks, log.lane_map, output.label_config, file_labels),
+            label_source=label_source,
         )
 
-    prepare_output_dir(out_dir, out_dir, overwrite)
-    logs = convert_all(items, one, out_dir, protocol, _metadata(dataset), desc, progress)
+    out_dir = output.out_dir
+    prepare_output_dir(out_dir, out_dir, output.overwrite)
+    logs = convert_all(items, one, out_dir, output.protocol, _metadata(dataset), desc, output.progress)
     options = {
         **source_options,
-        "labels": to_dict(labelling.config),
-        "protocol": to_dict(protocol),
-        "split_fractions": list(split_fractions),
+        "labels": to_dict(output.label_config),
+        "protocol": to_dict(output.protocol),
+        "split_fractions": list(output.split_fractions),
     }
-    manifest = build_manifest(dataset, str(src), options, logs, split_fractions)
+    manifest = build_manifest(dataset, str(src), options, logs, output.split_fractions)
     write_manifest(out_dir, manifest)
     return manifest
 
@@ -163,24 +175,18 @@ def _metadata(dataset: str) -> dict[str, str]:
 
 def convert_nuscenes(
     src: Path,
-    out_dir: Path,
     config: NuScenesConfig,
-    label_config: LabelConfig,
-    protocol: ProtocolConfig,
+    output: ConvertOutput,
     version: str | None = None,
     scene_names: Sequence[str] | None = None,
     label_file: Path | None = None,
-    split_fractions: tuple[float, float, float] = DEFAULT_SPLIT,
-    progress: bool = True,
-    overwrite: bool = False,
 ) -> dict[str, Any]:
-    """Convert nuScenes scenes (all, or the named ones) to ``out_dir``; returns the manifest.
+    """Convert nuScenes scenes (all, or the named ones) to ``output.out_dir``; returns the manifest.
 
     Raises:
         GraphsimInputError: Bad input (named file and record), or ``out_dir`` already holds a
             dataset and ``overwrite`` is false.
     """
-    check_split_fractions(split_fractions)
     tables = load_tables(find_version_dir(src, version))
     scenes = sorted(tables.tables["scene"].values(), key=lambda s: s["name"])
     if scene_names:
@@ -197,7 +203,7 @@ def convert_nuscenes(
             path = src / "maps" / "expansion" / f"{location}.json"
             maps[location] = (path, read_map_expansion(path))
     file_labels = read_label_file(label_file) if label_file is not None else None
-    labelling = Labelling(label_config, file_labels, str(label_file) if label_file is not None else "derived")
+    label_source = str(label_file) if label_file is not None else "derived"
 
     def read_one(scene: dict[str, Any]) -> SourceLog:
         tracks = scene_tracks(tables, scene, index, config)
@@ -209,31 +215,20 @@ def convert_nuscenes(
         lane_map = lane_map_from_expansion(map_data, map_path, location, config.map, bbox)
         return SourceLog(name=scene["name"], source=f"scene {scene['token']}", tracks=tracks, lane_map=lane_map)
 
-    options = {"version": tables.root.name, "nuscenes": to_dict(config), "label_file": labelling.source}
+    options = {"version": tables.root.name, "nuscenes": to_dict(config), "label_file": label_source}
     return _run_conversion(
-        "nuscenes", src, out_dir, scenes, read_one, desc="nuScenes scenes", source_options=options,
-        labelling=labelling, protocol=protocol, split_fractions=split_fractions, progress=progress,
-        overwrite=overwrite,
+        "nuscenes", src, scenes, read_one, output, desc="nuScenes scenes", source_options=options,
+        file_labels=file_labels, label_source=label_source,
     )  # fmt: skip
 
 
-def convert_av2(
-    src: Path,
-    out_dir: Path,
-    config: Av2Config,
-    label_config: LabelConfig,
-    protocol: ProtocolConfig,
-    split_fractions: tuple[float, float, float] = DEFAULT_SPLIT,
-    progress: bool = True,
-    overwrite: bool = False,
-) -> dict[str, Any]:
+def convert_av2(src: Path, config: Av2Config, output: ConvertOutput) -> dict[str, Any]:
     """Convert one Argoverse 2 log folder, or every log folder under ``src``; returns the manifest.
 
     Raises:
         GraphsimInputError: Bad input (named file and record), or ``out_dir`` already holds a
             dataset and ``overwrite`` is false.
     """
-    check_split_fractions(split_fractions)
     log_dirs = find_logs(src)
     map_files = {d: find_map_file(d) for d in log_dirs}
 
@@ -243,7 +238,5 @@ def convert_av2(
         return SourceLog(name=log_dir.name, source=f"log {log_dir.name}", tracks=tracks, lane_map=lane_map)
 
     return _run_conversion(
-        "av2", src, out_dir, log_dirs, read_one, desc="AV2 logs", source_options={"av2": to_dict(config)},
-        labelling=Labelling(label_config), protocol=protocol, split_fractions=split_fractions, progress=progress,
-        overwrite=overwrite,
-    )  # fmt: skip
+        "av2", src, log_dirs, read_one, output, desc="AV2 logs", source_options={"av2": to_dict(config)}
+    )

@@ -10,13 +10,15 @@ from graphsim.runtime.io.mcap_log import TOPIC_LABELS, TOPIC_MAP, TOPIC_TRACKS, 
 from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.runtime.preprocessing.tracks import Category, frame_from_proto
 from graphsim.runtime.proto import pb
+from graphsim.tools.convert.categories import ClutterPolicy
 from graphsim.tools.convert.labelfile import read_label_file
 from graphsim.tools.convert.nuscenes import NuScenesConfig, index_scenes, scene_tracks
 from graphsim.tools.convert.nuscenes_map import MapConfig, lane_map_from_expansion, read_map_expansion
 from graphsim.tools.convert.nuscenes_tables import load_tables
 from graphsim.tools.convert.output import ConvertedLog, convert_all
-from graphsim.tools.convert.pipeline import label_log
+from graphsim.tools.convert.pipeline import ConvertOutput, convert_nuscenes, label_log
 from graphsim.tools.dataset.labeling import LabelConfig
+from graphsim.tools.output_digest import folder_digest
 from graphsim.train.data.config import Split
 from tests.tools.dataset.test_manifest import assert_trainer_reads_manifest
 
@@ -165,6 +167,28 @@ def test_bad_split_fails_before_writing(tmp_path, capsys):
     assert _convert(tmp_path / "src", tmp_path / "out", "--split", "0.5", "0.5", "0.5") == 2
     assert "sum to 1" in capsys.readouterr().err
     assert _outputs(tmp_path / "out") == []
+
+
+def test_same_inputs_give_the_same_bytes_through_the_cli_the_library_and_overwrite(tmp_path):
+    """Every output file (logs and manifest.json) has the same sha256 whichever way the same conversion runs."""
+    src = tmp_path / "src"
+    fx.write_release(src)
+    args = ("--split", "0", "0.5", "0.5", "--clutter", "drop")
+    assert _convert(src, tmp_path / "cli", *args) == 0
+    assert _convert(src, tmp_path / "cli", *args, "--overwrite") == 0
+    output = ConvertOutput(tmp_path / "lib", LabelConfig(), ProtocolConfig(), (0.0, 0.5, 0.5), progress=False)
+    convert_nuscenes(src, NuScenesConfig(clutter=ClutterPolicy.DROP), output)
+    digest = folder_digest(tmp_path / "cli")
+    assert sorted(digest) == ["manifest.json", "scene-0001.mcap"]
+    assert folder_digest(tmp_path / "lib") == digest
+    # a different option is a different output: the digest sees it
+    assert _convert(src, tmp_path / "other") == 0
+    assert folder_digest(tmp_path / "other")["manifest.json"] != digest["manifest.json"]
+
+
+def test_convert_output_checks_the_split_before_any_input_is_read(tmp_path):
+    with pytest.raises(GraphsimInputError, match=r"split fractions \(0.5, 0.5, 0.5\) must be three shares"):
+        ConvertOutput(tmp_path, LabelConfig(), ProtocolConfig(), (0.5, 0.5, 0.5))
 
 
 def test_failed_run_removes_logs_it_wrote(tmp_path):
