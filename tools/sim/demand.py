@@ -89,6 +89,17 @@ def _pick_far(rng: np.random.Generator, net: SumoNet, edges: list[str], origin: 
     return best
 
 
+def _trip_ends(rng: np.random.Generator, net: SumoNet, edges: list[str], min_m: float) -> tuple[str, str]:
+    """A random origin edge and a destination at least ``min_m`` from it (see :func:`_pick_far`)."""
+    origin = edges[int(rng.integers(len(edges)))]
+    return origin, _pick_far(rng, net, edges, origin, min_m)
+
+
+def _first_half_time_s(rng: np.random.Generator, end_s: float) -> float:
+    """A departure time in the first half of the run, s, to 0.1 s."""
+    return round(float(rng.uniform(0.0, end_s / 2)), 1)
+
+
 def _times(rng: np.random.Generator, rate_per_s: float, end_s: float) -> np.ndarray:
     n = int(rng.poisson(rate_per_s * end_s))
     return np.sort(np.round(rng.uniform(0.0, end_s, size=n), 1))
@@ -98,8 +109,7 @@ def _vehicles(rng: np.random.Generator, net: SumoNet, cfg: DemandConfig, end_s: 
     roads = _road_edges(net)
     out = []
     for k, t in enumerate(_times(rng, cfg.car_rate_per_s, end_s)):
-        origin = roads[int(rng.integers(len(roads)))]
-        dest = _pick_far(rng, net, roads, origin, 200.0)
+        origin, dest = _trip_ends(rng, net, roads, 200.0)
         vtype = "van" if rng.random() < 0.1 else "car"
         out.append(
             Departure(
@@ -110,9 +120,8 @@ def _vehicles(rng: np.random.Generator, net: SumoNet, cfg: DemandConfig, end_s: 
             )
         )
     for k in range(cfg.bus_count):
-        t = round(float(rng.uniform(0.0, end_s / 2)), 1)
-        origin = roads[int(rng.integers(len(roads)))]
-        dest = _pick_far(rng, net, roads, origin, 200.0)
+        t = _first_half_time_s(rng, end_s)
+        origin, dest = _trip_ends(rng, net, roads, 200.0)
         stops = "".join(
             f'<stop lane="{_first_road_lane(net, e)}" endPos="{0.6 * net.lanes[_first_road_lane(net, e)].length_m:.1f}"'
             f' duration="20"/>'
@@ -127,9 +136,8 @@ def _vehicles(rng: np.random.Generator, net: SumoNet, cfg: DemandConfig, end_s: 
             )
         )
     for k in range(cfg.stopped_vehicle_count):
-        t = round(float(rng.uniform(0.0, end_s / 2)), 1)
-        origin = roads[int(rng.integers(len(roads)))]
-        dest = _pick_far(rng, net, roads, origin, 150.0)
+        t = _first_half_time_s(rng, end_s)
+        origin, dest = _trip_ends(rng, net, roads, 150.0)
         lane = _first_road_lane(net, origin)
         duration = float(rng.uniform(*cfg.stop_duration_s))
         out.append(
@@ -146,8 +154,7 @@ def _vehicles(rng: np.random.Generator, net: SumoNet, cfg: DemandConfig, end_s: 
         or roads
     )
     for k, t in enumerate(_times(rng, cfg.bicycle_rate_per_s, end_s)):
-        origin = bike_roads[int(rng.integers(len(bike_roads)))]
-        dest = _pick_far(rng, net, bike_roads, origin, 150.0)
+        origin, dest = _trip_ends(rng, net, bike_roads, 150.0)
         out.append(
             Departure(
                 t,
