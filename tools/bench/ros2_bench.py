@@ -50,7 +50,7 @@ from graphsim.runtime.ros2.options import TOPIC_AUTOWARE_KINEMATIC_STATE, TOPIC_
 from graphsim.runtime.ros2.rmw_zenoh import topic_key
 from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
-from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency, stop_stream
+from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency, stop_stream, wait_for_answers
 
 
 def _pct(samples_ms: Sequence[float]) -> dict[str, float]:
@@ -159,16 +159,6 @@ def _send_paced(
         tracks_pub.put(tracks)
 
 
-def _wait_answered(sent: dict[int, int], received: dict[int, int], lock: threading.Lock, timeout_s: float) -> None:
-    """Wait until every sent frame is answered, or ``timeout_s`` has passed."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        with lock:
-            if len(received) >= len(sent):
-                break
-        time.sleep(0.01)
-
-
 def bench_ros2_stream(
     rate_hz: float = 10.0,
     duration_s: float = 60.0,
@@ -217,7 +207,7 @@ def bench_ros2_stream(
             wait_for_subscriber(tracks_pub, 10.0)
             time.sleep(0.5)
             _send_paced(ros, [f.timestamp_ns for f in scene], rate_hz, odom_pub, tracks_pub, sent, lock)
-            _wait_answered(sent, received, lock, 5.0)
+            wait_for_answers(sent, received, lock, 5.0)
             server = query_status(session, "graphsim-bench/status") or {}
             sub.undeclare()
         finally:

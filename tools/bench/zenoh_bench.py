@@ -23,7 +23,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Sequence, Sized
 from pathlib import Path
 from typing import Any
 
@@ -205,17 +205,19 @@ def _send_frames(
     return send_late_ms
 
 
-def _wait_for_answers(
-    sent_ns: dict[tuple[str, int], int],
-    received_ns: dict[tuple[str, int], int],
-    lock: threading.Lock,
-    answer_timeout_s: float,
-) -> None:
-    """Wait until every sent frame is answered, or ``answer_timeout_s`` has passed."""
+def wait_for_answers(sent: Sized, received: Sized, lock: threading.Lock, answer_timeout_s: float) -> None:
+    """Wait until every sent frame is answered, or ``answer_timeout_s`` has passed.
+
+    Args:
+        sent: Frames sent so far (keyed by frame), filled by the publisher.
+        received: Frames answered so far, filled by the answer callback under ``lock``.
+        lock: Guards ``received``.
+        answer_timeout_s: Longest wait, s.
+    """
     wait_deadline = time.monotonic() + answer_timeout_s
     while time.monotonic() < wait_deadline:
         with lock:
-            if len(received_ns) >= len(sent_ns):
+            if len(received) >= len(sent):
                 break
         time.sleep(0.01)
 
@@ -262,7 +264,7 @@ def _run_publisher(
         ]
         timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
         send_late_ms = _send_frames(names, publishers, scenes, timestamps, num_frames, rate_hz, sent_ns, lock)
-        _wait_for_answers(sent_ns, received_ns, lock, answer_timeout_s)
+        wait_for_answers(sent_ns, received_ns, lock, answer_timeout_s)
         server = query_status(session, f"{prefix}/{STATUS}") or {}
         subscriber.undeclare()
     finally:
