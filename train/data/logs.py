@@ -110,10 +110,11 @@ def load_log(path: Path, data_dir: Path) -> LogData:
 def read_manifest_splits(data_dir: Path, test_family: str = "") -> dict[str, Split] | None:
     """Per-log splits from ``data_dir/manifest.json``, or ``None`` without a manifest.
 
-    The manifest (written by ``graphsim sim``, ``tools/sim/sim_manifest.py``) has a field
-    ``"splits"`` mapping ``train`` / ``val`` / ``test`` to lists of log paths relative to the
-    data folder. With ``test_family``, the splits are derived from its scenes' layout families
-    instead (:func:`graphsim.tools.dataset.manifest.manifest_family_splits`).
+    The manifest (written by ``graphsim sim`` and ``graphsim convert``, see
+    :mod:`graphsim.tools.dataset.manifest`) has a field ``"splits"`` mapping ``train`` / ``val`` /
+    ``test`` to lists of log paths relative to the data folder. With ``test_family``, the splits
+    are derived from its scenes' layout families instead
+    (:func:`graphsim.tools.dataset.manifest.manifest_family_splits`).
 
     Raises:
         GraphsimInputError: The manifest is malformed, names an unknown split or lists a log twice,
