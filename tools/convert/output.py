@@ -24,22 +24,31 @@ T = TypeVar("T")
 
 
 @dataclass(frozen=True)
-class ConvertedLog:
-    """One log ready to write.
+class SourceLog:
+    """One scene / log as a converter reads it, before labelling.
 
     Attributes:
         name: File stem (scene name or log id).
         source: Where it came from (scene token, log folder), for the manifest.
         tracks: Ego and object boxes.
         lane_map: The map (its ``frame_id`` is the tracks' frame).
-        labels: One label per labelled pedestrian.
-        label_source: ``"derived"`` or the label file's path.
     """
 
     name: str
     source: str
     tracks: LogTracks
     lane_map: pb.LaneMap
+
+
+@dataclass(frozen=True)
+class ConvertedLog(SourceLog):
+    """One log ready to write: a :class:`SourceLog` with its labels.
+
+    Attributes:
+        labels: One label per labelled pedestrian.
+        label_source: ``"derived"`` or the label file's path.
+    """
+
     labels: pb.CrossingLabels
     label_source: str
 

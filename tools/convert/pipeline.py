@@ -25,7 +25,7 @@ from graphsim.tools.convert.logdata import LogTracks
 from graphsim.tools.convert.nuscenes import NuScenesConfig, index_scenes, scene_tracks
 from graphsim.tools.convert.nuscenes_map import lane_map_from_expansion, read_map_expansion
 from graphsim.tools.convert.nuscenes_tables import load_tables
-from graphsim.tools.convert.output import ConvertedLog, convert_all
+from graphsim.tools.convert.output import ConvertedLog, SourceLog, convert_all
 from graphsim.tools.dataset.labeling import LabelConfig, derive_labels
 from graphsim.tools.dataset.manifest import check_split_fractions, prepare_output_dir, write_manifest
 
@@ -52,23 +52,6 @@ def _labels(
         return pb.CrossingLabels(pedestrians=derived)
     ped_ids = tracks.pedestrians()[0]
     return pb.CrossingLabels(pedestrians=apply_file_labels(ped_ids, derived, file_labels, tracks.ego.timestamps_ns))
-
-
-@dataclass(frozen=True)
-class SourceLog:
-    """One scene / log as a converter reads it, before labelling.
-
-    Attributes:
-        name: File stem (scene name or log id).
-        source: Where it came from (scene token, log folder), for the manifest.
-        tracks: Ego and object boxes.
-        lane_map: The map (its ``frame_id`` is the tracks' frame).
-    """
-
-    name: str
-    source: str
-    tracks: LogTracks
-    lane_map: pb.LaneMap
 
 
 @dataclass(frozen=True)
@@ -134,14 +117,8 @@ def _run_conversion(
 
     def one(item: T) -> ConvertedLog:
         log = read_one(item)
-        return ConvertedLog(
-            name=log.name,
-            source=log.source,
-            tracks=log.tracks,
-            lane_map=log.lane_map,
-            labels=_labels(log.tracks, log.lane_map, output.label_config, file_labels),
-            label_source=label_source,
-        )
+        labels = _labels(log.tracks, log.lane_map, output.label_config, file_labels)
+        return ConvertedLog(log.name, log.source, log.tracks, log.lane_map, labels, label_source)
 
     out_dir = output.out_dir
     prepare_output_dir(out_dir, out_dir, output.overwrite)
