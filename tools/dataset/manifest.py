@@ -10,7 +10,8 @@ folder) sees the same layout whichever tool made the data:
   their totals with the positive-window rate,
 * folder hygiene: a folder that already holds a dataset is refused unless overwriting, a
   failed run removes the logs it wrote, and the manifest is written last and atomically, so
-  a manifest only ever describes a complete folder.
+  a manifest only ever describes a complete folder,
+* reading a manifest's splits back, checked (:func:`read_splits`, what the trainer uses).
 """
 
 from __future__ import annotations
@@ -171,13 +172,13 @@ def split_of_file(splits: dict[str, list[str]]) -> dict[str, str]:
     return {f: s for s, names in splits.items() for f in names}
 
 
-def count_windows(
+def label_counts(
     timestamps_ns: np.ndarray,
-    labels: Iterable[pb.PedestrianLabel],
+    labels: Sequence[pb.PedestrianLabel],
     presence: Callable[[str], np.ndarray],
     protocol: ProtocolConfig,
-) -> tuple[int, int]:
-    """Positive and negative windows of one log under the protocol (the trainer samples the same ones).
+) -> dict[str, int]:
+    """The label and window counts of one log under the protocol (the trainer samples the same windows).
 
     Args:
         timestamps_ns: (F,) int64 frame times of the log, ns.
@@ -186,7 +187,8 @@ def count_windows(
         protocol: Window protocol.
 
     Returns:
-        ``(positive, negative)`` window counts.
+        ``labelled_pedestrians``, ``crossing_pedestrians``, ``positive_windows`` (windows of
+        crossing pedestrians) and ``negative_windows`` (of the others).
     """
     positive = negative = 0
     for label in labels:
@@ -195,20 +197,6 @@ def count_windows(
             positive += len(windows)
         else:
             negative += len(windows)
-    return positive, negative
-
-
-def label_counts(
-    timestamps_ns: np.ndarray,
-    labels: Sequence[pb.PedestrianLabel],
-    presence: Callable[[str], np.ndarray],
-    protocol: ProtocolConfig,
-) -> dict[str, int]:
-    """The label and window counts of one log (``labelled_pedestrians`` ... ``negative_windows``).
-
-    Args: as :func:`count_windows`.
-    """
-    positive, negative = count_windows(timestamps_ns, labels, presence, protocol)
     return {
         "labelled_pedestrians": len(labels),
         "crossing_pedestrians": sum(1 for label in labels if label.crossing),
@@ -281,3 +269,42 @@ def write_manifest(out_dir: Path, manifest: dict[str, Any]) -> Path:
     tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     os.replace(tmp, path)
     return path
+
+
+def read_splits(data_dir: Path, test_family: str = "") -> dict[str, str] | None:
+    """Log file (relative to ``data_dir``) -> ``"train"`` / ``"val"`` / ``"test"`` from its manifest.
+
+    The manifest's ``splits``, or with ``test_family`` the leave-one-family-out split of its scenes
+    (:func:`manifest_family_splits`).
+
+    Returns:
+        ``None`` when ``data_dir`` has no manifest.
+
+    Raises:
+        GraphsimInputError: Naming the manifest: unreadable JSON, ``splits`` missing or not lists
+            of file names, an unknown split, a log listed twice, or (``test_family``) no scene of
+            that family.
+    """
+    path = data_dir / MANIFEST_NAME
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise GraphsimInputError(f"{path}: not readable JSON: {exc}") from exc
+    splits = data.get("splits") if isinstance(data, dict) else None
+    if test_family:
+        splits = manifest_family_splits(data, test_family, str(path))
+    if not isinstance(splits, dict):
+        raise GraphsimInputError(f"{path}: field 'splits' must map train/val/test to lists of log files")
+    out: dict[str, str] = {}
+    for name, files in splits.items():
+        if name not in SPLITS:
+            raise GraphsimInputError(f"{path}: field 'splits' has unknown split '{name}' (train/val/test)")
+        if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+            raise GraphsimInputError(f"{path}: field 'splits.{name}' must be a list of file names")
+        for f in files:
+            if f in out:
+                raise GraphsimInputError(f"{path}: log '{f}' is listed in two splits")
+            out[f] = name
+    return out

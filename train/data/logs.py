@@ -5,7 +5,6 @@ finding and reading them (:func:`discover_logs`, :func:`load_log`), the manifest
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,9 +16,8 @@ from graphsim.runtime.io.mcap_log import iter_tracks, read_labels, read_map
 from graphsim.runtime.preprocessing.rigid import RigidMotion, move_frame, move_lane_map
 from graphsim.runtime.preprocessing.tracks import Frame, frame_from_proto
 from graphsim.runtime.proto import pb
+from graphsim.tools.dataset.manifest import read_splits
 from graphsim.train.data.config import Split
-
-MANIFEST_NAME = "manifest.json"
 
 
 @dataclass(frozen=True)
@@ -110,43 +108,17 @@ def load_log(path: Path, data_dir: Path) -> LogData:
 def read_manifest_splits(data_dir: Path, test_family: str = "") -> dict[str, Split] | None:
     """Per-log splits from ``data_dir/manifest.json``, or ``None`` without a manifest.
 
-    The manifest (written by ``graphsim sim`` and ``graphsim convert``, see
-    :mod:`graphsim.tools.dataset.manifest`) has a field ``"splits"`` mapping ``train`` / ``val`` /
-    ``test`` to lists of log paths relative to the data folder. With ``test_family``, the splits
-    are derived from its scenes' layout families instead
-    (:func:`graphsim.tools.dataset.manifest.manifest_family_splits`).
+    The manifest (written by ``graphsim sim`` and ``graphsim convert``) is read and checked by
+    :func:`graphsim.tools.dataset.manifest.read_splits`: its ``"splits"`` (train / val / test ->
+    log paths relative to the data folder), or with ``test_family`` the split derived from its
+    scenes' layout families.
 
     Raises:
         GraphsimInputError: The manifest is malformed, names an unknown split or lists a log twice,
             or (``test_family``) has no scene of that family.
     """
-    path = data_dir / MANIFEST_NAME
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise GraphsimInputError(f"{path}: not readable JSON: {exc}") from exc
-    splits = data.get("splits") if isinstance(data, dict) else None
-    if test_family:
-        from graphsim.tools.dataset.manifest import manifest_family_splits
-
-        splits = manifest_family_splits(data, test_family, str(path))
-    if not isinstance(splits, dict):
-        raise GraphsimInputError(f"{path}: field 'splits' must map train/val/test to lists of log files")
-    out: dict[str, Split] = {}
-    for name, files in splits.items():
-        try:
-            split = Split(name)
-        except ValueError:
-            raise GraphsimInputError(f"{path}: field 'splits' has unknown split '{name}' (train/val/test)") from None
-        if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
-            raise GraphsimInputError(f"{path}: field 'splits.{name}' must be a list of file names")
-        for f in files:
-            if f in out:
-                raise GraphsimInputError(f"{path}: log '{f}' is listed in two splits")
-            out[f] = split
-    return out
+    splits = read_splits(data_dir, test_family)
+    return None if splits is None else {f: Split(s) for f, s in splits.items()}
 
 
 def split_pedestrians(pedestrians: Sequence[tuple[str, bool]], train_fraction: float, seed: int) -> dict[str, Split]:

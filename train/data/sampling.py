@@ -29,9 +29,9 @@ from graphsim.runtime.preprocessing.preprocessor import (
 from graphsim.runtime.preprocessing.protocol import WindowSpec, sample_windows
 from graphsim.runtime.preprocessing.tracks import Window, window_from_frames
 from graphsim.runtime.proto import pb
+from graphsim.tools.dataset.manifest import MANIFEST_NAME
 from graphsim.train.data.config import DataConfig, Split
 from graphsim.train.data.logs import (
-    MANIFEST_NAME,
     LogData,
     split_pedestrians,
 )

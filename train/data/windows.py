@@ -49,9 +49,9 @@ from graphsim.runtime.inference.batching import concat_inputs
 from graphsim.runtime.preprocessing.config import FeatureScales, NodeFeatures, PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, GraphInputs
 from graphsim.runtime.preprocessing.rigid import RigidMotion
+from graphsim.tools.dataset.manifest import MANIFEST_NAME
 from graphsim.train.data.config import DataConfig, ScaleStatistic, Split
 from graphsim.train.data.logs import (
-    MANIFEST_NAME,
     LogData,
     discover_logs,
     load_log,

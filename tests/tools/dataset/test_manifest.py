@@ -12,11 +12,11 @@ from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.runtime.proto import pb
 from graphsim.tools.dataset.manifest import (
-    count_windows,
     group_splits,
     label_counts,
     positive_window_rate,
     prepare_output_dir,
+    read_splits,
     removing_new_logs_on_failure,
     split_files,
     split_of_file,
@@ -62,7 +62,7 @@ def test_split_files_keeps_the_given_order_and_rejects_bad_shares():
         split_sizes(3, (1.2, -0.1, -0.1))
 
 
-def test_count_windows_follows_the_protocol():
+def test_label_counts_follow_the_protocol():
     ts = np.arange(1, 41, dtype=np.int64) * 100_000_000  # 40 frames at 10 Hz
     crossing = pb.PedestrianLabel(
         track_id="a", crossing=True, crossing_start_ns=int(ts[30]), crossing_end_ns=int(ts[35])
@@ -72,10 +72,10 @@ def test_count_windows_follows_the_protocol():
     present = {"a": np.ones(40, dtype=bool), "b": np.ones(40, dtype=bool), "c": np.ones(40, dtype=bool)}
     present["b"][10:13] = False  # a dropout removes the windows that span it
     # tte 20, 18, ..., 10 frames: 6 windows per pedestrian with an event
-    assert count_windows(ts, [crossing], present.__getitem__, ProtocolConfig()) == (6, 0)
-    pos, neg = count_windows(ts, [crossing, walker, unseen], present.__getitem__, ProtocolConfig())
-    assert (pos, neg) == (6, 3)  # walker windows end at frames 5, 7, 9 (11, 13, 15 touch the dropout)
+    counts = label_counts(ts, [crossing], present.__getitem__, ProtocolConfig())
+    assert (counts["positive_windows"], counts["negative_windows"]) == (6, 0)
     counts = label_counts(ts, [crossing, walker, unseen], present.__getitem__, ProtocolConfig())
+    # walker windows end at frames 5, 7, 9 (11, 13, 15 touch the dropout)
     assert counts == {
         "labelled_pedestrians": 3,
         "crossing_pedestrians": 1,
@@ -136,6 +136,31 @@ def test_manifest_is_written_atomically_with_sorted_keys(tmp_path):
     path = write_manifest(tmp_path, {"b": 1, "a": [2]})
     assert path.read_text() == json.dumps({"a": [2], "b": 1}, indent=2) + "\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["manifest.json"]
+
+
+def test_read_splits_checks_the_manifest_and_names_it(tmp_path):
+    assert read_splits(tmp_path) is None  # no manifest
+    write_manifest(tmp_path, {"splits": {"train": ["a.mcap", "b.mcap"], "test": ["c.mcap"]}})
+    assert read_splits(tmp_path) == {"a.mcap": "train", "b.mcap": "train", "c.mcap": "test"}
+    manifest = str(tmp_path / "manifest.json")
+    bad = [
+        ({"splits": {"train": ["a.mcap"], "holdout": ["b.mcap"]}}, "field 'splits' has unknown split 'holdout'"),
+        ({"splits": {"train": "a.mcap"}}, "field 'splits.train' must be a list of file names"),
+        ({"splits": {"train": ["a.mcap"], "val": ["a.mcap"]}}, "log 'a.mcap' is listed in two splits"),
+        ({"files": []}, "field 'splits' must map train/val/test to lists of log files"),
+        ([1, 2], "field 'splits' must map train/val/test"),
+    ]
+    for doc, message in bad:
+        write_manifest(tmp_path, doc)
+        with pytest.raises(GraphsimInputError) as info:
+            read_splits(tmp_path)
+        assert str(info.value).startswith(f"{manifest}: ") and message in str(info.value)
+    (tmp_path / "manifest.json").write_text("{not json")
+    with pytest.raises(GraphsimInputError, match=r"manifest\.json: not readable JSON"):
+        read_splits(tmp_path)
+    # the trainer's reader gives the same splits, typed
+    write_manifest(tmp_path, {"splits": {"val": ["v.mcap"]}})
+    assert read_manifest_splits(tmp_path) == {"v.mcap": Split.VAL}
 
 
 def assert_trainer_reads_manifest(data_dir: Path) -> dict[str, Split]:
