@@ -18,6 +18,7 @@ import numpy as np
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 from graphsim.tools.convert.jsonfile import read_json
+from graphsim.tools.convert.lanemap import add_lane, add_polygon
 
 
 def find_map_file(log_dir: Path) -> Path:
@@ -96,11 +97,9 @@ def read_av2_map(map_file: Path, resolution_m: float = 0.5) -> pb.LaneMap:
         if left.shape[0] < 2 or right.shape[0] < 2:
             raise GraphsimInputError(f"{where}: lane boundaries need at least 2 points")
         line, width = centerline_from_boundaries(left, right, resolution_m)
-        lane = lane_map.lanes.add(id=str(key), width=width)
-        for x, y in line:
-            lane.centerline.add(x=float(x), y=float(y))
-        lane.successors.extend(str(s) for s in seg.get("successors") or [] if str(s) in lane_ids)
-        lane.predecessors.extend(str(p) for p in seg.get("predecessors") or [] if str(p) in lane_ids)
+        successors = [str(s) for s in seg.get("successors") or [] if str(s) in lane_ids]
+        predecessors = [str(p) for p in seg.get("predecessors") or [] if str(p) in lane_ids]
+        add_lane(lane_map, str(key), line, width, successors, predecessors)
     for key, area in data["drivable_areas"].items():
         where = f"{map_file}: drivable_areas '{key}' field 'area_boundary'"
         ring = _points(area.get("area_boundary") if isinstance(area, dict) else None, where)
@@ -108,7 +107,7 @@ def read_av2_map(map_file: Path, resolution_m: float = 0.5) -> pb.LaneMap:
             ring = ring[:-1]
         if ring.shape[0] < 3:
             raise GraphsimInputError(f"{where}: fewer than 3 points")
-        _add_polygon(lane_map.drivable_areas, str(key), ring)
+        add_polygon(lane_map.drivable_areas, str(key), ring)
     for key, crossing in data["pedestrian_crossings"].items():
         where = f"{map_file}: pedestrian_crossings '{key}'"
         if not isinstance(crossing, dict):
@@ -117,11 +116,5 @@ def read_av2_map(map_file: Path, resolution_m: float = 0.5) -> pb.LaneMap:
         e2 = _points(crossing.get("edge2"), f"{where} field 'edge2'")
         if e1.shape[0] != 2 or e2.shape[0] != 2:
             raise GraphsimInputError(f"{where}: edge1 and edge2 must have 2 points each")
-        _add_polygon(lane_map.crosswalks, str(key), np.array([e1[0], e1[1], e2[1], e2[0]]))
+        add_polygon(lane_map.crosswalks, str(key), np.array([e1[0], e1[1], e2[1], e2[0]]))
     return lane_map
-
-
-def _add_polygon(container: Any, polygon_id: str, ring: np.ndarray) -> None:
-    poly = container.add(id=polygon_id)
-    for x, y in ring:
-        poly.points.add(x=float(x), y=float(y))

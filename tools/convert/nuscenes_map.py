@@ -21,6 +21,7 @@ import numpy as np
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 from graphsim.tools.convert.jsonfile import read_json
+from graphsim.tools.convert.lanemap import add_lane, add_polygon
 
 REQUIRED_LAYERS = (
     "node",
@@ -193,12 +194,10 @@ def _add_lanes(lane_map: pb.LaneMap, kept: list[tuple[str, np.ndarray, float]], 
     """Add the kept lanes, linked to the kept ones among their successors and predecessors."""
     kept_ids = {token for token, _, _ in kept}
     for token, line, width in kept:
-        lane = lane_map.lanes.add(id=token, width=width)
-        for x, y in line:
-            lane.centerline.add(x=float(x), y=float(y))
         links = connectivity.get(token, {"incoming": [], "outgoing": []})
-        lane.successors.extend(t for t in links.get("outgoing", []) if t in kept_ids)
-        lane.predecessors.extend(t for t in links.get("incoming", []) if t in kept_ids)
+        successors = [t for t in links.get("outgoing", []) if t in kept_ids]
+        predecessors = [t for t in links.get("incoming", []) if t in kept_ids]
+        add_lane(lane_map, token, line, width, successors, predecessors)
 
 
 def _add_areas(
@@ -212,11 +211,11 @@ def _add_areas(
         for i, polygon_token in enumerate(record.get("polygon_tokens", [])):
             arr = ring(polygon_token, f"drivable_area '{record.get('token')}'")
             if _bbox_near(arr, crop_bbox):
-                _add_polygon(lane_map.drivable_areas, f"{record.get('token')}:{i}", arr)
+                add_polygon(lane_map.drivable_areas, f"{record.get('token')}:{i}", arr)
     for record in data["ped_crossing"]:
         arr = ring(record.get("polygon_token"), f"ped_crossing '{record.get('token')}'")
         if _bbox_near(arr, crop_bbox):
-            _add_polygon(lane_map.crosswalks, record["token"], arr)
+            add_polygon(lane_map.crosswalks, record["token"], arr)
 
 
 def lane_map_from_expansion(
@@ -253,9 +252,3 @@ def lane_map_from_expansion(
     _add_lanes(lane_map, _kept_lanes(data, arclines, ring, path, config, crop_bbox), connectivity)
     _add_areas(lane_map, data, ring, crop_bbox)
     return lane_map
-
-
-def _add_polygon(container: Any, polygon_id: str, ring: np.ndarray) -> None:
-    poly = container.add(id=polygon_id)
-    for x, y in ring:
-        poly.points.add(x=float(x), y=float(y))
