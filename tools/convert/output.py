@@ -18,28 +18,37 @@ from graphsim.runtime.io.mcap_log import LogWriter
 from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.runtime.proto import pb
 from graphsim.tools.convert.logdata import LogTracks
-from graphsim.tools.dataset.manifest import count_windows, removing_new_logs_on_failure
+from graphsim.tools.dataset.manifest import label_counts, removing_new_logs_on_failure
 
 T = TypeVar("T")
 
 
 @dataclass(frozen=True)
-class ConvertedLog:
-    """One log ready to write.
+class SourceLog:
+    """One scene / log as a converter reads it, before labelling.
 
     Attributes:
         name: File stem (scene name or log id).
         source: Where it came from (scene token, log folder), for the manifest.
         tracks: Ego and object boxes.
         lane_map: The map (its ``frame_id`` is the tracks' frame).
-        labels: One label per labelled pedestrian.
-        label_source: ``"derived"`` or the label file's path.
     """
 
     name: str
     source: str
     tracks: LogTracks
     lane_map: pb.LaneMap
+
+
+@dataclass(frozen=True)
+class ConvertedLog(SourceLog):
+    """One log ready to write: a :class:`SourceLog` with its labels.
+
+    Attributes:
+        labels: One label per labelled pedestrian.
+        label_source: ``"derived"`` or the label file's path.
+    """
+
     labels: pb.CrossingLabels
     label_source: str
 
@@ -59,15 +68,11 @@ def log_counts(log: ConvertedLog, protocol: ProtocolConfig) -> dict[str, int]:
     ids, present, _ = log.tracks.pedestrians()
     row = {track_id: i for i, track_id in enumerate(ids)}
     timestamps = log.tracks.ego.timestamps_ns
-    positive, negative = count_windows(timestamps, log.labels.pedestrians, lambda tid: present[row[tid]], protocol)
     return {
         "frames": int(timestamps.size),
         "objects": len(log.tracks.objects.track_ids),
         "pedestrians": len(ids),
-        "labelled_pedestrians": len(log.labels.pedestrians),
-        "crossing_pedestrians": sum(label.crossing for label in log.labels.pedestrians),
-        "positive_windows": positive,
-        "negative_windows": negative,
+        **label_counts(timestamps, log.labels.pedestrians, lambda tid: present[row[tid]], protocol),
         "lanes": len(log.lane_map.lanes),
         "crosswalks": len(log.lane_map.crosswalks),
         "drivable_areas": len(log.lane_map.drivable_areas),

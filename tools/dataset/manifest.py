@@ -4,11 +4,14 @@ One implementation of what both tools share, so the trainer (``graphsim.train.da
 reads the manifest's ``splits``: ``train`` / ``val`` / ``test`` -> log paths relative to the
 folder) sees the same layout whichever tool made the data:
 
-* the split rule (whole scenes or logs, in order, to train / val / test),
-* the per-log window counts under the paper's protocol,
+* the split rule (whole scenes or logs, in order, to train / val / test) and the split of each
+  log file it implies,
+* the per-log counts (frames, pedestrians, labels, windows under the paper's protocol) and
+  their totals with the positive-window rate,
 * folder hygiene: a folder that already holds a dataset is refused unless overwriting, a
   failed run removes the logs it wrote, and the manifest is written last and atomically, so
-  a manifest only ever describes a complete folder.
+  a manifest only ever describes a complete folder,
+* reading a manifest's splits back, checked (:func:`read_splits`, what the trainer uses).
 """
 
 from __future__ import annotations
@@ -29,6 +32,15 @@ from graphsim.runtime.proto import pb
 
 MANIFEST_NAME = "manifest.json"
 SPLITS = ("train", "val", "test")
+# the per-log counts every dataset manifest gives (a tool may add its own, e.g. the converters' objects)
+COUNT_KEYS = (
+    "frames",
+    "pedestrians",
+    "labelled_pedestrians",
+    "crossing_pedestrians",
+    "positive_windows",
+    "negative_windows",
+)
 
 
 def check_split_fractions(fractions: Sequence[float], what: str = "split fractions") -> None:
@@ -139,19 +151,34 @@ def manifest_family_splits(manifest: Any, test_family: str, where: str) -> dict[
         split = family_split(families, test_family, fractions)
     except GraphsimInputError as exc:
         raise GraphsimInputError(f"{where}: {exc}") from None
+    return group_splits(files, split)
+
+
+def group_splits(groups: Sequence[Sequence[str]], split_of_group: Sequence[str]) -> dict[str, list[str]]:
+    """Log files of whole groups (scenes) to the split of their group, in group then file order.
+
+    Args:
+        groups: Per group, its log files.
+        split_of_group: Per group, ``"train"``, ``"val"`` or ``"test"``.
+    """
     out: dict[str, list[str]] = {s: [] for s in SPLITS}
-    for s, names in zip(split, files, strict=True):
+    for s, names in zip(split_of_group, groups, strict=True):
         out[s].extend(names)
     return out
 
 
-def count_windows(
+def split_of_file(splits: dict[str, list[str]]) -> dict[str, str]:
+    """Log file -> its split, from a manifest's ``splits``."""
+    return {f: s for s, names in splits.items() for f in names}
+
+
+def label_counts(
     timestamps_ns: np.ndarray,
-    labels: Iterable[pb.PedestrianLabel],
+    labels: Sequence[pb.PedestrianLabel],
     presence: Callable[[str], np.ndarray],
     protocol: ProtocolConfig,
-) -> tuple[int, int]:
-    """Positive and negative windows of one log under the protocol (the trainer samples the same ones).
+) -> dict[str, int]:
+    """The label and window counts of one log under the protocol (the trainer samples the same windows).
 
     Args:
         timestamps_ns: (F,) int64 frame times of the log, ns.
@@ -160,7 +187,8 @@ def count_windows(
         protocol: Window protocol.
 
     Returns:
-        ``(positive, negative)`` window counts.
+        ``labelled_pedestrians``, ``crossing_pedestrians``, ``positive_windows`` (windows of
+        crossing pedestrians) and ``negative_windows`` (of the others).
     """
     positive = negative = 0
     for label in labels:
@@ -169,7 +197,27 @@ def count_windows(
             positive += len(windows)
         else:
             negative += len(windows)
-    return positive, negative
+    return {
+        "labelled_pedestrians": len(labels),
+        "crossing_pedestrians": sum(1 for label in labels if label.crossing),
+        "positive_windows": positive,
+        "negative_windows": negative,
+    }
+
+
+def summed_counts(entries: Iterable[dict[str, Any]], keys: Sequence[str] = COUNT_KEYS) -> dict[str, int]:
+    """Per key of ``keys`` (in that order), its sum over the entries (per-log manifest items)."""
+    totals = dict.fromkeys(keys, 0)
+    for entry in entries:
+        for key in keys:
+            totals[key] += int(entry[key])
+    return totals
+
+
+def positive_window_rate(counts: dict[str, Any]) -> float:
+    """Share of positive windows in counts with ``positive_windows`` / ``negative_windows``, to 4 places (0 if none)."""
+    windows = counts["positive_windows"] + counts["negative_windows"]
+    return round(counts["positive_windows"] / windows, 4) if windows else 0.0
 
 
 def _existing_logs(log_dir: Path) -> list[Path]:
@@ -221,3 +269,42 @@ def write_manifest(out_dir: Path, manifest: dict[str, Any]) -> Path:
     tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     os.replace(tmp, path)
     return path
+
+
+def read_splits(data_dir: Path, test_family: str = "") -> dict[str, str] | None:
+    """Log file (relative to ``data_dir``) -> ``"train"`` / ``"val"`` / ``"test"`` from its manifest.
+
+    The manifest's ``splits``, or with ``test_family`` the leave-one-family-out split of its scenes
+    (:func:`manifest_family_splits`).
+
+    Returns:
+        ``None`` when ``data_dir`` has no manifest.
+
+    Raises:
+        GraphsimInputError: Naming the manifest: unreadable JSON, ``splits`` missing or not lists
+            of file names, an unknown split, a log listed twice, or (``test_family``) no scene of
+            that family.
+    """
+    path = data_dir / MANIFEST_NAME
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise GraphsimInputError(f"{path}: not readable JSON: {exc}") from exc
+    splits = data.get("splits") if isinstance(data, dict) else None
+    if test_family:
+        splits = manifest_family_splits(data, test_family, str(path))
+    if not isinstance(splits, dict):
+        raise GraphsimInputError(f"{path}: field 'splits' must map train/val/test to lists of log files")
+    out: dict[str, str] = {}
+    for name, files in splits.items():
+        if name not in SPLITS:
+            raise GraphsimInputError(f"{path}: field 'splits' has unknown split '{name}' (train/val/test)")
+        if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+            raise GraphsimInputError(f"{path}: field 'splits.{name}' must be a list of file names")
+        for f in files:
+            if f in out:
+                raise GraphsimInputError(f"{path}: log '{f}' is listed in two splits")
+            out[f] = name
+    return out
