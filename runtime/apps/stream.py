@@ -17,14 +17,15 @@ so with two subscribers a vehicle's map could overtake, or fall behind, the fram
 after it; one subscriber keeps each link's order. The callback only checks the payload size
 and hands the raw bytes to :meth:`StreamServer.offer` (the transport-agnostic entry of the
 core), which puts them on the vehicle's own queue (:mod:`graphsim.runtime.apps.stream_queues`).
-A single worker thread serves rounds: every vehicle with something waiting, in turn. Each
+A worker thread serves rounds: every vehicle with something waiting, in turn. Each
 vehicle's maps and frames are applied in arrival order, every accepted frame feeds its
 history, and only its newest is answered (older ones count as ``stale``), unless it is older
 than ``max_answer_age_ms`` (``expired``). So inference never blocks zenoh, per-vehicle order
 is kept, one vehicle's burst costs the others at most one round, and a worker that falls
 behind answers fresh frames and counts the rest instead of building a queue seconds deep.
-One worker is deliberate: the deployment target is one core per stream; ``intra_op_threads``
-parallelises inside inference.
+With ``workers`` = 1 (the default) that thread is in this process; with ``workers`` = N > 1 the
+server keeps only the transport and N worker processes run the rounds, each for the vehicles a
+stable hash of their id gives it (:mod:`graphsim.runtime.apps.stream_workers`).
 
 Admission: an id that sent one message is *new* and competes only with other new ids for
 ``max_new_vehicles`` places (and a few queue places and turns per round); an id seen twice is
@@ -53,13 +54,17 @@ import json
 import logging
 import threading
 import time
+from typing import Any
 
 import zenoh
 
+from graphsim.runtime.apps.stream_config import StreamConfig
 from graphsim.runtime.apps.stream_core import StreamCore
 from graphsim.runtime.apps.stream_queues import MessageKind
-from graphsim.runtime.apps.stream_status import status_line
+from graphsim.runtime.apps.stream_status import process_status, status_line
+from graphsim.runtime.apps.stream_workers import WorkerPool
 from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.inference.state import DropReason
 from graphsim.runtime.io.zenoh_keys import (
     DEFAULT_STREAM_ENDPOINT,
@@ -67,9 +72,9 @@ from graphsim.runtime.io.zenoh_keys import (
     STATUS,
     TRACKS,
     open_session,
-    vehicle_key,
     vehicle_of,
 )
+from graphsim.runtime.proto import pb
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +95,21 @@ class StreamServer(StreamCore):
             into frames. Queues, caps, counters and status stay the same.
     """
 
+    def __init__(
+        self,
+        config: StreamConfig,
+        predictor: Predictor,
+        default_map: pb.LaneMap | None = None,
+        adapter: Any = None,
+    ) -> None:
+        if adapter is not None and config.workers > 1:
+            # The adapter's ego side input and per-vehicle decoders live in this process.
+            raise GraphsimInputError(
+                f"workers {config.workers} with the ROS 2 adapter: only workers 1 is supported with --ros2"
+            )
+        super().__init__(config, predictor, default_map, adapter)
+        self._pool: WorkerPool | None = None
+
     # --- lifecycle ----------------------------------------------------------------------------
 
     def start(self) -> None:
@@ -104,8 +124,24 @@ class StreamServer(StreamCore):
         self._session = open_session(self.config.zenoh, default_listen=(DEFAULT_STREAM_ENDPOINT,))
         self._started_s = time.monotonic()
         self._stop.clear()
-        self._worker = threading.Thread(target=self._work, name="graphsim-stream-worker", daemon=True)
-        self._worker.start()
+        if self.config.workers > 1:
+            self._pool = WorkerPool(
+                self.config,
+                str(self.predictor.model_path),
+                self._default_map_bytes,
+                self._session,
+                lambda sample: self._on_sample(sample, MAP),
+            )
+            try:
+                self._pool.start()
+            except GraphsimInputError:
+                self._pool = None
+                self._session.close()
+                self._session = None
+                raise
+        else:
+            self._worker = threading.Thread(target=self._work, name="graphsim-stream-worker", daemon=True)
+            self._worker.start()
         s = self._session
         if self.adapter is None:
             # REMOTE: this session's own crossing publications must not come back to it.
@@ -124,7 +160,13 @@ class StreamServer(StreamCore):
             s.declare_queryable(f"{prefix}/*/{STATUS}", self._on_vehicle_status),
         ]
         keys = self.adapter.subscriptions() if self.adapter is not None else [f"{prefix}/*/{TRACKS}"]
-        log.info("graphsim-stream listening on %s (model %s)", ", ".join(keys), self.predictor.model_id)
+        log.info(
+            "graphsim-stream listening on %s (model %s, %d worker%s)",
+            ", ".join(keys),
+            self.predictor.model_id,
+            self.config.workers,
+            "" if self.config.workers == 1 else "s",
+        )
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Undeclare everything, stop the worker (messages still queued are discarded), close."""
@@ -137,6 +179,9 @@ class StreamServer(StreamCore):
         if self._worker is not None:
             self._worker.join(timeout_s)
             self._worker = None
+        if self._pool is not None:
+            self._pool.stop()
+            self._pool = None
         if self._queues.depth:
             log.info("shutting down with %d queued messages unanswered", self._queues.depth)
         with self._lock:
@@ -153,24 +198,66 @@ class StreamServer(StreamCore):
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+    # --- with worker processes: hand over, ask them -------------------------------------------
+
+    def offer(self, kind: MessageKind, vehicle: str, payload: Any, received_ns: int) -> None:
+        """Queue one message (see :meth:`StreamCore.offer`); with worker processes, hand it to its vehicle's."""
+        pool = self._pool
+        if pool is None:
+            super().offer(kind, vehicle, payload, received_ns)
+            return
+        size = len(payload)
+        if size > self.config.max_payload_bytes:
+            pool.count_drop(
+                vehicle,
+                kind,
+                DropReason.PAYLOAD_TOO_LARGE,
+                f"{kind.value} payload of {size} bytes exceeds max_payload_bytes {self.config.max_payload_bytes}",
+            )
+            return
+        pool.offer(kind, vehicle, payload if isinstance(payload, bytes) else payload.to_bytes(), received_ns)
+
+    def status(self) -> dict[str, Any]:
+        """Process-wide status; with worker processes the sum of theirs (:mod:`.stream_workers`)."""
+        pool = self._pool
+        if pool is None:
+            return super().status()
+        parts, unavailable = pool.status_parts()
+        return process_status(
+            parts,
+            self.config.latency_samples,
+            **self._status_fields(),
+            workers=self.config.workers,
+            worker_restarts=pool.restarts,
+            workers_unavailable=unavailable,
+        )
+
+    def vehicle_status(self, vehicle: str) -> dict[str, Any] | None:
+        """One vehicle's status, ``None`` if not held."""
+        pool = self._pool
+        return super().vehicle_status(vehicle) if pool is None else pool.vehicle_status(vehicle)
+
+    def vehicle_statuses(self, asked: str) -> list[tuple[str, dict[str, Any]]]:
+        """``(status key, status)`` of every held vehicle whose status key intersects ``asked``."""
+        pool = self._pool
+        return super().vehicle_statuses(asked) if pool is None else pool.vehicle_statuses(asked)
+
+    def worker_pids(self) -> list[int | None]:
+        """The worker processes' ids (empty with ``workers`` = 1: no other process)."""
+        pool = self._pool
+        return [] if pool is None else pool.pids()
+
     # --- status queryables ---------------------------------------------------------------------
 
     def _on_process_status(self, query: zenoh.Query) -> None:
         query.reply(query.key_expr, json.dumps(self.status()))
 
     def _on_vehicle_status(self, query: zenoh.Query) -> None:
-        asked = zenoh.KeyExpr(str(query.key_expr))
-        with self._lock:
-            names = sorted(self._vehicles)
-        answered = False
-        for name in names:
-            key = vehicle_key(self.config.prefix, name, STATUS)
-            if asked.intersects(zenoh.KeyExpr(key)):
-                status = self.vehicle_status(name)
-                if status is not None:
-                    query.reply(key, json.dumps(status))
-                    answered = True
-        if not answered and "*" not in str(asked):
+        asked = str(query.key_expr)
+        answers = self.vehicle_statuses(asked)
+        for key, status in answers:
+            query.reply(key, json.dumps(status))
+        if not answers and "*" not in asked:
             query.reply_err(json.dumps({"error": f"vehicle not held: {asked}"}))
 
     # --- zenoh callbacks (zenoh threads: no decoding, no inference) --------------------------

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -22,14 +23,10 @@ from graphsim.runtime.common.configio import from_dict, load_config, to_dict
 # flag dest -> StreamConfig field (top level)
 _CONFIG_FLAGS = {
     "max_payload_bytes": int,
-    "max_objects_per_frame": int,
-    "max_tracks_per_vehicle": int,
     "max_vehicles": int,
     "max_new_vehicles": int,
     "idle_eviction_s": float,
     "new_vehicle_idle_s": float,
-    "track_idle_timeout_s": float,
-    "restart_after_backward_s": float,
     "map_query_interval_s": float,
     "min_map_interval_s": float,
     "max_answer_age_ms": float,
@@ -37,6 +34,13 @@ _CONFIG_FLAGS = {
     "queue_size": int,
     "max_queued_bytes": int,
     "intra_op_threads": int,
+}
+# flag dest -> (field of StreamConfig.state, type): the flags' names predate the nested config
+_STATE_FLAGS = {
+    "max_objects_per_frame": ("max_objects_per_frame", int),
+    "max_tracks_per_vehicle": ("max_tracks", int),
+    "track_idle_timeout_s": ("idle_timeout_s", float),
+    "restart_after_backward_s": ("restart_after_backward_s", float),
 }
 
 
@@ -80,14 +84,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ros2.add_argument(
         "--exact-type-hash", action="store_true", help="subscribe only to the shipped definitions' RIHS01 hashes"
     )
+    parser.add_argument(
+        "--workers",
+        type=_workers,
+        metavar="N|auto",
+        help="compute processes (default 1: rounds on a thread of this process; auto: the CPUs this process "
+        "may use); vehicles are shared out by a hash of their id",
+    )
     caps = parser.add_argument_group("caps and intervals (StreamConfig fields)")
-    for dest, kind in _CONFIG_FLAGS.items():
+    flags = {**_CONFIG_FLAGS, **{dest: kind for dest, (_, kind) in _STATE_FLAGS.items()}}
+    for dest, kind in flags.items():
         caps.add_argument(
             "--" + dest.replace("_", "-"),
             dest=dest,
             type=kind,
             metavar="S" if dest.endswith("_s") else "MS" if dest.endswith("_ms") else "N",
         )
+
+
+def _workers(text: str) -> int:
+    """``--workers``: a count >= 1, or ``auto`` for the CPUs this process may run on."""
+    if text == "auto":
+        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--workers must be a count or 'auto', got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"--workers must be >= 1, got {n}")
+    return n
 
 
 def stream_config_from_args(args: argparse.Namespace) -> Any:
@@ -104,9 +129,14 @@ def stream_config_from_args(args: argparse.Namespace) -> Any:
         base["answer_policy"] = args.answer_policy
     if args.batch_inference:
         base["batch_inference"] = True
+    if args.workers is not None:
+        base["workers"] = args.workers
     for dest in _CONFIG_FLAGS:
         if getattr(args, dest) is not None:
             base[dest] = getattr(args, dest)
+    for dest, (name, _) in _STATE_FLAGS.items():
+        if getattr(args, dest) is not None:
+            base["state"][name] = getattr(args, dest)
     return from_dict(StreamConfig, base)
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.state import StateConfig
@@ -29,8 +30,12 @@ class StreamConfig:
         prefix: Key prefix; the server listens on ``<prefix>/*/tracks`` and ``<prefix>/*/map``.
         zenoh: How to open the zenoh session.
         max_payload_bytes: Larger samples are dropped in the zenoh callback, before any copy.
-        max_objects_per_frame: Frames with more objects (ego excluded) are dropped.
-        max_tracks_per_vehicle: Tracks held per vehicle; the least recently seen go first.
+        state: Each vehicle's history bounds and rules (objects per frame, tracks held, track
+            idle timeout, restart on a backward time jump, ...): the
+            :class:`~graphsim.runtime.inference.state.StateConfig` every vehicle's state is built
+            with (key ``state`` in a config file; the flags ``--max-objects-per-frame``,
+            ``--max-tracks-per-vehicle``, ``--track-idle-timeout-s`` and
+            ``--restart-after-backward-s`` set its fields).
         max_vehicles: Established vehicles (ones that sent two messages or more) held at once.
         max_new_vehicles: Vehicles held that sent one message so far; a further newcomer takes
             the place of the least recently seen of them, so a flood of one-message ids can
@@ -38,10 +43,6 @@ class StreamConfig:
         idle_eviction_s: An established vehicle without messages for this long (wall clock)
             is forgotten.
         new_vehicle_idle_s: A vehicle that sent one message is forgotten after this long.
-        track_idle_timeout_s: A track unseen for this long (frame time) is forgotten.
-        restart_after_backward_s: A frame this much older than the vehicle's last one means
-            its publisher restarted (e.g. a replay started again): history is cleared and the
-            frame accepted. Smaller backward steps are dropped as ``out_of_order``.
         map_query_interval_s: While a vehicle has no map, ask ``<prefix>/<vehicle>/map`` for one
             (a zenoh get; ``graphsim replay`` answers it) at most this often. This recovers the
             map a publisher sent once before this process (re)started.
@@ -61,6 +62,11 @@ class StreamConfig:
             ``queue_full`` (``queue_size`` full-size payloads alone could hold gigabytes).
         latency_samples: Recent latencies kept per vehicle and process for the percentiles.
         intra_op_threads: onnxruntime intra-op threads.
+        workers: Compute processes. 1: the rounds run on a thread of this process (no other
+            process). N > 1: N worker processes, each with its own predictor and rounds; every
+            vehicle belongs to one of them (a stable hash of its id), and the caps
+            ``max_vehicles``, ``max_new_vehicles``, ``queue_size`` and ``max_queued_bytes`` hold
+            per worker (:mod:`graphsim.runtime.apps.stream_workers`).
         timing_attachment: Attach a :class:`~graphsim.runtime.io.zenoh_keys.ServerTiming` to every
             answer (arrival, dequeue, compute-done and publish instants plus the stage times) so
             a publisher on the same host can split its end-to-end latency (``graphsim bench``).
@@ -69,14 +75,11 @@ class StreamConfig:
     prefix: str = "graphsim"
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     max_payload_bytes: int = 4 << 20
-    max_objects_per_frame: int = 2000
-    max_tracks_per_vehicle: int = 4096
+    state: StateConfig = field(default_factory=StateConfig)
     max_vehicles: int = 64
     max_new_vehicles: int = 16
     idle_eviction_s: float = 30.0
     new_vehicle_idle_s: float = 2.0
-    track_idle_timeout_s: float = 2.0
-    restart_after_backward_s: float = 2.0
     map_query_interval_s: float = 1.0
     min_map_interval_s: float = 1.0
     answer_policy: AnswerPolicy = AnswerPolicy.NEWEST
@@ -87,7 +90,16 @@ class StreamConfig:
     max_queued_bytes: int = 64 << 20
     latency_samples: int = 2048
     intra_op_threads: int = 1
+    workers: int = 1
     timing_attachment: bool = False
+
+    # Keys of earlier config files that now live in ``state``: refused with the new key's name.
+    MOVED_KEYS: ClassVar[dict[str, str]] = {
+        "max_objects_per_frame": "state.max_objects_per_frame",
+        "max_tracks_per_vehicle": "state.max_tracks",
+        "track_idle_timeout_s": "state.idle_timeout_s",
+        "restart_after_backward_s": "state.restart_after_backward_s",
+    }
 
     def __post_init__(self) -> None:
         check_prefix(self.prefix)
@@ -100,14 +112,13 @@ class StreamConfig:
             "max_queued_bytes",
             "latency_samples",
             "intra_op_threads",
+            "workers",
         ):
             if getattr(self, name) < 1:
                 raise GraphsimInputError(f"stream config field '{name}' must be >= 1, got {getattr(self, name)}")
         for name in (
             "idle_eviction_s",
             "new_vehicle_idle_s",
-            "track_idle_timeout_s",
-            "restart_after_backward_s",
             "map_query_interval_s",
             "max_answer_age_ms",
         ):
@@ -122,13 +133,3 @@ class StreamConfig:
                 f"stream config field 'max_queued_bytes' ({self.max_queued_bytes}) must be >= "
                 f"max_payload_bytes ({self.max_payload_bytes}) so a payload within the cap can be queued"
             )
-        self.state_config()  # validates the per-vehicle caps
-
-    def state_config(self) -> StateConfig:
-        """The per-vehicle predictor state bounds."""
-        return StateConfig(
-            max_objects_per_frame=self.max_objects_per_frame,
-            max_tracks=self.max_tracks_per_vehicle,
-            idle_timeout_s=self.track_idle_timeout_s,
-            restart_after_backward_s=self.restart_after_backward_s,
-        )

@@ -20,7 +20,7 @@ from google.protobuf.message import DecodeError
 
 from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
 from graphsim.runtime.apps.stream_queues import MessageKind, PutResult, QueuedMessage, VehicleQueues
-from graphsim.runtime.apps.stream_status import Counters
+from graphsim.runtime.apps.stream_status import Counters, StatusParts, process_status
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.batching import predict_together
 from graphsim.runtime.inference.predictor import Predictor
@@ -28,6 +28,7 @@ from graphsim.runtime.inference.state import AcceptedFrame, DropReason, FrameRej
 from graphsim.runtime.io.zenoh_keys import (
     CROSSING,
     MAP,
+    STATUS,
     ServerTiming,
     declare_publisher,
     vehicle_key,
@@ -108,7 +109,7 @@ class StreamCore:
         self._default_map_bytes = None if default_map is None else default_map.SerializeToString(deterministic=True)
         # Built once: every vehicle without a map of its own shares it.
         self._default_preprocessor = None if default_map is None else VehicleState(predictor, default_map).preprocessor
-        self._state_config = config.state_config()
+        self._state_config = config.state
         self._queues = VehicleQueues(
             config.queue_size,
             config.max_queued_bytes,
@@ -133,23 +134,37 @@ class StreamCore:
 
     def status(self) -> dict[str, Any]:
         """Process-wide status (what ``<prefix>/status`` replies, as a dict)."""
+        return process_status(
+            [self.status_parts()],
+            self.config.latency_samples,
+            **self._status_fields(),
+            workers=1,
+            worker_restarts=0,
+            workers_unavailable=0,
+        )
+
+    def _status_fields(self) -> dict[str, Any]:
+        """The process status's fields that do not come from the compute tiers."""
+        return {
+            "prefix": self.config.prefix,
+            "model_id": self.predictor.model_id,
+            "uptime_s": time.monotonic() - self._started_s,
+            "queue_size": self.config.queue_size * self.config.workers,
+        }
+
+    def status_parts(self) -> StatusParts:
+        """This core's share of the process status (a snapshot)."""
         with self._lock:
-            out = self._totals.to_dict()
-            out.update(
-                prefix=self.config.prefix,
-                model_id=self.predictor.model_id,
-                uptime_s=time.monotonic() - self._started_s,
-                vehicles=len(self._vehicles),
-                vehicle_ids=sorted(self._vehicles),
+            return StatusParts(
+                totals=self._totals.copy(),
+                vehicle_ids=tuple(sorted(self._vehicles)),
                 new_vehicles=sum(not v.established for v in self._vehicles.values()),
                 tracks=sum(v.state.num_tracks for v in self._vehicles.values()),
                 evicted_vehicles=self._evicted,
                 evicted_new_vehicles=self._evicted_new,
                 queue_depth=self._queues.depth,
-                queue_size=self.config.queue_size,
                 queued_bytes=self._queues.queued_bytes,
             )
-        return out
 
     def vehicle_status(self, vehicle: str) -> dict[str, Any] | None:
         """One vehicle's status (what ``<prefix>/<vehicle>/status`` replies), ``None`` if not held."""
@@ -168,6 +183,20 @@ class StreamCore:
                 established=v.established,
                 evicted_while_new=v.evicted_while_new,
             )
+        return out
+
+    def vehicle_statuses(self, asked: str) -> list[tuple[str, dict[str, Any]]]:
+        """``(status key, status)`` of every held vehicle whose status key intersects the key expression ``asked``."""
+        ask = zenoh.KeyExpr(asked)
+        with self._lock:
+            names = sorted(self._vehicles)
+        out = []
+        for name in names:
+            key = vehicle_key(self.config.prefix, name, STATUS)
+            if ask.intersects(zenoh.KeyExpr(key)):
+                status = self.vehicle_status(name)
+                if status is not None:
+                    out.append((key, status))
         return out
 
     def offer(self, kind: MessageKind, vehicle: str, payload: Any, received_ns: int) -> None:
@@ -298,10 +327,7 @@ class StreamCore:
         state = VehicleState(self.predictor, None, self._state_config)
         if self._default_preprocessor is not None:
             state.use_preprocessor(self._default_preprocessor)
-        if self.adapter is not None:
-            publisher = self.adapter.declare_publisher(self._session, name)
-        else:
-            publisher = declare_publisher(self._session, vehicle_key(self.config.prefix, name, CROSSING))
+        publisher = self._declare_vehicle_publisher(name)
         v = _Vehicle(name, state, publisher, self.config.latency_samples, now_s)
         v.map_bytes = self._default_map_bytes
         if self.adapter is not None:
@@ -315,6 +341,12 @@ class StreamCore:
             sighting.refused = sighting.shed = 0
             self._vehicles[name] = v
         return v
+
+    def _declare_vehicle_publisher(self, name: str) -> Any:
+        """Where the vehicle's answers go (``put(payload, attachment=...)``, ``undeclare()``)."""
+        if self.adapter is not None:
+            return self.adapter.declare_publisher(self._session, name)
+        return declare_publisher(self._session, vehicle_key(self.config.prefix, name, CROSSING))
 
     def _forget_new(self, v: _Vehicle) -> None:
         """Forget a vehicle that sent one message (called with the lock held)."""
@@ -479,8 +511,12 @@ class StreamCore:
         if now_s - v.map_query_s < self.config.map_query_interval_s:
             return
         v.map_query_s = now_s
+        self._request_map(v.name)
+
+    def _request_map(self, vehicle: str) -> None:
+        """Send the map query of ``vehicle`` (the transport's; a worker process asks its parent)."""
         self._session.get(
-            vehicle_key(self.config.prefix, v.name, MAP),
+            vehicle_key(self.config.prefix, vehicle, MAP),
             lambda reply: None if reply.ok is None else self._on_sample(reply.ok, MAP),
             timeout=self.config.map_query_interval_s,
         )

@@ -94,8 +94,14 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str = "") -> T:
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - set(fields))
+    prefix = f"{where}." if where else ""
+    # A class may name where its retired keys went (``MOVED_KEYS``: old key -> new key path).
+    moved = [k for k in unknown if k in getattr(cls, "MOVED_KEYS", {})]
+    if moved:
+        raise GraphsimInputError(
+            "; ".join(f"config key '{prefix}{k}' is now '{prefix}{cls.MOVED_KEYS[k]}'" for k in moved)  # type: ignore[attr-defined]
+        )
     if unknown:
-        prefix = f"{where}." if where else ""
         raise GraphsimInputError(
             f"unknown config key(s) {', '.join(prefix + k for k in unknown)} for {cls.__name__}; "
             f"known: {', '.join(sorted(fields))}"

@@ -252,6 +252,7 @@ def soak(
     scenarios: Sequence[str] = SCENARIOS,
     compare_batching: bool = False,
     intra_op_threads: int = 1,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Run the scenarios one after the other; the JSON-ready result with the goals checked."""
     from tqdm import tqdm
@@ -266,11 +267,12 @@ def soak(
         "churn_hz": churn_hz,
         "model": model,
     }
-    threads = ("--intra-op-threads", str(intra_op_threads))
+    threads = ("--intra-op-threads", str(intra_op_threads), "--workers", str(workers))
     runs = [(s, s, threads) for s in scenarios]
     if compare_batching:
         runs.append(("fleet_batched", "fleet", (*threads, "--batch-inference")))
     results = {}
+    load_start = os.getloadavg()
     for label, scenario, flags in tqdm(runs, desc="soak scenarios", unit="scenario"):
         results[label] = run_scenario(scenario, stream_flags=flags, **common)
     return {
@@ -278,6 +280,8 @@ def soak(
         "machine": machine_info(),
         "cores": os.cpu_count(),
         "intra_op_threads": intra_op_threads,
+        "workers": workers,
+        "load_average_start_end": [load_start, os.getloadavg()],
         **common,
         "scenarios": results,
         "goals": goals(results),
@@ -320,6 +324,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated subset of the scenarios")
     parser.add_argument("--compare-batching", action="store_true", help="also run the fleet with batched inference")
     parser.add_argument("--intra-op-threads", type=int, default=1, help="onnxruntime threads of the stream")
+    parser.add_argument("--workers", type=int, default=1, help="compute processes of the stream (its --workers)")
     args = parser.parse_args(argv)
     scenarios = [s for s in args.scenarios.split(",") if s]
     unknown = sorted(set(scenarios) - set(SCENARIOS))
@@ -337,6 +342,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         scenarios=scenarios,
         compare_batching=args.compare_batching,
         intra_op_threads=args.intra_op_threads,
+        workers=args.workers,
     )
     print(json.dumps(result, indent=2))
     return 0 if all(v for k, v in result["goals"].items() if isinstance(v, bool)) else 1

@@ -62,7 +62,7 @@ def stop_stream(proc: subprocess.Popen, timeout_s: float = 20.0) -> int:
 
 
 def stream_command(
-    port: int, prefix: str, map_path: Path, model_path: str | Path | None, intra_op_threads: int
+    port: int, prefix: str, map_path: Path, model_path: str | Path | None, intra_op_threads: int, workers: int = 1
 ) -> list[str]:
     """The ``graphsim-stream`` command line of the bench (listening on loopback)."""
     cmd = [
@@ -79,6 +79,8 @@ def stream_command(
         str(map_path),
         "--intra-op-threads",
         str(intra_op_threads),
+        "--workers",
+        str(workers),
         "--timing-attachment",
     ]
     if model_path is not None:
@@ -95,6 +97,7 @@ def bench_zenoh_latency(
     pedestrians: int = 20,
     objects: int = 100,
     intra_op_threads: int = 1,
+    workers: int = 1,
     prefix: str = "graphsim-bench",
     answer_timeout_s: float = 5.0,
     startup_timeout_s: float = 60.0,
@@ -110,6 +113,7 @@ def bench_zenoh_latency(
         pedestrians: Pedestrians per frame (each gets a prediction once its window is full).
         objects: Objects per frame, ego excluded.
         intra_op_threads: onnxruntime threads of the stream.
+        workers: Compute processes of the stream (its ``--workers``).
         prefix: Key prefix (distinct from a production one on the same network).
         answer_timeout_s: How long to wait for the last answers after the last frame.
         startup_timeout_s: How long the stream may take to answer its status queryable.
@@ -134,7 +138,7 @@ def bench_zenoh_latency(
     with tempfile.TemporaryDirectory(prefix="graphsim-zbench-") as tmp:
         map_path = Path(tmp) / "map.pb"
         map_path.write_bytes(grid_lane_map().SerializeToString())
-        cmd = stream_command(port, prefix, map_path, model_path, intra_op_threads)
+        cmd = stream_command(port, prefix, map_path, model_path, intra_op_threads, workers)
         stderr_path = Path(tmp) / "stream.stderr"
         with open(stderr_path, "wb") as stderr:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, env={**os.environ})
@@ -356,6 +360,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--vehicles", type=int, default=1)
     parser.add_argument("--pedestrians", type=int, default=20)
     parser.add_argument("--objects", type=int, default=100)
+    parser.add_argument("--workers", type=int, default=1, help="compute processes of the stream (its --workers)")
     parser.add_argument("--plot", metavar="PNG", help="also plot the latencies (needs matplotlib)")
     args = parser.parse_args(argv)
     result = bench_zenoh_latency(
@@ -365,6 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         vehicles=args.vehicles,
         pedestrians=args.pedestrians,
         objects=args.objects,
+        workers=args.workers,
         return_samples=args.plot is not None,
     )
     if args.plot is not None:
@@ -372,6 +378,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         plot_latency(np.asarray(result.pop("samples_ms")), result, args.plot)
     result["machine"] = machine_info()
+    result["load_average"] = os.getloadavg()
     print(json.dumps(result, indent=2))
     return 0 if result["frames_answered"] == result["frames_sent"] and result["stream_exit_code"] == 0 else 1
 

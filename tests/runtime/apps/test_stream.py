@@ -21,7 +21,7 @@ from graphsim.runtime.apps.stream_cli import add_arguments, stream_config_from_a
 from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.predictor import Predictor
-from graphsim.runtime.inference.state import VehicleState
+from graphsim.runtime.inference.state import StateConfig, VehicleState
 from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, iter_log, load_map
 from graphsim.runtime.io.zenoh_keys import ServerTiming, ZenohSettings, declare_publisher, wait_for_subscriber
 from graphsim.runtime.proto import pb
@@ -198,7 +198,7 @@ def test_bad_messages_are_survived_and_counted(predictor, port):
     assert vehicle["last_error"].split(":")[0] in expected_drops
     assert process["vehicles"] == 1 and process["vehicle_ids"] == ["bad"]
     # Bad frames leave the state untouched: answers equal a state fed only the good frames.
-    reference = VehicleState(predictor, grid_lane_map(), StreamConfig().state_config())
+    reference = VehicleState(predictor, grid_lane_map(), StreamConfig().state)
     assert [a.SerializeToString() for a in answers] == [reference.update(m).SerializeToString() for m in good]
 
 
@@ -268,7 +268,7 @@ def test_only_the_newest_waiting_frame_is_answered_and_the_skipped_ones_feed_the
     assert total["predictions_published"] + total["stale"] == 60 == total["frames_received"]
     assert answers[-1].timestamp_ns == scene[-1].timestamp_ns  # the newest frame is always answered
     # Each answer is what a state fed every frame gives: the skipped frames went into the history.
-    reference = VehicleState(predictor, grid_lane_map(), StreamConfig().state_config())
+    reference = VehicleState(predictor, grid_lane_map(), StreamConfig().state)
     expected = {m.timestamp_ns: reference.update(m).SerializeToString() for m in scene}
     assert sum(len(a.pedestrians) for a in answers) > 0
     for a in answers:
@@ -431,8 +431,7 @@ def test_new_vehicles_are_capped_idle_ones_evicted_and_tracks_capped(predictor, 
         # enough to wait for: eviction runs about twice a second.
         idle_eviction_s=2.0,
         new_vehicle_idle_s=1.0,
-        max_objects_per_frame=10,
-        max_tracks_per_vehicle=11,
+        state=StateConfig(max_objects_per_frame=10, max_tracks=11),
         **EVERY,
     ) as (server, collector):
         client = collector.session
@@ -537,11 +536,23 @@ def test_cli_flags_override_config_file(tmp_path):
     assert config.prefix == "fleet" and config.max_vehicles == 5 and not config.timing_attachment
     assert stream_config_from_args(parser.parse_args(["--timing-attachment"])).timing_attachment
     assert config.zenoh.listen == ("tcp/0.0.0.0:7447",) and config.zenoh.connect == ("tcp/10.0.0.1:7447",)
+    # The state's fields live in "state" (one home: StateConfig); the flags keep their names.
+    cfg.write_text(json.dumps({"state": {"max_tracks": 5000, "idle_timeout_s": 3.0}}))
+    config = stream_config_from_args(
+        parser.parse_args(["--config", str(cfg), "--max-tracks-per-vehicle", "6000", "--restart-after-backward-s", "4"])
+    )
+    assert config.state == StateConfig(max_tracks=6000, idle_timeout_s=3.0, restart_after_backward_s=4.0)
+    assert stream_config_from_args(parser.parse_args(["--workers", "3"])).workers == 3
+    assert stream_config_from_args(parser.parse_args(["--workers", "auto"])).workers == len(os.sched_getaffinity(0))
+    # A key of an older config file is refused with the key that replaced it.
+    cfg.write_text(json.dumps({"max_tracks_per_vehicle": 5000}))
+    with pytest.raises(GraphsimInputError, match=r"'max_tracks_per_vehicle' is now 'state\.max_tracks'"):
+        stream_config_from_args(parser.parse_args(["--config", str(cfg)]))
     cfg.write_text(json.dumps({"max_vehicle": 3}))
     with pytest.raises(GraphsimInputError, match="max_vehicle"):
         stream_config_from_args(parser.parse_args(["--config", str(cfg)]))
     with pytest.raises(GraphsimInputError, match="max_tracks"):
-        StreamConfig(max_objects_per_frame=100, max_tracks_per_vehicle=50)
+        StreamConfig(state=StateConfig(max_objects_per_frame=100, max_tracks=50))
     with pytest.raises(GraphsimInputError, match="max_queued_bytes"):
         StreamConfig(max_payload_bytes=1 << 20, max_queued_bytes=1 << 10)
 

@@ -1,0 +1,199 @@
+"""graphsim-stream with worker processes (``workers`` > 1) over real zenoh on loopback: the same
+answers as one process, in order, status summed over the workers, workers that die with the
+parent, and a killed worker restarted."""
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from graphsim.runtime.apps.stream import StreamServer
+from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
+from graphsim.runtime.apps.stream_workers import worker_of
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.io.zenoh_keys import declare_publisher, wait_for_subscriber
+from graphsim.runtime.proto import pb
+from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+from tests.runtime.apps.test_stream import stream_executable
+from tests.runtime.zenoh_helpers import Collector, free_tcp_port, stream, wait_until
+
+pytestmark = pytest.mark.timeout(180)
+
+EVERY = {"answer_policy": AnswerPolicy.EVERY, "max_waiting_frames": 256, "max_answer_age_ms": 60_000.0}
+VEHICLES = ("car0", "car1", "car4", "car5")  # two on each of two workers
+
+
+@pytest.fixture(scope="module")
+def predictor(graphsim_model_path):
+    return Predictor(graphsim_model_path)
+
+
+def publisher(session, key):
+    pub = declare_publisher(session, key)
+    assert wait_for_subscriber(pub, 10.0), f"no subscriber matched {key}"
+    return pub
+
+
+def _run_fleet(predictor, workers: int, frames: int) -> tuple[dict, dict, dict]:
+    """Every vehicle's raw answers, the process status and the per-vehicle statuses."""
+    scenes = {v: [m.SerializeToString() for m in synthetic_scene(3, 8, frames, seed=i)] for i, v in enumerate(VEHICLES)}
+    port = free_tcp_port()
+    with stream(predictor, port, default_map=grid_lane_map(), workers=workers, **EVERY) as (server, collector):
+        pubs = {v: publisher(collector.session, f"graphsim/{v}/tracks") for v in VEHICLES}
+        for k in range(frames):
+            for v, pub in pubs.items():
+                pub.put(scenes[v][k])
+            time.sleep(0.02)
+        for v in VEHICLES:
+            collector.wait_for(v, frames, timeout_s=60.0)
+        total = server.status()
+        per_vehicle = {v: server.vehicle_status(v) for v in VEHICLES}
+        with collector.lock:
+            raw = {v: list(collector.raw[v]) for v in VEHICLES}
+    return raw, total, per_vehicle
+
+
+def test_two_workers_answer_byte_identically_to_one_in_order_and_sum_their_status(predictor):
+    assert {worker_of(v, 2) for v in VEHICLES} == {0, 1}
+    frames = 30
+    one, _, _ = _run_fleet(predictor, 1, frames)
+    two, total, per_vehicle = _run_fleet(predictor, 2, frames)
+    expected_ts = [m.timestamp_ns for m in synthetic_scene(0, 0, frames)]
+    for v in VEHICLES:
+        assert len(two[v]) == frames
+        assert two[v] == one[v], v  # same bytes: probabilities, order, stamps
+        answers = [pb.CrossingPredictions.FromString(b) for b in two[v]]
+        assert [a.timestamp_ns for a in answers] == expected_ts
+        assert sum(len(a.pedestrians) for a in answers) == 3 * (frames - 4)  # real predictions
+    assert total["workers"] == 2 and total["workers_unavailable"] == 0 and total["worker_restarts"] == 0
+    assert total["vehicle_ids"] == sorted(VEHICLES) and total["vehicles"] == len(VEHICLES)
+    assert total["frames_received"] == total["predictions_published"] == len(VEHICLES) * frames
+    assert total["dropped"] == {} and total["latency_ms"]["samples"] == len(VEHICLES) * frames
+    assert total["tracks"] == sum(s["tracks"] for s in per_vehicle.values()) > 0
+    for v, s in per_vehicle.items():
+        assert s["vehicle"] == v and s["frames_received"] == s["predictions_published"] == frames
+
+
+def test_status_queryables_and_parent_side_drops_reach_the_vehicles_worker(predictor):
+    port = free_tcp_port()
+    with stream(predictor, port, default_map=grid_lane_map(), workers=2, max_payload_bytes=64 << 10, **EVERY) as (
+        server,
+        collector,
+    ):
+        client = collector.session
+        for v in VEHICLES:
+            pub = publisher(client, f"graphsim/{v}/tracks")
+            for m in synthetic_scene(1, 2, 3):
+                pub.put(m.SerializeToString())
+        for v in VEHICLES:
+            collector.wait_for(v, 3)
+        # Too large: dropped in the parent, counted in the vehicle's status by its worker.
+        client.put("graphsim/car1/tracks", b"\0" * (100 << 10))
+        assert wait_until(lambda: server.vehicle_status("car1")["dropped"].get("payload_too_large") == 1)
+        replies = [r.ok for r in client.get("graphsim/*/status", timeout=5.0)]
+        assert sorted(str(r.key_expr) for r in replies) == [f"graphsim/{v}/status" for v in sorted(VEHICLES)]
+        err = list(client.get("graphsim/nobody/status", timeout=5.0))
+        assert len(err) == 1 and err[0].err is not None
+        total = server.status()
+    assert total["frames_received"] == 3 * len(VEHICLES) + 1
+    assert total["dropped"] == {"payload_too_large": 1}
+    assert total["queue_size"] == 2 * StreamConfig().queue_size
+
+
+def test_a_killed_worker_is_reported_and_restarted_and_its_vehicle_answered_again(predictor):
+    port = free_tcp_port()
+    scene = [m.SerializeToString() for m in synthetic_scene(2, 4, 12)]
+    with stream(predictor, port, default_map=grid_lane_map(), workers=2, **EVERY) as (server, collector):
+        pub = publisher(collector.session, "graphsim/car0/tracks")
+        for data in scene[:6]:
+            pub.put(data)
+        collector.wait_for("car0", 6)
+        index = worker_of("car0", 2)
+        old_pid = server.worker_pids()[index]
+        other_pid = server.worker_pids()[1 - index]
+        os.kill(old_pid, signal.SIGKILL)
+        assert wait_until(lambda: server.status()["worker_restarts"] == 1, timeout_s=60.0)
+        assert wait_until(lambda: server.worker_pids()[index] not in (None, old_pid), timeout_s=60.0)
+        assert server.worker_pids()[1 - index] == other_pid  # the other worker was left alone
+        total = server.status()
+        assert f"(pid {old_pid}) exited with code -9; restarted" in total["last_error"]
+        assert total["dropped"].get("internal_error", 0) >= 1
+        for data in scene[6:]:
+            pub.put(data)
+        answers = collector.wait_for("car0", 12, timeout_s=60.0)
+    # The restarted worker answers the vehicle again, its history started over.
+    assert [a.timestamp_ns for a in answers] == [m.timestamp_ns for m in synthetic_scene(2, 4, 12)]
+    assert all(len(a.pedestrians) == 0 for a in answers[6:10]) and len(answers[11].pedestrians) == 2
+
+
+def test_workers_are_validated_and_refused_with_an_adapter(predictor):
+    with pytest.raises(GraphsimInputError, match="workers"):
+        StreamConfig(workers=0)
+    with pytest.raises(GraphsimInputError, match="--ros2"):
+        StreamServer(StreamConfig(workers=2), predictor, adapter=object())
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has exited (a container's init may not reap it at once)
+
+
+def _stream_process(tmp_path, port, *flags):
+    map_path = tmp_path / "map.pb"
+    map_path.write_bytes(grid_lane_map().SerializeToString())
+    cmd = [
+        *stream_executable(),
+        *("--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--no-gossip"),
+        *("--map", str(map_path), *flags),
+    ]
+    log_path = tmp_path / "stream.log"
+    with open(log_path, "wb") as log_file:
+        return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log_file), log_path
+
+
+@pytest.mark.parametrize("how", ["sigkill", "sigterm"])
+def test_workers_end_with_the_parent(tmp_path, graphsim_model_path, how):
+    port = free_tcp_port()
+    proc, log_path = _stream_process(tmp_path, port, "--model", str(graphsim_model_path), "--workers", "2")
+    collector = None
+    try:
+        collector = Collector(port, connect_timeout_s=90.0)
+        pub = publisher(collector.session, "graphsim/w/tracks")
+        pub.put(synthetic_scene(1, 2, 1)[0].SerializeToString())
+        assert len(collector.wait_for("w", 1)) == 1
+        workers = [p for p in _children(proc.pid) if "spawn_main" in Path(f"/proc/{p}/cmdline").read_text()]
+        assert len(workers) == 2, log_path.read_text()
+        if how == "sigkill":
+            proc.kill()
+        else:
+            proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        if how == "sigterm":
+            assert proc.returncode == 0 and "stopped cleanly" in log_path.read_text(), log_path.read_text()
+        assert wait_until(lambda: not any(_alive(p) for p in workers), timeout_s=20.0), log_path.read_text()
+    finally:
+        if collector is not None:
+            collector.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
