@@ -13,6 +13,9 @@ from this process and times every frame from ``put`` to its ``CrossingPrediction
   vehicle id every ``1 / churn_hz`` s;
 - ``fleet_batched`` (with ``compare_batching``): ``fleet`` with one inference call per round.
 
+``--workers 1,2`` runs every scenario with each worker count (the stream's ``--workers``) back to
+back, so the counts compared see the same machine load.
+
 Per scenario the JSON gives, over the calm vehicles' frames after their first window: frames
 sent, answered, skipped (``stale`` / ``expired`` / dropped, from the stream's own per-vehicle
 status) and lost (neither answered nor counted), end-to-end latency percentiles, and the files
@@ -252,9 +255,14 @@ def soak(
     scenarios: Sequence[str] = SCENARIOS,
     compare_batching: bool = False,
     intra_op_threads: int = 1,
-    workers: int = 1,
+    workers: Sequence[int] = (1,),
 ) -> dict[str, Any]:
-    """Run the scenarios one after the other; the JSON-ready result with the goals checked."""
+    """Run the scenarios one after the other; the JSON-ready result with the goals checked.
+
+    With several ``workers`` counts each scenario runs once per count, back to back (``one_w1``,
+    ``one_w2``, ``fleet_w1``, ...: the same machine load for the counts compared), and the goals
+    are checked per count.
+    """
     from tqdm import tqdm
 
     common = {
@@ -267,10 +275,15 @@ def soak(
         "churn_hz": churn_hz,
         "model": model,
     }
-    threads = ("--intra-op-threads", str(intra_op_threads), "--workers", str(workers))
-    runs = [(s, s, threads) for s in scenarios]
-    if compare_batching:
-        runs.append(("fleet_batched", "fleet", (*threads, "--batch-inference")))
+    labelled = len(workers) > 1
+    runs = []
+    for s in [*scenarios, *(["fleet_batched"] if compare_batching else [])]:
+        for w in workers:
+            flags = ("--intra-op-threads", str(intra_op_threads), "--workers", str(w))
+            scenario = "fleet" if s == "fleet_batched" else s
+            if s == "fleet_batched":
+                flags = (*flags, "--batch-inference")
+            runs.append((f"{s}_w{w}" if labelled else s, scenario, flags))
     results = {}
     load_start = os.getloadavg()
     for label, scenario, flags in tqdm(runs, desc="soak scenarios", unit="scenario"):
@@ -280,12 +293,18 @@ def soak(
         "machine": machine_info(),
         "cores": os.cpu_count(),
         "intra_op_threads": intra_op_threads,
-        "workers": workers,
+        "workers": list(workers),
         "load_average_start_end": [load_start, os.getloadavg()],
         **common,
         "scenarios": results,
-        "goals": goals(results),
+        "goals": {f"w{w}": goals(_of_workers(results, w)) for w in workers} if labelled else goals(results),
     }
+
+
+def _of_workers(results: dict[str, dict[str, Any]], workers: int) -> dict[str, dict[str, Any]]:
+    """The results of one ``workers`` count, under their scenario names."""
+    suffix = f"_w{workers}"
+    return {label.removesuffix(suffix): r for label, r in results.items() if label.endswith(suffix)}
 
 
 def goals(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -324,7 +343,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated subset of the scenarios")
     parser.add_argument("--compare-batching", action="store_true", help="also run the fleet with batched inference")
     parser.add_argument("--intra-op-threads", type=int, default=1, help="onnxruntime threads of the stream")
-    parser.add_argument("--workers", type=int, default=1, help="compute processes of the stream (its --workers)")
+    parser.add_argument(
+        "--workers", default="1", help="compute processes of the stream (its --workers); comma-separated: compare"
+    )
     args = parser.parse_args(argv)
     scenarios = [s for s in args.scenarios.split(",") if s]
     unknown = sorted(set(scenarios) - set(SCENARIOS))
@@ -342,10 +363,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         scenarios=scenarios,
         compare_batching=args.compare_batching,
         intra_op_threads=args.intra_op_threads,
-        workers=args.workers,
+        workers=[int(w) for w in args.workers.split(",")],
     )
     print(json.dumps(result, indent=2))
-    return 0 if all(v for k, v in result["goals"].items() if isinstance(v, bool)) else 1
+    flat = (
+        result["goals"]
+        if len(result["workers"]) == 1
+        else {k: v for g in result["goals"].values() for k, v in g.items()}
+    )
+    return 0 if all(v for v in flat.values() if isinstance(v, bool)) else 1
 
 
 if __name__ == "__main__":

@@ -99,6 +99,8 @@ def test_no_message_lost_8_vehicles_10hz_30s(predictor, port):
                 pub.put(scenes[v][k])
         for v in scenes:
             collector.wait_for(v, frames, timeout_s=30.0)
+        # An answer is counted just after it is published: it can arrive here before the count.
+        wait_until(lambda: server.status()["predictions_published"] == vehicles * frames)
         total = server.status()
         per_vehicle = [json.loads(r.ok.payload.to_bytes()) for r in client.get("graphsim/*/status", timeout=5.0)]
     assert sorted(s["vehicle"] for s in per_vehicle) == sorted(scenes)

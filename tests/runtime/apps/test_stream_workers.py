@@ -50,6 +50,8 @@ def _run_fleet(predictor, workers: int, frames: int) -> tuple[dict, dict, dict]:
             time.sleep(0.02)
         for v in VEHICLES:
             collector.wait_for(v, frames, timeout_s=60.0)
+        # An answer is counted just after it is published: it can arrive here before the count.
+        wait_until(lambda: server.status()["predictions_published"] == len(VEHICLES) * frames)
         total = server.status()
         per_vehicle = {v: server.vehicle_status(v) for v in VEHICLES}
         with collector.lock:
