@@ -263,22 +263,29 @@ class StreamCore:
     # --- worker -------------------------------------------------------------------------------
 
     def _work(self) -> None:
+        """The worker thread: rounds until the stop event."""
         next_eviction_s = time.monotonic() + 0.5
-        every = self.config.answer_policy is AnswerPolicy.EVERY
         while not self._stop.is_set():
-            served = self._queues.take_round(0.1, max_frames_per_vehicle=1 if every else None)
-            if served:
-                try:
-                    self._serve_round(served)
-                except Exception as exc:  # never let one round stop the stream
-                    log.exception("unexpected error in a round of %d vehicles", len(served))
-                    with self._lock:
-                        self._totals.drop(DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
-            now_s = time.monotonic()
-            self._apply_waiting_maps(now_s)
-            if now_s >= next_eviction_s:
-                self._evict_idle(now_s)
-                next_eviction_s = now_s + 0.5
+            next_eviction_s = self._work_once(0.1, next_eviction_s)
+
+    def _work_once(self, timeout_s: float, next_eviction_s: float) -> float:
+        """One round (waiting up to ``timeout_s`` for a message), waiting maps, idle eviction when
+        due; the next eviction instant."""
+        every = self.config.answer_policy is AnswerPolicy.EVERY
+        served = self._queues.take_round(timeout_s, max_frames_per_vehicle=1 if every else None)
+        if served:
+            try:
+                self._serve_round(served)
+            except Exception as exc:  # never let one round stop the stream
+                log.exception("unexpected error in a round of %d vehicles", len(served))
+                with self._lock:
+                    self._totals.drop(DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
+        now_s = time.monotonic()
+        self._apply_waiting_maps(now_s)
+        if now_s >= next_eviction_s:
+            self._evict_idle(now_s)
+            next_eviction_s = now_s + 0.5
+        return next_eviction_s
 
     def _serve_round(self, served: list[tuple[str, list[QueuedMessage]]]) -> None:
         """Absorb every served vehicle's messages, then answer each one's newest fresh frame."""

@@ -35,6 +35,8 @@ the worse failure. A worker that cannot start at all fails :meth:`WorkerPool.sta
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import gc
 import itertools
 import logging
@@ -114,15 +116,13 @@ class WorkerSpec:
 
 
 class _Link:
-    """The worker's end of its pipe to the parent (the compute thread and the reader both send)."""
+    """The worker's end of its pipe to the parent (one thread sends)."""
 
     def __init__(self, conn: multiprocessing.connection.Connection) -> None:
         self._conn = conn
-        self._lock = threading.Lock()
 
     def send(self, *message: Any) -> None:
-        with self._lock:
-            self._conn.send(message)
+        self._conn.send(message)
 
 
 class _ParentPublisher:
@@ -155,7 +155,7 @@ class _WorkerCore(StreamCore):
 
 
 def worker_main(spec: WorkerSpec, inbox: multiprocessing.connection.Connection, outbox: Any) -> None:
-    """A worker process: build the core, run its rounds on a thread, queue what the parent sends."""
+    """A worker process: build the core, then queue what the parent sends and serve rounds."""
     die_with_parent(spec.parent_pid)
     logging.basicConfig(
         level=spec.log_level, format=f"%(asctime)s graphsim-stream worker {spec.index} %(levelname)s %(message)s"
@@ -168,39 +168,57 @@ def worker_main(spec: WorkerSpec, inbox: multiprocessing.connection.Connection, 
     except Exception as exc:  # reported to the parent, which fails its start with it
         link.send(_FAILED, f"{type(exc).__name__}: {exc}")
         return
-    compute = threading.Thread(target=core._work, name="graphsim-stream-worker", daemon=True)
-    compute.start()
     link.send(_READY, os.getpid())
     gc.collect()
     gc.freeze()  # as the parent does (serve): start-up objects stay out of full collections
-    try:
-        _serve_inbox(core, inbox, link)
-    finally:
-        core._stop.set()
-        compute.join(2.0)
+    _serve(core, inbox, link)
 
 
-def _serve_inbox(core: _WorkerCore, inbox: multiprocessing.connection.Connection, link: _Link) -> None:
-    """Hand the parent's messages to the core until its end closes (or SIGTERM ends the process)."""
+def _serve(core: _WorkerCore, inbox: multiprocessing.connection.Connection, link: _Link) -> None:
+    """The worker's one thread: take what the parent sent, serve a round, again, until its end closes.
+
+    What arrives during a round waits in the pipe and is queued before the next round, so the round
+    sees the same messages as the in-process worker thread would; one thread saves a wake-up and
+    the GIL hand-over per message.
+    """
+    next_eviction_s = time.monotonic() + 0.5
     while True:
         try:
-            batch = inbox.recv()
+            # Idle: wait for the parent (a round's maps and eviction still run every 0.1 s).
+            if inbox.poll(0.0 if core._queues.depth else 0.1):
+                while True:
+                    _take(core, inbox.recv(), link)
+                    if not inbox.poll(0.0):
+                        break
         except (EOFError, OSError):
             return
-        for what, *args in batch:
-            if what == _MESSAGE:
-                kind, vehicle, payload, received_ns = args
-                core.offer(MessageKind(kind), vehicle, payload, received_ns)
-            elif what == _DROP:
-                vehicle, kind, reason, error = args
-                core._count_early_drop(vehicle, None if kind is None else MessageKind(kind), DropReason(reason), error)
-            elif what == _STATUS:
-                link.send(_REPLY, args[0], core.status_parts())
-            elif what == _VEHICLE_STATUS:
-                link.send(_REPLY, args[0], core.vehicle_statuses(args[1]))
+        next_eviction_s = core._work_once(0.0, next_eviction_s)
+
+
+def _take(core: _WorkerCore, batch: list[tuple], link: _Link) -> None:
+    """Queue the parent's messages and answer its requests."""
+    for what, *args in batch:
+        if what == _MESSAGE:
+            kind, vehicle, payload, received_ns = args
+            core.offer(MessageKind(kind), vehicle, payload, received_ns)
+        elif what == _DROP:
+            vehicle, kind, reason, error = args
+            core._count_early_drop(vehicle, None if kind is None else MessageKind(kind), DropReason(reason), error)
+        elif what == _STATUS:
+            link.send(_REPLY, args[0], core.status_parts())
+        elif what == _VEHICLE_STATUS:
+            link.send(_REPLY, args[0], core.vehicle_statuses(args[1]))
 
 
 # --- parent side --------------------------------------------------------------------------------
+
+_PIPE_BYTES = 1 << 20  # a round's worth of frames (8 x 10 Hz x ~10 KB) waits in the pipe, not in the sender
+
+
+def _widen_pipe(conn: multiprocessing.connection.Connection) -> None:
+    """Ask Linux for a 1 MiB pipe buffer (64 KiB by default); the default where it refuses."""
+    with contextlib.suppress(OSError, AttributeError):
+        fcntl.fcntl(conn.fileno(), fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
 
 
 @dataclass
@@ -212,7 +230,7 @@ class _Slot:
     to_worker: Any = None  # Connection, parent's sending end
     ready: threading.Event = field(default_factory=threading.Event)
     failure: str | None = None
-    pending: deque = field(default_factory=deque)  # (message, payload bytes or 0 for control)
+    pending: deque = field(default_factory=deque)  # (message, payload bytes; None for a request)
     pending_bytes: int = 0
     pending_messages: int = 0
     sender: threading.Thread | None = None
@@ -245,7 +263,7 @@ class WorkerPool:
         self._on_map_sample = on_map_sample
         self._ctx = mp.get_context("spawn")
         self._slots = [_Slot(i) for i in range(config.workers)]
-        self._cond = threading.Condition()  # guards every slot's pending, pipes, publishers; wakes senders
+        self._cond = threading.Condition()  # guards every slot's pending messages and pipe; wakes senders
         self._stopping = threading.Event()
         self._started = threading.Event()
         self._start_error: str | None = None
@@ -293,7 +311,7 @@ class WorkerPool:
             slot.readers.clear()
 
     def pids(self) -> list[int | None]:
-        """The workers' current process ids (``None`` while one is being started)."""
+        """The workers' current process ids (``None`` before the first start)."""
         with self._cond:
             return [None if s.process is None else s.process.pid for s in self._slots]
 
@@ -320,6 +338,8 @@ class WorkerPool:
     def _spawn(self, slot: _Slot) -> None:
         from_parent, to_worker = self._ctx.Pipe(duplex=False)
         from_worker, to_parent = self._ctx.Pipe(duplex=False)
+        for conn in (to_worker, to_parent):
+            _widen_pipe(conn)
         spec = WorkerSpec(
             slot.index,
             self.config,
@@ -415,33 +435,39 @@ class WorkerPool:
     def offer(self, kind: MessageKind, vehicle: str, payload: bytes, received_ns: int) -> None:
         """Hand a message to its vehicle's worker (from any transport thread; never blocks)."""
         slot = self._slots[worker_of(vehicle, len(self._slots))]
-        size = len(payload)
-        with self._cond:
-            full = (
-                slot.pending_messages >= self.config.queue_size
-                or slot.pending_bytes + size > self.config.max_queued_bytes
-            )
-            if not full:
-                slot.pending.append(((_MESSAGE, kind.value, vehicle, payload, received_ns), size))
-                slot.pending_messages += 1
-                slot.pending_bytes += size
-                self._cond.notify_all()
-        if full:
-            with self._lock:
-                if kind is MessageKind.TRACKS:
-                    self.totals.frames_received += 1
-                else:
-                    self.totals.maps_received += 1
-                self.totals.drop(DropReason.QUEUE_FULL, f"worker {slot.index} is not taking messages")
+        if not self._enqueue(slot, (_MESSAGE, kind.value, vehicle, payload, received_ns), len(payload)):
+            self._count_full(slot, kind)
 
     def count_drop(self, vehicle: str, kind: MessageKind | None, reason: DropReason, error: str) -> None:
         """A message of ``vehicle`` dropped in the parent: counted by its worker, in its status."""
-        self._control(
-            worker_of(vehicle, len(self._slots)),
-            (_DROP, vehicle, None if kind is None else kind.value, reason.value, error),
-        )
+        slot = self._slots[worker_of(vehicle, len(self._slots))]
+        if not self._enqueue(slot, (_DROP, vehicle, None if kind is None else kind.value, reason.value, error), 0):
+            self._count_full(slot, kind)
+
+    def _enqueue(self, slot: _Slot, message: tuple, size: int) -> bool:
+        """Queue a message for the slot's worker; False if ``queue_size`` / ``max_queued_bytes`` wait already."""
+        with self._cond:
+            if (
+                slot.pending_messages >= self.config.queue_size
+                or slot.pending_bytes + size > self.config.max_queued_bytes
+            ):
+                return False
+            slot.pending.append((message, size))
+            slot.pending_messages += 1
+            slot.pending_bytes += size
+            self._cond.notify_all()
+        return True
+
+    def _count_full(self, slot: _Slot, kind: MessageKind | None) -> None:
+        with self._lock:
+            if kind is MessageKind.TRACKS:
+                self.totals.frames_received += 1
+            elif kind is MessageKind.MAP:
+                self.totals.maps_received += 1
+            self.totals.drop(DropReason.QUEUE_FULL, f"worker {slot.index} is not taking messages")
 
     def _control(self, index: int, message: tuple) -> None:
+        """Queue a request for a worker (outside the caps: a status query is never refused)."""
         slot = self._slots[index]
         with self._cond:
             slot.pending.append((message, None))
@@ -458,7 +484,7 @@ class WorkerPool:
                 if self._stopping.is_set():
                     return
                 batch = [m for m, _ in slot.pending]
-                data = [m for m, size in slot.pending if size is not None]
+                undelivered = sum(size is not None for _, size in slot.pending)  # requests not counted
                 slot.pending.clear()
                 slot.pending_messages = slot.pending_bytes = 0
                 conn = slot.to_worker
@@ -466,9 +492,8 @@ class WorkerPool:
                 conn.send(batch)
             except (OSError, ValueError):  # the worker died (its restart is the supervisor's)
                 with self._lock:
-                    for _ in data:
+                    for _ in range(undelivered):
                         self.totals.drop(DropReason.INTERNAL_ERROR, f"worker {slot.index} died before taking a message")
-            del data
 
     # --- worker -> parent -------------------------------------------------------------------------
 

@@ -2,6 +2,7 @@
 answers as one process, in order, status summed over the workers, workers that die with the
 parent, and a killed worker restarted."""
 
+import multiprocessing
 import os
 import signal
 import subprocess
@@ -54,6 +55,10 @@ def _run_fleet(predictor, workers: int, frames: int) -> tuple[dict, dict, dict]:
         wait_until(lambda: server.status()["predictions_published"] == len(VEHICLES) * frames)
         total = server.status()
         per_vehicle = {v: server.vehicle_status(v) for v in VEHICLES}
+        if workers == 1:  # the rounds ran on a thread of this process: no other process
+            assert server.worker_pids() == [] and multiprocessing.active_children() == []
+        else:
+            assert len(set(server.worker_pids())) == workers
         with collector.lock:
             raw = {v: list(collector.raw[v]) for v in VEHICLES}
     return raw, total, per_vehicle
@@ -173,7 +178,7 @@ def _stream_process(tmp_path, port, *flags):
         return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log_file), log_path
 
 
-@pytest.mark.parametrize("how", ["sigkill", "sigterm"])
+@pytest.mark.parametrize("how", ["sigkill", "sigterm", "sigint"])
 def test_workers_end_with_the_parent(tmp_path, graphsim_model_path, how):
     port = free_tcp_port()
     proc, log_path = _stream_process(tmp_path, port, "--model", str(graphsim_model_path), "--workers", "2")
@@ -188,9 +193,9 @@ def test_workers_end_with_the_parent(tmp_path, graphsim_model_path, how):
         if how == "sigkill":
             proc.kill()
         else:
-            proc.send_signal(signal.SIGTERM)
+            proc.send_signal(signal.SIGTERM if how == "sigterm" else signal.SIGINT)
         proc.wait(timeout=30)
-        if how == "sigterm":
+        if how != "sigkill":
             assert proc.returncode == 0 and "stopped cleanly" in log_path.read_text(), log_path.read_text()
         assert wait_until(lambda: not any(_alive(p) for p in workers), timeout_s=20.0), log_path.read_text()
     finally:
