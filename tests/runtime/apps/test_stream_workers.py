@@ -20,7 +20,7 @@ from graphsim.runtime.io.zenoh_keys import declare_publisher, wait_for_subscribe
 from graphsim.runtime.proto import pb
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 from tests.runtime.apps.test_stream import stream_executable
-from tests.runtime.zenoh_helpers import Collector, free_tcp_port, stream, wait_until
+from tests.runtime.zenoh_helpers import Collector, free_tcp_port, loopback_settings, stream, wait_until
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -204,3 +204,15 @@ def test_workers_end_with_the_parent(tmp_path, graphsim_model_path, how):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_a_worker_that_cannot_start_fails_the_start_with_its_error(tmp_path, graphsim_model_path):
+    model = tmp_path / "model.onnx"
+    model.write_bytes(Path(graphsim_model_path).read_bytes())
+    parent_predictor = Predictor(model)
+    model.write_bytes(b"not an onnx model")  # the workers load the file after the parent did
+    config = StreamConfig(zenoh=loopback_settings(free_tcp_port(), listen=True), workers=2)
+    server = StreamServer(config, parent_predictor, grid_lane_map())
+    with pytest.raises(GraphsimInputError, match=r"worker \d did not start: .*not a loadable ONNX model"):
+        server.start()
+    assert wait_until(lambda: multiprocessing.active_children() == [], timeout_s=10.0)
