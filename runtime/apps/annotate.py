@@ -302,8 +302,9 @@ def annotate_file(
         header = next(records, None)
         if not isinstance(header, Header):
             raise GraphsimInputError(f"{src}: mcap has no header record")
-        out = _Output(dst, header.profile, options.chunk_size)
+        out: _Output | None = None
         try:
+            out = _Output(dst, header.profile, options.chunk_size)
             annotator = _LogAnnotator(src, out, state, options, lane_map, progress, codec)
             for record in records:
                 annotator.copy(record)
@@ -324,7 +325,11 @@ def annotate_file(
             out.writer.add_metadata(RECORD_NAME, record.to_metadata())
             out.close()
         except BaseException:
-            out.abort()
+            if out is not None:
+                out.abort()
+            # A stop (Ctrl-C, SIGTERM) can land while the output is being opened, before there is
+            # an object to abort: the partial file exists from the open on.
+            partial_path(dst).unlink(missing_ok=True)
             raise
     summary = annotator.summary
     summary.pedestrians = len(annotator.pedestrian_ids)

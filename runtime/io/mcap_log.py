@@ -93,23 +93,29 @@ class LogWriter:
         self.path = Path(path)
         self._tmp = partial_path(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[bytes] = open(self._tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
-        self._writer = Writer(
-            self._file,
-            chunk_size=chunk_size,
-            compression={
-                "zstd": CompressionType.ZSTD,
-                "lz4": CompressionType.LZ4,
-                "none": CompressionType.NONE,
-            }[compression],
-        )
-        self._writer.start(profile=PROFILE)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[int, int] = {}
         self._closed = False
-        if metadata:
-            self._writer.add_metadata("graphsim", dict(metadata))
+        try:
+            self._file: IO[bytes] = open(self._tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
+            self._writer = Writer(
+                self._file,
+                chunk_size=chunk_size,
+                compression={
+                    "zstd": CompressionType.ZSTD,
+                    "lz4": CompressionType.LZ4,
+                    "none": CompressionType.NONE,
+                }[compression],
+            )
+            self._writer.start(profile=PROFILE)
+            if metadata:
+                self._writer.add_metadata("graphsim", dict(metadata))
+        except BaseException:
+            # Before __init__ returns there is no writer for a caller to abort, and a stop (Ctrl-C,
+            # SIGTERM) can land here: the partial file exists from the open on.
+            self._tmp.unlink(missing_ok=True)
+            raise
 
     @property
     def writer(self) -> Writer:

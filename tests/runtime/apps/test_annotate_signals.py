@@ -8,8 +8,13 @@ import time
 from pathlib import Path
 
 import pytest
+from mcap.writer import Writer
 
+from graphsim.runtime.apps import annotate as annotate_module
+from graphsim.runtime.apps.annotate import annotate_file
+from graphsim.runtime.apps.annotate_options import AnnotateOptions
 from graphsim.runtime.apps.cli import main
+from graphsim.runtime.io import mcap_log
 from graphsim.runtime.io.mcap_log import LogWriter
 from graphsim.runtime.proto import pb
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
@@ -168,3 +173,25 @@ def test_skip_bad_frames_fails_a_log_whose_every_frame_is_refused(tmp_path, grap
     assert "garbage.mcap: every one of the 20 tracks frames" in captured.err
     assert "malformed 20" in captured.err
     assert list(tmp_path.glob("out.mcap*")) == []
+
+
+class _StoppedWhileOpening(Writer):
+    """An mcap writer whose start is where a Ctrl-C lands: after the partial file was created."""
+
+    def start(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+
+def test_a_stop_while_the_output_is_being_opened_leaves_no_partial(tmp_path, graphsim_model_path, monkeypatch):
+    src = long_log(tmp_path / "short.mcap", frames=10)
+    monkeypatch.setattr(annotate_module, "Writer", _StoppedWhileOpening)
+    with pytest.raises(KeyboardInterrupt):
+        annotate_file(src, tmp_path / "out.mcap", AnnotateOptions(model_path=graphsim_model_path))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["short.mcap"]
+
+
+def test_a_stop_while_a_log_writer_opens_leaves_no_partial(tmp_path, monkeypatch):
+    monkeypatch.setattr(mcap_log, "Writer", _StoppedWhileOpening)
+    with pytest.raises(KeyboardInterrupt):
+        LogWriter(tmp_path / "log.mcap")
+    assert list(tmp_path.iterdir()) == []
