@@ -70,12 +70,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ros2.add_argument(
         "--ros2",
         action="store_true",
-        help="subscribe Autoware TrackedObjects + Odometry on rmw_zenoh keys, publish "
+        help="subscribe Autoware TrackedObjects + Odometry (or /tf) on rmw_zenoh keys, publish "
         "graphsim_msgs/CrossingPredictions (--map is then a Lanelet2 .osm)",
     )
     ros2.add_argument("--domain-id", type=int, default=0, metavar="N", help="ROS_DOMAIN_ID (default 0)")
     ros2.add_argument("--ros2-tracks-topic", default=None, metavar="TOPIC", help="Autoware tracks topic")
-    ros2.add_argument("--ego-topic", default=None, metavar="TOPIC", help="nav_msgs/Odometry topic of the ego")
+    ros2.add_argument(
+        "--ego-source",
+        choices=("odometry", "tf"),
+        default="odometry",
+        help="the ego pose from nav_msgs/Odometry (default) or from the map -> --ego-frame transforms on /tf",
+    )
+    ros2.add_argument(
+        "--ego-topic",
+        default=None,
+        metavar="TOPIC",
+        help="the ego's Odometry topic (default /localization/kinematic_state) or TFMessage topic (default /tf)",
+    )
+    ros2.add_argument("--ego-frame", default="base_link", help="the ego's TF frame with --ego-source tf")
     ros2.add_argument("--map-origin", metavar="LAT,LON[,ALT]", help="origin of a lat/lon Lanelet2 map")
     ros2.add_argument(
         "--exact-type-hash", action="store_true", help="subscribe only to the shipped definitions' RIHS01 hashes"

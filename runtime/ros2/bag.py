@@ -185,17 +185,17 @@ class Ros2TracksCodec:
         """
         ch = self.channels[channel_id]
         if ch.decoder.fast:
-            stamp_ns, frame_id, rows = cdr.decode_tracked_objects(data, what)
+            tracked = cdr.decode_tracked_arrays(data, what)
         else:
             try:
-                stamp_ns, frame_id, rows = convert.rows_of_message(ch.decoder.generic(data, what))
+                tracked = cdr.arrays_of_rows(*convert.rows_of_message(ch.decoder.generic(data, what)))
             except AttributeError as exc:
                 raise GraphsimInputError(f"{what}: the bag's {types.TRACKED_OBJECTS} lacks a field: {exc}") from exc
-        self.frame_id = frame_id or self.frame_id
-        ego = self.ego.at(stamp_ns, round(2e9 * self.options.ego.max_age_s))
+        self.frame_id = tracked.frame_id or self.frame_id
+        ego = self.ego.at(tracked.stamp_ns, round(2e9 * self.options.ego.max_age_s))
         if ego is None:
             raise GraphsimInputError(f"{what}: no ego pose on '{self.options.ego_topic}' before this tracks frame")
-        return convert.to_proto(stamp_ns, frame_id, rows, ego, self.options.ego, what)
+        return convert.to_proto(tracked, ego, self.options.ego, what)
 
     def write_predictions(
         self, writer: Any, predictions: pb.CrossingPredictions, log_time: int, publish_time: int

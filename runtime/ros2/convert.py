@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 import struct
 import uuid as uuidlib
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,7 +30,7 @@ import numpy as np
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import types
-from graphsim.runtime.ros2.cdr import PoseStamp, TrackedRow
+from graphsim.runtime.ros2.cdr import PoseStamp, TrackedArrays, TrackedRow
 
 # autoware_perception_msgs/msg/ObjectClassification labels
 UNKNOWN, CAR, TRUCK, BUS, TRAILER, MOTORCYCLE, BICYCLE, PEDESTRIAN = range(8)
@@ -88,17 +87,6 @@ def uuid_of_track(track_id: str) -> bytes:
     return uuidlib.uuid5(uuidlib.NAMESPACE_URL, "graphsim-track:" + track_id).bytes
 
 
-def _size(row: TrackedRow) -> tuple[float, float]:
-    dx, dy, _ = row.dimensions_m
-    if row.shape_type == SHAPE_CYLINDER:
-        return dx, dx
-    if row.shape_type == SHAPE_POLYGON and row.footprint_m:
-        xs = [p[0] for p in row.footprint_m]
-        ys = [p[1] for p in row.footprint_m]
-        return max(xs) - min(xs), max(ys) - min(ys)
-    return dx, dy
-
-
 def _varint(value: int) -> bytes:
     out = bytearray()
     while True:
@@ -115,12 +103,20 @@ def _field_bytes(tag: int, payload: bytes) -> bytes:
     return bytes([tag]) + _varint(len(payload)) + payload
 
 
-# graphsim.v1.TrackedObject with a 32-character track id, as protobuf wire bytes: track_id (1),
-# category (2), then x, y, z, yaw, vx, vy, length, width, height (3-11) as doubles. 117 bytes, so
-# its length prefix inside TrackedObjects is one byte (0x75).
-_OBJECT = struct.Struct("<2s32s2B" + "Bd" * 9)
-_OBJECT_PREFIX = bytes([0x22, _OBJECT.size])
+# graphsim.v1.TrackedObject with a 32-character track id, as protobuf wire bytes after its
+# TrackedObjects field tag and length: track_id (1), category (2), then x, y, z, yaw, vx, vy, length,
+# width, height (3-11) as doubles. 117 bytes, so its length prefix is one byte (0x75).
 _DOUBLE_TAGS = tuple((n << 3) | 1 for n in range(3, 12))
+_OBJECT_TEMPLATE = np.frombuffer(
+    bytes([0x22, 117, 0x0A, 32]) + b"0" * 32 + bytes([0x10, 0]) + b"".join(bytes([t]) + bytes(8) for t in _DOUBLE_TAGS),
+    dtype=np.uint8,
+)
+_ID_AT, _CATEGORY_AT = 4, 37
+_DOUBLES_AT = np.array([39 + 9 * k + j for k in range(9) for j in range(8)])  # the 72 bytes of the doubles
+_HEX_OF_BYTE = np.frombuffer(b"".join(b"%02x" % k for k in range(256)), dtype=np.uint8).reshape(256, 2)
+_CATEGORY = np.full(256, pb.OTHER, dtype=np.uint8)
+for _label, _category in CATEGORY_OF_LABEL.items():
+    _CATEGORY[_label] = _category
 
 
 def _check_ego(stamp_ns: int, ego: PoseStamp | None, options: EgoOptions, what: str) -> None:
@@ -168,71 +164,58 @@ def _ego_object_bytes(ego: PoseStamp, options: EgoOptions) -> bytes:
     )
 
 
-def tracks_pb_bytes(
-    stamp_ns: int, frame_id: str, rows: Sequence[TrackedRow], ego: PoseStamp | None, options: EgoOptions, what: str
-) -> bytes:
+def sizes_m(tracked: TrackedArrays) -> np.ndarray:
+    """(N, 3) length, width, height of each object by its shape (the module docstring's mapping)."""
+    d = tracked.dimensions_m
+    out = d.copy()
+    if not tracked.shape_type.any():  # all boxes, the common frame
+        return out
+    cylinder = tracked.shape_type == SHAPE_CYLINDER
+    out[cylinder, 1] = d[cylinder, 0]
+    polygon = (tracked.shape_type == SHAPE_POLYGON) & (tracked.footprint_points > 0)
+    out[polygon, 0:2] = tracked.footprint_extent_m[polygon]
+    return out
+
+
+def tracks_pb_bytes(tracked: TrackedArrays, ego: PoseStamp | None, options: EgoOptions, what: str) -> bytes:
     """The serialised ``graphsim.v1.TrackedObjects`` of one Autoware tracks frame and the ego pose.
 
-    Written straight as protobuf wire bytes (one ``struct.pack`` per object): building the message
-    field by field costs more than the whole CDR decode.
+    Written straight as protobuf wire bytes, all objects at once (one fixed 119-byte record each):
+    building the message field by field costs more than the whole CDR decode.
 
     Raises:
         GraphsimInputError: No ego pose, or one further than ``options.max_age_s`` from the frame.
     """
-    _check_ego(stamp_ns, ego, options, what)
-    t3, t4, t5, t6, t7, t8, t9, t10, t11 = _DOUBLE_TAGS
-    cos, sin, atan2 = math.cos, math.sin, math.atan2
-    pack = _OBJECT.pack
-    prefix, head = _OBJECT_PREFIX, b"\x0a\x20"
-    category_of = CATEGORY_OF_LABEL.get
-    parts = [b"\x08" + _varint(int(stamp_ns)), _field_bytes(0x12, frame_id.encode())]
-    parts.append(_field_bytes(0x1A, _ego_object_bytes(ego, options)))
-    for row in rows:
-        x, y, z, w = row.orientation
-        yaw = atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        c, s = cos(yaw), sin(yaw)
-        lx, ly, _ = row.twist_linear_mps
-        if row.shape_type == SHAPE_BOX:
-            length, width, height = row.dimensions_m
-        else:
-            (length, width), height = _size(row), row.dimensions_m[2]
-        px, py, pz = row.position_m
-        parts.append(prefix)
-        parts.append(
-            pack(
-                head,
-                row.uuid.hex().encode(),
-                0x10,
-                category_of(row.label, pb.OTHER),
-                t3,
-                px,
-                t4,
-                py,
-                t5,
-                pz,
-                t6,
-                yaw,
-                t7,
-                c * lx - s * ly,
-                t8,
-                s * lx + c * ly,
-                t9,
-                length,
-                t10,
-                width,
-                t11,
-                height,
-            )
-        )
-    return b"".join(parts)
+    _check_ego(tracked.stamp_ns, ego, options, what)
+    n = tracked.num_objects
+    out = np.empty((n, len(_OBJECT_TEMPLATE)), dtype=np.uint8)
+    out[:] = _OBJECT_TEMPLATE
+    out[:, _ID_AT : _ID_AT + 32] = _HEX_OF_BYTE[tracked.uuid].reshape(n, 32)
+    out[:, _CATEGORY_AT] = _CATEGORY[tracked.label]
+    x, y, z, w = tracked.orientation.T
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    c, s = np.cos(yaw), np.sin(yaw)
+    lx, ly = tracked.twist_linear_mps[:, 0], tracked.twist_linear_mps[:, 1]
+    values = np.empty((n, 9), dtype="<f8")  # x, y, z, yaw, vx, vy, length, width, height
+    values[:, 0:3] = tracked.position_m
+    values[:, 3] = yaw
+    values[:, 4] = c * lx - s * ly
+    values[:, 5] = s * lx + c * ly
+    values[:, 6:9] = sizes_m(tracked)
+    out[:, _DOUBLES_AT] = values.view(np.uint8)
+    head = (
+        b"\x08"
+        + _varint(int(tracked.stamp_ns))
+        + _field_bytes(0x12, tracked.frame_id.encode())
+        + _field_bytes(0x1A, _ego_object_bytes(ego, options))
+    )
+    return head + out.tobytes()
 
 
-def to_proto(
-    stamp_ns: int, frame_id: str, rows: Sequence[TrackedRow], ego: PoseStamp | None, options: EgoOptions, what: str
-) -> pb.TrackedObjects:
+def to_proto(tracked: TrackedArrays, ego: PoseStamp | None, options: EgoOptions, what: str) -> pb.TrackedObjects:
     """:func:`tracks_pb_bytes` as a message."""
     msg = pb.TrackedObjects()
-    msg.ParseFromString(tracks_pb_bytes(stamp_ns, frame_id, rows, ego, options, what))
+    msg.ParseFromString(tracks_pb_bytes(tracked, ego, options, what))
     return msg
 
 

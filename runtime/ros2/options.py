@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 
 from graphsim.runtime.common.errors import GraphsimInputError
@@ -10,8 +11,20 @@ from graphsim.runtime.ros2.lanelet2 import MapOptions
 
 TOPIC_AUTOWARE_TRACKS = "/perception/object_recognition/tracking/objects"
 TOPIC_AUTOWARE_KINEMATIC_STATE = "/localization/kinematic_state"
+TOPIC_TF = "/tf"
 TOPIC_ROS2_CROSSING = "/graphsim/crossing"
 TOPIC_GRAPHSIM_V1_CROSSING = "/graphsim/crossing_v1"
+
+
+class EgoSource(enum.Enum):
+    """Which message gives the live ego pose (a bag's ego channel says so by its type)."""
+
+    ODOMETRY = "odometry"  # nav_msgs/msg/Odometry (Autoware's /localization/kinematic_state)
+    TF = "tf"  # the <tracks frame> -> ego frame transforms of tf2_msgs/msg/TFMessage (/tf)
+
+    @property
+    def default_topic(self) -> str:
+        return TOPIC_AUTOWARE_KINEMATIC_STATE if self is EgoSource.ODOMETRY else TOPIC_TF
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ from graphsim.runtime.ros2.options import (
     TOPIC_AUTOWARE_KINEMATIC_STATE,
     TOPIC_AUTOWARE_TRACKS,
     TOPIC_ROS2_CROSSING,
+    EgoSource,
 )
 
 log = logging.getLogger(__name__)
@@ -132,7 +133,11 @@ class Ros2StreamOptions:
     Attributes:
         domain_id: ``ROS_DOMAIN_ID``.
         tracks_topic: Autoware ``TrackedObjects`` topic.
-        ego_topic: ``nav_msgs/msg/Odometry`` topic of the ego.
+        ego_topic: The ego's topic: ``nav_msgs/msg/Odometry`` or, with ``ego_source`` TF,
+            ``tf2_msgs/msg/TFMessage``.
+        ego_source: :class:`EgoSource`: Odometry, or the TF transforms from the tracks' frame
+            (``header.frame_id``, ``map`` until a frame says otherwise) to ``ego_frame``.
+        ego_frame: The ego's TF frame (``child_frame_id``) with ``ego_source`` TF.
         predictions_topic: Output ``graphsim_msgs/msg/CrossingPredictions`` topic.
         exact_type_hash: Subscribe only to the shipped definitions' type hashes (else any hash:
             a publisher of another release still matches, and decodes if its layout agrees).
@@ -144,6 +149,8 @@ class Ros2StreamOptions:
     domain_id: int = 0
     tracks_topic: str = TOPIC_AUTOWARE_TRACKS
     ego_topic: str = TOPIC_AUTOWARE_KINEMATIC_STATE
+    ego_source: EgoSource = EgoSource.ODOMETRY
+    ego_frame: str = "base_link"
     predictions_topic: str = TOPIC_ROS2_CROSSING
     exact_type_hash: bool = False
     ego: EgoOptions = field(default_factory=EgoOptions)
@@ -157,6 +164,13 @@ class Ros2StreamOptions:
         for t in (self.tracks_topic, self.ego_topic, self.predictions_topic):
             if not t.startswith("/") or t.endswith("/") or "//" in t or "*" in t:
                 raise GraphsimInputError(f"ROS 2 topic '{t}' must be absolute ('/a/b'), without wildcards")
+        if not self.ego_frame or "/" in self.ego_frame.strip("/"):
+            raise GraphsimInputError(f"ego_frame must be one TF frame name, got '{self.ego_frame}'")
+
+    @property
+    def ego_type(self) -> str:
+        """The ROS 2 type of ``ego_topic``."""
+        return types.ODOMETRY if self.ego_source is EgoSource.ODOMETRY else types.TF_MESSAGE
 
     @property
     def vehicle(self) -> str:
@@ -171,6 +185,7 @@ class _SharedEgo:
         self._buffer = EgoBuffer()
         self._newest_ns: int | None = None
         self._changed = threading.Condition()
+        self.tracks_frame = "map"  # the parent frame of TF ego poses: the latest tracks frame's
 
     def add(self, pose: PoseStamp) -> None:
         with self._changed:
@@ -204,14 +219,15 @@ class _VehicleDecoder:
         start = time.perf_counter()
         what = f"TrackedObjects on '{self.options.tracks_topic}'"
         try:
-            stamp_ns, frame_id, rows = cdr.decode_tracked_objects(payload, what)
-            ego = self.ego.at(stamp_ns, self.options.ego_wait_s, round(2e9 * self.options.ego.max_age_s))
+            tracked = cdr.decode_tracked_arrays(payload, what)
+            ego = self.ego.at(tracked.stamp_ns, self.options.ego_wait_s, round(2e9 * self.options.ego.max_age_s))
             if ego is None:
                 raise GraphsimInputError(f"{what}: no ego pose on '{self.options.ego_topic}' yet")
-            frame = tracks_pb_bytes(stamp_ns, frame_id, rows, ego, self.options.ego, what)
+            frame = tracks_pb_bytes(tracked, ego, self.options.ego, what)
         except GraphsimInputError as exc:
             raise FrameRejectedError(str(exc), DropReason.MALFORMED) from exc
-        self.frame_id = frame_id or self.frame_id
+        self.frame_id = tracked.frame_id or self.frame_id
+        self.ego.tracks_frame = self.frame_id.lstrip("/")
         self._decode_ms = (time.perf_counter() - start) * 1e3
         return frame
 
@@ -248,7 +264,7 @@ class Ros2StreamAdapter:
         hashed = types.type_hash if o.exact_type_hash else (lambda _name: None)
         self._keys = {
             TRACKS: topic_key(o.domain_id, o.tracks_topic, types.TRACKED_OBJECTS, hashed(types.TRACKED_OBJECTS)),
-            EGO: topic_key(o.domain_id, o.ego_topic, types.ODOMETRY, hashed(types.ODOMETRY)),
+            EGO: topic_key(o.domain_id, o.ego_topic, o.ego_type, hashed(o.ego_type)),
         }
         self._prefixes = {leaf: key.rsplit("/", 1)[0] + "/" for leaf, key in self._keys.items()}
         self._entities = 10
@@ -270,7 +286,7 @@ class Ros2StreamAdapter:
         o, zid = self.options, str(session.info.zid())
         tokens = [node_token(o.domain_id, zid, 0, NODE_NAME)]
         tokens.append(endpoint_token(o.domain_id, zid, 0, 1, "MS", NODE_NAME, o.tracks_topic, types.TRACKED_OBJECTS))
-        tokens.append(endpoint_token(o.domain_id, zid, 0, 2, "MS", NODE_NAME, o.ego_topic, types.ODOMETRY))
+        tokens.append(endpoint_token(o.domain_id, zid, 0, 2, "MS", NODE_NAME, o.ego_topic, o.ego_type))
         return [session.liveliness().declare_token(t) for t in tokens]
 
     def declare_publisher(self, session: zenoh.Session, vehicle: str) -> Ros2Publisher:
@@ -280,12 +296,20 @@ class Ros2StreamAdapter:
         return Ros2Publisher(session, o.domain_id, o.predictions_topic, types.CROSSING_PREDICTIONS, 0, self._entities)
 
     def side_input(self, leaf: str, payload: bytes) -> None:
-        """An ego sample (on a zenoh thread).
+        """An ego sample (on a zenoh thread): an Odometry, or a TFMessage whose transforms from the
+        tracks' frame to ``ego_frame`` are ego poses (the others, e.g. sensor frames, are ignored).
 
         Raises:
             GraphsimInputError: The CDR does not decode.
         """
-        self._ego.add(cdr.decode_odometry(payload, f"Odometry on '{self.options.ego_topic}'"))
+        o = self.options
+        if o.ego_source is EgoSource.ODOMETRY:
+            self._ego.add(cdr.decode_odometry(payload, f"Odometry on '{o.ego_topic}'"))
+            return
+        child, parent = o.ego_frame.strip("/"), self._ego.tracks_frame
+        for pose in cdr.decode_tf_message(payload, f"TFMessage on '{o.ego_topic}'"):
+            if pose.child_frame_id == child and pose.frame_id == parent:
+                self._ego.add(pose)
 
     def vehicle_decoder(self) -> _VehicleDecoder:
         """A new vehicle's decoder."""
@@ -403,7 +427,7 @@ def replay_ros2(
     path = Path(path)
     if not path.is_file():
         raise GraphsimInputError(f"{path}: bag not found")
-    wanted = {options.tracks_topic: types.TRACKED_OBJECTS, options.ego_topic: types.ODOMETRY}
+    wanted = {options.tracks_topic: types.TRACKED_OBJECTS, options.ego_topic: options.ego_type}
     session = open_session(zenoh_settings)
     try:
         zid = str(session.info.zid())

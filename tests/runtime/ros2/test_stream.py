@@ -1,12 +1,13 @@
 """graphsim-stream --ros2 and graphsim replay --ros2 over real zenoh sessions on loopback."""
 
 import json
+import math
 import struct
 import threading
 from pathlib import Path
 
 import pytest
-from mcap_ros2._dynamic import generate_dynamic
+from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
 from graphsim.runtime.apps.annotate import annotate_file
 from graphsim.runtime.apps.cli import main
@@ -17,7 +18,7 @@ from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, iter_tracks, read_map
 from graphsim.runtime.io.zenoh_keys import open_session
 from graphsim.runtime.ros2 import types
 from graphsim.runtime.ros2.lanelet2 import read_lanelet2
-from graphsim.runtime.ros2.options import TOPIC_ROS2_CROSSING
+from graphsim.runtime.ros2.options import TOPIC_ROS2_CROSSING, EgoSource
 from graphsim.runtime.ros2.rmw_zenoh import Ros2StreamAdapter, Ros2StreamOptions, topic_key
 from tests.runtime.ros2.helpers import ODOM, TRACKS, odometry_dict, ros2_ids, same_scene, tracked_objects_dict
 from tests.runtime.zenoh_helpers import free_tcp_port, loopback_settings, status, wait_until
@@ -126,8 +127,6 @@ def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predict
 def test_bad_ros2_payloads_are_counted_and_the_stream_goes_on(tmp_path, predictor):
     frames = ros2_ids(list(iter_tracks(DEMO))[:12])
     _log, _bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
-    from mcap_ros2._dynamic import serialize_dynamic
-
     enc_t = serialize_dynamic(types.TRACKED_OBJECTS, types.msgdef(types.TRACKED_OBJECTS))[types.TRACKED_OBJECTS]
     enc_o = serialize_dynamic(types.ODOMETRY, types.msgdef(types.ODOMETRY))[types.ODOMETRY]
     port = free_tcp_port()
@@ -165,6 +164,123 @@ def test_bad_ros2_payloads_are_counted_and_the_stream_goes_on(tmp_path, predicto
         v = status(s, "graphsim/domain0/status")
         assert v["predictions_published"] == 10
         assert wait_until(lambda: len(listener.answers) == 10)
+    finally:
+        listener.close()
+        server.stop()
+
+
+def _tf_of(frame, child: str = "base_link", parent: str = "map") -> dict:
+    """A TFMessage holding a sensor transform, then the frame's ego pose as parent -> child."""
+    e, t = frame.ego, frame.timestamp_ns
+    stamp = {"sec": t // 1_000_000_000, "nanosec": t % 1_000_000_000}
+
+    def transform(p: str, c: str, xyz: tuple, yaw: float) -> dict:
+        return {
+            "header": {"stamp": stamp, "frame_id": p},
+            "child_frame_id": c,
+            "transform": {
+                "translation": dict(zip("xyz", xyz, strict=True)),
+                "rotation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)},
+            },
+        }
+
+    return {
+        "transforms": [
+            transform("base_link", "lidar", (0.5, 0.0, 1.9), 0.3),  # not the ego: ignored
+            transform(parent, child, (e.x, e.y, e.z), e.yaw),
+        ]
+    }
+
+
+def test_live_tf_ego_gives_the_predictions_annotate_gives(tmp_path, predictor):
+    frames = ros2_ids(list(iter_tracks(DEMO))[:30])
+    log, _bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
+    annotate_file(log, tmp_path / "v1.mcap", predictor=predictor)
+    from graphsim.runtime.io.mcap_log import iter_log
+
+    expected = {
+        m.message.timestamp_ns: {p.track_id: p.probability for p in m.message.pedestrians}
+        for m in iter_log(tmp_path / "v1.mcap", topics=[TOPIC_CROSSING])
+    }
+    enc_t = serialize_dynamic(types.TRACKED_OBJECTS, types.msgdef(types.TRACKED_OBJECTS))[types.TRACKED_OBJECTS]
+    enc_tf = serialize_dynamic(types.TF_MESSAGE, types.msgdef(types.TF_MESSAGE))[types.TF_MESSAGE]
+    port = free_tcp_port()
+    options = Ros2StreamOptions(ego_source=EgoSource.TF, ego_topic="/tf", ego_frame="base_link")
+    config = StreamConfig(
+        zenoh=loopback_settings(port, listen=True),
+        answer_policy=AnswerPolicy.EVERY,
+        max_waiting_frames=64,
+        max_answer_age_ms=600_000.0,
+    )
+    server = StreamServer(config, predictor, read_lanelet2(osm), Ros2StreamAdapter(options))
+    server.start()
+    listener = RosListener(port)
+    try:
+        s = listener.session
+        assert wait_until(lambda: status(s, "graphsim/status") is not None)
+        tokens = [str(r.ok.key_expr) for r in s.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok]
+        zid = str(server._session.info.zid())
+        assert (
+            f"@ros2_lv/0/{zid}/0/2/MS/%/%/graphsim_stream/%tf/tf2_msgs::msg::dds_::TFMessage_/"
+            f"{types.type_hash(types.TF_MESSAGE)}/::,:,:,:,,"
+        ) in tokens
+        h = types.type_hash
+        tracks_pub = s.declare_publisher(topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
+        tf_pub = s.declare_publisher(topic_key(0, "/tf", types.TF_MESSAGE, h(types.TF_MESSAGE)))
+        assert wait_until(lambda: tracks_pub.matching_status.matching and tf_pub.matching_status.matching)
+        for fr in frames:
+            tf_pub.put(enc_tf(_tf_of(fr, child="other_car")))  # another vehicle's frame: no ego pose
+            tf_pub.put(enc_tf(_tf_of(fr)))
+            tracks_pub.put(enc_t(tracked_objects_dict(fr)))
+        tf_pub.put(b"\x00\x01\x00\x00\x05\x00\x00\x00")  # 5 transforms promised, none there
+        assert wait_until(lambda: len(listener.answers) == len(frames))
+        st = status(s, "graphsim/status")
+        assert st["predictions_published"] == len(frames) and st["dropped_total"] == 1
+        assert st["dropped"] == {"malformed": 1} and "TFMessage on '/tf'" in st["last_error"]
+    finally:
+        listener.close()
+        server.stop()
+    got = {
+        a.header.stamp.sec * 1_000_000_000 + a.header.stamp.nanosec: {
+            bytes(p.object_id.uuid).hex(): p.probability for p in a.pedestrians
+        }
+        for a in listener.answers
+    }
+    assert got.keys() == expected.keys()
+    for stamp, probs in expected.items():
+        assert got[stamp] == pytest.approx(probs, abs=1e-5)
+    assert sum(len(p) for p in expected.values()) > 30
+
+
+def test_tf_ego_without_the_ego_transform_refuses_frames(tmp_path, predictor):
+    frames = ros2_ids(list(iter_tracks(DEMO))[:3])
+    _log, _bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
+    enc_t = serialize_dynamic(types.TRACKED_OBJECTS, types.msgdef(types.TRACKED_OBJECTS))[types.TRACKED_OBJECTS]
+    enc_tf = serialize_dynamic(types.TF_MESSAGE, types.msgdef(types.TF_MESSAGE))[types.TF_MESSAGE]
+    port = free_tcp_port()
+    options = Ros2StreamOptions(ego_source=EgoSource.TF, ego_topic="/tf", ego_frame="base_footprint")
+    server = StreamServer(
+        StreamConfig(zenoh=loopback_settings(port, listen=True), answer_policy=AnswerPolicy.EVERY),
+        predictor,
+        read_lanelet2(osm),
+        Ros2StreamAdapter(options),
+    )
+    server.start()
+    listener = RosListener(port)
+    try:
+        s = listener.session
+        assert wait_until(lambda: status(s, "graphsim/status") is not None)
+        h = types.type_hash
+        tracks_pub = s.declare_publisher(topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
+        tf_pub = s.declare_publisher(topic_key(0, "/tf", types.TF_MESSAGE, h(types.TF_MESSAGE)))
+        assert wait_until(lambda: tracks_pub.matching_status.matching and tf_pub.matching_status.matching)
+        for fr in frames:
+            tf_pub.put(enc_tf(_tf_of(fr)))  # map -> base_link only: not the configured ego frame
+            tracks_pub.put(enc_t(tracked_objects_dict(fr)))
+        assert wait_until(lambda: status(s, "graphsim/status")["dropped_total"] == len(frames))
+        st = status(s, "graphsim/status")
+        assert st["dropped"] == {"malformed": len(frames)} and st["predictions_published"] == 0
+        assert "no ego pose on '/tf'" in st["last_error"]
     finally:
         listener.close()
         server.stop()
