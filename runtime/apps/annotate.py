@@ -319,7 +319,11 @@ def annotate_file(
                     f"was refused ({reasons}); the log has no prediction"
                 )
             record = make_provenance(
-                f.hexdigest_to_end(), predictor.model_path, predictor.model_id, options.output_settings()
+                f.hexdigest_to_end(),
+                predictor.model_path,
+                predictor.model_id,
+                options.output_settings(),
+                options.map_path,
             )
             out.writer.add_metadata(RECORD_NAME, record.to_metadata())
             out.close()

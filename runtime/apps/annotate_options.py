@@ -12,6 +12,7 @@ import enum
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from graphsim.runtime.common.configio import to_dict
@@ -75,9 +76,17 @@ class AnnotateOptions:
         if self.chunk_size < 1024:
             raise GraphsimInputError(f"chunk_size must be >= 1024, got {self.chunk_size}")
 
+    @property
+    def map_path(self) -> Path | None:
+        """The map file a ROS 2 bag's predictions are made with (``None``: a graphsim log's map is
+        inside it); provenance records it by content, not by path."""
+        return None if self.ros2 is None else Path(self.ros2.map_file)
+
     def output_settings(self) -> dict[str, Any]:
-        """The options that change the output bytes (the model is recorded by its hash; onnxruntime
-        threads are left out, a rerun with another thread count reuses current outputs)."""
+        """The options that change the output bytes (the model and a ROS 2 map file are recorded by
+        their hashes, so their paths are left out; so are onnxruntime threads: a rerun with another
+        thread count reuses current outputs)."""
+        ros2 = None if self.ros2 is None else {k: v for k, v in to_dict(self.ros2).items() if k != "map_file"}
         return {
             "tracks_topic": self.tracks_topic,
             "map_topic": self.map_topic,
@@ -85,7 +94,7 @@ class AnnotateOptions:
             "bad_frames": self.bad_frames.value,
             "state": to_dict(self.state),
             "chunk_size": self.chunk_size,
-            "ros2": None if self.ros2 is None else to_dict(self.ros2),
+            "ros2": ros2,
         }
 
 

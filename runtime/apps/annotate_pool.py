@@ -115,7 +115,12 @@ def run_log(
         reason: str | None = "overwrite asked"
         if resume:
             reason = stale_reason(
-                Path(dst), Path(src), predictor.model_path, predictor.model_id, options.output_settings()
+                Path(dst),
+                Path(src),
+                predictor.model_path,
+                predictor.model_id,
+                options.output_settings(),
+                options.map_path,
             )
             if reason is None:
                 return LogOutcome(str(src), str(dst), LogStatus.SKIPPED), None

@@ -2,8 +2,10 @@
 
 ``graphsim annotate`` writes one mcap ``Metadata`` record named ``graphsim.annotate`` as the
 last record of the data section, just before the log is finished and renamed into place: the
-input's SHA-256, the model file's SHA-256 and id, the graphsim version and a digest of the
-options that change the output bytes. A rerun skips a log only when its output opens as a
+input's SHA-256, the model file's SHA-256 and id, the map file's SHA-256 when the map is not inside
+the input (a ROS 2 bag's Lanelet2 ``.osm``: recorded by content, so a moved map is the same map and
+an edited one at the same path is not), the graphsim version and a digest of the options that
+change the output bytes. A rerun skips a log only when its output opens as a
 finished mcap (footer and summary intact), carries this record, and every field equals what the
 rerun would write; anything else (no output, a foreign or damaged file, another input, model,
 version or option) is redone. No time or host goes in, so a rerun's output is byte-identical.
@@ -34,6 +36,8 @@ class Provenance:
         input_sha256: Hex SHA-256 of the input file's bytes.
         model_sha256: Hex SHA-256 of the ONNX file.
         model_id: The model's ``ModelMetadata.model_id``.
+        map_sha256: Hex SHA-256 of the map file's bytes (a ROS 2 bag's Lanelet2 ``.osm``); empty
+            for a graphsim log, whose map is a record of the input (in ``input_sha256``).
         graphsim_version: The ``graphsim`` version that wrote the log.
         options_sha256: Hex SHA-256 of the output-changing options (:func:`options_digest`).
     """
@@ -41,12 +45,15 @@ class Provenance:
     input_sha256: str
     model_sha256: str
     model_id: str
+    map_sha256: str
     graphsim_version: str
     options_sha256: str
 
     def __post_init__(self) -> None:
-        for name in ("input_sha256", "model_sha256", "options_sha256"):
+        for name in ("input_sha256", "model_sha256", "map_sha256", "options_sha256"):
             value = getattr(self, name)
+            if name == "map_sha256" and value == "":
+                continue
             if len(value) != 64 or any(c not in "0123456789abcdef" for c in value):
                 raise ValueError(f"provenance field '{name}' is not a hex SHA-256: {value!r}")
 
@@ -98,14 +105,15 @@ def file_sha256(path: Path) -> str:
 
 
 @functools.lru_cache(maxsize=16)
-def _model_sha256_cached(path: str, size: int, mtime_ns: int) -> str:
+def _file_sha256_cached(path: str, size: int, mtime_ns: int) -> str:
     return file_sha256(Path(path))
 
 
-def model_sha256(path: Path) -> str:
-    """Hex SHA-256 of a model file, cached per (path, size, mtime): one hash per process."""
+def cached_file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file every log of a run shares (the model, a map), cached per (path, size,
+    mtime): one hash per process."""
     st = path.stat()
-    return _model_sha256_cached(str(path.resolve()), st.st_size, st.st_mtime_ns)
+    return _file_sha256_cached(str(path.resolve()), st.st_size, st.st_mtime_ns)
 
 
 def options_digest(settings: dict[str, object]) -> str:
@@ -113,12 +121,16 @@ def options_digest(settings: dict[str, object]) -> str:
     return hashlib.sha256(json.dumps(settings, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
-def make_provenance(input_sha256: str, model_path: Path, model_id: str, settings: dict[str, object]) -> Provenance:
-    """The record a run with this input, model and settings writes."""
+def make_provenance(
+    input_sha256: str, model_path: Path, model_id: str, settings: dict[str, object], map_path: Path | None = None
+) -> Provenance:
+    """The record a run with this input, model, map file (``None``: the map is in the input) and
+    settings writes."""
     return Provenance(
         input_sha256=input_sha256,
-        model_sha256=model_sha256(model_path),
+        model_sha256=cached_file_sha256(model_path),
         model_id=model_id,
+        map_sha256="" if map_path is None else cached_file_sha256(map_path),
         graphsim_version=__version__,
         options_sha256=options_digest(settings),
     )
@@ -139,18 +151,25 @@ def read_provenance(path: Path) -> Provenance | None:
 
 
 def stale_reason(
-    output: Path, input_path: Path, model_path: Path, model_id: str, settings: dict[str, object]
+    output: Path,
+    input_path: Path,
+    model_path: Path,
+    model_id: str,
+    settings: dict[str, object],
+    map_path: Path | None = None,
 ) -> str | None:
-    """Why ``output`` must be (re)made from ``input_path``, or ``None`` when it is finished and its
-    record equals what this run would write (the input is hashed only when all else matches)."""
+    """Why ``output`` must be (re)made from ``input_path`` (and ``map_path``, a map file outside
+    the input), or ``None`` when it is finished and its record equals what this run would write
+    (the input is hashed only when all else matches)."""
     if not output.is_file():
         return "no output"
     found = read_provenance(output)
     if found is None:
         return "output is not a finished annotated log"
     wanted = {
-        "model": (found.model_sha256, model_sha256(model_path)),
+        "model": (found.model_sha256, cached_file_sha256(model_path)),
         "model id": (found.model_id, model_id),
+        "map": (found.map_sha256, "" if map_path is None else cached_file_sha256(map_path)),
         "graphsim version": (found.graphsim_version, __version__),
         "options": (found.options_sha256, options_digest(settings)),
     }

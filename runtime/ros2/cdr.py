@@ -255,7 +255,8 @@ def arrays_of_rows(stamp_ns: int, frame_id: str, rows: list[TrackedRow]) -> Trac
     for k, r in enumerate(rows):
         if r.footprint_m:
             xy = np.array(r.footprint_m, dtype=np.float64)
-            extents[k] = xy.max(axis=0) - xy.min(axis=0)
+            with np.errstate(invalid="ignore"):  # inf - inf: NaN, refused downstream as non-finite
+                extents[k] = xy.max(axis=0) - xy.min(axis=0)
     return TrackedArrays(
         stamp_ns=stamp_ns,
         frame_id=frame_id,
@@ -417,7 +418,8 @@ def _extents(points: np.ndarray) -> np.ndarray:
     if points.shape[1] == 0:
         return np.zeros((len(points), 2), dtype=np.float64)
     xy = points[:, :, :2].astype(np.float64)
-    return xy.max(axis=1) - xy.min(axis=1)
+    with np.errstate(invalid="ignore"):  # inf - inf: NaN, refused downstream as non-finite
+        return xy.max(axis=1) - xy.min(axis=1)
 
 
 def decode_tracked_arrays(data: bytes, what: str = "TrackedObjects") -> TrackedArrays:

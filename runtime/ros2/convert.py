@@ -192,16 +192,18 @@ def tracks_pb_bytes(tracked: TrackedArrays, ego: PoseStamp | None, options: EgoO
     out[:] = _OBJECT_TEMPLATE
     out[:, _ID_AT : _ID_AT + 32] = _HEX_OF_BYTE[tracked.uuid].reshape(n, 32)
     out[:, _CATEGORY_AT] = _CATEGORY[tracked.label]
-    x, y, z, w = tracked.orientation.T
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    c, s = np.cos(yaw), np.sin(yaw)
-    lx, ly = tracked.twist_linear_mps[:, 0], tracked.twist_linear_mps[:, 1]
     values = np.empty((n, 9), dtype="<f8")  # x, y, z, yaw, vx, vy, length, width, height
-    values[:, 0:3] = tracked.position_m
-    values[:, 3] = yaw
-    values[:, 4] = c * lx - s * ly
-    values[:, 5] = s * lx + c * ly
-    values[:, 6:9] = sizes_m(tracked)
+    # non-finite input stays non-finite (the frame is then refused naming the track), without warnings
+    with np.errstate(all="ignore"):
+        x, y, z, w = tracked.orientation.T
+        yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        c, s = np.cos(yaw), np.sin(yaw)
+        lx, ly = tracked.twist_linear_mps[:, 0], tracked.twist_linear_mps[:, 1]
+        values[:, 0:3] = tracked.position_m
+        values[:, 3] = yaw
+        values[:, 4] = c * lx - s * ly
+        values[:, 5] = s * lx + c * ly
+        values[:, 6:9] = sizes_m(tracked)
     out[:, _DOUBLES_AT] = values.view(np.uint8)
     head = (
         b"\x08"

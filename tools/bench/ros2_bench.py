@@ -1,10 +1,11 @@
 """ROS 2 input costs: CDR decode against protobuf decode, and the rmw_zenoh stream against the protobuf one.
 
-``decode``: per (P, N) scene frame, side by side in one loop (same process, same frames, A and
-B interleaved so machine load hits both alike): protobuf ``ParseFromString`` of the graphsim.v1
+``decode``: per (P, N) scene frame, side by side in one loop (same process, same frames,
+interleaved so machine load hits all alike): protobuf ``ParseFromString`` of the graphsim.v1
 frame; the CDR path the ROS 2 input runs (Autoware ``TrackedObjects`` + ``Odometry`` CDR → the same
-graphsim.v1 frame); and a whole frame (``VehicleState.update_bytes``: decode, preprocess,
-inference, encode). The goal is CDR decode ≤ 20 % of the frame.
+graphsim.v1 frame, parsed), vectorised and with the reference decoder; and a whole frame
+(``VehicleState.update_bytes``: decode, preprocess, inference, encode). The goal is CDR decode ≤ 20 %
+of the frame.
 
 ``stream``: ``graphsim-stream`` subprocesses on loopback, first the protobuf stream
 (:func:`graphsim.tools.bench.zenoh_bench.bench_zenoh_latency`), then ``graphsim-stream --ros2`` fed
@@ -71,27 +72,32 @@ def _cdr_frames(frames: Sequence[pb.TrackedObjects]) -> list[tuple[bytes, bytes]
 def bench_decode(
     pedestrians: int = 20, objects: int = 100, frames: int = 300, model: str | None = None
 ) -> dict[str, Any]:
-    """Decode times of the same frames as protobuf and as CDR, and whole-frame times, ms."""
+    """Decode times of the same frames as protobuf and as CDR (the vectorised path the stream and
+    annotate run, and the readable reference), and whole-frame times, ms."""
     scene = list(synthetic_scene(pedestrians, objects, frames, seed=0))
     pb_bytes = [f.SerializeToString() for f in scene]
     ros = _cdr_frames(scene)
     ego = convert.EgoOptions(track_id=scene[0].ego.track_id, length_m=scene[0].ego.length, width_m=scene[0].ego.width)
     state = VehicleState(Predictor(model), grid_lane_map())
-    pb_ms, cdr_ms, frame_ms = [], [], []
+    pb_ms, cdr_ms, ref_ms, frame_ms = [], [], [], []
     for k in range(frames):
+        odom, tracks = ros[k]
         t0 = time.perf_counter()
         pb.TrackedObjects().ParseFromString(pb_bytes[k])
         t1 = time.perf_counter()
-        odom, tracks = ros[k]
         pose = cdr.decode_odometry(odom)
-        msg = pb.TrackedObjects()
-        msg.ParseFromString(convert.tracks_pb_bytes(*cdr.decode_tracked_objects(tracks), pose, ego, "bench"))
+        pb.TrackedObjects().ParseFromString(convert.tracks_pb_bytes(cdr.decode_tracked_arrays(tracks), pose, ego, "b"))
         t2 = time.perf_counter()
-        state.update_bytes(pb_bytes[k])
+        pose = cdr.decode_odometry(odom)
+        reference = cdr.arrays_of_rows(*cdr.decode_tracked_objects(tracks))
+        pb.TrackedObjects().ParseFromString(convert.tracks_pb_bytes(reference, pose, ego, "b"))
         t3 = time.perf_counter()
+        state.update_bytes(pb_bytes[k])
+        t4 = time.perf_counter()
         pb_ms.append((t1 - t0) * 1e3)
         cdr_ms.append((t2 - t1) * 1e3)
-        frame_ms.append((t3 - t2) * 1e3)
+        ref_ms.append((t3 - t2) * 1e3)
+        frame_ms.append((t4 - t3) * 1e3)
     warm = slice(10, None)  # the first frames have no full window (no inference) and cold caches
     frame = _pct(frame_ms[warm])
     cdr_pct = _pct(cdr_ms[warm])
@@ -103,6 +109,7 @@ def bench_decode(
         "frames": frames,
         "protobuf_decode_ms": _pct(pb_ms[warm]),
         "cdr_decode_ms": cdr_pct,
+        "cdr_reference_decode_ms": _pct(ref_ms[warm]),
         "frame_ms": frame,
         "cdr_decode_share_of_frame": cdr_pct["median"] / frame["median"],
         "payload_bytes": {"protobuf": len(pb_bytes[-1]), "cdr": len(ros[-1][1]) + len(ros[-1][0])},

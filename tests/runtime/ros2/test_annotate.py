@@ -273,3 +273,37 @@ def test_cli_annotates_a_bag_with_map_and_foxglove(tmp_path, demo, capsys):
     assert {TOPIC_ROS2_CROSSING, "/graphsim/scene", "/graphsim/scene_map", TRACKS, ODOM} == topics
     rc = main(["annotate", str(bag), "-o", str(tmp_path / "x.mcap"), "--no-progress"])
     assert rc == 1 and "needs the Lanelet2 map (--map MAP.osm)" in capsys.readouterr().err
+
+
+def test_provenance_records_the_map_by_content_not_by_path(tmp_path, demo):
+    import hashlib
+    import shutil
+    from dataclasses import replace
+
+    from graphsim.runtime.apps.annotate_options import LogStatus
+    from graphsim.runtime.apps.annotate_pool import annotate_many
+    from graphsim.runtime.apps.provenance import read_provenance
+
+    frames, lane_map = demo
+    _log, bag, osm = same_scene(tmp_path, frames[:8], lane_map)
+    out = tmp_path / "annotated.mcap"
+    options = AnnotateOptions(ros2=Ros2Options(map_file=str(osm)))
+
+    def rerun(opts: AnnotateOptions) -> tuple[LogStatus, str]:
+        summary, failures = annotate_many([bag], out, opts, workers=1, show_progress=False)
+        assert failures == []
+        return summary.logs[0].status, summary.logs[0].detail
+
+    assert rerun(options) == (LogStatus.DONE, "no output")
+    record = read_provenance(out)
+    assert record is not None and record.map_sha256 == hashlib.sha256(osm.read_bytes()).hexdigest()
+    assert rerun(options) == (LogStatus.SKIPPED, "")
+    moved = tmp_path / "elsewhere" / "renamed.osm"
+    moved.parent.mkdir()
+    shutil.copy(osm, moved)
+    assert rerun(replace(options, ros2=replace(options.ros2, map_file=str(moved)))) == (LogStatus.SKIPPED, "")
+    # the same path, other bytes (a comment: the same lanes, yet another file)
+    osm.write_text(osm.read_text().replace("</osm>", "<!-- edited --></osm>"))
+    assert rerun(options) == (LogStatus.DONE, "output was made with another map")
+    assert read_provenance(out).map_sha256 == hashlib.sha256(osm.read_bytes()).hexdigest()
+    assert rerun(options) == (LogStatus.SKIPPED, "")

@@ -284,3 +284,26 @@ def test_tf_ego_without_the_ego_transform_refuses_frames(tmp_path, predictor):
     finally:
         listener.close()
         server.stop()
+
+
+def test_stream_flags_choose_the_ego_source_and_its_key(tmp_path):
+    import argparse
+
+    from graphsim.runtime.apps.stream_cli import add_arguments
+    from graphsim.runtime.ros2.stream_setup import ros2_adapter_and_map
+
+    _log, _bag, osm = same_scene(tmp_path, list(iter_tracks(DEMO))[:1], read_map(DEMO))
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    odometry, _ = ros2_adapter_and_map(parser.parse_args(["--ros2", "--map", str(osm)]))
+    tf, _ = ros2_adapter_and_map(parser.parse_args(["--ros2", "--map", str(osm), "--ego-source", "tf"]))
+    renamed, _ = ros2_adapter_and_map(
+        parser.parse_args(["--ros2", "--map", str(osm), "--ego-source", "tf", "--ego-topic", "/v/tf"])
+    )
+    assert "0/localization/kinematic_state/nav_msgs::msg::dds_::Odometry_/*" in odometry.subscriptions()
+    assert "0/tf/tf2_msgs::msg::dds_::TFMessage_/*" in tf.subscriptions()
+    assert tf.options.ego_source is EgoSource.TF and tf.options.ego_frame == "base_link"
+    assert "0/v/tf/tf2_msgs::msg::dds_::TFMessage_/*" in renamed.subscriptions()
+    assert tf.route("0/tf/tf2_msgs::msg::dds_::TFMessage_/RIHS01_x") == ("ego", "domain0")
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--ros2", "--map", str(osm), "--ego-source", "gps"])
