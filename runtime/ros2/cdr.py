@@ -9,10 +9,10 @@ from them is decoded by the typestore instead (:mod:`graphsim.runtime.ros2.bag`)
 
 ``TrackedObjects`` has two decoders of the same bytes: :func:`decode_tracked_objects`, the readable
 reference (one ``struct`` walk per object, a :class:`TrackedRow` each), and
-:func:`decode_tracked_arrays`, what the stream and annotate run: it finds where each object's
-fields are (one stride for all objects when they share their classification and footprint counts,
-checked for every object at once; else a walk over the counts only) and reads each field of all
-objects with one numpy gather. Tests hold the two equal on encoded and random messages.
+:func:`decode_tracked_arrays`, what the stream and annotate run: it finds where each object is (one
+stride for all objects when they share their classification and footprint counts, checked for every
+object at once; else a walk over the counts only) and reads each field of all objects through one
+numpy record dtype (:class:`TrackedArrays`). Tests hold the two equal on encoded and random messages.
 
 CDR rules used (classic CDR, as ROS 2 writes it): a 4-byte encapsulation header (``00 01``:
 little-endian, ``00 00``: big-endian), then each primitive aligned to its own size counted from
@@ -381,18 +381,30 @@ def _strided(data: bytes, e: str, o: int, count: int, what: str) -> np.ndarray |
 
 
 def _records(data: bytes, e: str, o: int, count: int, what: str) -> list[np.ndarray]:
-    """The objects' records, one array per run: object 0 alone (it may start 4 mod 8, the others
-    start 8-aligned), then objects 1.. in one run when they share object 1's counts, else walked."""
+    """The objects' records, one array per run of one layout.
+
+    Object 0 may start 4 mod 8 (after the header), the others start 8-aligned. When objects 1..
+    share object 1's counts they are one run; when object 0 has those counts too, its bytes are
+    copied with its alignment padding dropped in front of theirs, so that all N are one run (one
+    copy of the payload costs less than joining two runs field by field). Else objects are walked.
+    """
     if count == 0:
         return []
     runs, o = _walk(data, e, o, 0, 1, what)
+    first = runs[0]
     if count > 1:
         rest = _strided(data, e, o, count - 1, what)
         if rest is None:
             more, _ = _walk(data, e, o, 1, count, what)
             runs += more
+        elif (first.classifications, first.points) == (int(rest["n_cls"][0]), int(rest["n_pts"][0])):
+            view = memoryview(data)
+            cls_end = first.start + 24 + 8 * first.classifications
+            end = o + rest.itemsize * (count - 1)
+            relaid = b"".join((view[first.start : cls_end], view[cls_end + first.pad : end]))
+            return [np.frombuffer(relaid, dtype=rest.dtype, count=count)]
         else:
-            return [np.frombuffer(data, dtype=_run_dtype(e, runs[0]), count=1, offset=runs[0].start), rest]
+            return [np.frombuffer(data, dtype=_run_dtype(e, first), count=1, offset=first.start), rest]
     return [np.frombuffer(data, dtype=_run_dtype(e, r), count=r.count, offset=r.start) for r in runs]
 
 

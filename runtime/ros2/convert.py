@@ -113,10 +113,7 @@ _OBJECT_TEMPLATE = np.frombuffer(
 )
 _ID_AT, _CATEGORY_AT = 4, 37
 _DOUBLES_AT = np.array([39 + 9 * k + j for k in range(9) for j in range(8)])  # the 72 bytes of the doubles
-_HEX_OF_BYTE = np.frombuffer(b"".join(b"%02x" % k for k in range(256)), dtype=np.uint8).reshape(256, 2)
-_CATEGORY = np.full(256, pb.OTHER, dtype=np.uint8)
-for _label, _category in CATEGORY_OF_LABEL.items():
-    _CATEGORY[_label] = _category
+_CATEGORY = np.array([CATEGORY_OF_LABEL.get(label, pb.OTHER) for label in range(256)], dtype=np.uint8)
 
 
 def _check_ego(stamp_ns: int, ego: PoseStamp | None, options: EgoOptions, what: str) -> None:
@@ -190,7 +187,8 @@ def tracks_pb_bytes(tracked: TrackedArrays, ego: PoseStamp | None, options: EgoO
     n = tracked.num_objects
     out = np.empty((n, len(_OBJECT_TEMPLATE)), dtype=np.uint8)
     out[:] = _OBJECT_TEMPLATE
-    out[:, _ID_AT : _ID_AT + 32] = _HEX_OF_BYTE[tracked.uuid].reshape(n, 32)
+    hex_ids = tracked.uuid.tobytes().hex().encode("ascii")  # bytes.hex: C speed, lower case like uuid.hex()
+    out[:, _ID_AT : _ID_AT + 32] = np.frombuffer(hex_ids, dtype=np.uint8).reshape(n, 32)
     out[:, _CATEGORY_AT] = _CATEGORY[tracked.label]
     values = np.empty((n, 9), dtype="<f8")  # x, y, z, yaw, vx, vy, length, width, height
     # non-finite input stays non-finite (the frame is then refused naming the track), without warnings
