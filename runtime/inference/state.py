@@ -346,7 +346,8 @@ class VehicleState:
 
     def _predict(self, inputs: GraphInputs | None) -> np.ndarray:
         start = time.perf_counter()
-        probs = self.predictor.predict(inputs) if inputs is not None else np.zeros(0, dtype=np.float32)
+        # prepare() refused non-finite inputs already
+        probs = self.predictor.predict_finite(inputs) if inputs is not None else np.zeros(0, dtype=np.float32)
         self._inference_ms = (time.perf_counter() - start) * 1e3
         return probs
 

@@ -34,7 +34,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--windows", type=int, default=1000, help="windows (preprocess) or frames (runtime) per case")
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic scenes")
     parser.add_argument("--plot", default=None, help="write a PNG plot here")
-    parser.add_argument("--model", default=None, help="runtime: ONNX file or shipped model (default | default-int8)")
+    parser.add_argument(
+        "--model",
+        default=None,
+        help="ONNX file or shipped model (default | default-int8 | paper); preprocess: use its preprocessing config "
+        "(default: PreprocessConfig()), as the runtime frame does",
+    )
     parser.add_argument("--checkpoint", default=None, help="runtime: the model's training run for torch eager")
     parser.add_argument("--no-torch", action="store_true", help="runtime: skip the torch eager comparison")
     parser.add_argument("--no-annotate", action="store_true", help="runtime: skip the annotate throughput")
@@ -93,7 +98,15 @@ def run(args: argparse.Namespace) -> int:
         if args.benchmark == "preprocess":
             from graphsim.tools.bench.preprocess_bench import bench_preprocess
 
-            result = bench_preprocess(args.cases, args.windows, args.seed, show_progress=not args.no_progress)
+            config, source = None, "PreprocessConfig()"
+            if args.model is not None:
+                from graphsim.runtime.inference.predictor import Predictor
+
+                predictor = Predictor(args.model)
+                config, source = predictor.metadata.preprocess, str(predictor.model_path)
+            result = bench_preprocess(
+                args.cases, args.windows, args.seed, config, show_progress=not args.no_progress, config_source=source
+            )
         else:
             from graphsim.tools.bench.runtime_bench import bench_runtime
 

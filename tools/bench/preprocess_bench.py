@@ -54,11 +54,21 @@ def bench_preprocess(
     seed: int = 0,
     config: PreprocessConfig | None = None,
     show_progress: bool = True,
+    config_source: str = "PreprocessConfig()",
 ) -> dict[str, Any]:
     """Time ``Preprocessor.prepare`` on ``windows`` windows per case.
 
+    Args:
+        cases: (targets P, objects N) per case.
+        windows: Windows per case.
+        seed: Seed of the first scene.
+        config: The preprocessing (``None``: ``PreprocessConfig()``; ``graphsim bench preprocess
+            --model M`` passes M's, which the runtime frame of M runs).
+        show_progress: Progress bars.
+        config_source: Where ``config`` came from, copied into the result.
+
     Returns:
-        ``{"windows": .., "seed": .., "machine": {...} (CPU, ISA flags, versions:
+        ``{"windows": .., "seed": .., "config_source": .., "machine": {...} (CPU, ISA flags, versions:
         :func:`~graphsim.tools.bench.machine.machine_info`), "cases": [{"targets", "objects",
         "nodes_mean", "preprocess_ms": {"median", "p99"}, "preprocess_cpu_ms": {...}, "mean_ms"}]}``;
         ``*_cpu_ms`` is this thread's CPU time, which other processes on a shared machine inflate
@@ -94,4 +104,10 @@ def bench_preprocess(
                 "mean_ms": float(times_ms.mean()),
             }
         )
-    return {"windows": windows, "seed": seed, "machine": machine_info(), "cases": results}
+    return {
+        "windows": windows,
+        "seed": seed,
+        "config_source": config_source,
+        "machine": machine_info(),
+        "cases": results,
+    }

@@ -75,6 +75,47 @@ def test_non_finite_model_inputs_are_refused_naming_input_and_target(predictor, 
         predictor.predict(dataclasses.replace(inputs, ego_dynamics=ego))
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_all_finite_equals_the_elementwise_test(dtype):
+    rng = np.random.default_rng(0)
+    big = np.finfo(dtype).max / 4  # finite, but its square overflows: the elementwise fallback decides
+    for shape in [(0,), (1,), (7, 5), (3, 5, 4, 4)]:
+        for bad in [None, math.inf, -math.inf, math.nan, big, -big]:
+            arr = rng.standard_normal(shape).astype(dtype)
+            if bad is not None and arr.size:
+                arr.reshape(-1)[rng.integers(arr.size)] = bad
+            assert predictor_module.all_finite(arr) == bool(np.isfinite(arr).all()), (shape, bad)
+    strided = rng.standard_normal((4, 6)).astype(dtype)[:, ::2]
+    strided[2, 1] = math.nan
+    assert not predictor_module.all_finite(strided)
+
+
+def test_predict_finite_is_predict_without_the_check(predictor, lane_map):
+    from graphsim.runtime.preprocessing.tracks import frame_from_proto
+
+    inputs = Preprocessor(lane_map, predictor.metadata.preprocess).prepare_frames(
+        [frame_from_proto(f) for f in scene(frames=5)]
+    )
+    np.testing.assert_array_equal(predictor.predict_finite(inputs), predictor.predict(inputs))
+    empty = predictor.predict_finite(_without_targets(inputs))
+    assert empty.shape == (0,) and empty.dtype == np.float32
+
+
+def _without_targets(inputs):
+    import dataclasses
+
+    return dataclasses.replace(
+        inputs,
+        target_track_ids=(),
+        nodes=inputs.nodes[:0],
+        adjacency=inputs.adjacency[:0],
+        node_mask=inputs.node_mask[:0],
+        ped_dynamics=inputs.ped_dynamics[:0],
+        ego_dynamics=inputs.ego_dynamics[:0],
+        node_columns=None if inputs.node_columns is None else inputs.node_columns[:0],
+    )
+
+
 def test_missing_default_model_names_the_file(monkeypatch, tmp_path):
     missing = tmp_path / "models" / "graphsim_default.onnx"
     monkeypatch.setattr(predictor_module, "default_model_path", lambda: missing)

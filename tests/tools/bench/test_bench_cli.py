@@ -37,6 +37,31 @@ def test_bench_preprocess_json(capsys, tmp_path):
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_bench_preprocess_with_a_model_runs_its_preprocessing(capsys, monkeypatch):
+    from graphsim.runtime.inference.predictor import Predictor
+    from graphsim.runtime.preprocessing.config import PreprocessConfig
+    from graphsim.tools.bench import preprocess_bench
+
+    seen = []
+    real = preprocess_bench.Preprocessor
+
+    def recording(lane_map, config):
+        seen.append(config)
+        return real(lane_map, config)
+
+    monkeypatch.setattr(preprocess_bench, "Preprocessor", recording)
+    args = ["bench", "preprocess", "--json", "--windows", "2", "--cases", "1x10", "--no-progress"]
+    assert main([*args, "--model", "default"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    model = Predictor("default")
+    assert model.metadata.preprocess != PreprocessConfig()  # else this test could not tell the two apart
+    assert seen == [model.metadata.preprocess]
+    assert result["config_source"] == str(model.model_path)
+    assert main(args) == 0
+    assert seen[1] == PreprocessConfig()
+    assert json.loads(capsys.readouterr().out)["config_source"] == "PreprocessConfig()"
+
+
 def test_bench_runtime_json_with_torch_ratio(capsys, tmp_path, graphsim_model_path):
     plot = tmp_path / "rt.png"
     code = main(
