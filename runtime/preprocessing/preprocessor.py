@@ -387,10 +387,11 @@ class Preprocessor:
         ego_pos = ego[:, None, :] - origin  # (T, P, 2)
         ego_vel = np.broadcast_to(((ego[1:] - ego[:-1]) * vscale)[:, None, :], ped_vel.shape)
         if angle_rad is not None:  # rotate in float64, before the float32 cast
-            ped_pos, ped_vel, ego_pos, ego_vel = (
-                rotate_into_frame(v.transpose(2, 1, 0), angle_rad).transpose(2, 1, 0)
-                for v in (ped_pos, ped_vel, ego_pos, ego_vel)
-            )
+            # the four stacked along time: one rotation (the same products per element) instead of four
+            t_frames = window.num_frames
+            stacked = np.concatenate([ped_pos, ped_vel, ego_pos, ego_vel])  # (4T - 2, P, 2)
+            rotated = rotate_into_frame(stacked.transpose(2, 1, 0), angle_rad).transpose(2, 1, 0)
+            ped_pos, ped_vel, ego_pos, ego_vel = np.split(rotated, [t_frames, 2 * t_frames - 1, 3 * t_frames - 1])
         # float32 casts on assignment, after the float64 arithmetic
         ped_dyn[..., :2] = ped_pos.transpose(1, 0, 2)
         ped_dyn[:, 1:, 2:] = ped_vel.transpose(1, 0, 2)
