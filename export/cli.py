@@ -77,12 +77,19 @@ def run(args: argparse.Namespace) -> int:
         from graphsim.export.onnx_export import export_run
 
         path, metadata = export_run(args.run, args.output, args.opset)
+    import onnx
+
+    from graphsim.train.fit.calibration import METADATA_KEY as CALIBRATION_KEY
+
+    props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
     summary = {
         "onnx": str(path),
         "size_bytes": path.stat().st_size,
         "model_id": metadata.model_id,
         "threshold": metadata.threshold,
         "threshold_rule": metadata.threshold_rule,
+        # folded into the graph: the threshold applies to the calibrated probability
+        "calibration": json.loads(props[CALIBRATION_KEY]) if CALIBRATION_KEY in props else None,
         "training_data_hash": metadata.training_data_hash,
         "precision": args.precision,
         **extra,

@@ -6,7 +6,9 @@ pickled classes as an interface. :func:`export_onnx` writes a model whose inputs
 :data:`graphsim.runtime.preprocessing.inputs.INPUT_NAMES` with dynamic batch (P) and node (N) axes and whose
 ``metadata_props`` are :meth:`ModelMetadata.to_props` (preprocessing config with feature scales,
 threshold, window length, frame rate, input / output names and shapes, training data hash,
-versions).
+versions) plus ``graphsim.calibration``, the run's post-hoc calibration
+(``graphsim.train.fit.calibration``), which is folded into the graph: the output is the calibrated
+probability and the stored threshold applies to it, so the runtime needs no calibration code.
 
 Exporter: ``torch.onnx.export(dynamo=True)`` (torch ≥ 2.9's default, needs ``onnxscript``). It
 keeps every declared input even where a model ignores it (SF-GRU has no graph; the legacy
@@ -16,6 +18,7 @@ TorchScript exporter silently drops those, breaking the runtime's fixed feed) an
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -32,6 +35,9 @@ from graphsim.runtime.common.configio import from_dict, to_dict
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, INPUT_NAMES, OUTPUT_NAME, ModelMetadata
+from graphsim.train.fit.calibration import METADATA_KEY as CALIBRATION_KEY
+from graphsim.train.fit.calibration import LogitCalibration
+from graphsim.train.models.calibrated import CalibratedModel
 from graphsim.train.models.config import ModelConfig
 from graphsim.train.models.registry import build_model
 
@@ -65,6 +71,7 @@ def save_checkpoint(
     model_id: str,
     metrics: dict[str, float] | None = None,
     threshold_rule: str = "fixed",
+    calibration: LogitCalibration | None = None,
 ) -> Path:
     """Write a weights-only-safe checkpoint (atomically: ``.partial`` then rename).
 
@@ -78,6 +85,8 @@ def save_checkpoint(
         model_id: Human-readable identifier.
         metrics: Validation metrics, name -> value.
         threshold_rule: How ``threshold`` was chosen (``graphsim.train.eval.threshold.ThresholdRule``).
+        calibration: The logit calibration fitted after training (None: none); ``threshold``
+            applies to the calibrated probability.
 
     Returns:
         The checkpoint file written.
@@ -92,6 +101,7 @@ def save_checkpoint(
         "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
         "threshold": float(threshold),
         "threshold_rule": str(threshold_rule),
+        "calibration": (calibration or LogitCalibration()).to_json_dict(),
         "training_data_hash": str(training_data_hash),
         "model_id": str(model_id),
         "metrics": {str(k): float(v) for k, v in (metrics or {}).items()},
@@ -104,6 +114,10 @@ def save_checkpoint(
 
 def load_checkpoint(run: str | Path) -> tuple[nn.Module, ModelMetadata]:
     """Rebuild a trained model (in eval mode) and the metadata its export will carry.
+
+    A calibrated run's model is a :class:`~graphsim.train.models.calibrated.CalibratedModel`
+    around the network (its ``forward`` gives calibrated probabilities); checkpoints without the
+    ``calibration`` key are uncalibrated.
 
     Args:
         run: A run folder (reads ``checkpoint.pt``) or a checkpoint file.
@@ -150,12 +164,23 @@ def load_checkpoint(run: str | Path) -> tuple[nn.Module, ModelMetadata]:
             f"{path}: model_config.window_frames={model_config.window_frames} but "
             f"preprocess_config.window_frames={preprocess.window_frames}"
         )
+    calibration = LogitCalibration.from_json_dict(
+        payload.get("calibration", LogitCalibration().to_json_dict()), f"{path}: checkpoint key 'calibration'"
+    )
     model = build_model(model_config)
     try:
         model.load_state_dict(payload["state_dict"])
     except (RuntimeError, TypeError, AttributeError) as exc:
         raise GraphsimInputError(f"{path}: state_dict does not match model_config: {exc}") from exc
-    return model.eval(), metadata
+    if calibration.is_identity:
+        return model.eval(), metadata
+    return CalibratedModel(model, calibration.scale, calibration.bias, calibration.to_json_dict()).eval(), metadata
+
+
+def calibration_props(model: nn.Module) -> dict[str, str]:
+    """The :data:`CALIBRATION_KEY` metadata of ``model`` (method ``none`` unless a CalibratedModel)."""
+    description = model.description if isinstance(model, CalibratedModel) else LogitCalibration().to_json_dict()
+    return {CALIBRATION_KEY: json.dumps(description, sort_keys=True)}
 
 
 def example_inputs(
@@ -253,7 +278,7 @@ def export_onnx(model: nn.Module, metadata: ModelMetadata, output: str | Path, o
     finally:
         registry_log.setLevel(level)
     proto = _fold_constants(program.model_proto)
-    onnx.helper.set_model_props(proto, metadata.to_props())
+    onnx.helper.set_model_props(proto, metadata.to_props() | calibration_props(model))
     proto.doc_string = f"graphsim crossing model {metadata.model_id}"
     try:
         onnx.checker.check_model(proto, full_check=True)

@@ -217,14 +217,16 @@ def _quantize_lstms(static: Path, partial: Path, form: Int8Form) -> None:
         root.setLevel(level)
 
 
-def _write_int8_metadata(partial: Path, metadata: ModelMetadata) -> ModelMetadata:
-    """Replace the model properties of ``partial`` by the int8 metadata (``-int8`` model id); that metadata."""
+def _write_int8_metadata(partial: Path, metadata: ModelMetadata, source_props: dict[str, str]) -> ModelMetadata:
+    """Replace the model properties of ``partial`` by the fp32 model's ``source_props`` with the int8
+    metadata (``-int8`` model id) over them, so keys ModelMetadata does not parse (the folded
+    calibration) are kept; that metadata."""
     import onnx
 
     model = onnx.load(str(partial))
     int8 = dataclasses.replace(metadata, model_id=metadata.model_id + INT8_SUFFIX)
     del model.metadata_props[:]
-    onnx.helper.set_model_props(model, int8.to_props())
+    onnx.helper.set_model_props(model, source_props | int8.to_props())
     model.doc_string = f"graphsim crossing model {int8.model_id} (int8 weights, uint8 activations)"
     onnx.save(model, str(partial))
     return int8
@@ -266,7 +268,8 @@ def quantize_int8(
     output.parent.mkdir(parents=True, exist_ok=True)
     partial = output.with_name(output.name + ".partial")
     source = onnx.load(str(fp32_path), load_external_data=False)
-    metadata = ModelMetadata.from_props({p.key: p.value for p in source.metadata_props}, str(fp32_path))
+    source_props = {p.key: p.value for p in source.metadata_props}
+    metadata = ModelMetadata.from_props(source_props, str(fp32_path))
     with tempfile.TemporaryDirectory() as tmp:
         prepared, static = Path(tmp) / "prepared.onnx", Path(tmp) / "static.onnx"
         quant_pre_process(str(fp32_path), str(prepared))
@@ -274,7 +277,7 @@ def quantize_int8(
         _quantize_static_qdq(prepared, static, feeds, quantized, kept, form)
         _quantize_lstms(static, partial, form)
     try:
-        int8 = _write_int8_metadata(partial, metadata)
+        int8 = _write_int8_metadata(partial, metadata, source_props)
         max_diff = _max_diff(fp32_path, partial, feeds)
     except Exception:
         partial.unlink(missing_ok=True)

@@ -320,3 +320,41 @@ def test_cli_quantises_an_exported_fp32_onnx_without_its_training_run(exported, 
     assert cli.main([*again, str(data), "--cache-dir", str(tmp_path / "cache")]) == 2
     assert "already quantised" in capsys.readouterr().err
     assert not (tmp_path / "twice.onnx").exists() and not (tmp_path / "again.onnx").exists()
+
+
+def test_calibration_is_folded_into_the_graph_recorded_and_kept_by_int8(windows, tmp_path):
+    from graphsim.export.quantize import quantize_int8
+    from graphsim.train.fit.calibration import METADATA_KEY, Calibration, LogitCalibration
+    from graphsim.train.models.calibrated import CalibratedModel
+
+    torch.manual_seed(1)
+    network = _trained_like(build_model(ModelConfig()), windows)
+    calibration = LogitCalibration(Calibration.LOGISTIC, scale=0.4, bias=-1.3, windows=120, positive_rate=0.2)
+    run = tmp_path / "run"
+    save_checkpoint(run, network, ModelConfig(), PreprocessConfig(), 0.3, "h", "calibrated", calibration=calibration)
+    loaded, _ = load_checkpoint(run)
+    assert isinstance(loaded, CalibratedModel) and (loaded.scale, loaded.bias) == (0.4, -1.3)
+    out = tmp_path / "calibrated.onnx"
+    assert cli.main(["export", str(run), "-o", str(out)]) == 0
+    props = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
+    assert LogitCalibration.from_json_dict(json.loads(props[METADATA_KEY]), str(out)) == calibration
+    session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    got, want, raw = [], [], []
+    with torch.no_grad():
+        for w in windows[:40]:
+            got.append(session.run([OUTPUT_NAME], w.feeds())[0])
+            z = network.logits(*(torch.from_numpy(x) for x in w.feeds().values())).double().numpy()
+            want.append(calibration.probabilities(z))
+            raw.append(1 / (1 + np.exp(-z)))
+    got, want, raw = np.concatenate(got), np.concatenate(want), np.concatenate(raw)
+    # float32 graph against float64 numpy of the torch logits: fp32 rounding, the export check's bound
+    np.testing.assert_allclose(got, want, atol=EXPORT_CHECK_ATOL, rtol=0)
+    assert np.abs(got - raw).max() > 0.1  # the map really is in the graph
+    int8, _, _ = quantize_int8(out, tmp_path / "int8.onnx", [w.feeds() for w in windows[:6]])
+    int8_props = {p.key: p.value for p in onnx.load(str(int8)).metadata_props}
+    assert int8_props[METADATA_KEY] == props[METADATA_KEY]
+    # an uncalibrated export records calibration none
+    uncalibrated = tmp_path / "plain.onnx"
+    export_onnx(network, ModelMetadata("plain", PreprocessConfig()), uncalibrated)
+    plain = {p.key: p.value for p in onnx.load(str(uncalibrated)).metadata_props}
+    assert LogitCalibration.from_json_dict(json.loads(plain[METADATA_KEY]), "plain").is_identity

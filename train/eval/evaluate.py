@@ -23,7 +23,7 @@ from graphsim.runtime.common.configio import from_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.train.data.config import DataConfig, Split
-from graphsim.train.data.windows import WindowSet, prepare_dataset
+from graphsim.train.data.windows import PreparedData, WindowSet, prepare_dataset
 from graphsim.train.eval.metrics import binary_metrics
 
 
@@ -37,8 +37,10 @@ class Scorer:
         model_id: The model's identifier.
         preprocess: Its preprocessing config.
         threshold: Its decision threshold.
-        predict: (windows, batch size) -> (W,) probabilities.
+        predict: (windows, batch size) -> (W,) probabilities (calibrated, as deployed).
         data_config: Split settings recorded with a run (None for ONNX files).
+        raw_logits: (windows, batch size) -> (W,) the network's logits before any calibration
+            (torch runs only; None otherwise).
     """
 
     source: str
@@ -48,6 +50,7 @@ class Scorer:
     threshold: float
     predict: Callable[[WindowSet, int], np.ndarray]
     data_config: DataConfig | None = None
+    raw_logits: Callable[[WindowSet, int], np.ndarray] | None = None
 
 
 def _onnx_scorer(path: Path) -> Scorer:
@@ -86,9 +89,11 @@ def _run_scorer(run_dir: Path) -> Scorer:
             data_config,
         )
     from graphsim.export.onnx_export import load_checkpoint
-    from graphsim.train.fit.trainer import predict
+    from graphsim.train.fit.trainer import predict, predict_logits
+    from graphsim.train.models.calibrated import CalibratedModel
 
-    net, meta = load_checkpoint(run_dir)
+    net, meta = load_checkpoint(run_dir)  # calibrated when the run is
+    raw = net.network if isinstance(net, CalibratedModel) else net
     return Scorer(
         str(run_dir),
         "torch",
@@ -97,6 +102,7 @@ def _run_scorer(run_dir: Path) -> Scorer:
         meta.threshold,
         lambda w, b: predict(net, w, b),
         data_config,
+        lambda w, b: predict_logits(raw, w, b),
     )
 
 
@@ -140,11 +146,7 @@ def evaluate_model(
         and the per-window arrays in storage order.
     """
     scorer = load_scorer(model)
-    dc = eval_data_config(scorer, data_config)
-    if test_family is not None:
-        dc = dataclasses.replace(dc, test_family=test_family)
-    data = prepare_dataset(data_dir, scorer.preprocess, dc, cache_dir, progress, None if split is None else [split])
-    sets = list(data.splits.values()) if split is None else [data.get(split)]
+    data, sets = _windows(scorer, data_dir, split, data_config, cache_dir, progress, test_family)
     labels = np.concatenate([ws.labels for ws in sets])
     probs = np.concatenate([scorer.predict(ws, batch_size) for ws in sets])
     metrics = binary_metrics(labels, probs, scorer.threshold)
@@ -160,6 +162,45 @@ def evaluate_model(
         "stats": data.stats,
     }
     return report, labels, probs
+
+
+def _windows(
+    scorer: Scorer,
+    data_dir: Path,
+    split: Split | None,
+    data_config: DataConfig | None,
+    cache_dir: Path | None,
+    progress: bool,
+    test_family: str | None = None,
+) -> tuple[PreparedData, list[WindowSet]]:
+    """``data_dir`` prepared as ``scorer`` needs it, and the window sets of ``split`` (all: None)."""
+    dc = eval_data_config(scorer, data_config)
+    if test_family is not None:
+        dc = dataclasses.replace(dc, test_family=test_family)
+    data = prepare_dataset(data_dir, scorer.preprocess, dc, cache_dir, progress, None if split is None else [split])
+    return data, list(data.splits.values()) if split is None else [data.get(split)]
+
+
+def raw_logits(
+    run: Path,
+    data_dir: Path,
+    split: Split | None = Split.TEST,
+    data_config: DataConfig | None = None,
+    cache_dir: Path | None = None,
+    batch_size: int = 256,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(labels, logits) of a torch run's network before any calibration on ``split``'s windows
+    (``None``: all), prepared as :func:`evaluate_model` prepares them; for comparing calibrations.
+
+    Raises:
+        GraphsimInputError: ``run`` is not a torch run folder.
+    """
+    scorer = load_scorer(run)
+    if scorer.raw_logits is None:
+        raise GraphsimInputError(f"{run}: raw logits need a torch run folder, got a {scorer.kind} model")
+    _, sets = _windows(scorer, data_dir, split, data_config, cache_dir, progress=False)
+    labels = np.concatenate([ws.labels for ws in sets])
+    return labels, np.concatenate([scorer.raw_logits(ws, batch_size) for ws in sets])
 
 
 def write_report(report: dict[str, Any], path: Path) -> None:

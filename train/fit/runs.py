@@ -30,7 +30,15 @@ from graphsim.train.data.windows import PreparedData, WindowSet, prepare_dataset
 from graphsim.train.eval.metrics import BinaryMetrics, binary_metrics
 from graphsim.train.eval.threshold import ThresholdRule, choose_threshold
 from graphsim.train.fit.augment import Augmentation
-from graphsim.train.fit.trainer import TrainConfig, TrainResult, history_to_json, predict, train_model
+from graphsim.train.fit.calibration import Calibration, LogitCalibration, fit_calibration
+from graphsim.train.fit.trainer import (
+    TrainConfig,
+    TrainResult,
+    history_to_json,
+    predict,
+    predict_logits,
+    train_model,
+)
 from graphsim.train.models.config import ModelConfig, ModelKind
 from graphsim.train.models.logreg import LogisticModel, fit_logreg
 
@@ -73,9 +81,10 @@ class FittedModel:
     Attributes:
         choice: What was trained.
         preprocess: The preprocessing of its windows (fitted scales).
-        threshold: Decision threshold.
-        threshold_rule: How it was chosen (``"fixed"``, ``"val_max_f1"``).
-        torch_model: The torch model (None for the logistic regression).
+        threshold: Decision threshold (on the calibrated probability).
+        threshold_rule: How it was chosen (a ``ThresholdRule`` value).
+        calibration: The logit calibration fitted on validation (identity: none).
+        torch_model: The torch network, uncalibrated (None for the logistic regression).
         model_config: Its architecture (None for the logistic regression).
         logreg: The logistic regression (None for torch models).
         result: The training history of torch models.
@@ -85,14 +94,16 @@ class FittedModel:
     preprocess: PreprocessConfig
     threshold: float
     threshold_rule: str = ThresholdRule.FIXED.value
+    calibration: LogitCalibration = field(default_factory=LogitCalibration)
     torch_model: Any = None
     model_config: ModelConfig | None = None
     logreg: LogisticModel | None = None
     result: TrainResult | None = None
 
     def weights_digest(self) -> str:
-        """sha256 over the fitted parameters (names, dtypes, shapes and bytes, in name order): two
-        runs share a model id only when they share the weights, whatever their configs."""
+        """sha256 over the fitted parameters (names, dtypes, shapes and bytes, in name order; the
+        calibration's scale and bias unless it is the identity): two runs share a model id only when
+        they share the function, whatever their configs."""
         if self.logreg is not None:
             arrays = {"coef": self.logreg.coef, "intercept": np.float64(self.logreg.intercept)}
             arrays |= {"mean": self.logreg.mean, "scale": self.logreg.scale}
@@ -103,13 +114,17 @@ class FittedModel:
             value = np.ascontiguousarray(arrays[name])
             digest.update(f"{name}:{value.dtype.str}:{value.shape};".encode())
             digest.update(value.tobytes())
+        if not self.calibration.is_identity:
+            digest.update(np.array([self.calibration.scale, self.calibration.bias]).tobytes())
         return digest.hexdigest()
 
     def predict(self, windows: WindowSet, batch_size: int = 256) -> np.ndarray:
-        """(W,) crossing probabilities."""
+        """(W,) crossing probabilities (calibrated)."""
         if self.logreg is not None:
             return self.logreg.predict_proba(windows)
-        return predict(self.torch_model, windows, batch_size)
+        if self.calibration.is_identity:
+            return predict(self.torch_model, windows, batch_size)
+        return self.calibration.probabilities(predict_logits(self.torch_model, windows, batch_size))
 
 
 def fit(
@@ -134,6 +149,8 @@ def fit(
     ):
         raise GraphsimInputError("rotation augmentation needs relative_xy 'signed' and target_relative dynamics")
     if choice is ModelChoice.LOGREG:
+        if train_config.calibration is not Calibration.NONE:
+            raise GraphsimInputError("calibration applies to torch models; the logistic regression is fitted unweighted")
         model = fit_logreg(train, data.preprocess, seed=train_config.seed, threshold=train_config.threshold)
         fitted = FittedModel(choice, data.preprocess, model.threshold, logreg=model)
         fitted = with_chosen_threshold(fitted, data, train_config)
@@ -148,12 +165,33 @@ def fit(
     result = train_model(factory, fit_input_normalization, train, val, train_config, progress, val_name)
     model = FittedModel(choice, data.preprocess, train_config.threshold, torch_model=result.model)
     model.model_config, model.result = model_config, result
-    return with_chosen_threshold(model, data, train_config)
+    return with_chosen_threshold(with_calibration(model, data, train_config), data, train_config)
+
+
+def _validation(data: PreparedData) -> WindowSet | None:
+    """The validation split when it has windows of both classes (else nothing is fitted on it)."""
+    val = data.splits.get(Split.VAL)
+    if val is None or val.num_positive == 0 or val.num_positive == len(val):
+        return None
+    return val
+
+
+def with_calibration(model: FittedModel, data: PreparedData, train_config: TrainConfig) -> FittedModel:
+    """``model`` with its logit calibration fitted by ``train_config.calibration`` on the validation
+    split (none when the data has no validation split with both classes: never the test split)."""
+    val = _validation(data)
+    if train_config.calibration is Calibration.NONE or val is None:
+        model.calibration = LogitCalibration()
+        return model
+    logits = predict_logits(model.torch_model, val, train_config.eval_batch_size)
+    model.calibration = fit_calibration(train_config.calibration, val.labels, logits)
+    return model
 
 
 def with_chosen_threshold(model: FittedModel, data: PreparedData, train_config: TrainConfig) -> FittedModel:
     """``model`` with its threshold chosen by ``train_config.threshold_rule`` on the validation
-    split (the fixed threshold when the data has none: the test split is never used)."""
+    split's (calibrated) probabilities (the fixed threshold when the data has none: the test split
+    is never used)."""
     rule = train_config.threshold_rule
     val = data.splits.get(Split.VAL)
     if rule is ThresholdRule.FIXED or val is None or val.num_positive == 0:
@@ -196,6 +234,7 @@ class RunSummary:
         windows_per_s: Training throughput over all epochs (NaN for the logistic regression).
         epochs: Epochs trained.
         model_id: Identifier of the checkpoint.
+        extra: Further JSON-ready entries of ``metrics.json`` (the fitted calibration and threshold).
     """
 
     run_dir: Path
@@ -219,6 +258,7 @@ class RunSummary:
             "train_wall_s": self.train_wall_s,
             "windows_per_s": None if math.isnan(self.windows_per_s) else self.windows_per_s,
             "epochs": self.epochs,
+            **self.extra,
         }
 
 
@@ -266,6 +306,7 @@ def train_run(
             model_id,
             flat_metrics(metrics),
             threshold_rule=model.threshold_rule,
+            calibration=model.calibration,
         )
         history = history_to_json(model.result.history)
         train_s, wps, epochs = model.result.train_wall_s, model.result.windows_per_s, len(model.result.history)
@@ -282,7 +323,12 @@ def train_run(
     }
     (run_dir / "config.json").write_text(json.dumps(config, indent=1, sort_keys=True))
     (run_dir / "history.json").write_text(json.dumps(history, indent=1))
-    summary = RunSummary(run_dir, metrics, data.stats, prepare_s, train_s, wps, epochs, model_id)
+    fitted_on_val = {
+        "calibration": model.calibration.to_json_dict(),
+        "threshold": model.threshold,
+        "threshold_rule": model.threshold_rule,
+    }
+    summary = RunSummary(run_dir, metrics, data.stats, prepare_s, train_s, wps, epochs, model_id, fitted_on_val)
     (run_dir / "metrics.json").write_text(json.dumps(summary.to_json_dict(), indent=1))
     return summary
 

@@ -34,6 +34,7 @@ from graphsim.train.data.windows import WindowSet
 from graphsim.train.eval.metrics import BinaryMetrics, binary_metrics
 from graphsim.train.eval.threshold import ThresholdRule
 from graphsim.train.fit.augment import Augmentation, rotate_windows
+from graphsim.train.fit.calibration import Calibration
 
 require_extra("torch", "train")
 import torch  # noqa: E402
@@ -65,6 +66,9 @@ class TrainConfig:
             map-axes inputs with ``RelativeXY.SIGNED``).
         threshold_rule: How the exported threshold is chosen (``graphsim.train.eval.threshold``); a
             validation rule falls back to ``threshold`` when the data has no validation split.
+        calibration: Post-hoc map of the logit fitted on the validation split after training
+            (``graphsim.train.fit.calibration``), before the threshold is chosen on the calibrated
+            probabilities; ``none`` without a validation split.
         eval_batch_size: Windows per forward pass when predicting.
         batch_order: How each epoch's windows are grouped into batches.
         bucket_batches: With ``BUCKETED``, batches per sorting chunk (more: less padding, less
@@ -81,6 +85,7 @@ class TrainConfig:
     num_threads: int = 1
     threshold: float = 0.5
     threshold_rule: ThresholdRule = ThresholdRule.FIXED
+    calibration: Calibration = Calibration.NONE
     augmentation: Augmentation = Augmentation.NONE
     eval_batch_size: int = 256
     batch_order: BatchOrder = BatchOrder.SHUFFLE
@@ -104,15 +109,17 @@ TRAIN_CONFIGS: dict[str, TrainConfig] = {
     # Ours (docs/history/results-2026-12.md): chosen on sim-small, where the paper's lr barely moves the
     # weights (1 epoch: test AUC (thr.) 0.59 vs 0.74). On the grid benchmark with the literal global dynamics
     # it overfits and does not beat `paper`; with target-relative dynamics it trains the shipped models.
-    # Its threshold maximises F1 on the validation split (the class-weighted loss's 0.5 has no meaning
-    # at another base rate).
+    # After training, Platt scaling on the validation split undoes the class weighting's shift of the
+    # logit (docs/training.md "Calibration"), and the threshold is the balanced operating point of the
+    # validation split (the class-weighted loss's 0.5 has no meaning at another base rate).
     "tuned": TrainConfig(
         learning_rate=1e-3,
         batch_size=32,
         epochs=3,
         weight_decay=1e-5,
         grad_clip_norm=1.0,
-        threshold_rule=ThresholdRule.VAL_MAX_F1,
+        threshold_rule=ThresholdRule.VAL_MIN_PRECISION_RECALL,
+        calibration=Calibration.LOGISTIC,
     ),
 }
 
@@ -196,11 +203,20 @@ def predict(model: torch.nn.Module, windows: WindowSet, batch_size: int = 256) -
     mode a window's output does not depend on the other windows of its batch (up to float
     rounding), so this changes only the cost.
     """
+    return _predict(model, windows, batch_size, model)
+
+
+def predict_logits(model: torch.nn.Module, windows: WindowSet, batch_size: int = 256) -> np.ndarray:
+    """(W,) pre-sigmoid scores ``model.logits`` of every window, in storage order (as :func:`predict`)."""
+    return _predict(model, windows, batch_size, model.logits)
+
+
+def _predict(model: torch.nn.Module, windows: WindowSet, batch_size: int, fn: Callable) -> np.ndarray:
     model.eval()
     out = np.empty(len(windows), dtype=np.float64)
     with torch.no_grad():
         for idx, batch in windows.iter_batches(batch_size, by_node_count=True):
-            out[idx] = model(**to_tensors(batch)).double().numpy()
+            out[idx] = fn(**to_tensors(batch)).double().numpy()
     return out
 
 

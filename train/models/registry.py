@@ -14,6 +14,7 @@ from torch import nn
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.train.models.baselines import SfGruModel
+from graphsim.train.models.calibrated import CalibratedModel
 from graphsim.train.models.config import GraphNorm, ModelConfig, ModelKind
 from graphsim.train.models.graphsim import GraphSimModel
 from graphsim.train.nn.gcn import FoldedEmbedding, GraphBlockGemm, fold_block_norms
@@ -53,7 +54,10 @@ def inference_copy(model: nn.Module) -> nn.Module:
     """An eval-mode copy of ``model`` rewritten for inference export, the same function up to float
     rounding: with MaskedBatchNorm, the BatchNorms folded into the convolutions and both st-gcn layers
     laid out for onnxruntime (:class:`GraphSimInference`); with NodeLayerNorm only the all-node layer
-    becomes a :class:`graphsim.train.nn.gcn.GraphBlockGemm`. Kinds without st-gcn layers are copied as they are."""
+    becomes a :class:`graphsim.train.nn.gcn.GraphBlockGemm`. Kinds without st-gcn layers are copied as they are;
+    a :class:`CalibratedModel` keeps its calibration around the rewritten network."""
+    if isinstance(model, CalibratedModel):
+        return CalibratedModel(inference_copy(model.network), model.scale, model.bias, model.description).eval()
     if isinstance(model, GraphSimModel) and model.config.graph_norm is GraphNorm.MASKED_BATCH:
         return GraphSimInference(model)
     folded = copy.deepcopy(model).eval()

@@ -1,0 +1,65 @@
+"""A trained network with its post-hoc logit calibration, as one module.
+
+``graphsim.export.onnx_export.load_checkpoint`` wraps a run's network in :class:`CalibratedModel`
+when the run was calibrated (``graphsim.train.fit.calibration``), so everything that loads a run —
+``graphsim eval RUN``, the export and its self check, the benchmarks — sees the calibrated
+probabilities, and the export folds the map into the ONNX graph (a Mul and an Add before the
+sigmoid).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import nn
+
+from graphsim.runtime.common.errors import GraphsimInputError
+
+
+class CalibratedModel(nn.Module):
+    """``forward = sigmoid(scale · network.logits + bias)``.
+
+    Args:
+        network: A model of ``build_model`` (anything with ``logits(...)``); not copied.
+        scale: Multiplies the logit (finite, > 0).
+        bias: Added to the scaled logit (finite).
+        description: What the calibration is (JSON-ready; exported as ONNX metadata).
+    """
+
+    def __init__(self, network: nn.Module, scale: float, bias: float, description: dict[str, Any]) -> None:
+        super().__init__()
+        if not (math.isfinite(scale) and math.isfinite(bias)) or scale <= 0:
+            raise GraphsimInputError(f"calibration needs a finite scale > 0 and a finite bias, got {scale}, {bias}")
+        self.network = network
+        self.scale, self.bias = float(scale), float(bias)
+        self.description = dict(description)
+
+    @property
+    def config(self) -> Any:
+        """The network's architecture config."""
+        return self.network.config
+
+    def logits(
+        self,
+        nodes: torch.Tensor,
+        adjacency: torch.Tensor,
+        node_mask: torch.Tensor,
+        ped_dynamics: torch.Tensor,
+        ego_dynamics: torch.Tensor,
+    ) -> torch.Tensor:
+        """(P,) calibrated logits; arguments as in ``CrossingModel.forward``."""
+        z = self.network.logits(nodes, adjacency, node_mask, ped_dynamics, ego_dynamics)
+        return z * self.scale + self.bias
+
+    def forward(
+        self,
+        nodes: torch.Tensor,
+        adjacency: torch.Tensor,
+        node_mask: torch.Tensor,
+        ped_dynamics: torch.Tensor,
+        ego_dynamics: torch.Tensor,
+    ) -> torch.Tensor:
+        """(P,) calibrated crossing probabilities; arguments as in ``CrossingModel.forward``."""
+        return torch.sigmoid(self.logits(nodes, adjacency, node_mask, ped_dynamics, ego_dynamics))
