@@ -49,6 +49,66 @@ def test_eval_of_run_equals_eval_of_its_onnx_export(trained_run, synth_data, tmp
     assert written["metrics"]["num_samples"] == 36 and written["split"] == "test"
 
 
+@pytest.fixture(scope="module")
+def calibrated_run(synth_data, tmp_path_factory):
+    """A `tuned` run on the synthetic logs with a manifest that gives them a validation split."""
+    import shutil
+
+    root = tmp_path_factory.mktemp("calibrated")
+    data = root / "data"
+    shutil.copytree(synth_data, data)
+    splits = {"train": ["log00.mcap"], "val": ["log01.mcap"], "test": ["log02.mcap"]}
+    (data / "manifest.json").write_text(json.dumps({"splits": splits}))
+    cache = root / "cache"
+    rc = main(
+        ["train", "--data", str(data), "--out", str(root / "run"), "--config", "tuned", "--epochs", "1",
+         "--cache-dir", str(cache), "--no-progress"]
+    )  # fmt: skip
+    assert rc == 0
+    return root / "run", data, cache
+
+
+def test_a_calibrated_run_exports_and_evaluates_calibrated(calibrated_run, tmp_path, capsys):
+    from graphsim.train.eval import generalisation
+    from graphsim.train.fit.calibration import Calibration, LogitCalibration, fit_calibration
+    from graphsim.train.data.config import Split
+    from graphsim.train.eval.evaluate import raw_logits
+
+    run, data, cache = calibrated_run
+    summary = json.loads((run / "metrics.json").read_text())
+    stored = LogitCalibration.from_json_dict(summary["calibration"], "metrics.json")
+    assert stored.method is Calibration.LOGISTIC and not stored.is_identity
+    assert summary["threshold_rule"] == "val_min_precision_recall"
+    # fitted on the validation split's raw logits, as the bench refits it
+    val_y, val_z = raw_logits(run, data, Split.VAL, cache_dir=cache)
+    assert fit_calibration(Calibration.LOGISTIC, val_y, val_z) == stored
+    onnx_path = tmp_path / "model.onnx"
+    assert main(["export", str(run), "-o", str(onnx_path)]) == 0
+    assert json.loads(capsys.readouterr().out)["calibration"] == stored.to_json_dict()
+    _, y_run, p_run = evaluate_model(run, data, cache_dir=cache, progress=False)
+    _, y_onnx, p_onnx = evaluate_model(onnx_path, data, cache_dir=cache, progress=False)
+    test_y, test_z = raw_logits(run, data, Split.TEST, cache_dir=cache)
+    np.testing.assert_array_equal(y_run, y_onnx)
+    np.testing.assert_array_equal(y_run, test_y)
+    np.testing.assert_allclose(p_onnx, p_run, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(p_run, stored.probabilities(test_z), atol=1e-6, rtol=0)
+    # the bench: one result per (calibration, rule), the ranking unchanged by the calibration
+    out = tmp_path / "bench.json"
+    args = ["--data", str(data), "--runs", str(run), "--rotate-deg", "--calibrations", "none", "logistic"]
+    args += ["--rules", "val_max_f1", "val_min_precision_recall", "--cache-dir", str(cache), "--out", str(out)]
+    assert generalisation.main([*args, "--plot", str(tmp_path / "rel.png")]) == 0
+    results = json.loads(out.read_text())
+    assert [(r["calibration"]["method"], r["threshold_rule"]) for r in results] == [
+        ("none", "val_max_f1"), ("none", "val_min_precision_recall"),
+        ("logistic", "val_max_f1"), ("logistic", "val_min_precision_recall"),
+    ]  # fmt: skip
+    assert results[3]["calibration"] == stored.to_json_dict()
+    assert results[3]["threshold"] == pytest.approx(summary["threshold"])
+    assert results[0]["test"]["roc_auc"] == pytest.approx(results[2]["test"]["roc_auc"])
+    assert results[2]["val"]["nll"] < results[0]["val"]["nll"]
+    assert (tmp_path / "rel.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_logreg_run_evaluates(synth_data, tmp_path, capsys):
     run = tmp_path / "lr"
     assert main(["train", "--data", str(synth_data), "--out", str(run), "--model", "logreg", "--no-cache",
