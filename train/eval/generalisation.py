@@ -102,9 +102,7 @@ def bench_variants(
     return results
 
 
-def plot_calibrations(
-    all_scores: list[Scores], calibrations: list[Calibration], names: list[str], path: Path
-) -> Path:
+def plot_calibrations(all_scores: list[Scores], calibrations: list[Calibration], names: list[str], path: Path) -> Path:
     """Reliability diagram of each calibration (fitted per run on its validation split) on the data
     sets ``names``, every run's windows pooled."""
     curves = {}

@@ -150,7 +150,9 @@ def fit(
         raise GraphsimInputError("rotation augmentation needs relative_xy 'signed' and target_relative dynamics")
     if choice is ModelChoice.LOGREG:
         if train_config.calibration is not Calibration.NONE:
-            raise GraphsimInputError("calibration applies to torch models; the logistic regression is fitted unweighted")
+            raise GraphsimInputError(
+                "calibration applies to torch models; the logistic regression is fitted unweighted"
+            )
         model = fit_logreg(train, data.preprocess, seed=train_config.seed, threshold=train_config.threshold)
         fitted = FittedModel(choice, data.preprocess, model.threshold, logreg=model)
         fitted = with_chosen_threshold(fitted, data, train_config)

@@ -69,10 +69,10 @@ def calibrated_run(synth_data, tmp_path_factory):
 
 
 def test_a_calibrated_run_exports_and_evaluates_calibrated(calibrated_run, tmp_path, capsys):
-    from graphsim.train.eval import generalisation
-    from graphsim.train.fit.calibration import Calibration, LogitCalibration, fit_calibration
     from graphsim.train.data.config import Split
+    from graphsim.train.eval import generalisation
     from graphsim.train.eval.evaluate import raw_logits
+    from graphsim.train.fit.calibration import Calibration, LogitCalibration, fit_calibration
 
     run, data, cache = calibrated_run
     summary = json.loads((run / "metrics.json").read_text())
