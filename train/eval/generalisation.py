@@ -12,7 +12,8 @@ threshold is chosen on the calibrated validation probabilities (never the test s
 split gives ROC-AUC, average precision, ECE, NLL, the paper's thresholded AUC, F1 / precision /
 recall at that threshold; the same test logs with the whole world (tracks, ego, map) rotated by
 each ``--rotate-deg`` give ROC-AUC and the largest per-window probability change; each ``--ood``
-data set (split ``all`` unless named) is scored at the same threshold. One result per (run,
+data set (split ``all`` unless named) is scored at the same threshold; the validation entry adds
+the calibration's two-fold cross-validated NLL (``cv_nll``). One result per (run,
 calibration, rule). Prints JSON (and writes it to ``--out``) and a markdown table of mean ± sample
 std per group (the run folder's name without its ``-sN`` seed suffix, calibration, rule);
 ``--plot`` writes the reliability diagram of every calibration on the test split and the held-out
@@ -41,6 +42,10 @@ from graphsim.train.eval.threshold import ThresholdRule, choose_threshold
 from graphsim.train.fit.calibration import Calibration, fit_calibration, mean_nll
 
 _COLUMNS = (
+    ("val", "roc_auc"),
+    ("val", "cv_nll"),
+    ("val", "precision"),
+    ("val", "recall"),
     ("test", "roc_auc"),
     ("test", "average_precision"),
     ("test", "ece"),
@@ -74,6 +79,19 @@ def run_scores(
     return out
 
 
+def cross_validated_nll(method: Calibration, labels: np.ndarray, logits: np.ndarray) -> float:
+    """Two-fold NLL of ``method`` on the validation windows: fitted on each half (in storage order, so
+    mostly whole logs, whose overlapping windows would otherwise leak across folds), scored on the other;
+    compares calibrations of different sizes on validation alone."""
+    half = labels.size // 2
+    folds = (slice(0, half), slice(half, None))
+    total = 0.0
+    for fit, held in (folds, folds[::-1]):
+        calibration = fit_calibration(method, labels[fit], logits[fit])
+        total += mean_nll(labels[held], calibration.logits(logits[held])) * labels[held].size
+    return total / labels.size
+
+
 def bench_variants(
     run: Path, scores: Scores, calibrations: list[Calibration], rules: list[ThresholdRule]
 ) -> list[dict[str, Any]]:
@@ -94,6 +112,8 @@ def bench_variants(
             for name, (y, z) in scores.items():
                 m = binary_metrics(y, probs[name], threshold).to_json_dict()
                 m["nll"] = mean_nll(y, calibration.logits(z))
+                if name == "val":
+                    m["cv_nll"] = cross_validated_nll(method, y, z)
                 if name.startswith("rot"):
                     m["max_abs_dprob"] = float(np.abs(probs[name] - probs["test"]).max())
                     m["mean_abs_dprob"] = float(np.abs(probs[name] - probs["test"]).mean())
