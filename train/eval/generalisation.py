@@ -16,8 +16,8 @@ data set (split ``all`` unless named) is scored at the same threshold; the valid
 the calibration's two-fold cross-validated NLL (``cv_nll``). One result per (run,
 calibration, rule). Prints JSON (and writes it to ``--out``) and a markdown table of mean ± sample
 std per group (the run folder's name without its ``-sN`` seed suffix, calibration, rule);
-``--plot`` writes the reliability diagram of every calibration on the test split and the held-out
-sets, all runs' windows pooled.
+``--plot`` writes the reliability diagram of every calibration on the ``--plot-sets`` (``test`` and
+``--ood`` names), all runs' windows pooled.
 """
 
 from __future__ import annotations
@@ -189,7 +189,8 @@ def main(argv: list[str] | None = None) -> int:
         choices=[r.value for r in ThresholdRule if r is not ThresholdRule.FIXED],
         help="threshold rules, applied to the validation split",
     )
-    parser.add_argument("--plot", type=Path, default=None, help="reliability diagram PNG (test and --ood sets)")
+    parser.add_argument("--plot", type=Path, default=None, help="reliability diagram PNG")
+    parser.add_argument("--plot-sets", nargs="+", default=["test"], help="data sets in the plot: test, --ood names")
     parser.add_argument("--cache-dir", type=Path, default=None)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None, help="JSON file")
@@ -202,6 +203,10 @@ def main(argv: list[str] | None = None) -> int:
         name, _, rest = spec.partition("=")
         path, _, split = rest.partition(":")
         ood[name] = (Path(path), Split(split) if split and split != "all" else None)
+    unknown = sorted(set(args.plot_sets) - {"test", *ood})
+    if unknown:
+        print(f"error: --plot-sets {', '.join(unknown)}: neither test nor an --ood name", file=sys.stderr)
+        return 2
     cache = args.cache_dir or default_cache_dir()
     calibrations = [Calibration(c) for c in args.calibrations]
     rules = [ThresholdRule(r) for r in args.rules]
@@ -213,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.out:
                 args.out.write_text(json.dumps(results, indent=1))
         if args.plot:
-            plot_calibrations(all_scores, calibrations, ["test", *ood], args.plot)
+            plot_calibrations(all_scores, calibrations, args.plot_sets, args.plot)
     except GraphsimInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

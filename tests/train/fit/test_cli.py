@@ -107,6 +107,8 @@ def test_a_calibrated_run_exports_and_evaluates_calibrated(calibrated_run, tmp_p
     assert results[0]["test"]["roc_auc"] == pytest.approx(results[2]["test"]["roc_auc"])
     assert results[2]["val"]["nll"] < results[0]["val"]["nll"]
     assert (tmp_path / "rel.png").read_bytes()[:4] == b"\x89PNG"
+    assert generalisation.main([*args, "--plot", str(tmp_path / "x.png"), "--plot-sets", "families"]) == 2
+    assert "families" in capsys.readouterr().err and not (tmp_path / "x.png").exists()
 
 
 def test_logreg_run_evaluates(synth_data, tmp_path, capsys):
