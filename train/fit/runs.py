@@ -119,7 +119,7 @@ class FittedModel:
         return digest.hexdigest()
 
     def predict(self, windows: WindowSet, batch_size: int = 256) -> np.ndarray:
-        """(W,) crossing probabilities (calibrated)."""
+        """(W,) crossing probabilities (calibrated; a logistic regression's calibration is folded into it)."""
         if self.logreg is not None:
             return self.logreg.predict_proba(windows)
         if self.calibration.is_identity:
@@ -149,14 +149,14 @@ def fit(
     ):
         raise GraphsimInputError("rotation augmentation needs relative_xy 'signed' and target_relative dynamics")
     if choice is ModelChoice.LOGREG:
-        if train_config.calibration is not Calibration.NONE:
-            raise GraphsimInputError(
-                "calibration applies to torch models; the logistic regression is fitted unweighted"
-            )
         model = fit_logreg(train, data.preprocess, seed=train_config.seed, threshold=train_config.threshold)
         fitted = FittedModel(choice, data.preprocess, model.threshold, logreg=model)
+        fitted = with_calibration(fitted, data, train_config)
+        # the calibration is affine in the logit, so it folds exactly into the coefficients logreg.json stores
+        a, b = fitted.calibration.scale, fitted.calibration.bias
+        fitted.logreg = dataclasses.replace(model, coef=a * model.coef, intercept=a * model.intercept + b)
         fitted = with_chosen_threshold(fitted, data, train_config)
-        fitted.logreg = dataclasses.replace(model, threshold=fitted.threshold)
+        fitted.logreg = dataclasses.replace(fitted.logreg, threshold=fitted.threshold)
         return fitted
     from graphsim.train.models.registry import build_model, fit_input_normalization, model_config_for
 
@@ -185,7 +185,10 @@ def with_calibration(model: FittedModel, data: PreparedData, train_config: Train
     if train_config.calibration is Calibration.NONE or val is None:
         model.calibration = LogitCalibration()
         return model
-    logits = predict_logits(model.torch_model, val, train_config.eval_batch_size)
+    if model.logreg is not None:
+        logits = model.logreg.logits(val)
+    else:
+        logits = predict_logits(model.torch_model, val, train_config.eval_batch_size)
     model.calibration = fit_calibration(train_config.calibration, val.labels, logits)
     return model
 

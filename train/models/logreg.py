@@ -49,13 +49,16 @@ class LogisticModel:
     preprocess: PreprocessConfig
     threshold: float = 0.5
 
-    def predict_proba(self, windows: WindowSet) -> np.ndarray:
-        """(W,) crossing probabilities."""
+    def logits(self, windows: WindowSet) -> np.ndarray:
+        """(W,) pre-sigmoid scores."""
         x = (dynamics_features(windows) - self.mean) / self.scale
         if x.shape[1] != self.coef.shape[0]:
             raise GraphsimInputError(f"windows give {x.shape[1]} dynamics features, the model has {self.coef.shape[0]}")
-        z = x @ self.coef + self.intercept
-        return 1.0 / (1.0 + np.exp(-z))
+        return x @ self.coef + self.intercept
+
+    def predict_proba(self, windows: WindowSet) -> np.ndarray:
+        """(W,) crossing probabilities."""
+        return 1.0 / (1.0 + np.exp(-self.logits(windows)))
 
     def save(self, run_dir: Path) -> Path:
         """Write ``run_dir/logreg.json``."""

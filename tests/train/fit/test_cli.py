@@ -111,6 +111,28 @@ def test_a_calibrated_run_exports_and_evaluates_calibrated(calibrated_run, tmp_p
     assert "families" in capsys.readouterr().err and not (tmp_path / "x.png").exists()
 
 
+def test_a_calibrated_logreg_folds_the_map_into_its_coefficients(calibrated_run, tmp_path):
+    from graphsim.train.fit.calibration import Calibration, LogitCalibration
+    from graphsim.train.models.logreg import LogisticModel
+
+    _, data, cache = calibrated_run
+    runs = {}
+    for config in ("paper", "tuned"):  # the same seed: the same regression, uncalibrated and calibrated
+        runs[config] = tmp_path / config
+        args = ["train", "--data", str(data), "--out", str(runs[config]), "--model", "logreg", "--config", config]
+        assert main([*args, "--cache-dir", str(cache), "--no-progress"]) == 0
+    summary = json.loads((runs["tuned"] / "metrics.json").read_text())
+    calibration = LogitCalibration.from_json_dict(summary["calibration"], "metrics.json")
+    assert calibration.method is Calibration.LOGISTIC and not calibration.is_identity
+    raw, folded = LogisticModel.load(runs["paper"]), LogisticModel.load(runs["tuned"])
+    np.testing.assert_allclose(folded.coef, calibration.scale * raw.coef, rtol=1e-12)
+    assert folded.intercept == pytest.approx(calibration.scale * raw.intercept + calibration.bias, rel=1e-12)
+    assert folded.threshold == pytest.approx(summary["threshold"])
+    _, _, p_raw = evaluate_model(runs["paper"], data, cache_dir=cache, progress=False)
+    _, _, p_folded = evaluate_model(runs["tuned"], data, cache_dir=cache, progress=False)
+    np.testing.assert_allclose(p_folded, calibration.probabilities(np.log(p_raw / (1 - p_raw))), atol=1e-9)
+
+
 def test_logreg_run_evaluates(synth_data, tmp_path, capsys):
     run = tmp_path / "lr"
     assert main(["train", "--data", str(synth_data), "--out", str(run), "--model", "logreg", "--no-cache",
