@@ -15,7 +15,7 @@ from graphsim.runtime.apps.stream import StreamServer
 from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
 from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, iter_tracks, read_map
-from graphsim.runtime.io.zenoh_keys import open_session
+from graphsim.runtime.io.zenoh_keys import declare_publisher, open_session
 from graphsim.runtime.ros2 import types
 from graphsim.runtime.ros2.lanelet2 import read_lanelet2
 from graphsim.runtime.ros2.options import TOPIC_ROS2_CROSSING, EgoSource
@@ -27,6 +27,9 @@ DEMO = Path(__file__).resolve().parents[3] / "runtime" / "data" / "demo.mcap"
 PREDICTIONS_KEY = topic_key(
     0, TOPIC_ROS2_CROSSING, types.CROSSING_PREDICTIONS, types.type_hash(types.CROSSING_PREDICTIONS)
 )
+
+
+EGO_WAIT_S = 30.0  # how long a frame waits for its ego pose in the annotate comparisons
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +71,10 @@ def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predict
         for m in iter_log(tmp_path / "v1.mcap", topics=[TOPIC_CROSSING])
     }
     port = free_tcp_port()
-    adapter = Ros2StreamAdapter(Ros2StreamOptions())
+    # Each frame's ego pose is sent before it, but a loaded machine can deliver it later than the
+    # default wait: a frame answered with the previous pose would differ from annotate's answer.
+    # (The test's publishers block rather than drop, as graphsim's own do, for the same reason.)
+    adapter = Ros2StreamAdapter(Ros2StreamOptions(ego_wait_s=EGO_WAIT_S))
     server = StreamServer(
         # every frame answered, as annotate answers them: a 20x replay outruns newest-only answers,
         # the waiting-frame cap and the freshness bound, which this comparison is not about
@@ -145,8 +151,8 @@ def test_bad_ros2_payloads_are_counted_and_the_stream_goes_on(tmp_path, predicto
         assert wait_until(lambda: status(listener.session, "graphsim/status") is not None)
         s = listener.session
         h = types.type_hash
-        tracks_pub = s.declare_publisher(topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
-        odom_pub = s.declare_publisher(topic_key(0, ODOM, types.ODOMETRY, h(types.ODOMETRY)))
+        tracks_pub = declare_publisher(s, topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
+        odom_pub = declare_publisher(s, topic_key(0, ODOM, types.ODOMETRY, h(types.ODOMETRY)))
         assert wait_until(lambda: tracks_pub.matching_status.matching and odom_pub.matching_status.matching)
         tracks_pub.put(enc_t(tracked_objects_dict(frames[0])))  # no ego at all: malformed after the ego wait
         assert wait_until(lambda: status(s, "graphsim/status")["dropped_total"] == 1)
@@ -205,7 +211,7 @@ def test_live_tf_ego_gives_the_predictions_annotate_gives(tmp_path, predictor):
     enc_t = serialize_dynamic(types.TRACKED_OBJECTS, types.msgdef(types.TRACKED_OBJECTS))[types.TRACKED_OBJECTS]
     enc_tf = serialize_dynamic(types.TF_MESSAGE, types.msgdef(types.TF_MESSAGE))[types.TF_MESSAGE]
     port = free_tcp_port()
-    options = Ros2StreamOptions(ego_source=EgoSource.TF, ego_topic="/tf", ego_frame="base_link")
+    options = Ros2StreamOptions(ego_source=EgoSource.TF, ego_topic="/tf", ego_frame="base_link", ego_wait_s=EGO_WAIT_S)
     config = StreamConfig(
         zenoh=loopback_settings(port, listen=True),
         answer_policy=AnswerPolicy.EVERY,
@@ -225,8 +231,8 @@ def test_live_tf_ego_gives_the_predictions_annotate_gives(tmp_path, predictor):
             f"{types.type_hash(types.TF_MESSAGE)}/::,:,:,:,,"
         ) in tokens
         h = types.type_hash
-        tracks_pub = s.declare_publisher(topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
-        tf_pub = s.declare_publisher(topic_key(0, "/tf", types.TF_MESSAGE, h(types.TF_MESSAGE)))
+        tracks_pub = declare_publisher(s, topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
+        tf_pub = declare_publisher(s, topic_key(0, "/tf", types.TF_MESSAGE, h(types.TF_MESSAGE)))
         assert wait_until(lambda: tracks_pub.matching_status.matching and tf_pub.matching_status.matching)
         for fr in frames:
             tf_pub.put(enc_tf(_tf_of(fr, child="other_car")))  # another vehicle's frame: no ego pose
@@ -271,8 +277,8 @@ def test_tf_ego_without_the_ego_transform_refuses_frames(tmp_path, predictor):
         s = listener.session
         assert wait_until(lambda: status(s, "graphsim/status") is not None)
         h = types.type_hash
-        tracks_pub = s.declare_publisher(topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
-        tf_pub = s.declare_publisher(topic_key(0, "/tf", types.TF_MESSAGE, h(types.TF_MESSAGE)))
+        tracks_pub = declare_publisher(s, topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
+        tf_pub = declare_publisher(s, topic_key(0, "/tf", types.TF_MESSAGE, h(types.TF_MESSAGE)))
         assert wait_until(lambda: tracks_pub.matching_status.matching and tf_pub.matching_status.matching)
         for fr in frames:
             tf_pub.put(enc_tf(_tf_of(fr)))  # map -> base_link only: not the configured ego frame
