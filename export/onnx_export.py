@@ -32,7 +32,7 @@ from graphsim.runtime.common.configio import from_dict, to_dict
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, INPUT_NAMES, OUTPUT_NAME, ModelMetadata
-from graphsim.train.models.config import ModelConfig
+from graphsim.train.models.config import ModelConfig, stored_model_config
 from graphsim.train.models.registry import build_model
 
 if TYPE_CHECKING:
@@ -128,8 +128,8 @@ def load_checkpoint(run: str | Path) -> tuple[nn.Module, ModelMetadata]:
         if not isinstance(payload[key], dict):
             raise GraphsimInputError(f"{path}: checkpoint key '{key}' must be a mapping")
     try:
-        model_config = from_dict(ModelConfig, payload["model_config"], "model_config")
         preprocess = from_dict(PreprocessConfig, payload["preprocess_config"], "preprocess_config")
+        model_config = stored_model_config(payload["model_config"], preprocess)
         metadata = ModelMetadata(
             model_id=str(payload["model_id"]),
             preprocess=preprocess,
@@ -140,17 +140,7 @@ def load_checkpoint(run: str | Path) -> tuple[nn.Module, ModelMetadata]:
         )
     except GraphsimInputError as exc:
         raise GraphsimInputError(f"{path}: {exc}") from exc
-    if model_config.num_node_features != preprocess.num_node_features:
-        raise GraphsimInputError(
-            f"{path}: model_config.num_node_features={model_config.num_node_features} but the preprocessing "
-            f"produces {preprocess.num_node_features} node features"
-        )
-    if model_config.window_frames != preprocess.window_frames:
-        raise GraphsimInputError(
-            f"{path}: model_config.window_frames={model_config.window_frames} but "
-            f"preprocess_config.window_frames={preprocess.window_frames}"
-        )
-    model = build_model(model_config)
+    model = build_model(model_config, preprocess)
     try:
         model.load_state_dict(payload["state_dict"])
     except (RuntimeError, TypeError, AttributeError) as exc:

@@ -21,14 +21,14 @@ def _export_untrained_model(path: Path) -> Path:
     from graphsim.runtime.common.configio import to_dict
     from graphsim.runtime.preprocessing.config import PreprocessConfig
     from graphsim.runtime.preprocessing.inputs import ModelMetadata
-    from graphsim.train.models.config import ModelKind
-    from graphsim.train.models.registry import build_model, model_config_for
+    from graphsim.train.models.config import ModelConfig
+    from graphsim.train.models.registry import build_model
 
     torch.set_num_threads(1)
     pre = PreprocessConfig()
-    cfg = model_config_for(ModelKind.GRAPHSIM, pre)
+    cfg = ModelConfig()
     torch.manual_seed(0)
-    model = build_model(cfg)
+    model = build_model(cfg, pre)
     metadata = ModelMetadata(model_id="graphsim-untrained-test", preprocess=pre, model_config=to_dict(cfg))
     return export_onnx(model, metadata, path)
 

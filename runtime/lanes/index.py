@@ -9,6 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.lanes.boundaries import OutlineDistance, polygon_edges, union_outline
 from graphsim.runtime.lanes.corridors import (
     CorridorTable,
     at_first_min,
@@ -130,6 +131,7 @@ class LaneIndex:
         self._corridor_cache: dict[float, CorridorTable] = {}
         self._stacked_cache: dict[float, CorridorTable] = {}
         self._search_grids: dict[float, SegmentGrid | None] = {}
+        self._outline_cache: dict[tuple[str, float], OutlineDistance] = {}
 
     def _build_grids(self, cell_m: float, radius_m: float) -> tuple[SegmentGrid, ...]:
         """Grid levels, each 4x coarser with a 4x larger exactness radius than the one before, up to
@@ -362,6 +364,54 @@ class LaneIndex:
     def in_crosswalk(self, xy_m: np.ndarray) -> np.ndarray:
         """(M, 2) points, m -> (M,) bool: inside any crosswalk polygon (even-odd rule)."""
         return self.crosswalks.contains(xy_m)
+
+    def kerb_distance_m(self, xy_m: np.ndarray, max_dist_m: float, check: bool = True) -> np.ndarray:
+        """Distance of each point to the kerb, the outline of the union of the drivable-area polygons.
+
+        On either side of it (on the road or off it; :meth:`is_drivable` tells which). Seams between
+        abutting polygons are not kerb (:func:`graphsim.runtime.lanes.boundaries.union_outline`).
+
+        Args:
+            xy_m: (M, 2) points, m.
+            max_dist_m: Exact up to this distance (finite, > 0); the outline index is built once
+                per value (:meth:`prepare_map_context`).
+            check: Validate ``xy_m`` (False for a checked finite float64 (M, 2) array).
+
+        Returns:
+            (M,) float64, m; ``inf`` beyond ``max_dist_m`` and everywhere on a map without
+            drivable-area polygons (its kerb is unknown: the lane-width fallback of
+            :meth:`is_drivable` has no outline).
+        """
+        return self._outline("kerb", max_dist_m).distance_m(xy_m, check)
+
+    def crosswalk_distance_m(self, xy_m: np.ndarray, max_dist_m: float, check: bool = True) -> np.ndarray:
+        """Distance of each point to the nearest crosswalk polygon: 0 inside one, else to its outline.
+
+        Args and the ``inf`` rule as for :meth:`kerb_distance_m` (``inf`` everywhere on a map without
+        crosswalks).
+        """
+        q = as_points(xy_m, "xy_m", "(M, 2)") if check else xy_m
+        dist = self._outline("crosswalk", max_dist_m).distance_m(q, check=False)
+        if self.crosswalks.num_polygons and q.shape[0]:
+            dist[self.crosswalks.contains(q, check=False)] = 0.0
+        return dist
+
+    def prepare_map_context(self, max_dist_m: float) -> None:
+        """Build the outline indexes of :meth:`kerb_distance_m` and :meth:`crosswalk_distance_m` now."""
+        self._outline("kerb", max_dist_m)
+        self._outline("crosswalk", max_dist_m)
+
+    def _outline(self, which: str, max_dist_m: float) -> OutlineDistance:
+        key = (which, float(max_dist_m))
+        found = self._outline_cache.get(key)
+        if found is None:
+            # outside every crosswalk the nearest point of their union is the nearest edge point of
+            # any of them (inside, the distance is 0), so crosswalks need no outline pruning
+            segments = (
+                union_outline(self.drivable_areas) if which == "kerb" else polygon_edges(self.crosswalks.polygons)
+            )
+            found = self._outline_cache[key] = OutlineDistance(segments, max_dist_m)
+        return found
 
     def corridor_arcs_m(self, lane_idx: np.ndarray, xy_m: np.ndarray, reach_m: float, check: bool = True) -> np.ndarray:
         """Arc length of each point projected onto the corridor of its own lane, flat pairs.

@@ -12,6 +12,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
+from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 
 
@@ -109,6 +110,25 @@ class NodeFeatures(enum.Enum):
     LOCATION = "location"  # 2 values: relative x, y (Social-STGCNN baseline)
 
 
+class TargetMapContext(enum.Enum):
+    """Map context appended to the target node's features (beyond the paper; its layout keeps none).
+
+    ``KERB_CROSSWALK`` appends three per-frame values to node 0 (zero on every other node):
+    the distance to the nearest kerb (the boundary of the union of the drivable-area polygons) and
+    to the nearest crosswalk (0 inside one), each ``min(d, d_thresh_m) / d_thresh_m`` like eq. 7,
+    and an on-road flag (``LaneIndex.is_drivable``). Distances and containment do not change under
+    rigid motions of the world, so every heading frame stays invariant
+    (``graphsim.runtime.preprocessing.map_context``).
+    """
+
+    NONE = "none"  # the paper's node features only
+    KERB_CROSSWALK = "kerb_crosswalk"  # + [kerb distance, crosswalk distance, on road] on the target node
+
+
+# Columns the map context adds after the node layout's own (TargetMapContext.KERB_CROSSWALK).
+MAP_CONTEXT_COLUMNS = 3
+
+
 @dataclass(frozen=True)
 class ClassThresholds:
     """A value per road-user class (pedestrian, vehicle, bicycle)."""
@@ -167,6 +187,8 @@ class PreprocessConfig:
         adjacency_norm: method.md item 10.
         edge_weights: Graph-SIM's A or the Social-STGCNN 1/d star graph.
         node_features: 35-value Graph-SIM features or 2-value locations.
+        target_map_context: Map context columns appended to every node row, filled on the
+            target node only (beyond the paper; ``NONE`` keeps its layout).
         node_radius_m: method.md item 11: objects within this distance of the target in any frame
             of the window become nodes.
         max_nodes: method.md item 11: at most this many nodes per target (target and ego
@@ -197,6 +219,7 @@ class PreprocessConfig:
     adjacency_norm: AdjacencyNorm = AdjacencyNorm.SYMMETRIC
     edge_weights: EdgeWeights = EdgeWeights.IMPORTANCE
     node_features: NodeFeatures = NodeFeatures.GRAPHSIM
+    target_map_context: TargetMapContext = TargetMapContext.NONE
     node_radius_m: float = 30.0
     max_nodes: int = 48
     ego_always_node: bool = True
@@ -223,10 +246,35 @@ class PreprocessConfig:
 
     @property
     def num_node_features(self) -> int:
-        """Q: 35 for Graph-SIM features, 2 for location-only nodes."""
+        """Q: 35 for Graph-SIM features, 2 for location-only nodes, plus the map context's columns.
+
+        The model's input width follows from this (``graphsim.train.models.registry.build_model``).
+        """
+        return self.num_layout_features + (
+            MAP_CONTEXT_COLUMNS if self.target_map_context is TargetMapContext.KERB_CROSSWALK else 0
+        )
+
+    @property
+    def num_layout_features(self) -> int:
+        """Columns of the node layout itself (35 or 2), before any map context."""
         return 35 if self.node_features is NodeFeatures.GRAPHSIM else 2
+
+    def to_stable_dict(self) -> dict:
+        """``configio.to_dict`` without the fields added after models shipped, where they hold their
+        defaults: the metadata of a re-exported model and the window-cache keys of configs that
+        predate those fields stay byte-identical."""
+        d = to_dict(self)
+        defaults = to_dict(PreprocessConfig())
+        for name in _LATER_FIELDS:
+            if d[name] == defaults[name]:
+                del d[name]
+        return d
 
     @property
     def frame_period_ns(self) -> int:
         """Nominal spacing of the window grid, ns."""
         return round(1e9 / self.frame_rate_hz)
+
+
+# PreprocessConfig fields added after the shipped models (see PreprocessConfig.to_stable_dict).
+_LATER_FIELDS = ("target_map_context",)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from graphsim.runtime import PREPROCESS_VERSION, __version__
-from graphsim.runtime.common.configio import from_dict, to_dict
+from graphsim.runtime.common.configio import from_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 
@@ -134,7 +134,7 @@ class ModelMetadata:
         cfg = self.preprocess
         return {
             METADATA_PREFIX + "model_id": self.model_id,
-            METADATA_PREFIX + "preprocess_config": json.dumps(to_dict(cfg), sort_keys=True),
+            METADATA_PREFIX + "preprocess_config": json.dumps(cfg.to_stable_dict(), sort_keys=True),
             METADATA_PREFIX + "preprocess_version": str(self.preprocess_version),
             METADATA_PREFIX + "threshold": repr(float(self.threshold)),
             METADATA_PREFIX + "threshold_rule": self.threshold_rule,

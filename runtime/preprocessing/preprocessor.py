@@ -37,10 +37,12 @@ from graphsim.runtime.preprocessing.config import (
     RelativeXY,
     SpeedMode,
     TargetEdgeRule,
+    TargetMapContext,
 )
 from graphsim.runtime.preprocessing.frames import frame_angles_rad, rotate_into_frame
 from graphsim.runtime.preprocessing.importance import target_importance
 from graphsim.runtime.preprocessing.inputs import GraphInputs
+from graphsim.runtime.preprocessing.map_context import target_map_context
 from graphsim.runtime.preprocessing.tracks import Category, Frame, Window, window_from_frames
 from graphsim.runtime.proto import pb
 
@@ -48,6 +50,7 @@ FEATURES_PER_SECTION = 7
 # Columns of the three scaled values inside each section (Section III-D; training fits their scales).
 COLUMN_SPEED, COLUMN_LENGTH, COLUMN_WIDTH = 4, 5, 6
 SECTION_TARGET, SECTION_EGO, SECTION_PEDESTRIAN, SECTION_VEHICLE, SECTION_BICYCLE = range(5)
+SECTION_COLUMNS = 5 * FEATURES_PER_SECTION  # the Graph-SIM layout's 35 columns (map context follows)
 _PEDESTRIAN = int(Category.PEDESTRIAN)
 _INT16_MAX = int(np.iinfo(np.int16).max)
 _SECTION_OF_CATEGORY = np.array([-1, SECTION_PEDESTRIAN, SECTION_VEHICLE, SECTION_BICYCLE, -1], dtype=np.int64)
@@ -134,6 +137,8 @@ class Preprocessor:
         # now rather than on the first window
         self.lanes.prepare_corridors(self.config.d_thresh_m)
         self.lanes.prepare_lane_search(self.config.lane_search_radius_m)
+        if self.config.target_map_context is not TargetMapContext.NONE:
+            self.lanes.prepare_map_context(self.config.d_thresh_m)
 
     def prepare_frames(self, frames: Sequence[Frame], targets: Sequence[str] | None = None) -> GraphInputs:
         """Align ``frames`` (exactly T, in time order) and :meth:`prepare` them."""
@@ -214,6 +219,9 @@ class Preprocessor:
             rel_m = rotate_into_frame(rel_m, angle)
 
         nodes = self._node_features(window, speed, safe, valid, flat, present, rel_m)
+        if cfg.target_map_context is TargetMapContext.KERB_CROSSWALK:
+            target_xy_m = window.xy_m.take(tgt, axis=1).transpose(1, 0, 2)  # (P, T, 2), present throughout
+            nodes[:, :, 0, cfg.num_layout_features :] = target_map_context(self.lanes, target_xy_m, cfg.d_thresh_m)
         if cfg.edge_weights is EdgeWeights.IMPORTANCE:
             labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)
             adj = self._importance_adjacency(window, labels, tgt, safe, flat, present, dist)
@@ -275,10 +283,12 @@ class Preprocessor:
         cfg = self.config
         rel_scaled = scale_relative_xy(rel_m, cfg).astype(np.float32)
         rel_scaled *= present
-        if cfg.node_features is NodeFeatures.LOCATION:
-            return np.stack([rel_scaled[0], rel_scaled[1]], axis=-1)
         p, t_frames, n = present.shape
         q = cfg.num_node_features
+        if cfg.node_features is NodeFeatures.LOCATION:
+            out = np.zeros((p, t_frames, n, q), dtype=np.float32)
+            out[..., 0], out[..., 1] = rel_scaled[0], rel_scaled[1]
+            return out
         # Everything but x, y depends on the object alone: one gather of per-object rows (with
         # each object's 7 values already in its section) builds all targets' nodes; padded nodes
         # take the zero row after the last object.
@@ -426,8 +436,10 @@ def _object_rows(window: Window, speed: np.ndarray, config: PreprocessConfig) ->
     values *= window.present[..., None]
     section = np.maximum(_SECTION_OF_CATEGORY[category], 0)  # OTHER objects are never nodes
     section[0] = SECTION_EGO
-    table = np.zeros((t_frames * u + 1, 5 * FEATURES_PER_SECTION), dtype=np.float32)
+    table = np.zeros((t_frames * u + 1, SECTION_COLUMNS), dtype=np.float32)
     table[:-1].reshape(t_frames, u, 5, FEATURES_PER_SECTION)[:, np.arange(u), section] = values
+    if config.num_node_features > SECTION_COLUMNS:  # zero map-context columns, filled on node 0 later
+        table = np.pad(table, ((0, 0), (0, config.num_node_features - SECTION_COLUMNS)))
     return table, section
 
 

@@ -66,7 +66,9 @@ def models(demo, tmp_path_factory):
     windows = [pre.prepare_frames(frames[i : i + 5]) for i in range(0, len(frames) - 4, 2)]
     torch.manual_seed(0)
     model_config = ModelConfig(gcn_hidden_channels=16, embedding_dim=32, lstm_hidden_size=16, attention_dim=16)
-    model = _trained_like(build_model(model_config), [w for w in windows if w.num_targets])
+    model = _trained_like(
+        build_model(model_config, _config(FeatureFrame.EGO_HEADING)), [w for w in windows if w.num_targets]
+    )
     run = tmp_path_factory.mktemp("run")
     save_checkpoint(run, model, model_config, _config(FeatureFrame.EGO_HEADING), 0.5, "h", "invariance")
     path, metadata = export_run(run, run / "model.onnx")

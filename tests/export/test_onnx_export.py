@@ -80,7 +80,7 @@ def _trained_like(model, windows):
 def exported(windows, tmp_path_factory):
     torch.manual_seed(0)
     run = tmp_path_factory.mktemp("run")
-    model = _trained_like(build_model(ModelConfig()), windows)
+    model = _trained_like(build_model(ModelConfig(), PreprocessConfig()), windows)
     save_checkpoint(run, model, ModelConfig(), PreprocessConfig(), 0.42, "hash123", "graphsim-test", {"f1": 0.5})
     out = run / "model.onnx"
     assert cli.main(["export", str(run), "-o", str(out)]) == 0
@@ -173,7 +173,7 @@ def test_onnxruntime_agrees_with_torch_on_real_windows_padded_and_unpadded(windo
 
 def test_sf_gru_export_keeps_every_input(windows, tmp_path):
     config = ModelConfig(kind=ModelKind.SF_GRU, gru_hidden_size=16)
-    model = _trained_like(build_model(config), windows)
+    model = _trained_like(build_model(config, PreprocessConfig()), windows)
     meta = ModelMetadata(model_id="sfgru", preprocess=PreprocessConfig(), model_config={"kind": "sf_gru"})
     path = export_onnx(model, meta, tmp_path / "sf.onnx")
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
@@ -191,14 +191,16 @@ def test_bad_runs_are_refused_with_the_file_named(tmp_path, capsys):
     torch.save({"model_config": {}, "state_dict": {}}, bad)
     with pytest.raises(GraphsimInputError, match="preprocess_config"):
         load_checkpoint(tmp_path)
-    model = build_model(ModelConfig(lstm_hidden_size=8))
+    model = build_model(ModelConfig(lstm_hidden_size=8), PreprocessConfig())
     save_checkpoint(tmp_path, model, ModelConfig(), PreprocessConfig(), 0.5, "h", "m")
     with pytest.raises(GraphsimInputError, match="state_dict does not match"):
         load_checkpoint(bad)
-    save_checkpoint(
-        tmp_path, model, ModelConfig(lstm_hidden_size=8, num_node_features=2), PreprocessConfig(), 0.5, "h", "m"
-    )
-    with pytest.raises(GraphsimInputError, match="num_node_features"):
+    # a checkpoint written before the input sizes were derived, whose stored width disagrees
+    save_checkpoint(tmp_path, model, ModelConfig(lstm_hidden_size=8), PreprocessConfig(), 0.5, "h", "m")
+    payload = torch.load(bad, weights_only=True)
+    payload["model_config"]["num_node_features"] = 2
+    torch.save(payload, bad)
+    with pytest.raises(GraphsimInputError, match=r"checkpoint\.pt: model_config\.num_node_features=2"):
         load_checkpoint(bad)
     assert not (tmp_path / "m.onnx").exists()
     meta = ModelMetadata(model_id="m", preprocess=PreprocessConfig())

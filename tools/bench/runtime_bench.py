@@ -56,14 +56,14 @@ class TorchEager:
             self.model, _ = load_checkpoint(checkpoint)
             self.source = f"checkpoint {checkpoint}"
         else:
-            from graphsim.runtime.common.configio import from_dict
-            from graphsim.train.models.config import ModelConfig
+            from graphsim.train.models.config import stored_model_config
             from graphsim.train.models.registry import build_model
 
             if not predictor.metadata.model_config:
                 raise GraphsimInputError(f"{predictor.model_path}: no model_config metadata to rebuild the model")
             torch.manual_seed(0)
-            self.model = build_model(from_dict(ModelConfig, predictor.metadata.model_config)).eval()
+            meta = predictor.metadata
+            self.model = build_model(stored_model_config(meta.model_config, meta.preprocess), meta.preprocess).eval()
             self.source = f"architecture of {predictor.model_path.name}, seeded random weights"
 
     def predict_ms(self, feeds: dict[str, np.ndarray]) -> tuple[float, float]:

@@ -225,7 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         torch.manual_seed(0)
         config = MODEL_PRESETS[args.preset]
-        model = build_model(config).eval()
+        model = build_model(config, PreprocessConfig()).eval()
         metadata = ModelMetadata(
             model_id=f"untrained-{args.preset}", preprocess=PreprocessConfig(), model_config=to_dict(config)
         )

@@ -24,6 +24,7 @@ from graphsim.runtime.preprocessing.preprocessor import (
     COLUMN_SPEED,
     COLUMN_WIDTH,
     FEATURES_PER_SECTION,
+    SECTION_COLUMNS,
     Preprocessor,
 )
 from graphsim.runtime.preprocessing.protocol import WindowSpec, sample_windows
@@ -58,8 +59,8 @@ def _regular(window: Window, config: PreprocessConfig, max_gap: float) -> bool:
 
 def _feature_columns(inputs: GraphInputs) -> np.ndarray:
     """(K, 3) raw [speed, length, width] of every section of unit-scaled GRAPHSIM features."""
-    q = inputs.nodes.shape[-1]
-    sections = inputs.nodes.reshape(*inputs.nodes.shape[:-1], q // FEATURES_PER_SECTION, FEATURES_PER_SECTION)
+    layout = inputs.nodes[..., :SECTION_COLUMNS]  # map-context columns, if any, follow the sections
+    sections = layout.reshape(*layout.shape[:-1], SECTION_COLUMNS // FEATURES_PER_SECTION, FEATURES_PER_SECTION)
     return sections[..., [COLUMN_SPEED, COLUMN_LENGTH, COLUMN_WIDTH]].reshape(-1, 3)
 
 

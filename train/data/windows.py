@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from graphsim.runtime import PREPROCESS_VERSION
-from graphsim.runtime.common.configio import from_dict, to_dict, to_json
+from graphsim.runtime.common.configio import from_dict, to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.batching import concat_inputs
 from graphsim.runtime.preprocessing.config import FeatureScales, NodeFeatures, PreprocessConfig
@@ -256,7 +256,7 @@ def cache_key(data_hash_: str, preprocess: PreprocessConfig) -> str:
     h = hashlib.sha256()
     h.update(data_hash_.encode())
     h.update(f"preprocess-{PREPROCESS_VERSION}".encode())
-    h.update(to_json(preprocess).encode())
+    h.update(json.dumps(preprocess.to_stable_dict(), sort_keys=True, separators=(",", ":")).encode())
     return h.hexdigest()[:32]
 
 

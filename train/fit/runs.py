@@ -139,12 +139,12 @@ def fit(
         fitted = with_chosen_threshold(fitted, data, train_config)
         fitted.logreg = dataclasses.replace(model, threshold=fitted.threshold)
         return fitted
-    from graphsim.train.models.registry import build_model, fit_input_normalization, model_config_for
+    from graphsim.train.models.registry import build_model, fit_input_normalization
 
     assert choice.kind is not None
-    model_config = model_config_for(choice.kind, data.preprocess, **(model_overrides or {}))
+    model_config = dataclasses.replace(ModelConfig(kind=choice.kind), **(model_overrides or {}))
     val, val_name = monitor_split(data)
-    factory: Callable[[], Any] = lambda: build_model(model_config)  # noqa: E731 - seeded inside train_model
+    factory: Callable[[], Any] = lambda: build_model(model_config, data.preprocess)  # noqa: E731 - seeded inside train_model
     result = train_model(factory, fit_input_normalization, train, val, train_config, progress, val_name)
     model = FittedModel(choice, data.preprocess, train_config.threshold, torch_model=result.model)
     model.model_config, model.result = model_config, result

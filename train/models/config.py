@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import Any
 
+from graphsim.runtime.common.configio import from_dict
 from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.preprocessing.config import PreprocessConfig
 
 
 class ModelKind(enum.Enum):
@@ -53,11 +56,11 @@ class GraphNorm(enum.Enum):
 class ModelConfig:
     """Architecture hyper-parameters.
 
+    The input sizes (Q node features, T frames) are not fields: they follow from the
+    ``PreprocessConfig`` the model is built with (``graphsim.train.models.registry.build_model``).
+
     Attributes:
         kind: Which network.
-        num_node_features: Q, must equal ``PreprocessConfig.num_node_features`` (35, or 2 for
-            Social-STGCNN).
-        window_frames: T, must equal ``PreprocessConfig.window_frames``.
         gcn_hidden_channels: Output width of the first st-gcn layer (method.md item 12).
         embedding_dim: Width of the target embedding P (512 in the paper).
         temporal_kernel: Temporal convolution kernel (3 in the paper); odd.
@@ -72,8 +75,6 @@ class ModelConfig:
     """
 
     kind: ModelKind = ModelKind.GRAPHSIM
-    num_node_features: int = 35
-    window_frames: int = 5
     gcn_hidden_channels: int = 64
     embedding_dim: int = 512
     temporal_kernel: int = 3
@@ -88,8 +89,6 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         sizes = {
-            "num_node_features": self.num_node_features,
-            "window_frames": self.window_frames,
             "gcn_hidden_channels": self.gcn_hidden_channels,
             "embedding_dim": self.embedding_dim,
             "lstm_hidden_size": self.lstm_hidden_size,
@@ -103,13 +102,29 @@ class ModelConfig:
             raise GraphsimInputError(f"model config 'temporal_kernel' must be odd and >= 1, got {self.temporal_kernel}")
         if not 0.0 <= self.dropout < 1.0:
             raise GraphsimInputError(f"model config 'dropout' must lie in [0, 1), got {self.dropout}")
-        if self.kind is ModelKind.SOCIAL_STGCNN and self.num_node_features != 2:
-            raise GraphsimInputError(
-                f"model config: social_stgcnn uses location-only nodes (num_node_features=2), "
-                f"got {self.num_node_features}"
-            )
         if self.kind is ModelKind.SF_GRU and DynamicsFeatures.NONE in (self.ped_dynamics, self.ego_dynamics):
             raise GraphsimInputError("model config: sf_gru needs both ped_dynamics and ego_dynamics")
+
+
+# Keys of model configs stored before the input sizes were derived from the preprocessing (the
+# shipped models' metadata and older checkpoints carry them): checked against it, then dropped.
+LEGACY_INPUT_KEYS = ("num_node_features", "window_frames")
+
+
+def stored_model_config(data: dict[str, Any], preprocess: PreprocessConfig, where: str = "model_config") -> ModelConfig:
+    """A stored (checkpoint / metadata) model config, validated like any config file.
+
+    Raises:
+        GraphsimInputError: An unknown key, a bad value, or a legacy input size (``num_node_features``,
+            ``window_frames``) that differs from what ``preprocess`` produces, naming the key.
+    """
+    fields = dict(data)
+    for key in LEGACY_INPUT_KEYS:
+        if key in fields:
+            stored, produced = fields.pop(key), getattr(preprocess, key)
+            if stored != produced:
+                raise GraphsimInputError(f"{where}.{key}={stored} but the preprocessing produces {key}={produced}")
+    return from_dict(ModelConfig, fields, where)
 
 
 # Named architectures. "paper" is Section III-F as written (512-dim target embedding). "compact"

@@ -68,15 +68,17 @@ class GraphSimModel(CrossingModel):
 
     Args:
         config: Architecture; ``kind`` is not checked here (see ``build_model``).
+        num_node_features: Q, the preprocessing's ``PreprocessConfig.num_node_features``.
     """
 
-    def __init__(self, config: ModelConfig) -> None:
+    def __init__(self, config: ModelConfig, num_node_features: int) -> None:
         super().__init__()
         self.config = config
+        self.num_node_features = num_node_features
         self.ped_normalizer = DynamicsNormalizer()
         self.ego_normalizer = DynamicsNormalizer()
         self.gcn1 = StGcnBlock(
-            config.num_node_features,
+            num_node_features,
             config.gcn_hidden_channels,
             config.temporal_kernel,
             config.graph_norm,

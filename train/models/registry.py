@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import dataclasses
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -11,7 +10,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from graphsim.runtime.preprocessing.config import PreprocessConfig
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.preprocessing.config import NodeFeatures, PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.train.models.baselines import SfGruModel
 from graphsim.train.models.config import GraphNorm, ModelConfig, ModelKind
@@ -20,13 +20,22 @@ from graphsim.train.nn.gcn import FoldedEmbedding, GraphBlockGemm, fold_block_no
 from graphsim.train.nn.normalization import DynamicsNormalizer
 
 
-def build_model(config: ModelConfig) -> nn.Module:
-    """The network for ``config.kind``; ``forward(nodes, adjacency, node_mask, ped_dynamics,
-    ego_dynamics) -> (P,) probability`` and ``logits(...)`` for every kind."""
+def build_model(config: ModelConfig, preprocess: PreprocessConfig) -> nn.Module:
+    """The network for ``config.kind`` on the inputs ``preprocess`` produces (its Q node features);
+    ``forward(nodes, adjacency, node_mask, ped_dynamics, ego_dynamics) -> (P,) probability`` and
+    ``logits(...)`` for every kind.
+
+    Raises:
+        GraphsimInputError: Social-STGCNN on another node layout than location-only nodes.
+    """
     if config.kind is ModelKind.SF_GRU:
         return SfGruModel(config)
+    if config.kind is ModelKind.SOCIAL_STGCNN and preprocess.node_features is not NodeFeatures.LOCATION:
+        raise GraphsimInputError(
+            f"social_stgcnn uses location-only nodes (node_features 'location'), got '{preprocess.node_features.value}'"
+        )
     # Social-STGCNN is Graph-SIM's network on location-only nodes (the paper's adaptation).
-    return GraphSimModel(config)
+    return GraphSimModel(config, preprocess.num_node_features)
 
 
 class GraphSimInference(GraphSimModel):
@@ -38,7 +47,7 @@ class GraphSimInference(GraphSimModel):
     """
 
     def __init__(self, model: GraphSimModel) -> None:
-        super().__init__(model.config)
+        super().__init__(model.config, model.num_node_features)
         self.load_state_dict(model.state_dict())
         self.eval()
         self.embedding = FoldedEmbedding(fold_block_norms(self.gcn1), fold_block_norms(self.gcn2))
@@ -60,14 +69,6 @@ def inference_copy(model: nn.Module) -> nn.Module:
     if isinstance(folded, GraphSimModel):  # NodeLayerNorm: nothing to fold (data-dependent statistics)
         folded.gcn1 = GraphBlockGemm(folded.gcn1)
     return folded
-
-
-def model_config_for(kind: ModelKind, preprocess: PreprocessConfig, **overrides: Any) -> ModelConfig:
-    """A ``ModelConfig`` whose input sizes match ``preprocess`` (Q and T), plus ``overrides``."""
-    base = ModelConfig(
-        kind=kind, num_node_features=preprocess.num_node_features, window_frames=preprocess.window_frames
-    )
-    return dataclasses.replace(base, **overrides)
 
 
 def _dynamics_arrays(batch: GraphInputs | Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:

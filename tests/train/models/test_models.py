@@ -6,22 +6,20 @@ import yaml
 
 from graphsim.runtime.common.configio import from_dict, to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.preprocessing.config import PreprocessConfig
+from graphsim.runtime.preprocessing.config import PreprocessConfig, TargetMapContext
 from graphsim.train.models.baselines import SF_GRU_MISSING_MODALITIES, baseline_preprocess
 from graphsim.train.models.config import (
+    LEGACY_INPUT_KEYS,
     MODEL_PRESETS,
     AttentionKind,
     DynamicsFeatures,
     GraphNorm,
     ModelConfig,
     ModelKind,
+    stored_model_config,
 )
-from graphsim.train.models.registry import (
-    build_model,
-    fit_input_normalization,
-    inference_copy,
-    model_config_for,
-)
+from graphsim.train.models.registry import build_model as _build_model
+from graphsim.train.models.registry import fit_input_normalization, inference_copy
 from graphsim.train.nn.attention import LastState, TemporalAttention
 from graphsim.train.nn.normalization import MaskedBatchNorm
 
@@ -39,17 +37,28 @@ VARIANTS = {
     "veh_vel": ModelConfig(ego_dynamics=D.VELOCITY, **SMALL),
     "last_state": ModelConfig(attention=AttentionKind.LAST_STATE, **SMALL),
     "layer_norm": ModelConfig(graph_norm=GraphNorm.LAYER, **SMALL),
-    "social_stgcnn": ModelConfig(kind=ModelKind.SOCIAL_STGCNN, num_node_features=2, **SMALL),
+    "social_stgcnn": ModelConfig(kind=ModelKind.SOCIAL_STGCNN, **SMALL),
     "sf_gru": ModelConfig(kind=ModelKind.SF_GRU, **SMALL),
 }
 
 
+def _preprocess(config):
+    """The preprocessing each kind trains on (its input width follows from it)."""
+    pre = PreprocessConfig()
+    return baseline_preprocess(pre) if config.kind is ModelKind.SOCIAL_STGCNN else pre
+
+
+def build_model(config):
+    return _build_model(config, _preprocess(config))
+
+
 def _inputs(config, p=4, n=6, seed=0):
     gen = torch.Generator().manual_seed(seed)
-    t = config.window_frames
+    pre = _preprocess(config)
+    t = pre.window_frames
     adj = torch.rand(p, t, n, n, generator=gen)
     return {
-        "nodes": torch.rand(p, t, n, config.num_node_features, generator=gen),
+        "nodes": torch.rand(p, t, n, pre.num_node_features, generator=gen),
         "adjacency": (adj + adj.transpose(-1, -2)) / 2,
         "node_mask": torch.ones(p, n),
         "ped_dynamics": torch.randn(p, t, 4, generator=gen) * 300 + 1000,
@@ -169,7 +178,7 @@ def test_model_config_roundtrip_and_validation():
     config = VARIANTS["graph_veh"]
     assert from_dict(ModelConfig, to_dict(config)) == config
     with pytest.raises(GraphsimInputError, match="social_stgcnn"):
-        ModelConfig(kind=ModelKind.SOCIAL_STGCNN)
+        _build_model(ModelConfig(kind=ModelKind.SOCIAL_STGCNN), PreprocessConfig())
     with pytest.raises(GraphsimInputError, match="temporal_kernel"):
         ModelConfig(temporal_kernel=2)
     with pytest.raises(GraphsimInputError, match="sf_gru"):
@@ -178,16 +187,31 @@ def test_model_config_roundtrip_and_validation():
         from_dict(ModelConfig, {"lstm_size": 3})
 
 
-def test_model_config_for_matches_preprocessing():
+def test_input_width_follows_from_the_preprocessing():
     pre = baseline_preprocess(PreprocessConfig())
-    config = model_config_for(ModelKind.SOCIAL_STGCNN, pre, lstm_hidden_size=32)
-    assert config.num_node_features == pre.num_node_features == 2
-    assert config.lstm_hidden_size == 32
+    assert pre.num_node_features == 2
     assert pre.clustering.value == "none" and pre.edge_weights.value == "inverse_distance"
     assert pre.adjacency_norm.value == "laplacian"
-    model = build_model(model_config_for(ModelKind.GRAPHSIM, PreprocessConfig()))
+    model = _build_model(ModelConfig(kind=ModelKind.SOCIAL_STGCNN, lstm_hidden_size=32), pre)
+    assert model.gcn1.spatial.in_channels == 2 and model.graph_lstm.hidden_size == 32
+    model = _build_model(ModelConfig(), PreprocessConfig())
     assert model.graph_lstm.input_size == 512  # the paper's target embedding width
     assert model.gcn1.spatial.in_channels == 35
+    with_map = PreprocessConfig(target_map_context=TargetMapContext.KERB_CROSSWALK)
+    assert _build_model(ModelConfig(), with_map).gcn1.spatial.in_channels == 38
+    assert not {"num_node_features", "window_frames"} & set(to_dict(ModelConfig()))
+
+
+def test_stored_configs_with_legacy_input_sizes_are_checked_then_dropped():
+    stored = to_dict(ModelConfig(lstm_hidden_size=8)) | {"num_node_features": 35, "window_frames": 5}
+    assert set(LEGACY_INPUT_KEYS) <= set(stored)
+    assert stored_model_config(stored, PreprocessConfig()) == ModelConfig(lstm_hidden_size=8)
+    with pytest.raises(GraphsimInputError, match=r"model_config\.num_node_features=35 .* num_node_features=2"):
+        stored_model_config(stored, baseline_preprocess(PreprocessConfig()))
+    with pytest.raises(GraphsimInputError, match=r"window_frames=5 .* window_frames=8"):
+        stored_model_config(stored, PreprocessConfig(window_frames=8))
+    with pytest.raises(GraphsimInputError, match="unknown config key"):
+        stored_model_config({"lstm_size": 3}, PreprocessConfig())
 
 
 @pytest.mark.parametrize("name", sorted(VARIANTS))
