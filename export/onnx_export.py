@@ -38,7 +38,7 @@ from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, INPUT_NAMES, OUT
 from graphsim.train.fit.calibration import METADATA_KEY as CALIBRATION_KEY
 from graphsim.train.fit.calibration import LogitCalibration
 from graphsim.train.models.calibrated import CalibratedModel
-from graphsim.train.models.config import ModelConfig
+from graphsim.train.models.config import ModelConfig, stored_model_config
 from graphsim.train.models.registry import build_model
 
 if TYPE_CHECKING:
@@ -142,8 +142,8 @@ def load_checkpoint(run: str | Path) -> tuple[nn.Module, ModelMetadata]:
         if not isinstance(payload[key], dict):
             raise GraphsimInputError(f"{path}: checkpoint key '{key}' must be a mapping")
     try:
-        model_config = from_dict(ModelConfig, payload["model_config"], "model_config")
         preprocess = from_dict(PreprocessConfig, payload["preprocess_config"], "preprocess_config")
+        model_config = stored_model_config(payload["model_config"], preprocess)
         metadata = ModelMetadata(
             model_id=str(payload["model_id"]),
             preprocess=preprocess,
@@ -154,20 +154,10 @@ def load_checkpoint(run: str | Path) -> tuple[nn.Module, ModelMetadata]:
         )
     except GraphsimInputError as exc:
         raise GraphsimInputError(f"{path}: {exc}") from exc
-    if model_config.num_node_features != preprocess.num_node_features:
-        raise GraphsimInputError(
-            f"{path}: model_config.num_node_features={model_config.num_node_features} but the preprocessing "
-            f"produces {preprocess.num_node_features} node features"
-        )
-    if model_config.window_frames != preprocess.window_frames:
-        raise GraphsimInputError(
-            f"{path}: model_config.window_frames={model_config.window_frames} but "
-            f"preprocess_config.window_frames={preprocess.window_frames}"
-        )
     calibration = LogitCalibration.from_json_dict(
         payload.get("calibration", LogitCalibration().to_json_dict()), f"{path}: checkpoint key 'calibration'"
     )
-    model = build_model(model_config)
+    model = build_model(model_config, preprocess)
     try:
         model.load_state_dict(payload["state_dict"])
     except (RuntimeError, TypeError, AttributeError) as exc:
