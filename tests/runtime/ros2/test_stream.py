@@ -14,7 +14,7 @@ from graphsim.runtime.apps.cli import main
 from graphsim.runtime.apps.stream import StreamServer
 from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
 from graphsim.runtime.inference.predictor import Predictor
-from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, iter_tracks, read_map
+from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, iter_log, iter_tracks, read_map
 from graphsim.runtime.io.zenoh_keys import declare_publisher, open_session
 from graphsim.runtime.ros2 import types
 from graphsim.runtime.ros2.lanelet2 import read_lanelet2
@@ -35,6 +35,25 @@ EGO_WAIT_S = 30.0  # how long a frame waits for its ego pose in the annotate com
 @pytest.fixture(scope="module")
 def predictor():
     return Predictor()
+
+
+def annotated_probabilities(log: Path, out: Path, predictor: Predictor) -> dict[int, dict[str, float]]:
+    """``graphsim annotate``'s probabilities of ``log``: per frame stamp, per track id."""
+    annotate_file(log, out, predictor=predictor)
+    return {
+        m.message.timestamp_ns: {p.track_id: p.probability for p in m.message.pedestrians}
+        for m in iter_log(out, topics=[TOPIC_CROSSING])
+    }
+
+
+def answered_probabilities(answers: list) -> dict[int, dict[str, float]]:
+    """The ROS 2 answers' probabilities: per frame stamp, per object uuid (hex, the track id)."""
+    return {
+        a.header.stamp.sec * 1_000_000_000 + a.header.stamp.nanosec: {
+            bytes(p.object_id.uuid).hex(): p.probability for p in a.pedestrians
+        }
+        for a in answers
+    }
 
 
 class RosListener:
@@ -63,13 +82,7 @@ class RosListener:
 def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predictor, capsys):
     frames = list(iter_tracks(DEMO))[:40]
     log, bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
-    annotate_file(log, tmp_path / "v1.mcap", predictor=predictor)
-    from graphsim.runtime.io.mcap_log import iter_log
-
-    expected = {
-        m.message.timestamp_ns: {p.track_id: p.probability for p in m.message.pedestrians}
-        for m in iter_log(tmp_path / "v1.mcap", topics=[TOPIC_CROSSING])
-    }
+    expected = annotated_probabilities(log, tmp_path / "v1.mcap", predictor)
     port = free_tcp_port()
     # Each frame's ego pose is sent before it, but a loaded machine can deliver it later than the
     # default wait: a frame answered with the previous pose would differ from annotate's answer.
@@ -114,12 +127,7 @@ def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predict
     finally:
         listener.close()
         server.stop()
-    got = {
-        a.header.stamp.sec * 1_000_000_000 + a.header.stamp.nanosec: {
-            bytes(p.object_id.uuid).hex(): p.probability for p in a.pedestrians
-        }
-        for a in listener.answers
-    }
+    got = answered_probabilities(listener.answers)
     assert got.keys() == expected.keys()
     for stamp, probs in expected.items():
         assert got[stamp].keys() == probs.keys(), (stamp, set(got[stamp]) ^ set(probs), len(got[stamp]), len(probs))
@@ -201,13 +209,7 @@ def _tf_of(frame, child: str = "base_link", parent: str = "map") -> dict:
 def test_live_tf_ego_gives_the_predictions_annotate_gives(tmp_path, predictor):
     frames = ros2_ids(list(iter_tracks(DEMO))[:30])
     log, _bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
-    annotate_file(log, tmp_path / "v1.mcap", predictor=predictor)
-    from graphsim.runtime.io.mcap_log import iter_log
-
-    expected = {
-        m.message.timestamp_ns: {p.track_id: p.probability for p in m.message.pedestrians}
-        for m in iter_log(tmp_path / "v1.mcap", topics=[TOPIC_CROSSING])
-    }
+    expected = annotated_probabilities(log, tmp_path / "v1.mcap", predictor)
     enc_t = serialize_dynamic(types.TRACKED_OBJECTS, types.msgdef(types.TRACKED_OBJECTS))[types.TRACKED_OBJECTS]
     enc_tf = serialize_dynamic(types.TF_MESSAGE, types.msgdef(types.TF_MESSAGE))[types.TF_MESSAGE]
     port = free_tcp_port()
@@ -246,12 +248,7 @@ def test_live_tf_ego_gives_the_predictions_annotate_gives(tmp_path, predictor):
     finally:
         listener.close()
         server.stop()
-    got = {
-        a.header.stamp.sec * 1_000_000_000 + a.header.stamp.nanosec: {
-            bytes(p.object_id.uuid).hex(): p.probability for p in a.pedestrians
-        }
-        for a in listener.answers
-    }
+    got = answered_probabilities(listener.answers)
     assert got.keys() == expected.keys()
     for stamp, probs in expected.items():
         assert got[stamp] == pytest.approx(probs, abs=1e-5)
