@@ -13,7 +13,7 @@ import pytest
 
 from graphsim.runtime.apps.stream import StreamServer
 from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
-from graphsim.runtime.apps.stream_workers import worker_of
+from graphsim.runtime.apps.stream_routing import worker_of
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.io.zenoh_keys import declare_publisher, wait_for_subscriber
