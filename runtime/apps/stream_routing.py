@@ -27,6 +27,8 @@ from graphsim.runtime.apps.stream_status import Counters, StatusParts
 from graphsim.runtime.inference.state import DropReason
 from graphsim.runtime.io.zenoh_keys import CROSSING, MAP, STATUS, declare_publisher, vehicle_key
 
+_UNREPORTED_VEHICLES = 4096  # vehicles whose parent-side drops wait for their worker (more: totals only)
+_DRAIN_S = 5.0  # a dead worker's reader publishes what it had sent before its losses are counted
 REPLY_TIMEOUT_S = 2.0  # a status request a worker has not answered by then counts it unavailable
 _PIPE_BYTES = 1 << 20  # a round's worth of frames (8 x 10 Hz x ~10 KB) waits in the pipe, not in the sender
 
@@ -56,6 +58,10 @@ class WorkerSlot:
     pending_messages: int = 0
     sender: threading.Thread | None = None
     readers: list[threading.Thread] = field(default_factory=list)  # one per process started
+    # Sent to the current process and not settled by it: (vehicle, kind value | None) -> messages.
+    in_flight: dict[tuple[str, str | None], int] = field(default_factory=dict)
+    # Dropped in the parent, for the vehicles' own counters: the next batch takes them to the worker.
+    unreported: w.DropCounts = field(default_factory=dict)
 
 
 class WorkerRouter:
@@ -108,9 +114,10 @@ class WorkerRouter:
         self, slot: WorkerSlot, process: Any, to_worker: multiprocessing.connection.Connection, from_worker: Any
     ) -> None:
         """A started process of ``slot``: read its end, send to it once it is ready."""
+        in_flight: dict[tuple[str, str | None], int] = {}
         reader = threading.Thread(
             target=self._read_loop,
-            args=(slot, from_worker),
+            args=(slot, from_worker, in_flight),
             name=f"graphsim-stream-read-{slot.index}",
             daemon=True,
         )
@@ -119,6 +126,34 @@ class WorkerRouter:
         with self.cond:
             slot.process = process
             slot.to_worker = to_worker
+            slot.in_flight = in_flight
+
+    def count_lost(self, slot: WorkerSlot) -> int:
+        """The slot's process died (and was detached): count, per vehicle, the messages it had not
+        settled; how many. Waits for its reader, which settles and publishes what it had sent."""
+        for reader in slot.readers:
+            reader.join(_DRAIN_S)
+        with self.cond:
+            lost, slot.in_flight = slot.in_flight, {}
+        error = f"worker {slot.index} died with it queued"
+        with self.lock:
+            for (_, kind), n in lost.items():
+                w.count_drops(self.totals, kind, DropReason.INTERNAL_ERROR, n, error)
+        with self.cond:
+            for (vehicle, kind), n in lost.items():
+                self._unreported(slot, vehicle, kind, DropReason.INTERNAL_ERROR, n, error)
+        return sum(lost.values())
+
+    def _unreported(
+        self, slot: WorkerSlot, vehicle: str, kind: str | None, reason: DropReason, n: int, error: str
+    ) -> None:
+        """Keep a parent-side drop for the vehicle's worker to count (called with ``cond`` held)."""
+        key = (vehicle, kind, reason.value)
+        if key in slot.unreported:
+            slot.unreported[key] = (slot.unreported[key][0] + n, error)
+        elif len(slot.unreported) < _UNREPORTED_VEHICLES:
+            slot.unreported[key] = (n, error)
+        self.cond.notify_all()
 
     def detach(self, slot: WorkerSlot) -> None:
         """Close the pipe to the slot's process (it died or is stopped); messages wait for the next."""
@@ -146,13 +181,13 @@ class WorkerRouter:
         """Hand a message to its vehicle's worker (from any transport thread; never blocks)."""
         slot = self.slots[worker_of(vehicle, len(self.slots))]
         if not self._enqueue(slot, (w.MESSAGE, kind.value, vehicle, payload, received_ns), len(payload)):
-            self._count_full(slot, kind)
+            self._count_full(slot, vehicle, kind)
 
     def count_drop(self, vehicle: str, kind: MessageKind | None, reason: DropReason, error: str) -> None:
         """A message of ``vehicle`` dropped in the parent: counted by its worker, in its status."""
         slot = self.slots[worker_of(vehicle, len(self.slots))]
         if not self._enqueue(slot, (w.DROP, vehicle, None if kind is None else kind.value, reason.value, error), 0):
-            self._count_full(slot, kind)
+            self._count_full(slot, vehicle, kind)
 
     def _enqueue(self, slot: WorkerSlot, message: tuple, size: int) -> bool:
         """Queue a message for the slot's worker; False if ``queue_size`` / ``max_queued_bytes`` wait already."""
@@ -168,13 +203,13 @@ class WorkerRouter:
             self.cond.notify_all()
         return True
 
-    def _count_full(self, slot: WorkerSlot, kind: MessageKind | None) -> None:
+    def _count_full(self, slot: WorkerSlot, vehicle: str, kind: MessageKind | None) -> None:
+        error = f"worker {slot.index} is not taking messages"
+        kind_value = None if kind is None else kind.value
         with self.lock:
-            if kind is MessageKind.TRACKS:
-                self.totals.frames_received += 1
-            elif kind is MessageKind.MAP:
-                self.totals.maps_received += 1
-            self.totals.drop(DropReason.QUEUE_FULL, f"worker {slot.index} is not taking messages")
+            w.count_drops(self.totals, kind_value, DropReason.QUEUE_FULL, 1, error)
+        with self.cond:
+            self._unreported(slot, vehicle, kind_value, DropReason.QUEUE_FULL, 1, error)
 
     def _control(self, index: int, message: tuple) -> None:
         """Queue a request for a worker (outside the caps: a status query is never refused)."""
@@ -188,26 +223,33 @@ class WorkerRouter:
         while True:
             with self.cond:
                 while not self._stopping.is_set() and (
-                    not slot.pending or slot.to_worker is None or not slot.ready.is_set()
+                    not (slot.pending or slot.unreported) or slot.to_worker is None or not slot.ready.is_set()
                 ):
                     self.cond.wait(0.5)
                 if self._stopping.is_set():
                     return
-                batch = [m for m, _ in slot.pending]
-                undelivered = sum(size is not None for _, size in slot.pending)  # requests not counted
+                batch = [(w.VEHICLE_DROPS, slot.unreported)] if slot.unreported else []
+                slot.unreported = {}
+                for message, size in slot.pending:
+                    batch.append(message)
+                    if size is not None:  # a vehicle's message (a request is not settled)
+                        key = _in_flight_key(message)
+                        slot.in_flight[key] = slot.in_flight.get(key, 0) + 1
                 slot.pending.clear()
                 slot.pending_messages = slot.pending_bytes = 0
                 conn = slot.to_worker
-            try:
+            # A failed write means the worker died: what it held is counted by count_lost.
+            with contextlib.suppress(OSError, ValueError):
                 conn.send(batch)
-            except (OSError, ValueError):  # the worker died (its restart is the supervisor's)
-                with self.lock:
-                    for _ in range(undelivered):
-                        self.totals.drop(DropReason.INTERNAL_ERROR, f"worker {slot.index} died before taking a message")
 
     # --- worker -> parent -------------------------------------------------------------------------
 
-    def _read_loop(self, slot: WorkerSlot, conn: multiprocessing.connection.Connection) -> None:
+    def _read_loop(
+        self,
+        slot: WorkerSlot,
+        conn: multiprocessing.connection.Connection,
+        in_flight: dict[tuple[str, str | None], int],
+    ) -> None:
         """Publish one worker process's answers and route its other messages until its end closes,
         then undeclare its publishers (answers it sent before dying are still published)."""
         publishers: dict[str, list[Any]] = {}  # vehicle -> [zenoh publisher, declarations]
@@ -222,6 +264,14 @@ class WorkerRouter:
                     entry = publishers.get(vehicle)
                     if entry is not None:
                         entry[0].put(payload, attachment=attachment)
+                elif what == w.SETTLED:
+                    with self.cond:
+                        for key, n in args[0].items():
+                            left = in_flight.get(key, 0) - n
+                            if left > 0:
+                                in_flight[key] = left
+                            else:
+                                in_flight.pop(key, None)
                 elif what == w.DECLARE:
                     self._declare(publishers, args[0])
                 elif what == w.UNDECLARE:
@@ -315,3 +365,10 @@ class WorkerRouter:
             [worker_of(vehicle, len(self.slots))], lambda request_id: (w.VEHICLE_STATUS, request_id, key)
         )
         return None if not reply else reply[0][1]
+
+
+def _in_flight_key(message: tuple) -> tuple[str, str | None]:
+    """``(vehicle, kind value | None)`` of a MESSAGE or DROP tuple (as the worker settles it)."""
+    if message[0] == w.MESSAGE:
+        return message[2], message[1]
+    return message[1], message[2]

@@ -4,6 +4,12 @@ It runs a whole :class:`~graphsim.runtime.apps.stream_core.StreamCore` of its ow
 queues, admission, rounds, freshness bound, batching, counters) whose transport is its parent: the
 messages the parent receives come down one pipe, the answers, publisher declarations and map
 queries go up another, each message a tuple whose first item is one of the tags below.
+
+Settling: after each pass of its loop the worker tells the parent, per vehicle and kind, how many
+of the parent's messages it has *settled* (counted: dropped on arrival, shedding an older frame,
+or served in a round). What the parent sent and a dead worker had not settled was lost with it;
+the parent counts it (``internal_error``) and the next process of the slot counts it in the
+vehicle's status as well (:data:`VEHICLE_DROPS`), as it does the parent's ``queue_full`` drops.
 """
 
 from __future__ import annotations
@@ -13,12 +19,14 @@ import logging
 import multiprocessing.connection
 import os
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
 from graphsim.runtime.apps.stream_config import StreamConfig
 from graphsim.runtime.apps.stream_core import StreamCore
-from graphsim.runtime.apps.stream_queues import MessageKind
+from graphsim.runtime.apps.stream_queues import MessageKind, QueuedMessage
+from graphsim.runtime.apps.stream_status import Counters
 from graphsim.runtime.common.shutdown import die_with_parent
 from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.inference.state import DropReason
@@ -29,6 +37,9 @@ MESSAGE = "message"  # (kind value, vehicle, payload bytes, received_ns)
 DROP = "drop"  # (vehicle, kind value | None, DropReason value, error): dropped in the parent
 STATUS = "status"  # (request id,)
 VEHICLE_STATUS = "vehicle_status"  # (request id, key expression)
+# ({(vehicle, kind value | None, DropReason value): (count, error)},): already in the parent's
+# totals; counted in the vehicles' own counters only (carried until a vehicle not held is admitted)
+VEHICLE_DROPS = "vehicle_drops"
 # Worker -> parent messages:
 READY = "ready"  # (pid,)
 FAILED = "failed"  # (error,): the worker could not start
@@ -37,6 +48,11 @@ PUT = "put"  # (vehicle, answer bytes, attachment bytes | None)
 UNDECLARE = "undeclare"  # (vehicle,)
 MAP_QUERY = "map_query"  # (vehicle,)
 REPLY = "reply"  # (request id, value)
+SETTLED = "settled"  # ({(vehicle, kind value | None): count},): parent messages counted since the last
+
+_CARRIED_VEHICLES = 4096  # vehicles whose parent-side drops wait for their admission (oldest forgotten)
+
+DropCounts = dict[tuple[str, str | None, str], tuple[int, str]]  # the VEHICLE_DROPS payload
 
 
 @dataclass(frozen=True)
@@ -91,12 +107,63 @@ class _WorkerCore(StreamCore):
     def __init__(self, config: StreamConfig, predictor: Predictor, default_map: pb.LaneMap | None, link: _Link) -> None:
         super().__init__(config, predictor, default_map)
         self._link = link
+        self.settled: dict[tuple[str, str | None], int] = {}  # since the last SETTLED (this thread's only)
+        self._carried: OrderedDict[str, list[tuple[str | None, str, int, str]]] = OrderedDict()
+
+    def settle(self, vehicle: str, kind: str | None, n: int = 1) -> None:
+        key = (vehicle, kind)
+        self.settled[key] = self.settled.get(key, 0) + n
+
+    def offer(self, kind: MessageKind, vehicle: str, payload: Any, received_ns: int) -> None:
+        depth = self._queues.depth
+        super().offer(kind, vehicle, payload, received_ns)
+        if self._queues.depth == depth:  # dropped, or queued shedding an older frame: one settled either way
+            self.settle(vehicle, kind.value)
+
+    def _serve_round(self, served: list[tuple[str, list[QueuedMessage]]]) -> None:
+        try:
+            super()._serve_round(served)
+        finally:  # counted, as answers or drops (a round's own failure is an internal_error)
+            for vehicle, messages in served:
+                for m in messages:
+                    self.settle(vehicle, m.kind.value)
+
+    def count_vehicle_drops(self, drops: DropCounts) -> None:
+        """Count the parent's drops in the vehicles' own counters (not in totals: the parent's)."""
+        with self._lock:
+            for (vehicle, kind, reason), (n, error) in drops.items():
+                v = self._vehicles.get(vehicle)
+                if v is not None:
+                    count_drops(v.counters, kind, DropReason(reason), n, error)
+                    continue
+                self._carried.setdefault(vehicle, []).append((kind, reason, n, error))
+                self._carried.move_to_end(vehicle)
+                if len(self._carried) > _CARRIED_VEHICLES:
+                    self._carried.popitem(last=False)
+
+    def _admit(self, name: str, messages: int) -> Any:
+        v = super()._admit(name, messages)
+        if self._carried:
+            with self._lock:
+                for kind, reason, n, error in self._carried.pop(name, ()):
+                    count_drops(v.counters, kind, DropReason(reason), n, error)
+        return v
 
     def _declare_vehicle_publisher(self, name: str) -> _ParentPublisher:
         return _ParentPublisher(self._link, name)
 
     def _request_map(self, vehicle: str) -> None:
         self._link.send(MAP_QUERY, vehicle)
+
+
+def count_drops(counters: Counters, kind: str | None, reason: DropReason, n: int, error: str) -> None:
+    """Count ``n`` messages of ``kind`` (a ``MessageKind`` value; ``None``: a side input) dropped for ``reason``."""
+    if kind == MessageKind.TRACKS.value:
+        counters.frames_received += n
+    elif kind == MessageKind.MAP.value:
+        counters.maps_received += n
+    counters.drop(reason, error)
+    counters.dropped[reason] += n - 1
 
 
 def worker_main(spec: WorkerSpec, inbox: multiprocessing.connection.Connection, outbox: Any) -> None:
@@ -138,6 +205,9 @@ def _serve(core: _WorkerCore, inbox: multiprocessing.connection.Connection, link
         except (EOFError, OSError):
             return
         next_eviction_s = core._work_once(0.0, next_eviction_s)
+        if core.settled:
+            link.send(SETTLED, core.settled)
+            core.settled = {}
 
 
 def _take(core: _WorkerCore, batch: list[tuple], link: _Link) -> None:
@@ -149,6 +219,9 @@ def _take(core: _WorkerCore, batch: list[tuple], link: _Link) -> None:
         elif what == DROP:
             vehicle, kind, reason, error = args
             core._count_early_drop(vehicle, None if kind is None else MessageKind(kind), DropReason(reason), error)
+            core.settle(vehicle, kind)
+        elif what == VEHICLE_DROPS:
+            core.count_vehicle_drops(args[0])
         elif what == STATUS:
             link.send(REPLY, args[0], core.status_parts())
         elif what == VEHICLE_STATUS:

@@ -32,7 +32,9 @@ ignores SIGINT (the parent stops it) and exits at once on SIGTERM. A worker that
 as an error, counted (``worker_restarts``, an ``internal_error`` drop with the exit code in
 ``last_error``) and started again: its vehicles start over (history, counters; a map comes back
 with ``--map``, the map query or the publisher's next map), since losing them silently forever is
-the worse failure. A worker that cannot start at all fails :meth:`WorkerPool.start` with its error.
+the worse failure. What it had queued and not counted, and what the parent drops while no worker
+takes it, is counted per vehicle (see :mod:`~graphsim.runtime.apps.stream_worker`, settling). A
+worker that cannot start at all fails :meth:`WorkerPool.start` with its error.
 """
 
 from __future__ import annotations
@@ -202,6 +204,9 @@ class WorkerPool:
             self.restarts += 1
             self._router.totals.drop(DropReason.INTERNAL_ERROR, error)
         self._router.detach(slot)
+        lost = self._router.count_lost(slot)
+        if lost:
+            log.error("worker %d died with %d messages it had not counted; counted as internal_error", slot.index, lost)
         while not self._stopping.is_set():
             self._spawn(slot)
             failure = self._wait_ready(slot)

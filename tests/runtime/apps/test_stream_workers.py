@@ -137,6 +137,52 @@ def test_a_killed_worker_is_reported_and_restarted_and_its_vehicle_answered_agai
     assert all(len(a.pedestrians) == 0 for a in answers[6:10]) and len(answers[11].pedestrians) == 2
 
 
+def _in_flight(server, index: int) -> int:
+    """Messages the parent wrote to worker ``index`` that it has not yet settled (counted)."""
+    return sum(server._pool._router.slots[index].in_flight.values())
+
+
+def test_a_killed_workers_queued_frames_and_the_parents_drops_while_it_restarts_count_in_the_vehicle(predictor):
+    port = free_tcp_port()
+    scene = [m.SerializeToString() for m in synthetic_scene(2, 4, 22)]
+    queue_size = 8
+    with stream(predictor, port, default_map=grid_lane_map(), workers=2, **{**EVERY, "queue_size": queue_size}) as (
+        server,
+        collector,
+    ):
+        pub = publisher(collector.session, "graphsim/car0/tracks")
+        for data in scene[:3]:
+            pub.put(data)
+        collector.wait_for("car0", 3)
+        index = worker_of("car0", 2)
+        assert wait_until(lambda: _in_flight(server, index) == 0)  # the three are settled
+        old_pid = server.worker_pids()[index]
+        os.kill(old_pid, signal.SIGSTOP)  # it reads nothing more: the next five wait in its pipe
+        for data in scene[3:8]:
+            pub.put(data)
+        assert wait_until(lambda: _in_flight(server, index) == 5)
+        os.kill(old_pid, signal.SIGKILL)
+        assert wait_until(lambda: server.worker_pids()[index] not in (None, old_pid), timeout_s=60.0)
+        new_pid = server.worker_pids()[index]
+        os.kill(new_pid, signal.SIGSTOP)  # still loading its model: it cannot be ready while stopped
+        try:
+            for data in scene[8:19]:  # queue_size of them wait in the parent, the other three are dropped
+                pub.put(data)
+            assert wait_until(lambda: server.status()["dropped"].get("queue_full") == 3)
+        finally:
+            os.kill(new_pid, signal.SIGCONT)
+        answers = collector.wait_for("car0", 3 + queue_size, timeout_s=60.0)
+        assert wait_until(lambda: server.vehicle_status("car0")["predictions_published"] == queue_size)
+        vehicle = server.vehicle_status("car0")
+        total = server.status()
+    # The restarted worker answered what waited for it; the vehicle's status counts the rest.
+    assert [a.timestamp_ns for a in answers[3:]] == [m.timestamp_ns for m in synthetic_scene(2, 4, 22)[8:16]]
+    assert vehicle["dropped"] == {"internal_error": 5, "queue_full": 3}
+    assert vehicle["frames_received"] == 5 + 3 + queue_size
+    assert total["dropped"]["internal_error"] == 1 + 5  # the crash itself, and what it held
+    assert total["dropped"]["queue_full"] == 3 and total["worker_restarts"] == 1
+
+
 def test_workers_are_validated_and_refused_with_an_adapter(predictor):
     with pytest.raises(GraphsimInputError, match="workers"):
         StreamConfig(workers=0)
