@@ -39,7 +39,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.common.timing import percentiles
 from graphsim.runtime.io.zenoh_keys import (
     CROSSING,
@@ -49,13 +48,11 @@ from graphsim.runtime.io.zenoh_keys import (
     loopback_settings,
     open_session,
     query_status,
-    vehicle_of,
     wait_for_subscriber,
 )
-from graphsim.runtime.proto import pb
 from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
-from graphsim.tools.bench.zenoh_bench import stop_stream
+from graphsim.tools.bench.zenoh_bench import AnswerRecorder, send_frames, stop_stream, wait_for_stream
 
 SCENARIOS = ("one", "fleet", "burst", "churn")
 _WARM_FRAMES = 5  # frames before a pedestrian's first full window: left out of the latencies
@@ -66,35 +63,6 @@ def _stream_command(port: int, prefix: str, map_path: Path, model: str | None, e
     cmd = [sys.executable, "-m", "graphsim.runtime.apps.stream_cli", "--listen", f"tcp/127.0.0.1:{port}"]
     cmd += ["--prefix", prefix, "--map", str(map_path), *extra]
     return cmd + (["--model", model] if model else [])
-
-
-def _wait_up(proc: subprocess.Popen, session: Any, prefix: str, startup_timeout_s: float, stderr_path: Path) -> None:
-    """Poll the stream's status key until it answers; refuse a stream that exits or stays silent."""
-    deadline = time.monotonic() + startup_timeout_s
-    while query_status(session, f"{prefix}/{STATUS}", timeout_s=0.5) is None:
-        if proc.poll() is not None or time.monotonic() > deadline:
-            raise GraphsimInputError(f"graphsim-stream did not come up: {stderr_path.read_text()}")
-
-
-def _send_calm(
-    pubs: dict[str, Any],
-    scenes: dict[str, list[bytes]],
-    timestamps: Sequence[int],
-    num_frames: int,
-    rate_hz: float,
-    sent: dict[tuple[str, int], int],
-    lock: threading.Lock,
-) -> None:
-    """Put frame k of every calm vehicle's scene at k / ``rate_hz`` s, recording send times in ``sent``."""
-    start = time.perf_counter()
-    for k in range(num_frames):
-        delay = start + k / rate_hz - time.perf_counter()
-        if delay > 0:
-            time.sleep(delay)
-        for v, p in pubs.items():
-            with lock:
-                sent[(v, timestamps[k])] = time.monotonic_ns()
-            p.put(scenes[v][k])
 
 
 def run_scenario(
@@ -139,20 +107,11 @@ def run_scenario(
         with open(stderr_path, "wb") as stderr:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, env=env)
         sent: dict[tuple[str, int], int] = {}
-        received: dict[tuple[str, int], int] = {}
-        lock = threading.Lock()
-
-        def on_crossing(sample: Any) -> None:
-            now_ns = time.monotonic_ns()
-            vehicle = vehicle_of(prefix, str(sample.key_expr), CROSSING)
-            answer = pb.CrossingPredictions.FromString(sample.payload.to_bytes())
-            with lock:
-                received[(vehicle, answer.timestamp_ns)] = now_ns
-
+        answers = AnswerRecorder(prefix)
         session = open_session(loopback_settings(port, listen=False))
         try:
-            _wait_up(proc, session, prefix, startup_timeout_s, stderr_path)
-            subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", on_crossing)
+            wait_for_stream(proc, session, prefix, startup_timeout_s, stderr_path)
+            subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", answers)
             pubs = {v: declare_publisher(session, f"{prefix}/{v}/tracks") for v in calm}
             burster = declare_publisher(session, f"{prefix}/{_BURSTER}/tracks") if name == "burst" else None
             for p in [*pubs.values(), *([burster] if burster else [])]:
@@ -162,7 +121,7 @@ def run_scenario(
                 target=_neighbour, args=(name, session, prefix, burster, burst, one_frame, churn_hz, stop), daemon=True
             )
             noise.start()
-            _send_calm(pubs, scenes, timestamps, num_frames, rate_hz, sent, lock)
+            send_frames(pubs, scenes, timestamps, num_frames, rate_hz, sent, answers.lock)
             stop.set()
             noise.join()
             time.sleep(1.0)  # the last answers
@@ -175,6 +134,7 @@ def run_scenario(
             session.close()
             exit_code = stop_stream(proc)
         home_files = sorted(str(p.relative_to(home)) for p in home.rglob("*"))
+    received = answers.received_ns
     return _scenario_result(name, calm, timestamps, sent, received, per_vehicle, process, home_files, exit_code)
 
 

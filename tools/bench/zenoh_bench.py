@@ -164,7 +164,7 @@ def bench_zenoh_latency(
     return result
 
 
-def _wait_for_stream(
+def wait_for_stream(
     proc: subprocess.Popen, session: Any, prefix: str, startup_timeout_s: float, stderr_path: Path
 ) -> None:
     """Poll the stream's status key until it answers; refuse a stream that exits or stays silent."""
@@ -178,10 +178,9 @@ def _wait_for_stream(
         raise GraphsimInputError(f"graphsim-stream did not answer within {startup_timeout_s} s")
 
 
-def _send_frames(
-    names: Sequence[str],
-    publishers: Sequence[Any],
-    scenes: Sequence[Sequence[bytes]],
+def send_frames(
+    publishers: dict[str, Any],
+    scenes: dict[str, Sequence[bytes]],
     timestamps: Sequence[int],
     num_frames: int,
     rate_hz: float,
@@ -189,6 +188,15 @@ def _send_frames(
     lock: threading.Lock,
 ) -> list[float]:
     """Put frame k of every vehicle's scene at k / ``rate_hz`` s, recording send times in ``sent_ns``.
+
+    Args:
+        publishers: Per vehicle, its tracks publisher.
+        scenes: Per vehicle, its serialised frames (at least ``num_frames``).
+        timestamps: The frames' ``timestamp_ns`` (the key of ``sent_ns`` with the vehicle).
+        num_frames: Frames to send per vehicle.
+        rate_hz: Frames per second per vehicle.
+        sent_ns: Filled with ``(vehicle, timestamp_ns) -> time.monotonic_ns()`` at each put.
+        lock: Guards ``sent_ns``.
 
     Returns:
         Per frame, how much later than scheduled it went out, ms.
@@ -202,11 +210,37 @@ def _send_frames(
         if delay_s > 0:
             time.sleep(delay_s)
         send_late_ms.append((time.perf_counter() - due_s) * 1e3)
-        for v, p, scene in zip(names, publishers, scenes, strict=True):
+        for v, p in publishers.items():
             with lock:
                 sent_ns[(v, timestamps[k])] = time.monotonic_ns()
-            p.put(scene[k])
+            p.put(scenes[v][k])
     return send_late_ms
+
+
+class AnswerRecorder:
+    """The bench's ``<prefix>/*/crossing`` callback: when each answer arrived, and its server timing.
+
+    Attributes:
+        lock: Guards the two tables.
+        received_ns: ``(vehicle, answer timestamp_ns) -> time.monotonic_ns()`` at arrival.
+        server_timing: The same key -> the answer's :class:`ServerTiming` attachment, where it had one.
+    """
+
+    def __init__(self, prefix: str) -> None:
+        self._prefix = prefix
+        self.lock = threading.Lock()
+        self.received_ns: dict[tuple[str, int], int] = {}
+        self.server_timing: dict[tuple[str, int], ServerTiming] = {}
+
+    def __call__(self, sample: Any) -> None:
+        now_ns = time.monotonic_ns()
+        answer = pb.CrossingPredictions.FromString(sample.payload.to_bytes())
+        key = (vehicle_of(self._prefix, str(sample.key_expr), CROSSING), answer.timestamp_ns)
+        timing = None if sample.attachment is None else ServerTiming.from_bytes(sample.attachment.to_bytes())
+        with self.lock:
+            self.received_ns[key] = now_ns
+            if timing is not None:
+                self.server_timing[key] = timing
 
 
 def wait_for_answers(sent: Sized, received: Sized, lock: threading.Lock, answer_timeout_s: float) -> None:
@@ -241,33 +275,18 @@ def _run_publisher(
 ) -> dict[str, Any]:
     session = open_session(loopback_settings(port, listen=False))
     sent_ns: dict[tuple[str, int], int] = {}
-    received_ns: dict[tuple[str, int], int] = {}
-    server_timing: dict[tuple[str, int], ServerTiming] = {}
-    lock = threading.Lock()
-
-    def on_crossing(sample: Any) -> None:
-        now_ns = time.monotonic_ns()
-        answer = pb.CrossingPredictions()
-        answer.ParseFromString(sample.payload.to_bytes())
-        vehicle = vehicle_of(prefix, str(sample.key_expr), CROSSING)
-        timing = None if sample.attachment is None else ServerTiming.from_bytes(sample.attachment.to_bytes())
-        with lock:
-            received_ns[(vehicle, answer.timestamp_ns)] = now_ns
-            if timing is not None:
-                server_timing[(vehicle, answer.timestamp_ns)] = timing
-
+    answers = AnswerRecorder(prefix)
+    received_ns, server_timing, lock = answers.received_ns, answers.server_timing, answers.lock
     try:
-        _wait_for_stream(proc, session, prefix, startup_timeout_s, stderr_path)
-        subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", on_crossing)
-        publishers = [declare_publisher(session, vehicle_key(prefix, v, TRACKS)) for v in names]
-        for p in publishers:
+        wait_for_stream(proc, session, prefix, startup_timeout_s, stderr_path)
+        subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", answers)
+        publishers = {v: declare_publisher(session, vehicle_key(prefix, v, TRACKS)) for v in names}
+        for p in publishers.values():
             wait_for_subscriber(p, 10.0)
-        scenes = [
-            [m.SerializeToString() for m in synthetic_scene(pedestrians, objects, num_frames, rate_hz=rate_hz, seed=i)]
-            for i in range(len(names))
-        ]
+        frames = (synthetic_scene(pedestrians, objects, num_frames, rate_hz=rate_hz, seed=i) for i in range(len(names)))
+        scenes = {v: [m.SerializeToString() for m in scene] for v, scene in zip(names, frames, strict=True)}
         timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
-        send_late_ms = _send_frames(names, publishers, scenes, timestamps, num_frames, rate_hz, sent_ns, lock)
+        send_late_ms = send_frames(publishers, scenes, timestamps, num_frames, rate_hz, sent_ns, lock)
         wait_for_answers(sent_ns, received_ns, lock, answer_timeout_s)
         server = query_status(session, f"{prefix}/{STATUS}") or {}
         subscriber.undeclare()
