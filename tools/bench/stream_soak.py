@@ -18,11 +18,15 @@ back, so the counts compared see the same machine load.
 
 Per scenario the JSON gives, over the calm vehicles' frames after their first window: frames
 sent, answered, skipped (``stale`` / ``expired`` / dropped, from the stream's own per-vehicle
-status) and lost (neither answered nor counted), end-to-end latency percentiles, and the files
-the stream wrote under its ``HOME`` (none expected). ``goals`` checks the stream's targets: no
-calm frame lost or expired, fleet p99 within 2x the one-vehicle p99 (or, where compute cannot keep
-up, only the newest frames answered and the rest counted), and burst / churn p99 within 20 % of
-the fleet's. Loopback only: every session listens on or connects to 127.0.0.1, no scouting.
+status) and lost (neither answered nor counted), end-to-end latency percentiles, where that
+latency went (``split_ms``: to the stream, queue, compute, publish, back; from the stream's
+``--timing-attachment``, see :func:`~graphsim.tools.bench.zenoh_bench.latency_split`), the
+stream's CPU per frame sent in its own process and in its worker processes
+(``stream_cpu_ms_per_frame``), and the files the stream wrote under its ``HOME`` (none
+expected). ``goals`` checks the stream's targets: no calm frame lost or expired, fleet p99 within
+2x the one-vehicle p99 (or, where compute cannot keep up, only the newest frames answered and the
+rest counted), and burst / churn p99 within 20 % of the fleet's. Loopback only: every session
+listens on or connects to 127.0.0.1, no scouting.
 """
 
 from __future__ import annotations
@@ -52,7 +56,15 @@ from graphsim.runtime.io.zenoh_keys import (
 )
 from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
-from graphsim.tools.bench.zenoh_bench import AnswerRecorder, send_frames, stop_stream, wait_for_stream
+from graphsim.tools.bench.zenoh_bench import (
+    AnswerRecorder,
+    cpu_ms_per_frame,
+    latency_split,
+    send_frames,
+    stop_stream,
+    stream_cpu_s,
+    wait_for_stream,
+)
 
 SCENARIOS = ("one", "fleet", "burst", "churn")
 _WARM_FRAMES = 5  # frames before a pedestrian's first full window: left out of the latencies
@@ -61,7 +73,7 @@ _BURSTER, _CHURN = "burster", "churn"
 
 def _stream_command(port: int, prefix: str, map_path: Path, model: str | None, extra: Sequence[str]) -> list[str]:
     cmd = [sys.executable, "-m", "graphsim.runtime.apps.stream_cli", "--listen", f"tcp/127.0.0.1:{port}"]
-    cmd += ["--prefix", prefix, "--map", str(map_path), *extra]
+    cmd += ["--prefix", prefix, "--map", str(map_path), "--timing-attachment", *extra]
     return cmd + (["--model", model] if model else [])
 
 
@@ -121,10 +133,12 @@ def run_scenario(
                 target=_neighbour, args=(name, session, prefix, burster, burst, one_frame, churn_hz, stop), daemon=True
             )
             noise.start()
+            cpu_start = stream_cpu_s(proc.pid)
             send_frames(pubs, scenes, timestamps, num_frames, rate_hz, sent, answers.lock)
             stop.set()
             noise.join()
             time.sleep(1.0)  # the last answers
+            cpu = cpu_ms_per_frame(cpu_start, stream_cpu_s(proc.pid), len(sent))
             per_vehicle = {
                 v: query_status(session, f"{prefix}/{v}/{STATUS}", timeout_s=5.0) or {} for v in [*calm, _BURSTER]
             }
@@ -134,8 +148,8 @@ def run_scenario(
             session.close()
             exit_code = stop_stream(proc)
         home_files = sorted(str(p.relative_to(home)) for p in home.rglob("*"))
-    received = answers.received_ns
-    return _scenario_result(name, calm, timestamps, sent, received, per_vehicle, process, home_files, exit_code)
+    result = _scenario_result(name, calm, timestamps, sent, answers, per_vehicle, process, home_files, exit_code)
+    return {**result, "stream_cpu_ms_per_frame": cpu}
 
 
 def _scenario_result(
@@ -143,15 +157,17 @@ def _scenario_result(
     calm: Sequence[str],
     timestamps: Sequence[int],
     sent: dict[tuple[str, int], int],
-    received: dict[tuple[str, int], int],
+    answers: AnswerRecorder,
     per_vehicle: dict[str, dict[str, Any]],
     process: dict[str, Any],
     home_files: list[str],
     exit_code: int,
 ) -> dict[str, Any]:
     """The scenario's JSON record; latencies over the calm vehicles' frames after the warm-up."""
+    received, timing = answers.received_ns, answers.server_timing
     warm = set(timestamps[_WARM_FRAMES:])
-    timed = [(received[k] - sent[k]) / 1e6 for k in sent if k in received and k[1] in warm]
+    timed_keys = [k for k in sent if k in received and k[1] in warm]
+    timed = [(received[k] - sent[k]) / 1e6 for k in timed_keys]
     answered = sum(1 for k in sent if k in received)
     skipped = sum(
         s.get("stale", 0) + s.get("expired", 0) + s.get("dropped_total", 0) for v, s in per_vehicle.items() if v in calm
@@ -167,6 +183,7 @@ def _scenario_result(
         "expired": sum(per_vehicle[v].get("expired", 0) for v in calm),
         "stale": sum(per_vehicle[v].get("stale", 0) for v in calm),
         "latency_ms": {"median": pct.median, "p99": pct.p99, "max": max(timed) if timed else float("nan")},
+        "split_ms": latency_split([(sent[k], timing[k], received[k]) for k in timed_keys if k in timing]),
         "neighbour": {k: per_vehicle[_BURSTER].get(k) for k in ("predictions_published", "stale", "dropped")}
         if name == "burst"
         else None,

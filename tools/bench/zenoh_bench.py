@@ -123,11 +123,15 @@ def bench_zenoh_latency(
         ``{"rate_hz", "vehicles", "pedestrians", "objects", "frames_sent", "frames_answered",
         "frames_timed", "latency_ms": {"median", "p99", "max"}, "server_latency_ms": {"p50",
         "p99"}, "server_stage_ms": {stage: {"p50", "p99"}}, "server_dropped", "send_late_ms",
-        "split_ms", "stream_exit_code", "command"}``; latencies in ms over the frames after the
+        "split_ms", "stream_cpu_ms_per_frame", "stream_exit_code", "command"}``; latencies in ms
+        over the frames after the
         first window; ``split_ms`` per frame from the stream's timing attachment
         (:func:`latency_split`). ``send_late_ms`` (median, p99, max over all frames) is how late
         this process's sleeping publisher thread woke for each frame against the ``rate_hz``
         schedule: the host's scheduling noise, which no stream code can go below.
+        ``stream_cpu_ms_per_frame`` is the stream's CPU while the frames were sent and answered
+        per frame sent, in its own process (transport; with ``--workers 1`` the compute too) and
+        in its children (the worker processes), from ``/proc`` (``None`` elsewhere).
 
     Raises:
         GraphsimInputError: The stream did not come up (its stderr is in the message).
@@ -243,6 +247,39 @@ class AnswerRecorder:
                 self.server_timing[key] = timing
 
 
+def stream_cpu_s(pid: int) -> dict[str, float] | None:
+    """CPU time (user + system) so far of the stream process ``pid`` and of its child processes
+    (the ``--workers`` processes), s; ``None`` where ``/proc`` cannot tell (not Linux, process gone)."""
+    tick_hz = os.sysconf("SC_CLK_TCK")
+
+    def stat(entry: Path) -> list[str]:
+        return (entry / "stat").read_text().rsplit(")", 1)[1].split()
+
+    try:
+        own = stat(Path(f"/proc/{pid}"))
+    except OSError:
+        return None
+    children = 0.0
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = stat(entry)
+            except OSError:  # ended while listed
+                continue
+            if int(fields[1]) == pid:
+                children += (int(fields[11]) + int(fields[12])) / tick_hz
+    return {"parent": (int(own[11]) + int(own[12])) / tick_hz, "children": children}
+
+
+def cpu_ms_per_frame(
+    start: dict[str, float] | None, end: dict[str, float] | None, frames: int
+) -> dict[str, float] | None:
+    """The stream's CPU between two :func:`stream_cpu_s` readings per frame sent, ms (parent, children)."""
+    if start is None or end is None or frames == 0:
+        return None
+    return {name: 1e3 * (end[name] - start[name]) / frames for name in ("parent", "children")}
+
+
 def wait_for_answers(sent: Sized, received: Sized, lock: threading.Lock, answer_timeout_s: float) -> None:
     """Wait until every sent frame is answered, or ``answer_timeout_s`` has passed.
 
@@ -286,15 +323,18 @@ def _run_publisher(
         frames = (synthetic_scene(pedestrians, objects, num_frames, rate_hz=rate_hz, seed=i) for i in range(len(names)))
         scenes = {v: [m.SerializeToString() for m in scene] for v, scene in zip(names, frames, strict=True)}
         timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
+        cpu_start = stream_cpu_s(proc.pid)
         send_late_ms = send_frames(publishers, scenes, timestamps, num_frames, rate_hz, sent_ns, lock)
         wait_for_answers(sent_ns, received_ns, lock, answer_timeout_s)
+        cpu = cpu_ms_per_frame(cpu_start, stream_cpu_s(proc.pid), len(sent_ns))
         server = query_status(session, f"{prefix}/{STATUS}") or {}
         subscriber.undeclare()
     finally:
         session.close()
-    return _publisher_result(
+    result = _publisher_result(
         rate_hz, names, pedestrians, objects, timestamps, sent_ns, received_ns, server_timing, server, send_late_ms
     )
+    return {**result, "stream_cpu_ms_per_frame": cpu}
 
 
 def _publisher_result(

@@ -22,6 +22,9 @@ def test_a_short_churn_scenario_answers_every_calm_frame_and_writes_nothing():
     assert result["calm_vehicles"] == 2 and result["frames_sent"] == 30
     assert result["frames_answered"] + result["frames_skipped"] == 30 and result["frames_lost"] == 0
     assert result["evicted_new_vehicles"] > 0  # the churn reached the stream
+    assert 0 < result["split_ms"]["frames"] <= 2 * (15 - 5)  # the calm answers after the first window
+    assert result["split_ms"]["compute"]["median"] > 0
+    assert result["stream_cpu_ms_per_frame"]["parent"] > 0 and result["stream_cpu_ms_per_frame"]["children"] == 0
     assert result["files_written_under_home"] == [] and result["stream_exit_code"] == 0
     checked = goals({"churn": result})
     assert checked["churn_no_frame_lost"] and checked["churn_nothing_written_under_home"]

@@ -25,6 +25,8 @@ def test_zenoh_latency_bench_answers_every_frame_and_plots(tmp_path, graphsim_mo
     for part in ("to_stream", "queue", "compute", "compute_cpu", "publish", "from_stream", "transport", "overhead"):
         assert 0 <= split[part]["median"] <= split[part]["p99"] <= split[part]["max"], part
     assert split["compute"]["max"] < result["latency_ms"]["max"]  # a frame's compute is part of its latency
+    cpu = result["stream_cpu_ms_per_frame"]  # one process: the compute is the parent's, no child
+    assert cpu["parent"] > 0 and cpu["children"] == 0
     assert 0 <= result["send_late_ms"]["median"] <= result["send_late_ms"]["p99"] <= result["send_late_ms"]["max"]
     png = plot_latency(np.asarray(result["samples_ms"]), result, tmp_path / "plots" / "zenoh.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
