@@ -216,6 +216,7 @@ class WorkerPool:
             log.error("worker %d did not restart: %s; trying again", slot.index, failure)
             self._router.detach(slot)
             stop_processes([slot.process])
+            self._router.count_lost(slot)  # what it was sent after its failure was reported
             self._stopping.wait(_RESTART_BACKOFF_S)
 
     def _shutdown_workers(self) -> None:
