@@ -27,7 +27,7 @@ from graphsim.runtime.apps.stream_status import Counters, StatusParts
 from graphsim.runtime.inference.state import DropReason
 from graphsim.runtime.io.zenoh_keys import CROSSING, MAP, STATUS, declare_publisher, vehicle_key
 
-_UNREPORTED_VEHICLES = 4096  # vehicles whose parent-side drops wait for their worker (more: totals only)
+_UNREPORTED_KEYS = 4096  # (vehicle, kind, reason) drop counts waiting for a worker (more: totals only)
 _DRAIN_S = 5.0  # a dead worker's reader publishes what it had sent before its losses are counted
 REPLY_TIMEOUT_S = 2.0  # a status request a worker has not answered by then counts it unavailable
 _PIPE_BYTES = 1 << 20  # a round's worth of frames (8 x 10 Hz x ~10 KB) waits in the pipe, not in the sender
@@ -135,7 +135,7 @@ class WorkerRouter:
             reader.join(_DRAIN_S)
         with self.cond:
             lost, slot.in_flight = slot.in_flight, {}
-        error = f"worker {slot.index} died with it queued"
+        error = f"worker {slot.index} died before it counted the message"
         with self.lock:
             for (_, kind), n in lost.items():
                 w.count_drops(self.totals, kind, DropReason.INTERNAL_ERROR, n, error)
@@ -151,7 +151,7 @@ class WorkerRouter:
         key = (vehicle, kind, reason.value)
         if key in slot.unreported:
             slot.unreported[key] = (slot.unreported[key][0] + n, error)
-        elif len(slot.unreported) < _UNREPORTED_VEHICLES:
+        elif len(slot.unreported) < _UNREPORTED_KEYS:
             slot.unreported[key] = (n, error)
         self.cond.notify_all()
 
