@@ -123,11 +123,15 @@ def bench_zenoh_latency(
         ``{"rate_hz", "vehicles", "pedestrians", "objects", "frames_sent", "frames_answered",
         "frames_timed", "latency_ms": {"median", "p99", "max"}, "server_latency_ms": {"p50",
         "p99"}, "server_stage_ms": {stage: {"p50", "p99"}}, "server_dropped", "send_late_ms",
-        "split_ms", "stream_exit_code", "command"}``; latencies in ms over the frames after the
+        "split_ms", "stream_cpu_ms_per_frame", "stream_exit_code", "command"}``; latencies in ms
+        over the frames after the
         first window; ``split_ms`` per frame from the stream's timing attachment
         (:func:`latency_split`). ``send_late_ms`` (median, p99, max over all frames) is how late
         this process's sleeping publisher thread woke for each frame against the ``rate_hz``
         schedule: the host's scheduling noise, which no stream code can go below.
+        ``stream_cpu_ms_per_frame`` is the stream's CPU while the frames were sent and answered
+        per frame sent, in its own process (transport; with ``--workers 1`` the compute too) and
+        in its children (the worker processes), from ``/proc`` (``None`` elsewhere).
 
     Raises:
         GraphsimInputError: The stream did not come up (its stderr is in the message).
@@ -164,7 +168,7 @@ def bench_zenoh_latency(
     return result
 
 
-def _wait_for_stream(
+def wait_for_stream(
     proc: subprocess.Popen, session: Any, prefix: str, startup_timeout_s: float, stderr_path: Path
 ) -> None:
     """Poll the stream's status key until it answers; refuse a stream that exits or stays silent."""
@@ -178,10 +182,9 @@ def _wait_for_stream(
         raise GraphsimInputError(f"graphsim-stream did not answer within {startup_timeout_s} s")
 
 
-def _send_frames(
-    names: Sequence[str],
-    publishers: Sequence[Any],
-    scenes: Sequence[Sequence[bytes]],
+def send_frames(
+    publishers: dict[str, Any],
+    scenes: dict[str, Sequence[bytes]],
     timestamps: Sequence[int],
     num_frames: int,
     rate_hz: float,
@@ -189,6 +192,15 @@ def _send_frames(
     lock: threading.Lock,
 ) -> list[float]:
     """Put frame k of every vehicle's scene at k / ``rate_hz`` s, recording send times in ``sent_ns``.
+
+    Args:
+        publishers: Per vehicle, its tracks publisher.
+        scenes: Per vehicle, its serialised frames (at least ``num_frames``).
+        timestamps: The frames' ``timestamp_ns`` (the key of ``sent_ns`` with the vehicle).
+        num_frames: Frames to send per vehicle.
+        rate_hz: Frames per second per vehicle.
+        sent_ns: Filled with ``(vehicle, timestamp_ns) -> time.monotonic_ns()`` at each put.
+        lock: Guards ``sent_ns``.
 
     Returns:
         Per frame, how much later than scheduled it went out, ms.
@@ -202,11 +214,70 @@ def _send_frames(
         if delay_s > 0:
             time.sleep(delay_s)
         send_late_ms.append((time.perf_counter() - due_s) * 1e3)
-        for v, p, scene in zip(names, publishers, scenes, strict=True):
+        for v, p in publishers.items():
             with lock:
                 sent_ns[(v, timestamps[k])] = time.monotonic_ns()
-            p.put(scene[k])
+            p.put(scenes[v][k])
     return send_late_ms
+
+
+class AnswerRecorder:
+    """The bench's ``<prefix>/*/crossing`` callback: when each answer arrived, and its server timing.
+
+    Attributes:
+        lock: Guards the two tables.
+        received_ns: ``(vehicle, answer timestamp_ns) -> time.monotonic_ns()`` at arrival.
+        server_timing: The same key -> the answer's :class:`ServerTiming` attachment, where it had one.
+    """
+
+    def __init__(self, prefix: str) -> None:
+        self._prefix = prefix
+        self.lock = threading.Lock()
+        self.received_ns: dict[tuple[str, int], int] = {}
+        self.server_timing: dict[tuple[str, int], ServerTiming] = {}
+
+    def __call__(self, sample: Any) -> None:
+        now_ns = time.monotonic_ns()
+        answer = pb.CrossingPredictions.FromString(sample.payload.to_bytes())
+        key = (vehicle_of(self._prefix, str(sample.key_expr), CROSSING), answer.timestamp_ns)
+        timing = None if sample.attachment is None else ServerTiming.from_bytes(sample.attachment.to_bytes())
+        with self.lock:
+            self.received_ns[key] = now_ns
+            if timing is not None:
+                self.server_timing[key] = timing
+
+
+def stream_cpu_s(pid: int) -> dict[str, float] | None:
+    """CPU time (user + system) so far of the stream process ``pid`` and of its child processes
+    (the ``--workers`` processes), s; ``None`` where ``/proc`` cannot tell (not Linux, process gone)."""
+    tick_hz = os.sysconf("SC_CLK_TCK")
+
+    def stat(entry: Path) -> list[str]:
+        return (entry / "stat").read_text().rsplit(")", 1)[1].split()
+
+    try:
+        own = stat(Path(f"/proc/{pid}"))
+    except OSError:
+        return None
+    children = 0.0
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = stat(entry)
+            except OSError:  # ended while listed
+                continue
+            if int(fields[1]) == pid:
+                children += (int(fields[11]) + int(fields[12])) / tick_hz
+    return {"parent": (int(own[11]) + int(own[12])) / tick_hz, "children": children}
+
+
+def cpu_ms_per_frame(
+    start: dict[str, float] | None, end: dict[str, float] | None, frames: int
+) -> dict[str, float] | None:
+    """The stream's CPU between two :func:`stream_cpu_s` readings per frame sent, ms (parent, children)."""
+    if start is None or end is None or frames == 0:
+        return None
+    return {name: 1e3 * (end[name] - start[name]) / frames for name in ("parent", "children")}
 
 
 def wait_for_answers(sent: Sized, received: Sized, lock: threading.Lock, answer_timeout_s: float) -> None:
@@ -241,41 +312,29 @@ def _run_publisher(
 ) -> dict[str, Any]:
     session = open_session(loopback_settings(port, listen=False))
     sent_ns: dict[tuple[str, int], int] = {}
-    received_ns: dict[tuple[str, int], int] = {}
-    server_timing: dict[tuple[str, int], ServerTiming] = {}
-    lock = threading.Lock()
-
-    def on_crossing(sample: Any) -> None:
-        now_ns = time.monotonic_ns()
-        answer = pb.CrossingPredictions()
-        answer.ParseFromString(sample.payload.to_bytes())
-        vehicle = vehicle_of(prefix, str(sample.key_expr), CROSSING)
-        timing = None if sample.attachment is None else ServerTiming.from_bytes(sample.attachment.to_bytes())
-        with lock:
-            received_ns[(vehicle, answer.timestamp_ns)] = now_ns
-            if timing is not None:
-                server_timing[(vehicle, answer.timestamp_ns)] = timing
-
+    answers = AnswerRecorder(prefix)
+    received_ns, server_timing, lock = answers.received_ns, answers.server_timing, answers.lock
     try:
-        _wait_for_stream(proc, session, prefix, startup_timeout_s, stderr_path)
-        subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", on_crossing)
-        publishers = [declare_publisher(session, vehicle_key(prefix, v, TRACKS)) for v in names]
-        for p in publishers:
+        wait_for_stream(proc, session, prefix, startup_timeout_s, stderr_path)
+        subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", answers)
+        publishers = {v: declare_publisher(session, vehicle_key(prefix, v, TRACKS)) for v in names}
+        for p in publishers.values():
             wait_for_subscriber(p, 10.0)
-        scenes = [
-            [m.SerializeToString() for m in synthetic_scene(pedestrians, objects, num_frames, rate_hz=rate_hz, seed=i)]
-            for i in range(len(names))
-        ]
+        frames = (synthetic_scene(pedestrians, objects, num_frames, rate_hz=rate_hz, seed=i) for i in range(len(names)))
+        scenes = {v: [m.SerializeToString() for m in scene] for v, scene in zip(names, frames, strict=True)}
         timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
-        send_late_ms = _send_frames(names, publishers, scenes, timestamps, num_frames, rate_hz, sent_ns, lock)
+        cpu_start = stream_cpu_s(proc.pid)
+        send_late_ms = send_frames(publishers, scenes, timestamps, num_frames, rate_hz, sent_ns, lock)
         wait_for_answers(sent_ns, received_ns, lock, answer_timeout_s)
+        cpu = cpu_ms_per_frame(cpu_start, stream_cpu_s(proc.pid), len(sent_ns))
         server = query_status(session, f"{prefix}/{STATUS}") or {}
         subscriber.undeclare()
     finally:
         session.close()
-    return _publisher_result(
+    result = _publisher_result(
         rate_hz, names, pedestrians, objects, timestamps, sent_ns, received_ns, server_timing, server, send_late_ms
     )
+    return {**result, "stream_cpu_ms_per_frame": cpu}
 
 
 def _publisher_result(
