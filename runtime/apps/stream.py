@@ -58,13 +58,11 @@ from typing import Any
 
 import zenoh
 
-from graphsim.runtime.apps.stream_config import StreamConfig
 from graphsim.runtime.apps.stream_core import StreamCore
 from graphsim.runtime.apps.stream_queues import MessageKind
 from graphsim.runtime.apps.stream_status import process_status, status_line
 from graphsim.runtime.apps.stream_workers import WorkerPool
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.inference.state import DropReason
 from graphsim.runtime.io.zenoh_keys import (
     DEFAULT_STREAM_ENDPOINT,
@@ -74,7 +72,6 @@ from graphsim.runtime.io.zenoh_keys import (
     open_session,
     vehicle_of,
 )
-from graphsim.runtime.proto import pb
 
 log = logging.getLogger(__name__)
 
@@ -95,20 +92,7 @@ class StreamServer(StreamCore):
             into frames. Queues, caps, counters and status stay the same.
     """
 
-    def __init__(
-        self,
-        config: StreamConfig,
-        predictor: Predictor,
-        default_map: pb.LaneMap | None = None,
-        adapter: Any = None,
-    ) -> None:
-        if adapter is not None and config.workers > 1:
-            # The adapter's ego side input and per-vehicle decoders live in this process.
-            raise GraphsimInputError(
-                f"workers {config.workers} with the ROS 2 adapter: only workers 1 is supported with --ros2"
-            )
-        super().__init__(config, predictor, default_map, adapter)
-        self._pool: WorkerPool | None = None
+    _pool: WorkerPool | None = None  # the worker processes, with ``workers`` > 1 while started
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -206,14 +190,9 @@ class StreamServer(StreamCore):
         if pool is None:
             super().offer(kind, vehicle, payload, received_ns)
             return
-        size = len(payload)
-        if size > self.config.max_payload_bytes:
-            pool.count_drop(
-                vehicle,
-                kind,
-                DropReason.PAYLOAD_TOO_LARGE,
-                f"{kind.value} payload of {size} bytes exceeds max_payload_bytes {self.config.max_payload_bytes}",
-            )
+        too_large = self.too_large(kind.value, payload)
+        if too_large is not None:
+            pool.count_drop(vehicle, kind, DropReason.PAYLOAD_TOO_LARGE, too_large)
             return
         pool.offer(kind, vehicle, payload if isinstance(payload, bytes) else payload.to_bytes(), received_ns)
 
@@ -282,11 +261,9 @@ class StreamServer(StreamCore):
         if leaf in (TRACKS, MAP):
             self._on_sample(sample, leaf, vehicle)
             return
-        size = len(sample.payload)
-        if size > self.config.max_payload_bytes:
-            self._count_early_drop(
-                vehicle, None, DropReason.PAYLOAD_TOO_LARGE, f"{leaf} payload of {size} bytes exceeds max_payload_bytes"
-            )
+        too_large = self.too_large(leaf, sample.payload)
+        if too_large is not None:
+            self._count_early_drop(vehicle, None, DropReason.PAYLOAD_TOO_LARGE, too_large)
             return
         try:
             self.adapter.side_input(leaf, sample.payload.to_bytes())

@@ -7,11 +7,9 @@ subscribers and queryables; its module docstring describes threading, admission 
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -21,6 +19,7 @@ from google.protobuf.message import DecodeError
 from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
 from graphsim.runtime.apps.stream_queues import MessageKind, PutResult, QueuedMessage, VehicleQueues
 from graphsim.runtime.apps.stream_status import Counters, StatusParts, process_status
+from graphsim.runtime.apps.stream_vehicles import Job, Sighting, VehicleRecord
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.batching import predict_together
 from graphsim.runtime.inference.predictor import Predictor
@@ -33,7 +32,6 @@ from graphsim.runtime.io.zenoh_keys import (
     declare_publisher,
     vehicle_key,
 )
-from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.runtime.proto import pb
 
 log = logging.getLogger("graphsim.runtime.apps.stream")  # the server's one logger, whichever module logs
@@ -43,52 +41,6 @@ log = logging.getLogger("graphsim.runtime.apps.stream")  # the server's one logg
 _REMEMBERED_IDS = 4096
 # New vehicles (one message so far) served per round: the work a flood of fresh ids adds to a round.
 _NEW_VEHICLES_PER_ROUND = 2
-
-
-@dataclass
-class _Sighting:
-    """What is remembered of a vehicle id, held or not."""
-
-    messages: int = 0
-    refused: int = 0  # messages refused (queue_full) while it was not held
-    shed: int = 0  # its frames shed (shed) while it was not held
-    evicted_while_new: int = 0
-
-
-class _Vehicle:
-    """Everything held for one vehicle; created on its first message."""
-
-    def __init__(
-        self, name: str, state: VehicleState, publisher: zenoh.Publisher, latency_samples: int, now_s: float
-    ) -> None:
-        self.name = name
-        self.state = state
-        self.publisher = publisher
-        self.counters = Counters(latency_samples)
-        self.map_bytes: bytes | None = None
-        self.decoder: Any = None  # the adapter's per-vehicle decoder (ROS 2), else None
-        self.last_seen_s = now_s
-        self.map_query_s = -math.inf  # when the map was last asked for
-        self.messages_seen = 0  # including those seen before it was last forgotten while new
-        self.evicted_while_new = 0  # times it was forgotten to make room for a newcomer
-        self.waiting_map: bytes | None = None  # a newer map held back by min_map_interval_s
-        self.map_changed_s = -math.inf  # when its own map was last set (-inf: never)
-
-    @property
-    def established(self) -> bool:
-        """Sent two messages or more (a one-message id may be a flood's)."""
-        return self.messages_seen >= 2
-
-
-@dataclass
-class _Job:
-    """One frame to answer in a round."""
-
-    vehicle: _Vehicle
-    message: QueuedMessage
-    accepted: AcceptedFrame
-    restarts_before: int
-    inputs: GraphInputs | None = None
 
 
 class StreamCore:
@@ -102,6 +54,11 @@ class StreamCore:
         default_map: pb.LaneMap | None = None,
         adapter: Any = None,
     ) -> None:
+        if adapter is not None and config.workers > 1:
+            # The adapter's ego side input and per-vehicle decoders live in this process.
+            raise GraphsimInputError(
+                f"workers {config.workers} with the ROS 2 adapter: only workers 1 is supported with --ros2"
+            )
         self.config = config
         self.adapter = adapter
         self.predictor = predictor
@@ -118,12 +75,12 @@ class StreamCore:
             new_per_round=_NEW_VEHICLES_PER_ROUND,
         )
         self._lock = threading.Lock()  # guards counters and the vehicle table
-        self._vehicles: dict[str, _Vehicle] = {}
-        self._sightings: OrderedDict[str, _Sighting] = OrderedDict()  # guarded by _lock
+        self._vehicles: dict[str, VehicleRecord] = {}
+        self._sightings: OrderedDict[str, Sighting] = OrderedDict()  # guarded by _lock
         self._totals = Counters(config.latency_samples)
         self._evicted = 0
         self._evicted_new = 0
-        self._retired: list[_Vehicle] = []  # forgotten in this round; publishers undeclared after it
+        self._retired: list[VehicleRecord] = []  # forgotten in this round; publishers undeclared after it
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
         self._session: zenoh.Session | None = None
@@ -209,20 +166,15 @@ class StreamCore:
                 which is called only when the size is within ``max_payload_bytes``).
             received_ns: ``time.monotonic_ns()`` at arrival.
         """
-        size = len(payload)
-        if size > self.config.max_payload_bytes:
-            self._count_early_drop(
-                vehicle,
-                kind,
-                DropReason.PAYLOAD_TOO_LARGE,
-                f"{kind.value} payload of {size} bytes exceeds max_payload_bytes {self.config.max_payload_bytes}",
-            )
+        too_large = self.too_large(kind.value, payload)
+        if too_large is not None:
+            self._count_early_drop(vehicle, kind, DropReason.PAYLOAD_TOO_LARGE, too_large)
             return
         data = payload if isinstance(payload, bytes) else payload.to_bytes()
         with self._lock:
             sighting = self._sightings.get(vehicle)
             if sighting is None:
-                sighting = self._sightings[vehicle] = _Sighting()
+                sighting = self._sightings[vehicle] = Sighting()
                 if len(self._sightings) > _REMEMBERED_IDS:
                     self._sightings.popitem(last=False)
             else:
@@ -245,6 +197,13 @@ class StreamCore:
                 DropReason.SHED,
                 f"more than max_waiting_frames {self.config.max_waiting_frames} frames waited; the oldest was dropped",
             )
+
+    def too_large(self, what: str, payload: Any) -> str | None:
+        """The error of a payload over ``max_payload_bytes`` (``what`` names it), ``None`` within it."""
+        size = len(payload)
+        if size <= self.config.max_payload_bytes:
+            return None
+        return f"{what} payload of {size} bytes exceeds max_payload_bytes {self.config.max_payload_bytes}"
 
     def _count_early_drop(self, vehicle: str, kind: MessageKind | None, reason: DropReason, error: str) -> None:
         """Count a message dropped before it was queued (``kind`` None: a side input, no frame or map)."""
@@ -310,12 +269,12 @@ class StreamCore:
             for v in retired:
                 v.publisher.undeclare()
 
-    def _count(self, v: _Vehicle, reason: DropReason, error: str) -> None:
+    def _count(self, v: VehicleRecord, reason: DropReason, error: str) -> None:
         with self._lock:
             for c in (self._totals, v.counters):
                 c.drop(reason, error)
 
-    def _admit(self, name: str, messages: int) -> _Vehicle:
+    def _admit(self, name: str, messages: int) -> VehicleRecord:
         """The vehicle's entry, created on first use; a newcomer may take a new vehicle's place."""
         now_s = time.monotonic()
         with self._lock:
@@ -324,7 +283,7 @@ class StreamCore:
                 v.last_seen_s = now_s
                 v.messages_seen += messages
                 return v
-            sighting = self._sightings.get(name) or _Sighting(messages=messages)
+            sighting = self._sightings.get(name) or Sighting(messages=messages)
             established = sum(u.established for u in self._vehicles.values())
             if sighting.messages < 2 or established >= self.config.max_vehicles:
                 new = [u for u in self._vehicles.values() if not u.established]
@@ -335,10 +294,9 @@ class StreamCore:
         if self._default_preprocessor is not None:
             state.use_preprocessor(self._default_preprocessor)
         publisher = self._declare_vehicle_publisher(name)
-        v = _Vehicle(name, state, publisher, self.config.latency_samples, now_s)
+        decoder = None if self.adapter is None else self.adapter.vehicle_decoder()
+        v = VehicleRecord(name, state, publisher, self.config.latency_samples, now_s, decoder)
         v.map_bytes = self._default_map_bytes
-        if self.adapter is not None:
-            v.decoder = self.adapter.vehicle_decoder()
         v.messages_seen = max(sighting.messages, messages)
         v.evicted_while_new = sighting.evicted_while_new
         with self._lock:  # what was dropped before it was held is its own, up to this instant
@@ -355,7 +313,7 @@ class StreamCore:
             return self.adapter.declare_publisher(self._session, name)
         return declare_publisher(self._session, vehicle_key(self.config.prefix, name, CROSSING))
 
-    def _forget_new(self, v: _Vehicle) -> None:
+    def _forget_new(self, v: VehicleRecord) -> None:
         """Forget a vehicle that sent one message (called with the lock held)."""
         del self._vehicles[v.name]
         sighting = self._sightings.get(v.name)
@@ -364,7 +322,7 @@ class StreamCore:
         self._evicted_new += 1
         self._retired.append(v)  # its answer of this round may still be published
 
-    def _absorb(self, v: _Vehicle, messages: list[QueuedMessage]) -> _Job | None:
+    def _absorb(self, v: VehicleRecord, messages: list[QueuedMessage]) -> Job | None:
         """Apply a vehicle's maps and feed its frames in arrival order; the job of its newest accepted frame.
 
         Every accepted frame goes into the history (the windows of later frames need it); only the
@@ -381,21 +339,32 @@ class StreamCore:
             self._apply_waiting_map(v, time.monotonic())
             restarts_before = v.state.restarts if job is None else job.restarts_before
             try:
-                payload = m.payload if v.decoder is None else v.decoder.decode(m.payload)
-                accepted = v.state.accept_bytes(payload)
+                accepted = self._accept_frame(v, m.payload)
             except FrameRejectedError as exc:
                 self._count(v, exc.reason, f"vehicle '{v.name}': {exc}")
                 continue
             if job is not None:  # a newer frame of the vehicle was accepted: the older one is not answered
                 self._count_skipped(v, stale=True)
-            job = _Job(v, m, accepted, restarts_before)
+            job = Job(v, m, accepted, restarts_before)
         if job is not None and (time.monotonic_ns() - job.message.received_ns) / 1e6 > self.config.max_answer_age_ms:
             self._count_skipped(v, stale=False)
             self._add_restarts(v, job.restarts_before)
             return None
         return job
 
-    def _count_skipped(self, v: _Vehicle, *, stale: bool) -> None:
+    @staticmethod
+    def _accept_frame(v: VehicleRecord, payload: bytes) -> AcceptedFrame:
+        """Where a frame enters the vehicle's state: ``graphsim.v1`` protobuf bytes are parsed, an
+        adapter's frame comes from its decoder already decoded (no protobuf in between).
+
+        Raises:
+            FrameRejectedError: The frame is refused (counted by the caller under its reason).
+        """
+        if v.decoder is None:
+            return v.state.accept_bytes(payload)
+        return v.state.accept_fields(v.decoder.decode(payload))
+
+    def _count_skipped(self, v: VehicleRecord, *, stale: bool) -> None:
         with self._lock:
             for c in (self._totals, v.counters):
                 if stale:
@@ -403,12 +372,12 @@ class StreamCore:
                 else:
                     c.expired += 1
 
-    def _add_restarts(self, v: _Vehicle, restarts_before: int) -> None:
+    def _add_restarts(self, v: VehicleRecord, restarts_before: int) -> None:
         with self._lock:
             for c in (self._totals, v.counters):
                 c.restarts += v.state.restarts - restarts_before
 
-    def _take_map(self, v: _Vehicle, m: QueuedMessage) -> None:
+    def _take_map(self, v: VehicleRecord, m: QueuedMessage) -> None:
         """A map message: ignored if it is the one held or waiting, else it waits for its turn."""
         with self._lock:
             for c in (self._totals, v.counters):
@@ -421,7 +390,7 @@ class StreamCore:
             v.waiting_map = m.payload
         self._apply_waiting_map(v, time.monotonic())
 
-    def _apply_waiting_map(self, v: _Vehicle, now_s: float) -> None:
+    def _apply_waiting_map(self, v: VehicleRecord, now_s: float) -> None:
         """Use the vehicle's waiting map if ``min_map_interval_s`` has passed since its last change."""
         data = v.waiting_map
         if data is None or now_s - v.map_changed_s < self.config.min_map_interval_s:
@@ -448,7 +417,7 @@ class StreamCore:
         for v in waiting:
             self._apply_waiting_map(v, now_s)
 
-    def _answer(self, jobs: list[_Job], dequeued: tuple[int, int] | None) -> None:
+    def _answer(self, jobs: list[Job], dequeued: tuple[int, int] | None) -> None:
         """Preprocess every job, run inference (one call for all with ``batch_inference``), publish."""
         ready = []
         for job in jobs:
@@ -473,11 +442,13 @@ class StreamCore:
                 job.vehicle.state.record_inference_ms((time.perf_counter() - start) * 1e3)
                 self._publish(job, probs, dequeued)
 
-    def _publish(self, job: _Job, probs: np.ndarray, dequeued: tuple[int, int] | None) -> None:
+    def _publish(self, job: Job, probs: np.ndarray, dequeued: tuple[int, int] | None) -> None:
         v, item = job.vehicle, job.message
-        _, answer = v.state.finish(job.accepted, job.inputs, probs)
-        if v.decoder is not None:
-            answer = v.decoder.encode(v.state, answer)
+        if v.decoder is None:
+            _, answer = v.state.finish(job.accepted, job.inputs, probs)
+        else:  # the adapter encodes the message itself: no protobuf bytes in between
+            message, _ = v.state.finish(job.accepted, job.inputs, probs, serialise=False)
+            answer = v.decoder.encode(v.state, message)
         if (time.monotonic_ns() - item.received_ns) / 1e6 > self.config.max_answer_age_ms:
             # Computing it took the frame past the bound: still no answer that late.
             self._count_skipped(v, stale=False)
@@ -512,7 +483,7 @@ class StreamCore:
                 if not v.state.has_map:
                     c.frames_without_map += 1
 
-    def _ask_for_map(self, v: _Vehicle) -> None:
+    def _ask_for_map(self, v: VehicleRecord) -> None:
         """Query ``<prefix>/<vehicle>/map`` (non-blocking); a reply arrives like a map sample."""
         now_s = time.monotonic()
         if now_s - v.map_query_s < self.config.map_query_interval_s:

@@ -42,7 +42,7 @@ from graphsim.runtime.common.timing import StageTimes
 from graphsim.runtime.inference.history import HistoryRules, TrackHistory
 from graphsim.runtime.inference.predictor import Predictor, require_finite
 from graphsim.runtime.preprocessing.inputs import GraphInputs
-from graphsim.runtime.preprocessing.tracks import Frame, frame_from_proto
+from graphsim.runtime.preprocessing.tracks import Frame, FrameFields, fields_of_proto, validated_frame
 from graphsim.runtime.proto import pb
 
 if TYPE_CHECKING:
@@ -284,6 +284,17 @@ class VehicleState:
         frame, slots = self._accept(msg)
         return AcceptedFrame(frame, slots, (time.perf_counter() - start) * 1e3)
 
+    def accept_fields(self, fields: FrameFields) -> AcceptedFrame:
+        """:meth:`accept_bytes` of a frame another wire format's decoder already decoded (no
+        protobuf in between): the same caps, checks and history, the same refusals.
+
+        Raises:
+            FrameRejectedError: As :meth:`update`; the state is then unchanged.
+        """
+        start = time.perf_counter()
+        frame, slots = self._commit(fields)
+        return AcceptedFrame(frame, slots, (time.perf_counter() - start) * 1e3)
+
     def prepare(self, accepted: AcceptedFrame) -> GraphInputs | None:
         """The model inputs of ``accepted``, which must be the latest frame committed.
 
@@ -354,19 +365,31 @@ class VehicleState:
     # --- internals --------------------------------------------------------------------------
 
     def _accept(self, msg: pb.TrackedObjects) -> tuple[Frame, np.ndarray]:
+        """:meth:`_commit` of a protobuf frame."""
+        self._check_cap(msg.timestamp_ns, len(msg.objects))  # before reading the objects' fields
+        try:
+            fields = fields_of_proto(msg)
+        except GraphsimInputError as exc:
+            raise FrameRejectedError(str(exc), DropReason.MALFORMED) from exc
+        return self._commit(fields)
+
+    def _check_cap(self, timestamp_ns: int, objects: int) -> None:
+        cap = self.config.max_objects_per_frame
+        if objects > cap:
+            raise FrameRejectedError(
+                f"frame {timestamp_ns}: {objects} objects exceed the cap of {cap} (field 'objects')",
+                DropReason.OVERSIZED,
+            )
+
+    def _commit(self, fields: FrameFields) -> tuple[Frame, np.ndarray]:
         """Validate and order-check a frame, then commit it to the history.
 
         Returns:
             The frame and the history slot of each of its rows.
         """
-        cap = self.config.max_objects_per_frame
-        if len(msg.objects) > cap:
-            raise FrameRejectedError(
-                f"frame {msg.timestamp_ns}: {len(msg.objects)} objects exceed the cap of {cap} (field 'objects')",
-                DropReason.OVERSIZED,
-            )
+        self._check_cap(fields.timestamp_ns, fields.num_objects)
         try:
-            frame = frame_from_proto(msg)
+            frame = validated_frame(fields)
         except GraphsimInputError as exc:
             raise FrameRejectedError(str(exc), DropReason.MALFORMED) from exc
         t = frame.timestamp_ns

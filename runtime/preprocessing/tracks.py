@@ -37,7 +37,8 @@ class Category(enum.IntEnum):
     OTHER = 4
 
 
-_KNOWN_CATEGORIES = frozenset(int(c) for c in Category if c != Category.UNSPECIFIED)
+# The known categories are one contiguous range of values (UNSPECIFIED, 0, is not one of them).
+_KNOWN_CATEGORY_RANGE = (int(Category.PEDESTRIAN), int(Category.OTHER))
 _MAX_TIMESTAMP_NS = 2**63 - 1
 _OBJECT_FIELDS = operator.attrgetter("track_id", "category", "x", "y", "yaw", "length", "width")
 
@@ -83,6 +84,38 @@ class Frame:
         return len(self.track_ids)
 
 
+@dataclass(frozen=True, eq=False)
+class FrameFields:
+    """One frame's fields as decoded, not yet validated (any wire format's decoder builds these;
+    :func:`validated_frame` checks them once for all formats).
+
+    Attributes:
+        timestamp_ns: Frame time, ns.
+        track_ids: (N,) track ids, the ego's first.
+        category: (N,) integer category values (the ego's is ignored: it is always ``VEHICLE``).
+        values: (5, N) float64 rows x, y (map frame, m), yaw (rad), length, width (m).
+    """
+
+    timestamp_ns: int
+    track_ids: tuple[str, ...]
+    category: Sequence[int] | np.ndarray
+    values: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.track_ids)
+        if n < 1:
+            raise GraphsimInputError(f"frame {self.timestamp_ns}: no ego row")
+        if len(self.category) != n or self.values.shape != (5, n):
+            raise ValueError(
+                f"FrameFields of {n} tracks with {len(self.category)} categories and values {self.values.shape}"
+            )
+
+    @property
+    def num_objects(self) -> int:
+        """Number of rows, the ego excluded."""
+        return len(self.track_ids) - 1
+
+
 def frame_from_proto(msg: pb.TrackedObjects, max_objects: int | None = None) -> Frame:
     """Validate a ``TrackedObjects`` message and convert it to a :class:`Frame`.
 
@@ -92,36 +125,62 @@ def frame_from_proto(msg: pb.TrackedObjects, max_objects: int | None = None) -> 
         max_objects: Refuse frames with more objects than this (``None``: no cap).
 
     Raises:
-        GraphsimInputError: Naming the frame, track and field for non-finite coordinates,
-            coordinates beyond :data:`MAX_ABS_COORDINATE_M` or sizes beyond :data:`MAX_SIZE_M`,
-            unknown or unspecified categories, duplicate track ids, too many objects or a
-            timestamp beyond int64.
+        GraphsimInputError: As :func:`validated_frame`, and for too many objects or a missing ego.
     """
     timestamp_ns = int(msg.timestamp_ns)
-    if timestamp_ns > _MAX_TIMESTAMP_NS:
-        # Everything downstream keeps times in int64 arrays (the wire type is uint64).
-        raise GraphsimInputError(f"frame {timestamp_ns}: field 'timestamp_ns' exceeds {_MAX_TIMESTAMP_NS}")
     objects = msg.objects
     if max_objects is not None and len(objects) > max_objects:
         raise GraphsimInputError(
             f"frame {timestamp_ns}: {len(objects)} objects exceed the cap of {max_objects} (field 'objects')"
         )
+    return validated_frame(fields_of_proto(msg))
+
+
+def fields_of_proto(msg: pb.TrackedObjects) -> FrameFields:
+    """The :class:`FrameFields` of a ``TrackedObjects`` message (ego track id ``"ego"`` when empty).
+
+    Raises:
+        GraphsimInputError: The message has no ego, or a timestamp beyond int64.
+    """
+    timestamp_ns = int(msg.timestamp_ns)
+    if timestamp_ns > _MAX_TIMESTAMP_NS:
+        # Everything downstream keeps times in int64 arrays (the wire type is uint64).
+        raise GraphsimInputError(f"frame {timestamp_ns}: field 'timestamp_ns' exceeds {_MAX_TIMESTAMP_NS}")
     if not msg.HasField("ego"):
         raise GraphsimInputError(f"frame {timestamp_ns}: field 'ego' is missing")
+    objects = msg.objects
     e = msg.ego
-    ego_id = e.track_id or EGO_TRACK_ID
     n = len(objects) + 1
     # One pass over the objects reads every field (attribute access dominates the cost).
     fields = list(zip(*map(_OBJECT_FIELDS, objects), strict=True)) if n > 1 else [()] * 7
-    track_ids = (ego_id, *fields[0])
-    if not _KNOWN_CATEGORIES.issuperset(fields[1]):
-        bad = next(i for i, c in enumerate(fields[1]) if c not in _KNOWN_CATEGORIES)
-        raise GraphsimInputError(
-            f"frame {timestamp_ns}: track '{track_ids[bad + 1]}' has unknown field 'category' ({fields[1][bad]})"
-        )
     values = np.empty((5, n), dtype=np.float64)  # x, y, yaw, length, width
     values[:, 0] = (e.x, e.y, e.yaw, e.length, e.width)
     values[:, 1:] = fields[2:]
+    return FrameFields(timestamp_ns, (e.track_id or EGO_TRACK_ID, *fields[0]), (Category.VEHICLE, *fields[1]), values)
+
+
+def validated_frame(fields: FrameFields) -> Frame:
+    """The :class:`Frame` of ``fields`` once every field is checked.
+
+    Raises:
+        GraphsimInputError: Naming the frame, track and field for non-finite coordinates,
+            coordinates beyond :data:`MAX_ABS_COORDINATE_M` or sizes beyond :data:`MAX_SIZE_M`,
+            negative sizes, unknown or unspecified categories (the ego's excepted), duplicate track
+            ids, or a timestamp outside int64's non-negative range.
+    """
+    timestamp_ns = fields.timestamp_ns
+    if not 0 <= timestamp_ns <= _MAX_TIMESTAMP_NS:
+        raise GraphsimInputError(f"frame {timestamp_ns}: field 'timestamp_ns' is outside [0, {_MAX_TIMESTAMP_NS}]")
+    track_ids, values = fields.track_ids, fields.values
+    n = len(track_ids)
+    category = np.asarray(fields.category, dtype=np.int64)
+    low, high = _KNOWN_CATEGORY_RANGE
+    known = (category[1:] >= low) & (category[1:] <= high)
+    if not known.all():
+        bad = int(np.flatnonzero(~known)[0]) + 1
+        raise GraphsimInputError(
+            f"frame {timestamp_ns}: track '{track_ids[bad]}' has unknown field 'category' ({category[bad]})"
+        )
     finite = np.isfinite(values)
     if not finite.all():
         bad_row, bad_col = np.argwhere(~finite.T)[0]
@@ -148,11 +207,13 @@ def frame_from_proto(msg: pb.TrackedObjects, max_objects: int | None = None) -> 
         seen: set[str] = set()
         dup = next(t for t in track_ids if t in seen or seen.add(t))
         raise GraphsimInputError(f"frame {timestamp_ns}: duplicate field 'track_id' '{dup}'")
+    category = category.astype(np.int8)
+    category[0] = Category.VEHICLE
     rows = values.T
     return Frame(
         timestamp_ns=timestamp_ns,
         track_ids=track_ids,
-        category=np.array((Category.VEHICLE, *fields[1]), dtype=np.int8),
+        category=category,
         xy_m=np.ascontiguousarray(rows[:, 0:2]),
         yaw_rad=values[2].copy(),
         size_m=np.ascontiguousarray(rows[:, 3:5]),

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.preprocessing.tracks import FrameFields
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import types
 from graphsim.runtime.ros2.cdr import PoseStamp, TrackedArrays, TrackedRow
@@ -116,8 +117,11 @@ _DOUBLES_AT = np.array([39 + 9 * k + j for k in range(9) for j in range(8)])  # 
 _CATEGORY = np.array([CATEGORY_OF_LABEL.get(label, pb.OTHER) for label in range(256)], dtype=np.uint8)
 
 
-def _check_ego(stamp_ns: int, ego: PoseStamp | None, options: EgoOptions, what: str) -> None:
-    """Refuse a missing ego pose, or one further than ``options.max_age_s`` from ``stamp_ns``."""
+def _check_frame(stamp_ns: int, ego: PoseStamp | None, options: EgoOptions, what: str) -> PoseStamp:
+    """The frame's ego pose; refuse a stamp before 1970 (graphsim times are unsigned), a missing
+    ego pose, or one further than ``options.max_age_s`` from ``stamp_ns``."""
+    if stamp_ns < 0:
+        raise GraphsimInputError(f"{what}: header.stamp {stamp_ns} ns is negative (before 1970)")
     if ego is None:
         raise GraphsimInputError(f"{what}: no ego pose received before this tracks frame")
     if abs(stamp_ns - ego.stamp_ns) > options.max_age_s * 1e9:
@@ -125,15 +129,20 @@ def _check_ego(stamp_ns: int, ego: PoseStamp | None, options: EgoOptions, what: 
             f"{what}: the latest ego pose (stamp {ego.stamp_ns}) is {(stamp_ns - ego.stamp_ns) / 1e9:.3f} s from "
             f"the tracks frame (stamp {stamp_ns}), more than max_age_s {options.max_age_s}"
         )
+    return ego
+
+
+def _ego_yaw(ego: PoseStamp) -> float:
+    """The heading about +z of the ego's quaternion, rad (scalar math: both frame paths call it)."""
+    x, y, z, w = ego.orientation
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def _ego_object_bytes(ego: PoseStamp, options: EgoOptions) -> bytes:
     """The wire bytes of the ego's ``TrackedObject`` (map-frame velocity, box from ``options``)."""
     t3, t4, t5, t6, t7, t8, t9, t10, _ = _DOUBLE_TAGS
-    cos, sin, atan2 = math.cos, math.sin, math.atan2
-    x, y, z, w = ego.orientation
-    yaw = atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    c, s = cos(yaw), sin(yaw)
+    yaw = _ego_yaw(ego)
+    c, s = math.cos(yaw), math.sin(yaw)
     lx, ly, _ = ego.twist_linear_mps
     px, py, pz = ego.position_m
     return (
@@ -174,24 +183,12 @@ def sizes_m(tracked: TrackedArrays) -> np.ndarray:
     return out
 
 
-def tracks_pb_bytes(tracked: TrackedArrays, ego: PoseStamp | None, options: EgoOptions, what: str) -> bytes:
-    """The serialised ``graphsim.v1.TrackedObjects`` of one Autoware tracks frame and the ego pose.
+def _object_values(tracked: TrackedArrays) -> np.ndarray:
+    """(N, 9) float64 x, y, z, yaw, vx, vy (map frame), length, width, height of each object.
 
-    Written straight as protobuf wire bytes, all objects at once (one fixed 119-byte record each):
-    building the message field by field costs more than the whole CDR decode.
-
-    Raises:
-        GraphsimInputError: No ego pose, or one further than ``options.max_age_s`` from the frame.
+    Non-finite input stays non-finite (the frame is then refused naming the track), without warnings.
     """
-    _check_ego(tracked.stamp_ns, ego, options, what)
-    n = tracked.num_objects
-    out = np.empty((n, len(_OBJECT_TEMPLATE)), dtype=np.uint8)
-    out[:] = _OBJECT_TEMPLATE
-    hex_ids = tracked.uuid.tobytes().hex().encode("ascii")  # bytes.hex: C speed, lower case like uuid.hex()
-    out[:, _ID_AT : _ID_AT + 32] = np.frombuffer(hex_ids, dtype=np.uint8).reshape(n, 32)
-    out[:, _CATEGORY_AT] = _CATEGORY[tracked.label]
-    values = np.empty((n, 9), dtype="<f8")  # x, y, z, yaw, vx, vy, length, width, height
-    # non-finite input stays non-finite (the frame is then refused naming the track), without warnings
+    values = np.empty((tracked.num_objects, 9), dtype="<f8")
     with np.errstate(all="ignore"):
         x, y, z, w = tracked.orientation.T
         yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -202,7 +199,52 @@ def tracks_pb_bytes(tracked: TrackedArrays, ego: PoseStamp | None, options: EgoO
         values[:, 4] = c * lx - s * ly
         values[:, 5] = s * lx + c * ly
         values[:, 6:9] = sizes_m(tracked)
-    out[:, _DOUBLES_AT] = values.view(np.uint8)
+    return values
+
+
+def _track_ids(tracked: TrackedArrays) -> list[str]:
+    """Each object's track id: its 16 uuid bytes as 32 lower-case hex digits (``uuid.hex()``'s form)."""
+    hex_ids = tracked.uuid.tobytes().hex()  # bytes.hex: C speed
+    return [hex_ids[k : k + 32] for k in range(0, len(hex_ids), 32)]
+
+
+def tracks_fields(tracked: TrackedArrays, ego: PoseStamp | None, options: EgoOptions, what: str) -> FrameFields:
+    """The graphsim frame of one Autoware tracks frame and the ego pose, as the fields the
+    predictor's state validates: the same values as :func:`tracks_pb_bytes` parsed, without protobuf.
+
+    Raises:
+        GraphsimInputError: As :func:`tracks_pb_bytes`.
+    """
+    ego = _check_frame(tracked.stamp_ns, ego, options, what)
+    n = tracked.num_objects
+    objects = _object_values(tracked)
+    values = np.empty((5, n + 1), dtype=np.float64)  # x, y, yaw, length, width; the ego first
+    values[:, 0] = (ego.position_m[0], ego.position_m[1], _ego_yaw(ego), options.length_m, options.width_m)
+    values[:, 1:] = objects[:, [0, 1, 3, 6, 7]].T
+    category = np.empty(n + 1, dtype=np.uint8)
+    category[0] = pb.VEHICLE
+    category[1:] = _CATEGORY[tracked.label]
+    return FrameFields(int(tracked.stamp_ns), (options.track_id, *_track_ids(tracked)), category, values)
+
+
+def tracks_pb_bytes(tracked: TrackedArrays, ego: PoseStamp | None, options: EgoOptions, what: str) -> bytes:
+    """The serialised ``graphsim.v1.TrackedObjects`` of one Autoware tracks frame and the ego pose.
+
+    Written straight as protobuf wire bytes, all objects at once (one fixed 119-byte record each):
+    building the message field by field costs more than the whole CDR decode.
+
+    Raises:
+        GraphsimInputError: A negative stamp, no ego pose, or one further than ``options.max_age_s``
+            from the frame.
+    """
+    ego = _check_frame(tracked.stamp_ns, ego, options, what)
+    n = tracked.num_objects
+    out = np.empty((n, len(_OBJECT_TEMPLATE)), dtype=np.uint8)
+    out[:] = _OBJECT_TEMPLATE
+    hex_ids = tracked.uuid.tobytes().hex().encode("ascii")
+    out[:, _ID_AT : _ID_AT + 32] = np.frombuffer(hex_ids, dtype=np.uint8).reshape(n, 32)
+    out[:, _CATEGORY_AT] = _CATEGORY[tracked.label]
+    out[:, _DOUBLES_AT] = _object_values(tracked).view(np.uint8)
     head = (
         b"\x08"
         + _varint(int(tracked.stamp_ns))

@@ -32,10 +32,11 @@ import zenoh
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.state import DropReason, FrameRejectedError, VehicleState
 from graphsim.runtime.io.zenoh_keys import TRACKS, ZenohSettings, declare_publisher, open_session, wait_for_subscriber
+from graphsim.runtime.preprocessing.tracks import FrameFields
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import cdr, types
 from graphsim.runtime.ros2.cdr import PoseStamp
-from graphsim.runtime.ros2.convert import EgoOptions, tracks_pb_bytes, uuid_of_track
+from graphsim.runtime.ros2.convert import EgoOptions, tracks_fields, uuid_of_track
 from graphsim.runtime.ros2.ego import EgoBuffer
 from graphsim.runtime.ros2.options import (
     TOPIC_AUTOWARE_KINEMATIC_STATE,
@@ -209,9 +210,10 @@ class _VehicleDecoder:
         self.frame_id = "map"
         self._decode_ms = 0.0
 
-    def decode(self, payload: bytes) -> bytes:
-        """The ``graphsim.v1`` ``TrackedObjects`` bytes of a CDR ``TrackedObjects`` (its ego from the
-        shared ego poses); :meth:`encode` adds the time this took to the answer's timing.
+    def decode(self, payload: bytes) -> FrameFields:
+        """The graphsim frame of a CDR ``TrackedObjects`` (its ego from the shared ego poses), decoded
+        straight into the fields the vehicle's state validates (no protobuf in between);
+        :meth:`encode` adds the time this took to the answer's timing.
 
         Raises:
             FrameRejectedError: Undecodable CDR or no ego pose (``MALFORMED``).
@@ -223,20 +225,18 @@ class _VehicleDecoder:
             ego = self.ego.at(tracked.stamp_ns, self.options.ego_wait_s, round(2e9 * self.options.ego.max_age_s))
             if ego is None:
                 raise GraphsimInputError(f"{what}: no ego pose on '{self.options.ego_topic}' yet")
-            frame = tracks_pb_bytes(tracked, ego, self.options.ego, what)
+            fields = tracks_fields(tracked, ego, self.options.ego, what)
         except GraphsimInputError as exc:
             raise FrameRejectedError(str(exc), DropReason.MALFORMED) from exc
         self.frame_id = tracked.frame_id or self.frame_id
         self.ego.tracks_frame = self.frame_id.lstrip("/")
         self._decode_ms = (time.perf_counter() - start) * 1e3
-        return frame
+        return fields
 
-    def encode(self, state: VehicleState, answer_bytes: bytes) -> bytes:
-        """The CDR ``CrossingPredictions`` of a ``graphsim.v1`` answer; the decode and encode times are
-        added to ``state.last_timing``."""
+    def encode(self, state: VehicleState, answer: pb.CrossingPredictions) -> bytes:
+        """The CDR ``CrossingPredictions`` of an answer; the decode and encode times are added to
+        ``state.last_timing``."""
         t0 = time.perf_counter()
-        answer = pb.CrossingPredictions()
-        answer.ParseFromString(answer_bytes)
         data = cdr.encode_crossing_predictions(
             answer.timestamp_ns,
             self.frame_id,

@@ -1,6 +1,7 @@
 """CDR of the ROS 2 messages graphsim reads and writes, against two independent codecs."""
 
 import math
+import re
 import struct
 
 import numpy as np
@@ -13,6 +14,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.io.mcap_log import iter_tracks
+from graphsim.runtime.preprocessing.tracks import fields_of_proto, validated_frame
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import cdr, convert, types
 from graphsim.runtime.ros2.rmw_zenoh import endpoint_token, node_token, rmw_attachment, topic_key
@@ -264,6 +266,37 @@ def test_vectorised_decoder_equals_the_reference_on_random_messages(message, big
         msg = types.deserialize(data, types.TRACKED_OBJECTS)
         data = bytes(types.typestore().serialize_cdr(msg, types.TRACKED_OBJECTS, little_endian=False))
     assert_same_arrays(cdr.decode_tracked_arrays(data), reference_arrays(data))
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(message=_random_tracked_objects())
+def test_frame_fields_equal_the_protobuf_frame_on_random_messages(message):
+    """The stream's direct path (CDR -> frame fields) against the protobuf one (CDR -> graphsim.v1 -> fields):
+    the same fields bit for bit, and the same frame or the same refusal once validated."""
+    tracked = cdr.decode_tracked_arrays(encoder(types.TRACKED_OBJECTS)(message))
+    ego = cdr.PoseStamp(tracked.stamp_ns, "map", "base_link", (1.5, -2.0, 0.0), (0.0, 0.0, 0.6, 0.8), (3.0, 0.5, 0.0))
+    options = convert.EgoOptions(track_id="ego0", length_m=4.0, width_m=2.0)
+    try:
+        via_pb = fields_of_proto(convert.to_proto(tracked, ego, options, "x"))
+    except GraphsimInputError as exc:
+        with pytest.raises(GraphsimInputError, match=re.escape(str(exc))):
+            convert.tracks_fields(tracked, ego, options, "x")
+        assert tracked.stamp_ns < 0
+        return
+    got = convert.tracks_fields(tracked, ego, options, "x")
+    assert (got.timestamp_ns, got.track_ids) == (via_pb.timestamp_ns, via_pb.track_ids)
+    assert list(got.category[1:]) == list(via_pb.category[1:])
+    assert got.values.tobytes() == via_pb.values.tobytes()
+    outcomes = []
+    for fields in (got, via_pb):
+        try:
+            f = validated_frame(fields)
+            outcomes.append(
+                (f.track_ids, f.category.tobytes(), f.xy_m.tobytes(), f.yaw_rad.tobytes(), f.size_m.tobytes())
+            )
+        except GraphsimInputError as exc:
+            outcomes.append(str(exc))
+    assert outcomes[0] == outcomes[1]
 
 
 def _tf_dict(transforms: list[tuple[int, str, str, tuple, tuple]]) -> dict:

@@ -183,6 +183,68 @@ def test_bad_ros2_payloads_are_counted_and_the_stream_goes_on(tmp_path, predicto
         server.stop()
 
 
+def test_ros2_frames_enter_the_state_decoded_without_protobuf(tmp_path, predictor, monkeypatch):
+    """The --ros2 path hands the state frame fields straight from CDR: with every protobuf frame
+    parse and answer serialisation made to fail, every frame is still answered."""
+    from graphsim.runtime.inference import state as state_module
+    from graphsim.runtime.inference.state import VehicleState
+
+    frames = ros2_ids(list(iter_tracks(DEMO))[:8])
+    _log, _bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
+    enc_t = serialize_dynamic(types.TRACKED_OBJECTS, types.msgdef(types.TRACKED_OBJECTS))[types.TRACKED_OBJECTS]
+    enc_o = serialize_dynamic(types.ODOMETRY, types.msgdef(types.ODOMETRY))[types.ODOMETRY]
+
+    def no_protobuf(*_args, **_kwargs):
+        raise AssertionError("a protobuf frame was built on the --ros2 path")
+
+    entered = []
+    accept_fields, finish = VehicleState.accept_fields, VehicleState.finish
+
+    def counted_accept_fields(self, fields):
+        entered.append(fields.timestamp_ns)
+        return accept_fields(self, fields)
+
+    def finish_unserialised(self, accepted, inputs, probs, serialise=True):
+        if serialise:
+            no_protobuf()
+        return finish(self, accepted, inputs, probs, serialise)
+
+    monkeypatch.setattr(VehicleState, "accept_bytes", no_protobuf)
+    monkeypatch.setattr(state_module, "fields_of_proto", no_protobuf)
+    monkeypatch.setattr(VehicleState, "accept_fields", counted_accept_fields)
+    monkeypatch.setattr(VehicleState, "finish", finish_unserialised)
+    port = free_tcp_port()
+    config = StreamConfig(
+        zenoh=loopback_settings(port, listen=True),
+        answer_policy=AnswerPolicy.EVERY,
+        max_waiting_frames=64,
+        max_answer_age_ms=600_000.0,
+    )
+    server = StreamServer(
+        config, predictor, read_lanelet2(osm), Ros2StreamAdapter(Ros2StreamOptions(ego_wait_s=EGO_WAIT_S))
+    )
+    server.start()
+    listener = RosListener(port)
+    try:
+        s = listener.session
+        assert wait_until(lambda: status(s, "graphsim/status") is not None)
+        h = types.type_hash
+        tracks_pub = declare_publisher(s, topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
+        odom_pub = declare_publisher(s, topic_key(0, ODOM, types.ODOMETRY, h(types.ODOMETRY)))
+        assert wait_until(lambda: tracks_pub.matching_status.matching and odom_pub.matching_status.matching)
+        for fr in frames:
+            odom_pub.put(enc_o(odometry_dict(fr)))
+            tracks_pub.put(enc_t(tracked_objects_dict(fr)))
+        assert wait_until(lambda: len(listener.answers) == len(frames))
+        st = status(s, "graphsim/status")
+        assert st["predictions_published"] == len(frames) and st["dropped_total"] == 0, st
+    finally:
+        listener.close()
+        server.stop()
+    assert entered == [fr.timestamp_ns for fr in frames]
+    assert sum(len(a.pedestrians) for a in listener.answers) > 0
+
+
 def _tf_of(frame, child: str = "base_link", parent: str = "map") -> dict:
     """A TFMessage holding a sensor transform, then the frame's ego pose as parent -> child."""
     e, t = frame.ego, frame.timestamp_ns
