@@ -14,10 +14,10 @@ from graphsim.runtime.io.mcap_log import TOPIC_MAP, TOPIC_TRACKS
 from graphsim.runtime.ros2.convert import EgoOptions
 from graphsim.runtime.ros2.lanelet2 import MapOptions, Projection
 from graphsim.runtime.ros2.options import (
-    TOPIC_AUTOWARE_KINEMATIC_STATE,
     TOPIC_AUTOWARE_TRACKS,
     TOPIC_GRAPHSIM_V1_CROSSING,
     Ros2Options,
+    add_bag_ego_arguments,
     parse_origin,
 )
 
@@ -59,12 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="node coordinates: local_x/local_y tags, or lat/lon on the tangent plane at --map-origin (default auto)",
     )
     ros2.add_argument("--map-origin", metavar="LAT,LON[,ALT]", help="origin of lat/lon maps, degrees (and m)")
-    ros2.add_argument(
-        "--ego-topic",
-        default=TOPIC_AUTOWARE_KINEMATIC_STATE,
-        help=f"nav_msgs/Odometry or tf2_msgs/TFMessage topic of the ego (default {TOPIC_AUTOWARE_KINEMATIC_STATE})",
-    )
-    ros2.add_argument("--ego-frame", default="base_link", help="the ego's TF frame when --ego-topic is TF")
+    add_bag_ego_arguments(ros2)
     ros2.add_argument("--ego-length", type=float, default=4.5, metavar="M", help="ego box length, m (default 4.5)")
     ros2.add_argument("--ego-width", type=float, default=1.8, metavar="M", help="ego box width, m (default 1.8)")
     ros2.add_argument(

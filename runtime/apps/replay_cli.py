@@ -13,6 +13,7 @@ from graphsim.runtime.common.configio import from_dict, to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.io.mcap_log import TOPIC_MAP, TOPIC_TRACKS
 from graphsim.runtime.io.zenoh_keys import ZenohSettings
+from graphsim.runtime.ros2.options import add_rmw_zenoh_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,13 +27,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--wait-subscriber-s", type=float, default=10.0, metavar="S", help="wait this long for a subscriber"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument(
+    add_zenoh_arguments(parser)
+    ros2 = parser.add_argument_group("ROS 2 bags over rmw_zenoh (docs/ros2.md)")
+    ros2.add_argument(
         "--ros2",
         action="store_true",
-        help="LOG is a ROS 2 bag: publish its Autoware tracks and Odometry on their rmw_zenoh keys (docs/ros2.md)",
+        help="LOG is a ROS 2 bag: publish its Autoware tracks and ego (Odometry or /tf) on their rmw_zenoh keys",
     )
-    parser.add_argument("--domain-id", type=int, default=0, metavar="N", help="ROS_DOMAIN_ID of --ros2 (default 0)")
-    add_zenoh_arguments(parser)
+    add_rmw_zenoh_arguments(ros2)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -69,11 +71,11 @@ def _run_ros2(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from graphsim.runtime.apps.replay import count_messages
-    from graphsim.runtime.ros2.options import TOPIC_AUTOWARE_TRACKS
+    from graphsim.runtime.ros2.options import TOPIC_AUTOWARE_TRACKS, rmw_zenoh_fields
     from graphsim.runtime.ros2.rmw_zenoh import Ros2StreamOptions, replay_ros2
 
     tracks_topic = TOPIC_AUTOWARE_TRACKS if args.tracks_topic == TOPIC_TRACKS else args.tracks_topic
-    options = Ros2StreamOptions(domain_id=args.domain_id, tracks_topic=tracks_topic)
+    options = Ros2StreamOptions(tracks_topic=tracks_topic, **rmw_zenoh_fields(args))
     settings = from_dict(ZenohSettings, zenoh_overrides(args, to_dict(ZenohSettings())))
     total = count_messages(args.log, tracks_topic)
     with tqdm(total=total, unit="frame", desc=f"replay domain {args.domain_id}", disable=args.no_progress) as bar:

@@ -19,6 +19,7 @@ from typing import Any
 
 from graphsim.runtime.apps.zenoh_args import add_zenoh_arguments, zenoh_overrides
 from graphsim.runtime.common.configio import from_dict, load_config, to_dict
+from graphsim.runtime.ros2.options import add_rmw_zenoh_arguments
 
 # flag dest -> StreamConfig field (top level)
 _CONFIG_FLAGS = {
@@ -77,21 +78,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="subscribe Autoware TrackedObjects + Odometry (or /tf) on rmw_zenoh keys, publish "
         "graphsim_msgs/CrossingPredictions (--map is then a Lanelet2 .osm)",
     )
-    ros2.add_argument("--domain-id", type=int, default=0, metavar="N", help="ROS_DOMAIN_ID (default 0)")
     ros2.add_argument("--ros2-tracks-topic", default=None, metavar="TOPIC", help="Autoware tracks topic")
-    ros2.add_argument(
-        "--ego-source",
-        choices=("odometry", "tf"),
-        default="odometry",
-        help="the ego pose from nav_msgs/Odometry (default) or from the map -> --ego-frame transforms on /tf",
-    )
-    ros2.add_argument(
-        "--ego-topic",
-        default=None,
-        metavar="TOPIC",
-        help="the ego's Odometry topic (default /localization/kinematic_state) or TFMessage topic (default /tf)",
-    )
-    ros2.add_argument("--ego-frame", default="base_link", help="the ego's TF frame with --ego-source tf")
+    add_rmw_zenoh_arguments(ros2)
     ros2.add_argument("--map-origin", metavar="LAT,LON[,ALT]", help="origin of a lat/lon Lanelet2 map")
     ros2.add_argument(
         "--exact-type-hash", action="store_true", help="subscribe only to the shipped definitions' RIHS01 hashes"

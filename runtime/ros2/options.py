@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
 import enum
 from dataclasses import dataclass, field
+from typing import Any
 
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.ros2.convert import EgoOptions
@@ -80,3 +82,57 @@ def parse_origin(text: str | None) -> dict[str, float]:
         "origin_lon_deg": parts[1],
         "origin_alt_m": parts[2] if len(parts) == 3 else 0.0,
     }
+
+
+# --- command-line flags (one home: the stream, replay and annotate CLIs add them from here) ---------
+
+
+def _add_ego_frame(group: Any) -> None:
+    group.add_argument(
+        "--ego-frame",
+        default="base_link",
+        metavar="FRAME",
+        help="the ego's TF frame (child_frame_id of the <tracks frame> -> ego transforms) when the ego is TF",
+    )
+
+
+def add_rmw_zenoh_arguments(group: Any) -> None:
+    """``--domain-id``, ``--ego-source``, ``--ego-topic``, ``--ego-frame`` of a live rmw_zenoh side
+    (``graphsim-stream --ros2``, ``graphsim replay --ros2``): nothing says the ego's type but the flag."""
+    group.add_argument("--domain-id", type=int, default=0, metavar="N", help="ROS_DOMAIN_ID (default 0)")
+    group.add_argument(
+        "--ego-source",
+        choices=[s.value for s in EgoSource],
+        default=EgoSource.ODOMETRY.value,
+        help="the ego pose from nav_msgs/Odometry (default) or from the <tracks frame> -> --ego-frame transforms "
+        "of tf2_msgs/TFMessage",
+    )
+    group.add_argument(
+        "--ego-topic",
+        default=None,
+        metavar="TOPIC",
+        help=f"the ego's topic (default {TOPIC_AUTOWARE_KINEMATIC_STATE}; {TOPIC_TF} with --ego-source tf)",
+    )
+    _add_ego_frame(group)
+
+
+def rmw_zenoh_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``Ros2StreamOptions`` fields of :func:`add_rmw_zenoh_arguments`' flags."""
+    source = EgoSource(args.ego_source)
+    return {
+        "domain_id": args.domain_id,
+        "ego_source": source,
+        "ego_topic": args.ego_topic or source.default_topic,
+        "ego_frame": args.ego_frame,
+    }
+
+
+def add_bag_ego_arguments(group: Any) -> None:
+    """``--ego-topic`` and ``--ego-frame`` of ROS 2 bags (``graphsim annotate``): the ego channel's
+    type says whether it is Odometry or TF."""
+    group.add_argument(
+        "--ego-topic",
+        default=TOPIC_AUTOWARE_KINEMATIC_STATE,
+        help=f"nav_msgs/Odometry or tf2_msgs/TFMessage topic of the ego (default {TOPIC_AUTOWARE_KINEMATIC_STATE})",
+    )
+    _add_ego_frame(group)

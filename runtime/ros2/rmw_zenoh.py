@@ -325,7 +325,9 @@ class Ros2ReplaySummary:
 
     Attributes:
         frames: Tracks messages published.
-        ego_messages: Ego (Odometry) messages published.
+        ego_messages: Ego messages (Odometry, or TFMessage with ``ego_source`` TF) published.
+        ego_poses: Those that hold an ego pose: every Odometry; a TFMessage with a transform to
+            ``ego_frame`` (a replay whose ``/tf`` never has one feeds a stream nothing to answer with).
         log_span_s: Log time from the first to the last published message, s.
         wall_s: Wall time of the same, s.
         subscriber_matched: Whether a subscriber matched the tracks key before publishing.
@@ -333,6 +335,7 @@ class Ros2ReplaySummary:
 
     frames: int
     ego_messages: int
+    ego_poses: int
     log_span_s: float
     wall_s: float
     subscriber_matched: bool
@@ -358,16 +361,18 @@ def _publish_bag(
     speed: float,
     stop: threading.Event | None,
     on_frame: Callable[[int], None] | None,
-) -> tuple[int, int, float, float]:
+    is_ego_pose: Callable[[bytes], bool],
+) -> tuple[int, int, int, float, float]:
     """Publish the bag's ``wanted`` topics (topic -> type name) paced by log time / ``speed``.
 
     Returns:
-        (tracks messages, other messages, log span s, wall span s) of what was published.
+        (tracks messages, other messages, those of them ``is_ego_pose`` holds for, log span s, wall
+        span s) of what was published.
     """
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
-    frames = egos = 0
+    frames = egos = poses = 0
     first_log = last_log = None
     t_start = t_end = time.monotonic()
     index = 0
@@ -395,6 +400,7 @@ def _publish_bag(
                         on_frame(frames)
                 else:
                     egos += 1
+                    poses += is_ego_pose(message.data)
     except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
         if isinstance(exc, GraphsimInputError):
             raise
@@ -402,8 +408,23 @@ def _publish_bag(
             f"{path}: corrupt or truncated mcap after {index} messages: {type(exc).__name__}: {exc}"
         ) from exc
     if first_log is None:
-        return frames, egos, 0.0, 0.0
-    return frames, egos, (last_log - first_log) / 1e9, t_end - t_start
+        return frames, egos, poses, 0.0, 0.0
+    return frames, egos, poses, (last_log - first_log) / 1e9, t_end - t_start
+
+
+def _ego_pose_test(options: Ros2StreamOptions) -> Callable[[bytes], bool]:
+    """Whether an ego message holds an ego pose (an undecodable one does not)."""
+    if options.ego_source is EgoSource.ODOMETRY:
+        return lambda _data: True
+    child = options.ego_frame.strip("/")
+
+    def has_ego_transform(data: bytes) -> bool:
+        try:
+            return any(p.child_frame_id == child for p in cdr.decode_tf_message(data, "TFMessage"))
+        except GraphsimInputError:
+            return False
+
+    return has_ego_transform
 
 
 def replay_ros2(
@@ -415,8 +436,10 @@ def replay_ros2(
     stop: threading.Event | None = None,
     on_frame: Callable[[int], None] | None = None,
 ) -> Ros2ReplaySummary:
-    """Publish a ROS 2 bag's tracks and ego messages on their rmw_zenoh keys (raw CDR, never
-    re-encoded), in log-time order, paced by the log times divided by ``speed``.
+    """Publish a ROS 2 bag's tracks and ego messages (``options.ego_source``: Odometry, or every
+    TFMessage of ``options.ego_topic``) on their rmw_zenoh keys (raw CDR, never re-encoded), in
+    log-time order, paced by the log times divided by ``speed``. A TF replay none of whose messages
+    holds a transform to ``options.ego_frame`` is warned about (a stream would refuse every frame).
 
     Raises:
         GraphsimInputError: The bag is unreadable, or the topics carry other types.
@@ -437,10 +460,18 @@ def replay_ros2(
         }
         node = session.liveliness().declare_token(node_token(options.domain_id, zid, 0, "graphsim_replay"))
         matched = _wait_for_readers(pubs, options, wait_subscriber_s)
-        frames, egos, span_s, wall_s = _publish_bag(path, pubs, wanted, options.tracks_topic, speed, stop, on_frame)
+        frames, egos, poses, span_s, wall_s = _publish_bag(
+            path, pubs, wanted, options.tracks_topic, speed, stop, on_frame, _ego_pose_test(options)
+        )
         node.undeclare()
         for p in pubs.values():
             p.undeclare()
     finally:
         session.close()
-    return Ros2ReplaySummary(frames, egos, span_s, wall_s, matched)
+    if frames and not poses:
+        log.warning(
+            "no message on '%s' holds an ego pose (%s): a stream gets no ego for any frame",
+            options.ego_topic,
+            "Odometry" if options.ego_source is EgoSource.ODOMETRY else f"a transform to '{options.ego_frame}'",
+        )
+    return Ros2ReplaySummary(frames, egos, poses, span_s, wall_s, matched)

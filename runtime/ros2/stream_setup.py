@@ -7,7 +7,7 @@ import argparse
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2.lanelet2 import MapOptions, read_lanelet2
-from graphsim.runtime.ros2.options import TOPIC_AUTOWARE_TRACKS, EgoSource, parse_origin
+from graphsim.runtime.ros2.options import TOPIC_AUTOWARE_TRACKS, parse_origin, rmw_zenoh_fields
 from graphsim.runtime.ros2.rmw_zenoh import Ros2StreamAdapter, Ros2StreamOptions
 
 
@@ -19,13 +19,9 @@ def ros2_adapter_and_map(args: argparse.Namespace) -> tuple[Ros2StreamAdapter, p
     """
     if args.map is None:
         raise GraphsimInputError("--ros2 needs the Lanelet2 map: --map MAP.osm")
-    source = EgoSource(args.ego_source)
     options = Ros2StreamOptions(
-        domain_id=args.domain_id,
         tracks_topic=args.ros2_tracks_topic or TOPIC_AUTOWARE_TRACKS,
-        ego_topic=args.ego_topic or source.default_topic,
-        ego_source=source,
-        ego_frame=args.ego_frame,
         exact_type_hash=args.exact_type_hash,
+        **rmw_zenoh_fields(args),
     )
     return Ros2StreamAdapter(options), read_lanelet2(args.map, MapOptions(**parse_origin(args.map_origin)))

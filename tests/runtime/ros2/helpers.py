@@ -82,8 +82,10 @@ def write_bag(
     frames: Sequence[pb.TrackedObjects],
     footprint_every: int = 0,
     extra: Iterable[tuple[str, str, str, dict, int]] = (),
+    odometry: bool = True,
 ) -> Path:
-    """An Autoware bag: per frame an Odometry then the TrackedObjects, both at the frame's stamp.
+    """An Autoware bag: per frame an Odometry (unless not ``odometry``) then the TrackedObjects, both
+    at the frame's stamp.
 
     ``extra``: (topic, datatype, msgdef, message, log_time) records written first.
     """
@@ -95,7 +97,8 @@ def write_bag(
             w.write_message(topic, w.register_msgdef(datatype, msgdef), message, log_time=log_time)
         for i, fr in enumerate(frames):
             t = fr.timestamp_ns
-            w.write_message(ODOM, odom, odometry_dict(fr), log_time=t, publish_time=t, sequence=i)
+            if odometry:
+                w.write_message(ODOM, odom, odometry_dict(fr), log_time=t, publish_time=t, sequence=i)
             poly = footprint_every > 0 and i % footprint_every == 0
             w.write_message(TRACKS, tracks, tracked_objects_dict(fr, poly), log_time=t, publish_time=t + 3, sequence=i)
         w.finish()

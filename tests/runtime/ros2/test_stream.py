@@ -19,8 +19,16 @@ from graphsim.runtime.io.zenoh_keys import declare_publisher, open_session
 from graphsim.runtime.ros2 import types
 from graphsim.runtime.ros2.lanelet2 import read_lanelet2
 from graphsim.runtime.ros2.options import TOPIC_ROS2_CROSSING, EgoSource
-from graphsim.runtime.ros2.rmw_zenoh import Ros2StreamAdapter, Ros2StreamOptions, topic_key
-from tests.runtime.ros2.helpers import ODOM, TRACKS, odometry_dict, ros2_ids, same_scene, tracked_objects_dict
+from graphsim.runtime.ros2.rmw_zenoh import Ros2StreamAdapter, Ros2StreamOptions, replay_ros2, topic_key
+from tests.runtime.ros2.helpers import (
+    ODOM,
+    TRACKS,
+    odometry_dict,
+    ros2_ids,
+    same_scene,
+    tracked_objects_dict,
+    write_bag,
+)
 from tests.runtime.zenoh_helpers import free_tcp_port, loopback_settings, status, wait_until
 
 DEMO = Path(__file__).resolve().parents[3] / "runtime" / "data" / "demo.mcap"
@@ -116,8 +124,11 @@ def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predict
         connect = ["--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--no-gossip"]
         assert main(["replay", str(bag), "--ros2", "--speed", "20", "--no-progress", *connect]) == 0
         summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-        assert summary["frames"] == 40 and summary["ego_messages"] == 40 and summary["subscriber_matched"]
+        assert summary["frames"] == 40 and summary["ego_messages"] == summary["ego_poses"] == 40
+        assert summary["subscriber_matched"]
         assert wait_until(lambda: len(listener.answers) == 40)
+        # an answer is counted just after it is put: the listener may see it first
+        assert wait_until(lambda: status(listener.session, "graphsim/status")["predictions_published"] == 40)
         s = status(listener.session, "graphsim/status")
         assert s["frames_received"] == 40 and s["predictions_published"] == 40 and s["dropped_total"] == 0
         tokens = [str(r.ok.key_expr) for r in listener.session.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok]
@@ -236,8 +247,9 @@ def test_ros2_frames_enter_the_state_decoded_without_protobuf(tmp_path, predicto
             odom_pub.put(enc_o(odometry_dict(fr)))
             tracks_pub.put(enc_t(tracked_objects_dict(fr)))
         assert wait_until(lambda: len(listener.answers) == len(frames))
+        assert wait_until(lambda: status(s, "graphsim/status")["predictions_published"] == len(frames))
         st = status(s, "graphsim/status")
-        assert st["predictions_published"] == len(frames) and st["dropped_total"] == 0, st
+        assert st["dropped_total"] == 0, st
     finally:
         listener.close()
         server.stop()
@@ -304,8 +316,9 @@ def test_live_tf_ego_gives_the_predictions_annotate_gives(tmp_path, predictor):
             tracks_pub.put(enc_t(tracked_objects_dict(fr)))
         tf_pub.put(b"\x00\x01\x00\x00\x05\x00\x00\x00")  # 5 transforms promised, none there
         assert wait_until(lambda: len(listener.answers) == len(frames))
+        assert wait_until(lambda: status(s, "graphsim/status")["predictions_published"] == len(frames))
         st = status(s, "graphsim/status")
-        assert st["predictions_published"] == len(frames) and st["dropped_total"] == 1
+        assert st["dropped_total"] == 1
         assert st["dropped"] == {"malformed": 1} and "TFMessage on '/tf'" in st["last_error"]
     finally:
         listener.close()
@@ -315,6 +328,56 @@ def test_live_tf_ego_gives_the_predictions_annotate_gives(tmp_path, predictor):
     for stamp, probs in expected.items():
         assert got[stamp] == pytest.approx(probs, abs=1e-5)
     assert sum(len(p) for p in expected.values()) > 30
+
+
+def test_replayed_tf_bag_through_the_tf_ego_stream_matches_annotate(tmp_path, predictor, capsys):
+    """graphsim replay --ros2 --ego-source tf of a bag without Odometry, onto a live --ego-source tf stream."""
+    frames = ros2_ids(list(iter_tracks(DEMO))[:30])
+    log, _bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
+    expected = annotated_probabilities(log, tmp_path / "v1.mcap", predictor)
+    tf_msgdef = types.msgdef(types.TF_MESSAGE)
+    tf = [("/tf", types.TF_MESSAGE, tf_msgdef, _tf_of(fr), fr.timestamp_ns - 1) for fr in frames]
+    bag = write_bag(tmp_path / "tf_bag.mcap", frames, extra=tf, odometry=False)
+    port = free_tcp_port()
+    options = Ros2StreamOptions(ego_source=EgoSource.TF, ego_topic="/tf", ego_wait_s=EGO_WAIT_S)
+    config = StreamConfig(
+        zenoh=loopback_settings(port, listen=True),
+        answer_policy=AnswerPolicy.EVERY,
+        max_waiting_frames=64,
+        max_answer_age_ms=600_000.0,
+    )
+    server = StreamServer(config, predictor, read_lanelet2(osm), Ros2StreamAdapter(options))
+    server.start()
+    listener = RosListener(port)
+    try:
+        assert wait_until(lambda: status(listener.session, "graphsim/status") is not None)
+        connect = ["--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--no-gossip"]
+        replay = ["replay", str(bag), "--ros2", "--ego-source", "tf", "--ego-frame", "base_link", "--speed", "20"]
+        assert main([*replay, "--no-progress", *connect]) == 0
+        summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert summary["frames"] == 30 and summary["ego_messages"] == summary["ego_poses"] == 30
+        assert wait_until(lambda: len(listener.answers) == 30)
+        assert wait_until(lambda: status(listener.session, "graphsim/status")["predictions_published"] == 30)
+        st = status(listener.session, "graphsim/status")
+        assert st["predictions_published"] == 30 and st["dropped_total"] == 0
+    finally:
+        listener.close()
+        server.stop()
+    got = answered_probabilities(listener.answers)
+    assert got.keys() == expected.keys()
+    for stamp, probs in expected.items():
+        assert got[stamp] == pytest.approx(probs, abs=1e-5)
+    assert sum(len(p) for p in expected.values()) > 30
+
+
+def test_replay_of_a_tf_bag_without_the_ego_frame_counts_no_ego_pose(tmp_path, caplog):
+    frames = ros2_ids(list(iter_tracks(DEMO))[:3])
+    tf = [("/tf", types.TF_MESSAGE, types.msgdef(types.TF_MESSAGE), _tf_of(fr), fr.timestamp_ns - 1) for fr in frames]
+    bag = write_bag(tmp_path / "tf_bag.mcap", frames, extra=tf, odometry=False)
+    options = Ros2StreamOptions(ego_source=EgoSource.TF, ego_topic="/tf", ego_frame="base_footprint")
+    summary = replay_ros2(bag, loopback_settings(free_tcp_port(), listen=True), options, speed=100, wait_subscriber_s=0)
+    assert (summary.frames, summary.ego_messages, summary.ego_poses) == (3, 3, 0)
+    assert "a transform to 'base_footprint'" in caplog.text
 
 
 def test_tf_ego_without_the_ego_transform_refuses_frames(tmp_path, predictor):
