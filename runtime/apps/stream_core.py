@@ -1,6 +1,8 @@
-"""The core of ``graphsim-stream``, behind any transport: the per-vehicle records, admission,
-the worker's rounds (maps and frames in arrival order, the newest fresh frame answered) and the
-status counters. :class:`~graphsim.runtime.apps.stream.StreamServer` adds the zenoh session,
+"""The core of ``graphsim-stream``, behind any transport: admission, the worker's rounds (maps and
+frames in arrival order, the newest fresh frame answered), where a frame enters a vehicle's state
+(protobuf bytes, or an adapter's already decoded fields) and the status counters. The per-vehicle
+records are in :mod:`~graphsim.runtime.apps.stream_vehicles`, the maps' turns and queries in
+:mod:`~graphsim.runtime.apps.stream_maps`. :class:`~graphsim.runtime.apps.stream.StreamServer` adds the zenoh session,
 subscribers and queryables; its module docstring describes threading, admission and caps.
 """
 
@@ -14,9 +16,9 @@ from typing import Any
 
 import numpy as np
 import zenoh
-from google.protobuf.message import DecodeError
 
 from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
+from graphsim.runtime.apps.stream_maps import StreamMaps
 from graphsim.runtime.apps.stream_queues import MessageKind, PutResult, QueuedMessage, VehicleQueues
 from graphsim.runtime.apps.stream_status import Counters, StatusParts, process_status
 from graphsim.runtime.apps.stream_vehicles import Job, Sighting, VehicleRecord
@@ -26,7 +28,6 @@ from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.inference.state import AcceptedFrame, DropReason, FrameRejectedError, VehicleState
 from graphsim.runtime.io.zenoh_keys import (
     CROSSING,
-    MAP,
     STATUS,
     ServerTiming,
     declare_publisher,
@@ -43,7 +44,7 @@ _REMEMBERED_IDS = 4096
 _NEW_VEHICLES_PER_ROUND = 2
 
 
-class StreamCore:
+class StreamCore(StreamMaps):
     """Admission, rounds, maps and answers of the stream (see :class:`~graphsim.runtime.apps.stream.StreamServer`,
     which adds the transport and takes the same arguments)."""
 
@@ -269,11 +270,6 @@ class StreamCore:
             for v in retired:
                 v.publisher.undeclare()
 
-    def _count(self, v: VehicleRecord, reason: DropReason, error: str) -> None:
-        with self._lock:
-            for c in (self._totals, v.counters):
-                c.drop(reason, error)
-
     def _admit(self, name: str, messages: int) -> VehicleRecord:
         """The vehicle's entry, created on first use; a newcomer may take a new vehicle's place."""
         now_s = time.monotonic()
@@ -377,46 +373,6 @@ class StreamCore:
             for c in (self._totals, v.counters):
                 c.restarts += v.state.restarts - restarts_before
 
-    def _take_map(self, v: VehicleRecord, m: QueuedMessage) -> None:
-        """A map message: ignored if it is the one held or waiting, else it waits for its turn."""
-        with self._lock:
-            for c in (self._totals, v.counters):
-                c.maps_received += 1
-            if m.payload in (v.map_bytes, v.waiting_map):
-                return
-            if v.waiting_map is not None:
-                for c in (self._totals, v.counters):
-                    c.maps_superseded += 1
-            v.waiting_map = m.payload
-        self._apply_waiting_map(v, time.monotonic())
-
-    def _apply_waiting_map(self, v: VehicleRecord, now_s: float) -> None:
-        """Use the vehicle's waiting map if ``min_map_interval_s`` has passed since its last change."""
-        data = v.waiting_map
-        if data is None or now_s - v.map_changed_s < self.config.min_map_interval_s:
-            return
-        lane_map = pb.LaneMap()
-        try:
-            lane_map.ParseFromString(data)
-            v.state.set_map(lane_map)
-        except (DecodeError, GraphsimInputError) as exc:
-            v.waiting_map = None
-            self._count(v, DropReason.BAD_MAP, f"vehicle '{v.name}' map of {len(data)} bytes: {exc}")
-            return
-        with self._lock:  # status sees the map either waiting or changed, never neither
-            v.waiting_map = None
-            v.map_bytes = data
-            v.map_changed_s = now_s
-            for c in (self._totals, v.counters):
-                c.map_changes += 1
-
-    def _apply_waiting_maps(self, now_s: float) -> None:
-        """Maps held back by the interval are used once it has passed, even if no frame follows."""
-        with self._lock:
-            waiting = [v for v in self._vehicles.values() if v.waiting_map is not None]
-        for v in waiting:
-            self._apply_waiting_map(v, now_s)
-
     def _answer(self, jobs: list[Job], dequeued: tuple[int, int] | None) -> None:
         """Preprocess every job, run inference (one call for all with ``batch_inference``), publish."""
         ready = []
@@ -482,22 +438,6 @@ class StreamCore:
                 c.restarts += v.state.restarts - job.restarts_before
                 if not v.state.has_map:
                     c.frames_without_map += 1
-
-    def _ask_for_map(self, v: VehicleRecord) -> None:
-        """Query ``<prefix>/<vehicle>/map`` (non-blocking); a reply arrives like a map sample."""
-        now_s = time.monotonic()
-        if now_s - v.map_query_s < self.config.map_query_interval_s:
-            return
-        v.map_query_s = now_s
-        self._request_map(v.name)
-
-    def _request_map(self, vehicle: str) -> None:
-        """Send the map query of ``vehicle`` (the transport's; a worker process asks its parent)."""
-        self._session.get(
-            vehicle_key(self.config.prefix, vehicle, MAP),
-            lambda reply: None if reply.ok is None else self._on_sample(reply.ok, MAP),
-            timeout=self.config.map_query_interval_s,
-        )
 
     def _evict_idle(self, now_s: float) -> None:
         with self._lock:

@@ -23,6 +23,7 @@ from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.io.mcap_log import file_descriptor_set, partial_path
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import cdr, convert, types
+from graphsim.runtime.ros2.cdr_rows import arrays_of_rows
 from graphsim.runtime.ros2.ego import EgoBuffer
 from graphsim.runtime.ros2.lanelet2 import read_lanelet2
 from graphsim.runtime.ros2.options import Ros2Options
@@ -188,7 +189,7 @@ class Ros2TracksCodec:
             tracked = cdr.decode_tracked_arrays(data, what)
         else:
             try:
-                tracked = cdr.arrays_of_rows(*convert.rows_of_message(ch.decoder.generic(data, what)))
+                tracked = arrays_of_rows(*convert.rows_of_message(ch.decoder.generic(data, what)))
             except AttributeError as exc:
                 raise GraphsimInputError(f"{what}: the bag's {types.TRACKED_OBJECTS} lacks a field: {exc}") from exc
         self.frame_id = tracked.frame_id or self.frame_id

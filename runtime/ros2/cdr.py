@@ -7,8 +7,8 @@ These decoders walk the fixed layout of the messages and keep only what the pred
 layout is that of the shipped ``.msg`` definitions (``msg/``); a bag whose embedded schema differs
 from them is decoded by the typestore instead (:mod:`graphsim.runtime.ros2.bag`).
 
-``TrackedObjects`` has two decoders of the same bytes: :func:`decode_tracked_objects`, the readable
-reference (one ``struct`` walk per object, a :class:`TrackedRow` each), and
+``TrackedObjects`` has two decoders of the same bytes: the readable reference
+(:func:`graphsim.runtime.ros2.cdr_rows.decode_tracked_objects`, one ``struct`` walk per object) and
 :func:`decode_tracked_arrays`, what the stream and annotate run: it finds where each object is (one
 stride for all objects when they share their classification and footprint counts, checked for every
 object at once; else a walk over the counts only) and reads each field of all objects through one
@@ -33,31 +33,7 @@ from graphsim.runtime.common.errors import GraphsimInputError
 _KIND_LITTLE = {b"\x00\x01": True, b"\x00\x00": False, b"\x00\x03": True, b"\x00\x02": False}
 
 # per tracked object, after the 16 uuid bytes
-_COV_BYTES = 36 * 8
-
-
-class TrackedRow(NamedTuple):
-    """What graphsim reads of one ``TrackedObject``.
-
-    Attributes:
-        uuid: The 16 bytes of ``object_id.uuid``.
-        label: ``classification[k].label`` of the most probable class (``0`` UNKNOWN if none).
-        position_m: ``kinematics.pose_with_covariance.pose.position`` (x, y, z), map frame.
-        orientation: The pose's quaternion (x, y, z, w).
-        twist_linear_mps: ``kinematics.twist_with_covariance.twist.linear`` (x, y, z), object frame.
-        shape_type: ``shape.type`` (0 box, 1 cylinder, 2 polygon).
-        footprint_m: ``shape.footprint.points`` as ((x, y), ...), object frame.
-        dimensions_m: ``shape.dimensions`` (x, y, z).
-    """
-
-    uuid: bytes
-    label: int
-    position_m: tuple[float, float, float]
-    orientation: tuple[float, float, float, float]
-    twist_linear_mps: tuple[float, float, float]
-    shape_type: int
-    footprint_m: tuple[tuple[float, float], ...]
-    dimensions_m: tuple[float, float, float]
+COV_BYTES = 36 * 8
 
 
 @dataclass(frozen=True)
@@ -81,7 +57,7 @@ class PoseStamp:
     twist_linear_mps: tuple[float, float, float]
 
 
-def _header(data: bytes, what: str) -> tuple[str, int]:
+def encapsulation(data: bytes, what: str) -> tuple[str, int]:
     if len(data) < 4:
         raise GraphsimInputError(f"{what}: {len(data)} bytes, shorter than the 4-byte CDR encapsulation header")
     little = _KIND_LITTLE.get(bytes(data[:2]))
@@ -90,13 +66,13 @@ def _header(data: bytes, what: str) -> tuple[str, int]:
     return ("<" if little else ">"), 4
 
 
-def _align(offset: int, size: int) -> int:
+def align(offset: int, size: int) -> int:
     """``offset`` (absolute, header included) rounded up to ``size`` counted from the body start."""
     return offset + (-(offset - 4) % size)
 
 
-def _string(data: bytes, e: str, o: int, what: str) -> tuple[str, int]:
-    o = _align(o, 4)
+def read_string(data: bytes, e: str, o: int, what: str) -> tuple[str, int]:
+    o = align(o, 4)
     (n,) = struct.unpack_from(e + "I", data, o)
     o += 4
     if n == 0 or o + n > len(data):
@@ -104,92 +80,15 @@ def _string(data: bytes, e: str, o: int, what: str) -> tuple[str, int]:
     return bytes(data[o : o + n - 1]).decode("utf-8", errors="replace"), o + n
 
 
-def _stamp_ns(sec: int, nanosec: int) -> int:
+def stamp_of(sec: int, nanosec: int) -> int:
     return sec * 1_000_000_000 + nanosec
 
 
 # From the pose (8-aligned) to the shape's footprint count: pose 7d, covariance, orientation_availability,
 # pad to 8, twist linear 3d, twist angular, covariance, acceleration and covariance, is_stationary,
 # shape.type, pad to 4, footprint count. 1 032 bytes; with no footprint points the dimensions follow at once.
-_KINEMATICS = "7d288x1x7x3d24x288x336x1xB2xI"
-_KINEMATICS_BYTES = 1032
-
-
-def decode_tracked_objects(data: bytes, what: str = "TrackedObjects") -> tuple[int, str, list[TrackedRow]]:
-    """Decode a CDR ``autoware_perception_msgs/msg/TrackedObjects``.
-
-    Args:
-        data: The payload with its encapsulation header.
-        what: Names the message in errors (topic, record).
-
-    Returns:
-        ``(header.stamp in ns, header.frame_id, rows)``.
-
-    Raises:
-        GraphsimInputError: Truncated or inconsistent bytes, naming the object and byte offset.
-    """
-    e, o = _header(data, what)
-    size = len(data)
-    index = -1
-    try:
-        sec, nanosec = struct.unpack_from(e + "iI", data, o)
-        frame_id, o = _string(data, e, o + 8, what)
-        o = _align(o, 4)
-        (count,) = struct.unpack_from(e + "I", data, o)
-        o += 4
-        if count * 16 > size - o:
-            raise GraphsimInputError(f"{what}: {count} objects cannot fit in the remaining {size - o} bytes")
-        head = struct.Struct(e + "16s4xI")  # uuid, existence_probability, classification count
-        cls = struct.Struct(e + "B3xf")
-        kin = struct.Struct(e + _KINEMATICS)
-        kin_dims = struct.Struct(e + _KINEMATICS + "3d")
-        vec3 = struct.Struct(e + "3d")
-        pt = struct.Struct(e + "3f")
-        rows = []
-        append = rows.append
-        for index in range(count):
-            # an object starts 4-aligned (after the count, or the previous one's float64 dimensions),
-            # so the float32 after its 16 uuid bytes needs no padding
-            uuid, n_cls = head.unpack_from(data, o)
-            o += 24
-            if n_cls == 1:
-                label = data[o]
-                o += 8
-            else:
-                if n_cls * 8 > size - o:
-                    raise GraphsimInputError(f"{what}: object {index}: {n_cls} classifications overrun the payload")
-                label, best = 0, -1.0
-                for _ in range(n_cls):
-                    lab, prob = cls.unpack_from(data, o)
-                    o += 8
-                    if prob > best:
-                        label, best = lab, prob
-            o = _align(o, 8)
-            if size - o >= _KINEMATICS_BYTES + 24:
-                px, py, pz, qx, qy, qz, qw, tx, ty, tz, shape_type, n_pts, dx, dy, dz = kin_dims.unpack_from(data, o)
-            else:
-                px, py, pz, qx, qy, qz, qw, tx, ty, tz, shape_type, n_pts = kin.unpack_from(data, o)
-                dx = dy = dz = 0.0
-            o += _KINEMATICS_BYTES
-            footprint: tuple[tuple[float, float], ...] = ()
-            if n_pts:
-                if n_pts * 12 > size - o:
-                    raise GraphsimInputError(f"{what}: object {index}: {n_pts} footprint points overrun the payload")
-                footprint = tuple(pt.unpack_from(data, o + 12 * k)[:2] for k in range(n_pts))
-                o = _align(o + 12 * n_pts, 8)
-                dx, dy, dz = vec3.unpack_from(data, o)
-            elif size - o < 24:
-                raise struct.error("dimensions past the end")
-            o += 24
-            append(
-                TrackedRow(
-                    uuid, label, (px, py, pz), (qx, qy, qz, qw), (tx, ty, tz), shape_type, footprint, (dx, dy, dz)
-                )
-            )
-    except (struct.error, IndexError) as exc:
-        where = "header" if index < 0 else f"object {index}"
-        raise GraphsimInputError(f"{what}: truncated CDR in {where} at byte {o} of {size}") from exc
-    return _stamp_ns(sec, nanosec), frame_id, rows
+KINEMATICS_LAYOUT = "7d288x1x7x3d24x288x336x1xB2xI"
+KINEMATICS_BYTES = 1032
 
 
 @dataclass(frozen=True, eq=False)
@@ -200,7 +99,7 @@ class TrackedArrays:
         stamp_ns: ``header.stamp``, ns.
         frame_id: ``header.frame_id``.
         uuid: (N, 16) uint8 ``object_id.uuid``.
-        label: (N,) uint8 label of the most probable classification (as :class:`TrackedRow`).
+        label: (N,) uint8 label of the most probable classification (``0`` UNKNOWN if none).
         position_m: (N, 3) float64 pose position, map frame.
         orientation: (N, 4) float64 pose quaternion (x, y, z, w).
         twist_linear_mps: (N, 3) float64 linear twist, object frame.
@@ -243,37 +142,8 @@ class TrackedArrays:
         return len(self.uuid)
 
 
-def arrays_of_rows(stamp_ns: int, frame_id: str, rows: list[TrackedRow]) -> TrackedArrays:
-    """:class:`TrackedArrays` of reference rows (the generic decoder's, or :func:`decode_tracked_objects`')."""
-    n = len(rows)
-
-    def column(values: list, dtype: type, width: int | None = None) -> np.ndarray:
-        shape = (n,) if width is None else (n, width)
-        return np.array(values, dtype=dtype).reshape(shape)
-
-    extents = np.zeros((n, 2), dtype=np.float64)
-    for k, r in enumerate(rows):
-        if r.footprint_m:
-            xy = np.array(r.footprint_m, dtype=np.float64)
-            with np.errstate(invalid="ignore"):  # inf - inf: NaN, refused downstream as non-finite
-                extents[k] = xy.max(axis=0) - xy.min(axis=0)
-    return TrackedArrays(
-        stamp_ns=stamp_ns,
-        frame_id=frame_id,
-        uuid=np.frombuffer(b"".join(r.uuid for r in rows), dtype=np.uint8).reshape(n, 16).copy(),
-        label=column([r.label for r in rows], np.uint8),
-        position_m=column([r.position_m for r in rows], np.float64, 3),
-        orientation=column([r.orientation for r in rows], np.float64, 4),
-        twist_linear_mps=column([r.twist_linear_mps for r in rows], np.float64, 3),
-        shape_type=column([r.shape_type for r in rows], np.uint8),
-        footprint_points=column([len(r.footprint_m) for r in rows], np.int64),
-        footprint_extent_m=extents,
-        dimensions_m=column([r.dimensions_m for r in rows], np.float64, 3),
-    )
-
-
 # Offsets inside one object, from its (8-aligned) kinematics, of what is read.
-_TWIST_AT = 56 + _COV_BYTES + 8  # after pose, covariance, orientation_availability + padding
+_TWIST_AT = 56 + COV_BYTES + 8  # after pose, covariance, orientation_availability + padding
 _SHAPE_TYPE_AT = 1025
 _POINTS_AT = 1028
 
@@ -298,7 +168,7 @@ def _run_dtype(e: str, run: _Run) -> np.dtype:
 def _record_dtype(e: str, c: int, m: int, pad: int) -> np.dtype:
     """:func:`_run_dtype` by byte order, counts and padding (building a dtype costs more than reading)."""
     kin = 24 + 8 * c + pad
-    dims = kin + _KINEMATICS_BYTES + 12 * m + (-12 * m) % 8  # the kinematics are 8-aligned, so 8 from there
+    dims = kin + KINEMATICS_BYTES + 12 * m + (-12 * m) % 8  # the kinematics are 8-aligned, so 8 from there
     fields = {
         "uuid": (("u1", 16), 0),
         "n_cls": (e + "u4", 20),
@@ -307,7 +177,7 @@ def _record_dtype(e: str, c: int, m: int, pad: int) -> np.dtype:
         "twist": ((e + "f8", 3), kin + _TWIST_AT),
         "shape_type": ("u1", kin + _SHAPE_TYPE_AT),
         "n_pts": (e + "u4", kin + _POINTS_AT),
-        "points": ((e + "f4", (m, 3)), kin + _KINEMATICS_BYTES),
+        "points": ((e + "f4", (m, 3)), kin + KINEMATICS_BYTES),
         "dims": ((e + "f8", 3), dims),
     }
     return np.dtype(
@@ -322,7 +192,7 @@ def _record_dtype(e: str, c: int, m: int, pad: int) -> np.dtype:
 
 def _pad_after_classifications(start: int, classifications: int) -> int:
     end = start + 24 + 8 * classifications
-    return _align(end, 8) - end
+    return align(end, 8) - end
 
 
 def _walk(data: bytes, e: str, o: int, first: int, count: int, what: str) -> tuple[list[_Run], int]:
@@ -345,11 +215,11 @@ def _walk(data: bytes, e: str, o: int, first: int, count: int, what: str) -> tup
             pad = _pad_after_classifications(o, n_cls)
             o += 24 + 8 * n_cls + pad
             (n_pts,) = u32(data, o + _POINTS_AT)
-            o += _KINEMATICS_BYTES
+            o += KINEMATICS_BYTES
             if n_pts:
                 if n_pts * 12 > size - o:
                     raise GraphsimInputError(f"{what}: object {index}: {n_pts} footprint points overrun the payload")
-                o = _align(o + 12 * n_pts, 8)
+                o = align(o + 12 * n_pts, 8)
             o += 24
             if o > size:
                 raise struct.error("dimensions past the end")
@@ -411,7 +281,7 @@ def _records(data: bytes, e: str, o: int, count: int, what: str) -> list[np.ndar
 def _best_labels(cls: np.ndarray) -> np.ndarray:
     """(n,) label of each row's most probable classification from (n, C) classification records:
     the first strictly greatest probability above -1 (NaN never wins), 0 when none is; with C == 1
-    the one label (as :func:`decode_tracked_objects` reads them)."""
+    the one label (as the reference decoder reads them)."""
     n, c = cls.shape
     if c == 0:
         return np.zeros(n, dtype=np.uint8)
@@ -436,17 +306,17 @@ def _extents(points: np.ndarray) -> np.ndarray:
 
 def decode_tracked_arrays(data: bytes, what: str = "TrackedObjects") -> TrackedArrays:
     """Decode a CDR ``autoware_perception_msgs/msg/TrackedObjects`` into arrays (vectorised; the
-    same values as :func:`arrays_of_rows` of :func:`decode_tracked_objects`).
+    same values as :mod:`~graphsim.runtime.ros2.cdr_rows`' reference decoder).
 
     Raises:
         GraphsimInputError: Truncated or inconsistent bytes, naming the object and byte offset.
     """
-    e, o = _header(data, what)
+    e, o = encapsulation(data, what)
     size = len(data)
     try:
         sec, nanosec = struct.unpack_from(e + "iI", data, o)
-        frame_id, o = _string(data, e, o + 8, what)
-        o = _align(o, 4)
+        frame_id, o = read_string(data, e, o + 8, what)
+        o = align(o, 4)
         (count,) = struct.unpack_from(e + "I", data, o)
     except struct.error as exc:
         raise GraphsimInputError(f"{what}: truncated CDR in header at byte {o} of {size}") from exc
@@ -479,7 +349,7 @@ def decode_tracked_arrays(data: bytes, what: str = "TrackedObjects") -> TrackedA
 
     uuid, label, pose, twist, shape_type, points, extent, dims = (joined(k) for k in range(len(kinds)))
     return TrackedArrays(
-        stamp_ns=_stamp_ns(sec, nanosec),
+        stamp_ns=stamp_of(sec, nanosec),
         frame_id=frame_id,
         uuid=uuid,
         label=label,
@@ -499,21 +369,21 @@ def decode_odometry(data: bytes, what: str = "Odometry") -> PoseStamp:
     Raises:
         GraphsimInputError: Truncated or inconsistent bytes.
     """
-    e, o = _header(data, what)
+    e, o = encapsulation(data, what)
     try:
         sec, nanosec = struct.unpack_from(e + "iI", data, o)
-        frame_id, o = _string(data, e, o + 8, what)
-        child, o = _string(data, e, o, what)
-        o = _align(o, 8)
+        frame_id, o = read_string(data, e, o + 8, what)
+        child, o = read_string(data, e, o, what)
+        o = align(o, 8)
         px, py, pz, qx, qy, qz, qw = struct.unpack_from(e + "7d", data, o)
-        o += 56 + _COV_BYTES
+        o += 56 + COV_BYTES
         tx, ty, tz = struct.unpack_from(e + "3d", data, o)
-        o += 48 + _COV_BYTES
+        o += 48 + COV_BYTES
         if o > len(data):
             raise struct.error("past the end")
     except struct.error as exc:
         raise GraphsimInputError(f"{what}: truncated CDR at byte {o} of {len(data)}") from exc
-    return PoseStamp(_stamp_ns(sec, nanosec), frame_id, child, (px, py, pz), (qx, qy, qz, qw), (tx, ty, tz))
+    return PoseStamp(stamp_of(sec, nanosec), frame_id, child, (px, py, pz), (qx, qy, qz, qw), (tx, ty, tz))
 
 
 def decode_tf_message(data: bytes, what: str = "TFMessage") -> list[PoseStamp]:
@@ -523,7 +393,7 @@ def decode_tf_message(data: bytes, what: str = "TFMessage") -> list[PoseStamp]:
     Raises:
         GraphsimInputError: Truncated or inconsistent bytes, naming the transform.
     """
-    e, o = _header(data, what)
+    e, o = encapsulation(data, what)
     size = len(data)
     out: list[PoseStamp] = []
     try:
@@ -533,16 +403,16 @@ def decode_tf_message(data: bytes, what: str = "TFMessage") -> list[PoseStamp]:
             raise GraphsimInputError(f"{what}: {count} transforms cannot fit in the remaining {size - o} bytes")
         seven = struct.Struct(e + "7d")
         for _ in range(count):
-            o = _align(o, 4)
+            o = align(o, 4)
             sec, nanosec = struct.unpack_from(e + "iI", data, o)
-            parent, o = _string(data, e, o + 8, what)
-            child, o = _string(data, e, o, what)
-            o = _align(o, 8)
+            parent, o = read_string(data, e, o + 8, what)
+            child, o = read_string(data, e, o, what)
+            o = align(o, 8)
             tx, ty, tz, qx, qy, qz, qw = seven.unpack_from(data, o)
             o += 56
             out.append(
                 PoseStamp(
-                    _stamp_ns(sec, nanosec),
+                    stamp_of(sec, nanosec),
                     parent.lstrip("/"),
                     child.lstrip("/"),
                     (tx, ty, tz),

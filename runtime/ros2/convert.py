@@ -31,7 +31,8 @@ from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.tracks import FrameFields
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import types
-from graphsim.runtime.ros2.cdr import PoseStamp, TrackedArrays, TrackedRow
+from graphsim.runtime.ros2.cdr import PoseStamp, TrackedArrays
+from graphsim.runtime.ros2.cdr_rows import TrackedRow
 
 # autoware_perception_msgs/msg/ObjectClassification labels
 UNKNOWN, CAR, TRUCK, BUS, TRAILER, MOTORCYCLE, BICYCLE, PEDESTRIAN = range(8)
@@ -262,7 +263,7 @@ def to_proto(tracked: TrackedArrays, ego: PoseStamp | None, options: EgoOptions,
 
 
 def rows_of_message(message: Any) -> tuple[int, str, list[TrackedRow]]:
-    """:func:`~graphsim.runtime.ros2.cdr.decode_tracked_objects`'s result from a typestore message
+    """:func:`~graphsim.runtime.ros2.cdr_rows.decode_tracked_objects`'s result from a typestore message
     (the generic path, for bags whose embedded definition differs from the shipped one)."""
     rows = []
     for obj in message.objects:

@@ -1,11 +1,12 @@
 """ROS 2 input costs: CDR decode against protobuf decode, and the rmw_zenoh stream against the protobuf one.
 
 ``decode``: per (P, N) scene frame, side by side in one loop (same process, same frames,
-interleaved so machine load hits all alike): protobuf ``ParseFromString`` of the graphsim.v1
-frame; the CDR path the ROS 2 input runs (Autoware ``TrackedObjects`` + ``Odometry`` CDR → the same
-graphsim.v1 frame, parsed), vectorised and with the reference decoder; and a whole frame
-(``VehicleState.update_bytes``: decode, preprocess, inference, encode). The goal is CDR decode ≤ 20 %
-of the frame.
+interleaved so machine load hits all alike), each to the validated graphsim frame the predictor's
+state commits: from the graphsim.v1 protobuf bytes (parse + checks); from Autoware ``TrackedObjects``
++ ``Odometry`` CDR as the ROS 2 input runs it (vectorised decode straight to the frame's fields), as it
+ran before (through graphsim.v1 protobuf bytes, parsed) and with the reference decoder; and a whole
+frame (``VehicleState.update_bytes``: decode, preprocess, inference, encode). The goal is CDR decode
+≤ 20 % of the frame.
 
 ``stream``: ``graphsim-stream`` subprocesses on loopback, first the protobuf stream
 (:func:`graphsim.tools.bench.zenoh_bench.bench_zenoh_latency`), then ``graphsim-stream --ros2`` fed
@@ -44,8 +45,10 @@ from graphsim.runtime.io.zenoh_keys import (
     query_status,
     wait_for_subscriber,
 )
+from graphsim.runtime.preprocessing.tracks import frame_from_proto, validated_frame
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import cdr, convert, types
+from graphsim.runtime.ros2.cdr_rows import arrays_of_rows, decode_tracked_objects
 from graphsim.runtime.ros2.lanelet2 import read_lanelet2, write_lanelet2
 from graphsim.runtime.ros2.options import TOPIC_AUTOWARE_KINEMATIC_STATE, TOPIC_AUTOWARE_TRACKS, TOPIC_ROS2_CROSSING
 from graphsim.runtime.ros2.rmw_zenoh import topic_key
@@ -72,44 +75,52 @@ def _cdr_frames(frames: Sequence[pb.TrackedObjects]) -> list[tuple[bytes, bytes]
 def bench_decode(
     pedestrians: int = 20, objects: int = 100, frames: int = 300, model: str | None = None
 ) -> dict[str, Any]:
-    """Decode times of the same frames as protobuf and as CDR (the vectorised path the stream and
-    annotate run, and the readable reference), and whole-frame times, ms."""
+    """Per frame, ms: the graphsim frame (validated, what the predictor's state commits) from protobuf
+    bytes, and from the CDR ``Odometry`` + ``TrackedObjects`` the ROS 2 input receives (the
+    stream's direct path, the previous path through graphsim.v1 protobuf bytes, and the reference
+    decoder); and the whole frame (``VehicleState.update_bytes``)."""
     scene = list(synthetic_scene(pedestrians, objects, frames, seed=0))
     pb_bytes = [f.SerializeToString() for f in scene]
     ros = _cdr_frames(scene)
     ego = convert.EgoOptions(track_id=scene[0].ego.track_id, length_m=scene[0].ego.length, width_m=scene[0].ego.width)
     state = VehicleState(Predictor(model), grid_lane_map())
-    pb_ms, cdr_ms, ref_ms, frame_ms = [], [], [], []
+    times: dict[str, list[float]] = {k: [] for k in ("protobuf", "cdr", "cdr_via_protobuf", "cdr_reference", "frame")}
     for k in range(frames):
         odom, tracks = ros[k]
         t0 = time.perf_counter()
-        pb.TrackedObjects().ParseFromString(pb_bytes[k])
+        msg = pb.TrackedObjects()
+        msg.ParseFromString(pb_bytes[k])
+        frame_from_proto(msg)
         t1 = time.perf_counter()
-        pose = cdr.decode_odometry(odom)
-        pb.TrackedObjects().ParseFromString(convert.tracks_pb_bytes(cdr.decode_tracked_arrays(tracks), pose, ego, "b"))
+        validated_frame(convert.tracks_fields(cdr.decode_tracked_arrays(tracks), cdr.decode_odometry(odom), ego, "b"))
         t2 = time.perf_counter()
-        pose = cdr.decode_odometry(odom)
-        reference = cdr.arrays_of_rows(*cdr.decode_tracked_objects(tracks))
-        pb.TrackedObjects().ParseFromString(convert.tracks_pb_bytes(reference, pose, ego, "b"))
+        msg = pb.TrackedObjects()
+        msg.ParseFromString(
+            convert.tracks_pb_bytes(cdr.decode_tracked_arrays(tracks), cdr.decode_odometry(odom), ego, "b")
+        )
+        frame_from_proto(msg)
         t3 = time.perf_counter()
-        state.update_bytes(pb_bytes[k])
+        reference = arrays_of_rows(*decode_tracked_objects(tracks))
+        validated_frame(convert.tracks_fields(reference, cdr.decode_odometry(odom), ego, "b"))
         t4 = time.perf_counter()
-        pb_ms.append((t1 - t0) * 1e3)
-        cdr_ms.append((t2 - t1) * 1e3)
-        ref_ms.append((t3 - t2) * 1e3)
-        frame_ms.append((t4 - t3) * 1e3)
+        state.update_bytes(pb_bytes[k])
+        t5 = time.perf_counter()
+        for key, (a, b) in zip(times, ((t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5)), strict=True):
+            times[key].append((b - a) * 1e3)
     warm = slice(10, None)  # the first frames have no full window (no inference) and cold caches
-    frame = _pct(frame_ms[warm])
-    cdr_pct = _pct(cdr_ms[warm])
+    frame = _pct(times["frame"][warm])
+    cdr_pct = _pct(times["cdr"][warm])
     return {
         "cpu": machine_info()["cpu_model"],
         "machine": machine_info(),
+        "load_average": os.getloadavg(),
         "pedestrians": pedestrians,
         "objects": objects,
         "frames": frames,
-        "protobuf_decode_ms": _pct(pb_ms[warm]),
+        "protobuf_decode_ms": _pct(times["protobuf"][warm]),
         "cdr_decode_ms": cdr_pct,
-        "cdr_reference_decode_ms": _pct(ref_ms[warm]),
+        "cdr_via_protobuf_decode_ms": _pct(times["cdr_via_protobuf"][warm]),
+        "cdr_reference_decode_ms": _pct(times["cdr_reference"][warm]),
         "frame_ms": frame,
         "cdr_decode_share_of_frame": cdr_pct["median"] / frame["median"],
         "payload_bytes": {"protobuf": len(pb_bytes[-1]), "cdr": len(ros[-1][1]) + len(ros[-1][0])},
@@ -254,19 +265,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         "pedestrians": args.pedestrians,
         "objects": args.objects,
     }
+    load_before = os.getloadavg()
     protobuf = bench_zenoh_latency(args.model, **common)
     ros2 = bench_ros2_stream(model=args.model, **common)
     out = {
         "cpu": machine_info()["cpu_model"],
         "machine": machine_info(),
+        "load_average": {"before": load_before, "after": os.getloadavg()},
         **common,
         "protobuf": {k: protobuf[k] for k in ("frames_sent", "frames_answered", "latency_ms", "server_dropped")},
         "ros2": ros2,
+        "frames_lost": {
+            "protobuf": protobuf["frames_sent"] - protobuf["frames_answered"],
+            "ros2": ros2["frames_sent"] - ros2["frames_answered"],
+        },
         "p99_difference_ms": ros2["latency_ms"].get("p99", float("nan")) - protobuf["latency_ms"]["p99"],
     }
     print(json.dumps(out, indent=2))
-    lost = out["ros2"]["frames_sent"] - out["ros2"]["frames_answered"]
-    return 0 if lost == 0 and ros2["stream_exit_code"] == 0 else 1
+    return 0 if out["frames_lost"]["ros2"] == 0 and ros2["stream_exit_code"] == 0 else 1
 
 
 if __name__ == "__main__":

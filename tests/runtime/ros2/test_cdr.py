@@ -16,7 +16,7 @@ from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.io.mcap_log import iter_tracks
 from graphsim.runtime.preprocessing.tracks import fields_of_proto, validated_frame
 from graphsim.runtime.proto import pb
-from graphsim.runtime.ros2 import cdr, convert, types
+from graphsim.runtime.ros2 import cdr, cdr_rows, convert, types
 from graphsim.runtime.ros2.rmw_zenoh import endpoint_token, node_token, rmw_attachment, topic_key
 from tests.runtime.ros2.helpers import odometry_dict, tracked_objects_dict
 from tests.runtime.ros2.test_annotate import DEMO
@@ -60,7 +60,7 @@ def test_fast_decoder_agrees_with_the_typestore_on_independently_encoded_bytes(f
     enc = encoder(types.TRACKED_OBJECTS)
     for k, fr in enumerate(frames):
         data = enc(tracked_objects_dict(fr, footprint=k % 2 == 1))
-        fast = cdr.decode_tracked_objects(data)
+        fast = cdr_rows.decode_tracked_objects(data)
         generic = convert.rows_of_message(types.deserialize(data, types.TRACKED_OBJECTS))
         assert fast == generic
         stamp, frame_id, rows = fast
@@ -90,7 +90,7 @@ def test_truncated_messages_are_named_input_errors(frames):
     data = encoder(types.TRACKED_OBJECTS)(tracked_objects_dict(frames[1], footprint=True))
     cuts = sorted({*range(0, 200), *range(0, len(data) - 1, 97), len(data) - 1})
     for cut in cuts:
-        for decode in (cdr.decode_tracked_objects, cdr.decode_tracked_arrays):
+        for decode in (cdr_rows.decode_tracked_objects, cdr.decode_tracked_arrays):
             with pytest.raises(
                 GraphsimInputError,
                 match=r"tracks: (truncated CDR in (header|object \d+)|.*overrun|.*cannot fit|.*string|.*shorter)",
@@ -106,7 +106,7 @@ def test_big_endian_payloads_decode_too(frames):
     msg = convert.tracked_objects_message(frames[2])
     little = types.serialize(msg, types.TRACKED_OBJECTS)
     big = bytes(types.typestore().serialize_cdr(msg, types.TRACKED_OBJECTS, little_endian=False))
-    assert big[:2] == b"\x00\x00" and cdr.decode_tracked_objects(big) == cdr.decode_tracked_objects(little)
+    assert big[:2] == b"\x00\x00" and cdr_rows.decode_tracked_objects(big) == cdr_rows.decode_tracked_objects(little)
     assert_same_arrays(cdr.decode_tracked_arrays(big), cdr.decode_tracked_arrays(little))
 
 
@@ -146,7 +146,7 @@ def assert_same_arrays(a: cdr.TrackedArrays, b: cdr.TrackedArrays) -> None:
 
 
 def reference_arrays(data: bytes) -> cdr.TrackedArrays:
-    return cdr.arrays_of_rows(*cdr.decode_tracked_objects(data))
+    return cdr_rows.arrays_of_rows(*cdr_rows.decode_tracked_objects(data))
 
 
 def _vary(message: dict, layout: str, frame_id: str) -> dict:
@@ -184,7 +184,7 @@ def test_vectorised_encoder_writes_the_reference_frame(frames):
         ego = cdr.decode_odometry(enc_o(odometry_dict(fr)))
         options = convert.EgoOptions()
         got = convert.to_proto(cdr.decode_tracked_arrays(data), ego, options, "x")
-        stamp, frame_id, rows = cdr.decode_tracked_objects(data)
+        stamp, frame_id, rows = cdr_rows.decode_tracked_objects(data)
         assert (got.timestamp_ns, got.frame_id, got.ego.track_id) == (stamp, frame_id, "ego")
         assert len(got.objects) == len(rows)
         for o, r in zip(got.objects, rows, strict=True):
