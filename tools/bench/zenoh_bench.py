@@ -6,6 +6,12 @@ rate from this process and times, per frame, ``put`` to the matching ``CrossingP
 arriving on this process's subscriber (one clock, no synchronisation error). Every frame must
 be answered; the JSON says how many were not.
 
+``--ros2`` runs ``graphsim-stream --ros2`` instead (one vehicle: a ROS 2 domain is one) on the
+Lanelet2 form of the same map, and publishes the same frames as CDR on their rmw_zenoh keys: per
+frame its ``nav_msgs/Odometry`` (the ego) and then its Autoware ``TrackedObjects``, timed from the
+tracks ``put``; answers are CDR ``graphsim_msgs/CrossingPredictions`` (rmw_zenoh's attachment, so no
+server timing split).
+
 The scenes are those of the other runtime benchmarks (``graphsim.tools.bench.scenes``: an ego on
 a road grid, pedestrians all visible in every frame, the other objects vehicles and bicycles), so
 every pedestrian gets a prediction once its window is full; the first 5 frames (no full window
@@ -18,6 +24,7 @@ import argparse
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -62,9 +69,16 @@ def stop_stream(proc: subprocess.Popen, timeout_s: float = 20.0) -> int:
 
 
 def stream_command(
-    port: int, prefix: str, map_path: Path, model_path: str | Path | None, intra_op_threads: int, workers: int = 1
+    port: int,
+    prefix: str,
+    map_path: Path,
+    model_path: str | Path | None,
+    intra_op_threads: int,
+    workers: int = 1,
+    ros2: bool = False,
 ) -> list[str]:
-    """The ``graphsim-stream`` command line of the bench (listening on loopback)."""
+    """The ``graphsim-stream`` command line of the bench (listening on loopback; ``ros2``: ``--ros2``,
+    ``map_path`` a Lanelet2 ``.osm``)."""
     cmd = [
         sys.executable,
         "-m",
@@ -83,6 +97,8 @@ def stream_command(
         str(workers),
         "--timing-attachment",
     ]
+    if ros2:
+        cmd.append("--ros2")
     if model_path is not None:
         cmd += ["--model", str(model_path)]
     return cmd
@@ -102,6 +118,7 @@ def bench_zenoh_latency(
     answer_timeout_s: float = 5.0,
     startup_timeout_s: float = 60.0,
     return_samples: bool = False,
+    ros2: bool = False,
 ) -> dict[str, Any]:
     """Time publish -> prediction received through a ``graphsim-stream`` subprocess on loopback.
 
@@ -118,6 +135,8 @@ def bench_zenoh_latency(
         answer_timeout_s: How long to wait for the last answers after the last frame.
         startup_timeout_s: How long the stream may take to answer its status queryable.
         return_samples: Also return every timed latency, in send order, as ``"samples_ms"``.
+        ros2: Run ``graphsim-stream --ros2`` and publish the frames as CDR on rmw_zenoh keys
+            (one vehicle only).
 
     Returns:
         ``{"rate_hz", "vehicles", "pedestrians", "objects", "frames_sent", "frames_answered",
@@ -130,15 +149,23 @@ def bench_zenoh_latency(
         schedule: the host's scheduling noise, which no stream code can go below.
 
     Raises:
-        GraphsimInputError: The stream did not come up (its stderr is in the message).
+        GraphsimInputError: The stream did not come up (its stderr is in the message), or ``ros2``
+            with more than one vehicle or worker.
     """
+    if ros2 and (vehicles != 1 or workers != 1):
+        raise GraphsimInputError(f"--ros2: one vehicle and one worker, got {vehicles} and {workers}")
     num_frames = max(1, round(duration_s * rate_hz))
     port = free_tcp_port()
     names = [f"v{i}" for i in range(vehicles)]
     with tempfile.TemporaryDirectory(prefix="graphsim-zbench-") as tmp:
-        map_path = Path(tmp) / "map.pb"
-        map_path.write_bytes(grid_lane_map().SerializeToString())
-        cmd = stream_command(port, prefix, map_path, model_path, intra_op_threads, workers)
+        if ros2:
+            from graphsim.runtime.ros2.lanelet2 import write_lanelet2
+
+            map_path = write_lanelet2(grid_lane_map(), Path(tmp) / "map.osm")
+        else:
+            map_path = Path(tmp) / "map.pb"
+            map_path.write_bytes(grid_lane_map().SerializeToString())
+        cmd = stream_command(port, prefix, map_path, model_path, intra_op_threads, workers, ros2)
         stderr_path = Path(tmp) / "stream.stderr"
         with open(stderr_path, "wb") as stderr:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, env={**os.environ})
@@ -155,10 +182,11 @@ def bench_zenoh_latency(
                 answer_timeout_s,
                 startup_timeout_s,
                 stderr_path,
+                _Ros2Wire() if ros2 else _ProtobufWire(prefix),
             )
         finally:
             exit_code = stop_stream(proc)
-    result.update(stream_exit_code=exit_code, command=" ".join(cmd[1:]))
+    result.update(stream_exit_code=exit_code, command=" ".join(cmd[1:]), wire="ros2" if ros2 else "protobuf")
     if not return_samples:
         del result["samples_ms"]
     return result
@@ -180,8 +208,8 @@ def _wait_for_stream(
 
 def _send_frames(
     names: Sequence[str],
-    publishers: Sequence[Any],
-    scenes: Sequence[Sequence[bytes]],
+    publishers: Sequence[Sequence[Any]],
+    scenes: Sequence[Sequence[Sequence[bytes]]],
     timestamps: Sequence[int],
     num_frames: int,
     rate_hz: float,
@@ -189,6 +217,9 @@ def _send_frames(
     lock: threading.Lock,
 ) -> list[float]:
     """Put frame k of every vehicle's scene at k / ``rate_hz`` s, recording send times in ``sent_ns``.
+
+    A vehicle's frame is one payload per publisher of the vehicle, put in order; its send time is
+    that of the last (the tracks).
 
     Returns:
         Per frame, how much later than scheduled it went out, ms.
@@ -202,11 +233,80 @@ def _send_frames(
         if delay_s > 0:
             time.sleep(delay_s)
         send_late_ms.append((time.perf_counter() - due_s) * 1e3)
-        for v, p, scene in zip(names, publishers, scenes, strict=True):
+        for v, pubs, scene in zip(names, publishers, scenes, strict=True):
+            *before, (last_pub, last_data) = zip(pubs, scene[k], strict=True)
+            for p, data in before:
+                p.put(data)
             with lock:
                 sent_ns[(v, timestamps[k])] = time.monotonic_ns()
-            p.put(scene[k])
+            last_pub.put(last_data)
     return send_late_ms
+
+
+class _ProtobufWire:
+    """graphsim's keys and ``graphsim.v1`` payloads."""
+
+    def __init__(self, prefix: str) -> None:
+        self.prefix = prefix
+        self.answers_key = f"{prefix}/*/{CROSSING}"
+
+    def publishers(self, session: Any, vehicle: str) -> list[Any]:
+        return [declare_publisher(session, vehicle_key(self.prefix, vehicle, TRACKS))]
+
+    def scene(self, frames: Sequence[pb.TrackedObjects]) -> list[tuple[bytes, ...]]:
+        return [(m.SerializeToString(),) for m in frames]
+
+    def answer(self, sample: Any, names: Sequence[str]) -> tuple[str, int, ServerTiming | None]:
+        """(vehicle, frame stamp, server timing) of an answer sample."""
+        answer = pb.CrossingPredictions()
+        answer.ParseFromString(sample.payload.to_bytes())
+        vehicle = vehicle_of(self.prefix, str(sample.key_expr), CROSSING)
+        timing = None if sample.attachment is None else ServerTiming.from_bytes(sample.attachment.to_bytes())
+        return vehicle, answer.timestamp_ns, timing
+
+
+class _Ros2Wire:
+    """rmw_zenoh keys (domain 0) and CDR payloads: Odometry then TrackedObjects per frame."""
+
+    def __init__(self) -> None:
+        from graphsim.runtime.ros2 import types
+        from graphsim.runtime.ros2.options import (
+            TOPIC_AUTOWARE_KINEMATIC_STATE,
+            TOPIC_AUTOWARE_TRACKS,
+            TOPIC_ROS2_CROSSING,
+        )
+        from graphsim.runtime.ros2.rmw_zenoh import topic_key
+
+        h = types.type_hash
+        self._keys = [
+            topic_key(0, TOPIC_AUTOWARE_KINEMATIC_STATE, types.ODOMETRY, h(types.ODOMETRY)),
+            topic_key(0, TOPIC_AUTOWARE_TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)),
+        ]
+        self.answers_key = topic_key(0, TOPIC_ROS2_CROSSING, types.CROSSING_PREDICTIONS, h(types.CROSSING_PREDICTIONS))
+
+    def publishers(self, session: Any, _vehicle: str) -> list[Any]:
+        return [declare_publisher(session, key) for key in self._keys]
+
+    def scene(self, frames: Sequence[pb.TrackedObjects]) -> list[tuple[bytes, ...]]:
+        return cdr_frames(frames)
+
+    def answer(self, sample: Any, names: Sequence[str]) -> tuple[str, int, ServerTiming | None]:
+        """(the one vehicle, header stamp, no timing: the attachment is rmw_zenoh's)."""
+        sec, nanosec = struct.unpack_from("<iI", sample.payload.to_bytes(), 4)  # after the CDR header
+        return names[0], sec * 1_000_000_000 + nanosec, None
+
+
+def cdr_frames(frames: Sequence[pb.TrackedObjects]) -> list[tuple[bytes, bytes]]:
+    """Per frame the CDR ``(Odometry of its ego, Autoware TrackedObjects of its objects)``."""
+    from graphsim.runtime.ros2 import convert, types
+
+    return [
+        (
+            types.serialize(convert.odometry_message(f), types.ODOMETRY),
+            types.serialize(convert.tracked_objects_message(f), types.TRACKED_OBJECTS),
+        )
+        for f in frames
+    ]
 
 
 def wait_for_answers(sent: Sized, received: Sized, lock: threading.Lock, answer_timeout_s: float) -> None:
@@ -238,6 +338,7 @@ def _run_publisher(
     answer_timeout_s: float,
     startup_timeout_s: float,
     stderr_path: Path,
+    wire: _ProtobufWire | _Ros2Wire,
 ) -> dict[str, Any]:
     session = open_session(loopback_settings(port, listen=False))
     sent_ns: dict[tuple[str, int], int] = {}
@@ -247,23 +348,21 @@ def _run_publisher(
 
     def on_crossing(sample: Any) -> None:
         now_ns = time.monotonic_ns()
-        answer = pb.CrossingPredictions()
-        answer.ParseFromString(sample.payload.to_bytes())
-        vehicle = vehicle_of(prefix, str(sample.key_expr), CROSSING)
-        timing = None if sample.attachment is None else ServerTiming.from_bytes(sample.attachment.to_bytes())
+        vehicle, stamp_ns, timing = wire.answer(sample, names)
         with lock:
-            received_ns[(vehicle, answer.timestamp_ns)] = now_ns
+            received_ns[(vehicle, stamp_ns)] = now_ns
             if timing is not None:
-                server_timing[(vehicle, answer.timestamp_ns)] = timing
+                server_timing[(vehicle, stamp_ns)] = timing
 
     try:
         _wait_for_stream(proc, session, prefix, startup_timeout_s, stderr_path)
-        subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", on_crossing)
-        publishers = [declare_publisher(session, vehicle_key(prefix, v, TRACKS)) for v in names]
-        for p in publishers:
-            wait_for_subscriber(p, 10.0)
+        subscriber = session.declare_subscriber(wire.answers_key, on_crossing)
+        publishers = [wire.publishers(session, v) for v in names]
+        for pubs in publishers:
+            for p in pubs:
+                wait_for_subscriber(p, 10.0)
         scenes = [
-            [m.SerializeToString() for m in synthetic_scene(pedestrians, objects, num_frames, rate_hz=rate_hz, seed=i)]
+            wire.scene(list(synthetic_scene(pedestrians, objects, num_frames, rate_hz=rate_hz, seed=i)))
             for i in range(len(names))
         ]
         timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
@@ -363,6 +462,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--pedestrians", type=int, default=20)
     parser.add_argument("--objects", type=int, default=100)
     parser.add_argument("--workers", type=int, default=1, help="compute processes of the stream (its --workers)")
+    parser.add_argument(
+        "--ros2", action="store_true", help="graphsim-stream --ros2, the frames as CDR on rmw_zenoh keys (one vehicle)"
+    )
     parser.add_argument("--plot", metavar="PNG", help="also plot the latencies (needs matplotlib)")
     args = parser.parse_args(argv)
     result = bench_zenoh_latency(
@@ -374,6 +476,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         objects=args.objects,
         workers=args.workers,
         return_samples=args.plot is not None,
+        ros2=args.ros2,
     )
     if args.plot is not None:
         from graphsim.tools.bench.plots import plot_latency

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.tools.bench.plots import plot_latency
 from graphsim.tools.bench.runtime_bench import bench_annotate_throughput
 from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency
@@ -28,6 +29,20 @@ def test_zenoh_latency_bench_answers_every_frame_and_plots(tmp_path, graphsim_mo
     assert 0 <= result["send_late_ms"]["median"] <= result["send_late_ms"]["p99"] <= result["send_late_ms"]["max"]
     png = plot_latency(np.asarray(result["samples_ms"]), result, tmp_path / "plots" / "zenoh.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.timeout(120)
+def test_zenoh_latency_bench_ros2_mode_publishes_cdr_to_the_ros2_stream(graphsim_model_path):
+    result = bench_zenoh_latency(graphsim_model_path, duration_s=1.0, pedestrians=2, objects=6, ros2=True)
+    assert result["wire"] == "ros2" and "--ros2" in result["command"].split()
+    assert result["frames_sent"] == result["frames_answered"] == 10 and result["frames_timed"] == 10 - 5
+    assert result["stream_exit_code"] == 0 and result["server_dropped"] == {}
+    assert result["server_latency_ms"]["samples"] == 10
+    assert result["server_stage_ms"]["inference"]["samples"] == 10
+    assert 0 < result["latency_ms"]["median"] <= result["latency_ms"]["p99"] <= result["latency_ms"]["max"]
+    assert result["split_ms"]["frames"] == 0  # the answers carry rmw_zenoh's attachment, not graphsim's timing
+    with pytest.raises(GraphsimInputError, match="one vehicle"):
+        bench_zenoh_latency(graphsim_model_path, vehicles=2, ros2=True)
 
 
 def test_annotate_throughput_bench(tmp_path, graphsim_model_path):
