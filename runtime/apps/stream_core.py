@@ -2,8 +2,9 @@
 frames in arrival order, the newest fresh frame answered), where a frame enters a vehicle's state
 (protobuf bytes, or an adapter's already decoded fields) and the status counters. The per-vehicle
 records are in :mod:`~graphsim.runtime.apps.stream_vehicles`, the maps' turns and queries in
-:mod:`~graphsim.runtime.apps.stream_maps`. :class:`~graphsim.runtime.apps.stream.StreamServer` adds the zenoh session,
-subscribers and queryables; its module docstring describes threading, admission and caps.
+:mod:`~graphsim.runtime.apps.stream_maps`. :class:`~graphsim.runtime.apps.stream.StreamServer` adds
+the zenoh session, subscribers and queryables; its module docstring describes threading, admission
+and caps.
 """
 
 from __future__ import annotations
