@@ -32,10 +32,11 @@ import zenoh
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.state import DropReason, FrameRejectedError, VehicleState
 from graphsim.runtime.io.zenoh_keys import TRACKS, ZenohSettings, declare_publisher, open_session, wait_for_subscriber
+from graphsim.runtime.preprocessing.tracks import FrameFields
 from graphsim.runtime.proto import pb
 from graphsim.runtime.ros2 import cdr, types
 from graphsim.runtime.ros2.cdr import PoseStamp
-from graphsim.runtime.ros2.convert import EgoOptions, tracks_pb_bytes, uuid_of_track
+from graphsim.runtime.ros2.convert import EgoOptions, tracks_fields, uuid_of_track
 from graphsim.runtime.ros2.ego import EgoBuffer
 from graphsim.runtime.ros2.options import (
     TOPIC_AUTOWARE_KINEMATIC_STATE,
@@ -209,9 +210,10 @@ class _VehicleDecoder:
         self.frame_id = "map"
         self._decode_ms = 0.0
 
-    def decode(self, payload: bytes) -> bytes:
-        """The ``graphsim.v1`` ``TrackedObjects`` bytes of a CDR ``TrackedObjects`` (its ego from the
-        shared ego poses); :meth:`encode` adds the time this took to the answer's timing.
+    def decode(self, payload: bytes) -> FrameFields:
+        """The graphsim frame of a CDR ``TrackedObjects`` (its ego from the shared ego poses), decoded
+        straight into the fields the vehicle's state validates (no protobuf in between);
+        :meth:`encode` adds the time this took to the answer's timing.
 
         Raises:
             FrameRejectedError: Undecodable CDR or no ego pose (``MALFORMED``).
@@ -223,20 +225,18 @@ class _VehicleDecoder:
             ego = self.ego.at(tracked.stamp_ns, self.options.ego_wait_s, round(2e9 * self.options.ego.max_age_s))
             if ego is None:
                 raise GraphsimInputError(f"{what}: no ego pose on '{self.options.ego_topic}' yet")
-            frame = tracks_pb_bytes(tracked, ego, self.options.ego, what)
+            fields = tracks_fields(tracked, ego, self.options.ego, what)
         except GraphsimInputError as exc:
             raise FrameRejectedError(str(exc), DropReason.MALFORMED) from exc
         self.frame_id = tracked.frame_id or self.frame_id
         self.ego.tracks_frame = self.frame_id.lstrip("/")
         self._decode_ms = (time.perf_counter() - start) * 1e3
-        return frame
+        return fields
 
-    def encode(self, state: VehicleState, answer_bytes: bytes) -> bytes:
-        """The CDR ``CrossingPredictions`` of a ``graphsim.v1`` answer; the decode and encode times are
-        added to ``state.last_timing``."""
+    def encode(self, state: VehicleState, answer: pb.CrossingPredictions) -> bytes:
+        """The CDR ``CrossingPredictions`` of an answer; the decode and encode times are added to
+        ``state.last_timing``."""
         t0 = time.perf_counter()
-        answer = pb.CrossingPredictions()
-        answer.ParseFromString(answer_bytes)
         data = cdr.encode_crossing_predictions(
             answer.timestamp_ns,
             self.frame_id,
@@ -325,7 +325,9 @@ class Ros2ReplaySummary:
 
     Attributes:
         frames: Tracks messages published.
-        ego_messages: Ego (Odometry) messages published.
+        ego_messages: Ego messages (Odometry, or TFMessage with ``ego_source`` TF) published.
+        ego_poses: Those that hold an ego pose: every Odometry; a TFMessage with a transform to
+            ``ego_frame`` (a replay whose ``/tf`` never has one feeds a stream nothing to answer with).
         log_span_s: Log time from the first to the last published message, s.
         wall_s: Wall time of the same, s.
         subscriber_matched: Whether a subscriber matched the tracks key before publishing.
@@ -333,6 +335,7 @@ class Ros2ReplaySummary:
 
     frames: int
     ego_messages: int
+    ego_poses: int
     log_span_s: float
     wall_s: float
     subscriber_matched: bool
@@ -358,16 +361,18 @@ def _publish_bag(
     speed: float,
     stop: threading.Event | None,
     on_frame: Callable[[int], None] | None,
-) -> tuple[int, int, float, float]:
+    is_ego_pose: Callable[[bytes], bool],
+) -> tuple[int, int, int, float, float]:
     """Publish the bag's ``wanted`` topics (topic -> type name) paced by log time / ``speed``.
 
     Returns:
-        (tracks messages, other messages, log span s, wall span s) of what was published.
+        (tracks messages, other messages, those of them ``is_ego_pose`` holds for, log span s, wall
+        span s) of what was published.
     """
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
-    frames = egos = 0
+    frames = egos = poses = 0
     first_log = last_log = None
     t_start = t_end = time.monotonic()
     index = 0
@@ -395,6 +400,7 @@ def _publish_bag(
                         on_frame(frames)
                 else:
                     egos += 1
+                    poses += is_ego_pose(message.data)
     except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
         if isinstance(exc, GraphsimInputError):
             raise
@@ -402,8 +408,23 @@ def _publish_bag(
             f"{path}: corrupt or truncated mcap after {index} messages: {type(exc).__name__}: {exc}"
         ) from exc
     if first_log is None:
-        return frames, egos, 0.0, 0.0
-    return frames, egos, (last_log - first_log) / 1e9, t_end - t_start
+        return frames, egos, poses, 0.0, 0.0
+    return frames, egos, poses, (last_log - first_log) / 1e9, t_end - t_start
+
+
+def _ego_pose_test(options: Ros2StreamOptions) -> Callable[[bytes], bool]:
+    """Whether an ego message holds an ego pose (an undecodable one does not)."""
+    if options.ego_source is EgoSource.ODOMETRY:
+        return lambda _data: True
+    child = options.ego_frame.strip("/")
+
+    def has_ego_transform(data: bytes) -> bool:
+        try:
+            return any(p.child_frame_id == child for p in cdr.decode_tf_message(data, "TFMessage"))
+        except GraphsimInputError:
+            return False
+
+    return has_ego_transform
 
 
 def replay_ros2(
@@ -415,8 +436,10 @@ def replay_ros2(
     stop: threading.Event | None = None,
     on_frame: Callable[[int], None] | None = None,
 ) -> Ros2ReplaySummary:
-    """Publish a ROS 2 bag's tracks and ego messages on their rmw_zenoh keys (raw CDR, never
-    re-encoded), in log-time order, paced by the log times divided by ``speed``.
+    """Publish a ROS 2 bag's tracks and ego messages (``options.ego_source``: Odometry, or every
+    TFMessage of ``options.ego_topic``) on their rmw_zenoh keys (raw CDR, never re-encoded), in
+    log-time order, paced by the log times divided by ``speed``. A TF replay none of whose messages
+    holds a transform to ``options.ego_frame`` is warned about (a stream would refuse every frame).
 
     Raises:
         GraphsimInputError: The bag is unreadable, or the topics carry other types.
@@ -437,10 +460,18 @@ def replay_ros2(
         }
         node = session.liveliness().declare_token(node_token(options.domain_id, zid, 0, "graphsim_replay"))
         matched = _wait_for_readers(pubs, options, wait_subscriber_s)
-        frames, egos, span_s, wall_s = _publish_bag(path, pubs, wanted, options.tracks_topic, speed, stop, on_frame)
+        frames, egos, poses, span_s, wall_s = _publish_bag(
+            path, pubs, wanted, options.tracks_topic, speed, stop, on_frame, _ego_pose_test(options)
+        )
         node.undeclare()
         for p in pubs.values():
             p.undeclare()
     finally:
         session.close()
-    return Ros2ReplaySummary(frames, egos, span_s, wall_s, matched)
+    if frames and not poses:
+        log.warning(
+            "no message on '%s' holds an ego pose (%s): a stream gets no ego for any frame",
+            options.ego_topic,
+            "Odometry" if options.ego_source is EgoSource.ODOMETRY else f"a transform to '{options.ego_frame}'",
+        )
+    return Ros2ReplaySummary(frames, egos, poses, span_s, wall_s, matched)

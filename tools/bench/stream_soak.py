@@ -56,15 +56,15 @@ from graphsim.runtime.io.zenoh_keys import (
 )
 from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
-from graphsim.tools.bench.zenoh_bench import (
+from graphsim.tools.bench.stream_harness import (
     AnswerRecorder,
+    ProtobufWire,
     cpu_ms_per_frame,
-    latency_split,
     send_frames,
-    stop_stream,
     stream_cpu_s,
     wait_for_stream,
 )
+from graphsim.tools.bench.zenoh_bench import latency_split, stop_stream
 
 SCENARIOS = ("one", "fleet", "burst", "churn")
 _WARM_FRAMES = 5  # frames before a pedestrian's first full window: left out of the latencies
@@ -95,10 +95,8 @@ def run_scenario(
     prefix = "graphsim-soak"
     calm = ["v0"] if name == "one" else [f"v{i}" for i in range(vehicles - (name in ("burst", "churn")))]
     num_frames = max(_WARM_FRAMES + 1, round(duration_s * rate_hz))
-    scenes = {
-        v: [m.SerializeToString() for m in synthetic_scene(pedestrians, objects, num_frames, seed=i)]
-        for i, v in enumerate(calm)
-    }
+    wire = ProtobufWire(prefix)
+    scenes = {v: wire.scene(synthetic_scene(pedestrians, objects, num_frames, seed=i)) for i, v in enumerate(calm)}
     timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
     burst = (
         [m.SerializeToString() for m in synthetic_scene(pedestrians, objects, burst_frames, seed=99)]
@@ -119,14 +117,14 @@ def run_scenario(
         with open(stderr_path, "wb") as stderr:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, env=env)
         sent: dict[tuple[str, int], int] = {}
-        answers = AnswerRecorder(prefix)
+        answers = AnswerRecorder(wire)
         session = open_session(loopback_settings(port, listen=False))
         try:
             wait_for_stream(proc, session, prefix, startup_timeout_s, stderr_path)
             subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", answers)
-            pubs = {v: declare_publisher(session, f"{prefix}/{v}/tracks") for v in calm}
+            pubs = {v: wire.publishers(session, v) for v in calm}
             burster = declare_publisher(session, f"{prefix}/{_BURSTER}/tracks") if name == "burst" else None
-            for p in [*pubs.values(), *([burster] if burster else [])]:
+            for p in [*(q for ps in pubs.values() for q in ps), *([burster] if burster else [])]:
                 wait_for_subscriber(p, 10.0)
             stop = threading.Event()
             noise = threading.Thread(

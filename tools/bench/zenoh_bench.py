@@ -6,6 +6,12 @@ rate from this process and times, per frame, ``put`` to the matching ``CrossingP
 arriving on this process's subscriber (one clock, no synchronisation error). Every frame must
 be answered; the JSON says how many were not.
 
+``--ros2`` runs ``graphsim-stream --ros2`` instead (one vehicle: a ROS 2 domain is one) on the
+Lanelet2 form of the same map, and publishes the same frames as CDR on their rmw_zenoh keys: per
+frame its ``nav_msgs/Odometry`` (the ego) and then its Autoware ``TrackedObjects``, timed from the
+tracks ``put``; answers are CDR ``graphsim_msgs/CrossingPredictions`` (rmw_zenoh's attachment, so no
+server timing split).
+
 The scenes are those of the other runtime benchmarks (``graphsim.tools.bench.scenes``: an ego on
 a road grid, pedestrians all visible in every frame, the other objects vehicles and bicycles), so
 every pedestrian gets a prediction once its window is full; the first 5 frames (no full window
@@ -21,9 +27,7 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
-import time
-from collections.abc import Sequence, Sized
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,22 +36,27 @@ import numpy as np
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.common.timing import percentiles
 from graphsim.runtime.io.zenoh_keys import (
-    CROSSING,
     STATUS,
-    TRACKS,
     ServerTiming,
-    declare_publisher,
     free_tcp_port,
     loopback_settings,
     open_session,
     query_status,
-    vehicle_key,
-    vehicle_of,
     wait_for_subscriber,
 )
-from graphsim.runtime.proto import pb
 from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+from graphsim.tools.bench.stream_harness import (
+    AnswerRecorder,
+    ProtobufWire,
+    Ros2Wire,
+    Wire,
+    cpu_ms_per_frame,
+    send_frames,
+    stream_cpu_s,
+    wait_for_answers,
+    wait_for_stream,
+)
 
 
 def stop_stream(proc: subprocess.Popen, timeout_s: float = 20.0) -> int:
@@ -62,9 +71,16 @@ def stop_stream(proc: subprocess.Popen, timeout_s: float = 20.0) -> int:
 
 
 def stream_command(
-    port: int, prefix: str, map_path: Path, model_path: str | Path | None, intra_op_threads: int, workers: int = 1
+    port: int,
+    prefix: str,
+    map_path: Path,
+    model_path: str | Path | None,
+    intra_op_threads: int,
+    workers: int = 1,
+    ros2: bool = False,
 ) -> list[str]:
-    """The ``graphsim-stream`` command line of the bench (listening on loopback)."""
+    """The ``graphsim-stream`` command line of the bench (listening on loopback; ``ros2``: ``--ros2``,
+    ``map_path`` a Lanelet2 ``.osm``)."""
     cmd = [
         sys.executable,
         "-m",
@@ -83,6 +99,8 @@ def stream_command(
         str(workers),
         "--timing-attachment",
     ]
+    if ros2:
+        cmd.append("--ros2")
     if model_path is not None:
         cmd += ["--model", str(model_path)]
     return cmd
@@ -102,6 +120,7 @@ def bench_zenoh_latency(
     answer_timeout_s: float = 5.0,
     startup_timeout_s: float = 60.0,
     return_samples: bool = False,
+    ros2: bool = False,
 ) -> dict[str, Any]:
     """Time publish -> prediction received through a ``graphsim-stream`` subprocess on loopback.
 
@@ -118,31 +137,40 @@ def bench_zenoh_latency(
         answer_timeout_s: How long to wait for the last answers after the last frame.
         startup_timeout_s: How long the stream may take to answer its status queryable.
         return_samples: Also return every timed latency, in send order, as ``"samples_ms"``.
+        ros2: Run ``graphsim-stream --ros2`` and publish the frames as CDR on rmw_zenoh keys
+            (one vehicle only).
 
     Returns:
         ``{"rate_hz", "vehicles", "pedestrians", "objects", "frames_sent", "frames_answered",
         "frames_timed", "latency_ms": {"median", "p99", "max"}, "server_latency_ms": {"p50",
         "p99"}, "server_stage_ms": {stage: {"p50", "p99"}}, "server_dropped", "send_late_ms",
-        "split_ms", "stream_cpu_ms_per_frame", "stream_exit_code", "command"}``; latencies in ms
-        over the frames after the
-        first window; ``split_ms`` per frame from the stream's timing attachment
-        (:func:`latency_split`). ``send_late_ms`` (median, p99, max over all frames) is how late
-        this process's sleeping publisher thread woke for each frame against the ``rate_hz``
-        schedule: the host's scheduling noise, which no stream code can go below.
+        "split_ms", "stream_cpu_ms_per_frame", "stream_exit_code", "command", "wire"}``; latencies
+        in ms over the frames after the first window; ``split_ms`` per frame from the stream's
+        timing attachment (:func:`latency_split`). ``send_late_ms`` (median, p99, max over all
+        frames) is how late this process's sleeping publisher thread woke for each frame against
+        the ``rate_hz`` schedule: the host's scheduling noise, which no stream code can go below.
         ``stream_cpu_ms_per_frame`` is the stream's CPU while the frames were sent and answered
         per frame sent, in its own process (transport; with ``--workers 1`` the compute too) and
         in its children (the worker processes), from ``/proc`` (``None`` elsewhere).
 
     Raises:
-        GraphsimInputError: The stream did not come up (its stderr is in the message).
+        GraphsimInputError: The stream did not come up (its stderr is in the message), or ``ros2``
+            with more than one vehicle or worker.
     """
+    if ros2 and (vehicles != 1 or workers != 1):
+        raise GraphsimInputError(f"--ros2: one vehicle and one worker, got {vehicles} and {workers}")
     num_frames = max(1, round(duration_s * rate_hz))
     port = free_tcp_port()
     names = [f"v{i}" for i in range(vehicles)]
     with tempfile.TemporaryDirectory(prefix="graphsim-zbench-") as tmp:
-        map_path = Path(tmp) / "map.pb"
-        map_path.write_bytes(grid_lane_map().SerializeToString())
-        cmd = stream_command(port, prefix, map_path, model_path, intra_op_threads, workers)
+        if ros2:
+            from graphsim.runtime.ros2.lanelet2 import write_lanelet2
+
+            map_path = write_lanelet2(grid_lane_map(), Path(tmp) / "map.osm")
+        else:
+            map_path = Path(tmp) / "map.pb"
+            map_path.write_bytes(grid_lane_map().SerializeToString())
+        cmd = stream_command(port, prefix, map_path, model_path, intra_op_threads, workers, ros2)
         stderr_path = Path(tmp) / "stream.stderr"
         with open(stderr_path, "wb") as stderr:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, env={**os.environ})
@@ -159,142 +187,14 @@ def bench_zenoh_latency(
                 answer_timeout_s,
                 startup_timeout_s,
                 stderr_path,
+                Ros2Wire() if ros2 else ProtobufWire(prefix),
             )
         finally:
             exit_code = stop_stream(proc)
-    result.update(stream_exit_code=exit_code, command=" ".join(cmd[1:]))
+    result.update(stream_exit_code=exit_code, command=" ".join(cmd[1:]), wire="ros2" if ros2 else "protobuf")
     if not return_samples:
         del result["samples_ms"]
     return result
-
-
-def wait_for_stream(
-    proc: subprocess.Popen, session: Any, prefix: str, startup_timeout_s: float, stderr_path: Path
-) -> None:
-    """Poll the stream's status key until it answers; refuse a stream that exits or stays silent."""
-    deadline = time.monotonic() + startup_timeout_s
-    status = None
-    while status is None and time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise GraphsimInputError(f"graphsim-stream exited with {proc.returncode}: {stderr_path.read_text()}")
-        status = query_status(session, f"{prefix}/{STATUS}", timeout_s=0.5)
-    if status is None:
-        raise GraphsimInputError(f"graphsim-stream did not answer within {startup_timeout_s} s")
-
-
-def send_frames(
-    publishers: dict[str, Any],
-    scenes: dict[str, Sequence[bytes]],
-    timestamps: Sequence[int],
-    num_frames: int,
-    rate_hz: float,
-    sent_ns: dict[tuple[str, int], int],
-    lock: threading.Lock,
-) -> list[float]:
-    """Put frame k of every vehicle's scene at k / ``rate_hz`` s, recording send times in ``sent_ns``.
-
-    Args:
-        publishers: Per vehicle, its tracks publisher.
-        scenes: Per vehicle, its serialised frames (at least ``num_frames``).
-        timestamps: The frames' ``timestamp_ns`` (the key of ``sent_ns`` with the vehicle).
-        num_frames: Frames to send per vehicle.
-        rate_hz: Frames per second per vehicle.
-        sent_ns: Filled with ``(vehicle, timestamp_ns) -> time.monotonic_ns()`` at each put.
-        lock: Guards ``sent_ns``.
-
-    Returns:
-        Per frame, how much later than scheduled it went out, ms.
-    """
-    send_late_ms: list[float] = []
-    period_s = 1.0 / rate_hz
-    start_s = time.perf_counter()
-    for k in range(num_frames):
-        due_s = start_s + k * period_s
-        delay_s = due_s - time.perf_counter()
-        if delay_s > 0:
-            time.sleep(delay_s)
-        send_late_ms.append((time.perf_counter() - due_s) * 1e3)
-        for v, p in publishers.items():
-            with lock:
-                sent_ns[(v, timestamps[k])] = time.monotonic_ns()
-            p.put(scenes[v][k])
-    return send_late_ms
-
-
-class AnswerRecorder:
-    """The bench's ``<prefix>/*/crossing`` callback: when each answer arrived, and its server timing.
-
-    Attributes:
-        lock: Guards the two tables.
-        received_ns: ``(vehicle, answer timestamp_ns) -> time.monotonic_ns()`` at arrival.
-        server_timing: The same key -> the answer's :class:`ServerTiming` attachment, where it had one.
-    """
-
-    def __init__(self, prefix: str) -> None:
-        self._prefix = prefix
-        self.lock = threading.Lock()
-        self.received_ns: dict[tuple[str, int], int] = {}
-        self.server_timing: dict[tuple[str, int], ServerTiming] = {}
-
-    def __call__(self, sample: Any) -> None:
-        now_ns = time.monotonic_ns()
-        answer = pb.CrossingPredictions.FromString(sample.payload.to_bytes())
-        key = (vehicle_of(self._prefix, str(sample.key_expr), CROSSING), answer.timestamp_ns)
-        timing = None if sample.attachment is None else ServerTiming.from_bytes(sample.attachment.to_bytes())
-        with self.lock:
-            self.received_ns[key] = now_ns
-            if timing is not None:
-                self.server_timing[key] = timing
-
-
-def stream_cpu_s(pid: int) -> dict[str, float] | None:
-    """CPU time (user + system) so far of the stream process ``pid`` and of its child processes
-    (the ``--workers`` processes), s; ``None`` where ``/proc`` cannot tell (not Linux, process gone)."""
-    tick_hz = os.sysconf("SC_CLK_TCK")
-
-    def stat(entry: Path) -> list[str]:
-        return (entry / "stat").read_text().rsplit(")", 1)[1].split()
-
-    try:
-        own = stat(Path(f"/proc/{pid}"))
-    except OSError:
-        return None
-    children = 0.0
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                fields = stat(entry)
-            except OSError:  # ended while listed
-                continue
-            if int(fields[1]) == pid:
-                children += (int(fields[11]) + int(fields[12])) / tick_hz
-    return {"parent": (int(own[11]) + int(own[12])) / tick_hz, "children": children}
-
-
-def cpu_ms_per_frame(
-    start: dict[str, float] | None, end: dict[str, float] | None, frames: int
-) -> dict[str, float] | None:
-    """The stream's CPU between two :func:`stream_cpu_s` readings per frame sent, ms (parent, children)."""
-    if start is None or end is None or frames == 0:
-        return None
-    return {name: 1e3 * (end[name] - start[name]) / frames for name in ("parent", "children")}
-
-
-def wait_for_answers(sent: Sized, received: Sized, lock: threading.Lock, answer_timeout_s: float) -> None:
-    """Wait until every sent frame is answered, or ``answer_timeout_s`` has passed.
-
-    Args:
-        sent: Frames sent so far (keyed by frame), filled by the publisher.
-        received: Frames answered so far, filled by the answer callback under ``lock``.
-        lock: Guards ``received``.
-        answer_timeout_s: Longest wait, s.
-    """
-    wait_deadline = time.monotonic() + answer_timeout_s
-    while time.monotonic() < wait_deadline:
-        with lock:
-            if len(received) >= len(sent):
-                break
-        time.sleep(0.01)
 
 
 def _run_publisher(
@@ -309,19 +209,23 @@ def _run_publisher(
     answer_timeout_s: float,
     startup_timeout_s: float,
     stderr_path: Path,
+    wire: Wire,
 ) -> dict[str, Any]:
     session = open_session(loopback_settings(port, listen=False))
     sent_ns: dict[tuple[str, int], int] = {}
-    answers = AnswerRecorder(prefix)
+    answers = AnswerRecorder(wire, names)
     received_ns, server_timing, lock = answers.received_ns, answers.server_timing, answers.lock
     try:
         wait_for_stream(proc, session, prefix, startup_timeout_s, stderr_path)
-        subscriber = session.declare_subscriber(f"{prefix}/*/{CROSSING}", answers)
-        publishers = {v: declare_publisher(session, vehicle_key(prefix, v, TRACKS)) for v in names}
-        for p in publishers.values():
-            wait_for_subscriber(p, 10.0)
-        frames = (synthetic_scene(pedestrians, objects, num_frames, rate_hz=rate_hz, seed=i) for i in range(len(names)))
-        scenes = {v: [m.SerializeToString() for m in scene] for v, scene in zip(names, frames, strict=True)}
+        subscriber = session.declare_subscriber(wire.answers_key, answers)
+        publishers = {v: wire.publishers(session, v) for v in names}
+        for pubs in publishers.values():
+            for p in pubs:
+                wait_for_subscriber(p, 10.0)
+        scenes = {
+            v: wire.scene(list(synthetic_scene(pedestrians, objects, num_frames, rate_hz=rate_hz, seed=i)))
+            for i, v in enumerate(names)
+        }
         timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
         cpu_start = stream_cpu_s(proc.pid)
         send_late_ms = send_frames(publishers, scenes, timestamps, num_frames, rate_hz, sent_ns, lock)
@@ -422,6 +326,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--pedestrians", type=int, default=20)
     parser.add_argument("--objects", type=int, default=100)
     parser.add_argument("--workers", type=int, default=1, help="compute processes of the stream (its --workers)")
+    parser.add_argument(
+        "--ros2", action="store_true", help="graphsim-stream --ros2, the frames as CDR on rmw_zenoh keys (one vehicle)"
+    )
     parser.add_argument("--plot", metavar="PNG", help="also plot the latencies (needs matplotlib)")
     args = parser.parse_args(argv)
     result = bench_zenoh_latency(
@@ -433,6 +340,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         objects=args.objects,
         workers=args.workers,
         return_samples=args.plot is not None,
+        ros2=args.ros2,
     )
     if args.plot is not None:
         from graphsim.tools.bench.plots import plot_latency
