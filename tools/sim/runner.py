@@ -1,10 +1,11 @@
 """Step one SUMO scenario in-process with libsumo at 0.1 s and stream one log per ego vehicle.
 
-Every step reads all road users through libsumo subscriptions, converts them to graphsim's
-conventions (box centre, yaw), and hands each active ego what it perceives; each ego's
-:class:`EgoRecorder` writes its frame to its own :class:`~graphsim.runtime.io.mcap_log.LogWriter` at
-once, so memory depends on the number of road users, not on simulated time. Teleported
-vehicles are dropped from then on (an ego that teleports ends its log); collisions are counted.
+Every step reads all road users through libsumo subscriptions and converts them to graphsim's
+conventions (box centre, yaw: :mod:`graphsim.tools.sim.world`), and hands each active ego what it
+perceives; each ego's :class:`EgoRecorder` writes its frame to its own
+:class:`~graphsim.runtime.io.mcap_log.LogWriter` at once, so memory depends on the number of road
+users, not on simulated time. Teleported vehicles are dropped from then on (an ego that teleports
+ends its log); collisions are counted.
 """
 
 from __future__ import annotations
@@ -25,15 +26,14 @@ from graphsim.runtime.proto import pb
 from graphsim.tools.dataset.labeling import in_front_view
 from graphsim.tools.dataset.manifest import label_counts
 from graphsim.tools.sim.config import STEP_LENGTH_S, LabelConfig, PerceptionConfig
-from graphsim.tools.sim.conventions import box_centre, yaw_from_compass
 from graphsim.tools.sim.labels import CrossingLabeler
 from graphsim.tools.sim.perception import Perception
 from graphsim.tools.sim.sumonet import SumoNet
+from graphsim.tools.sim.world import Catalogue, World, snapshot_world, tracked_objects
 
 # SUMO options every recording sets (besides step length, seed and end time): collisions are
 # warned about and counted instead of teleporting the colliders, and checked at junctions too
 RECORDING_OPTIONS = ("--collision.action", "warn", "--collision.check-junctions", "true")
-_CATEGORY_OF_CLASS = {"pedestrian": pb.PEDESTRIAN, "bicycle": pb.BICYCLE}
 
 
 @dataclass(frozen=True)
@@ -115,62 +115,6 @@ class RunResult:
     discarded_short_logs: int
 
 
-@dataclass
-class World:
-    """All road users of one step, in graphsim conventions, sorted by track id.
-
-    Attributes:
-        timestamp_ns: Step time, ns.
-        track_ids: (N,) ``veh:<id>`` / ``ped:<id>``.
-        category: (N,) ``pb.Category`` values.
-        xy_m: (N, 2) box centres, m.
-        yaw_rad: (N,) headings, rad.
-        speed_mps: (N,) speeds, m/s.
-        size_m: (N, 3) length, width, height, m.
-        road_id: (N,) SUMO edge the user is on ("" for vehicles).
-        lane_pos_m: (N,) position along that edge, m (pedestrians only).
-        yaw_rounded: (N,) yaw rounded as written, rad.
-        vx_rounded: (N,) velocity x as written, m/s.
-        vy_rounded: (N,) velocity y as written, m/s.
-    """
-
-    timestamp_ns: int
-    track_ids: list[str]
-    category: np.ndarray
-    xy_m: np.ndarray
-    yaw_rad: np.ndarray
-    speed_mps: np.ndarray
-    size_m: np.ndarray
-    road_id: list[str]
-    lane_pos_m: np.ndarray
-    yaw_rounded: np.ndarray = field(init=False)
-    vx_rounded: np.ndarray = field(init=False)
-    vy_rounded: np.ndarray = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.yaw_rounded = np.round(self.yaw_rad, 4)
-        self.vx_rounded = np.round(self.speed_mps * np.cos(self.yaw_rad), 3)
-        self.vy_rounded = np.round(self.speed_mps * np.sin(self.yaw_rad), 3)
-
-
-def _objects(world: World, rows: np.ndarray, xy_m: np.ndarray) -> list[pb.TrackedObject]:
-    """Messages of world rows ``rows`` placed at ``xy_m`` ((K, 2), m); values rounded to mm / 0.1 mrad."""
-    xy = np.round(xy_m, 3).tolist()
-    yaw = world.yaw_rounded[rows].tolist()
-    vx = world.vx_rounded[rows].tolist()
-    vy = world.vy_rounded[rows].tolist()
-    cat = world.category[rows].tolist()
-    size = world.size_m[rows].tolist()
-    ids = world.track_ids
-    return [
-        pb.TrackedObject(
-            track_id=ids[r], category=cat[k], x=xy[k][0], y=xy[k][1], yaw=yaw[k], vx=vx[k], vy=vy[k],
-            length=size[k][0], width=size[k][1], height=size[k][2],
-        )
-        for k, r in enumerate(rows.tolist())
-    ]  # fmt: skip
-
-
 # (ego sumo id, sumo edge, position on it) -> driving distance along the ego's route, m (< 0: not on it)
 DistanceFn = Callable[[str, str, float], float]
 
@@ -225,9 +169,9 @@ class EgoRecorder:
         kept, observed = self._perception.observe([world.track_ids[i] for i in idx], world.xy_m[idx])
         msg = pb.TrackedObjects(timestamp_ns=t_ns, frame_id="map")
         ego_rows = np.array([ego_row])
-        msg.ego.CopyFrom(_objects(world, ego_rows, world.xy_m[ego_rows])[0])
+        msg.ego.CopyFrom(tracked_objects(world, ego_rows, world.xy_m[ego_rows])[0])
         shown = idx[kept]
-        msg.objects.extend(_objects(world, shown, observed[kept]))
+        msg.objects.extend(tracked_objects(world, shown, observed[kept]))
         for i in shown[world.category[shown] == pb.PEDESTRIAN].tolist():
             runs = self._present.setdefault(world.track_ids[i], [])
             if runs and runs[-1][1] == frame_index - 1:
@@ -281,21 +225,6 @@ class EgoRecorder:
     def abort(self) -> None:
         """Discard the partial log (on an error)."""
         self._writer.abort()
-
-
-class _Catalogue:
-    """Per-type sizes and classes, read once from libsumo."""
-
-    def __init__(self, traci: ModuleType) -> None:
-        self._traci = traci
-        self._types: dict[str, tuple[int, float, float, float]] = {}
-
-    def of(self, type_id: str) -> tuple[int, float, float, float]:
-        if type_id not in self._types:
-            vt = self._traci.vehicletype
-            category = _CATEGORY_OF_CLASS.get(vt.getVehicleClass(type_id), pb.VEHICLE)
-            self._types[type_id] = (category, vt.getLength(type_id), vt.getWidth(type_id), vt.getHeight(type_id))
-        return self._types[type_id]
 
 
 def load_libsumo() -> ModuleType:
@@ -368,7 +297,7 @@ def _simulate(
     """
     veh_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
     ped_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_VEHICLE]
-    catalogue = _Catalogue(traci)
+    catalogue = Catalogue(traci)
     static: dict[str, tuple[int, float, float, float]] = {}
     dropped: set[str] = set()
     slots = _ego_slots(spec)
@@ -408,7 +337,7 @@ def _simulate(
             if vid in egos:
                 close(vid)
         if now_s >= spec.begin_s and egos:
-            world = _world(traci, tc, now_s, static, dropped)
+            world = snapshot_world(traci, tc, now_s, static, dropped)
             rows = {tid: i for i, tid in enumerate(world.track_ids)}
             for vid in sorted(egos):
                 row = rows.get(f"veh:{vid}")
@@ -482,48 +411,6 @@ def route_crossing_counts(net: SumoNet) -> dict[str, int]:
             for crossed in e.crossing_edges:
                 out[crossed] = out.get(crossed, 0) + 1
     return out
-
-
-def _world(traci: ModuleType, tc: ModuleType, now_s: float, static: dict, dropped: set[str]) -> World:
-    """Snapshot every subscribed road user (teleported vehicles and riding persons left out)."""
-    rows: list[tuple] = []
-    for vid, r in traci.vehicle.getAllSubscriptionResults().items():
-        tid = f"veh:{vid}"
-        if tid in dropped or tid not in static:
-            continue
-        rows.append((tid, r[tc.VAR_POSITION], r[tc.VAR_ANGLE], r[tc.VAR_SPEED], "", 0.0))
-    for pid, r in traci.person.getAllSubscriptionResults().items():
-        if r[tc.VAR_VEHICLE]:
-            continue
-        rows.append(
-            (
-                f"ped:{pid}",
-                r[tc.VAR_POSITION],
-                r[tc.VAR_ANGLE],
-                r[tc.VAR_SPEED],
-                r[tc.VAR_ROAD_ID],
-                r[tc.VAR_LANEPOSITION],
-            )
-        )
-    rows.sort(key=lambda row: row[0])
-    n = len(rows)
-    meta = np.array([static[row[0]] for row in rows], dtype=np.float64).reshape(n, 4)
-    front = np.array([row[1][:2] for row in rows], dtype=np.float64).reshape(n, 2)
-    yaw = yaw_from_compass(np.array([row[2] for row in rows], dtype=np.float64))
-    category = meta[:, 0].astype(np.int64)
-    # vehicles: SUMO's position is the front bumper; persons: their centre
-    length = np.where(category == pb.PEDESTRIAN, 0.0, meta[:, 1])
-    return World(
-        timestamp_ns=round(now_s * 1e9),
-        track_ids=[row[0] for row in rows],
-        category=category,
-        xy_m=box_centre(front, yaw, length),
-        yaw_rad=yaw,
-        speed_mps=np.array([row[3] for row in rows], dtype=np.float64),
-        size_m=meta[:, 1:4],
-        road_id=[row[4] for row in rows],
-        lane_pos_m=np.array([row[5] for row in rows], dtype=np.float64),
-    )
 
 
 def sumo_file_args(net: Path, routes: Sequence[Path], additional: Sequence[Path]) -> tuple[str, ...]:
