@@ -284,14 +284,7 @@ def annotate_file(
     start = time.perf_counter()
     predictor = predictor or Predictor(options.model_path, intra_op_threads=options.intra_op_threads)
     codec = _ros2_codec(src, options)
-    if codec is not None:
-        lane_map, map_source = codec.lane_map, options.ros2.map_file
-    else:
-        lane_map, map_source = read_map(src, options.map_topic), f"LaneMap on '{options.map_topic}'"
-        if lane_map is None:
-            raise GraphsimInputError(
-                f"{src}: no graphsim.v1.LaneMap on '{options.map_topic}'; predictions need the map"
-            )
+    lane_map, map_source = _lane_map(src, options, codec)
     try:
         state = VehicleState(predictor, lane_map, options.state)
     except GraphsimInputError as exc:
@@ -308,17 +301,7 @@ def annotate_file(
             annotator = _LogAnnotator(src, out, state, options, lane_map, progress, codec)
             for record in records:
                 annotator.copy(record)
-            if not annotator.tracks_channels:
-                if codec is not None:
-                    raise GraphsimInputError(f"{src}: no channel '{codec.tracks_topic}' with Autoware TrackedObjects")
-                raise GraphsimInputError(f"{src}: no channel '{options.tracks_topic}' with {TRACKS_SCHEMA} messages")
-            dropped = annotator.summary.dropped
-            if annotator.summary.frames == 0 and dropped:
-                reasons = ", ".join(f"{k} {v}" for k, v in sorted(dropped.items()))
-                raise GraphsimInputError(
-                    f"{src}: every one of the {sum(dropped.values())} tracks frames on '{options.tracks_topic}' "
-                    f"was refused ({reasons}); the log has no prediction"
-                )
+            _check_answered(src, annotator, options, codec)
             record = make_provenance(
                 f.hexdigest_to_end(),
                 predictor.model_path,
@@ -341,6 +324,40 @@ def annotate_file(
     summary.outputs = [str(dst)]
     summary.wall_s = time.perf_counter() - start
     return summary
+
+
+def _lane_map(src: Path, options: AnnotateOptions, codec: Any) -> tuple[pb.LaneMap, str]:
+    """The log's lane map and where it came from (for error messages): the ROS 2 options' map
+    for a bag, else the ``LaneMap`` on ``options.map_topic``.
+
+    Raises:
+        GraphsimInputError: A graphsim log without a lane map.
+    """
+    if codec is not None:
+        return codec.lane_map, options.ros2.map_file
+    lane_map = read_map(src, options.map_topic)
+    if lane_map is None:
+        raise GraphsimInputError(f"{src}: no graphsim.v1.LaneMap on '{options.map_topic}'; predictions need the map")
+    return lane_map, f"LaneMap on '{options.map_topic}'"
+
+
+def _check_answered(src: Path, annotator: _LogAnnotator, options: AnnotateOptions, codec: Any) -> None:
+    """Refuse a copied log that had no tracks channel, or whose every tracks frame was refused.
+
+    Raises:
+        GraphsimInputError: Naming the log and the topic (and the refusal reasons).
+    """
+    if not annotator.tracks_channels:
+        if codec is not None:
+            raise GraphsimInputError(f"{src}: no channel '{codec.tracks_topic}' with Autoware TrackedObjects")
+        raise GraphsimInputError(f"{src}: no channel '{options.tracks_topic}' with {TRACKS_SCHEMA} messages")
+    dropped = annotator.summary.dropped
+    if annotator.summary.frames == 0 and dropped:
+        reasons = ", ".join(f"{k} {v}" for k, v in sorted(dropped.items()))
+        raise GraphsimInputError(
+            f"{src}: every one of the {sum(dropped.values())} tracks frames on '{options.tracks_topic}' "
+            f"was refused ({reasons}); the log has no prediction"
+        )
 
 
 def _ros2_codec(path: Path, options: AnnotateOptions) -> Any:

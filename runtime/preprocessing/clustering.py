@@ -333,10 +333,6 @@ def _split_headings(
     optimal partition never separates equal vectors), so m distinct headings give m(m - 1)/2
     candidates: vehicles on the same lanes share headings exactly.
 
-    Kept as one function on purpose: it runs once per window on the measured hot path, and its
-    steps share vectorised intermediates that helpers would recompute or pass around (fewer
-    numpy calls per window).
-
     Args:
         labels: (n,) int64 cluster ids of objects, in [0, n).
         oriented: (n,) bool, the objects that take part (vehicles and bicycles).
@@ -351,18 +347,7 @@ def _split_headings(
     obj = (oriented & (counts[labels] >= 2)).nonzero()[0]  # objects in clusters of 2+
     if obj.size == 0:
         return obj, obj
-    theta = yaw_rad[obj]
-    # yaw % 2π: for |yaw| < 2π the remainder is yaw + 2π [yaw < 0], bit for bit (signed zeros
-    # included), which is cheaper where there are many headings
-    if theta.size > 64 and np.abs(theta).max() < _TWO_PI:
-        theta = theta + _TWO_PI * (theta < 0.0)
-    else:
-        theta %= _TWO_PI
-    order = theta.argsort()
-    # then a stable sort by cluster: numpy radix-sorts 16-bit keys (lexsort takes twice as long)
-    key = labels[obj][order]
-    order = order[(key.astype(np.int16) if labels.size <= _INT16_MAX else key).argsort(kind="stable")]
-    obj, theta = obj[order], theta[order]
+    obj, theta = _by_cluster_and_heading(obj, labels[obj], yaw_rad[obj], labels.size)
     size = counts[counts >= 2]  # clusters in the sorted (ascending id) order
     start = size.cumsum()
     start -= size
@@ -400,6 +385,64 @@ def _split_headings(
             wide = _wide_apart(arc, total[two] - arc, config.split_angle_deg)
             lo, hi = lo[wide], hi[wide]
         return obj, _run_bits(obj.size, lo, hi)
+    lo, hi, arc, rest = _best_runs(splittable, units, unit_pos, size, prefix, total)
+    if config.vehicle_split is VehicleSplit.ANGLE_THRESHOLD:
+        wide = _wide_apart(arc, rest, config.split_angle_deg)
+        lo, hi = lo[wide], hi[wide]
+    return obj, _run_bits(obj.size, lo, hi)
+
+
+def _by_cluster_and_heading(
+    obj: np.ndarray, cluster: np.ndarray, theta_rad: np.ndarray, num_labels: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Objects sorted by cluster id, then by heading in [0, 2π).
+
+    Args:
+        obj: (k,) int64 object ids.
+        cluster: (k,) int64 their cluster ids, in [0, num_labels).
+        theta_rad: (k,) float64 their headings, rad.
+        num_labels: How many cluster ids there can be (picks the sort key's width).
+
+    Returns:
+        obj: (k,) the ids in that order.
+        theta: (k,) float64 their headings reduced to [0, 2π), rad.
+    """
+    # yaw % 2π: for |yaw| < 2π the remainder is yaw + 2π [yaw < 0], bit for bit (signed zeros
+    # included), which is cheaper where there are many headings
+    if theta_rad.size > 64 and np.abs(theta_rad).max() < _TWO_PI:
+        theta = theta_rad + _TWO_PI * (theta_rad < 0.0)
+    else:
+        theta = theta_rad % _TWO_PI
+    order = theta.argsort()
+    # then a stable sort by cluster: numpy radix-sorts 16-bit keys (lexsort takes twice as long)
+    key = cluster[order]
+    order = order[(key.astype(np.int16) if num_labels <= _INT16_MAX else key).argsort(kind="stable")]
+    return obj[order], theta[order]
+
+
+def _best_runs(
+    splittable: np.ndarray,
+    units: np.ndarray,
+    unit_pos: np.ndarray,
+    size: np.ndarray,
+    prefix: np.ndarray,
+    total: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each splittable cluster's best run [lo, hi) of sorted positions, scored as in
+    :func:`_split_headings` over every (start unit, end unit) candidate.
+
+    Args:
+        splittable: (c,) bool clusters whose headings differ.
+        units: (c,) int64 distinct headings per cluster.
+        unit_pos: (u,) int64 sorted position where each unit starts.
+        size: (c,) int64 members per cluster.
+        prefix: (k + 1,) complex128 prefix sums of the sorted heading vectors.
+        total: (c,) complex128 each cluster's heading sum.
+
+    Returns:
+        lo, hi: (s,) int64 the runs' sorted positions, one per cluster with candidates.
+        arc, rest: (s,) complex128 the heading sums inside and outside each run.
+    """
     unit_cluster = _index(0, size.size).repeat(units)
     # Candidates (start unit, end unit), start < end < m, over the m units of each splittable
     # cluster: a run ending at the last unit, [a, m), is the same partition as [0, a), so every
@@ -423,9 +466,7 @@ def _split_headings(
         keep[0] = True
         np.not_equal(best_cluster[1:], best_cluster[:-1], out=keep[1:])
         best = best[keep]
-    if config.vehicle_split is VehicleSplit.ANGLE_THRESHOLD:
-        best = best[_wide_apart(arc[best], rest[best], config.split_angle_deg)]
-    return obj, _run_bits(obj.size, lo[best], hi[best])
+    return lo[best], hi[best], arc[best], rest[best]
 
 
 def _wide_apart(sum_a: np.ndarray, sum_b: np.ndarray, split_angle_deg: float) -> np.ndarray:
