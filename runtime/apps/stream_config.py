@@ -10,6 +10,7 @@ import enum
 from dataclasses import dataclass, field
 from typing import ClassVar
 
+from graphsim.runtime.common.configio import check_above, check_at_least
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.state import StateConfig
 from graphsim.runtime.io.zenoh_keys import ZenohSettings, check_prefix
@@ -103,7 +104,7 @@ class StreamConfig:
 
     def __post_init__(self) -> None:
         check_prefix(self.prefix)
-        for name in (
+        counts = (
             "max_payload_bytes",
             "max_vehicles",
             "max_new_vehicles",
@@ -113,17 +114,10 @@ class StreamConfig:
             "latency_samples",
             "intra_op_threads",
             "workers",
-        ):
-            if getattr(self, name) < 1:
-                raise GraphsimInputError(f"stream config field '{name}' must be >= 1, got {getattr(self, name)}")
-        for name in (
-            "idle_eviction_s",
-            "new_vehicle_idle_s",
-            "map_query_interval_s",
-            "max_answer_age_ms",
-        ):
-            if not getattr(self, name) > 0:
-                raise GraphsimInputError(f"stream config field '{name}' must be > 0, got {getattr(self, name)}")
+        )
+        check_at_least(self, counts, 1, "stream config field")
+        durations = ("idle_eviction_s", "new_vehicle_idle_s", "map_query_interval_s", "max_answer_age_ms")
+        check_above(self, durations, 0, "stream config field")
         if not self.min_map_interval_s >= 0:
             raise GraphsimInputError(
                 f"stream config field 'min_map_interval_s' must be >= 0, got {self.min_map_interval_s}"

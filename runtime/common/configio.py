@@ -32,6 +32,18 @@ def check_at_least(config: object, names: Iterable[str], minimum: float, what: s
             raise GraphsimInputError(f"{what} '{name}' must be >= {minimum}, got {value}")
 
 
+def check_above(config: object, names: Iterable[str], bound: float, what: str) -> None:
+    """Raise unless every named field of ``config`` is > ``bound`` (NaN is not).
+
+    Raises:
+        GraphsimInputError: ``"{what} '{name}' must be > {bound}, got {value}"`` for the first field not above it.
+    """
+    for name in names:
+        value = getattr(config, name)
+        if not value > bound:
+            raise GraphsimInputError(f"{what} '{name}' must be > {bound}, got {value}")
+
+
 def to_dict(obj: Any) -> Any:
     """Convert a (nested) config dataclass to plain JSON-compatible values."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):

@@ -244,17 +244,20 @@ def rows_of_message(message: Any) -> tuple[int, str, list[TrackedRow]]:
                 (shape.dimensions.x, shape.dimensions.y, shape.dimensions.z),
             )
         )
-    h = message.header
-    return h.stamp.sec * 1_000_000_000 + h.stamp.nanosec, h.frame_id, rows
+    return _stamp_ns(message.header), message.header.frame_id, rows
+
+
+def _stamp_ns(header: Any) -> int:
+    """A typestore ``std_msgs/msg/Header``'s stamp, ns."""
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
 def pose_of_odometry_message(message: Any) -> PoseStamp:
     """A :class:`PoseStamp` of a typestore ``Odometry``."""
     p, q, t = message.pose.pose.position, message.pose.pose.orientation, message.twist.twist.linear
-    h = message.header
     return PoseStamp(
-        h.stamp.sec * 1_000_000_000 + h.stamp.nanosec,
-        h.frame_id,
+        _stamp_ns(message.header),
+        message.header.frame_id,
         message.child_frame_id,
         (p.x, p.y, p.z),
         (q.x, q.y, q.z, q.w),
@@ -270,7 +273,7 @@ def poses_of_tf_message(message: Any, parent: str, child: str) -> list[PoseStamp
             v, q = tr.transform.translation, tr.transform.rotation
             out.append(
                 PoseStamp(
-                    tr.header.stamp.sec * 1_000_000_000 + tr.header.stamp.nanosec,
+                    _stamp_ns(tr.header),
                     parent,
                     child,
                     (v.x, v.y, v.z),
@@ -318,6 +321,15 @@ def _body_velocity(o: pb.TrackedObject) -> tuple[float, float]:
     return c * vx + s * vy, -s * vx + c * vy
 
 
+def _twist(o: pb.TrackedObject) -> Any:
+    """``geometry_msgs/msg/TwistWithCovariance`` of ``o``'s velocity in its body frame (no covariance)."""
+    t = types.message_class
+    bx, by = _body_velocity(o)
+    return t("geometry_msgs/msg/TwistWithCovariance")(
+        twist=t("geometry_msgs/msg/Twist")(linear=_vec3(bx, by, 0.0), angular=_vec3(0, 0, 0)), covariance=_cov()
+    )
+
+
 def _pose(o: pb.TrackedObject) -> Any:
     t = types.message_class
     return t("geometry_msgs/msg/Pose")(
@@ -334,14 +346,10 @@ def tracked_objects_message(msg: pb.TrackedObjects) -> Any:
     t = types.message_class
     objects = []
     for o in msg.objects:
-        bx, by = _body_velocity(o)
         kin = t("autoware_perception_msgs/msg/TrackedObjectKinematics")(
             pose_with_covariance=t("geometry_msgs/msg/PoseWithCovariance")(pose=_pose(o), covariance=_cov()),
             orientation_availability=2,
-            twist_with_covariance=t("geometry_msgs/msg/TwistWithCovariance")(
-                twist=t("geometry_msgs/msg/Twist")(linear=_vec3(bx, by, 0.0), angular=_vec3(0, 0, 0)),
-                covariance=_cov(),
-            ),
+            twist_with_covariance=_twist(o),
             acceleration_with_covariance=t("geometry_msgs/msg/AccelWithCovariance")(
                 accel=t("geometry_msgs/msg/Accel")(linear=_vec3(0, 0, 0), angular=_vec3(0, 0, 0)), covariance=_cov()
             ),
@@ -371,14 +379,11 @@ def odometry_message(msg: pb.TrackedObjects, child_frame_id: str = "base_link") 
     """The ``nav_msgs/msg/Odometry`` of a graphsim frame's ego."""
     t = types.message_class
     e = msg.ego
-    bx, by = _body_velocity(e)
     return t(types.ODOMETRY)(
         header=_header(msg.timestamp_ns, msg.frame_id or "map"),
         child_frame_id=child_frame_id,
         pose=t("geometry_msgs/msg/PoseWithCovariance")(pose=_pose(e), covariance=_cov()),
-        twist=t("geometry_msgs/msg/TwistWithCovariance")(
-            twist=t("geometry_msgs/msg/Twist")(linear=_vec3(bx, by, 0.0), angular=_vec3(0, 0, 0)), covariance=_cov()
-        ),
+        twist=_twist(e),
     )
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.train.data.config import DataConfig
+from graphsim.train.models.choice import ModelChoice, add_model_argument
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -30,7 +31,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, required=True)
     parser.add_argument("--out", type=Path, required=True, help="run folder to write")
     parser.add_argument("--config", default="paper")
-    parser.add_argument("--model", default="graphsim", choices=["graphsim", "social_stgcnn", "sf_gru", "logreg"])
+    add_model_argument(parser, "model to train")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--epochs", type=int, default=None)
     parser.add_argument(
@@ -41,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--progress", action="store_true", help="show the progress bars on stderr")
     args = parser.parse_args(argv)
 
-    from graphsim.train.fit.runs import ModelChoice, train_run
+    from graphsim.train.fit.runs import train_run
     from graphsim.train.fit.trainer import BatchOrder, resolve_train_config
 
     try:

@@ -105,20 +105,20 @@ def _times(rng: np.random.Generator, rate_per_s: float, end_s: float) -> np.ndar
     return np.sort(np.round(rng.uniform(0.0, end_s, size=n), 1))
 
 
+def _trip(depart_s: float, key: str, vtype: str, origin: str, dest: str, attrs: str, stops: str = "") -> Departure:
+    """A vehicle's trip from edge ``origin`` to ``dest`` with further trip attributes ``attrs`` and
+    its ``<stop>`` elements ``stops`` (none: an empty element)."""
+    head = f'  <trip id="{_ID}" type="{vtype}" depart="{depart_s:.1f}" from="{origin}" to="{dest}" {attrs}'
+    return Departure(depart_s, key, f"{head}>{stops}</trip>" if stops else f"{head}/>")
+
+
 def _vehicles(rng: np.random.Generator, net: SumoNet, cfg: DemandConfig, end_s: float) -> list[Departure]:
     roads = _road_edges(net)
     out = []
     for k, t in enumerate(_times(rng, cfg.car_rate_per_s, end_s)):
         origin, dest = _trip_ends(rng, net, roads, 200.0)
         vtype = "van" if rng.random() < 0.1 else "car"
-        out.append(
-            Departure(
-                t,
-                f"car{k}",
-                f'  <trip id="{_ID}" type="{vtype}" depart="{t:.1f}" from="{origin}" to="{dest}" '
-                f'departLane="best" departSpeed="max"/>',
-            )
-        )
+        out.append(_trip(t, f"car{k}", vtype, origin, dest, 'departLane="best" departSpeed="max"'))
     for k in range(cfg.bus_count):
         t = _first_half_time_s(rng, end_s)
         origin, dest = _trip_ends(rng, net, roads, 200.0)
@@ -127,41 +127,21 @@ def _vehicles(rng: np.random.Generator, net: SumoNet, cfg: DemandConfig, end_s: 
             f' duration="20"/>'
             for e in (origin, dest)
         )
-        out.append(
-            Departure(
-                t,
-                f"bus{k}",
-                f'  <trip id="{_ID}" type="bus" depart="{t:.1f}" from="{origin}" to="{dest}" departPos="0" '
-                f'departLane="best">{stops}</trip>',
-            )
-        )
+        out.append(_trip(t, f"bus{k}", "bus", origin, dest, 'departPos="0" departLane="best"', stops))
     for k in range(cfg.stopped_vehicle_count):
         t = _first_half_time_s(rng, end_s)
         origin, dest = _trip_ends(rng, net, roads, 150.0)
         lane = _first_road_lane(net, origin)
         duration = float(rng.uniform(*cfg.stop_duration_s))
-        out.append(
-            Departure(
-                t,
-                f"stop{k}",
-                f'  <trip id="{_ID}" type="van" depart="{t:.1f}" from="{origin}" to="{dest}" departPos="0" '
-                f'departLane="best"><stop lane="{lane}" endPos="{0.5 * net.lanes[lane].length_m:.1f}" '
-                f'duration="{duration:.1f}"/></trip>',
-            )
-        )
+        stop = f'<stop lane="{lane}" endPos="{0.5 * net.lanes[lane].length_m:.1f}" duration="{duration:.1f}"/>'
+        out.append(_trip(t, f"stop{k}", "van", origin, dest, 'departPos="0" departLane="best"', stop))
     bike_roads = (
         sorted({net.lanes[lid].edge_id for lid in net.lanes if net.lanes[lid].kind == LaneKind.BIKE_LANE} & set(roads))
         or roads
     )
     for k, t in enumerate(_times(rng, cfg.bicycle_rate_per_s, end_s)):
         origin, dest = _trip_ends(rng, net, bike_roads, 150.0)
-        out.append(
-            Departure(
-                t,
-                f"bike{k}",
-                f'  <trip id="{_ID}" type="bike" depart="{t:.1f}" from="{origin}" to="{dest}" departLane="best"/>',
-            )
-        )
+        out.append(_trip(t, f"bike{k}", "bike", origin, dest, 'departLane="best"'))
     return out
 
 

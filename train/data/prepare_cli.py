@@ -17,17 +17,13 @@ from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.train.data.config import DataConfig, Split
 from graphsim.train.data.windows import cache_path, default_cache_dir, prepare_dataset
+from graphsim.train.models.choice import ModelChoice, add_model_argument, preprocess_for
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``graphsim prepare``."""
     parser.add_argument("--data", type=Path, required=True, help="folder of labelled .mcap logs")
-    parser.add_argument(
-        "--model",
-        default="graphsim",
-        choices=["graphsim", "social_stgcnn", "sf_gru", "logreg"],
-        help="the model that will train on the windows (it picks the preprocessing; default graphsim)",
-    )
+    add_model_argument(parser, "the model that will train on the windows, which picks the preprocessing")
     parser.add_argument("--preprocess", type=Path, default=None, help="PreprocessConfig .json/.yaml file")
     parser.add_argument("--data-config", type=Path, default=None, help="DataConfig .json/.yaml file (split, protocol)")
     parser.add_argument(
@@ -48,8 +44,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Prepare (or find) the cache entry and print it as JSON."""
-    from graphsim.train.fit.runs import ModelChoice, preprocess_for
-
     if args.engine != "ray" and (args.address is not None or args.workers is not None):
         raise GraphsimInputError("--address and --workers need --engine ray")
     preprocess = preprocess_for(

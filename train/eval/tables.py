@@ -27,8 +27,9 @@ from graphsim.runtime.preprocessing.config import Clustering, ImportanceSign, Pr
 from graphsim.train.data.config import DataConfig, Split
 from graphsim.train.data.windows import PreparedData, prepare_dataset
 from graphsim.train.eval.metrics import METRIC_NAMES, binary_metrics, precision_recall_curve, roc_curve
-from graphsim.train.fit.runs import ModelChoice, fit, preprocess_for
+from graphsim.train.fit.runs import fit
 from graphsim.train.fit.trainer import TrainConfig
+from graphsim.train.models.choice import ModelChoice, preprocess_for
 from graphsim.train.models.config import DynamicsFeatures
 
 LV = DynamicsFeatures.LOCATION_VELOCITY

@@ -13,6 +13,7 @@ from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.train.data.arguments import add_window_arguments
 from graphsim.train.data.config import DataConfig
 from graphsim.train.data.windows import default_cache_dir
+from graphsim.train.models.choice import ModelChoice, add_model_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,12 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", type=Path, required=True, help="folder of labelled .mcap logs")
     parser.add_argument("--out", type=Path, required=True, help="run folder to write")
     parser.add_argument("--config", default="paper", help="train config: paper, tuned or a .json/.yaml file")
-    parser.add_argument(
-        "--model",
-        default="graphsim",
-        choices=["graphsim", "social_stgcnn", "sf_gru", "logreg"],
-        help="model to train (default graphsim)",
-    )
+    add_model_argument(parser, "model to train")
     parser.add_argument("--seed", type=int, default=None, help="training seed (overrides the config's)")
     parser.add_argument("--epochs", type=int, default=None, help="epochs (overrides the config's)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (overrides the config's)")
@@ -51,7 +47,7 @@ def _overrides_file(path: Path | None) -> dict:
 def run(args: argparse.Namespace) -> int:
     """Train and print the run summary as JSON."""
     require_extra("torch", "train")
-    from graphsim.train.fit.runs import ModelChoice, train_run
+    from graphsim.train.fit.runs import train_run
     from graphsim.train.fit.trainer import resolve_train_config
 
     train_config = resolve_train_config(args.config)

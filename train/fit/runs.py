@@ -10,7 +10,6 @@ included), ``history.json`` (per-epoch loss and validation metrics) and ``metric
 from __future__ import annotations
 
 import dataclasses
-import enum
 import hashlib
 import json
 import math
@@ -39,31 +38,9 @@ from graphsim.train.fit.trainer import (
     predict_logits,
     train_model,
 )
-from graphsim.train.models.config import ModelConfig, ModelKind
+from graphsim.train.models.choice import ModelChoice, preprocess_for
+from graphsim.train.models.config import ModelConfig
 from graphsim.train.models.logreg import LogisticModel, fit_logreg
-
-
-class ModelChoice(enum.Enum):
-    """What ``graphsim train --model`` trains."""
-
-    GRAPHSIM = "graphsim"
-    SOCIAL_STGCNN = "social_stgcnn"
-    SF_GRU = "sf_gru"
-    LOGREG = "logreg"
-
-    @property
-    def kind(self) -> ModelKind | None:
-        """The torch model kind (None for the logistic regression)."""
-        return None if self is ModelChoice.LOGREG else ModelKind(self.value)
-
-
-def preprocess_for(choice: ModelChoice, base: PreprocessConfig) -> PreprocessConfig:
-    """The preprocessing a model choice trains on: Social-STGCNN swaps in its own node features and edges."""
-    if choice is ModelChoice.SOCIAL_STGCNN:
-        from graphsim.train.models.baselines import baseline_preprocess
-
-        return baseline_preprocess(base)
-    return base
 
 
 def monitor_split(data: PreparedData) -> tuple[WindowSet | None, str]:

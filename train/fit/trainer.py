@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from graphsim.runtime.common.configio import check_at_least, load_config
+from graphsim.runtime.common.configio import check_above, check_at_least, load_config
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.train.data.windows import WindowSet
@@ -92,8 +92,7 @@ class TrainConfig:
     bucket_batches: int = 50
 
     def __post_init__(self) -> None:
-        if not self.learning_rate > 0:
-            raise GraphsimInputError(f"train config 'learning_rate' must be > 0, got {self.learning_rate}")
+        check_above(self, ("learning_rate",), 0, "train config")
         counts = ("batch_size", "epochs", "num_threads", "eval_batch_size", "bucket_batches")
         check_at_least(self, counts, 1, "train config")
         if self.weight_decay < 0 or self.grad_clip_norm < 0:

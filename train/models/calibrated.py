@@ -16,10 +16,14 @@ import torch
 from torch import nn
 
 from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.train.models.graphsim import LogitModel
 
 
-class CalibratedModel(nn.Module):
+class CalibratedModel(LogitModel):
     """``forward = sigmoid(scale · network.logits + bias)``.
+
+    A :class:`~graphsim.train.models.graphsim.LogitModel`, not a ``CrossingModel``: it has no
+    normalisers of its own (its state dict is the network's under ``network.``).
 
     Args:
         network: A model of ``build_model`` (anything with ``logits(...)``); not copied.
@@ -41,25 +45,6 @@ class CalibratedModel(nn.Module):
         """The network's architecture config."""
         return self.network.config
 
-    def logits(
-        self,
-        nodes: torch.Tensor,
-        adjacency: torch.Tensor,
-        node_mask: torch.Tensor,
-        ped_dynamics: torch.Tensor,
-        ego_dynamics: torch.Tensor,
-    ) -> torch.Tensor:
-        """(P,) calibrated logits; arguments as in ``CrossingModel.forward``."""
-        z = self.network.logits(nodes, adjacency, node_mask, ped_dynamics, ego_dynamics)
-        return z * self.scale + self.bias
-
-    def forward(
-        self,
-        nodes: torch.Tensor,
-        adjacency: torch.Tensor,
-        node_mask: torch.Tensor,
-        ped_dynamics: torch.Tensor,
-        ego_dynamics: torch.Tensor,
-    ) -> torch.Tensor:
-        """(P,) calibrated crossing probabilities; arguments as in ``CrossingModel.forward``."""
-        return torch.sigmoid(self.logits(nodes, adjacency, node_mask, ped_dynamics, ego_dynamics))
+    def logits(self, *inputs: torch.Tensor) -> torch.Tensor:
+        """(P,) calibrated logits; inputs as in ``LogitModel.forward``."""
+        return self.network.logits(*inputs) * self.scale + self.bias

@@ -26,40 +26,12 @@ def dynamics_slice(features: DynamicsFeatures) -> slice:
     return slice(cols[0], cols[-1] + 1)
 
 
-class CrossingModel(nn.Module):
-    """Base of every model: subclasses define :meth:`logits`; :meth:`forward` is its sigmoid.
+class LogitModel(nn.Module):
+    """A module whose :meth:`forward` is the sigmoid of its :meth:`logits` (every model, and a model
+    with its calibration: :class:`~graphsim.train.models.calibrated.CalibratedModel`)."""
 
-    Every model has the two dynamics normalisers (fitted on the training data by
-    :func:`graphsim.train.models.registry.fit_input_normalization`) and reads the columns of the
-    dynamics its config selects through :meth:`ped_input` / :meth:`ego_input`.
-
-    Args:
-        config: Architecture (``ped_dynamics`` / ``ego_dynamics`` choose the columns).
-    """
-
-    def __init__(self, config: ModelConfig) -> None:
-        super().__init__()
-        self.config = config
-        self.ped_normalizer = DynamicsNormalizer()
-        self.ego_normalizer = DynamicsNormalizer()
-
-    def ped_input(self, ped_dynamics: torch.Tensor) -> torch.Tensor:
-        """(P, T, 4) target [x, y, vx, vy] -> (P, T, C) normalised columns of ``config.ped_dynamics``."""
-        return self.ped_normalizer(ped_dynamics)[..., dynamics_slice(self.config.ped_dynamics)]
-
-    def ego_input(self, ego_dynamics: torch.Tensor) -> torch.Tensor:
-        """(P, T, 4) ego [x, y, vx, vy] -> (P, T, C) normalised columns of ``config.ego_dynamics``."""
-        return self.ego_normalizer(ego_dynamics)[..., dynamics_slice(self.config.ego_dynamics)]
-
-    def logits(
-        self,
-        nodes: torch.Tensor,
-        adjacency: torch.Tensor,
-        node_mask: torch.Tensor,
-        ped_dynamics: torch.Tensor,
-        ego_dynamics: torch.Tensor,
-    ) -> torch.Tensor:
-        """Pre-sigmoid scores (P,); arguments as in :meth:`forward`."""
+    def logits(self, *inputs: torch.Tensor) -> torch.Tensor:
+        """Pre-sigmoid scores (P,) of :meth:`forward`'s inputs."""
         raise NotImplementedError
 
     def forward(
@@ -83,6 +55,32 @@ class CrossingModel(nn.Module):
             (P,) probabilities in [0, 1].
         """
         return torch.sigmoid(self.logits(nodes, adjacency, node_mask, ped_dynamics, ego_dynamics))
+
+
+class CrossingModel(LogitModel):
+    """Base of every model: subclasses define :meth:`logits`; :meth:`forward` is its sigmoid.
+
+    Every model has the two dynamics normalisers (fitted on the training data by
+    :func:`graphsim.train.models.registry.fit_input_normalization`) and reads the columns of the
+    dynamics its config selects through :meth:`ped_input` / :meth:`ego_input`.
+
+    Args:
+        config: Architecture (``ped_dynamics`` / ``ego_dynamics`` choose the columns).
+    """
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.ped_normalizer = DynamicsNormalizer()
+        self.ego_normalizer = DynamicsNormalizer()
+
+    def ped_input(self, ped_dynamics: torch.Tensor) -> torch.Tensor:
+        """(P, T, 4) target [x, y, vx, vy] -> (P, T, C) normalised columns of ``config.ped_dynamics``."""
+        return self.ped_normalizer(ped_dynamics)[..., dynamics_slice(self.config.ped_dynamics)]
+
+    def ego_input(self, ego_dynamics: torch.Tensor) -> torch.Tensor:
+        """(P, T, 4) ego [x, y, vx, vy] -> (P, T, C) normalised columns of ``config.ego_dynamics``."""
+        return self.ego_normalizer(ego_dynamics)[..., dynamics_slice(self.config.ego_dynamics)]
 
 
 class GraphSimModel(CrossingModel):

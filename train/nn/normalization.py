@@ -31,19 +31,11 @@ class MaskedBatchNorm(nn.Module):
         self.register_buffer("running_var", torch.ones(channels))
 
     def forward(self, x: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
-        """Normalise ``x``.
-
-        Args:
-            x: (B, C, T, N) activations.
-            node_mask: (B, N), 1 for real nodes.
-
-        Returns:
-            (B, C, T, N); padded positions carry unspecified (finite) values.
-        """
+        """:meth:`forward_nodes_last` on (B, C, T, N) activations (channels on axis 1)."""
         return self.forward_nodes_last(x.permute(0, 2, 3, 1), node_mask).permute(0, 3, 1, 2)
 
     def forward_nodes_last(self, x: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
-        """:meth:`forward` on (B, T, N, C) activations (statistics per last-axis channel).
+        """Normalise ``x`` (statistics per last-axis channel).
 
         Args:
             x: (B, T, N, C) activations.
