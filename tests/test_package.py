@@ -103,3 +103,32 @@ def test_subcommand_with_a_missing_extra_names_the_extra(tmp_path, args, extra):
     assert result.returncode == 3, result.stderr
     assert f"graphsim[{extra}]" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+# the package's tiers, lowest first: a module may import its own tier and the ones before it
+TIERS = ("runtime", "train", "export", "tools")
+
+
+def _graphsim_imports(path: Path) -> set[str]:
+    """The ``graphsim.*`` modules a source file imports, at the top or inside functions."""
+    import ast
+
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.startswith("graphsim."))
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").startswith("graphsim."):
+            found.add(node.module)
+    return found
+
+
+def test_tiers_import_only_downward():
+    root = Path(__file__).resolve().parents[1]
+    upward = []
+    for tier in TIERS:
+        for path in sorted((root / tier).rglob("*.py")):
+            for module in sorted(_graphsim_imports(path)):
+                target = module.split(".")[1]
+                if target in TIERS and TIERS.index(target) > TIERS.index(tier):
+                    upward.append(f"{path.relative_to(root)} imports {module}")
+    assert upward == []

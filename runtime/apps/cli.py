@@ -22,7 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "convert": ("graphsim.tools.convert.cli", "convert nuScenes / Argoverse 2 data to graphsim logs"),
     "train": ("graphsim.train.fit.cli", "train Graph-SIM or a baseline on labelled logs"),
     "eval": ("graphsim.train.eval.cli", "evaluate a run or an ONNX model; reproduce the paper's tables"),
-    "prepare": ("graphsim.train.data.prepare_cli", "prepare the training windows cache (here or on Ray)"),
+    "prepare": ("graphsim.train.fit.prepare_cli", "prepare the training windows cache (here or on Ray)"),
     "export": ("graphsim.export.cli", "export a training run to ONNX"),
     "annotate": ("graphsim.runtime.apps.annotate_cli", "write crossing predictions into mcap logs"),
     "replay": ("graphsim.runtime.apps.replay_cli", "publish a log's tracks over zenoh"),

@@ -22,7 +22,7 @@ import onnx
 import pytest
 import torch
 
-from graphsim.export.onnx_export import export_run, save_checkpoint
+from graphsim.export.onnx_export import export_run
 from graphsim.runtime.inference.predictor import Predictor, shipped_model_path
 from graphsim.runtime.inference.state import VehicleState, predictions_by_track
 from graphsim.runtime.io.mcap_log import iter_tracks, read_map
@@ -31,6 +31,7 @@ from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.rigid import RigidMotion, move_lane_map, move_tracks
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
 from graphsim.runtime.proto import pb
+from graphsim.train.fit.checkpoint import save_checkpoint
 from graphsim.train.models.config import ModelConfig
 from graphsim.train.models.registry import build_model
 

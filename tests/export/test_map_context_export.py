@@ -7,11 +7,12 @@ import numpy as np
 import onnx
 import torch
 
-from graphsim.export.onnx_export import export_run, save_checkpoint
+from graphsim.export.onnx_export import export_run
 from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.preprocessing.config import FeatureFrame, TargetMapContext
 from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
+from graphsim.train.fit.checkpoint import save_checkpoint
 from graphsim.train.models.config import ModelConfig
 from graphsim.train.models.registry import build_model
 

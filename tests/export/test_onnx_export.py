@@ -16,7 +16,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from graphsim.export.onnx_export import EXPORT_CHECK_ATOL, export_onnx, load_checkpoint, save_checkpoint
+from graphsim.export.onnx_export import EXPORT_CHECK_ATOL, export_onnx
 from graphsim.export.saturation import saturation_prone_weights
 from graphsim.runtime.apps import cli
 from graphsim.runtime.common.errors import GraphsimInputError
@@ -25,6 +25,7 @@ from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
 from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
+from graphsim.train.fit.checkpoint import load_checkpoint, save_checkpoint
 from graphsim.train.models.config import ModelConfig, ModelKind
 from graphsim.train.models.registry import build_model, fit_input_normalization
 

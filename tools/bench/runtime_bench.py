@@ -51,7 +51,7 @@ class TorchEager:
         torch.set_num_threads(1)
         self._torch = torch
         if checkpoint is not None:
-            from graphsim.export.onnx_export import load_checkpoint
+            from graphsim.train.fit.checkpoint import load_checkpoint
 
             self.model, _ = load_checkpoint(checkpoint)
             self.source = f"checkpoint {checkpoint}"

@@ -25,11 +25,12 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from graphsim.export.onnx_export import example_inputs, export_onnx, load_checkpoint
+from graphsim.export.onnx_export import example_inputs, export_onnx
 from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import INPUT_NAMES, OUTPUT_NAME, ModelMetadata
+from graphsim.train.fit.checkpoint import load_checkpoint
 from graphsim.train.models.config import MODEL_PRESETS
 from graphsim.train.models.registry import build_model
 

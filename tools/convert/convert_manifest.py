@@ -1,9 +1,9 @@
 """``DIR/manifest.json`` of a conversion, shaped like ``graphsim sim``'s: files, splits, counts, provenance.
 
-Written last and atomically (:func:`graphsim.tools.dataset.manifest.write_manifest`), after every log
+Written last and atomically (:func:`graphsim.runtime.io.dataset_manifest.write_manifest`), after every log
 is in place, so a manifest only ever describes a complete output folder. ``splits`` assigns
 whole logs (scenes) to train / val / test with the simulator's rule
-(:func:`graphsim.tools.dataset.manifest.split_sizes`), so windows of one scene never straddle splits.
+(:func:`graphsim.runtime.io.dataset_manifest.split_sizes`), so windows of one scene never straddle splits.
 A single log cannot be split by log: it trains, and the manifest's ``notes`` say so;
 ``graphsim train --ignore-manifest`` splits 70/30 by pedestrian instead (the paper's protocol).
 """
@@ -13,7 +13,13 @@ from __future__ import annotations
 from typing import Any
 
 from graphsim.runtime import __version__
-from graphsim.tools.dataset.manifest import COUNT_KEYS, positive_window_rate, split_files, split_of_file, summed_counts
+from graphsim.runtime.io.dataset_manifest import (
+    COUNT_KEYS,
+    positive_window_rate,
+    split_files,
+    split_of_file,
+    summed_counts,
+)
 
 CONVERTER_VERSION = 1
 # the shared per-log counts, with the converters' object count after the frames

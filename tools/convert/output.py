@@ -2,7 +2,7 @@
 
 Each log goes through ``LogWriter`` (``.partial`` then rename); when any log of a run fails,
 the logs this run already wrote are removed too, so a failed conversion leaves no output
-that looks complete (the manifest is written last, see :mod:`graphsim.tools.dataset.manifest`).
+that looks complete (the manifest is written last, see :mod:`graphsim.runtime.io.dataset_manifest`).
 """
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ from typing import Any, TypeVar
 
 from tqdm import tqdm
 
+from graphsim.runtime.io.dataset_manifest import label_counts, removing_new_logs_on_failure
 from graphsim.runtime.io.mcap_log import LogWriter
 from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.runtime.proto import pb
 from graphsim.tools.convert.logdata import LogTracks
-from graphsim.tools.dataset.manifest import label_counts, removing_new_logs_on_failure
 
 T = TypeVar("T")
 

@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 
 from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.io.dataset_manifest import check_split_fractions, prepare_output_dir, write_manifest
 from graphsim.runtime.lanes import LaneIndex
 from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.runtime.proto import pb
@@ -27,7 +28,6 @@ from graphsim.tools.convert.nuscenes_map import lane_map_from_expansion, read_ma
 from graphsim.tools.convert.nuscenes_tables import load_tables
 from graphsim.tools.convert.output import ConvertedLog, SourceLog, convert_all
 from graphsim.tools.dataset.labeling import LabelConfig, derive_labels
-from graphsim.tools.dataset.manifest import check_split_fractions, prepare_output_dir, write_manifest
 
 # train / val / test shares of the logs in the manifest's "splits" (the simulator's default)
 DEFAULT_SPLIT = (0.7, 0.15, 0.15)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from graphsim.runtime.common.configio import load_config
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.tools.dataset.manifest import prepare_output_dir
+from graphsim.runtime.io.dataset_manifest import prepare_output_dir
 from graphsim.tools.sim.config import SimConfig
 from graphsim.tools.sim.presets import preset
 from graphsim.tools.sim.runner import load_libsumo

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 from graphsim.runtime.common.configio import check_at_least
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.tools.dataset.manifest import check_split_fractions
+from graphsim.runtime.io.dataset_manifest import check_split_fractions
 from graphsim.tools.sim.families import DEFAULT_FAMILIES, FAMILY_NAMES
 
 STEP_LENGTH_S = 0.1  # 10 Hz: the paper's frame rate; SUMO is stepped at exactly this
@@ -254,10 +254,10 @@ class SimConfig:
         ego_min_crossings: An ego's route must pass at least this many pedestrian crossings (0: any
             route); raises the positive rate of scenarios whose cars rarely meet crossings.
         split: Fractions of scenes for train / val / test (fixed by scene index; a bring-your-own
-            scenario splits its ego logs instead), see :func:`graphsim.tools.dataset.manifest.split_sizes`.
+            scenario splits its ego logs instead), see :func:`graphsim.runtime.io.dataset_manifest.split_sizes`.
         test_family: Leave-one-family-out: the scenes of this layout family are the whole test
             split and the others split into train / val by scene with ``split``'s train and val
-            shares (``""``: split by scene). See :func:`graphsim.tools.dataset.manifest.family_split`.
+            shares (``""``: split by scene). See :func:`graphsim.runtime.io.dataset_manifest.family_split`.
         network: Network generation.
         demand: Traffic demand.
         perception: What each ego perceives.

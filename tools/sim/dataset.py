@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from graphsim.runtime.io.dataset_manifest import removing_new_logs_on_failure, split_of_index, write_manifest
 from graphsim.runtime.preprocessing.protocol import ProtocolConfig
-from graphsim.tools.dataset.manifest import removing_new_logs_on_failure, split_of_index, write_manifest
 from graphsim.tools.sim.config import SimConfig, steps_of
 from graphsim.tools.sim.demand import write_demand
 from graphsim.tools.sim.layouts import draw_layout, family_of_scene

@@ -20,11 +20,11 @@ from types import ModuleType
 import numpy as np
 
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
+from graphsim.runtime.io.dataset_manifest import label_counts
 from graphsim.runtime.io.mcap_log import LogWriter
 from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.runtime.proto import pb
 from graphsim.tools.dataset.labeling import in_front_view
-from graphsim.tools.dataset.manifest import label_counts
 from graphsim.tools.sim.config import STEP_LENGTH_S, LabelConfig, PerceptionConfig
 from graphsim.tools.sim.labels import CrossingLabeler
 from graphsim.tools.sim.perception import Perception

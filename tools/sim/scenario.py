@@ -18,8 +18,8 @@ from typing import Any
 from tqdm import tqdm
 
 from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.io.dataset_manifest import prepare_output_dir, removing_new_logs_on_failure, write_manifest
 from graphsim.runtime.preprocessing.protocol import ProtocolConfig
-from graphsim.tools.dataset.manifest import prepare_output_dir, removing_new_logs_on_failure, write_manifest
 from graphsim.tools.sim.config import STEP_LENGTH_S, SimConfig, steps_of
 from graphsim.tools.sim.mapexport import export_lane_map_counted
 from graphsim.tools.sim.runner import RECORDING_OPTIONS, RunSpec, run_scenario

@@ -4,7 +4,7 @@ Written with sorted keys and no wall-clock values, so the same arguments give th
 What is simulation's own lives here: scene records, layout families, SUMO provenance and the
 choice of split unit (scene, held-out family or log). The split rule, per-log counts and their
 totals, output-folder checks and the atomic write are shared with the converters
-(:mod:`graphsim.tools.dataset.manifest`).
+(:mod:`graphsim.runtime.io.dataset_manifest`).
 """
 
 from __future__ import annotations
@@ -14,8 +14,7 @@ from typing import Any
 
 from graphsim.runtime import __version__
 from graphsim.runtime.common.configio import to_dict
-from graphsim.runtime.preprocessing.protocol import ProtocolConfig
-from graphsim.tools.dataset.manifest import (
+from graphsim.runtime.io.dataset_manifest import (
     COUNT_KEYS,
     family_split,
     group_splits,
@@ -24,6 +23,7 @@ from graphsim.tools.dataset.manifest import (
     split_of_file,
     summed_counts,
 )
+from graphsim.runtime.preprocessing.protocol import ProtocolConfig
 from graphsim.tools.sim.runner import RunResult, load_libsumo
 
 LOG_SUBDIR = "logs"

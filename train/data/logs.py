@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.io.dataset_manifest import read_splits
 from graphsim.runtime.io.mcap_log import iter_tracks, read_labels, read_map
 from graphsim.runtime.preprocessing.rigid import RigidMotion, move_frame, move_lane_map
 from graphsim.runtime.preprocessing.tracks import Frame, frame_from_proto
 from graphsim.runtime.proto import pb
-from graphsim.tools.dataset.manifest import read_splits
 from graphsim.train.data.config import Split
 
 
@@ -109,7 +109,7 @@ def read_manifest_splits(data_dir: Path, test_family: str = "") -> dict[str, Spl
     """Per-log splits from ``data_dir/manifest.json``, or ``None`` without a manifest.
 
     The manifest (written by ``graphsim sim`` and ``graphsim convert``) is read and checked by
-    :func:`graphsim.tools.dataset.manifest.read_splits`: its ``"splits"`` (train / val / test ->
+    :func:`graphsim.runtime.io.dataset_manifest.read_splits`: its ``"splits"`` (train / val / test ->
     log paths relative to the data folder), or with ``test_family`` the split derived from its
     scenes' layout families.
 

@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.io.dataset_manifest import MANIFEST_NAME
 from graphsim.runtime.preprocessing.config import FeatureScales, PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.runtime.preprocessing.preprocessor import (
@@ -30,7 +31,6 @@ from graphsim.runtime.preprocessing.preprocessor import (
 from graphsim.runtime.preprocessing.protocol import WindowSpec, sample_windows
 from graphsim.runtime.preprocessing.tracks import Window, window_from_frames
 from graphsim.runtime.proto import pb
-from graphsim.tools.dataset.manifest import MANIFEST_NAME
 from graphsim.train.data.config import DataConfig, Split
 from graphsim.train.data.logs import (
     LogData,

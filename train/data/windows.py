@@ -46,10 +46,10 @@ from graphsim.runtime import PREPROCESS_VERSION
 from graphsim.runtime.common.configio import from_dict, to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.batching import concat_inputs
+from graphsim.runtime.io.dataset_manifest import MANIFEST_NAME
 from graphsim.runtime.preprocessing.config import FeatureScales, NodeFeatures, PreprocessConfig
 from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, GraphInputs
 from graphsim.runtime.preprocessing.rigid import RigidMotion
-from graphsim.tools.dataset.manifest import MANIFEST_NAME
 from graphsim.train.data.config import DataConfig, ScaleStatistic, Split
 from graphsim.train.data.logs import (
     LogData,

@@ -88,7 +88,7 @@ def _run_scorer(run_dir: Path) -> Scorer:
             lambda w, _b: model.predict_proba(w),
             data_config,
         )
-    from graphsim.export.onnx_export import load_checkpoint
+    from graphsim.train.fit.checkpoint import load_checkpoint
     from graphsim.train.fit.trainer import predict, predict_logits
     from graphsim.train.models.calibrated import CalibratedModel
 

@@ -1,6 +1,6 @@
 """Training runs: fit one model kind on prepared windows and save it as a run folder.
 
-A run folder holds ``checkpoint.pt`` (torch models, see ``graphsim.export.onnx_export``) or
+A run folder holds ``checkpoint.pt`` (torch models, see ``graphsim.train.fit.checkpoint``) or
 ``logreg.json`` (the floor), plus ``config.json`` (every config, the fitted feature scales
 included), ``history.json`` (per-epoch loss and validation metrics) and ``metrics.json``
 (final metrics per split). ``graphsim export RUN`` reads the checkpoint;
@@ -261,7 +261,7 @@ def train_run(
     pre = preprocess_for(choice, preprocess or PreprocessConfig())
     if choice is not ModelChoice.LOGREG:
         # imported before training, so a broken install fails now and not after the last epoch
-        from graphsim.export.onnx_export import save_checkpoint
+        from graphsim.train.fit.checkpoint import save_checkpoint
     start = time.perf_counter()
     data = prepare_dataset(data_dir, pre, data_config, cache_dir, progress)
     prepare_s = time.perf_counter() - start

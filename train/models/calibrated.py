@@ -1,6 +1,6 @@
 """A trained network with its post-hoc logit calibration, as one module.
 
-``graphsim.export.onnx_export.load_checkpoint`` wraps a run's network in :class:`CalibratedModel`
+``graphsim.train.fit.checkpoint.load_checkpoint`` wraps a run's network in :class:`CalibratedModel`
 when the run was calibrated (``graphsim.train.fit.calibration``), so everything that loads a run —
 ``graphsim eval RUN``, the export and its self check, the benchmarks — sees the calibrated
 probabilities, and the export folds the map into the ONNX graph (a Mul and an Add before the

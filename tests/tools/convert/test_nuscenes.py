@@ -20,7 +20,7 @@ from graphsim.tools.convert.pipeline import ConvertOutput, convert_nuscenes, lab
 from graphsim.tools.dataset.labeling import LabelConfig
 from graphsim.tools.output_digest import folder_digest
 from graphsim.train.data.config import Split
-from tests.tools.dataset.test_manifest import assert_trainer_reads_manifest
+from tests.runtime.io.test_dataset_manifest import assert_trainer_reads_manifest
 
 from . import nuscenes_fixture as fx
 

@@ -13,7 +13,7 @@ pytest.importorskip("libsumo")
 
 from graphsim.runtime.apps.cli import main as graphsim_main
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.tools.dataset.manifest import family_split, manifest_family_splits
+from graphsim.runtime.io.dataset_manifest import family_split, manifest_family_splits
 from graphsim.tools.sim.config import NetworkConfig, SimConfig
 from graphsim.tools.sim.families import LayoutFamily
 from graphsim.tools.sim.layouts import draw_layout, family_of_scene

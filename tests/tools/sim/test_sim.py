@@ -39,7 +39,7 @@ from graphsim.tools.sim.runner import RunSpec, run_scenario, sumo_file_args
 from graphsim.tools.sim.scenario import read_sumocfg
 from graphsim.tools.sim.sumonet import LaneKind, read_net
 from graphsim.train.data.config import Split
-from tests.tools.dataset.test_manifest import assert_trainer_reads_manifest
+from tests.runtime.io.test_dataset_manifest import assert_trainer_reads_manifest
 
 from .scenes import build_junction, write_sumocfg
 

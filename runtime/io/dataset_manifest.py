@@ -12,6 +12,9 @@ folder) sees the same layout whichever tool made the data:
   failed run removes the logs it wrote, and the manifest is written last and atomically, so
   a manifest only ever describes a complete folder,
 * reading a manifest's splits back, checked (:func:`read_splits`, what the trainer uses).
+
+It lives in the runtime tier, torch-free, because the tools that write such a folder and the
+training that reads it both sit above the runtime.
 """
 
 from __future__ import annotations

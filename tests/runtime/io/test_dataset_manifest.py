@@ -1,4 +1,4 @@
-"""The dataset-folder rules shared by ``graphsim sim`` and ``graphsim convert`` (graphsim.tools.dataset.manifest)."""
+"""The dataset-folder rules shared by ``graphsim sim`` and ``graphsim convert`` (runtime.io.dataset_manifest)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,7 @@ import numpy as np
 import pytest
 
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.preprocessing.protocol import ProtocolConfig
-from graphsim.runtime.proto import pb
-from graphsim.tools.dataset.manifest import (
+from graphsim.runtime.io.dataset_manifest import (
     group_splits,
     label_counts,
     positive_window_rate,
@@ -25,6 +23,8 @@ from graphsim.tools.dataset.manifest import (
     summed_counts,
     write_manifest,
 )
+from graphsim.runtime.preprocessing.protocol import ProtocolConfig
+from graphsim.runtime.proto import pb
 from graphsim.train.data.config import Split
 from graphsim.train.data.logs import discover_logs, read_manifest_splits
 
