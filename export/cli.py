@@ -8,6 +8,7 @@ from pathlib import Path
 
 from graphsim.export.quantize import Int8Form, Precision
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
+from graphsim.runtime.preprocessing.inputs import ModelMetadata
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -79,9 +80,8 @@ def run(args: argparse.Namespace) -> int:
         path, metadata = export_run(args.run, args.output, args.opset)
     import onnx
 
-    from graphsim.train.fit.calibration import METADATA_KEY as CALIBRATION_KEY
-
     props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+    written = ModelMetadata.from_props(props, str(path))
     summary = {
         "onnx": str(path),
         "size_bytes": path.stat().st_size,
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         "threshold": metadata.threshold,
         "threshold_rule": metadata.threshold_rule,
         # folded into the graph: the threshold applies to the calibrated probability
-        "calibration": json.loads(props[CALIBRATION_KEY]) if CALIBRATION_KEY in props else None,
+        "calibration": written.calibration,
         "training_data_hash": metadata.training_data_hash,
         "precision": args.precision,
         **extra,

@@ -5,7 +5,7 @@ ONNX for ``graphsim.runtime``.
 :data:`graphsim.runtime.preprocessing.inputs.INPUT_NAMES` with dynamic batch (P) and node (N) axes and whose
 ``metadata_props`` are :meth:`ModelMetadata.to_props` (preprocessing config with feature scales,
 threshold, window length, frame rate, input / output names and shapes, training data hash,
-versions) plus ``graphsim.calibration``, the run's post-hoc calibration
+versions, and ``ModelMetadata.calibration``: the run's post-hoc calibration
 (``graphsim.train.fit.calibration``), which is folded into the graph: the output is the calibrated
 probability and the stored threshold applies to it, so the runtime needs no calibration code.
 
@@ -17,7 +17,7 @@ TorchScript exporter silently drops those, breaking the runtime's fixed feed) an
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import logging
 import math
 import os
@@ -32,7 +32,6 @@ from torch import nn
 
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, INPUT_NAMES, OUTPUT_NAME, ModelMetadata
-from graphsim.train.fit.calibration import METADATA_KEY as CALIBRATION_KEY
 from graphsim.train.fit.calibration import LogitCalibration
 from graphsim.train.fit.checkpoint import load_checkpoint
 from graphsim.train.models.calibrated import CalibratedModel
@@ -50,10 +49,10 @@ EXPORT_CHECK_ATOL = 1e-5
 FOLD_SIZE_LIMIT = 1 << 24
 
 
-def calibration_props(model: nn.Module) -> dict[str, str]:
-    """The :data:`CALIBRATION_KEY` metadata of ``model`` (method ``none`` unless a CalibratedModel)."""
-    description = model.description if isinstance(model, CalibratedModel) else LogitCalibration().to_json_dict()
-    return {CALIBRATION_KEY: json.dumps(description, sort_keys=True)}
+def calibration_description(model: nn.Module) -> dict[str, Any]:
+    """What ``ModelMetadata.calibration`` records of ``model``: its calibration (method ``none`` unless
+    a CalibratedModel)."""
+    return model.description if isinstance(model, CalibratedModel) else LogitCalibration().to_json_dict()
 
 
 def example_inputs(
@@ -147,7 +146,9 @@ def export_onnx(model: nn.Module, metadata: ModelMetadata, output: str | Path, o
     finally:
         registry_log.setLevel(level)
     proto = _fold_constants(program.model_proto)
-    onnx.helper.set_model_props(proto, metadata.to_props() | calibration_props(model))
+    onnx.helper.set_model_props(
+        proto, dataclasses.replace(metadata, calibration=calibration_description(model)).to_props()
+    )
     proto.doc_string = f"graphsim crossing model {metadata.model_id}"
     try:
         onnx.checker.check_model(proto, full_check=True)

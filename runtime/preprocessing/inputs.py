@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import json
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -95,6 +96,8 @@ class GraphInputs:
 
 
 METADATA_PREFIX = "graphsim."
+# the post-hoc calibration an export folded into the graph; informational: the output is already calibrated
+CALIBRATION_KEY = METADATA_PREFIX + "calibration"
 DEFAULT_THRESHOLD = 0.5  # models exported before thresholds were chosen on validation data
 
 
@@ -114,6 +117,9 @@ class ModelMetadata:
         model_config: The model architecture config (opaque to the runtime).
         training_data_hash: Hash of the training windows.
         graphsim_version: Package version at export.
+        calibration: The post-hoc logit calibration folded into the graph (JSON object of
+            ``graphsim.train.fit.calibration.LogitCalibration.to_json_dict``; informational, the
+            output is already calibrated); ``None`` for models without the key.
     """
 
     model_id: str
@@ -124,15 +130,18 @@ class ModelMetadata:
     model_config: dict = field(default_factory=dict)
     training_data_hash: str = ""
     graphsim_version: str = __version__
+    calibration: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.threshold <= 1.0:
             raise GraphsimInputError(f"threshold must lie in [0, 1], got {self.threshold}")
+        if self.calibration is not None and not isinstance(self.calibration, dict):
+            raise GraphsimInputError(f"calibration must be a JSON object, got {type(self.calibration).__name__}")
 
     def to_props(self) -> dict[str, str]:
         """ONNX ``metadata_props`` (string → string)."""
         cfg = self.preprocess
-        return {
+        props = {
             METADATA_PREFIX + "model_id": self.model_id,
             METADATA_PREFIX + "preprocess_config": json.dumps(cfg.to_stable_dict(), sort_keys=True),
             METADATA_PREFIX + "preprocess_version": str(self.preprocess_version),
@@ -154,6 +163,9 @@ class ModelMetadata:
             ),
             METADATA_PREFIX + "outputs": json.dumps({OUTPUT_NAME: ["P"]}),
         }
+        if self.calibration is not None:
+            props[CALIBRATION_KEY] = json.dumps(self.calibration, sort_keys=True)
+        return props
 
     @classmethod
     def from_props(cls, props: dict[str, str], source: str = "model") -> ModelMetadata:
@@ -180,6 +192,7 @@ class ModelMetadata:
                 model_config=json.loads(props.get(METADATA_PREFIX + "model_config", "{}")),
                 training_data_hash=props.get(METADATA_PREFIX + "training_data_hash", ""),
                 graphsim_version=props.get(METADATA_PREFIX + "graphsim_version", ""),
+                calibration=json.loads(props[CALIBRATION_KEY]) if CALIBRATION_KEY in props else None,
             )
         except (ValueError, TypeError) as exc:
             raise GraphsimInputError(f"{source}: malformed graphsim metadata: {exc}") from exc

@@ -327,7 +327,8 @@ def test_cli_quantises_an_exported_fp32_onnx_without_its_training_run(exported, 
 
 def test_calibration_is_folded_into_the_graph_recorded_and_kept_by_int8(windows, tmp_path):
     from graphsim.export.quantize import quantize_int8
-    from graphsim.train.fit.calibration import METADATA_KEY, Calibration, LogitCalibration
+    from graphsim.runtime.preprocessing.inputs import CALIBRATION_KEY
+    from graphsim.train.fit.calibration import Calibration, LogitCalibration
     from graphsim.train.models.calibrated import CalibratedModel
 
     torch.manual_seed(1)
@@ -340,7 +341,7 @@ def test_calibration_is_folded_into_the_graph_recorded_and_kept_by_int8(windows,
     out = tmp_path / "calibrated.onnx"
     assert cli.main(["export", str(run), "-o", str(out)]) == 0
     props = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
-    assert LogitCalibration.from_json_dict(json.loads(props[METADATA_KEY]), str(out)) == calibration
+    assert LogitCalibration.from_json_dict(json.loads(props[CALIBRATION_KEY]), str(out)) == calibration
     session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     got, want, raw = [], [], []
     with torch.no_grad():
@@ -355,9 +356,9 @@ def test_calibration_is_folded_into_the_graph_recorded_and_kept_by_int8(windows,
     assert np.abs(got - raw).max() > 0.1  # the map really is in the graph
     int8, _, _ = quantize_int8(out, tmp_path / "int8.onnx", [w.feeds() for w in windows[:6]])
     int8_props = {p.key: p.value for p in onnx.load(str(int8)).metadata_props}
-    assert int8_props[METADATA_KEY] == props[METADATA_KEY]
+    assert int8_props[CALIBRATION_KEY] == props[CALIBRATION_KEY]
     # an uncalibrated export records calibration none
     uncalibrated = tmp_path / "plain.onnx"
     export_onnx(network, ModelMetadata("plain", PreprocessConfig()), uncalibrated)
     plain = {p.key: p.value for p in onnx.load(str(uncalibrated)).metadata_props}
-    assert LogitCalibration.from_json_dict(json.loads(plain[METADATA_KEY]), "plain").is_identity
+    assert LogitCalibration.from_json_dict(json.loads(plain[CALIBRATION_KEY]), "plain").is_identity

@@ -31,7 +31,6 @@ from typing import Any
 import numpy as np
 
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.preprocessing.inputs import METADATA_PREFIX
 
 # Newton on a convex 1- or 2-parameter NLL converges in < 10 steps on real data; the cap guards
 # against a validation split the model separates perfectly (the scale would grow without bound).
@@ -39,9 +38,6 @@ MAX_NEWTON_STEPS = 100
 # Ridge on (scale − 1, bias), per window, so a separable validation split still gives a finite map.
 RIDGE = 1e-6
 GRADIENT_TOL = 1e-10
-# ONNX metadata key of the calibration an export folded into its graph (JSON of
-# LogitCalibration.to_json_dict); informational: the runtime reads the calibrated output, never this key.
-METADATA_KEY = METADATA_PREFIX + "calibration"
 
 
 class Calibration(enum.Enum):

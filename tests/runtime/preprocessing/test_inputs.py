@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 
@@ -68,3 +70,30 @@ def test_metadata_without_a_threshold_defaults_to_half_and_keeps_a_stored_rule()
     old = {k: v for k, v in props.items() if k not in dropped}
     legacy = ModelMetadata.from_props(old)
     assert legacy.threshold == 0.5 and legacy.threshold_rule == "fixed"
+
+
+def test_metadata_reads_and_writes_the_calibration_key_and_keeps_shipped_props_unchanged():
+    import onnxruntime as ort
+
+    from graphsim.runtime.inference.predictor import resolve_model_path
+    from graphsim.runtime.preprocessing.config import PreprocessConfig
+    from graphsim.runtime.preprocessing.inputs import CALIBRATION_KEY, ModelMetadata
+
+    described = {"method": "logistic", "scale": 0.4, "bias": -1.3}
+    meta = ModelMetadata("m", PreprocessConfig(), calibration=described)
+    props = meta.to_props()
+    assert props[CALIBRATION_KEY] == '{"bias": -1.3, "method": "logistic", "scale": 0.4}'
+    assert ModelMetadata.from_props(props).calibration == described
+    assert CALIBRATION_KEY not in ModelMetadata("m", PreprocessConfig()).to_props()
+    with pytest.raises(GraphsimInputError, match="calibration must be a JSON object"):
+        ModelMetadata.from_props({**props, CALIBRATION_KEY: "[1]"})
+    for name in ("default", "default-int8", "paper"):
+        path = resolve_model_path(name)
+        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        shipped = dict(session.get_modelmeta().custom_metadata_map)
+        parsed = ModelMetadata.from_props(shipped, str(path))
+        if CALIBRATION_KEY in shipped:  # read, and written back as the file holds it
+            assert parsed.calibration == json.loads(shipped[CALIBRATION_KEY])
+            assert parsed.to_props()[CALIBRATION_KEY] == shipped[CALIBRATION_KEY]
+        else:
+            assert parsed.calibration is None and CALIBRATION_KEY not in parsed.to_props()
