@@ -55,6 +55,22 @@ def ring_array(points: Sequence[pb.Point2], where: str, min_points: int) -> np.n
     return arr
 
 
+def polyline_array(line: np.ndarray | Sequence[Sequence[float]], where: str) -> np.ndarray:
+    """A read-only (n >= 2, 2) float64 copy of a polyline, m.
+
+    Raises:
+        GraphsimInputError: Fewer than 2 points, another shape, or non-finite coordinates, naming ``where``.
+    """
+    c = np.array(line, dtype=np.float64)
+    if c.ndim != 2 or c.shape[1] != 2 or c.shape[0] < 2:
+        raise GraphsimInputError(f"{where}: needs >= 2 points, got shape {c.shape}")
+    bad = np.flatnonzero(~np.isfinite(c).all(axis=1))
+    if bad.size:
+        raise GraphsimInputError(f"{where}[{bad[0]}] has non-finite coordinates {tuple(c[bad[0]])}")
+    c.flags.writeable = False
+    return c
+
+
 def seg_dist2(
     qx: np.ndarray,
     qy: np.ndarray,

@@ -19,14 +19,12 @@ from graphsim.runtime.lanes.corridors import (
     stack_tables,
 )
 from graphsim.runtime.lanes.degenerate import DroppedGeometry, drop_degenerate
-from graphsim.runtime.lanes.geometry import CHUNK_PAIRS, as_points, ring_array, seg_dist2_xy
+from graphsim.runtime.lanes.geometry import CHUNK_PAIRS, as_points, polyline_array, ring_array, seg_dist2_xy
 from graphsim.runtime.lanes.polygons import PolygonIndex
-from graphsim.runtime.lanes.references import lane_index_of, lane_successors
-from graphsim.runtime.lanes.segment_grid import SegmentGrid, Segments, grid_nearest
+from graphsim.runtime.lanes.references import dangling_message, lane_index_of, lane_successors, linked_lanes
+from graphsim.runtime.lanes.segment_grid import SegmentGrid, Segments, grid_levels, grid_nearest
 from graphsim.runtime.proto import pb
 
-# At most this many grid levels for the nearest-segment search (radii grow 4x per level).
-MAX_GRID_LEVELS = 4
 # Grids with at most this many candidates per cell are queried as one full-width padded block.
 PADDED_MAX_WIDTH = 32
 # Padded tables at most this wide are gathered whole: cutting them to the rows in use costs more.
@@ -87,33 +85,17 @@ class LaneIndex:
         for name, value in (("cell_size_m", cell_size_m), ("search_radius_m", radius_m)):
             if not (math.isfinite(value) and value > 0):
                 raise GraphsimInputError(f"{name} must be finite and > 0, got {value}")
-        lines = []
-        for i, line in enumerate(centerlines_m):
-            c = np.array(line, dtype=np.float64)
-            where = f"lane '{lane_ids[i]}' (lanes[{i}]) field 'centerline'"
-            if c.ndim != 2 or c.shape[1] != 2 or c.shape[0] < 2:
-                raise GraphsimInputError(f"{where}: needs >= 2 points, got shape {c.shape}")
-            bad = np.flatnonzero(~np.isfinite(c).all(axis=1))
-            if bad.size:
-                raise GraphsimInputError(f"{where}[{bad[0]}] has non-finite coordinates {tuple(c[bad[0]])}")
-            c.flags.writeable = False
-            lines.append(c)
+        lines = [
+            polyline_array(line, f"lane '{lane_ids[i]}' (lanes[{i}]) field 'centerline'")
+            for i, line in enumerate(centerlines_m)
+        ]
         width = np.array(widths_m, dtype=np.float64).reshape(n)
         for i in np.flatnonzero(~(np.isfinite(width) & (width >= 0))):
             raise GraphsimInputError(
                 f"lane '{lane_ids[i]}' (lanes[{i}]) field 'width' must be finite and >= 0, got {width[i]}"
             )
-        succ: list[set[int]] = [set() for _ in range(n)]
-        pred: list[set[int]] = [set() for _ in range(n)]
-        for i, links in enumerate(successors):
-            for j in links:
-                if not 0 <= j < n:
-                    raise GraphsimInputError(f"lane '{lane_ids[i]}' (lanes[{i}]) field 'successors': no lane index {j}")
-                succ[i].add(int(j))
-                pred[int(j)].add(i)
         self.lane_ids: tuple[str, ...] = tuple(lane_ids)
-        self.successors: tuple[tuple[int, ...], ...] = tuple(tuple(sorted(s)) for s in succ)
-        self.predecessors: tuple[tuple[int, ...], ...] = tuple(tuple(sorted(p)) for p in pred)
+        self.successors, self.predecessors = linked_lanes(self.lane_ids, successors)
         self.dangling_references: tuple[tuple[str, str, str], ...] = tuple(dangling_references)
         self.drivable_areas = drivable_areas
         self.crosswalks = crosswalks
@@ -127,26 +109,11 @@ class LaneIndex:
             arr.flags.writeable = False
         half = np.append(width / 2.0, -1.0)[self._segs.lane]  # sentinel lane -1 picks the -1 entry
         self._half_width2 = np.where(half >= 0, half * half, -1.0)
-        self._grids = self._build_grids(float(cell_size_m), self.search_radius_m)
+        self._grids = grid_levels(self._segs, float(cell_size_m), self.search_radius_m)
         self._corridor_cache: dict[float, CorridorTable] = {}
         self._stacked_cache: dict[float, CorridorTable] = {}
         self._search_grids: dict[float, SegmentGrid | None] = {}
         self._outline_cache: dict[tuple[str, float], OutlineDistance] = {}
-
-    def _build_grids(self, cell_m: float, radius_m: float) -> tuple[SegmentGrid, ...]:
-        """Grid levels, each 4x coarser with a 4x larger exactness radius than the one before, up to
-        the map's size; points beyond the last level's radius are searched by brute force."""
-        segs, n = self._segs, self._segs.count
-        xs = np.concatenate([segs.ax[:n], segs.ax[:n] + segs.ex[:n], [0.0]])
-        ys = np.concatenate([segs.ay[:n], segs.ay[:n] + segs.ey[:n], [0.0]])
-        diag_m = float(np.hypot(np.ptp(xs[:-1] if n else xs), np.ptp(ys[:-1] if n else ys)))
-        grids = [SegmentGrid.build(segs, cell_m, radius_m)]
-        while grids[-1].radius_m < diag_m and len(grids) < MAX_GRID_LEVELS:
-            coarser = SegmentGrid.build(segs, grids[-1].cell_m * 4.0, grids[-1].radius_m * 4.0)
-            if 2 * coarser.table.shape[1] > n:  # about as wide as a brute-force search: use that
-                break
-            grids.append(coarser)
-        return tuple(grids)
 
     @classmethod
     def from_proto(
@@ -185,11 +152,7 @@ class LaneIndex:
         ]
         succ, dangling = lane_successors(lane_map, index_of, strict)
         if dangling:
-            warnings.warn(
-                f"lane map: dropped {len(dangling)} successor/predecessor reference(s) to lanes not in the map, "
-                f"e.g. lane '{dangling[0][0]}' field '{dangling[0][1]}' -> '{dangling[0][2]}'",
-                stacklevel=2,
-            )
+            warnings.warn(dangling_message(dangling), stacklevel=2)
         index = cls(
             lane_ids=[lane.id for lane in lane_map.lanes],
             centerlines_m=lines,
@@ -293,7 +256,7 @@ class LaneIndex:
     def _search_grid(self, max_dist_m: float) -> SegmentGrid | None:
         """A grid exact up to ``max_dist_m`` (cached), or None where the grid levels answer instead:
         beyond 4x the finest level's radius (the candidate lists, and the build, grow with its
-        square) or where it would be about as wide as a brute-force search (as in :meth:`_build_grids`)."""
+        square) or where it would be about as wide as a brute-force search (as in ``segment_grid.grid_levels``)."""
         if max_dist_m <= self._grids[0].radius_m:
             return self._grids[0]
         key = float(max_dist_m)

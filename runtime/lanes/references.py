@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.proto import pb
 
@@ -57,3 +59,32 @@ def lane_successors(
                 else:
                     succ[j].append(i)
     return succ, dangling
+
+
+def dangling_message(dangling: Sequence[tuple[str, str, str]]) -> str:
+    """The warning for the dropped references of :func:`lane_successors` (non-empty), with the first."""
+    lane, field_name, ref = dangling[0]
+    return (
+        f"lane map: dropped {len(dangling)} successor/predecessor reference(s) to lanes not in the map, "
+        f"e.g. lane '{lane}' field '{field_name}' -> '{ref}'"
+    )
+
+
+def linked_lanes(
+    lane_ids: Sequence[str], successors: Sequence[Sequence[int]]
+) -> tuple[tuple[tuple[int, ...], ...], tuple[tuple[int, ...], ...]]:
+    """Each lane's successor and predecessor lane indices (sorted, without repeats) from its successors.
+
+    Raises:
+        GraphsimInputError: A successor index naming no lane, naming the lane.
+    """
+    n = len(lane_ids)
+    succ: list[set[int]] = [set() for _ in range(n)]
+    pred: list[set[int]] = [set() for _ in range(n)]
+    for i, links in enumerate(successors):
+        for j in links:
+            if not 0 <= j < n:
+                raise GraphsimInputError(f"lane '{lane_ids[i]}' (lanes[{i}]) field 'successors': no lane index {j}")
+            succ[i].add(int(j))
+            pred[int(j)].add(i)
+    return tuple(tuple(sorted(s)) for s in succ), tuple(tuple(sorted(p)) for p in pred)

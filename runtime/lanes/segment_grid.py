@@ -20,6 +20,9 @@ from graphsim.runtime.lanes.geometry import (
     seg_dist2_xy,
 )
 
+# At most this many grid levels for the nearest-segment search (radii grow 4x per level).
+MAX_GRID_LEVELS = 4
+
 
 @dataclass(frozen=True)
 class Segments:
@@ -188,6 +191,22 @@ class SegmentGrid:
         ix *= self.ny + 2
         ix += self.y_edges_m.searchsorted(xy_m[:, 1], side="right")
         return self.framed_rows.take(ix)
+
+
+def grid_levels(segs: Segments, cell_m: float, radius_m: float) -> tuple[SegmentGrid, ...]:
+    """Grid levels, each 4x coarser with a 4x larger exactness radius than the one before, up to
+    the map's size; points beyond the last level's radius are searched by brute force."""
+    n = segs.count
+    xs = np.concatenate([segs.ax[:n], segs.ax[:n] + segs.ex[:n], [0.0]])
+    ys = np.concatenate([segs.ay[:n], segs.ay[:n] + segs.ey[:n], [0.0]])
+    diag_m = float(np.hypot(np.ptp(xs[:-1] if n else xs), np.ptp(ys[:-1] if n else ys)))
+    grids = [SegmentGrid.build(segs, cell_m, radius_m)]
+    while grids[-1].radius_m < diag_m and len(grids) < MAX_GRID_LEVELS:
+        coarser = SegmentGrid.build(segs, grids[-1].cell_m * 4.0, grids[-1].radius_m * 4.0)
+        if 2 * coarser.table.shape[1] > n:  # about as wide as a brute-force search: use that
+            break
+        grids.append(coarser)
+    return tuple(grids)
 
 
 def grid_nearest(segs: Segments, grid: SegmentGrid, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
