@@ -4,7 +4,8 @@ import numpy as np
 import torch
 
 from graphsim.runtime.preprocessing.config import PreprocessConfig
-from graphsim.train.fit.runs import FittedModel, ModelChoice
+from graphsim.train.fit.runs import FittedModel
+from graphsim.train.models.choice import ModelChoice
 from graphsim.train.models.logreg import LogisticModel
 
 

@@ -8,7 +8,7 @@ from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.train.data.config import Split
 from graphsim.train.data.windows import prepare_dataset
-from graphsim.train.fit.runs import ModelChoice, fit
+from graphsim.train.fit.runs import fit
 from graphsim.train.fit.trainer import (
     TRAIN_CONFIGS,
     BatchOrder,
@@ -19,6 +19,7 @@ from graphsim.train.fit.trainer import (
     resolve_train_config,
     to_tensors,
 )
+from graphsim.train.models.choice import ModelChoice
 
 
 @pytest.fixture(scope="module")
