@@ -32,9 +32,7 @@ from torch import nn
 
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, INPUT_NAMES, OUTPUT_NAME, ModelMetadata
-from graphsim.train.fit.calibration import LogitCalibration
-from graphsim.train.fit.checkpoint import load_checkpoint
-from graphsim.train.models.calibrated import CalibratedModel
+from graphsim.train.fit.checkpoint import calibration_description, load_checkpoint
 from graphsim.train.models.registry import inference_copy
 
 if TYPE_CHECKING:
@@ -47,12 +45,6 @@ EXPORT_CHECK_ATOL = 1e-5
 # exporter's per-gate Slice / Concat reordering of the LSTM weights (512 x 512 in the paper
 # model) is computed once at export instead of in every session.
 FOLD_SIZE_LIMIT = 1 << 24
-
-
-def calibration_description(model: nn.Module) -> dict[str, Any]:
-    """What ``ModelMetadata.calibration`` records of ``model``: its calibration (method ``none`` unless
-    a CalibratedModel)."""
-    return model.description if isinstance(model, CalibratedModel) else LogitCalibration().to_json_dict()
 
 
 def example_inputs(

@@ -8,8 +8,10 @@ no pickled classes as an interface. ``graphsim eval RUN`` and ``graphsim export 
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
@@ -134,6 +136,12 @@ def load_checkpoint(run: str | Path) -> tuple[nn.Module, ModelMetadata]:
         model.load_state_dict(payload["state_dict"])
     except (RuntimeError, TypeError, AttributeError) as exc:
         raise GraphsimInputError(f"{path}: state_dict does not match model_config: {exc}") from exc
-    if calibration.is_identity:
-        return model.eval(), metadata
-    return CalibratedModel(model, calibration.scale, calibration.bias, calibration.to_json_dict()).eval(), metadata
+    if not calibration.is_identity:
+        model = CalibratedModel(model, calibration.scale, calibration.bias, calibration.to_json_dict())
+    return model.eval(), dataclasses.replace(metadata, calibration=calibration_description(model))
+
+
+def calibration_description(model: nn.Module) -> dict[str, Any]:
+    """What ``ModelMetadata.calibration`` records of ``model``: its calibration (method ``none`` unless
+    a CalibratedModel)."""
+    return model.description if isinstance(model, CalibratedModel) else LogitCalibration().to_json_dict()
