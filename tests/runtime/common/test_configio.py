@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from graphsim.runtime.common.configio import check_at_least, from_dict, load_config, to_dict, to_json
+from graphsim.runtime.common.configio import check_above, check_at_least, from_dict, load_config, to_dict, to_json
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import (
     ClassThresholds,
@@ -67,3 +67,14 @@ def test_check_at_least_names_the_first_field_below_the_minimum():
     check_at_least(Sizes(), ("a", "b"), 0, "demo config")
     with pytest.raises(GraphsimInputError, match=r"^demo config 'b' must be >= 1, got 0$"):
         check_at_least(Sizes(), ("a", "b", "c"), 1, "demo config")
+
+
+def test_check_above_names_the_first_field_not_above_the_bound_nan_included():
+    class Durations:
+        a, b, c = 0.5, float("nan"), 0.0
+
+    check_above(Durations(), ("a",), 0, "demo config")
+    with pytest.raises(GraphsimInputError, match=r"^demo config 'b' must be > 0, got nan$"):
+        check_above(Durations(), ("a", "b", "c"), 0, "demo config")
+    with pytest.raises(GraphsimInputError, match=r"^demo config 'c' must be > 0, got 0.0$"):
+        check_above(Durations(), ("a", "c"), 0, "demo config")
