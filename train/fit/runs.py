@@ -1,6 +1,6 @@
 """Training runs: fit one model kind on prepared windows and save it as a run folder.
 
-A run folder holds ``checkpoint.pt`` (torch models, see ``graphsim.export.onnx_export``) or
+A run folder holds ``checkpoint.pt`` (torch models, see ``graphsim.train.fit.checkpoint``) or
 ``logreg.json`` (the floor), plus ``config.json`` (every config, the fitted feature scales
 included), ``history.json`` (per-epoch loss and validation metrics) and ``metrics.json``
 (final metrics per split). ``graphsim export RUN`` reads the checkpoint;
@@ -10,7 +10,6 @@ included), ``history.json`` (per-epoch loss and validation metrics) and ``metric
 from __future__ import annotations
 
 import dataclasses
-import enum
 import hashlib
 import json
 import math
@@ -39,31 +38,9 @@ from graphsim.train.fit.trainer import (
     predict_logits,
     train_model,
 )
-from graphsim.train.models.config import ModelConfig, ModelKind
+from graphsim.train.models.choice import ModelChoice, preprocess_for
+from graphsim.train.models.config import ModelConfig
 from graphsim.train.models.logreg import LogisticModel, fit_logreg
-
-
-class ModelChoice(enum.Enum):
-    """What ``graphsim train --model`` trains."""
-
-    GRAPHSIM = "graphsim"
-    SOCIAL_STGCNN = "social_stgcnn"
-    SF_GRU = "sf_gru"
-    LOGREG = "logreg"
-
-    @property
-    def kind(self) -> ModelKind | None:
-        """The torch model kind (None for the logistic regression)."""
-        return None if self is ModelChoice.LOGREG else ModelKind(self.value)
-
-
-def preprocess_for(choice: ModelChoice, base: PreprocessConfig) -> PreprocessConfig:
-    """The preprocessing a model choice trains on: Social-STGCNN swaps in its own node features and edges."""
-    if choice is ModelChoice.SOCIAL_STGCNN:
-        from graphsim.train.models.baselines import baseline_preprocess
-
-        return baseline_preprocess(base)
-    return base
 
 
 def monitor_split(data: PreparedData) -> tuple[WindowSet | None, str]:
@@ -284,7 +261,7 @@ def train_run(
     pre = preprocess_for(choice, preprocess or PreprocessConfig())
     if choice is not ModelChoice.LOGREG:
         # imported before training, so a broken install fails now and not after the last epoch
-        from graphsim.export.onnx_export import save_checkpoint
+        from graphsim.train.fit.checkpoint import save_checkpoint
     start = time.perf_counter()
     data = prepare_dataset(data_dir, pre, data_config, cache_dir, progress)
     prepare_s = time.perf_counter() - start
