@@ -106,6 +106,17 @@ def stream_command(
     return cmd
 
 
+def _write_map(folder: Path, ros2: bool) -> Path:
+    """The bench map in ``folder``: a ``graphsim.v1`` LaneMap file, or its Lanelet2 form for ``ros2``."""
+    if ros2:
+        from graphsim.runtime.ros2.lanelet2 import write_lanelet2
+
+        return write_lanelet2(grid_lane_map(), folder / "map.osm")
+    map_path = folder / "map.pb"
+    map_path.write_bytes(grid_lane_map().SerializeToString())
+    return map_path
+
+
 def bench_zenoh_latency(
     model_path: str | Path | None = None,
     *,
@@ -163,14 +174,7 @@ def bench_zenoh_latency(
     port = free_tcp_port()
     names = [f"v{i}" for i in range(vehicles)]
     with tempfile.TemporaryDirectory(prefix="graphsim-zbench-") as tmp:
-        if ros2:
-            from graphsim.runtime.ros2.lanelet2 import write_lanelet2
-
-            map_path = write_lanelet2(grid_lane_map(), Path(tmp) / "map.osm")
-        else:
-            map_path = Path(tmp) / "map.pb"
-            map_path.write_bytes(grid_lane_map().SerializeToString())
-        cmd = stream_command(port, prefix, map_path, model_path, intra_op_threads, workers, ros2)
+        cmd = stream_command(port, prefix, _write_map(Path(tmp), ros2), model_path, intra_op_threads, workers, ros2)
         stderr_path = Path(tmp) / "stream.stderr"
         with open(stderr_path, "wb") as stderr:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, env={**os.environ})
