@@ -137,7 +137,7 @@ def export_onnx(model: nn.Module, metadata: ModelMetadata, output: str | Path, o
             program = _torch_export(inference, metadata, opset)
     finally:
         registry_log.setLevel(level)
-    proto = _fold_constants(program.model_proto)
+    proto = strip_source_locations(_fold_constants(program.model_proto))
     onnx.helper.set_model_props(
         proto, dataclasses.replace(metadata, calibration=calibration_description(model)).to_props()
     )
@@ -151,6 +151,24 @@ def export_onnx(model: nn.Module, metadata: ModelMetadata, output: str | Path, o
         raise
     os.replace(partial, output)
     return output
+
+
+_SOURCE_LOCATION_KEYS = ("namespace", "pkg.torch.onnx.", "pkg.onnxscript.")
+
+
+def strip_source_locations(proto: onnx.ModelProto) -> onnx.ModelProto:
+    """``proto`` without the exporter's per-node provenance (stack traces with the absolute paths of
+    the exporting checkout, fx node names, module scopes, rewrite rule names), in place.
+
+    They say where the exporting machine kept its source, not what the model computes, and they made
+    two checkouts export different bytes for the same weights; nothing at inference reads them.
+    """
+    nodes = [*proto.graph.node, *(n for f in proto.functions for n in f.node)]
+    for node in nodes:
+        kept = [p for p in node.metadata_props if not p.key.startswith(_SOURCE_LOCATION_KEYS)]
+        del node.metadata_props[:]
+        node.metadata_props.extend(kept)
+    return proto
 
 
 def _fold_constants(proto: onnx.ModelProto) -> onnx.ModelProto:

@@ -110,6 +110,8 @@ def test_cli_writes_a_checked_onnx_model_with_metadata(exported, capsys):
     assert meta.threshold == pytest.approx(0.42) and meta.training_data_hash == "hash123"
     assert json.loads(props["graphsim.inputs"])["nodes"] == ["P", 5, "N", 35]
     assert json.loads(props["graphsim.model_config"])["kind"] == "graphsim"
+    # no stack traces with this checkout's paths: the same weights export the same bytes anywhere
+    assert not [p for n in proto.graph.node for p in n.metadata_props if p.key.startswith(("pkg.", "namespace"))]
 
 
 def test_export_folds_batch_norm_and_runs_the_target_layer_as_gemms(exported):
