@@ -284,14 +284,22 @@ def test_int8_export_is_quantised_keeps_the_metadata_and_stays_close_to_fp32(win
     assert "--calibration-data" in capsys.readouterr().err
 
 
-def test_cli_int8_export_calibrates_on_labelled_logs(exported, tmp_path, capsys):
+@pytest.fixture(scope="module")
+def labelled_logs(tmp_path_factory):
+    """Two small labelled logs (no manifest: the train split) and a prepared-window cache, shared by
+    the int8 CLI tests."""
     from tests.train.synth import write_dataset
 
+    root = tmp_path_factory.mktemp("labelled")
+    return write_dataset(root / "data", num_logs=2, num_pedestrians=4, seed=0), root / "cache"
+
+
+def test_cli_int8_export_calibrates_on_labelled_logs(exported, labelled_logs, tmp_path, capsys):
     run, _ = exported
-    data = write_dataset(tmp_path / "data", num_logs=2, num_pedestrians=4, seed=0)  # no manifest: train split
+    data, cache = labelled_logs
     out = tmp_path / "int8.onnx"
     args = ["export", str(run), "-o", str(out), "--precision", "int8", "--calibration-data", str(data)]
-    assert cli.main([*args, "--cache-dir", str(tmp_path / "cache")]) == 0
+    assert cli.main([*args, "--cache-dir", str(cache)]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["precision"] == "int8" and summary["model_id"] == "graphsim-test-int8"
     assert 0 < summary["calibration_max_abs_diff_vs_fp32"] < 0.2
@@ -302,14 +310,12 @@ def test_cli_int8_export_calibrates_on_labelled_logs(exported, tmp_path, capsys)
     assert not out.with_name(out.name + ".partial").exists()
 
 
-def test_cli_quantises_an_exported_fp32_onnx_without_its_training_run(exported, tmp_path, capsys):
-    from tests.train.synth import write_dataset
-
+def test_cli_quantises_an_exported_fp32_onnx_without_its_training_run(exported, labelled_logs, tmp_path, capsys):
     _, fp32 = exported
-    data = write_dataset(tmp_path / "data", num_logs=2, num_pedestrians=4, seed=0)
+    data, cache = labelled_logs
     out = tmp_path / "from-onnx-int8.onnx"
     args = ["export", str(fp32), "-o", str(out), "--precision", "int8", "--calibration-data", str(data)]
-    assert cli.main([*args, "--cache-dir", str(tmp_path / "cache")]) == 0
+    assert cli.main([*args, "--cache-dir", str(cache)]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["model_id"] == "graphsim-test-int8" and summary["saturation_prone_weights"] == 0
     assert 0 < summary["calibration_max_abs_diff_vs_fp32"] < 0.25  # as the checkpoint path's bound above
@@ -319,18 +325,17 @@ def test_cli_quantises_an_exported_fp32_onnx_without_its_training_run(exported, 
     assert cli.main(["export", str(fp32), "-o", str(tmp_path / "again.onnx")]) == 2
     assert "already an ONNX model" in capsys.readouterr().err
     again = ["export", str(out), "-o", str(tmp_path / "twice.onnx"), "--precision", "int8", "--calibration-data"]
-    assert cli.main([*again, str(data), "--cache-dir", str(tmp_path / "cache")]) == 2
+    assert cli.main([*again, str(data), "--cache-dir", str(cache)]) == 2
     assert "already quantised" in capsys.readouterr().err
     assert not (tmp_path / "twice.onnx").exists() and not (tmp_path / "again.onnx").exists()
 
 
-def test_calibration_is_folded_into_the_graph_recorded_and_kept_by_int8(windows, tmp_path):
+def test_calibration_is_folded_into_the_graph_recorded_and_kept_by_int8(windows, exported, tmp_path):
     from graphsim.export.quantize import quantize_int8
     from graphsim.train.fit.calibration import METADATA_KEY, Calibration, LogitCalibration
     from graphsim.train.models.calibrated import CalibratedModel
 
-    torch.manual_seed(1)
-    network = _trained_like(build_model(ModelConfig(), PreprocessConfig()), windows)
+    network, _ = load_checkpoint(exported[0])  # the uncalibrated network of the fp32 export
     calibration = LogitCalibration(Calibration.LOGISTIC, scale=0.4, bias=-1.3, windows=120, positive_rate=0.2)
     run = tmp_path / "run"
     save_checkpoint(run, network, ModelConfig(), PreprocessConfig(), 0.3, "h", "calibrated", calibration=calibration)
@@ -355,8 +360,6 @@ def test_calibration_is_folded_into_the_graph_recorded_and_kept_by_int8(windows,
     int8, _, _ = quantize_int8(out, tmp_path / "int8.onnx", [w.feeds() for w in windows[:6]])
     int8_props = {p.key: p.value for p in onnx.load(str(int8)).metadata_props}
     assert int8_props[METADATA_KEY] == props[METADATA_KEY]
-    # an uncalibrated export records calibration none
-    uncalibrated = tmp_path / "plain.onnx"
-    export_onnx(network, ModelMetadata("plain", PreprocessConfig()), uncalibrated)
-    plain = {p.key: p.value for p in onnx.load(str(uncalibrated)).metadata_props}
+    # the same network's uncalibrated export records calibration none
+    plain = {p.key: p.value for p in onnx.load(str(exported[1])).metadata_props}
     assert LogitCalibration.from_json_dict(json.loads(plain[METADATA_KEY]), "plain").is_identity
