@@ -84,6 +84,22 @@ class GraphInputs:
         ids = self.window_track_ids
         return tuple(tuple(ids[c] for c in row if c >= 0) for row in self.node_columns.tolist())
 
+    def target(self, j: int) -> GraphInputs:
+        """Target ``j`` alone, cut to its own node count: the arrays ``prepare`` gives for that
+        target on its own (the padding to the other targets' node count removed)."""
+        n = int(np.count_nonzero(self.node_mask[j]))  # real nodes come first, padding after
+        columns = None if self.node_columns is None else self.node_columns[j : j + 1, :n]
+        return GraphInputs(
+            target_track_ids=self.target_track_ids[j : j + 1],
+            nodes=self.nodes[j : j + 1, :, :n],
+            adjacency=self.adjacency[j : j + 1, :, :n, :n],
+            node_mask=self.node_mask[j : j + 1, :n],
+            ped_dynamics=self.ped_dynamics[j : j + 1],
+            ego_dynamics=self.ego_dynamics[j : j + 1],
+            node_columns=columns,
+            window_track_ids=self.window_track_ids,
+        )
+
     @property
     def num_targets(self) -> int:
         """P."""

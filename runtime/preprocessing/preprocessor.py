@@ -88,12 +88,14 @@ def scale_relative_xy(dxy_m: np.ndarray, config: PreprocessConfig) -> np.ndarray
     return np.minimum(dxy_m, d) / d
 
 
-def normalise_adjacency(adj: np.ndarray, norm: AdjacencyNorm) -> np.ndarray:
-    """method.md item 10 on a stack of square matrices (..., N, N); float32 in, float32 out.
+def normalise_adjacency(adj: np.ndarray, norm: AdjacencyNorm, widths: np.ndarray | None = None) -> np.ndarray:
+    """method.md item 10 on a stack of square matrices (P, ..., N, N); float32 in, float32 out.
 
     ``SYMMETRIC``: D^-1/2 A D^-1/2 on A as given (Graph-SIM's A has ones on its diagonal).
     ``LAPLACIAN``: I - D^-1/2 A' D^-1/2 with A' = A without self loops, as networkx's
     ``normalized_laplacian_matrix`` (Social-STGCNN); isolated nodes keep their diagonal of A.
+    ``widths`` (P,): each target's own node count when the stack is padded wider (see
+    :func:`own_width_sums`); ``None``: every target fills the width.
     """
     adj = np.asarray(adj, dtype=np.float32)
     if norm is AdjacencyNorm.NONE:
@@ -102,16 +104,38 @@ def normalise_adjacency(adj: np.ndarray, norm: AdjacencyNorm) -> np.ndarray:
     if norm is AdjacencyNorm.LAPLACIAN:
         eye = np.eye(n, dtype=bool)
         off = np.where(eye, np.float32(0), adj)
-        deg = off.sum(-1)
+        deg = own_width_sums(off, widths)  # padded rows of A' are 0: their degree is 0 either way
         inv = np.where(deg > 0, 1.0 / np.sqrt(np.where(deg > 0, deg, 1.0)), 0.0).astype(np.float32)
         lap = -off * inv[..., :, None] * inv[..., None, :]
         diag = np.where(deg > 0, 1.0, np.diagonal(adj, axis1=-2, axis2=-1))
         return (lap + eye * diag[..., :, None]).astype(np.float32)
     deg = adj @ np.ones(n, dtype=np.float32)  # a matmul beats sum(-1) on short rows
+    for w, sel in _narrower_targets(widths, n):  # real rows over their own width; padded rows keep their 1
+        deg[sel, ..., :w] = np.ascontiguousarray(adj[sel, ..., :w, :w]) @ np.ones(w, dtype=np.float32)
     inv = np.where(deg > 0, 1.0 / np.sqrt(np.where(deg > 0, deg, 1.0)), 0.0).astype(np.float32)
     out = adj * inv[..., :, None]
     out *= inv[..., None, :]
     return out
+
+
+def own_width_sums(x: np.ndarray, widths: np.ndarray | None) -> np.ndarray:
+    """(P, ..., N) -> (P, ...) sums over the last axis, target p's over its first ``widths[p]`` entries.
+
+    The entries past a target's own node count are padding (0), yet a float sum's rounding depends
+    on how many terms it adds (numpy sums in blocks): summing only a target's own entries gives the
+    result its own unpadded call gives, whichever targets share the batch. ``None``: the full width.
+    """
+    out = x.sum(-1)
+    for w, sel in _narrower_targets(widths, x.shape[-1]):
+        out[sel] = x[sel, ..., :w].sum(-1)
+    return out
+
+
+def _narrower_targets(widths: np.ndarray | None, n: int) -> list[tuple[int, np.ndarray]]:
+    """(width, target indices) of every own width below the padded width ``n``."""
+    if widths is None or len(widths) < 2 or (widths == n).all():
+        return []
+    return [(w, (widths == w).nonzero()[0]) for w in np.unique(widths[widths < n]).tolist()]
 
 
 def _track_rank(track_ids: Sequence[str]) -> np.ndarray:
@@ -222,11 +246,12 @@ class Preprocessor:
         if cfg.target_map_context is TargetMapContext.KERB_CROSSWALK:
             target_xy_m = window.xy_m.take(tgt, axis=1).transpose(1, 0, 2)  # (P, T, 2), present throughout
             nodes[:, :, 0, cfg.num_layout_features :] = target_map_context(self.lanes, target_xy_m, cfg.d_thresh_m)
+        widths = np.count_nonzero(valid, axis=1)  # each target's own node count (real nodes come first)
         if cfg.edge_weights is EdgeWeights.IMPORTANCE:
             labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)
-            adj = self._importance_adjacency(window, labels, tgt, safe, flat, present, dist)
+            adj = self._importance_adjacency(window, labels, tgt, safe, flat, present, dist, widths)
         else:
-            adj = normalise_adjacency(self._inverse_distance_adjacency(present, dist), cfg.adjacency_norm)
+            adj = normalise_adjacency(self._inverse_distance_adjacency(present, dist), cfg.adjacency_norm, widths)
 
         ped_dyn, ego_dyn = self._dynamics(window, tgt, angle)
         tids = window.track_ids
@@ -318,9 +343,10 @@ class Preprocessor:
         flat: np.ndarray,
         present: np.ndarray,
         dist: np.ndarray,
+        widths: np.ndarray,
     ) -> np.ndarray:
         """(P, T, N, N) float32 A = (1 - B) ⊙ (1 - D), absent and padded nodes isolated, normalised
-        by ``config.adjacency_norm``.
+        by ``config.adjacency_norm``; ``widths`` (P,) each target's own node count.
 
         Between non-target nodes A is 1 within a cluster and 0 otherwise; the diagonal is 1.
         """
@@ -346,14 +372,14 @@ class Preprocessor:
         if cfg.adjacency_norm is not AdjacencyNorm.SYMMETRIC:
             out[..., 0, :] = w0
             out[..., :, 0] = w0
-            return normalise_adjacency(out, cfg.adjacency_norm)
+            return normalise_adjacency(out, cfg.adjacency_norm, widths)
         # D^-1/2 A D^-1/2 without materialising A: a non-target row's degree is its cluster size
         # among nodes 1.. (itself included, so >= 1) plus its target edge; the target's is sum(w0).
         span = 2 * len(window.track_ids) + n  # labels lie in [-N, 2U)
         key = np.arange(0, p * t_frames * span, span).reshape(p, t_frames, 1) + (lab + n)  # (P, T, N)
         size = np.bincount(key[..., 1:].ravel(), minlength=p * t_frames * span)[key]
         deg = np.add(size, w0, dtype=np.float32, casting="unsafe")  # size.astype(np.float32) + w0
-        deg[..., 0] = w0.sum(-1)
+        deg[..., 0] = own_width_sums(w0, widths)
         inv = np.float32(1.0) / np.sqrt(deg)
         # inv_i * inv_j inside a cluster, 0 elsewhere (the same float32 product in either order)
         out *= inv[..., :, None]

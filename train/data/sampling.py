@@ -130,17 +130,47 @@ def sample_windows_of_logs(
 
 @dataclass(frozen=True)
 class LogWindows:
-    """Windows of one log to prepare with one config (a per-log job)."""
+    """Windows of one log to prepare with one config (a per-log job).
+
+    Attributes:
+        lane_map: The log's map.
+        config: The preprocessing.
+        windows: Window k of target ``track_ids[k]``.
+        track_ids: The target of each window.
+        end_indices: Index of window k's last frame in the log: windows with equal indices hold
+            the same frames.
+    """
 
     lane_map: pb.LaneMap
     config: PreprocessConfig
     windows: tuple[Window, ...]
     track_ids: tuple[str, ...]
+    end_indices: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        if not len(self.windows) == len(self.track_ids) == len(self.end_indices):
+            counts = f"{len(self.windows)} windows, {len(self.track_ids)} targets, {len(self.end_indices)} end indices"
+            raise GraphsimInputError(f"log job: {counts}")
 
 
 def prepare_log(job: LogWindows) -> list[GraphInputs]:
+    """Window k prepared for its target alone, unpadded: what ``Preprocessor.prepare(window,
+    targets=[target])`` gives, array for array and bit for bit.
+
+    The targets of one window (the same frames) are prepared in one call, as the runtime prepares a
+    frame, so clustering, lane queries and the per-call overhead are shared; each target is then
+    cut to its own node count (``GraphInputs.target``). Nothing a target gets depends on the
+    batch's padded width (``preprocessor.own_width_sums``).
+    """
     pre = Preprocessor(job.lane_map, job.config)
-    return [pre.prepare(w, targets=[tid]) for w, tid in zip(job.windows, job.track_ids, strict=True)]
+    by_frames: dict[int, list[int]] = {}
+    for k, end in enumerate(job.end_indices):
+        by_frames.setdefault(end, []).append(k)
+    out: dict[int, GraphInputs] = {}
+    for members in by_frames.values():
+        batch = pre.prepare(job.windows[members[0]], targets=[job.track_ids[k] for k in members])
+        out.update((k, batch.target(j)) for j, k in enumerate(members))
+    return [out[k] for k in range(len(job.windows))]
 
 
 def log_maxima(job: LogWindows) -> np.ndarray:
@@ -167,6 +197,7 @@ def log_jobs(
             config,
             tuple(pending.windows[i] for i in idx),
             tuple(pending.specs[i].track_id for i in idx),
+            tuple(pending.specs[i].end_index for i in idx),
         )
         for li, idx in by_log.items()
     ]

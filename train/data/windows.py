@@ -18,7 +18,9 @@ Pipeline (:func:`prepare_dataset`):
 
 Reading the logs and both preparation passes run one job per log through a :data:`LogMap`
 (here by default; one Ray task per log with :func:`graphsim.runtime.apps.fleet.map_on_ray`), with the
-same arrays either way: each window is prepared on its own and the scale fit is a maximum.
+same arrays either way: each window's arrays are those of its own one-target preparation (the
+targets of one window are prepared together, :func:`graphsim.train.data.sampling.prepare_log`) and
+the scale fit is a maximum.
 
 Windows are stored ragged (each its own node count) and padded per batch by :func:`collate`.
 

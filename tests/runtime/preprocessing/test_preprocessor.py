@@ -297,3 +297,34 @@ def test_laplacian_normalisation_matches_networkx_convention():
     a = np.array([[1.0, 0.5, 0.0], [0.5, 1.0, 0.0], [0.0, 0.0, 1.0]])
     lap = normalise_adjacency(a, AdjacencyNorm.LAPLACIAN)
     np.testing.assert_allclose(lap, [[1.0, -1.0, 0.0], [-1.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        PreprocessConfig(),
+        PreprocessConfig(adjacency_norm=AdjacencyNorm.LAPLACIAN),
+        PreprocessConfig(
+            node_features=NodeFeatures.LOCATION,
+            edge_weights=EdgeWeights.INVERSE_DISTANCE,
+            adjacency_norm=AdjacencyNorm.LAPLACIAN,
+        ),
+        PreprocessConfig(node_features=NodeFeatures.LOCATION, edge_weights=EdgeWeights.INVERSE_DISTANCE),
+    ],
+    ids=["paper", "importance-laplacian", "social-stgcnn", "inverse-distance-symmetric"],
+)
+def test_a_target_gets_the_same_inputs_bit_for_bit_whoever_shares_its_call(config):
+    from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+
+    widths = set()
+    for seed in range(3):
+        frames = [frame_from_proto(f) for f in synthetic_scene(12, 60, 5, seed=seed)]
+        pre = Preprocessor(grid_lane_map(), config)
+        together = pre.prepare_frames(frames)
+        for j, tid in enumerate(together.target_track_ids):
+            alone, cut = pre.prepare_frames(frames, targets=[tid]), together.target(j)
+            widths.add((cut.nodes.shape[2], together.nodes.shape[2]))
+            for name in ("nodes", "adjacency", "node_mask", "ped_dynamics", "ego_dynamics"):
+                a, b = getattr(cut, name), getattr(alone, name)
+                assert a.shape == b.shape and a.tobytes() == b.tobytes(), (seed, tid, name)
+    assert any(own < 8 <= padded for own, padded in widths)  # padded across numpy's 8-term sum blocks
