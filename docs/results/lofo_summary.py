@@ -1,0 +1,123 @@
+"""Leave-one-family-out results: add run folders to ``lofo-default.json``, recompute its summary and
+paired differences, and draw ``lofo_default.png``.
+
+``python docs/results/lofo_summary.py JSON PNG [ROW:FOLD:SEED=RUN_DIR ...]`` reads each run's
+``metrics.json`` (``graphsim train``'s), stores it under ``ROW-FOLD-sSEED``, then writes per row and
+fold the mean, sample standard deviation and count of held-out ROC-AUC and PR-AUC (and of the
+validation ROC-AUC), the differences paired by seed against Social-STGCNN-adapted (``sstgcnn``) and
+the complete model of the same fold, and a bar per row and fold with every seed as a dot.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+from pathlib import Path
+
+ROWS = {
+    "complete": "Graph-SIM complete",
+    "sstgcnn": "Social-STGCNN-adapted",
+    "map": "+ map context",
+    "p99": "p99 scales",
+}
+
+
+def _stats(values: list[float]) -> list[float]:
+    """[mean, sample std (0 for one value), count]."""
+    return [statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0, len(values)]
+
+
+def add_run(runs: dict, spec: str) -> None:
+    """Store ``ROW:FOLD:SEED=RUN_DIR``'s metrics."""
+    key, run_dir = spec.split("=", 1)
+    row, fold, seed = key.split(":")
+    if row not in ROWS:
+        raise SystemExit(f"{spec}: unknown row '{row}' (known: {', '.join(ROWS)})")
+    m = json.loads((Path(run_dir) / "metrics.json").read_text())
+    runs[f"{row}-{fold}-s{seed}"] = {
+        "row": row,
+        "fold": fold,
+        "seed": int(seed),
+        "test": m["metrics"]["test"],
+        "val": m["metrics"]["val"],
+        "stats": m["stats"],
+        "prepare_wall_s": m["prepare_wall_s"],
+        "train_wall_s": m["train_wall_s"],
+        "epochs": m["epochs"],
+    }
+
+
+def summarise(runs: dict) -> tuple[dict, dict]:
+    """Per row and fold statistics, and paired differences of held-out ROC-AUC by seed."""
+    by: dict[tuple[str, str], dict[int, dict]] = {}
+    for r in runs.values():
+        by.setdefault((r["row"], r["fold"]), {})[r["seed"]] = r
+    summary: dict = {}
+    for (row, fold), seeds in sorted(by.items()):
+        order = sorted(seeds)
+        summary.setdefault(row, {})[fold] = {
+            "seeds": order,
+            "roc_auc": _stats([seeds[s]["test"]["roc_auc"] for s in order]),
+            "average_precision": _stats([seeds[s]["test"]["average_precision"] for s in order]),
+            "val_roc_auc": _stats([seeds[s]["val"]["roc_auc"] for s in order]),
+            "val_average_precision": _stats([seeds[s]["val"]["average_precision"] for s in order]),
+        }
+    paired: dict = {}
+    for against in ("sstgcnn", "complete"):
+        for (row, fold), seeds in sorted(by.items()):
+            other = by.get((against, fold), {})
+            common = sorted(set(seeds) & set(other))
+            if row != against and common:
+                deltas = [seeds[s]["test"]["roc_auc"] - other[s]["test"]["roc_auc"] for s in common]
+                paired.setdefault(against, {}).setdefault(row, {})[fold] = {"seeds": common, "delta": _stats(deltas)}
+    return summary, paired
+
+
+def plot(runs: dict, summary: dict, png: Path) -> None:
+    """A bar per row and fold (mean held-out ROC-AUC), each seed a dot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folds = sorted({r["fold"] for r in runs.values()}, key=["spider", "random", "roundabout"].index)
+    rows = [r for r in ROWS if r in summary]
+    width = 0.8 / len(rows)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for k, row in enumerate(rows):
+        for f, fold in enumerate(folds):
+            if fold not in summary[row]:
+                continue
+            x = f + (k - (len(rows) - 1) / 2) * width
+            s = summary[row][fold]
+            ax.bar(x, s["roc_auc"][0], width * 0.9, color=f"C{k}", label=ROWS[row] if f == 0 else None)
+            seeds = [r["test"]["roc_auc"] for r in runs.values() if r["row"] == row and r["fold"] == fold]
+            ax.plot([x] * len(seeds), seeds, "k.", ms=5)
+    ax.axhline(0.90, color="grey", ls="--", lw=1, label="goal 0.90")
+    ax.set_xticks(range(len(folds)), [f"held out: {f}" for f in folds])
+    ax.set_ylim(0.80, 0.95)
+    ax.set_ylabel("held-out family ROC-AUC")
+    ax.set_title("Leave one layout family out (default benchmark); dots: seeds")
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) < 2:
+        print(__doc__, file=sys.stderr)
+        return 2
+    path, png = Path(argv[0]), Path(argv[1])
+    data = json.loads(path.read_text())
+    for spec in argv[2:]:
+        add_run(data["runs"], spec)
+    summary, paired = summarise(data["runs"])
+    data = {"runs": data["runs"], "summary": summary, "paired_roc_auc": paired}
+    path.write_text(json.dumps(data, indent=1) + "\n")
+    plot(data["runs"], summary, png)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
