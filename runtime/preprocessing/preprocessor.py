@@ -200,13 +200,19 @@ class Preprocessor:
             out.append(col)
         return np.asarray(out, dtype=np.int64)
 
-    def prepare(self, window: Window, targets: Sequence[str] | None = None) -> GraphInputs:
+    def prepare(self, window: Window, targets: Sequence[str] | None = None, own_widths: bool = False) -> GraphInputs:
         """Model inputs for the targets of ``window``.
 
         Args:
             window: Exactly ``config.window_frames`` frames (column 0 the ego).
             targets: Target pedestrian track ids; ``None`` for every pedestrian observed in all
                 frames. A window without such pedestrians gives zero targets.
+            own_widths: Sum each target's node degrees over its own node count
+                (:func:`own_width_sums`), so that every target's arrays, cut to its node count
+                (``GraphInputs.target``), equal its one-target call's bit for bit whoever shares the
+                call (the training cache's batched preparation). Off, the padding to the widest
+                target can change the last bit of a narrower target's adjacency; the runtime frame
+                leaves it off (it costs 6–10 % of a 10–20-target ``prepare``).
 
         Returns:
             The padded arrays of :class:`~graphsim.runtime.preprocessing.inputs.GraphInputs`.
@@ -246,7 +252,7 @@ class Preprocessor:
         if cfg.target_map_context is TargetMapContext.KERB_CROSSWALK:
             target_xy_m = window.xy_m.take(tgt, axis=1).transpose(1, 0, 2)  # (P, T, 2), present throughout
             nodes[:, :, 0, cfg.num_layout_features :] = target_map_context(self.lanes, target_xy_m, cfg.d_thresh_m)
-        widths = np.count_nonzero(valid, axis=1)  # each target's own node count (real nodes come first)
+        widths = np.count_nonzero(valid, axis=1) if own_widths else None  # real nodes come first
         if cfg.edge_weights is EdgeWeights.IMPORTANCE:
             labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)
             adj = self._importance_adjacency(window, labels, tgt, safe, flat, present, dist, widths)
@@ -343,10 +349,10 @@ class Preprocessor:
         flat: np.ndarray,
         present: np.ndarray,
         dist: np.ndarray,
-        widths: np.ndarray,
+        widths: np.ndarray | None,
     ) -> np.ndarray:
         """(P, T, N, N) float32 A = (1 - B) ⊙ (1 - D), absent and padded nodes isolated, normalised
-        by ``config.adjacency_norm``; ``widths`` (P,) each target's own node count.
+        by ``config.adjacency_norm``; ``widths`` (P,) each target's own node count, or ``None``.
 
         Between non-target nodes A is 1 within a cluster and 0 otherwise; the diagonal is 1.
         """

@@ -159,8 +159,8 @@ def prepare_log(job: LogWindows) -> list[GraphInputs]:
 
     The targets of one window (the same frames) are prepared in one call, as the runtime prepares a
     frame, so clustering, lane queries and the per-call overhead are shared; each target is then
-    cut to its own node count (``GraphInputs.target``). Nothing a target gets depends on the
-    batch's padded width (``preprocessor.own_width_sums``).
+    cut to its own node count (``GraphInputs.target``); ``own_widths`` keeps the batch's padded
+    width out of every target's arrays.
     """
     pre = Preprocessor(job.lane_map, job.config)
     by_frames: dict[int, list[int]] = {}
@@ -168,7 +168,7 @@ def prepare_log(job: LogWindows) -> list[GraphInputs]:
         by_frames.setdefault(end, []).append(k)
     out: dict[int, GraphInputs] = {}
     for members in by_frames.values():
-        batch = pre.prepare(job.windows[members[0]], targets=[job.track_ids[k] for k in members])
+        batch = pre.prepare(job.windows[members[0]], targets=[job.track_ids[k] for k in members], own_widths=True)
         out.update((k, batch.target(j)) for j, k in enumerate(members))
     return [out[k] for k in range(len(job.windows))]
 

@@ -314,15 +314,16 @@ def test_laplacian_normalisation_matches_networkx_convention():
     ids=["paper", "importance-laplacian", "social-stgcnn", "inverse-distance-symmetric"],
 )
 def test_a_target_gets_the_same_inputs_bit_for_bit_whoever_shares_its_call(config):
+    from graphsim.runtime.preprocessing.tracks import window_from_frames
     from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 
     widths = set()
     for seed in range(3):
-        frames = [frame_from_proto(f) for f in synthetic_scene(12, 60, 5, seed=seed)]
+        window = window_from_frames([frame_from_proto(f) for f in synthetic_scene(12, 60, 5, seed=seed)])
         pre = Preprocessor(grid_lane_map(), config)
-        together = pre.prepare_frames(frames)
+        together = pre.prepare(window, own_widths=True)
         for j, tid in enumerate(together.target_track_ids):
-            alone, cut = pre.prepare_frames(frames, targets=[tid]), together.target(j)
+            alone, cut = pre.prepare(window, targets=[tid]), together.target(j)
             widths.add((cut.nodes.shape[2], together.nodes.shape[2]))
             for name in ("nodes", "adjacency", "node_mask", "ped_dynamics", "ego_dynamics"):
                 a, b = getattr(cut, name), getattr(alone, name)
