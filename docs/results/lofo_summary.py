@@ -4,8 +4,9 @@ paired differences, and draw ``lofo_default.png``.
 ``python docs/results/lofo_summary.py JSON PNG [ROW:FOLD:SEED=RUN_DIR ...]`` reads each run's
 ``metrics.json`` (``graphsim train``'s), stores it under ``ROW-FOLD-sSEED``, then writes per row and
 fold the mean, sample standard deviation and count of held-out ROC-AUC and PR-AUC (and of the
-validation ROC-AUC), the differences paired by seed against Social-STGCNN-adapted (``sstgcnn``) and
-the complete model of the same fold, and a bar per row and fold with every seed as a dot.
+validation ROC-AUC and PR-AUC, and the gap validation − held-out ROC-AUC), the differences paired
+by seed against Social-STGCNN-adapted (``sstgcnn``) and the complete model of the same fold, and a
+bar per row and fold with every seed as a dot.
 """
 
 from __future__ import annotations
@@ -62,6 +63,9 @@ def summarise(runs: dict) -> tuple[dict, dict]:
             "average_precision": _stats([seeds[s]["test"]["average_precision"] for s in order]),
             "val_roc_auc": _stats([seeds[s]["val"]["roc_auc"] for s in order]),
             "val_average_precision": _stats([seeds[s]["val"]["average_precision"] for s in order]),
+            "gap_val_minus_test_roc_auc": _stats(
+                [seeds[s]["val"]["roc_auc"] - seeds[s]["test"]["roc_auc"] for s in order]
+            ),
         }
     paired: dict = {}
     for against in ("sstgcnn", "complete"):
