@@ -88,7 +88,7 @@ def plot(runs: dict, summary: dict, png: Path) -> None:
     folds = sorted({r["fold"] for r in runs.values()}, key=["spider", "random", "roundabout"].index)
     rows = [r for r in ROWS if r in summary]
     width = 0.8 / len(rows)
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig, ax = plt.subplots(figsize=(10, 4))
     for k, row in enumerate(rows):
         for f, fold in enumerate(folds):
             if fold not in summary[row]:
@@ -103,7 +103,7 @@ def plot(runs: dict, summary: dict, png: Path) -> None:
     ax.set_ylim(0.80, 0.95)
     ax.set_ylabel("held-out family ROC-AUC")
     ax.set_title("Leave one layout family out (default benchmark); dots: seeds")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
 
