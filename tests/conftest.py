@@ -1,5 +1,6 @@
 """Fixtures shared across the test suite (keep them generic; add yours below)."""
 
+import signal
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,13 @@ from graphsim.runtime.inference.predictor import default_model_path
 # between runs): a CI result never depends on which random examples a run happened to draw.
 settings.register_profile("graphsim", derandomize=True, database=None, print_blob=True)
 settings.load_profile("graphsim")
+
+# A run started without job control (`cmd &` in a script, nohup) inherits SIGINT ignored, and so would
+# every graphsim process the tests start: a Python child that starts with SIGINT ignored never raises
+# KeyboardInterrupt, and the signal tests send real Ctrl-Cs. A handler in this process is reset to the
+# default at exec, so the children get a deliverable SIGINT again.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _export_untrained_model(path: Path) -> Path:

@@ -280,6 +280,18 @@ def _tf_of(frame, child: str = "base_link", parent: str = "map") -> dict:
     }
 
 
+def _tf_ego_stream(port: int, predictor: Predictor, osm: Path, **options) -> StreamServer:
+    """A --ros2 --ego-source tf stream listening on loopback ``port`` that answers every frame."""
+    ros2 = Ros2StreamOptions(ego_source=EgoSource.TF, ego_topic="/tf", ego_wait_s=EGO_WAIT_S, **options)
+    config = StreamConfig(
+        zenoh=loopback_settings(port, listen=True),
+        answer_policy=AnswerPolicy.EVERY,
+        max_waiting_frames=64,
+        max_answer_age_ms=600_000.0,
+    )
+    return StreamServer(config, predictor, read_lanelet2(osm), Ros2StreamAdapter(ros2))
+
+
 def test_live_tf_ego_gives_the_predictions_annotate_gives(tmp_path, predictor):
     frames = ros2_ids(list(iter_tracks(DEMO))[:30])
     log, _bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
@@ -287,14 +299,7 @@ def test_live_tf_ego_gives_the_predictions_annotate_gives(tmp_path, predictor):
     enc_t = serialize_dynamic(types.TRACKED_OBJECTS, types.msgdef(types.TRACKED_OBJECTS))[types.TRACKED_OBJECTS]
     enc_tf = serialize_dynamic(types.TF_MESSAGE, types.msgdef(types.TF_MESSAGE))[types.TF_MESSAGE]
     port = free_tcp_port()
-    options = Ros2StreamOptions(ego_source=EgoSource.TF, ego_topic="/tf", ego_frame="base_link", ego_wait_s=EGO_WAIT_S)
-    config = StreamConfig(
-        zenoh=loopback_settings(port, listen=True),
-        answer_policy=AnswerPolicy.EVERY,
-        max_waiting_frames=64,
-        max_answer_age_ms=600_000.0,
-    )
-    server = StreamServer(config, predictor, read_lanelet2(osm), Ros2StreamAdapter(options))
+    server = _tf_ego_stream(port, predictor, osm, ego_frame="base_link")
     server.start()
     listener = RosListener(port)
     try:
@@ -339,14 +344,7 @@ def test_replayed_tf_bag_through_the_tf_ego_stream_matches_annotate(tmp_path, pr
     tf = [("/tf", types.TF_MESSAGE, tf_msgdef, _tf_of(fr), fr.timestamp_ns - 1) for fr in frames]
     bag = write_bag(tmp_path / "tf_bag.mcap", frames, extra=tf, odometry=False)
     port = free_tcp_port()
-    options = Ros2StreamOptions(ego_source=EgoSource.TF, ego_topic="/tf", ego_wait_s=EGO_WAIT_S)
-    config = StreamConfig(
-        zenoh=loopback_settings(port, listen=True),
-        answer_policy=AnswerPolicy.EVERY,
-        max_waiting_frames=64,
-        max_answer_age_ms=600_000.0,
-    )
-    server = StreamServer(config, predictor, read_lanelet2(osm), Ros2StreamAdapter(options))
+    server = _tf_ego_stream(port, predictor, osm)
     server.start()
     listener = RosListener(port)
     try:
