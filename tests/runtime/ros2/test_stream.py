@@ -64,6 +64,17 @@ def answered_probabilities(answers: list) -> dict[int, dict[str, float]]:
     }
 
 
+def assert_answers_match(answers: list, expected: dict[int, dict[str, float]], min_predictions: int) -> None:
+    """The ROS 2 answers give annotate's probabilities: the same frames, the same pedestrians, each to
+    1e-5, and at least ``min_predictions`` of them (so the comparison is not empty)."""
+    got = answered_probabilities(answers)
+    assert got.keys() == expected.keys()
+    for stamp, probs in expected.items():
+        assert got[stamp].keys() == probs.keys(), (stamp, set(got[stamp]) ^ set(probs), len(got[stamp]), len(probs))
+        assert got[stamp] == pytest.approx(probs, abs=1e-5)
+    assert sum(len(p) for p in expected.values()) > min_predictions
+
+
 class RosListener:
     """A second loopback session: subscribes the predictions' rmw_zenoh key, decodes from the msgdef."""
 
@@ -138,12 +149,7 @@ def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predict
     finally:
         listener.close()
         server.stop()
-    got = answered_probabilities(listener.answers)
-    assert got.keys() == expected.keys()
-    for stamp, probs in expected.items():
-        assert got[stamp].keys() == probs.keys(), (stamp, set(got[stamp]) ^ set(probs), len(got[stamp]), len(probs))
-        assert got[stamp] == pytest.approx(probs, abs=1e-5)
-    assert sum(len(p) for p in expected.values()) > 50
+    assert_answers_match(listener.answers, expected, 50)
     sequences = [struct.unpack_from("<q", a)[0] for a in listener.attachments]
     assert sorted(sequences) == list(range(1, 41))
     assert all(len(a) == 8 + 8 + 1 + 16 and a[16] == 16 for a in listener.attachments)
@@ -328,11 +334,7 @@ def test_live_tf_ego_gives_the_predictions_annotate_gives(tmp_path, predictor):
     finally:
         listener.close()
         server.stop()
-    got = answered_probabilities(listener.answers)
-    assert got.keys() == expected.keys()
-    for stamp, probs in expected.items():
-        assert got[stamp] == pytest.approx(probs, abs=1e-5)
-    assert sum(len(p) for p in expected.values()) > 30
+    assert_answers_match(listener.answers, expected, 30)
 
 
 def test_replayed_tf_bag_through_the_tf_ego_stream_matches_annotate(tmp_path, predictor, capsys):
@@ -361,11 +363,7 @@ def test_replayed_tf_bag_through_the_tf_ego_stream_matches_annotate(tmp_path, pr
     finally:
         listener.close()
         server.stop()
-    got = answered_probabilities(listener.answers)
-    assert got.keys() == expected.keys()
-    for stamp, probs in expected.items():
-        assert got[stamp] == pytest.approx(probs, abs=1e-5)
-    assert sum(len(p) for p in expected.values()) > 30
+    assert_answers_match(listener.answers, expected, 30)
 
 
 def test_replay_of_a_tf_bag_without_the_ego_frame_counts_no_ego_pose(tmp_path, caplog):
