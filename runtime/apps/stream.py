@@ -24,8 +24,8 @@ than ``max_answer_age_ms`` (``expired``). So inference never blocks zenoh, per-v
 is kept, one vehicle's burst costs the others at most one round, and a worker that falls
 behind answers fresh frames and counts the rest instead of building a queue seconds deep.
 With ``workers`` = 1 (the default) that thread is in this process; with ``workers`` = N > 1 the
-server keeps only the transport and N worker processes run the rounds, each for the vehicles a
-stable hash of their id gives it (:mod:`graphsim.runtime.apps.stream_workers`).
+server keeps only the transport and N worker processes run the rounds, each for the vehicles
+assigned to it when first seen, balanced over the workers (:mod:`graphsim.runtime.apps.stream_workers`).
 
 Admission: an id that sent one message is *new* and competes only with other new ids for
 ``max_new_vehicles`` places (and a few queue places and turns per round); an id seen twice is
@@ -201,14 +201,15 @@ class StreamServer(StreamCore):
         pool = self._pool
         if pool is None:
             return super().status()
-        parts, unavailable = pool.status_parts()
+        parts, held = pool.status_parts()
         return process_status(
             parts,
             self.config.latency_samples,
             **self._status_fields(),
             workers=self.config.workers,
             worker_restarts=pool.restarts,
-            workers_unavailable=unavailable,
+            workers_unavailable=sum(n is None for n in held),
+            vehicles_per_worker=held,
         )
 
     def vehicle_status(self, vehicle: str) -> dict[str, Any] | None:
@@ -220,6 +221,11 @@ class StreamServer(StreamCore):
         """``(status key, status)`` of every held vehicle whose status key intersects ``asked``."""
         pool = self._pool
         return super().vehicle_statuses(asked) if pool is None else pool.vehicle_statuses(asked)
+
+    def worker_of(self, vehicle: str) -> int | None:
+        """The index of the worker process ``vehicle`` belongs to (``None``: one process, or not seen)."""
+        pool = self._pool
+        return None if pool is None else pool.worker_of(vehicle)
 
     def worker_pids(self) -> list[int | None]:
         """The worker processes' ids (empty with ``workers`` = 1: no other process)."""

@@ -65,7 +65,7 @@ class StreamConfig:
         intra_op_threads: onnxruntime intra-op threads.
         workers: Compute processes. 1: the rounds run on a thread of this process (no other
             process). N > 1: N worker processes, each with its own predictor and rounds; every
-            vehicle belongs to one of them (a stable hash of its id), and the caps
+            vehicle belongs to one of them (balanced when first seen, then sticky), and the caps
             ``max_vehicles``, ``max_new_vehicles``, ``queue_size`` and ``max_queued_bytes`` hold
             per worker (:mod:`graphsim.runtime.apps.stream_workers`).
         timing_attachment: Attach a :class:`~graphsim.runtime.io.zenoh_keys.ServerTiming` to every

@@ -93,13 +93,15 @@ class StreamCore(StreamMaps):
 
     def status(self) -> dict[str, Any]:
         """Process-wide status (what ``<prefix>/status`` replies, as a dict)."""
+        parts = self.status_parts()
         return process_status(
-            [self.status_parts()],
+            [parts],
             self.config.latency_samples,
             **self._status_fields(),
             workers=1,
             worker_restarts=0,
             workers_unavailable=0,
+            vehicles_per_worker=[len(parts.vehicle_ids)],
         )
 
     def _status_fields(self) -> dict[str, Any]:

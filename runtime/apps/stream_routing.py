@@ -12,7 +12,6 @@ import itertools
 import multiprocessing.connection
 import threading
 import time
-import zlib
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -21,6 +20,7 @@ from typing import Any
 import zenoh
 
 from graphsim.runtime.apps import stream_worker as w
+from graphsim.runtime.apps.stream_assignment import VehicleAssignment
 from graphsim.runtime.apps.stream_config import StreamConfig
 from graphsim.runtime.apps.stream_queues import MessageKind
 from graphsim.runtime.apps.stream_status import Counters, StatusParts
@@ -31,11 +31,6 @@ _UNREPORTED_KEYS = 4096  # (vehicle, kind, reason) drop counts waiting for a wor
 _DRAIN_S = 5.0  # a dead worker's reader publishes what it had sent before its losses are counted
 REPLY_TIMEOUT_S = 2.0  # a status request a worker has not answered by then counts it unavailable
 _PIPE_BYTES = 1 << 20  # a round's worth of frames (8 x 10 Hz x ~10 KB) waits in the pipe, not in the sender
-
-
-def worker_of(vehicle: str, workers: int) -> int:
-    """The worker index of ``vehicle``: CRC-32 of its UTF-8 id modulo ``workers`` (stable everywhere)."""
-    return zlib.crc32(vehicle.encode()) % workers
 
 
 def widen_pipe(conn: multiprocessing.connection.Connection) -> None:
@@ -86,7 +81,8 @@ class WorkerRouter:
         self._on_map_sample = on_map_sample
         self._stopping = stopping
         self.slots = [WorkerSlot(i) for i in range(config.workers)]
-        self.cond = threading.Condition()  # guards every slot's pending messages and pipe; wakes senders
+        self.cond = threading.Condition()  # guards every slot's pending messages and pipe, and the assignment
+        self.assignment = VehicleAssignment(config.workers)  # which worker each vehicle belongs to
         self.lock = threading.Lock()  # guards totals and requests
         self.totals = Counters(config.latency_samples)  # what is dropped in the parent itself
         self._requests: dict[int, tuple[threading.Event, list[Any]]] = {}
@@ -142,6 +138,7 @@ class WorkerRouter:
         with self.cond:
             for (vehicle, kind), n in lost.items():
                 self._unreported(slot, vehicle, kind, DropReason.INTERNAL_ERROR, n, error)
+                self.assignment.release(vehicle, n)
         return sum(lost.values())
 
     def _unreported(
@@ -179,29 +176,40 @@ class WorkerRouter:
 
     def offer(self, kind: MessageKind, vehicle: str, payload: bytes, received_ns: int) -> None:
         """Hand a message to its vehicle's worker (from any transport thread; never blocks)."""
-        slot = self.slots[worker_of(vehicle, len(self.slots))]
-        if not self._enqueue(slot, (w.MESSAGE, kind.value, vehicle, payload, received_ns), len(payload)):
+        message = (w.MESSAGE, kind.value, vehicle, payload, received_ns)
+        slot = self._enqueue(vehicle, message, len(payload), routed=True)
+        if slot is not None:
             self._count_full(slot, vehicle, kind)
 
     def count_drop(self, vehicle: str, kind: MessageKind | None, reason: DropReason, error: str) -> None:
         """A message of ``vehicle`` dropped in the parent: counted by its worker, in its status."""
-        slot = self.slots[worker_of(vehicle, len(self.slots))]
-        if not self._enqueue(slot, (w.DROP, vehicle, None if kind is None else kind.value, reason.value, error), 0):
+        message = (w.DROP, vehicle, None if kind is None else kind.value, reason.value, error)
+        slot = self._enqueue(vehicle, message, 0, routed=False)
+        if slot is not None:
             self._count_full(slot, vehicle, kind)
 
-    def _enqueue(self, slot: WorkerSlot, message: tuple, size: int) -> bool:
-        """Queue a message for the slot's worker; False if ``queue_size`` / ``max_queued_bytes`` wait already."""
+    def worker_of(self, vehicle: str) -> int | None:
+        """The worker ``vehicle`` belongs to (or last did); ``None`` for an id not seen or long forgotten."""
         with self.cond:
+            return self.assignment.worker_of(vehicle)
+
+    def _enqueue(self, vehicle: str, message: tuple, size: int, *, routed: bool) -> WorkerSlot | None:
+        """Queue a message for the vehicle's worker (``routed``: one of its messages, else a drop of
+        one); ``None`` if queued, else the slot whose ``queue_size`` / ``max_queued_bytes`` wait already."""
+        with self.cond:
+            slot = self.slots[self.assignment.route(vehicle, message=routed)]
             if (
                 slot.pending_messages >= self.config.queue_size
                 or slot.pending_bytes + size > self.config.max_queued_bytes
             ):
-                return False
+                self.assignment.release(vehicle, 0)  # nothing of it on the way: inactive unless held
+                return slot
+            self.assignment.hold(vehicle, slot.index)  # until its worker settles it (or dies with it)
             slot.pending.append((message, size))
             slot.pending_messages += 1
             slot.pending_bytes += size
             self.cond.notify_all()
-        return True
+        return None
 
     def _count_full(self, slot: WorkerSlot, vehicle: str, kind: MessageKind | None) -> None:
         error = f"worker {slot.index} is not taking messages"
@@ -267,13 +275,14 @@ class WorkerRouter:
                 elif what == w.SETTLED:
                     with self.cond:
                         for key, n in args[0].items():
+                            self.assignment.release(key[0], n)
                             left = in_flight.get(key, 0) - n
                             if left > 0:
                                 in_flight[key] = left
                             else:
                                 in_flight.pop(key, None)
                 elif what == w.DECLARE:
-                    self._declare(publishers, args[0])
+                    self._declare(publishers, args[0], slot.index)
                 elif what == w.UNDECLARE:
                     self._undeclare(publishers, args[0])
                 elif what == w.MAP_QUERY:
@@ -296,10 +305,15 @@ class WorkerRouter:
                     slot.ready.set()
         finally:
             conn.close()
+            with self.cond:  # the process is gone: it holds none of them any more
+                for vehicle, (_, declarations) in publishers.items():
+                    self.assignment.release(vehicle, declarations)
             for publisher, _ in publishers.values():
                 publisher.undeclare()
 
-    def _declare(self, publishers: dict[str, list[Any]], vehicle: str) -> None:
+    def _declare(self, publishers: dict[str, list[Any]], vehicle: str, index: int) -> None:
+        with self.cond:  # held by worker ``index``: the vehicle stays there until forgotten
+            self.assignment.hold(vehicle, index)
         entry = publishers.get(vehicle)
         if entry is None:
             publisher = declare_publisher(self._session, vehicle_key(self.config.prefix, vehicle, CROSSING))
@@ -311,6 +325,8 @@ class WorkerRouter:
         entry = publishers.get(vehicle)
         if entry is None:
             return
+        with self.cond:
+            self.assignment.release(vehicle)
         entry[1] -= 1
         if entry[1] == 0:
             del publishers[vehicle]
@@ -342,8 +358,9 @@ class WorkerRouter:
             out.append(value[0] if value else None)
         return out
 
-    def status_parts(self) -> tuple[list[StatusParts], int]:
-        """Every answering worker's share of the status plus the parent's own; how many did not answer."""
+    def status_parts(self) -> tuple[list[StatusParts], list[int | None]]:
+        """Every answering worker's share of the status plus the parent's own; per worker the vehicles
+        it holds (``None``: it did not answer)."""
         replies = self._ask(list(range(len(self.slots))), lambda request_id: (w.STATUS, request_id))
         with self.lock:
             totals = self.totals.copy()
@@ -351,7 +368,8 @@ class WorkerRouter:
             waiting = sum(s.pending_messages for s in self.slots)
             waiting_bytes = sum(s.pending_bytes for s in self.slots)
         own = StatusParts(totals, (), 0, 0, 0, 0, waiting, waiting_bytes)
-        return [*(r for r in replies if r is not None), own], sum(r is None for r in replies)
+        held = [None if r is None else len(r.vehicle_ids) for r in replies]
+        return [*(r for r in replies if r is not None), own], held
 
     def vehicle_statuses(self, asked: str) -> list[tuple[str, dict[str, Any]]]:
         """``(key, status)`` of every held vehicle whose status key intersects ``asked``."""
@@ -360,10 +378,11 @@ class WorkerRouter:
 
     def vehicle_status(self, vehicle: str) -> dict[str, Any] | None:
         """One vehicle's status from its worker, ``None`` if not held (or its worker did not answer)."""
+        index = self.worker_of(vehicle)
+        if index is None:
+            return None
         key = vehicle_key(self.config.prefix, vehicle, STATUS)
-        (reply,) = self._ask(
-            [worker_of(vehicle, len(self.slots))], lambda request_id: (w.VEHICLE_STATUS, request_id, key)
-        )
+        (reply,) = self._ask([index], lambda request_id: (w.VEHICLE_STATUS, request_id, key))
         return None if not reply else reply[0][1]
 
 

@@ -60,7 +60,7 @@ class WorkerSpec:
     """What a worker process is started with (pickled to it).
 
     Attributes:
-        index: Its index (``worker_of`` value of its vehicles).
+        index: Its index in the pool (the worker its vehicles are assigned to).
         config: The stream's settings.
         model_path: The ONNX file (the parent's resolved path).
         default_map: The serialised ``--map`` LaneMap, or ``None``.

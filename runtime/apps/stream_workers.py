@@ -6,9 +6,10 @@ survive a fork) each run a whole :class:`~graphsim.runtime.apps.stream_core.Stre
 own, with their own predictor (``intra_op_threads`` each), queues, admission, rounds, freshness
 bound, newest-frame answering, batching and counters, exactly as the in-process tier.
 
-Sharding: a vehicle belongs to worker ``crc32(id) % N`` (:func:`~.stream_routing.worker_of`, stable across
-processes and runs), so its history, map and counters live in one worker and its answers keep
-their order (one pipe each way per worker, one thread on each end; the parent's side is
+Sharding: a vehicle belongs to one worker, chosen when it is first seen (the one with the fewest
+established vehicles, ties in turn: :mod:`~graphsim.runtime.apps.stream_assignment`) and kept while
+the worker holds it or a message of it is on the way, so its history, map and counters live in one
+worker and its answers keep their order (one pipe each way per worker, one thread on each end; the parent's side is
 :mod:`~graphsim.runtime.apps.stream_routing`, the worker's :mod:`~graphsim.runtime.apps.stream_worker`).
 The parent hands over the raw payload bytes and their arrival instant (``CLOCK_MONOTONIC``, one
 clock for every process on the host, so the freshness bound counts the hand-over too); a payload
@@ -16,14 +17,15 @@ over ``max_payload_bytes`` is never copied, only its drop is sent, so that the v
 status counts it.
 
 Caps: ``max_vehicles``, ``max_new_vehicles``, ``queue_size`` and ``max_queued_bytes`` hold per
-worker (a flood of ids is spread over the workers by the same hash). Messages waiting in the
+worker (a flood of one-message ids is spread over the workers in turn). Messages waiting in the
 parent for a worker (normally none: each worker's reader only queues them) are bounded by the same
 ``queue_size`` / ``max_queued_bytes``; beyond them they are dropped as ``queue_full``.
 
 Status: ``<prefix>/status`` asks every worker for its counters and adds them up (latency
 percentiles over the pooled samples); ``<prefix>/<vehicle>/status`` is answered by the workers
-holding the vehicles asked for. ``workers``, ``worker_restarts`` and ``workers_unavailable`` (those
-that did not answer in time) are added.
+holding the vehicles asked for. ``workers``, ``worker_restarts``, ``workers_unavailable`` (those
+that did not answer in time) and ``vehicles_per_worker`` (held by each; ``null`` where it did not
+answer) are added.
 
 Lifetime: every worker dies with the parent (``PR_SET_PDEATHSIG`` through
 :func:`~graphsim.runtime.common.shutdown.die_with_parent`; the workers are started from one
@@ -234,9 +236,14 @@ class WorkerPool:
         """A message of ``vehicle`` dropped in the parent: counted by its worker, in its status."""
         self._router.count_drop(vehicle, kind, reason, error)
 
-    def status_parts(self) -> tuple[list[StatusParts], int]:
-        """Every answering worker's share of the status plus the parent's own; how many did not answer."""
+    def status_parts(self) -> tuple[list[StatusParts], list[int | None]]:
+        """Every answering worker's share of the status plus the parent's own; per worker the vehicles
+        it holds (``None``: it did not answer)."""
         return self._router.status_parts()
+
+    def worker_of(self, vehicle: str) -> int | None:
+        """The worker ``vehicle`` belongs to (or last did); ``None`` for an id not seen or long forgotten."""
+        return self._router.worker_of(vehicle)
 
     def vehicle_statuses(self, asked: str) -> list[tuple[str, dict[str, Any]]]:
         """``(key, status)`` of every held vehicle whose status key intersects ``asked``."""

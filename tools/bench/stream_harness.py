@@ -2,18 +2,21 @@
 
 A *wire* says which keys a vehicle's frames go to, how frames are encoded and how an answer is read
 back: :class:`ProtobufWire` (graphsim's keys, ``graphsim.v1``) or :class:`Ros2Wire` (rmw_zenoh keys,
-CDR). :func:`send_frames` is the paced publisher, :class:`AnswerRecorder` the answer callback, and
-:func:`stream_cpu_s` reads the stream's CPU from ``/proc``.
+CDR). :func:`send_frames` is the paced publisher (every vehicle at the same instant, or each at its own
+phase: :class:`Arrivals`), :class:`AnswerRecorder` the answer callback, and :func:`stream_cpu_s`
+reads the stream's CPU from ``/proc``.
 """
 
 from __future__ import annotations
 
+import enum
 import os
+import random
 import struct
 import subprocess
 import threading
 import time
-from collections.abc import Sequence, Sized
+from collections.abc import Mapping, Sequence, Sized
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -29,6 +32,23 @@ from graphsim.runtime.io.zenoh_keys import (
     vehicle_of,
 )
 from graphsim.runtime.proto import pb
+
+
+class Arrivals(enum.Enum):
+    """When in each period the vehicles publish their frames."""
+
+    ALIGNED = "aligned"  # all at the same instant: each worker owes all its vehicles' frames at once (worst case)
+    INDEPENDENT = "independent"  # each at its own fixed phase within the period, as vehicles with their own clocks
+
+
+def arrival_phases_s(vehicles: Sequence[str], arrivals: Arrivals, rate_hz: float, seed: int = 0) -> dict[str, float]:
+    """Each vehicle's fixed offset within the ``1 / rate_hz`` period, s: 0 for every vehicle when
+    ``aligned``; ``independent``: drawn uniformly in ``[0, period)`` per vehicle, the same for the same
+    ``seed`` and vehicle list (the first vehicle's too: its offset only shifts its schedule)."""
+    if arrivals is Arrivals.ALIGNED:
+        return dict.fromkeys(vehicles, 0.0)
+    rng = random.Random(seed)
+    return {v: rng.uniform(0.0, 1.0 / rate_hz) for v in vehicles}
 
 
 class Wire(Protocol):
@@ -160,8 +180,9 @@ def send_frames(
     rate_hz: float,
     sent_ns: dict[tuple[str, int], int],
     lock: threading.Lock,
+    phases_s: Mapping[str, float] | None = None,
 ) -> list[float]:
-    """Put frame k of every vehicle's scene at k / ``rate_hz`` s, recording send times in ``sent_ns``.
+    """Put frame k of every vehicle's scene at k / ``rate_hz`` s plus its phase, recording send times in ``sent_ns``.
 
     Args:
         publishers: Per vehicle, the publishers of its frame, in put order (the tracks last).
@@ -172,26 +193,35 @@ def send_frames(
         sent_ns: Filled with ``(vehicle, timestamp_ns) -> time.monotonic_ns()`` just before the
             last payload of each frame (the tracks) is put.
         lock: Guards ``sent_ns``.
+        phases_s: Per vehicle, its offset within the period, s (:func:`arrival_phases_s`);
+            ``None``: every vehicle at 0, in ``publishers`` order.
 
     Returns:
-        Per frame, how much later than scheduled it went out, ms.
+        Per instant something was due (each period's one instant when aligned, each vehicle's
+        frame when not), how much later than scheduled it went out, ms.
     """
     send_late_ms: list[float] = []
     period_s = 1.0 / rate_hz
+    phases = phases_s or {}
+    schedule = sorted(
+        (k * period_s + phases.get(v, 0.0), i, k, v) for k in range(num_frames) for i, v in enumerate(publishers)
+    )
     start_s = time.perf_counter()
-    for k in range(num_frames):
-        due_s = start_s + k * period_s
-        delay_s = due_s - time.perf_counter()
-        if delay_s > 0:
-            time.sleep(delay_s)
-        send_late_ms.append((time.perf_counter() - due_s) * 1e3)
-        for v, pubs in publishers.items():
-            *before, (last_pub, last_data) = zip(pubs, scenes[v][k], strict=True)
-            for p, data in before:
-                p.put(data)
-            with lock:
-                sent_ns[(v, timestamps[k])] = time.monotonic_ns()
-            last_pub.put(last_data)
+    last_due_s = None
+    for offset_s, _, k, v in schedule:
+        due_s = start_s + offset_s
+        if offset_s != last_due_s:
+            delay_s = due_s - time.perf_counter()
+            if delay_s > 0:
+                time.sleep(delay_s)
+            send_late_ms.append((time.perf_counter() - due_s) * 1e3)
+            last_due_s = offset_s
+        *before, (last_pub, last_data) = zip(publishers[v], scenes[v][k], strict=True)
+        for p, data in before:
+            p.put(data)
+        with lock:
+            sent_ns[(v, timestamps[k])] = time.monotonic_ns()
+        last_pub.put(last_data)
     return send_late_ms
 
 

@@ -16,6 +16,12 @@ from this process and times every frame from ``put`` to its ``CrossingPrediction
 ``--workers 1,2`` runs every scenario with each worker count (the stream's ``--workers``) back to
 back, so the counts compared see the same machine load.
 
+``--arrivals`` says when in each period the calm vehicles publish (:class:`~.stream_harness.Arrivals`):
+``aligned`` (the default) all at the same instant, the worst case, where each worker owes all its
+vehicles' frames at once; ``independent`` each at its own fixed phase within the period, drawn with
+``--arrival-seed`` (recorded in the JSON), as vehicles with their own clocks publish.
+``--arrivals aligned,independent`` runs every scenario in both modes, back to back.
+
 Per scenario the JSON gives, over the calm vehicles' frames after their first window: frames
 sent, answered, skipped (``stale`` / ``expired`` / dropped, from the stream's own per-vehicle
 status) and lost (neither answered nor counted), end-to-end latency percentiles, where that
@@ -58,7 +64,9 @@ from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 from graphsim.tools.bench.stream_harness import (
     AnswerRecorder,
+    Arrivals,
     ProtobufWire,
+    arrival_phases_s,
     cpu_ms_per_frame,
     send_frames,
     stream_cpu_s,
@@ -90,11 +98,15 @@ def run_scenario(
     model: str | None,
     stream_flags: Sequence[str] = (),
     startup_timeout_s: float = 60.0,
+    arrivals: Arrivals = Arrivals.ALIGNED,
+    arrival_seed: int = 0,
 ) -> dict[str, Any]:
-    """One scenario against a fresh stream subprocess (see the module docstring)."""
+    """One scenario against a fresh stream subprocess (see the module docstring); the calm vehicles
+    publish at the phases of ``arrivals`` (``arrival_seed``: those of ``independent``)."""
     prefix = "graphsim-soak"
     calm = ["v0"] if name == "one" else [f"v{i}" for i in range(vehicles - (name in ("burst", "churn")))]
     num_frames = max(_WARM_FRAMES + 1, round(duration_s * rate_hz))
+    phases_s = fleet_phases_s(vehicles, arrivals, rate_hz, arrival_seed)
     wire = ProtobufWire(prefix)
     scenes = {v: wire.scene(synthetic_scene(pedestrians, objects, num_frames, seed=i)) for i, v in enumerate(calm)}
     timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
@@ -132,7 +144,7 @@ def run_scenario(
             )
             noise.start()
             cpu_start = stream_cpu_s(proc.pid)
-            send_frames(pubs, scenes, timestamps, num_frames, rate_hz, sent, answers.lock)
+            send_frames(pubs, scenes, timestamps, num_frames, rate_hz, sent, answers.lock, phases_s)
             stop.set()
             noise.join()
             time.sleep(1.0)  # the last answers
@@ -147,7 +159,13 @@ def run_scenario(
             exit_code = stop_stream(proc)
         home_files = sorted(str(p.relative_to(home)) for p in home.rglob("*"))
     result = _scenario_result(name, calm, timestamps, sent, answers, per_vehicle, process, home_files, exit_code)
-    return {**result, "stream_cpu_ms_per_frame": cpu}
+    phases_ms = {v: 1e3 * phases_s[v] for v in calm}
+    return {**result, "arrivals": arrivals.value, "arrival_phases_ms": phases_ms, "stream_cpu_ms_per_frame": cpu}
+
+
+def fleet_phases_s(vehicles: int, arrivals: Arrivals, rate_hz: float, seed: int) -> dict[str, float]:
+    """The phases of the vehicles ``v0 .. v<vehicles - 1>``, s: a vehicle keeps its phase in every scenario."""
+    return arrival_phases_s([f"v{i}" for i in range(vehicles)], arrivals, rate_hz, seed)
 
 
 def _scenario_result(
@@ -186,6 +204,7 @@ def _scenario_result(
         if name == "burst"
         else None,
         "evicted_new_vehicles": process.get("evicted_new_vehicles"),
+        "vehicles_per_worker": process.get("vehicles_per_worker"),
         "process_dropped": process.get("dropped", {}),
         "files_written_under_home": home_files,
         "stream_exit_code": exit_code,
@@ -231,12 +250,15 @@ def soak(
     compare_batching: bool = False,
     intra_op_threads: int = 1,
     workers: Sequence[int] = (1,),
+    arrivals: Sequence[Arrivals] = (Arrivals.ALIGNED,),
+    arrival_seed: int = 0,
 ) -> dict[str, Any]:
     """Run the scenarios one after the other; the JSON-ready result with the goals checked.
 
     With several ``workers`` counts each scenario runs once per count, back to back (``one_w1``,
     ``one_w2``, ``fleet_w1``, ...: the same machine load for the counts compared), and the goals
-    are checked per count.
+    are checked per count; with several ``arrivals`` modes likewise once per mode (``one_aligned_w1``,
+    ``one_independent_w1``, ...; goals per ``aligned_w1``, ...).
     """
     from tqdm import tqdm
 
@@ -250,36 +272,51 @@ def soak(
         "churn_hz": churn_hz,
         "model": model,
     }
-    labelled = len(workers) > 1
+    groups = [(a, w, group_label(a, w, arrivals, workers)) for a in arrivals for w in workers]
     runs = []
     for s in [*scenarios, *(["fleet_batched"] if compare_batching else [])]:
-        for w in workers:
+        for a, w, group in groups:
             flags = ("--intra-op-threads", str(intra_op_threads), "--workers", str(w))
             scenario = "fleet" if s == "fleet_batched" else s
             if s == "fleet_batched":
                 flags = (*flags, "--batch-inference")
-            runs.append((f"{s}_w{w}" if labelled else s, scenario, flags))
+            runs.append((f"{s}_{group}" if group else s, scenario, flags, a))
     results = {}
     load_start = os.getloadavg()
-    for label, scenario, flags in tqdm(runs, desc="soak scenarios", unit="scenario"):
-        results[label] = run_scenario(scenario, stream_flags=flags, **common)
+    for label, scenario, flags, a in tqdm(runs, desc="soak scenarios", unit="scenario"):
+        results[label] = run_scenario(scenario, stream_flags=flags, arrivals=a, arrival_seed=arrival_seed, **common)
+    phases = {a.value: fleet_phases_s(vehicles, a, rate_hz, arrival_seed) for a in arrivals}
     return {
         "cpu": machine_info()["cpu_model"],
         "machine": machine_info(),
         "cores": os.cpu_count(),
         "intra_op_threads": intra_op_threads,
         "workers": list(workers),
+        "arrivals": [a.value for a in arrivals],
+        "arrival_seed": arrival_seed,
+        "arrival_phases_ms": {a: {v: 1e3 * t for v, t in p.items()} for a, p in phases.items()},
         "load_average_start_end": [load_start, os.getloadavg()],
         **common,
         "scenarios": results,
-        "goals": {f"w{w}": goals(_of_workers(results, w)) for w in workers} if labelled else goals(results),
+        "goals": {g: goals(_of_group(results, g)) for _, _, g in groups} if groups[0][2] else goals(results),
     }
 
 
-def _of_workers(results: dict[str, dict[str, Any]], workers: int) -> dict[str, dict[str, Any]]:
-    """The results of one ``workers`` count, under their scenario names."""
-    suffix = f"_w{workers}"
-    return {label.removesuffix(suffix): r for label, r in results.items() if label.endswith(suffix)}
+def group_label(arrivals: Arrivals, workers: int, all_arrivals: Sequence[Arrivals], all_workers: Sequence[int]) -> str:
+    """The suffix of one (arrival mode, worker count)'s runs: the mode where several are run, then
+    ``w<count>`` where several counts are (``""``: one of each)."""
+    parts = ([arrivals.value] if len(all_arrivals) > 1 else []) + ([f"w{workers}"] if len(all_workers) > 1 else [])
+    return "_".join(parts)
+
+
+def _of_group(results: dict[str, dict[str, Any]], group: str) -> dict[str, dict[str, Any]]:
+    """The results of one group (:func:`group_label`), under their scenario names."""
+    suffix = f"_{group}"
+    return {
+        label.removesuffix(suffix): r
+        for label, r in results.items()
+        if label.endswith(suffix) and label.removesuffix(suffix) in (*SCENARIOS, "fleet_batched")
+    }
 
 
 def goals(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -321,11 +358,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--workers", default="1", help="compute processes of the stream (its --workers); comma-separated: compare"
     )
+    parser.add_argument(
+        "--arrivals",
+        default=Arrivals.ALIGNED.value,
+        help="when the calm vehicles publish in each period: aligned (all at once, the worst case) or "
+        "independent (each at its own seeded phase); comma-separated: both, back to back",
+    )
+    parser.add_argument("--arrival-seed", type=int, default=0, help="seed of the independent phases")
     args = parser.parse_args(argv)
     scenarios = [s for s in args.scenarios.split(",") if s]
     unknown = sorted(set(scenarios) - set(SCENARIOS))
     if unknown:
         parser.error(f"unknown scenarios {unknown}")
+    modes = [m for m in args.arrivals.split(",") if m]
+    known = [a.value for a in Arrivals]
+    if not modes or set(modes) - set(known) or len(set(modes)) != len(modes):
+        parser.error(f"--arrivals takes distinct modes of {known}, comma-separated; got {args.arrivals!r}")
     result = soak(
         vehicles=args.vehicles,
         rate_hz=args.rate_hz,
@@ -339,13 +387,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         compare_batching=args.compare_batching,
         intra_op_threads=args.intra_op_threads,
         workers=[int(w) for w in args.workers.split(",")],
+        arrivals=[Arrivals(m) for m in modes],
+        arrival_seed=args.arrival_seed,
     )
     print(json.dumps(result, indent=2))
-    flat = (
-        result["goals"]
-        if len(result["workers"]) == 1
-        else {k: v for g in result["goals"].values() for k, v in g.items()}
-    )
+    grouped = len(result["workers"]) > 1 or len(result["arrivals"]) > 1
+    flat = {k: v for g in result["goals"].values() for k, v in g.items()} if grouped else result["goals"]
     return 0 if all(v for v in flat.values() if isinstance(v, bool)) else 1
 
 

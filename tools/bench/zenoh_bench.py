@@ -48,9 +48,11 @@ from graphsim.tools.bench.machine import machine_info
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
 from graphsim.tools.bench.stream_harness import (
     AnswerRecorder,
+    Arrivals,
     ProtobufWire,
     Ros2Wire,
     Wire,
+    arrival_phases_s,
     cpu_ms_per_frame,
     send_frames,
     stream_cpu_s,
@@ -132,6 +134,8 @@ def bench_zenoh_latency(
     startup_timeout_s: float = 60.0,
     return_samples: bool = False,
     ros2: bool = False,
+    arrivals: Arrivals = Arrivals.ALIGNED,
+    arrival_seed: int = 0,
 ) -> dict[str, Any]:
     """Time publish -> prediction received through a ``graphsim-stream`` subprocess on loopback.
 
@@ -150,12 +154,15 @@ def bench_zenoh_latency(
         return_samples: Also return every timed latency, in send order, as ``"samples_ms"``.
         ros2: Run ``graphsim-stream --ros2`` and publish the frames as CDR on rmw_zenoh keys
             (one vehicle only).
+        arrivals: When in each period the vehicles publish (:class:`~.stream_harness.Arrivals`:
+            all at once, or each at its own phase drawn with ``arrival_seed``).
 
     Returns:
         ``{"rate_hz", "vehicles", "pedestrians", "objects", "frames_sent", "frames_answered",
         "frames_timed", "latency_ms": {"median", "p99", "max"}, "server_latency_ms": {"p50",
         "p99"}, "server_stage_ms": {stage: {"p50", "p99"}}, "server_dropped", "send_late_ms",
-        "split_ms", "stream_cpu_ms_per_frame", "stream_exit_code", "command", "wire"}``; latencies
+        "split_ms", "stream_cpu_ms_per_frame", "stream_exit_code", "command", "wire", "arrivals",
+        "arrival_seed", "arrival_phases_ms"}``; latencies
         in ms over the frames after the first window; ``split_ms`` per frame from the stream's
         timing attachment (:func:`latency_split`). ``send_late_ms`` (median, p99, max over all
         frames) is how late this process's sleeping publisher thread woke for each frame against
@@ -173,6 +180,7 @@ def bench_zenoh_latency(
     num_frames = max(1, round(duration_s * rate_hz))
     port = free_tcp_port()
     names = [f"v{i}" for i in range(vehicles)]
+    phases_s = arrival_phases_s(names, arrivals, rate_hz, arrival_seed)
     with tempfile.TemporaryDirectory(prefix="graphsim-zbench-") as tmp:
         cmd = stream_command(port, prefix, _write_map(Path(tmp), ros2), model_path, intra_op_threads, workers, ros2)
         stderr_path = Path(tmp) / "stream.stderr"
@@ -192,10 +200,18 @@ def bench_zenoh_latency(
                 startup_timeout_s,
                 stderr_path,
                 Ros2Wire() if ros2 else ProtobufWire(prefix),
+                phases_s,
             )
         finally:
             exit_code = stop_stream(proc)
-    result.update(stream_exit_code=exit_code, command=" ".join(cmd[1:]), wire="ros2" if ros2 else "protobuf")
+    result.update(
+        stream_exit_code=exit_code,
+        command=" ".join(cmd[1:]),
+        wire="ros2" if ros2 else "protobuf",
+        arrivals=arrivals.value,
+        arrival_seed=arrival_seed,
+        arrival_phases_ms={v: 1e3 * t for v, t in phases_s.items()},
+    )
     if not return_samples:
         del result["samples_ms"]
     return result
@@ -214,6 +230,7 @@ def _run_publisher(
     startup_timeout_s: float,
     stderr_path: Path,
     wire: Wire,
+    phases_s: dict[str, float],
 ) -> dict[str, Any]:
     session = open_session(loopback_settings(port, listen=False))
     sent_ns: dict[tuple[str, int], int] = {}
@@ -232,7 +249,7 @@ def _run_publisher(
         }
         timestamps = [m.timestamp_ns for m in synthetic_scene(0, 0, num_frames, rate_hz=rate_hz)]
         cpu_start = stream_cpu_s(proc.pid)
-        send_late_ms = send_frames(publishers, scenes, timestamps, num_frames, rate_hz, sent_ns, lock)
+        send_late_ms = send_frames(publishers, scenes, timestamps, num_frames, rate_hz, sent_ns, lock, phases_s)
         wait_for_answers(sent_ns, received_ns, lock, answer_timeout_s)
         cpu = cpu_ms_per_frame(cpu_start, stream_cpu_s(proc.pid), len(sent_ns))
         server = query_status(session, f"{prefix}/{STATUS}") or {}
@@ -333,6 +350,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--ros2", action="store_true", help="graphsim-stream --ros2, the frames as CDR on rmw_zenoh keys (one vehicle)"
     )
+    parser.add_argument(
+        "--arrivals",
+        choices=[a.value for a in Arrivals],
+        default=Arrivals.ALIGNED.value,
+        help="when the vehicles publish in each period: all at once, or each at its own seeded phase",
+    )
+    parser.add_argument("--arrival-seed", type=int, default=0, help="seed of the independent phases")
     parser.add_argument("--plot", metavar="PNG", help="also plot the latencies (needs matplotlib)")
     args = parser.parse_args(argv)
     result = bench_zenoh_latency(
@@ -345,6 +369,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         workers=args.workers,
         return_samples=args.plot is not None,
         ros2=args.ros2,
+        arrivals=Arrivals(args.arrivals),
+        arrival_seed=args.arrival_seed,
     )
     if args.plot is not None:
         from graphsim.tools.bench.plots import plot_latency

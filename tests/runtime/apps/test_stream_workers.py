@@ -13,7 +13,6 @@ import pytest
 
 from graphsim.runtime.apps.stream import StreamServer
 from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
-from graphsim.runtime.apps.stream_routing import worker_of
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.io.zenoh_keys import declare_publisher, wait_for_subscriber
@@ -25,7 +24,7 @@ from tests.runtime.zenoh_helpers import Collector, free_tcp_port, loopback_setti
 pytestmark = pytest.mark.timeout(180)
 
 EVERY = {"answer_policy": AnswerPolicy.EVERY, "max_waiting_frames": 256, "max_answer_age_ms": 60_000.0}
-VEHICLES = ("car0", "car1", "car4", "car5")  # two on each of two workers
+VEHICLES = ("car0", "car1", "car2", "car3")  # a CRC-32 of the id would put all four on one worker
 
 
 @pytest.fixture(scope="module")
@@ -57,15 +56,17 @@ def _run_fleet(predictor, workers: int, frames: int) -> tuple[dict, dict, dict]:
         per_vehicle = {v: server.vehicle_status(v) for v in VEHICLES}
         if workers == 1:  # the rounds ran on a thread of this process: no other process
             assert server.worker_pids() == [] and multiprocessing.active_children() == []
+            assert total["vehicles_per_worker"] == [len(VEHICLES)]
         else:
             assert len(set(server.worker_pids())) == workers
+            assert total["vehicles_per_worker"] == [2, 2]  # balanced as they arrived
+            assert sorted(server.worker_of(v) for v in VEHICLES) == [0, 0, 1, 1]
         with collector.lock:
             raw = {v: list(collector.raw[v]) for v in VEHICLES}
     return raw, total, per_vehicle
 
 
 def test_two_workers_answer_byte_identically_to_one_in_order_and_sum_their_status(predictor):
-    assert {worker_of(v, 2) for v in VEHICLES} == {0, 1}
     frames = 30
     one, _, _ = _run_fleet(predictor, 1, frames)
     two, total, per_vehicle = _run_fleet(predictor, 2, frames)
@@ -119,7 +120,7 @@ def test_a_killed_worker_is_reported_and_restarted_and_its_vehicle_answered_agai
         for data in scene[:6]:
             pub.put(data)
         collector.wait_for("car0", 6)
-        index = worker_of("car0", 2)
+        index = server.worker_of("car0")
         old_pid = server.worker_pids()[index]
         other_pid = server.worker_pids()[1 - index]
         os.kill(old_pid, signal.SIGKILL)
@@ -154,7 +155,7 @@ def test_a_killed_workers_queued_frames_and_the_parents_drops_while_it_restarts_
         for data in scene[:3]:
             pub.put(data)
         collector.wait_for("car0", 3)
-        index = worker_of("car0", 2)
+        index = server.worker_of("car0")
         assert wait_until(lambda: _in_flight(server, index) == 0)  # the three are settled
         old_pid = server.worker_pids()[index]
         os.kill(old_pid, signal.SIGSTOP)  # it reads nothing more: the next five wait in its pipe

@@ -1,0 +1,105 @@
+"""Vehicle -> worker assignment of ``graphsim-stream --workers N``: balanced when first seen,
+sticky while active, remembered when not, deterministic."""
+
+import zlib
+from collections import Counter
+
+import pytest
+
+from graphsim.runtime.apps.stream_assignment import VehicleAssignment
+
+# Eight ids that a CRC-32-modulo-2 rule puts six on one worker and two on the other.
+UNEVEN = ("car0", "car1", "car2", "car3", "car8", "car9", "car4", "car5")
+
+
+def _established(a: VehicleAssignment, vehicles) -> dict[str, int]:
+    """Route two messages of each vehicle (one each per round, as a fleet publishes), held by its worker."""
+    workers = {}
+    for _ in range(2):
+        for v in vehicles:
+            workers[v] = a.route(v)
+    for v, w in workers.items():
+        a.hold(v, w)  # its worker declared its publisher
+    return workers
+
+
+def test_eight_ids_a_hash_splits_six_to_two_are_four_and_four():
+    assert Counter(zlib.crc32(v.encode()) % 2 for v in UNEVEN) == {0: 6, 1: 2}  # the ids are a hash's bad case
+    a = VehicleAssignment(2)
+    workers = _established(a, UNEVEN)
+    assert Counter(workers.values()) == {0: 4, 1: 4}
+    assert a.active_vehicles() == [4, 4]
+    a3 = VehicleAssignment(3)
+    assert sorted(Counter(_established(a3, UNEVEN).values()).values()) == [2, 3, 3]
+
+
+def test_the_same_arrival_order_gives_the_same_workers():
+    assert _established(VehicleAssignment(2), UNEVEN) == _established(VehicleAssignment(2), UNEVEN)
+
+
+def test_an_active_vehicle_stays_on_its_worker_however_unbalanced():
+    a = VehicleAssignment(2)
+    workers = _established(a, ["a", "b", "c", "d"])
+    for v in ["b", "d"]:  # worker 1's vehicles are forgotten there
+        a.release(v)
+    assert a.active_vehicles() == [2, 0]
+    for _ in range(5):
+        assert a.route("a") == workers["a"] == 0 and a.route("c") == 0
+
+
+def test_a_new_vehicle_goes_where_vehicles_were_forgotten_and_a_remembered_one_back_to_its_worker():
+    a = VehicleAssignment(2)
+    workers = _established(a, ["a", "b", "c", "d"])
+    a.release("b")
+    a.release("d")
+    assert a.worker_of("b") == 1  # remembered, not active
+    new = _established(a, ["e", "f"])
+    assert new == {"e": 1, "f": 1}  # the worker with fewer established vehicles
+    assert a.active_vehicles() == [2, 2]
+    assert a.route("b") == workers["b"] == 1  # back where its worker remembers it
+    assert a.active_vehicles() == [2, 3]
+
+
+def test_one_message_ids_spread_in_turn_and_do_not_weigh_on_real_vehicles():
+    a = VehicleAssignment(2)
+    _established(a, ["real0", "real1"])  # one on each worker
+    flood = [a.route(f"flood{k}") for k in range(9)]
+    assert Counter(flood) == {0: 5, 1: 4}  # in turn
+    a = VehicleAssignment(2)
+    _established(a, ["real0"])  # on worker 0
+    for k in range(9):
+        a.hold(f"flood{k}", a.route(f"flood{k}"))  # held as new vehicles, on the worker with fewer established
+    assert a.active_vehicles() == [1, 9]
+    assert a.route("real1") == 1  # still the fewest established, whatever the flood holds there
+
+
+def test_a_refused_message_leaves_nothing_active_and_settling_releases():
+    a = VehicleAssignment(2)
+    w = a.route("a")
+    a.release("a", 0)  # its message was refused: nothing on the way
+    assert a.active_vehicles() == [0, 0] and a.worker_of("a") == w
+    a.route("a")
+    a.hold("a", w, 2)  # two messages queued
+    a.release("a")
+    assert a.active_vehicles()[w] == 1
+    a.release("a")
+    assert a.active_vehicles() == [0, 0]
+
+
+def test_remembered_ids_are_bounded_least_recent_first():
+    a = VehicleAssignment(2, remembered=3)
+    for k in range(5):
+        a.route(f"id{k}")
+        a.release(f"id{k}", 0)
+    assert [a.worker_of(f"id{k}") for k in range(5)] == [None, None, 0, 1, 0]
+
+
+def test_a_declaration_keeps_the_vehicle_on_the_declaring_worker():
+    a = VehicleAssignment(2)
+    a.hold("x", 1)  # held by worker 1 though the parent had no route (kept where it lives)
+    assert a.route("x") == 1 and a.active_vehicles() == [0, 1]
+
+
+def test_workers_are_validated():
+    with pytest.raises(ValueError, match="workers"):
+        VehicleAssignment(0)
