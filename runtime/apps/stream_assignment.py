@@ -9,12 +9,12 @@ worker it last had while the parent remembers it (``remembered`` ids, least rece
 forgotten first): that worker remembers it too (an id seen twice is established there; the
 parent's drops of it while it was not held are counted at its admission there).
 
-An id not remembered goes to the worker with the fewest *established* active vehicles (two
-messages or more), ties taken in turn. One-message ids (a flood's, forgotten within seconds) do
-not weigh on where real vehicles go, and still spread evenly over the workers. Vehicles that
-arrive together (a fleet started at once) alternate, so 8 vehicles on 2 workers are 4 and 4
-whatever their ids (a hash of the id can put 5 or more of 8 on one worker). Deterministic: the
-same arrival order gives the same workers. Not thread-safe: the router calls it under its lock.
+An id not remembered goes to the worker with the fewest active vehicles, ties taken in turn, so
+vehicles that arrive together (a fleet started at once) alternate: 8 vehicles on 2 workers are 4
+and 4 whatever their ids (a hash of the id can put 5 or more of 8 on one worker), and a flood of
+one-message ids spreads evenly too. Live vehicles are never moved (their state is in their
+worker); the workers even out as vehicles leave and new ones arrive. Deterministic: the same
+arrival order gives the same workers. Not thread-safe: the router calls it under its lock.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ REMEMBERED_PER_WORKER = 4096  # as many ids as a worker remembers (its sightings
 @dataclass
 class _Route:
     worker: int
-    messages: int = 0  # messages routed to it (2 or more: established)
     refs: int = 0  # publisher declarations held plus messages not yet settled
 
 
@@ -47,22 +46,16 @@ class VehicleAssignment:
         self._remembered_cap = REMEMBERED_PER_WORKER * workers if remembered is None else remembered
         self._active: dict[str, _Route] = {}
         self._remembered: OrderedDict[str, _Route] = OrderedDict()
-        self._established = [0] * workers  # established active vehicles per worker
         self._vehicles = [0] * workers  # active vehicles per worker
         self._turn = 0  # where the next tie starts
 
-    def route(self, vehicle: str, *, message: bool = True) -> int:
+    def route(self, vehicle: str) -> int:
         """The worker of ``vehicle`` (assigned now if it is neither active nor remembered); it is
-        active from now until :meth:`release` leaves it nothing. ``message``: one more of its
-        messages is routed (``False``: a drop counted for it)."""
+        active from now until :meth:`release` leaves it nothing."""
         r = self._active.get(vehicle)
         if r is None:
             r = self._remembered.pop(vehicle, None) or _Route(self._least_loaded())
             self._activate(vehicle, r)
-        if message:
-            r.messages += 1
-            if r.messages == 2:
-                self._established[r.worker] += 1
         return r.worker
 
     def hold(self, vehicle: str, worker: int, n: int = 1) -> None:
@@ -86,8 +79,6 @@ class VehicleAssignment:
         r.refs = 0
         del self._active[vehicle]
         self._vehicles[r.worker] -= 1
-        if r.messages >= 2:
-            self._established[r.worker] -= 1
         self._remembered[vehicle] = r
         if len(self._remembered) > self._remembered_cap:
             self._remembered.popitem(last=False)
@@ -104,11 +95,9 @@ class VehicleAssignment:
     def _activate(self, vehicle: str, r: _Route) -> None:
         self._active[vehicle] = r
         self._vehicles[r.worker] += 1
-        if r.messages >= 2:
-            self._established[r.worker] += 1
 
     def _least_loaded(self) -> int:
-        """The worker with the fewest established active vehicles, ties in turn."""
-        worker = min(range(self.workers), key=lambda w: (self._established[w], (w - self._turn) % self.workers))
+        """The worker with the fewest active vehicles, ties in turn."""
+        worker = min(range(self.workers), key=lambda w: (self._vehicles[w], (w - self._turn) % self.workers))
         self._turn = (worker + 1) % self.workers
         return worker

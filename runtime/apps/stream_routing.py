@@ -177,14 +177,14 @@ class WorkerRouter:
     def offer(self, kind: MessageKind, vehicle: str, payload: bytes, received_ns: int) -> None:
         """Hand a message to its vehicle's worker (from any transport thread; never blocks)."""
         message = (w.MESSAGE, kind.value, vehicle, payload, received_ns)
-        slot = self._enqueue(vehicle, message, len(payload), routed=True)
+        slot = self._enqueue(vehicle, message, len(payload))
         if slot is not None:
             self._count_full(slot, vehicle, kind)
 
     def count_drop(self, vehicle: str, kind: MessageKind | None, reason: DropReason, error: str) -> None:
         """A message of ``vehicle`` dropped in the parent: counted by its worker, in its status."""
         message = (w.DROP, vehicle, None if kind is None else kind.value, reason.value, error)
-        slot = self._enqueue(vehicle, message, 0, routed=False)
+        slot = self._enqueue(vehicle, message, 0)
         if slot is not None:
             self._count_full(slot, vehicle, kind)
 
@@ -193,11 +193,11 @@ class WorkerRouter:
         with self.cond:
             return self.assignment.worker_of(vehicle)
 
-    def _enqueue(self, vehicle: str, message: tuple, size: int, *, routed: bool) -> WorkerSlot | None:
-        """Queue a message for the vehicle's worker (``routed``: one of its messages, else a drop of
-        one); ``None`` if queued, else the slot whose ``queue_size`` / ``max_queued_bytes`` wait already."""
+    def _enqueue(self, vehicle: str, message: tuple, size: int) -> WorkerSlot | None:
+        """Queue a message (or a drop) for the vehicle's worker; ``None`` if queued, else the slot
+        whose ``queue_size`` / ``max_queued_bytes`` wait already."""
         with self.cond:
-            slot = self.slots[self.assignment.route(vehicle, message=routed)]
+            slot = self.slots[self.assignment.route(vehicle)]
             if (
                 slot.pending_messages >= self.config.queue_size
                 or slot.pending_bytes + size > self.config.max_queued_bytes

@@ -7,9 +7,10 @@ own, with their own predictor (``intra_op_threads`` each), queues, admission, ro
 bound, newest-frame answering, batching and counters, exactly as the in-process tier.
 
 Sharding: a vehicle belongs to one worker, chosen when it is first seen (the one with the fewest
-established vehicles, ties in turn: :mod:`~graphsim.runtime.apps.stream_assignment`) and kept while
-the worker holds it or a message of it is on the way, so its history, map and counters live in one
-worker and its answers keep their order (one pipe each way per worker, one thread on each end; the parent's side is
+active vehicles, ties in turn: :mod:`~graphsim.runtime.apps.stream_assignment`) and kept while the
+worker holds it or a message of it is on the way (and after, while the parent remembers the id),
+so its history, map and counters live in one worker and its answers keep their order (one pipe
+each way per worker, one thread on each end; the parent's side is
 :mod:`~graphsim.runtime.apps.stream_routing`, the worker's :mod:`~graphsim.runtime.apps.stream_worker`).
 The parent hands over the raw payload bytes and their arrival instant (``CLOCK_MONOTONIC``, one
 clock for every process on the host, so the freshness bound counts the hand-over too); a payload
@@ -17,7 +18,7 @@ over ``max_payload_bytes`` is never copied, only its drop is sent, so that the v
 status counts it.
 
 Caps: ``max_vehicles``, ``max_new_vehicles``, ``queue_size`` and ``max_queued_bytes`` hold per
-worker (a flood of one-message ids is spread over the workers in turn). Messages waiting in the
+worker (a flood of one-message ids is spread over the workers like any newcomers). Messages waiting in the
 parent for a worker (normally none: each worker's reader only queues them) are bounded by the same
 ``queue_size`` / ``max_queued_bytes``; beyond them they are dropped as ``queue_full``.
 

@@ -12,34 +12,32 @@ from graphsim.runtime.apps.stream_assignment import VehicleAssignment
 UNEVEN = ("car0", "car1", "car2", "car3", "car8", "car9", "car4", "car5")
 
 
-def _established(a: VehicleAssignment, vehicles) -> dict[str, int]:
-    """Route two messages of each vehicle (one each per round, as a fleet publishes), held by its worker."""
+def _held(a: VehicleAssignment, vehicles) -> dict[str, int]:
+    """Route each vehicle's first message, in order, and hold it on its worker (as its worker declares it)."""
     workers = {}
-    for _ in range(2):
-        for v in vehicles:
-            workers[v] = a.route(v)
-    for v, w in workers.items():
-        a.hold(v, w)  # its worker declared its publisher
+    for v in vehicles:
+        workers[v] = a.route(v)
+        a.hold(v, workers[v])
     return workers
 
 
 def test_eight_ids_a_hash_splits_six_to_two_are_four_and_four():
     assert Counter(zlib.crc32(v.encode()) % 2 for v in UNEVEN) == {0: 6, 1: 2}  # the ids are a hash's bad case
     a = VehicleAssignment(2)
-    workers = _established(a, UNEVEN)
+    workers = _held(a, UNEVEN)
     assert Counter(workers.values()) == {0: 4, 1: 4}
     assert a.active_vehicles() == [4, 4]
     a3 = VehicleAssignment(3)
-    assert sorted(Counter(_established(a3, UNEVEN).values()).values()) == [2, 3, 3]
+    assert sorted(Counter(_held(a3, UNEVEN).values()).values()) == [2, 3, 3]
 
 
 def test_the_same_arrival_order_gives_the_same_workers():
-    assert _established(VehicleAssignment(2), UNEVEN) == _established(VehicleAssignment(2), UNEVEN)
+    assert _held(VehicleAssignment(2), UNEVEN) == _held(VehicleAssignment(2), UNEVEN)
 
 
 def test_an_active_vehicle_stays_on_its_worker_however_unbalanced():
     a = VehicleAssignment(2)
-    workers = _established(a, ["a", "b", "c", "d"])
+    workers = _held(a, ["a", "b", "c", "d"])
     for v in ["b", "d"]:  # worker 1's vehicles are forgotten there
         a.release(v)
     assert a.active_vehicles() == [2, 0]
@@ -49,28 +47,26 @@ def test_an_active_vehicle_stays_on_its_worker_however_unbalanced():
 
 def test_a_new_vehicle_goes_where_vehicles_were_forgotten_and_a_remembered_one_back_to_its_worker():
     a = VehicleAssignment(2)
-    workers = _established(a, ["a", "b", "c", "d"])
+    workers = _held(a, ["a", "b", "c", "d"])
     a.release("b")
     a.release("d")
     assert a.worker_of("b") == 1  # remembered, not active
-    new = _established(a, ["e", "f"])
+    new = _held(a, ["e", "f"])
     assert new == {"e": 1, "f": 1}  # the worker with fewer established vehicles
     assert a.active_vehicles() == [2, 2]
     assert a.route("b") == workers["b"] == 1  # back where its worker remembers it
     assert a.active_vehicles() == [2, 3]
 
 
-def test_one_message_ids_spread_in_turn_and_do_not_weigh_on_real_vehicles():
+def test_newcomers_fill_the_emptier_worker_first_then_alternate():
     a = VehicleAssignment(2)
-    _established(a, ["real0", "real1"])  # one on each worker
-    flood = [a.route(f"flood{k}") for k in range(9)]
-    assert Counter(flood) == {0: 5, 1: 4}  # in turn
-    a = VehicleAssignment(2)
-    _established(a, ["real0"])  # on worker 0
-    for k in range(9):
-        a.hold(f"flood{k}", a.route(f"flood{k}"))  # held as new vehicles, on the worker with fewer established
-    assert a.active_vehicles() == [1, 9]
-    assert a.route("real1") == 1  # still the fewest established, whatever the flood holds there
+    _held(a, ["real0", "real1", "real2"])  # 2 on worker 0, 1 on worker 1
+    a.release("real1")  # forgotten by worker 1
+    assert a.active_vehicles() == [2, 0]
+    flood = _held(a, [f"new{k}" for k in range(7)])
+    assert [flood[f"new{k}"] for k in range(7)] == [1, 1, 0, 1, 0, 1, 0]
+    assert a.active_vehicles() == [5, 4]
+    assert a.route("late") == 1  # the fewest, whoever they are
 
 
 def test_a_refused_message_leaves_nothing_active_and_settling_releases():

@@ -263,3 +263,29 @@ def test_a_worker_that_cannot_start_fails_the_start_with_its_error(tmp_path, gra
     with pytest.raises(GraphsimInputError, match=r"worker \d did not start: .*not a loadable ONNX model"):
         server.start()
     assert wait_until(lambda: multiprocessing.active_children() == [], timeout_s=10.0)
+
+
+def test_a_churn_of_one_frame_ids_is_spread_and_forgotten_ids_leave_nothing_routed(predictor):
+    port = free_tcp_port()
+    frame = synthetic_scene(1, 2, 1, seed=3)[0].SerializeToString()
+    scene = [m.SerializeToString() for m in synthetic_scene(1, 2, 40)]
+    overrides = {"new_vehicle_idle_s": 0.5, "max_new_vehicles": 4}
+    with stream(predictor, port, default_map=grid_lane_map(), workers=2, **overrides) as (server, collector):
+        pub = publisher(collector.session, "graphsim/steady/tracks")
+        for k in range(40):
+            pub.put(scene[k])
+            for j in range(5):
+                collector.session.put(f"graphsim/churn{5 * k + j}/tracks", frame)
+            time.sleep(0.02)
+        router = server._pool._router
+        # The one-frame ids are forgotten (replaced or idle): only the steady vehicle is still routed.
+        assert wait_until(lambda: server.status()["vehicles"] == 1, timeout_s=30.0)
+        assert wait_until(lambda: sum(router.assignment.active_vehicles()) == 1)
+        total = server.status()
+        index = server.worker_of("steady")
+        assert router.assignment.active_vehicles()[index] == 1
+        assert total["vehicles_per_worker"][index] == 1 and total["vehicles_per_worker"][1 - index] == 0
+        assert {server.worker_of(f"churn{i}") for i in range(200)} == {0, 1}  # spread over both
+    # Every churn id was held and forgotten, or refused before it was held (one frame each: never shed).
+    refused = total["dropped"].get("queue_full", 0)
+    assert total["evicted_new_vehicles"] + total["evicted_vehicles"] == 200 - refused
