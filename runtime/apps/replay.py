@@ -118,6 +118,9 @@ def replay(
         stop: Set it to end the replay early (the summary then counts what was published).
         on_frame: Called with the running frame count after each published frame (progress).
 
+    The log is read once before the zenoh session opens, so a corrupt one fails at once (not after
+    the wait for a subscriber).
+
     Raises:
         GraphsimInputError: The log is unreadable or corrupt, or the zenoh session cannot open.
     """
@@ -125,6 +128,8 @@ def replay(
     if not path.is_file():
         raise GraphsimInputError(f"{path}: log not found")
     map_bytes = next((data for _, data in iter_raw(path, config.map_topic, MAP_SCHEMA)), None)
+    for _ in iter_raw(path, config.tracks_topic, TRACKS_SCHEMA):  # a corrupt log fails now, not after the wait
+        pass
     session = open_session(config.zenoh, default_connect=(DEFAULT_STREAM_ENDPOINT,))
     try:
         tracks_pub = declare_publisher(session, vehicle_key(config.prefix, config.vehicle, TRACKS))

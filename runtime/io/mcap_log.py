@@ -19,7 +19,6 @@ from typing import IO, Any
 from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor import Descriptor, FileDescriptor
 from google.protobuf.message import DecodeError, Message
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Schema
 from mcap.records import Message as McapMessage
@@ -235,7 +234,7 @@ def _iter_mcap(path: Path, topics: Iterable[str] | None, what: str = "") -> Iter
         for schema, channel, message in make_reader(f).iter_messages(topics=topics):
             index += 1
             yield index, schema, channel, message
-    except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
+    except Exception as exc:  # the mcap reader, zstd, lz4 and struct raise many types on bad bytes
         if isinstance(exc, GraphsimInputError):
             raise
         raise GraphsimInputError(

@@ -22,7 +22,7 @@ import logging
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -353,6 +353,40 @@ def _wait_for_readers(pubs: dict[str, Ros2Publisher], options: Ros2StreamOptions
     return matched
 
 
+def _bag_messages(path: Path, wanted: dict[str, str]) -> Iterator[tuple[str, Any]]:
+    """``(topic, mcap message)`` of the bag's ``wanted`` topics (topic -> type name), in log-time order.
+
+    Raises:
+        GraphsimInputError: The bag is corrupt or truncated, or a topic carries another type.
+    """
+    from mcap.reader import make_reader
+
+    index = 0
+    try:
+        with open(path, "rb") as f:
+            for schema, channel, message in make_reader(f).iter_messages(topics=list(wanted)):
+                index += 1
+                if schema is None or schema.name != wanted[channel.topic]:
+                    raise GraphsimInputError(
+                        f"{path}: channel '{channel.topic}' has type "
+                        f"'{None if schema is None else schema.name}', expected '{wanted[channel.topic]}'"
+                    )
+                yield channel.topic, message
+    except Exception as exc:  # the mcap reader, zstd, lz4 and struct raise many types on bad bytes
+        if isinstance(exc, GraphsimInputError):
+            raise
+        raise GraphsimInputError(
+            f"{path}: corrupt or truncated mcap after {index} messages: {type(exc).__name__}: {exc}"
+        ) from exc
+
+
+def _check_bag(path: Path, wanted: dict[str, str]) -> None:
+    """Read the whole bag once, before any session opens: a corrupt one fails at once, not after
+    the wait for a subscriber (the same error as :func:`_bag_messages`)."""
+    for _ in _bag_messages(path, wanted):
+        pass
+
+
 def _publish_bag(
     path: Path,
     pubs: dict[str, Ros2Publisher],
@@ -369,44 +403,26 @@ def _publish_bag(
         (tracks messages, other messages, those of them ``is_ego_pose`` holds for, log span s, wall
         span s) of what was published.
     """
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-
     frames = egos = poses = 0
     first_log = last_log = None
     t_start = t_end = time.monotonic()
-    index = 0
-    try:
-        with open(path, "rb") as f:
-            for schema, channel, message in make_reader(f).iter_messages(topics=list(wanted)):
-                index += 1
-                if schema is None or schema.name != wanted[channel.topic]:
-                    raise GraphsimInputError(
-                        f"{path}: channel '{channel.topic}' has type "
-                        f"'{None if schema is None else schema.name}', expected '{wanted[channel.topic]}'"
-                    )
-                if stop is not None and stop.is_set():
-                    break
-                if first_log is None:
-                    first_log, t_start = message.log_time, time.monotonic()
-                delay = t_start + (message.log_time - first_log) / 1e9 / speed - time.monotonic()
-                if delay > 0 and (stop.wait(delay) if stop is not None else time.sleep(delay) or False):
-                    break
-                pubs[channel.topic].put(bytes(message.data))
-                last_log, t_end = message.log_time, time.monotonic()
-                if channel.topic == tracks_topic:
-                    frames += 1
-                    if on_frame is not None:
-                        on_frame(frames)
-                else:
-                    egos += 1
-                    poses += is_ego_pose(message.data)
-    except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
-        if isinstance(exc, GraphsimInputError):
-            raise
-        raise GraphsimInputError(
-            f"{path}: corrupt or truncated mcap after {index} messages: {type(exc).__name__}: {exc}"
-        ) from exc
+    for topic, message in _bag_messages(path, wanted):
+        if stop is not None and stop.is_set():
+            break
+        if first_log is None:
+            first_log, t_start = message.log_time, time.monotonic()
+        delay = t_start + (message.log_time - first_log) / 1e9 / speed - time.monotonic()
+        if delay > 0 and (stop.wait(delay) if stop is not None else time.sleep(delay) or False):
+            break
+        pubs[topic].put(bytes(message.data))
+        last_log, t_end = message.log_time, time.monotonic()
+        if topic == tracks_topic:
+            frames += 1
+            if on_frame is not None:
+                on_frame(frames)
+        else:
+            egos += 1
+            poses += is_ego_pose(message.data)
     if first_log is None:
         return frames, egos, poses, 0.0, 0.0
     return frames, egos, poses, (last_log - first_log) / 1e9, t_end - t_start
@@ -441,6 +457,8 @@ def replay_ros2(
     log-time order, paced by the log times divided by ``speed``. A TF replay none of whose messages
     holds a transform to ``options.ego_frame`` is warned about (a stream would refuse every frame).
 
+    The whole bag is read once before the zenoh session opens, so a corrupt bag fails at once.
+
     Raises:
         GraphsimInputError: The bag is unreadable, or the topics carry other types.
     """
@@ -451,6 +469,7 @@ def replay_ros2(
     if not path.is_file():
         raise GraphsimInputError(f"{path}: bag not found")
     wanted = {options.tracks_topic: types.TRACKED_OBJECTS, options.ego_topic: options.ego_type}
+    _check_bag(path, wanted)
     session = open_session(zenoh_settings)
     try:
         zid = str(session.info.zid())

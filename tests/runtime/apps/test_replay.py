@@ -141,3 +141,17 @@ def test_replay_config_is_validated():
         ReplayConfig(vehicle="a/b")
     with pytest.raises(GraphsimInputError, match="prefix"):
         ReplayConfig(vehicle="v", prefix="fleet/*")
+
+
+def test_a_log_whose_tracks_do_not_read_fails_before_any_zenoh_session_opens(tmp_path, monkeypatch, capsys):
+    log = write_log(tmp_path / "log.mcap", frames=40)
+    opened = []
+    monkeypatch.setattr("graphsim.runtime.apps.replay.open_session", lambda *a, **kw: opened.append(a))
+    # The map reads, the "tracks" channel is another one's (the map's): refused before any wait.
+    error = r"log\.mcap: channel '/graphsim/map' carries schema 'graphsim\.v1\.LaneMap'"
+    with pytest.raises(GraphsimInputError, match=error):
+        replay(log, config(free_tcp_port(), wait_subscriber_s=10.0, tracks_topic=TOPIC_MAP))
+    argv = ["replay", str(log), "--vehicle", "v1", "--no-progress", "--wait-subscriber-s", "10"]
+    assert cli.main([*argv, "--tracks-topic", TOPIC_MAP]) == 2
+    assert "expected 'graphsim.v1.TrackedObjects'" in capsys.readouterr().err
+    assert opened == []  # no session, so no wait for a subscriber

@@ -88,6 +88,23 @@ def test_truncated_log_raises_naming_the_file(tmp_path):
         list(iter_tracks(cut))
 
 
+def test_a_corrupt_compressed_chunk_raises_naming_the_file(tmp_path):
+    path = tmp_path / "log.mcap"
+    _write_log(path, frames=300)
+    data = bytearray(path.read_bytes())
+    with open(path, "rb") as f:
+        chunk = next(c for c in make_reader(f).get_summary().chunk_indexes if c.compression)
+    # The chunk record: opcode, length, start/end times, uncompressed size and CRC, the compression
+    # name, the records' length, then the compressed frame, whose magic number is broken here.
+    frame_at = chunk.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + 4 + len(chunk.compression) + 8
+    data[frame_at : frame_at + 4] = bytes(b ^ 0xFF for b in data[frame_at : frame_at + 4])
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    # zstd's own error type, which no reader error tuple named: wrapped like any other.
+    with pytest.raises(GraphsimInputError, match=r"bad\.mcap: corrupt or truncated mcap after \d+ messages"):
+        list(iter_tracks(bad))
+
+
 def test_missing_file_is_a_clear_error(tmp_path):
     with pytest.raises(GraphsimInputError, match=r"nope\.mcap"):
         list(iter_tracks(tmp_path / "nope.mcap"))

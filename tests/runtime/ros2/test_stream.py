@@ -13,6 +13,7 @@ from graphsim.runtime.apps.annotate import annotate_file
 from graphsim.runtime.apps.cli import main
 from graphsim.runtime.apps.stream import StreamServer
 from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.io.mcap_log import TOPIC_CROSSING, iter_log, iter_tracks, read_map
 from graphsim.runtime.io.zenoh_keys import declare_publisher, open_session
@@ -431,3 +432,16 @@ def test_stream_flags_choose_the_ego_source_and_its_key(tmp_path):
     assert tf.route("0/tf/tf2_msgs::msg::dds_::TFMessage_/RIHS01_x") == ("ego", "domain0")
     with pytest.raises(SystemExit):
         parser.parse_args(["--ros2", "--map", str(osm), "--ego-source", "gps"])
+
+
+def test_a_corrupt_bag_fails_before_any_zenoh_session_opens(tmp_path, monkeypatch, capsys):
+    bag = write_bag(tmp_path / "bag.mcap", ros2_ids(list(iter_tracks(DEMO))[:30]))
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(bag.read_bytes()[: len(bag.read_bytes()) // 2])
+    opened = []
+    monkeypatch.setattr("graphsim.runtime.ros2.rmw_zenoh.open_session", lambda *a, **kw: opened.append(a))
+    with pytest.raises(GraphsimInputError, match=r"broken\.mcap: corrupt or truncated mcap after \d+ messages"):
+        replay_ros2(broken, loopback_settings(free_tcp_port(), listen=True), wait_subscriber_s=10.0)
+    assert main(["replay", str(broken), "--ros2", "--no-progress", "--wait-subscriber-s", "10"]) == 2
+    assert "broken.mcap: corrupt or truncated" in capsys.readouterr().err
+    assert opened == []  # no session, so no wait for a subscriber
