@@ -29,6 +29,7 @@ from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.inference.state import AcceptedFrame, DropReason, FrameRejectedError, VehicleState
 from graphsim.runtime.io.zenoh_keys import (
     CROSSING,
+    MAP,
     STATUS,
     ServerTiming,
     declare_publisher,
@@ -45,7 +46,7 @@ _REMEMBERED_IDS = 4096
 _NEW_VEHICLES_PER_ROUND = 2
 
 
-class StreamCore(StreamMaps):
+class StreamCore:
     """Admission, rounds, maps and answers of the stream (see :class:`~graphsim.runtime.apps.stream.StreamServer`,
     which adds the transport and takes the same arguments)."""
 
@@ -82,6 +83,7 @@ class StreamCore(StreamMaps):
         self._totals = Counters(config.latency_samples)
         self._evicted = 0
         self._evicted_new = 0
+        self.maps = StreamMaps(config, self._lock, self._totals, self._vehicles, self._count, self._request_map)
         self._retired: list[VehicleRecord] = []  # forgotten in this round; publishers undeclared after it
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
@@ -244,7 +246,7 @@ class StreamCore(StreamMaps):
                 with self._lock:
                     self._totals.drop(DropReason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
         now_s = time.monotonic()
-        self._apply_waiting_maps(now_s)
+        self.maps.apply_all_waiting(now_s)
         if now_s >= next_eviction_s:
             self._evict_idle(now_s)
             next_eviction_s = now_s + 0.5
@@ -312,6 +314,20 @@ class StreamCore(StreamMaps):
             return self.adapter.declare_publisher(self._session, name)
         return declare_publisher(self._session, vehicle_key(self.config.prefix, name, CROSSING))
 
+    def _request_map(self, vehicle: str) -> None:
+        """Send the map query of ``vehicle`` (the transport's; a worker process asks its parent)."""
+        self._session.get(
+            vehicle_key(self.config.prefix, vehicle, MAP),
+            lambda reply: None if reply.ok is None else self._on_sample(reply.ok, MAP),
+            timeout=self.config.map_query_interval_s,
+        )
+
+    def _count(self, v: VehicleRecord, reason: DropReason, error: str) -> None:
+        """Count one dropped message of ``v`` (process totals and its own counters)."""
+        with self._lock:
+            for c in (self._totals, v.counters):
+                c.drop(reason, error)
+
     def _forget_new(self, v: VehicleRecord) -> None:
         """Forget a vehicle that sent one message (called with the lock held)."""
         del self._vehicles[v.name]
@@ -330,12 +346,12 @@ class StreamCore(StreamMaps):
         job = None
         for m in messages:
             if m.kind is MessageKind.MAP:
-                self._take_map(v, m)
+                self.maps.take(v, m)
                 continue
             with self._lock:
                 for c in (self._totals, v.counters):
                     c.frames_received += 1
-            self._apply_waiting_map(v, time.monotonic())
+            self.maps.apply_waiting(v, time.monotonic())
             restarts_before = v.state.restarts if job is None else job.restarts_before
             try:
                 accepted = self._accept_frame(v, m.payload)
@@ -434,7 +450,7 @@ class StreamCore(StreamMaps):
             v.publisher.put(answer)
         latency_ms = (time.monotonic_ns() - item.received_ns) / 1e6
         if not v.state.has_map:
-            self._ask_for_map(v)
+            self.maps.ask_for(v)
         with self._lock:
             for c in (self._totals, v.counters):
                 c.record(latency_ms, v.state.last_timing)
