@@ -184,15 +184,21 @@ def sizes_m(tracked: TrackedArrays) -> np.ndarray:
     return out
 
 
+def _yaw_rad(orientation: np.ndarray) -> np.ndarray:
+    """(N,) yaw about z of (N, 4) x, y, z, w quaternions (non-finite stays non-finite, without warnings)."""
+    with np.errstate(all="ignore"):
+        x, y, z, w = orientation.T
+        return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 def _object_values(tracked: TrackedArrays) -> np.ndarray:
     """(N, 9) float64 x, y, z, yaw, vx, vy (map frame), length, width, height of each object.
 
     Non-finite input stays non-finite (the frame is then refused naming the track), without warnings.
     """
     values = np.empty((tracked.num_objects, 9), dtype="<f8")
+    yaw = _yaw_rad(tracked.orientation)
     with np.errstate(all="ignore"):
-        x, y, z, w = tracked.orientation.T
-        yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
         c, s = np.cos(yaw), np.sin(yaw)
         lx, ly = tracked.twist_linear_mps[:, 0], tracked.twist_linear_mps[:, 1]
         values[:, 0:3] = tracked.position_m
@@ -218,10 +224,12 @@ def tracks_fields(tracked: TrackedArrays, ego: PoseStamp | None, options: EgoOpt
     """
     ego = _check_frame(tracked.stamp_ns, ego, options, what)
     n = tracked.num_objects
-    objects = _object_values(tracked)
     values = np.empty((5, n + 1), dtype=np.float64)  # x, y, yaw, length, width; the ego first
     values[:, 0] = (ego.position_m[0], ego.position_m[1], _ego_yaw(ego), options.length_m, options.width_m)
-    values[:, 1:] = objects[:, [0, 1, 3, 6, 7]].T
+    # Only the five fields the frame keeps (no z, velocity or height): the values _object_values gives.
+    values[0:2, 1:] = tracked.position_m[:, 0:2].T
+    values[2, 1:] = _yaw_rad(tracked.orientation)
+    values[3:5, 1:] = sizes_m(tracked)[:, 0:2].T
     category = np.empty(n + 1, dtype=np.uint8)
     category[0] = pb.VEHICLE
     category[1:] = _CATEGORY[tracked.label]
