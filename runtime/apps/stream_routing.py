@@ -129,8 +129,9 @@ class WorkerRouter:
         settled; how many. Waits for its reader, which settles and publishes what it had sent."""
         for reader in slot.readers:
             reader.join(_DRAIN_S)
-        with self.cond:
-            lost, slot.in_flight = slot.in_flight, {}
+        with self.cond:  # emptied in place: a reader still draining settles nothing twice
+            lost = dict(slot.in_flight)
+            slot.in_flight.clear()
         error = f"worker {slot.index} died before it counted the message"
         with self.lock:
             for (_, kind), n in lost.items():
@@ -275,12 +276,12 @@ class WorkerRouter:
                 elif what == w.SETTLED:
                     with self.cond:
                         for key, n in args[0].items():
-                            self.assignment.release(key[0], n)
-                            left = in_flight.get(key, 0) - n
-                            if left > 0:
-                                in_flight[key] = left
+                            had = in_flight.get(key, 0)  # none once counted lost (a late reader)
+                            if had > n:
+                                in_flight[key] = had - n
                             else:
                                 in_flight.pop(key, None)
+                            self.assignment.release(key[0], min(n, had))
                 elif what == w.DECLARE:
                     self._declare(publishers, args[0], slot.index)
                 elif what == w.UNDECLARE:
