@@ -6,6 +6,7 @@ import pytest
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.tools.bench.plots import plot_latency
 from graphsim.tools.bench.runtime_bench import bench_annotate_throughput
+from graphsim.tools.bench.stream_harness import Arrivals, arrival_phases_s
 from graphsim.tools.bench.zenoh_bench import bench_zenoh_latency
 from tests.runtime.zenoh_helpers import write_log
 
@@ -19,6 +20,7 @@ def test_zenoh_latency_bench_answers_every_frame_and_plots(tmp_path, graphsim_mo
     assert result["frames_timed"] == 2 * (10 - 5)  # the first window (5 frames) is not timed
     assert result["stream_exit_code"] == 0
     assert result["server_dropped"] == {}
+    assert result["arrivals"] == "aligned" and result["arrival_phases_ms"] == {"v0": 0.0, "v1": 0.0}
     assert 0 < result["latency_ms"]["median"] <= result["latency_ms"]["p99"] <= result["latency_ms"]["max"]
     assert result["server_latency_ms"]["samples"] == 20
     split = result["split_ms"]
@@ -31,6 +33,24 @@ def test_zenoh_latency_bench_answers_every_frame_and_plots(tmp_path, graphsim_mo
     assert 0 <= result["send_late_ms"]["median"] <= result["send_late_ms"]["p99"] <= result["send_late_ms"]["max"]
     png = plot_latency(np.asarray(result["samples_ms"]), result, tmp_path / "plots" / "zenoh.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.timeout(120)
+def test_zenoh_latency_bench_with_independent_arrivals_answers_every_frame_and_records_the_phases(graphsim_model_path):
+    result = bench_zenoh_latency(
+        graphsim_model_path,
+        duration_s=1.0,
+        vehicles=3,
+        pedestrians=2,
+        objects=6,
+        arrivals=Arrivals.INDEPENDENT,
+        arrival_seed=7,
+    )
+    assert result["frames_sent"] == result["frames_answered"] == 30 and result["stream_exit_code"] == 0
+    expected = arrival_phases_s(["v0", "v1", "v2"], Arrivals.INDEPENDENT, 10.0, seed=7)
+    assert result["arrivals"] == "independent" and result["arrival_seed"] == 7
+    assert result["arrival_phases_ms"] == {v: 1e3 * t for v, t in expected.items()}
+    assert len(set(result["arrival_phases_ms"].values())) == 3
 
 
 @pytest.mark.timeout(120)
