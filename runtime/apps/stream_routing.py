@@ -82,7 +82,8 @@ class WorkerRouter:
         self._stopping = stopping
         self.slots = [WorkerSlot(i) for i in range(config.workers)]
         self.cond = threading.Condition()  # guards every slot's pending messages and pipe, and the assignment
-        self.assignment = VehicleAssignment(config.workers)  # which worker each vehicle belongs to
+        # Which worker each vehicle belongs to; one back within idle_eviction_s returns to its worker.
+        self.assignment = VehicleAssignment(config.workers, remember_s=config.idle_eviction_s)
         self.lock = threading.Lock()  # guards totals and requests
         self.totals = Counters(config.latency_samples)  # what is dropped in the parent itself
         self._requests: dict[int, tuple[threading.Event, list[Any]]] = {}
@@ -139,7 +140,7 @@ class WorkerRouter:
         with self.cond:
             for (vehicle, kind), n in lost.items():
                 self._unreported(slot, vehicle, kind, DropReason.INTERNAL_ERROR, n, error)
-                self.assignment.release(vehicle, n)
+                self.assignment.release(vehicle, time.monotonic(), n)
         return sum(lost.values())
 
     def _unreported(
@@ -198,12 +199,12 @@ class WorkerRouter:
         """Queue a message (or a drop) for the vehicle's worker; ``None`` if queued, else the slot
         whose ``queue_size`` / ``max_queued_bytes`` wait already."""
         with self.cond:
-            slot = self.slots[self.assignment.route(vehicle)]
+            slot = self.slots[self.assignment.route(vehicle, time.monotonic())]
             if (
                 slot.pending_messages >= self.config.queue_size
                 or slot.pending_bytes + size > self.config.max_queued_bytes
             ):
-                self.assignment.release(vehicle, 0)  # nothing of it on the way: inactive unless held
+                self.assignment.release(vehicle, time.monotonic(), 0)  # nothing of it on the way: inactive unless held
                 return slot
             self.assignment.hold(vehicle, slot.index)  # until its worker settles it (or dies with it)
             slot.pending.append((message, size))
@@ -281,7 +282,7 @@ class WorkerRouter:
                                 in_flight[key] = had - n
                             else:
                                 in_flight.pop(key, None)
-                            self.assignment.release(key[0], min(n, had))
+                            self.assignment.release(key[0], time.monotonic(), min(n, had))
                 elif what == w.DECLARE:
                     self._declare(publishers, args[0], slot.index)
                 elif what == w.UNDECLARE:
@@ -308,7 +309,7 @@ class WorkerRouter:
             conn.close()
             with self.cond:  # the process is gone: it holds none of them any more
                 for vehicle, (_, declarations) in publishers.items():
-                    self.assignment.release(vehicle, declarations)
+                    self.assignment.release(vehicle, time.monotonic(), declarations)
             for publisher, _ in publishers.values():
                 publisher.undeclare()
 
@@ -327,7 +328,7 @@ class WorkerRouter:
         if entry is None:
             return
         with self.cond:
-            self.assignment.release(vehicle)
+            self.assignment.release(vehicle, time.monotonic())
         entry[1] -= 1
         if entry[1] == 0:
             del publishers[vehicle]

@@ -8,8 +8,8 @@ bound, newest-frame answering, batching and counters, exactly as the in-process 
 
 Sharding: a vehicle belongs to one worker, chosen when it is first seen (the one with the fewest
 active vehicles, ties in turn: :mod:`~graphsim.runtime.apps.stream_assignment`) and kept while the
-worker holds it or a message of it is on the way (and after, while the parent remembers the id),
-so its history, map and counters live in one worker and its answers keep their order (one pipe
+worker holds it or a message of it is on the way (and for ``idle_eviction_s`` after, should it
+come back), so its history, map and counters live in one worker and its answers keep their order (one pipe
 each way per worker, one thread on each end; the parent's side is
 :mod:`~graphsim.runtime.apps.stream_routing`, the worker's :mod:`~graphsim.runtime.apps.stream_worker`).
 The parent hands over the raw payload bytes and their arrival instant (``CLOCK_MONOTONIC``, one
