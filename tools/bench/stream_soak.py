@@ -28,11 +28,12 @@ status) and lost (neither answered nor counted), end-to-end latency percentiles,
 latency went (``split_ms``: to the stream, queue, compute, publish, back; from the stream's
 ``--timing-attachment``, see :func:`~graphsim.tools.bench.zenoh_bench.latency_split`), the
 stream's CPU per frame sent in its own process and in its worker processes
-(``stream_cpu_ms_per_frame``), and the files the stream wrote under its ``HOME`` (none
-expected). ``goals`` checks the stream's targets: no calm frame lost or expired, fleet p99 within
-2x the one-vehicle p99 (or, where compute cannot keep up, only the newest frames answered and the
-rest counted), and burst / churn p99 within 20 % of the fleet's. Loopback only: every session
-listens on or connects to 127.0.0.1, no scouting.
+(``stream_cpu_ms_per_frame``), the vehicles each worker held (``vehicles_per_worker``), the arrival
+mode and the calm vehicles' phases (``arrivals``, ``arrival_phases_ms``), and the files the stream
+wrote under its ``HOME`` (none expected). ``goals`` checks the stream's targets: no calm frame
+lost or expired, fleet p99 within 2x the one-vehicle p99 (or, where compute cannot keep up, only
+the newest frames answered and the rest counted), and burst / churn p99 within 20 % of the
+fleet's. Loopback only: every session listens on or connects to 127.0.0.1, no scouting.
 """
 
 from __future__ import annotations
