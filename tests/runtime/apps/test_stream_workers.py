@@ -13,7 +13,6 @@ import pytest
 
 from graphsim.runtime.apps.stream import StreamServer
 from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
-from graphsim.runtime.apps.stream_routing import worker_of
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.predictor import Predictor
 from graphsim.runtime.io.zenoh_keys import declare_publisher, wait_for_subscriber
@@ -25,7 +24,7 @@ from tests.runtime.zenoh_helpers import Collector, free_tcp_port, loopback_setti
 pytestmark = pytest.mark.timeout(180)
 
 EVERY = {"answer_policy": AnswerPolicy.EVERY, "max_waiting_frames": 256, "max_answer_age_ms": 60_000.0}
-VEHICLES = ("car0", "car1", "car4", "car5")  # two on each of two workers
+VEHICLES = ("car0", "car1", "car2", "car3")  # a CRC-32 of the id would put all four on one worker
 
 
 @pytest.fixture(scope="module")
@@ -57,15 +56,17 @@ def _run_fleet(predictor, workers: int, frames: int) -> tuple[dict, dict, dict]:
         per_vehicle = {v: server.vehicle_status(v) for v in VEHICLES}
         if workers == 1:  # the rounds ran on a thread of this process: no other process
             assert server.worker_pids() == [] and multiprocessing.active_children() == []
+            assert total["vehicles_per_worker"] == [len(VEHICLES)]
         else:
             assert len(set(server.worker_pids())) == workers
+            assert total["vehicles_per_worker"] == [2, 2]  # balanced as they arrived
+            assert sorted(server.worker_of(v) for v in VEHICLES) == [0, 0, 1, 1]
         with collector.lock:
             raw = {v: list(collector.raw[v]) for v in VEHICLES}
     return raw, total, per_vehicle
 
 
 def test_two_workers_answer_byte_identically_to_one_in_order_and_sum_their_status(predictor):
-    assert {worker_of(v, 2) for v in VEHICLES} == {0, 1}
     frames = 30
     one, _, _ = _run_fleet(predictor, 1, frames)
     two, total, per_vehicle = _run_fleet(predictor, 2, frames)
@@ -119,7 +120,7 @@ def test_a_killed_worker_is_reported_and_restarted_and_its_vehicle_answered_agai
         for data in scene[:6]:
             pub.put(data)
         collector.wait_for("car0", 6)
-        index = worker_of("car0", 2)
+        index = server.worker_of("car0")
         old_pid = server.worker_pids()[index]
         other_pid = server.worker_pids()[1 - index]
         os.kill(old_pid, signal.SIGKILL)
@@ -154,7 +155,7 @@ def test_a_killed_workers_queued_frames_and_the_parents_drops_while_it_restarts_
         for data in scene[:3]:
             pub.put(data)
         collector.wait_for("car0", 3)
-        index = worker_of("car0", 2)
+        index = server.worker_of("car0")
         assert wait_until(lambda: _in_flight(server, index) == 0)  # the three are settled
         old_pid = server.worker_pids()[index]
         os.kill(old_pid, signal.SIGSTOP)  # it reads nothing more: the next five wait in its pipe
@@ -262,3 +263,29 @@ def test_a_worker_that_cannot_start_fails_the_start_with_its_error(tmp_path, gra
     with pytest.raises(GraphsimInputError, match=r"worker \d did not start: .*not a loadable ONNX model"):
         server.start()
     assert wait_until(lambda: multiprocessing.active_children() == [], timeout_s=10.0)
+
+
+def test_a_churn_of_one_frame_ids_is_spread_and_forgotten_ids_leave_nothing_routed(predictor):
+    port = free_tcp_port()
+    frame = synthetic_scene(1, 2, 1, seed=3)[0].SerializeToString()
+    scene = [m.SerializeToString() for m in synthetic_scene(1, 2, 40)]
+    overrides = {"new_vehicle_idle_s": 0.5, "max_new_vehicles": 4}
+    with stream(predictor, port, default_map=grid_lane_map(), workers=2, **overrides) as (server, collector):
+        pub = publisher(collector.session, "graphsim/steady/tracks")
+        for k in range(40):
+            pub.put(scene[k])
+            for j in range(5):
+                collector.session.put(f"graphsim/churn{5 * k + j}/tracks", frame)
+            time.sleep(0.02)
+        router = server._pool._router
+        # The one-frame ids are forgotten (replaced or idle): only the steady vehicle is still routed.
+        assert wait_until(lambda: server.status()["vehicles"] == 1, timeout_s=30.0)
+        assert wait_until(lambda: sum(router.assignment.active_vehicles()) == 1)
+        total = server.status()
+        index = server.worker_of("steady")
+        assert router.assignment.active_vehicles()[index] == 1
+        assert total["vehicles_per_worker"][index] == 1 and total["vehicles_per_worker"][1 - index] == 0
+        assert {server.worker_of(f"churn{i}") for i in range(200)} == {0, 1}  # spread over both
+    # Every churn id was held and forgotten, or refused before it was held (one frame each: never shed).
+    refused = total["dropped"].get("queue_full", 0)
+    assert total["evicted_new_vehicles"] + total["evicted_vehicles"] == 200 - refused
