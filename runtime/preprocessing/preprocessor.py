@@ -412,34 +412,60 @@ class Preprocessor:
 
     def _dynamics(self, window: Window, tgt: np.ndarray, angle_rad: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """(P, T, 4) float32 target and ego [x, y, vx, vy] (Section III-F, method.md item 9), in map
-        axes or, with ``angle_rad`` (P,), in each target's rotated frame."""
+        axes or, with ``angle_rad`` (P,), in each target's rotated frame.
+
+        Target and ego, positions and velocities, go through one float64 (2T - 1, 2, P, 2) block, so
+        the arithmetic is a few whole-array calls (these arrays are tiny: the calls' overhead is the
+        cost); :func:`dynamics_reference` is the same, one target at a time, bit for bit.
+        """
         cfg = self.config
-        ped = window.xy_m.take(tgt, axis=1)  # (T, P, 2)
-        ego = window.xy_m[:, 0]  # (T, 2), the same for every target
+        t_frames, p = window.num_frames, len(tgt)
+        xy = np.empty((t_frames, 2, p, 2))  # (T, target / ego, P, x / y)
+        window.xy_m.take(tgt, axis=1, out=xy[:, 0])
+        xy[:, 1] = window.xy_m[:, :1]
         if cfg.dynamics_frame is DynamicsFrame.GLOBAL:
-            origin = np.zeros((len(tgt), 2))
-            vscale = cfg.velocity_scale
+            origin, vscale = 0.0, cfg.velocity_scale
         else:
-            origin = ped[-1]  # (P, 2)
-            vscale = cfg.frame_rate_hz
-        ped_dyn = np.zeros((len(tgt), window.num_frames, 4), dtype=np.float32)  # velocity 0 in the first frame
-        ego_dyn = np.zeros_like(ped_dyn)
-        ped_pos = ped - origin  # (T, P, 2) float64
-        ped_vel = (ped[1:] - ped[:-1]) * vscale  # (T - 1, P, 2)
-        ego_pos = ego[:, None, :] - origin  # (T, P, 2)
-        ego_vel = np.broadcast_to(((ego[1:] - ego[:-1]) * vscale)[:, None, :], ped_vel.shape)
-        if angle_rad is not None:  # rotate in float64, before the float32 cast
-            # the four stacked along time: one rotation (the same products per element) instead of four
-            t_frames = window.num_frames
-            stacked = np.concatenate([ped_pos, ped_vel, ego_pos, ego_vel])  # (4T - 2, P, 2)
-            rotated = rotate_into_frame(stacked.transpose(2, 1, 0), angle_rad).transpose(2, 1, 0)
-            ped_pos, ped_vel, ego_pos, ego_vel = np.split(rotated, [t_frames, 2 * t_frames - 1, 3 * t_frames - 1])
-        # float32 casts on assignment, after the float64 arithmetic
-        ped_dyn[..., :2] = ped_pos.transpose(1, 0, 2)
-        ped_dyn[:, 1:, 2:] = ped_vel.transpose(1, 0, 2)
-        ego_dyn[..., :2] = ego_pos.transpose(1, 0, 2)
-        ego_dyn[:, 1:, 2:] = ego_vel.transpose(1, 0, 2)
-        return ped_dyn, ego_dyn
+            origin, vscale = xy[-1, 0], cfg.frame_rate_hz  # (P, 2): each target's last position
+        block = np.empty((2 * t_frames - 1, 2, p, 2))  # positions (T), then velocities (T - 1)
+        np.subtract(xy, origin, out=block[:t_frames])
+        velocity = np.subtract(xy[1:], xy[:-1], out=block[t_frames:])
+        velocity *= vscale
+        if angle_rad is not None:  # rotate in float64, before the float32 cast (rotate_into_frame's products)
+            c, s = np.cos(angle_rad), np.sin(angle_rad)
+            x, y = block[..., 0], block[..., 1]
+            rotated = np.empty_like(block)
+            np.add(c * x, s * y, out=rotated[..., 0])
+            np.subtract(c * y, s * x, out=rotated[..., 1])
+            block = rotated
+        # float32 casts on assignment; velocity 0 in the first frame
+        dyn = np.zeros((2, p, t_frames, 4), dtype=np.float32)
+        dyn[..., :2] = block[:t_frames].transpose(1, 2, 0, 3)
+        dyn[:, :, 1:, 2:] = block[t_frames:].transpose(1, 2, 0, 3)
+        return dyn[0], dyn[1]
+
+
+def dynamics_reference(
+    window: Window, tgt: np.ndarray, angle_rad: np.ndarray | None, config: PreprocessConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Preprocessor._dynamics` one target at a time (the readable version it is tested against)."""
+    ped_dyn = np.zeros((len(tgt), window.num_frames, 4), dtype=np.float32)
+    ego_dyn = np.zeros_like(ped_dyn)
+    relative = config.dynamics_frame is not DynamicsFrame.GLOBAL
+    vscale = config.frame_rate_hz if relative else config.velocity_scale
+    if angle_rad is not None:
+        cos, sin = np.cos(angle_rad), np.sin(angle_rad)
+    for k, col in enumerate(tgt.tolist()):
+        origin = window.xy_m[-1, col] if relative else 0.0
+        for out, xy in ((ped_dyn[k], window.xy_m[:, col]), (ego_dyn[k], window.xy_m[:, 0])):
+            pos, vel = xy - origin, (xy[1:] - xy[:-1]) * vscale
+            if angle_rad is not None:
+                c, s = cos[k], sin[k]
+                pos = np.stack([c * pos[:, 0] + s * pos[:, 1], c * pos[:, 1] - s * pos[:, 0]], axis=1)
+                vel = np.stack([c * vel[:, 0] + s * vel[:, 1], c * vel[:, 1] - s * vel[:, 0]], axis=1)
+            out[:, :2] = pos
+            out[1:, 2:] = vel
+    return ped_dyn, ego_dyn
 
 
 _PEDESTRIAN_COLUMNS = slice(SECTION_PEDESTRIAN * FEATURES_PER_SECTION, (SECTION_PEDESTRIAN + 1) * FEATURES_PER_SECTION)

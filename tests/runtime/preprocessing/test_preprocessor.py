@@ -15,7 +15,7 @@ from graphsim.runtime.preprocessing.config import (
     SpeedMode,
     TargetEdgeRule,
 )
-from graphsim.runtime.preprocessing.preprocessor import Preprocessor, normalise_adjacency
+from graphsim.runtime.preprocessing.preprocessor import Preprocessor, dynamics_reference, normalise_adjacency
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
 from graphsim.runtime.proto import pb
 from tests.runtime.helpers import frame, obj, straight_lane_map
@@ -246,6 +246,25 @@ def test_dynamics_global_and_target_relative():
     out = rel.prepare_frames(frames)
     np.testing.assert_allclose(out.ped_dynamics[0, -1], [0.0, 0.0, 0.0, 1.0], atol=1e-5)
     np.testing.assert_allclose(out.ego_dynamics[0, -1], [-136.0, -5.4, 10.0, 0.0], atol=1e-4)
+
+
+@pytest.mark.parametrize("dynamics_frame", list(DynamicsFrame))
+@pytest.mark.parametrize("rotated", [False, True], ids=["map-axes", "rotated"])
+def test_dynamics_equal_the_one_target_reference_bit_for_bit(dynamics_frame, rotated):
+    from graphsim.runtime.preprocessing.tracks import window_from_frames
+    from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+
+    pre = Preprocessor(grid_lane_map(), PreprocessConfig(dynamics_frame=dynamics_frame))
+    rng = np.random.default_rng(0)
+    for seed, targets in ((0, 12), (1, 1)):
+        window = window_from_frames([frame_from_proto(f) for f in synthetic_scene(targets, 30, 5, seed=seed)])
+        tgt = pre.select_targets(window, None)
+        angle = rng.uniform(-math.pi, math.pi, len(tgt)) if rotated else None
+        got, want = pre._dynamics(window, tgt, angle), dynamics_reference(window, tgt, angle, pre.config)
+        for a, b in zip(got, want, strict=True):
+            assert a.shape == b.shape == (len(tgt), 5, 4) and a.dtype == b.dtype == np.float32
+            assert a.tobytes() == b.tobytes()
+        assert not got[0][:, 0, 2:].any() and not got[1][:, 0, 2:].any()  # velocity 0 in the first frame
 
 
 def test_social_stgcnn_inputs_are_locations_and_inverse_distance():
