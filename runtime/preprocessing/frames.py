@@ -52,4 +52,7 @@ def rotate_into_frame(planes: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
     c = np.cos(angle_rad).reshape(-1, *extra)
     s = np.sin(angle_rad).reshape(-1, *extra)
     x, y = planes[0], planes[1]
-    return np.stack([c * x + s * y, c * y - s * x])
+    out = np.empty(planes.shape)  # float64, as the products are
+    np.add(c * x, s * y, out=out[0])  # into one block: np.stack's Python wrapper costs more than the arithmetic
+    np.subtract(c * y, s * x, out=out[1])
+    return out
