@@ -76,10 +76,14 @@ class Predictor:
             )
         if intra_op_threads < 1:
             raise GraphsimInputError(f"intra_op_threads must be >= 1, got {intra_op_threads}")
+        # Measured on the reference CPU against each alternative (docs/benchmarks.md "Where an inference
+        # goes"): ENABLE_EXTENDED (no NCHWc layouts) costs 5-9 % more; memory pattern or CPU arena off,
+        # no spinning and denormals as zero are within 1 % either way, so onnxruntime's defaults stay.
         options = ort.SessionOptions()
         options.intra_op_num_threads = intra_op_threads
         options.inter_op_num_threads = 1
         options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         try:
             session = ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own untyped errors on bad files

@@ -61,6 +61,17 @@ def test_predictor_matches_a_direct_session_run(predictor, lane_map):
     np.testing.assert_allclose(probs, direct, rtol=1e-5, atol=1e-6)
 
 
+def test_session_runs_with_the_measured_options(graphsim_model_path):
+    import onnxruntime as ort
+
+    options = Predictor(graphsim_model_path, intra_op_threads=2)._session.get_session_options()
+    assert (options.intra_op_num_threads, options.inter_op_num_threads) == (2, 1)
+    assert options.execution_mode == ort.ExecutionMode.ORT_SEQUENTIAL
+    assert options.graph_optimization_level == ort.GraphOptimizationLevel.ORT_ENABLE_ALL  # NCHWc layouts
+    # the alternatives measured within 1 %: onnxruntime's defaults stay
+    assert options.enable_mem_pattern and options.enable_cpu_mem_arena
+
+
 @pytest.mark.parametrize("bad", [math.inf, -math.inf, math.nan])
 def test_non_finite_model_inputs_are_refused_naming_input_and_target(predictor, lane_map, bad):
     import dataclasses
