@@ -1,5 +1,6 @@
 """The exported model on an onnxruntime CPU session: :class:`Predictor`, the shipped models'
-paths (:data:`SHIPPED_MODELS`, :func:`resolve_model_path`), :func:`require_finite` and :func:`all_finite`.
+paths (:data:`SHIPPED_MODELS`, :func:`resolve_model_path`), its :func:`session_options`, :func:`require_finite` and
+:func:`all_finite`.
 
 A model's metadata sets the preprocessing config; the per-vehicle history that feeds it lives in
 :mod:`graphsim.runtime.inference.state`.
@@ -76,16 +77,10 @@ class Predictor:
             )
         if intra_op_threads < 1:
             raise GraphsimInputError(f"intra_op_threads must be >= 1, got {intra_op_threads}")
-        # Measured on the reference CPU against each alternative (docs/benchmarks.md "Where an inference
-        # goes"): ENABLE_EXTENDED (no NCHWc layouts) costs 5-9 % more; memory pattern or CPU arena off,
-        # no spinning and denormals as zero are within 1 % either way, so onnxruntime's defaults stay.
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = intra_op_threads
-        options.inter_op_num_threads = 1
-        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         try:
-            session = ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+            session = ort.InferenceSession(
+                str(path), sess_options=session_options(intra_op_threads), providers=["CPUExecutionProvider"]
+            )
         except Exception as exc:  # onnxruntime raises its own untyped errors on bad files
             raise GraphsimInputError(f"{path}: not a loadable ONNX model: {exc}") from exc
         metadata = ModelMetadata.from_props(dict(session.get_modelmeta().custom_metadata_map), source=str(path))
@@ -140,6 +135,22 @@ class Predictor:
             return np.zeros(0, dtype=np.float32)
         (probability,) = self._session.run(self._outputs, inputs.feeds())
         return np.asarray(probability, dtype=np.float32).reshape(inputs.num_targets)
+
+
+def session_options(intra_op_threads: int = 1) -> ort.SessionOptions:
+    """The onnxruntime options of every :class:`Predictor` session.
+
+    Measured on the reference CPU against each alternative (docs/benchmarks.md "Where an inference
+    goes", ``python -m graphsim.tools.bench.session_bench``): ``ORT_ENABLE_EXTENDED`` (no NCHWc
+    layouts) costs 5-9 % more; memory pattern or CPU arena off, no spinning and denormals as zero
+    are within 1 % either way, so onnxruntime's defaults stay.
+    """
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = intra_op_threads
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return options
 
 
 def require_finite(inputs: GraphInputs) -> None:
