@@ -277,10 +277,11 @@ class Preprocessor:
         squared distances (P, T, U) of every object to every target, m²."""
         cfg = self.config
         p = len(tgt)
-        # sqrt is monotonic and correctly rounded: the root of the minimum is the minimum of the roots
-        d = np.sqrt(np.where(window.present, dist2, np.inf).min(axis=1))  # (P, U)
-        eligible = _SECTION_OF_CATEGORY[window.category] >= 0
-        key = np.where(eligible[None, :] & (d <= cfg.node_radius_m), d, np.inf)
+        # sqrt is monotonic and correctly rounded: the root of the minimum is the minimum of the roots;
+        # inf for objects never present or of no node class
+        candidate = window.present & (_SECTION_OF_CATEGORY[window.category] >= 0)  # (T, U)
+        d = np.sqrt(dist2.min(axis=1, where=candidate, initial=np.inf))  # (P, U)
+        key = np.where(d <= cfg.node_radius_m, d, np.inf)
         if cfg.ego_always_node:
             key[:, 0] = -1.0
         key[np.arange(p), tgt] = -2.0
@@ -443,6 +444,34 @@ class Preprocessor:
         dyn[..., :2] = block[:t_frames].transpose(1, 2, 0, 3)
         dyn[:, :, 1:, 2:] = block[t_frames:].transpose(1, 2, 0, 3)
         return dyn[0], dyn[1]
+
+
+def select_nodes_reference(window: Window, tgt: np.ndarray, config: PreprocessConfig) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Preprocessor._select_nodes` one target and object at a time, sorted by (key, track id)
+    in Python (the readable version it is tested against); columns past a target's own count are 0."""
+    rows = []
+    for col in tgt.tolist():
+        keyed = []
+        for u, tid in enumerate(window.track_ids):
+            seen = window.present[:, u]
+            if u == col:
+                key = -2.0
+            elif u == 0 and config.ego_always_node:
+                key = -1.0
+            elif _SECTION_OF_CATEGORY[window.category[u]] < 0 or not seen.any():
+                continue
+            else:
+                dxy = window.xy_m[seen, u] - window.xy_m[seen, col]
+                key = float(np.sqrt((dxy[:, 0] * dxy[:, 0] + dxy[:, 1] * dxy[:, 1]).min()))
+                if not key <= config.node_radius_m:
+                    continue
+            keyed.append((key, tid, u))
+        rows.append([u for _, _, u in sorted(keyed)][: config.max_nodes])
+    n = max(map(len, rows))
+    idx, valid = np.zeros((len(rows), n), dtype=np.int64), np.zeros((len(rows), n), dtype=bool)
+    for p, row in enumerate(rows):
+        idx[p, : len(row)], valid[p, : len(row)] = row, True
+    return idx, valid
 
 
 def dynamics_reference(

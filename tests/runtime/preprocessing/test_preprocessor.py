@@ -15,7 +15,12 @@ from graphsim.runtime.preprocessing.config import (
     SpeedMode,
     TargetEdgeRule,
 )
-from graphsim.runtime.preprocessing.preprocessor import Preprocessor, dynamics_reference, normalise_adjacency
+from graphsim.runtime.preprocessing.preprocessor import (
+    Preprocessor,
+    dynamics_reference,
+    normalise_adjacency,
+    select_nodes_reference,
+)
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
 from graphsim.runtime.proto import pb
 from tests.runtime.helpers import frame, obj, straight_lane_map
@@ -265,6 +270,30 @@ def test_dynamics_equal_the_one_target_reference_bit_for_bit(dynamics_frame, rot
             assert a.shape == b.shape == (len(tgt), 5, 4) and a.dtype == b.dtype == np.float32
             assert a.tobytes() == b.tobytes()
         assert not got[0][:, 0, 2:].any() and not got[1][:, 0, 2:].any()  # velocity 0 in the first frame
+
+
+@pytest.mark.parametrize("config", [PreprocessConfig(), PreprocessConfig(ego_always_node=False, max_nodes=6)])
+def test_node_selection_equals_the_one_target_reference(config):
+    from graphsim.runtime.preprocessing.tracks import window_from_frames
+    from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+
+    pre = Preprocessor(grid_lane_map(), config)
+    windows = [
+        window_from_frames([frame_from_proto(f) for f in synthetic_scene(p, u, 5, seed=p)])
+        for p, u in ((12, 60), (1, 6))
+    ]
+    # ties: two objects at exactly the same distance from the target, listed against track-id order
+    tied = [obj("p", pb.PEDESTRIAN, 0.0, 5.0), obj("z", pb.VEHICLE, 3.0, 5.0), obj("a", pb.VEHICLE, -3.0, 5.0)]
+    windows.append(window_from_frames(_static(tied)))
+    for window in windows:
+        tgt = pre.select_targets(window, None)
+        planes = window.xy_m.transpose(2, 0, 1)
+        off = planes[:, None] - planes.take(tgt, axis=2).transpose(0, 2, 1)[..., None]
+        idx, valid = pre._select_nodes(window, off[0] * off[0] + off[1] * off[1], tgt)
+        ref_idx, ref_valid = select_nodes_reference(window, tgt, config)
+        assert np.array_equal(valid, ref_valid) and np.array_equal(idx[valid], ref_idx[ref_valid])
+    ids = [window.track_ids[c] for c in idx[0][valid[0]]]
+    assert ids == (["p", "ego", "a", "z"] if config.ego_always_node else ["p", "a", "z"])  # the ego is 36+ m away
 
 
 def test_social_stgcnn_inputs_are_locations_and_inverse_distance():
