@@ -365,10 +365,6 @@ class Preprocessor:
         dtype = np.int16 if 2 * len(window.track_ids) + n < _INT16_MAX else np.int32
         narrow = lab.astype(dtype)
         p, t_frames = present.shape[:2]
-        # (P, T, N, N) 1.0 where two nodes share a cluster: the comparison writes float32 directly
-        # (no bool mask to convert), and the normalisation below scales it in place
-        out = np.empty((p, t_frames, n, n), dtype=np.float32)
-        np.equal(narrow[..., :, None], narrow[..., None, :], out=out)
 
         b0 = target_importance(self.lanes, window, tgt, safe, flat, dist, cfg)  # (P, T, N)
         w0 = (1.0 - b0) * (1.0 - np.minimum(dist, cfg.d_thresh_m) / cfg.d_thresh_m)
@@ -377,6 +373,9 @@ class Preprocessor:
         w0 = np.where(present, w0, 0.0).astype(np.float32)
         w0[..., 0] = 1.0
         if cfg.adjacency_norm is not AdjacencyNorm.SYMMETRIC:
+            # (P, T, N, N) 1.0 where two nodes share a cluster, the target's row and column w0
+            out = np.empty((p, t_frames, n, n), dtype=np.float32)
+            np.equal(narrow[..., :, None], narrow[..., None, :], out=out)
             out[..., 0, :] = w0
             out[..., :, 0] = w0
             return normalise_adjacency(out, cfg.adjacency_norm, widths)
@@ -388,9 +387,12 @@ class Preprocessor:
         deg = np.add(size, w0, dtype=np.float32, casting="unsafe")  # size.astype(np.float32) + w0
         deg[..., 0] = own_width_sums(w0, widths)
         inv = np.float32(1.0) / np.sqrt(deg)
-        # inv_i * inv_j inside a cluster, 0 elsewhere (the same float32 product in either order)
-        out *= inv[..., :, None]
-        out *= inv[..., None, :]
+        # inv_i * inv_j inside a cluster, 0 elsewhere: the outer product (one float32 product per
+        # element, the same in either order) times the bool comparison. einsum's outer product and
+        # one scaling beat a float32 comparison scaled twice: each broadcast pass over the short
+        # N-element rows costs about as much as the arithmetic, einsum's least.
+        out = np.einsum("...i,...j->...ij", inv, inv, order="C")
+        out *= np.equal(narrow[..., :, None], narrow[..., None, :])
         # the target's row and column: (w0 * inv_row) * inv_col, the order normalise_adjacency uses
         out[..., 0, :] = (w0 * inv[..., :1]) * inv
         out[..., :, 0] = (w0 * inv) * inv[..., :1]
