@@ -153,7 +153,6 @@ def bench_sessions(
     "variants": {name: {"cpu_ms_median", "vs_first", "max_abs_dp_vs_first"}}}``, with ``profile``
     ``"profile": {model: {"runs", "run_us_median", "kernel_us_per_run", "by_op_type"}}`` instead of
     ``"variants"``."""
-    keep_heap_memory()  # as the CLIs: no page faults for the freed inputs and outputs
     path = resolve_model_path(model)
     feeds = frame_feeds(model, targets, objects, frames)
     out: dict[str, Any] = {"model": str(path), "targets": targets, "objects": objects, "frames": len(feeds)}
@@ -182,6 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--profile", action="store_true", help="per-op profile instead of the option variants")
     args = parser.parse_args(argv)
+    keep_heap_memory()  # as the CLIs: no page faults for the freed inputs and outputs
     result = bench_sessions(
         args.model, args.compare, args.targets, args.objects, args.frames, args.repeats, profile=args.profile
     )
