@@ -20,6 +20,7 @@ the ones made here, in code, are:
 
 from __future__ import annotations
 
+import enum
 import functools
 from collections.abc import Sequence
 
@@ -51,6 +52,38 @@ FEATURES_PER_SECTION = 7
 COLUMN_SPEED, COLUMN_LENGTH, COLUMN_WIDTH = 4, 5, 6
 SECTION_TARGET, SECTION_EGO, SECTION_PEDESTRIAN, SECTION_VEHICLE, SECTION_BICYCLE = range(5)
 SECTION_COLUMNS = 5 * FEATURES_PER_SECTION  # the Graph-SIM layout's 35 columns (map context follows)
+
+
+class FeatureSection(enum.Enum):
+    """One of the Graph-SIM layout's five node-feature sections (Section III-D), each
+    ``FEATURES_PER_SECTION`` columns [stationary, moving, x, y, speed, length, width]: a node fills
+    the section of its role (the target, the ego) or of its class."""
+
+    TARGET = "target"
+    EGO = "ego"
+    PEDESTRIAN = "pedestrian"
+    VEHICLE = "vehicle"
+    BICYCLE = "bicycle"
+
+    @property
+    def index(self) -> int:
+        """Position of the section in the layout (``SECTION_TARGET`` .. ``SECTION_BICYCLE``)."""
+        return _SECTION_INDEX[self]
+
+    @property
+    def columns(self) -> range:
+        """The section's columns of the node features."""
+        start = self.index * FEATURES_PER_SECTION
+        return range(start, start + FEATURES_PER_SECTION)
+
+
+_SECTION_INDEX = {
+    FeatureSection.TARGET: SECTION_TARGET,
+    FeatureSection.EGO: SECTION_EGO,
+    FeatureSection.PEDESTRIAN: SECTION_PEDESTRIAN,
+    FeatureSection.VEHICLE: SECTION_VEHICLE,
+    FeatureSection.BICYCLE: SECTION_BICYCLE,
+}
 _PEDESTRIAN = int(Category.PEDESTRIAN)
 _INT16_MAX = int(np.iinfo(np.int16).max)
 _SECTION_OF_CATEGORY = np.array([-1, SECTION_PEDESTRIAN, SECTION_VEHICLE, SECTION_BICYCLE, -1], dtype=np.int64)
@@ -442,7 +475,7 @@ class Preprocessor:
         return ped_dyn, ego_dyn
 
 
-_PEDESTRIAN_COLUMNS = slice(SECTION_PEDESTRIAN * FEATURES_PER_SECTION, (SECTION_PEDESTRIAN + 1) * FEATURES_PER_SECTION)
+_PEDESTRIAN_COLUMNS = slice(FeatureSection.PEDESTRIAN.columns.start, FeatureSection.PEDESTRIAN.columns.stop)
 
 
 def _object_rows(window: Window, speed: np.ndarray, config: PreprocessConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -14,6 +14,7 @@ from typing import Any
 from graphsim.runtime.common.configio import check_at_least, from_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
+from graphsim.runtime.preprocessing.preprocessor import FeatureSection
 
 
 class ModelKind(enum.Enum):
@@ -72,6 +73,9 @@ class ModelConfig:
         ped_dynamics: Pedestrian dynamics columns; NONE drops the pedestrian LSTM (Graph+Veh.).
         ego_dynamics: Ego dynamics columns; NONE drops the ego LSTM (Graph+Ped.).
         gru_hidden_size: SF-GRU's GRU width (256 as in its code).
+        feature_sections_off: Node-feature sections the network does not read (ablation of the
+            Graph-SIM layout's sections; empty: all five, the paper). The model drops their columns
+            from its input, so it runs on the same prepared windows as the complete model.
     """
 
     kind: ModelKind = ModelKind.GRAPHSIM
@@ -86,6 +90,7 @@ class ModelConfig:
     ped_dynamics: DynamicsFeatures = DynamicsFeatures.LOCATION_VELOCITY
     ego_dynamics: DynamicsFeatures = DynamicsFeatures.LOCATION_VELOCITY
     gru_hidden_size: int = 256
+    feature_sections_off: tuple[FeatureSection, ...] = ()
 
     def __post_init__(self) -> None:
         sizes = ("gcn_hidden_channels", "embedding_dim", "lstm_hidden_size", "attention_dim", "gru_hidden_size")
@@ -96,6 +101,13 @@ class ModelConfig:
             raise GraphsimInputError(f"model config 'dropout' must lie in [0, 1), got {self.dropout}")
         if self.kind is ModelKind.SF_GRU and DynamicsFeatures.NONE in (self.ped_dynamics, self.ego_dynamics):
             raise GraphsimInputError("model config: sf_gru needs both ped_dynamics and ego_dynamics")
+        off = self.feature_sections_off
+        if len(set(off)) != len(off):
+            raise GraphsimInputError(
+                f"model config 'feature_sections_off' names a section twice: {[s.value for s in off]}"
+            )
+        if off and self.kind is ModelKind.SF_GRU:
+            raise GraphsimInputError("model config 'feature_sections_off': sf_gru reads no node features")
 
 
 # Keys of model configs stored before the input sizes were derived from the preprocessing (the

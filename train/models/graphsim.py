@@ -14,10 +14,30 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.preprocessing.preprocessor import SECTION_COLUMNS, FeatureSection
 from graphsim.train.models.config import DynamicsFeatures, ModelConfig
 from graphsim.train.nn.attention import build_attention
 from graphsim.train.nn.gcn import StGcnBlock
 from graphsim.train.nn.normalization import DynamicsNormalizer
+
+
+def kept_node_columns(num_node_features: int, sections_off: tuple[FeatureSection, ...]) -> list[int]:
+    """Columns of the (…, Q) node features the network reads: all but those of ``sections_off``
+    (columns after the layout's 35, the map context, are always kept).
+
+    Raises:
+        GraphsimInputError: Sections off on a layout without sections (Q < 35), or no column left.
+    """
+    if sections_off and num_node_features < SECTION_COLUMNS:
+        raise GraphsimInputError(
+            f"feature_sections_off needs the Graph-SIM node layout ({SECTION_COLUMNS} columns), got {num_node_features}"
+        )
+    dropped = {c for section in sections_off for c in section.columns}
+    kept = [c for c in range(num_node_features) if c not in dropped]
+    if not kept:
+        raise GraphsimInputError("feature_sections_off switches off every node feature")
+    return kept
 
 
 def dynamics_slice(features: DynamicsFeatures) -> slice:
@@ -94,8 +114,12 @@ class GraphSimModel(CrossingModel):
     def __init__(self, config: ModelConfig, num_node_features: int) -> None:
         super().__init__(config)
         self.num_node_features = num_node_features
+        kept = kept_node_columns(num_node_features, config.feature_sections_off)
+        # Derived from the config, so not part of the state dict; a constant of the exported graph.
+        columns = torch.tensor(kept, dtype=torch.int64) if config.feature_sections_off else None
+        self.register_buffer("node_columns", columns, persistent=False)
         self.gcn1 = StGcnBlock(
-            num_node_features,
+            len(kept),
             config.gcn_hidden_channels,
             config.temporal_kernel,
             config.graph_norm,
@@ -123,11 +147,16 @@ class GraphSimModel(CrossingModel):
             return None
         return nn.LSTM(len(features.columns), hidden, batch_first=True)
 
+    def node_input(self, nodes: torch.Tensor) -> torch.Tensor:
+        """(B, T, N, Q) node features -> (B, T, N, Q') the columns the network reads
+        (``config.feature_sections_off`` dropped; Q' = Q without any)."""
+        return nodes if self.node_columns is None else nodes.index_select(-1, self.node_columns)
+
     def embed_target(self, nodes: torch.Tensor, adjacency: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
         """The target embedding P.
 
         Args:
-            nodes: (B, T, N, Q) node features.
+            nodes: (B, T, N, Q') node features (:meth:`node_input`).
             adjacency: (B, T, N, N) adjacency per frame.
             node_mask: (B, N) real-node mask.
 
@@ -148,7 +177,7 @@ class GraphSimModel(CrossingModel):
         ego_dynamics: torch.Tensor,
     ) -> torch.Tensor:
         """Pre-sigmoid scores (B,) for BCE-with-logits; arguments as in :meth:`forward`."""
-        sequences = [self.graph_lstm(self.embed_target(nodes, adjacency, node_mask))[0]]
+        sequences = [self.graph_lstm(self.embed_target(self.node_input(nodes), adjacency, node_mask))[0]]
         if self.ped_lstm is not None:
             sequences.append(self.ped_lstm(self.ped_input(ped_dynamics))[0])
         if self.ego_lstm is not None:

@@ -55,7 +55,7 @@ class GraphSimInference(GraphSimModel):
         del self.gcn1, self.gcn2
 
     def embed_target(self, nodes: torch.Tensor, adjacency: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
-        """As :meth:`GraphSimModel.embed_target`: (B, T, N, Q) -> (B, T, embedding_dim)."""
+        """As :meth:`GraphSimModel.embed_target`: (B, T, N, Q') -> (B, T, embedding_dim)."""
         return self.embedding(nodes, adjacency, node_mask)
 
 

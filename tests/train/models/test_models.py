@@ -7,6 +7,7 @@ import yaml
 from graphsim.runtime.common.configio import from_dict, to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig, TargetMapContext
+from graphsim.runtime.preprocessing.preprocessor import SECTION_COLUMNS, FeatureSection
 from graphsim.train.models.baselines import SF_GRU_MISSING_MODALITIES, baseline_preprocess
 from graphsim.train.models.config import (
     LEGACY_INPUT_KEYS,
@@ -39,6 +40,7 @@ VARIANTS = {
     "layer_norm": ModelConfig(graph_norm=GraphNorm.LAYER, **SMALL),
     "social_stgcnn": ModelConfig(kind=ModelKind.SOCIAL_STGCNN, **SMALL),
     "sf_gru": ModelConfig(kind=ModelKind.SF_GRU, **SMALL),
+    "vehicle_bicycle_off": ModelConfig(feature_sections_off=(FeatureSection.VEHICLE, FeatureSection.BICYCLE), **SMALL),
 }
 
 
@@ -244,3 +246,71 @@ def test_model_presets_paper_is_the_default_and_compact_is_smaller():
     # train/configs/compact.yaml is the same architecture (as `graphsim train --model-config` reads it)
     path = Path(__file__).parents[3] / "train" / "configs" / "compact.yaml"
     assert from_dict(ModelConfig, yaml.safe_load(path.read_text())) == compact
+
+
+def test_the_five_sections_tile_the_35_columns_in_layout_order():
+    columns = [c for section in FeatureSection for c in section.columns]
+    assert columns == list(range(SECTION_COLUMNS))
+    assert FeatureSection.EGO.columns == range(7, 14) and FeatureSection.BICYCLE.index == 4
+
+
+@pytest.mark.parametrize("off", [(s,) for s in FeatureSection] + [(FeatureSection.TARGET, FeatureSection.EGO)])
+def test_sections_switched_off_cannot_influence_the_output(off):
+    config = ModelConfig(feature_sections_off=off, **SMALL)
+    torch.manual_seed(2)
+    model = build_model(config)
+    model.train()
+    batch = _inputs(config)
+    with torch.no_grad():
+        model(**batch)  # non-trivial running statistics
+    model.eval()
+    dropped = [c for s in off for c in s.columns]
+    assert model.gcn1.spatial.in_channels == 35 - len(dropped)
+    noisy = batch["nodes"].clone()
+    noisy[..., dropped] = torch.randn(*noisy.shape[:-1], len(dropped)) * 1e6
+    kept_changed = batch["nodes"].clone()
+    kept = next(c for c in range(35) if c not in dropped)
+    kept_changed[..., kept] += 1.0
+    folded = inference_copy(model)
+    for m in (model, folded):
+        with torch.no_grad():
+            reference = m(**batch)
+            assert torch.equal(m(**{**batch, "nodes": noisy}), reference)
+            assert (m(**{**batch, "nodes": kept_changed}) - reference).abs().max() > 1e-5
+
+
+def test_feature_sections_off_config_is_checked():
+    assert ModelConfig().feature_sections_off == ()  # the paper: all five sections
+    loaded = from_dict(ModelConfig, {"feature_sections_off": ["ego", "vehicle"]})
+    assert loaded.feature_sections_off == (FeatureSection.EGO, FeatureSection.VEHICLE)
+    assert from_dict(ModelConfig, to_dict(loaded)) == loaded
+    with pytest.raises(GraphsimInputError, match=r"feature_sections_off\[1\]': 'cyclist' is not one of"):
+        from_dict(ModelConfig, {"feature_sections_off": ["ego", "cyclist"]})
+    with pytest.raises(GraphsimInputError, match="names a section twice"):
+        ModelConfig(feature_sections_off=(FeatureSection.EGO, FeatureSection.EGO))
+    with pytest.raises(GraphsimInputError, match="sf_gru reads no node features"):
+        ModelConfig(kind=ModelKind.SF_GRU, feature_sections_off=(FeatureSection.EGO,))
+    with pytest.raises(GraphsimInputError, match="every node feature"):
+        _build_model(ModelConfig(feature_sections_off=tuple(FeatureSection)), PreprocessConfig())
+    with pytest.raises(GraphsimInputError, match="needs the Graph-SIM node layout"):
+        off = (FeatureSection.EGO,)
+        _build_model(
+            ModelConfig(kind=ModelKind.SOCIAL_STGCNN, feature_sections_off=off), baseline_preprocess(PreprocessConfig())
+        )
+    # every section off still leaves the map context's columns
+    with_map = PreprocessConfig(target_map_context=TargetMapContext.KERB_CROSSWALK)
+    assert _build_model(ModelConfig(feature_sections_off=tuple(FeatureSection)), with_map).gcn1.spatial.in_channels == 3
+
+
+def test_the_default_model_reads_every_column_and_keeps_its_state_dict():
+    torch.manual_seed(4)
+    default = build_model(VARIANTS["complete"])
+    torch.manual_seed(4)
+    off = build_model(VARIANTS["vehicle_bicycle_off"])
+    assert default.node_columns is None and default.gcn1.spatial.in_channels == 35
+    batch = _inputs(VARIANTS["complete"])
+    assert default.node_input(batch["nodes"]) is batch["nodes"]
+    # the column selection is derived from the config, not a weight: same keys, only gcn1's input width differs
+    assert set(off.state_dict()) == set(default.state_dict())
+    differ = {k for k, v in off.state_dict().items() if v.shape != default.state_dict()[k].shape}
+    assert differ and all(k.startswith("gcn1.") for k in differ)
