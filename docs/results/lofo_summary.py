@@ -21,6 +21,20 @@ ROWS = {
     "sstgcnn": "Social-STGCNN-adapted",
     "map": "+ map context",
     "p99": "p99 scales",
+    "complete_rerun": "Graph-SIM complete, rerun",
+    "paper_width": "Graph-SIM complete, paper widths",
+    "sstgcnn_compact": "Social-STGCNN-adapted, compact widths",
+    "off_target": "target section off",
+    "off_ego": "ego section off",
+    "off_pedestrian": "pedestrian section off",
+    "off_vehicle": "vehicle section off",
+    "off_bicycle": "bicycle section off",
+    "off_ped_veh": "pedestrian + vehicle sections off",
+    "noclust": "clustering: none",
+    "invdist": "edges: inverse distance",
+    "flipped": "importance sign flipped",
+    "graph_ped": "Graph+Ped. (no ego stream)",
+    "graph_veh": "Graph+Veh. (no pedestrian stream)",
 }
 
 
@@ -74,36 +88,40 @@ def summarise(runs: dict) -> tuple[dict, dict]:
             common = sorted(set(seeds) & set(other))
             if row != against and common:
                 deltas = [seeds[s]["test"]["roc_auc"] - other[s]["test"]["roc_auc"] for s in common]
-                paired.setdefault(against, {}).setdefault(row, {})[fold] = {"seeds": common, "delta": _stats(deltas)}
+                val_deltas = [seeds[s]["val"]["roc_auc"] - other[s]["val"]["roc_auc"] for s in common]
+                paired.setdefault(against, {}).setdefault(row, {})[fold] = {
+                    "seeds": common,
+                    "delta": _stats(deltas),
+                    "delta_val": _stats(val_deltas),
+                }
     return summary, paired
 
 
 def plot(runs: dict, summary: dict, png: Path) -> None:
-    """A bar per row and fold (mean held-out ROC-AUC), each seed a dot."""
+    """A horizontal bar per row and fold (mean held-out ROC-AUC), each seed a dot."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     folds = sorted({r["fold"] for r in runs.values()}, key=["spider", "random", "roundabout"].index)
-    rows = [r for r in ROWS if r in summary]
-    width = 0.8 / len(rows)
-    fig, ax = plt.subplots(figsize=(10, 4))
-    for k, row in enumerate(rows):
-        for f, fold in enumerate(folds):
-            if fold not in summary[row]:
-                continue
-            x = f + (k - (len(rows) - 1) / 2) * width
-            s = summary[row][fold]
-            ax.bar(x, s["roc_auc"][0], width * 0.9, color=f"C{k}", label=ROWS[row] if f == 0 else None)
-            seeds = [r["test"]["roc_auc"] for r in runs.values() if r["row"] == row and r["fold"] == fold]
-            ax.plot([x] * len(seeds), seeds, "k.", ms=5)
-    ax.axhline(0.90, color="grey", ls="--", lw=1, label="goal 0.90")
-    ax.set_xticks(range(len(folds)), [f"held out: {f}" for f in folds])
-    ax.set_ylim(0.80, 0.95)
-    ax.set_ylabel("held-out family ROC-AUC")
-    ax.set_title("Leave one layout family out (default benchmark); dots: seeds")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    bars = [(row, fold) for fold in folds for row in ROWS if fold in summary.get(row, {})]
+    fig, ax = plt.subplots(figsize=(9, 0.32 * len(bars) + 1.2))
+    for k, (row, fold) in enumerate(bars):
+        y = len(bars) - 1 - k
+        colour = f"C{folds.index(fold)}"
+        ax.barh(y, summary[row][fold]["roc_auc"][0], 0.7, color=colour, alpha=0.6 if row != "complete" else 1.0)
+        seeds = [r["test"]["roc_auc"] for r in runs.values() if r["row"] == row and r["fold"] == fold]
+        ax.plot(seeds, [y] * len(seeds), "k.", ms=5)
+    ax.set_yticks(range(len(bars)), [f"{ROWS[row]} ({fold})" for row, fold in reversed(bars)], fontsize=8)
+    ax.axvline(0.90, color="grey", ls="--", lw=1, label="goal 0.90")
+    for f, fold in enumerate(folds):
+        if fold in summary.get("complete", {}):
+            ax.axvline(summary["complete"][fold]["roc_auc"][0], color=f"C{f}", lw=1, ls=":", label=f"complete ({fold})")
+    ax.set_xlim(0.80, 0.95)
+    ax.set_xlabel("held-out family ROC-AUC")
+    ax.set_title("Leave one layout family out (default benchmark); dots: seeds", fontsize=10)
+    ax.legend(loc="lower right", fontsize=7)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
 
