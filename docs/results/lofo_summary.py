@@ -24,6 +24,7 @@ ROWS = {
     "complete_rerun": "Graph-SIM complete, rerun",
     "paper_width": "Graph-SIM complete, paper widths",
     "sstgcnn_compact": "Social-STGCNN-adapted, compact widths",
+    "loc_importance": "location-only nodes on Graph-SIM's graph",
     "off_target": "target section off",
     "off_ego": "ego section off",
     "off_pedestrian": "pedestrian section off",
