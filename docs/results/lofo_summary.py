@@ -25,6 +25,7 @@ ROWS = {
     "paper_width": "Graph-SIM complete, paper widths",
     "sstgcnn_compact": "Social-STGCNN-adapted, compact widths",
     "loc_importance": "location-only nodes on Graph-SIM's graph",
+    "invdist_lap": "35 features on the baseline's graph",
     "off_target": "target section off",
     "off_ego": "ego section off",
     "off_pedestrian": "pedestrian section off",
