@@ -8,21 +8,13 @@ import pytest
 from graphsim.tools.bench.stream_harness import Arrivals, arrival_phases_s, send_frames
 from graphsim.tools.bench.stream_soak import fleet_phases_s, goals, group_label, main, run_scenario
 
+_SMALL = {"rate_hz": 10.0, "pedestrians": 2, "objects": 6, "burst_frames": 0, "model": None}  # seconds-long scenarios
+
 
 @pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_a_short_churn_scenario_answers_every_calm_frame_and_writes_nothing():
-    result = run_scenario(
-        "churn",
-        vehicles=3,
-        rate_hz=10.0,
-        duration_s=1.5,
-        pedestrians=2,
-        objects=6,
-        burst_frames=0,
-        churn_hz=100.0,
-        model=None,
-    )
+    result = run_scenario("churn", vehicles=3, duration_s=1.5, churn_hz=100.0, **_SMALL)
     assert result["calm_vehicles"] == 2 and result["frames_sent"] == 30
     assert result["frames_answered"] + result["frames_skipped"] == 30 and result["frames_lost"] == 0
     assert result["evicted_new_vehicles"] > 0  # the churn reached the stream
@@ -75,16 +67,12 @@ def test_a_short_independent_fleet_records_its_phases_and_counts_every_frame():
     result = run_scenario(
         "fleet",
         vehicles=3,
-        rate_hz=10.0,
         duration_s=2.0,
-        pedestrians=2,
-        objects=6,
-        burst_frames=0,
         churn_hz=1.0,
-        model=None,
         stream_flags=("--workers", "2"),
         arrivals=Arrivals.INDEPENDENT,
         arrival_seed=5,
+        **_SMALL,
     )
     phases = result["arrival_phases_ms"]
     assert result["arrivals"] == "independent" and sorted(phases) == ["v0", "v1", "v2"]
