@@ -120,7 +120,8 @@ def plot(runs: dict, summary: dict, png: Path) -> None:
     for f, fold in enumerate(folds):
         if fold in summary.get("complete", {}):
             ax.axvline(summary["complete"][fold]["roc_auc"][0], color=f"C{f}", lw=1, ls=":", label=f"complete ({fold})")
-    ax.set_xlim(0.80, 0.95)
+    lowest = min(summary[row][fold]["roc_auc"][0] for row, fold in bars)
+    ax.set_xlim(min(0.80, lowest - 0.01), 0.95)  # a row far below the rest stays on the plot
     ax.set_xlabel("held-out family ROC-AUC")
     ax.set_title("Leave one layout family out (default benchmark); dots: seeds", fontsize=10)
     ax.legend(loc="lower right", fontsize=7)
