@@ -99,6 +99,16 @@ class RosListener:
         self.session.close()
 
 
+def _matched_publishers(session, ego_topic: str, ego_type: str) -> tuple:
+    """Publishers of the tracks topic and of ``ego_topic`` (ROS 2 type ``ego_type``), once the stream
+    subscribes to both."""
+    h = types.type_hash
+    tracks_pub = declare_publisher(session, topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
+    ego_pub = declare_publisher(session, topic_key(0, ego_topic, ego_type, h(ego_type)))
+    assert wait_until(lambda: tracks_pub.matching_status.matching and ego_pub.matching_status.matching)
+    return tracks_pub, ego_pub
+
+
 def test_replayed_bag_through_the_ros2_stream_matches_annotate(tmp_path, predictor, capsys):
     frames = list(iter_tracks(DEMO))[:40]
     log, bag, osm = same_scene(tmp_path, frames, read_map(DEMO))
@@ -176,10 +186,7 @@ def test_bad_ros2_payloads_are_counted_and_the_stream_goes_on(tmp_path, predicto
     try:
         assert wait_until(lambda: status(listener.session, "graphsim/status") is not None)
         s = listener.session
-        h = types.type_hash
-        tracks_pub = declare_publisher(s, topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
-        odom_pub = declare_publisher(s, topic_key(0, ODOM, types.ODOMETRY, h(types.ODOMETRY)))
-        assert wait_until(lambda: tracks_pub.matching_status.matching and odom_pub.matching_status.matching)
+        tracks_pub, odom_pub = _matched_publishers(s, ODOM, types.ODOMETRY)
         tracks_pub.put(enc_t(tracked_objects_dict(frames[0])))  # no ego at all: malformed after the ego wait
         assert wait_until(lambda: status(s, "graphsim/status")["dropped_total"] == 1)
         for i, fr in enumerate(frames[1:], start=1):
@@ -246,10 +253,7 @@ def test_ros2_frames_enter_the_state_decoded_without_protobuf(tmp_path, predicto
     try:
         s = listener.session
         assert wait_until(lambda: status(s, "graphsim/status") is not None)
-        h = types.type_hash
-        tracks_pub = declare_publisher(s, topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
-        odom_pub = declare_publisher(s, topic_key(0, ODOM, types.ODOMETRY, h(types.ODOMETRY)))
-        assert wait_until(lambda: tracks_pub.matching_status.matching and odom_pub.matching_status.matching)
+        tracks_pub, odom_pub = _matched_publishers(s, ODOM, types.ODOMETRY)
         for fr in frames:
             odom_pub.put(enc_o(odometry_dict(fr)))
             tracks_pub.put(enc_t(tracked_objects_dict(fr)))
@@ -318,10 +322,7 @@ def test_live_tf_ego_gives_the_predictions_annotate_gives(tmp_path, predictor):
             f"@ros2_lv/0/{zid}/0/2/MS/%/%/graphsim_stream/%tf/tf2_msgs::msg::dds_::TFMessage_/"
             f"{types.type_hash(types.TF_MESSAGE)}/::,:,:,:,,"
         ) in tokens
-        h = types.type_hash
-        tracks_pub = declare_publisher(s, topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
-        tf_pub = declare_publisher(s, topic_key(0, "/tf", types.TF_MESSAGE, h(types.TF_MESSAGE)))
-        assert wait_until(lambda: tracks_pub.matching_status.matching and tf_pub.matching_status.matching)
+        tracks_pub, tf_pub = _matched_publishers(s, "/tf", types.TF_MESSAGE)
         for fr in frames:
             tf_pub.put(enc_tf(_tf_of(fr, child="other_car")))  # another vehicle's frame: no ego pose
             tf_pub.put(enc_tf(_tf_of(fr)))
@@ -395,10 +396,7 @@ def test_tf_ego_without_the_ego_transform_refuses_frames(tmp_path, predictor):
     try:
         s = listener.session
         assert wait_until(lambda: status(s, "graphsim/status") is not None)
-        h = types.type_hash
-        tracks_pub = declare_publisher(s, topic_key(0, TRACKS, types.TRACKED_OBJECTS, h(types.TRACKED_OBJECTS)))
-        tf_pub = declare_publisher(s, topic_key(0, "/tf", types.TF_MESSAGE, h(types.TF_MESSAGE)))
-        assert wait_until(lambda: tracks_pub.matching_status.matching and tf_pub.matching_status.matching)
+        tracks_pub, tf_pub = _matched_publishers(s, "/tf", types.TF_MESSAGE)
         for fr in frames:
             tf_pub.put(enc_tf(_tf_of(fr)))  # map -> base_link only: not the configured ego frame
             tracks_pub.put(enc_t(tracked_objects_dict(fr)))
