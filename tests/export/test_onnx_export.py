@@ -277,7 +277,7 @@ def test_int8_export_is_quantised_keeps_the_metadata_and_stays_close_to_fp32(win
     # Really quantised, and close on windows it was not calibrated on. The integers are exact on every ISA
     # (checked above), so these bounds are on quantisation error, the same on every CPU up to fp32 rounding
     # (1e-6): 7-bit weights (step max|w| / 64) on a model whose logits spread N(0, 2²), steeper than the
-    # paper-architecture model's (its test-split mean |Δp| was 0.006: docs/history/results-2026-12.md);
+    # paper-architecture model's (its test-split mean |Δp| was 0.006: git show a54f9b9:docs/history/results-2026-12.md);
     # σ' ≤ 1/4 bounds |Δp| by |Δz| / 4.
     assert 0 < calibration_diff < 0.25 and 0 < diffs.max() < 0.25 and diffs.mean() < 0.05
     with pytest.raises(GraphsimInputError, match="calibration"):

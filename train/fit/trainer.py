@@ -2,7 +2,7 @@
 
 The paper (Section V-A) trains with Adam, lr 2e-6, batch 16, 10 epochs, classes weighted by
 the positive / negative ratio: that is the ``paper`` config. ``tuned`` is ours, measured on
-the simulated benchmark (``docs/history/results-2026-12.md``). Class weights are the "balanced" ones,
+the simulated benchmark (``git show a54f9b9:docs/history/results-2026-12.md``). Class weights are the "balanced" ones,
 w_c = S / (2 · S_c) over the S training windows, so both classes carry equal total weight.
 No early stopping or checkpoint selection: the run keeps the last epoch, and the validation
 metrics on the progress bar are for watching only.
@@ -10,8 +10,8 @@ metrics on the progress bar are for watching only.
 Batches are padded to their largest node count. :class:`BatchOrder` ``BUCKETED`` groups windows
 of similar size into the same batch (half the padding, ~25 % cheaper steps), but with the
 `paper` config on sim-default it lowered the validation metrics (ROC-AUC 0.718 vs 0.761, one
-seed; docs/history/benchmarks-2026-12.md), so the default stays ``SHUFFLE``, the uniformly random batches the
-published numbers were trained with.
+seed; ``git show a54f9b9:docs/history/benchmarks-2026-12.md``), so the default stays ``SHUFFLE``,
+the uniformly random batches the published numbers were trained with.
 """
 
 from __future__ import annotations
@@ -104,9 +104,10 @@ class TrainConfig:
 TRAIN_CONFIGS: dict[str, TrainConfig] = {
     # Section V-A of the paper.
     "paper": TrainConfig(learning_rate=2e-6, batch_size=16, epochs=10),
-    # Ours (docs/history/results-2026-12.md): chosen on sim-small, where the paper's lr barely moves the
-    # weights (1 epoch: test AUC (thr.) 0.59 vs 0.74). On the grid benchmark with the literal global dynamics
-    # it overfits and does not beat `paper`; with target-relative dynamics it trains the shipped models.
+    # Ours (git show a54f9b9:docs/history/results-2026-12.md): chosen on sim-small, where the paper's lr
+    # barely moves the weights (1 epoch: test AUC (thr.) 0.59 vs 0.74). On the grid benchmark with the literal
+    # global dynamics it overfits and does not beat `paper`; with target-relative dynamics it trains the shipped
+    # models.
     # After training, Platt scaling on the validation split undoes the class weighting's shift of the
     # logit (docs/training.md "Calibration"), and the threshold is the balanced operating point of the
     # validation split (the class-weighted loss's 0.5 has no meaning at another base rate).
@@ -315,7 +316,8 @@ def _train_seeded(
         ]
         fit_normalization(model, dynamics)
     # fused: Adam's update in one vectorised kernel per parameter (~5x cheaper than the default
-    # per-parameter loop on CPU); the same update up to float rounding (docs/history/benchmarks-2026-12.md)
+    # per-parameter loop on CPU); the same update up to float rounding
+    # (git show a54f9b9:docs/history/benchmarks-2026-12.md)
     optimizer = torch.optim.Adam(
         model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay, fused=True
     )

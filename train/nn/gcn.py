@@ -230,7 +230,7 @@ class FoldedEmbedding(nn.Module):
     both with MaskedBatchNorm) as one inference module, laid out for onnxruntime's CPU kernels.
 
     The same function as ``block2(block1(x))`` up to float rounding, fastest of the layouts
-    measured (docs/history/benchmarks-2026-12.md, "Inference optimisation"):
+    measured (``git show a54f9b9:docs/history/benchmarks-2026-12.md``, "Inference optimisation"):
 
     - Layer 1 aggregates the (B, T, N, Q) node features as they arrive: one MatMul
       A diag(m) [X, 1] gives A_m X and the row sums A_m 1 together, so the spatial bias scaled
