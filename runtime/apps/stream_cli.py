@@ -26,6 +26,7 @@ _CONFIG_FLAGS = {
     "max_payload_bytes": int,
     "max_vehicles": int,
     "max_new_vehicles": int,
+    "new_vehicles_per_s": float,
     "idle_eviction_s": float,
     "new_vehicle_idle_s": float,
     "map_query_interval_s": float,
@@ -98,7 +99,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             "--" + dest.replace("_", "-"),
             dest=dest,
             type=kind,
-            metavar="S" if dest.endswith("_s") else "MS" if dest.endswith("_ms") else "N",
+            metavar="N"
+            if dest.endswith("_per_s")
+            else "S"
+            if dest.endswith("_s")
+            else "MS"
+            if dest.endswith("_ms")
+            else "N",
         )
 
 

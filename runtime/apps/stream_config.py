@@ -41,6 +41,11 @@ class StreamConfig:
         max_new_vehicles: Vehicles held that sent one message so far; a further newcomer takes
             the place of the least recently seen of them, so a flood of one-message ids can
             neither fill the table nor lock a real vehicle out.
+        new_vehicles_per_s: New vehicles (one message so far) given a turn per second at most,
+            after a first ``max_new_vehicles`` at once (per worker): a churn of fresh ids gets this
+            much compute, not the idle time the established vehicles' next round needs; the rest
+            wait for a turn and, once the new vehicles' queue places are taken, are refused
+            (``queue_full``, counted for the id). A vehicle's second message makes it established.
         idle_eviction_s: An established vehicle without messages for this long (wall clock)
             is forgotten.
         new_vehicle_idle_s: A vehicle that sent one message is forgotten after this long.
@@ -79,6 +84,7 @@ class StreamConfig:
     state: StateConfig = field(default_factory=StateConfig)
     max_vehicles: int = 64
     max_new_vehicles: int = 16
+    new_vehicles_per_s: float = 10.0
     idle_eviction_s: float = 30.0
     new_vehicle_idle_s: float = 2.0
     map_query_interval_s: float = 1.0
@@ -117,7 +123,7 @@ class StreamConfig:
         )
         check_at_least(self, counts, 1, "stream config field")
         durations = ("idle_eviction_s", "new_vehicle_idle_s", "map_query_interval_s", "max_answer_age_ms")
-        check_above(self, durations, 0, "stream config field")
+        check_above(self, (*durations, "new_vehicles_per_s"), 0, "stream config field")
         if not self.min_map_interval_s >= 0:
             raise GraphsimInputError(
                 f"stream config field 'min_map_interval_s' must be >= 0, got {self.min_map_interval_s}"

@@ -76,6 +76,7 @@ class StreamCore:
             config.max_waiting_frames,
             max_new_messages=config.max_new_vehicles,
             new_per_round=_NEW_VEHICLES_PER_ROUND,
+            new_per_s=config.new_vehicles_per_s,
         )
         self._lock = threading.Lock()  # guards counters and the vehicle table
         self._vehicles: dict[str, VehicleRecord] = {}

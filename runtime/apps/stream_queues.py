@@ -14,8 +14,11 @@ caller, never read), since a frame that many periods old cannot be answered in t
 Messages are put as *known* (a vehicle the caller has seen before) or *new*. New ones may take
 at most ``max_new_messages`` places, and a round serves at most ``new_per_round`` new vehicles
 (oldest first), so a flood of one-message ids costs each round a bounded amount of work and
-cannot fill the queue in front of known vehicles. A known message of a vehicle waiting as new
-makes it known.
+cannot fill the queue in front of known vehicles. With ``new_per_s``, new vehicles are also served
+at most that many a second (after a first ``max_new_messages`` at once): a churn of fresh ids
+then gets that much compute, not all the idle time between the known vehicles' rounds (where, on
+a few shared cores, it takes the CPU their next round needs); the rest wait for a turn and, once
+their places are taken, are refused. A known message of a vehicle waiting as new makes it known.
 
 Nothing here knows the transport: a message is a kind, a vehicle id, payload bytes and its
 arrival time.
@@ -24,9 +27,11 @@ arrival time.
 from __future__ import annotations
 
 import enum
+import math
 import threading
 import time
 from collections import OrderedDict, deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from graphsim.runtime.common.errors import GraphsimInputError
@@ -70,6 +75,11 @@ class VehicleQueues:
         max_messages: Messages waiting in all.
         max_bytes: Payload bytes waiting in all.
         max_frames_per_vehicle: Tracks frames waiting per vehicle; a newer one sheds the oldest.
+        max_new_messages: Places of new vehicles' messages (default ``max_messages``).
+        new_per_round: New vehicles served per round at most (``None``: all waiting).
+        new_per_s: New vehicles served per second at most, after ``max_new_messages`` at once
+            (``None``: no rate bound).
+        clock: Seconds, monotonic (the rate's clock).
     """
 
     def __init__(
@@ -79,6 +89,8 @@ class VehicleQueues:
         max_frames_per_vehicle: int,
         max_new_messages: int | None = None,
         new_per_round: int | None = None,
+        new_per_s: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.max_new_messages = max_messages if max_new_messages is None else max_new_messages
         self.new_per_round = new_per_round
@@ -87,6 +99,12 @@ class VehicleQueues:
                 f"queue bounds must be >= 1: {max_messages=}, {max_bytes=}, {max_frames_per_vehicle=}, "
                 f"{max_new_messages=}, {new_per_round=}"
             )
+        if new_per_s is not None and not new_per_s > 0:
+            raise GraphsimInputError(f"new_per_s must be > 0, got {new_per_s}")
+        self.new_per_s = new_per_s
+        self._clock = clock
+        self._new_turns = float(self.max_new_messages)  # turns of new vehicles available now (new_per_s)
+        self._new_turns_s = clock()  # when _new_turns was last brought up to date
         self.max_messages = max_messages
         self.max_bytes = max_bytes
         self.max_frames_per_vehicle = max_frames_per_vehicle
@@ -172,14 +190,19 @@ class VehicleQueues:
             max_frames_per_vehicle: Take at most this many tracks frames per vehicle (and the maps
                 before them; the rest wait for a later round). ``None``: all.
         """
-        deadline = time.monotonic() + timeout_s
+        deadline = self._clock() + timeout_s
         with self._cond:
-            while not self._ready and not self._ready_new:
-                left = deadline - time.monotonic()
+            while True:
+                new_turns = self._new_turns_now()
+                if self._ready or (self._ready_new and new_turns):
+                    break
+                left = deadline - self._clock()
                 if left <= 0:
                     return []
-                self._cond.wait(left)
-            new = list(self._ready_new)[: self.new_per_round]
+                self._cond.wait(min(left, self._next_new_turn_s()))
+            new = list(self._ready_new)[:new_turns]
+            if self.new_per_s is not None:
+                self._new_turns -= len(new)
             out = []
             for vehicle in [*self._ready, *new]:
                 table = self._ready if vehicle in self._ready else self._ready_new
@@ -204,3 +227,29 @@ class VehicleQueues:
                     del self._frames[vehicle]
                 out.append((vehicle, taken))
             return out
+
+    def servable_in_s(self) -> float:
+        """Seconds until a round would serve something (0: now; ``inf``: nothing waits)."""
+        with self._cond:
+            if self._ready or (self._ready_new and self._new_turns_now()):
+                return 0.0
+            return self._next_new_turn_s()
+
+    def _new_turns_now(self) -> int:
+        """New vehicles a round may serve now (called with ``_cond`` held)."""
+        per_round = len(self._ready_new) if self.new_per_round is None else self.new_per_round
+        if self.new_per_s is None:
+            return per_round
+        now_s = self._clock()
+        earned = (now_s - self._new_turns_s) * self.new_per_s
+        self._new_turns = min(float(self.max_new_messages), self._new_turns + earned)
+        self._new_turns_s = now_s
+        return min(per_round, int(self._new_turns))
+
+    def _next_new_turn_s(self) -> float:
+        """Seconds until a new vehicle waiting could be served (``inf``: none waits; ``_cond`` held)."""
+        if not self._ready_new:
+            return math.inf
+        if self.new_per_s is None:
+            return 0.0
+        return max(0.0, (1.0 - self._new_turns) / self.new_per_s)

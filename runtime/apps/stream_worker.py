@@ -196,8 +196,9 @@ def _serve(core: _WorkerCore, inbox: multiprocessing.connection.Connection, link
     next_eviction_s = time.monotonic() + 0.5
     while True:
         try:
-            # Idle: wait for the parent (a round's maps and eviction still run every 0.1 s).
-            if inbox.poll(0.0 if core._queues.depth else 0.1):
+            # Idle: wait for the parent (a round's maps and eviction still run every 0.1 s), or
+            # for the turn of a new vehicle that waits.
+            if inbox.poll(min(0.1, core._queues.servable_in_s())):
                 while True:
                     _take(core, inbox.recv(), link)
                     if not inbox.poll(0.0):

@@ -505,6 +505,39 @@ def test_a_flood_of_one_frame_ids_does_not_lock_out_a_real_vehicle(predictor, po
     assert total["vehicles"] <= 4 + 4 and total["evicted_new_vehicles"] >= 20
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_new_vehicles_get_their_turns_at_most_new_vehicles_per_s_and_a_second_message_establishes(
+    predictor, port, workers
+):
+    frames = [m.SerializeToString() for m in synthetic_scene(1, 2, 2)]
+    ids = [f"n{k}" for k in range(12)]
+    overrides = {"max_new_vehicles": 2, "new_vehicles_per_s": 0.01, "workers": workers}
+    with stream(predictor, port, default_map=grid_lane_map(), **overrides) as (server, collector):
+        client = collector.session
+        for v in ids:  # apart: without the rate each would be served before the next arrives
+            client.put(f"graphsim/{v}/tracks", frames[0])
+            time.sleep(0.02)
+        answered = 2 * workers  # the first max_new_vehicles of each worker at once; then one turn in 100 s
+
+        def settled() -> bool:
+            st = server.status()
+            return st["frames_received"] + st["queue_depth"] == len(ids) and st["predictions_published"] == answered
+
+        assert wait_until(settled)
+        time.sleep(0.5)
+        first = server.status()
+        # The rest wait for a turn in the new vehicles' places or were refused, counted.
+        assert first["predictions_published"] == answered and first["queue_depth"] <= 2 * workers
+        assert first["dropped"] == {"queue_full": len(ids) - answered - first["queue_depth"]}
+        for v in ids:  # a second message: established, served whatever the new vehicles' turns
+            if v not in first["vehicle_ids"]:
+                client.put(f"graphsim/{v}/tracks", frames[1])
+        assert wait_until(lambda: all(collector.count(v) >= 1 for v in ids))
+        assert wait_until(lambda: server.status()["queue_depth"] == 0)
+        late = [server.vehicle_status(v) for v in ids if v not in first["vehicle_ids"]]
+    assert all(s["established"] and s["predictions_published"] == 1 for s in late), late
+
+
 def test_status_of_unknown_vehicle_is_an_error_reply(predictor, port):
     with stream(predictor, port) as (_, collector):
         replies = list(collector.session.get("graphsim/nobody/status", timeout=5.0))

@@ -1,5 +1,7 @@
 """Per-vehicle waiting queues of the stream: round robin, shedding, caps, new vehicles."""
 
+import math
+
 import pytest
 
 from graphsim.runtime.apps.stream_queues import MessageKind, PutResult, QueuedMessage, VehicleQueues
@@ -78,6 +80,24 @@ def test_a_known_message_promotes_a_new_vehicle_with_its_waiting_messages():
     assert names(q.take_round(0.0)) == [("x", [0, 2]), ("z", [3])]
 
 
+def test_new_vehicles_get_a_turn_at_most_new_per_s_after_a_first_few_at_once():
+    now = [0.0]
+    q = VehicleQueues(100, 10_000, 8, max_new_messages=3, new_per_round=2, new_per_s=2.0, clock=lambda: now[0])
+    for k in range(3):
+        q.put(msg(f"n{k}", k), known=False)
+    assert names(q.take_round(0.0)) == [("n0", [0]), ("n1", [1])]
+    q.put(msg("n3", 3), known=False)
+    assert names(q.take_round(0.0)) == [("n2", [2])]  # the third of the first ones at once
+    assert q.take_round(0.0) == [] and q.servable_in_s() == pytest.approx(0.5)  # n3 waits for its turn
+    q.put(msg("known", 4))
+    assert names(q.take_round(0.0)) == [("known", [4])]  # a known vehicle never waits for one
+    now[0] = 0.5
+    assert q.servable_in_s() == 0.0 and names(q.take_round(0.0)) == [("n3", [3])]
+    assert q.servable_in_s() == math.inf
+
+
 def test_bounds_are_validated():
     with pytest.raises(GraphsimInputError, match="max_frames_per_vehicle=0"):
         VehicleQueues(10, 10, 0)
+    with pytest.raises(GraphsimInputError, match="new_per_s must be > 0"):
+        VehicleQueues(10, 10, 1, new_per_s=0.0)
