@@ -2,6 +2,13 @@
 messages waiting for each worker and the thread that writes them, the threads that publish each
 worker's answers, and the status requests asked of the workers
 (see :mod:`~graphsim.runtime.apps.stream_workers`, which starts and restarts the processes).
+
+Credit: at most ``max_waiting_frames`` tracks frames of a vehicle are on the way to its worker
+(waiting to be written, in the pipe, or queued there, until the worker settles them). A newer frame
+waits here instead, with the vehicle's later messages behind it, and beyond ``max_waiting_frames``
+waiting frames the oldest is shed here (``shed``, counted for the vehicle as its worker would):
+a bursting vehicle's frames that its worker would shed on arrival are never pickled, written or
+read, and the burst costs its worker the frames it can use.
 """
 
 from __future__ import annotations
@@ -57,6 +64,12 @@ class WorkerSlot:
     in_flight: dict[tuple[str, str | None], int] = field(default_factory=dict)
     # Dropped in the parent, for the vehicles' own counters: the next batch takes them to the worker.
     unreported: w.DropCounts = field(default_factory=dict)
+    # Tracks frames (and drops of them) written or waiting to be, not settled: vehicle -> count.
+    frames_out: dict[str, int] = field(default_factory=dict)
+    # Messages held back by the vehicle's credit (module docstring): vehicle -> (message, bytes), oldest first.
+    held: dict[str, deque] = field(default_factory=dict)
+    held_messages: int = 0
+    held_bytes: int = 0
 
 
 class WorkerRouter:
@@ -141,10 +154,19 @@ class WorkerRouter:
             for (vehicle, kind), n in lost.items():
                 self._unreported(slot, vehicle, kind, DropReason.INTERNAL_ERROR, n, error)
                 self.assignment.release(vehicle, time.monotonic(), n)
+                if kind == MessageKind.TRACKS.value:
+                    self._return_credit(slot, vehicle, n)
         return sum(lost.values())
 
     def _unreported(
-        self, slot: WorkerSlot, vehicle: str, kind: str | None, reason: DropReason, n: int, error: str
+        self,
+        slot: WorkerSlot,
+        vehicle: str,
+        kind: str | None,
+        reason: DropReason,
+        n: int,
+        error: str,
+        notify: bool = True,
     ) -> None:
         """Keep a parent-side drop for the vehicle's worker to count (called with ``cond`` held)."""
         key = (vehicle, kind, reason.value)
@@ -152,7 +174,8 @@ class WorkerRouter:
             slot.unreported[key] = (slot.unreported[key][0] + n, error)
         elif len(slot.unreported) < _UNREPORTED_KEYS:
             slot.unreported[key] = (n, error)
-        self.cond.notify_all()
+        if notify:
+            self.cond.notify_all()
 
     def detach(self, slot: WorkerSlot) -> None:
         """Close the pipe to the slot's process (it died or is stopped); messages wait for the next."""
@@ -171,6 +194,9 @@ class WorkerRouter:
             for slot in self.slots:
                 slot.pending.clear()
                 slot.pending_messages = slot.pending_bytes = 0
+                slot.held.clear()
+                slot.held_messages = slot.held_bytes = 0
+                slot.frames_out.clear()
         for slot in self.slots:
             self.detach(slot)
 
@@ -196,22 +222,81 @@ class WorkerRouter:
             return self.assignment.worker_of(vehicle)
 
     def _enqueue(self, vehicle: str, message: tuple, size: int) -> WorkerSlot | None:
-        """Queue a message (or a drop) for the vehicle's worker; ``None`` if queued, else the slot
-        whose ``queue_size`` / ``max_queued_bytes`` wait already."""
+        """Queue a message (or a drop) for the vehicle's worker, or hold it back for the vehicle's
+        credit (module docstring); ``None`` if taken, else the slot whose ``queue_size`` /
+        ``max_queued_bytes`` wait already."""
         with self.cond:
             slot = self.slots[self.assignment.route(vehicle, time.monotonic())]
             if (
-                slot.pending_messages >= self.config.queue_size
-                or slot.pending_bytes + size > self.config.max_queued_bytes
+                slot.pending_messages + slot.held_messages >= self.config.queue_size
+                or slot.pending_bytes + slot.held_bytes + size > self.config.max_queued_bytes
             ):
                 self.assignment.release(vehicle, time.monotonic(), 0)  # nothing of it on the way: inactive unless held
                 return slot
             self.assignment.hold(vehicle, slot.index)  # until its worker settles it (or dies with it)
-            slot.pending.append((message, size))
-            slot.pending_messages += 1
-            slot.pending_bytes += size
-            self.cond.notify_all()
+            held = slot.held.get(vehicle)
+            if held is None and not (_is_frame(message) and self._out_of_credit(slot, vehicle)):
+                self._push(slot, vehicle, message, size)
+                return None
+            if held is None:
+                held = slot.held[vehicle] = deque()
+            held.append((message, size))
+            slot.held_messages += 1
+            slot.held_bytes += size
+            shed = self._shed_oldest(slot, vehicle, held) if _is_frame(message) else None
+        if shed is not None:
+            self._count_shed(slot, vehicle)
         return None
+
+    def _out_of_credit(self, slot: WorkerSlot, vehicle: str) -> bool:
+        return slot.frames_out.get(vehicle, 0) >= self.config.max_waiting_frames
+
+    def _push(self, slot: WorkerSlot, vehicle: str, message: tuple, size: int) -> None:
+        """Queue a message for the sender (called with ``cond`` held)."""
+        slot.pending.append((message, size))
+        slot.pending_messages += 1
+        slot.pending_bytes += size
+        if _in_flight_key(message)[1] == MessageKind.TRACKS.value:
+            slot.frames_out[vehicle] = slot.frames_out.get(vehicle, 0) + 1
+        self.cond.notify_all()
+
+    def _shed_oldest(self, slot: WorkerSlot, vehicle: str, held: deque) -> tuple | None:
+        """Drop the oldest held frame of ``vehicle`` if more than ``max_waiting_frames`` are held
+        (called with ``cond`` held); the dropped message, ``None`` if none."""
+        frames = [item for item in held if _is_frame(item[0])]
+        if len(frames) <= self.config.max_waiting_frames:
+            return None
+        oldest = frames[0]
+        held.remove(oldest)
+        slot.held_messages -= 1
+        slot.held_bytes -= oldest[1]
+        self.assignment.release(vehicle, time.monotonic())
+        return oldest[0]
+
+    def _count_shed(self, slot: WorkerSlot, vehicle: str) -> None:
+        """A frame of ``vehicle`` shed in the parent: in the totals here, in its own counters by its worker."""
+        error = f"more than max_waiting_frames {self.config.max_waiting_frames} frames waited; the oldest was dropped"
+        kind = MessageKind.TRACKS.value
+        with self.lock:
+            w.count_drops(self.totals, kind, DropReason.SHED, 1, error)
+        with self.cond:  # reported with the next batch (the sender looks at least every 0.5 s)
+            self._unreported(slot, vehicle, kind, DropReason.SHED, 1, error, notify=False)
+
+    def _return_credit(self, slot: WorkerSlot, vehicle: str, n: int) -> None:
+        """``n`` frames of ``vehicle`` settled (or lost): send what its credit now allows (``cond`` held)."""
+        out = slot.frames_out.get(vehicle, 0) - n
+        if out > 0:
+            slot.frames_out[vehicle] = out
+        else:
+            slot.frames_out.pop(vehicle, None)
+        held = slot.held.get(vehicle)
+        while held and not (_is_frame(held[0][0]) and self._out_of_credit(slot, vehicle)):
+            message, size = held.popleft()
+            slot.held_messages -= 1
+            slot.held_bytes -= size
+            self._push(slot, vehicle, message, size)
+        if held is not None and not held:
+            del slot.held[vehicle]
 
     def _count_full(self, slot: WorkerSlot, vehicle: str, kind: MessageKind | None) -> None:
         error = f"worker {slot.index} is not taking messages"
@@ -283,6 +368,8 @@ class WorkerRouter:
                             else:
                                 in_flight.pop(key, None)
                             self.assignment.release(key[0], time.monotonic(), min(n, had))
+                            if key[1] == MessageKind.TRACKS.value:
+                                self._return_credit(slot, key[0], min(n, had))
                 elif what == w.DECLARE:
                     self._declare(publishers, args[0], slot.index)
                 elif what == w.UNDECLARE:
@@ -367,8 +454,8 @@ class WorkerRouter:
         with self.lock:
             totals = self.totals.copy()
         with self.cond:
-            waiting = sum(s.pending_messages for s in self.slots)
-            waiting_bytes = sum(s.pending_bytes for s in self.slots)
+            waiting = sum(s.pending_messages + s.held_messages for s in self.slots)
+            waiting_bytes = sum(s.pending_bytes + s.held_bytes for s in self.slots)
         own = StatusParts(totals, (), 0, 0, 0, 0, waiting, waiting_bytes)
         held = [None if r is None else len(r.vehicle_ids) for r in replies]
         return [*(r for r in replies if r is not None), own], held
@@ -386,6 +473,11 @@ class WorkerRouter:
         key = vehicle_key(self.config.prefix, vehicle, STATUS)
         (reply,) = self._ask([index], lambda request_id: (w.VEHICLE_STATUS, request_id, key))
         return None if not reply else reply[0][1]
+
+
+def _is_frame(message: tuple) -> bool:
+    """Whether a parent -> worker message is a tracks frame (a MESSAGE of kind tracks)."""
+    return message[0] == w.MESSAGE and message[1] == MessageKind.TRACKS.value
 
 
 def _in_flight_key(message: tuple) -> tuple[str, str | None]:

@@ -15,6 +15,7 @@ from graphsim.runtime.apps.stream import StreamServer
 from graphsim.runtime.apps.stream_config import AnswerPolicy, StreamConfig
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.predictor import Predictor
+from graphsim.runtime.inference.state import DropReason
 from graphsim.runtime.io.zenoh_keys import declare_publisher, wait_for_subscriber
 from graphsim.runtime.proto import pb
 from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
@@ -289,3 +290,26 @@ def test_a_churn_of_one_frame_ids_is_spread_and_forgotten_ids_leave_nothing_rout
     # Every churn id was held and forgotten, or refused before it was held (one frame each: never shed).
     refused = total["dropped"].get("queue_full", 0)
     assert total["evicted_new_vehicles"] + total["evicted_vehicles"] == 200 - refused
+
+
+def test_a_bursting_vehicles_frames_beyond_its_credit_are_shed_in_the_parent_and_counted_for_it(predictor):
+    port = free_tcp_port()
+    burst = [m.SerializeToString() for m in synthetic_scene(10, 40, 300, seed=2)]
+    with stream(predictor, port, default_map=grid_lane_map(), workers=2) as (server, collector):
+        pub = publisher(collector.session, "graphsim/burst/tracks")
+        for data in burst:
+            pub.put(data)
+        keys = ("predictions_published", "stale", "expired", "dropped_total")
+
+        def settled() -> bool:
+            st = server.vehicle_status("burst")
+            return st is not None and sum(st[k] for k in keys) == len(burst) and server.status()["queue_depth"] == 0
+
+        assert wait_until(settled, timeout_s=60.0)
+        vehicle, total = server.vehicle_status("burst"), server.status()
+        parent_shed = server._pool._router.totals.dropped.get(DropReason.SHED, 0)
+        assert wait_until(lambda: collector.count("burst") == vehicle["predictions_published"] >= 1)
+    # At most max_waiting_frames of its frames were on the way to its worker at once: every frame
+    # shed was shed in the parent (never pickled nor read by the worker), and counted for the vehicle.
+    assert parent_shed > 0 and vehicle["dropped"] == {"shed": parent_shed} == total["dropped"], vehicle
+    assert vehicle["frames_received"] == total["frames_received"] == len(burst)
