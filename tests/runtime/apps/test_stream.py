@@ -579,6 +579,9 @@ def test_cli_flags_override_config_file(tmp_path):
     )
     assert config.state == StateConfig(max_tracks=6000, idle_timeout_s=3.0, restart_after_backward_s=4.0)
     assert stream_config_from_args(parser.parse_args(["--workers", "3"])).workers == 3
+    assert stream_config_from_args(parser.parse_args(["--new-vehicles-per-s", "2.5"])).new_vehicles_per_s == 2.5
+    with pytest.raises(GraphsimInputError, match="'new_vehicles_per_s' must be > 0"):
+        StreamConfig(new_vehicles_per_s=0.0)
     assert stream_config_from_args(parser.parse_args(["--workers", "auto"])).workers == len(os.sched_getaffinity(0))
     # A key of an older config file is refused with the key that replaced it.
     cfg.write_text(json.dumps({"max_tracks_per_vehicle": 5000}))
