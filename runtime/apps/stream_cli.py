@@ -99,14 +99,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             "--" + dest.replace("_", "-"),
             dest=dest,
             type=kind,
-            metavar="N"
-            if dest.endswith("_per_s")
-            else "S"
-            if dest.endswith("_s")
-            else "MS"
-            if dest.endswith("_ms")
-            else "N",
+            metavar=_metavar(dest),
         )
+
+
+def _metavar(dest: str) -> str:
+    """A flag's value placeholder from its unit suffix (``_per_s`` is a rate, not seconds)."""
+    if dest.endswith("_per_s"):
+        return "N"
+    return "S" if dest.endswith("_s") else "MS" if dest.endswith("_ms") else "N"
 
 
 def _workers(text: str) -> int:
