@@ -26,6 +26,7 @@ _CONFIG_FLAGS = {
     "max_payload_bytes": int,
     "max_vehicles": int,
     "max_new_vehicles": int,
+    "new_vehicles_per_s": float,
     "idle_eviction_s": float,
     "new_vehicle_idle_s": float,
     "map_query_interval_s": float,
@@ -98,8 +99,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             "--" + dest.replace("_", "-"),
             dest=dest,
             type=kind,
-            metavar="S" if dest.endswith("_s") else "MS" if dest.endswith("_ms") else "N",
+            metavar=_metavar(dest),
         )
+
+
+def _metavar(dest: str) -> str:
+    """A flag's value placeholder from its unit suffix (``_per_s`` is a rate, not seconds)."""
+    if dest.endswith("_per_s"):
+        return "N"
+    return "S" if dest.endswith("_s") else "MS" if dest.endswith("_ms") else "N"
 
 
 def _workers(text: str) -> int:
