@@ -124,7 +124,7 @@ def plot(runs: dict, summary: dict, png: Path) -> None:
     ax.set_xlim(min(0.80, lowest - 0.01), 0.95)  # a row far below the rest stays on the plot
     ax.set_xlabel("held-out family ROC-AUC")
     ax.set_title("Leave one layout family out (default benchmark); dots: seeds", fontsize=10)
-    ax.legend(loc="lower right", fontsize=7)
+    ax.legend(loc="center right", fontsize=7)  # the middle rows end below 0.90
     fig.tight_layout()
     fig.savefig(png, dpi=110)
 
