@@ -467,13 +467,8 @@ class Preprocessor:
         np.subtract(xy, origin, out=block[:t_frames])
         velocity = np.subtract(xy[1:], xy[:-1], out=block[t_frames:])
         velocity *= vscale
-        if angle_rad is not None:  # rotate in float64, before the float32 cast (rotate_into_frame's products)
-            c, s = np.cos(angle_rad), np.sin(angle_rad)
-            x, y = block[..., 0], block[..., 1]
-            rotated = np.empty_like(block)
-            np.add(c * x, s * y, out=rotated[..., 0])
-            np.subtract(c * y, s * x, out=rotated[..., 1])
-            block = rotated
+        if angle_rad is not None:  # rotate in float64, before the float32 cast: (x / y, P, 2T - 1, who) planes
+            block = rotate_into_frame(block.transpose(3, 2, 0, 1), angle_rad).transpose(2, 3, 1, 0)
         # float32 casts on assignment; velocity 0 in the first frame
         dyn = np.zeros((2, p, t_frames, 4), dtype=np.float32)
         dyn[..., :2] = block[:t_frames].transpose(1, 2, 0, 3)
