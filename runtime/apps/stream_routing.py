@@ -243,8 +243,8 @@ class WorkerRouter:
             held.append((message, size))
             slot.held_messages += 1
             slot.held_bytes += size
-            shed = self._shed_oldest(slot, vehicle, held) if _is_frame(message) else None
-        if shed is not None:
+            shed = _is_frame(message) and self._shed_oldest(slot, vehicle, held)
+        if shed:
             self._count_shed(slot, vehicle)
         return None
 
@@ -260,18 +260,18 @@ class WorkerRouter:
             slot.frames_out[vehicle] = slot.frames_out.get(vehicle, 0) + 1
         self.cond.notify_all()
 
-    def _shed_oldest(self, slot: WorkerSlot, vehicle: str, held: deque) -> tuple | None:
+    def _shed_oldest(self, slot: WorkerSlot, vehicle: str, held: deque) -> bool:
         """Drop the oldest held frame of ``vehicle`` if more than ``max_waiting_frames`` are held
-        (called with ``cond`` held); the dropped message, ``None`` if none."""
+        (called with ``cond`` held); whether one was dropped."""
         frames = [item for item in held if _is_frame(item[0])]
         if len(frames) <= self.config.max_waiting_frames:
-            return None
+            return False
         oldest = frames[0]
         held.remove(oldest)
         slot.held_messages -= 1
         slot.held_bytes -= oldest[1]
         self.assignment.release(vehicle, time.monotonic())
-        return oldest[0]
+        return True
 
     def _count_shed(self, slot: WorkerSlot, vehicle: str) -> None:
         """A frame of ``vehicle`` shed in the parent: in the totals here, in its own counters by its worker."""
