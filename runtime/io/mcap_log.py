@@ -218,9 +218,10 @@ def _decode(schema_name: str, data: bytes, where: str) -> Message:
     return msg
 
 
-def _iter_mcap(path: Path, topics: Iterable[str] | None, what: str = "") -> Iterator[tuple[int, Any, Any, Any]]:
+def iter_mcap(path: Path, topics: Iterable[str] | None, what: str = "") -> Iterator[tuple[int, Any, Any, Any]]:
     """``(index, schema, channel, message)`` of every mcap message on ``topics``, in log-time order
-    (``index`` counts from 1). The one place a log is opened for :func:`iter_log` and :func:`iter_raw`.
+    (``index`` counts from 1). The one place a log is opened for :func:`iter_log`, :func:`iter_raw` and
+    a ROS 2 bag's replay.
 
     Raises:
         GraphsimInputError: The file is unreadable, corrupt or truncated (``what`` ends the message).
@@ -256,7 +257,7 @@ def iter_log(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[
     """
     path = Path(path)
     wanted = None if topics is None else set(topics)
-    for index, schema, channel, message in _iter_mcap(path, wanted):
+    for index, schema, channel, message in iter_mcap(path, wanted):
         if schema is None or schema.name not in MESSAGE_TYPES:
             continue
         where = f"{path}: message {index} on '{channel.topic}' at log time {message.log_time}"
@@ -275,7 +276,7 @@ def iter_raw(path: str | Path, topic: str, schema_name: str) -> Iterator[tuple[i
         GraphsimInputError: The log is unreadable, corrupt or truncated, or the channel carries
             another schema than ``schema_name`` (e.g. :data:`TRACKS_SCHEMA`).
     """
-    for _, schema, channel, message in _iter_mcap(Path(path), [topic], f" on '{topic}'"):
+    for _, schema, channel, message in iter_mcap(Path(path), [topic], f" on '{topic}'"):
         if schema is None or schema.name != schema_name:
             raise GraphsimInputError(
                 f"{path}: channel '{channel.topic}' carries schema "

@@ -31,6 +31,7 @@ import zenoh
 
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.inference.state import DropReason, FrameRejectedError, VehicleState
+from graphsim.runtime.io.mcap_log import iter_mcap
 from graphsim.runtime.io.zenoh_keys import TRACKS, ZenohSettings, declare_publisher, open_session, wait_for_subscriber
 from graphsim.runtime.preprocessing.tracks import FrameFields
 from graphsim.runtime.proto import pb
@@ -357,27 +358,15 @@ def _bag_messages(path: Path, wanted: dict[str, str]) -> Iterator[tuple[str, Any
     """``(topic, mcap message)`` of the bag's ``wanted`` topics (topic -> type name), in log-time order.
 
     Raises:
-        GraphsimInputError: The bag is corrupt or truncated, or a topic carries another type.
+        GraphsimInputError: The bag is unreadable, corrupt or truncated, or a topic carries another type.
     """
-    from mcap.reader import make_reader
-
-    index = 0
-    try:
-        with open(path, "rb") as f:
-            for schema, channel, message in make_reader(f).iter_messages(topics=list(wanted)):
-                index += 1
-                if schema is None or schema.name != wanted[channel.topic]:
-                    raise GraphsimInputError(
-                        f"{path}: channel '{channel.topic}' has type "
-                        f"'{None if schema is None else schema.name}', expected '{wanted[channel.topic]}'"
-                    )
-                yield channel.topic, message
-    except Exception as exc:  # the mcap reader, zstd, lz4 and struct raise many types on bad bytes
-        if isinstance(exc, GraphsimInputError):
-            raise
-        raise GraphsimInputError(
-            f"{path}: corrupt or truncated mcap after {index} messages: {type(exc).__name__}: {exc}"
-        ) from exc
+    for _, schema, channel, message in iter_mcap(path, list(wanted)):
+        if schema is None or schema.name != wanted[channel.topic]:
+            raise GraphsimInputError(
+                f"{path}: channel '{channel.topic}' has type "
+                f"'{None if schema is None else schema.name}', expected '{wanted[channel.topic]}'"
+            )
+        yield channel.topic, message
 
 
 def _check_bag(path: Path, wanted: dict[str, str]) -> None:
