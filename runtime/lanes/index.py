@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Sequence
@@ -19,7 +20,7 @@ from graphsim.runtime.lanes.corridors import (
     stack_tables,
 )
 from graphsim.runtime.lanes.degenerate import DroppedGeometry, drop_degenerate
-from graphsim.runtime.lanes.geometry import CHUNK_PAIRS, as_points, polyline_array, ring_array, seg_dist2_xy
+from graphsim.runtime.lanes.geometry import CHUNK_PAIRS, SLACK_M, as_points, polyline_array, ring_array, seg_dist2_xy
 from graphsim.runtime.lanes.polygons import PolygonIndex
 from graphsim.runtime.lanes.references import dangling_message, lane_index_of, lane_successors, linked_lanes
 from graphsim.runtime.lanes.segment_grid import SegmentGrid, Segments, grid_levels, grid_nearest
@@ -356,8 +357,19 @@ class LaneIndex:
         q = as_points(xy_m, "xy_m", "(M, 2)") if check else xy_m
         dist = self._outline("crosswalk", max_dist_m).distance_m(q, check=False)
         if self.crosswalks.num_polygons and q.shape[0]:
-            dist[self.crosswalks.contains(q, check=False)] = 0.0
+            # a point inside a polygon is within half its bounding box's smaller side of one of its
+            # edges, so only points that near some edge can be inside (usually none of a frame's);
+            # a crosswalk wider than twice the exact radius leaves inside points at inf: test all
+            reach_m = self._crosswalk_reach_m + SLACK_M
+            near = np.flatnonzero(dist <= reach_m) if reach_m < max_dist_m else np.arange(q.shape[0])
+            if near.size:
+                dist[near[self.crosswalks.contains(q[near], check=False)]] = 0.0
         return dist
+
+    @functools.cached_property
+    def _crosswalk_reach_m(self) -> float:
+        """The largest half of a crosswalk's smaller bounding-box side, m (0 without crosswalks)."""
+        return max((float(np.ptp(r, axis=0).min()) / 2.0 for r in self.crosswalks.polygons), default=0.0)
 
     def prepare_map_context(self, max_dist_m: float) -> None:
         """Build the outline indexes of :meth:`kerb_distance_m` and :meth:`crosswalk_distance_m` now."""

@@ -190,3 +190,18 @@ def test_the_default_is_none_and_left_out_of_stored_configs():
     assert "target_map_context" not in cfg.to_stable_dict()
     on = dataclasses.replace(cfg, target_map_context=TargetMapContext.KERB_CROSSWALK)
     assert on.to_stable_dict()["target_map_context"] == "kerb_crosswalk"
+
+
+@pytest.mark.parametrize("half_width_m", [1.0, 30.0], ids=["narrow", "wider-than-the-radius"])
+def test_points_deep_inside_a_crosswalk_read_zero(half_width_m):
+    # the containment test is skipped for points farther from every crosswalk edge than any crosswalk's
+    # half width; deep inside a square wider than twice the radius the edges are beyond it (inf)
+    w = half_width_m
+    square = _poly("plaza", [(-w, -w), (w, -w), (w, w), (-w, w)])
+    bent = _poly("bent", [(100, 0), (140, 0), (140, 2), (102, 2), (102, 40), (100, 40)])  # an L, 2 m wide
+    lanes = LaneIndex.from_proto(pb.LaneMap(frame_id="map", crosswalks=[square, bent]))
+    xy = np.array([[[0.0, 0.0], [0.3 * w, -0.2 * w], [101.0, 30.0], [120.0, 1.0], [110.0, 20.0], [w + 0.5, 0.0]]])
+    got = target_map_context(lanes, xy, D)
+    np.testing.assert_allclose(got, target_map_context_reference(lanes, xy, D), rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(got[0, :4, 1], 0.0)
+    assert got[0, 4, 1] == pytest.approx(8.0 / D) and got[0, 5, 1] == pytest.approx(0.5 / D)
