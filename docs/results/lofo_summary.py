@@ -20,6 +20,7 @@ ROWS = {
     "complete": "Graph-SIM complete",
     "sstgcnn": "Social-STGCNN-adapted",
     "map": "+ map context",
+    "narrow_map": "+ map context, narrow widths (the default)",
     "p99": "p99 scales",
     "complete_rerun": "Graph-SIM complete, rerun",
     "paper_width": "Graph-SIM complete, paper widths",

@@ -134,9 +134,11 @@ def stored_model_config(data: dict[str, Any], preprocess: PreprocessConfig, wher
 # Named architectures. "paper" is Section III-F as written (512-dim target embedding). "compact"
 # deviates from the paper for the edge latency budget (a (20 targets, 100 objects) frame in a few
 # ms on one core): the 512x512x3 temporal conv of the second st-gcn layer and the
-# 512-input graph LSTM cost ~6 M MACs per target; 128 / 64 widths cut that ~6x
-# (quality against latency: docs/results.md; the shipped default is compact).
+# 512-input graph LSTM cost ~6 M MACs per target; 128 / 64 widths cut that ~6x. "narrow" halves
+# compact again: with map context for the target it is the shipped default, the best out-of-distribution
+# model measured within the frame budget (quality against latency: docs/results.md).
 MODEL_PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(),
     "compact": ModelConfig(gcn_hidden_channels=32, embedding_dim=128, lstm_hidden_size=64, attention_dim=64),
+    "narrow": ModelConfig(gcn_hidden_channels=16, embedding_dim=64, lstm_hidden_size=32, attention_dim=32),
 }

@@ -237,15 +237,16 @@ def test_folded_norms_give_the_same_probabilities(name):
     )
 
 
-def test_model_presets_paper_is_the_default_and_compact_is_smaller():
+def test_model_presets_paper_is_the_default_and_compact_and_narrow_are_smaller():
     assert MODEL_PRESETS["paper"] == ModelConfig()
     compact = MODEL_PRESETS["compact"]
     assert compact.embedding_dim < ModelConfig().embedding_dim
     sizes = {k: sum(p.numel() for p in build_model(c).parameters()) for k, c in MODEL_PRESETS.items()}
-    assert sizes["compact"] * 5 < sizes["paper"]
-    # train/configs/compact.yaml is the same architecture (as `graphsim train --model-config` reads it)
-    path = Path(__file__).parents[3] / "train" / "configs" / "compact.yaml"
-    assert from_dict(ModelConfig, yaml.safe_load(path.read_text())) == compact
+    assert sizes["compact"] * 5 < sizes["paper"] and sizes["narrow"] * 3 < sizes["compact"]
+    # train/configs/<name>.yaml is the same architecture (as `graphsim train --model-config` reads it)
+    for name in ("compact", "narrow"):
+        path = Path(__file__).parents[3] / "train" / "configs" / f"{name}.yaml"
+        assert from_dict(ModelConfig, yaml.safe_load(path.read_text())) == MODEL_PRESETS[name]
 
 
 def test_the_five_sections_tile_the_35_columns_in_layout_order():
