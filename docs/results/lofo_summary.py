@@ -21,6 +21,7 @@ ROWS = {
     "sstgcnn": "Social-STGCNN-adapted",
     "map": "+ map context",
     "narrow_map": "+ map context, narrow widths (the default)",
+    "narrow_loc_map": "the default with location-only nodes",
     "p99": "p99 scales",
     "complete_rerun": "Graph-SIM complete, rerun",
     "paper_width": "Graph-SIM complete, paper widths",

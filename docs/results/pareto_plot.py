@@ -1,10 +1,10 @@
 """Out-of-distribution quality against frame latency: ``docs/results/pareto_ood_latency.png``.
 
 ``python docs/results/pareto_plot.py`` reads the generalisation bench (``generalisation-map.json``: held-out
-families ROC-AUC per seed), the shipped files' evaluations and the interleaved frame comparison
-(``bench-reference-cpu/``), and plots each model's families ROC-AUC (mean ± sample std over seeds) against its
-(20, 100) frame: the median per-frame ratio to the previous ``default`` (mean of the rounds) times that model's
-4.96 ms CPU on the quiet host of 2026-12-21 (``docs/benchmarks.md`` "Runtime frame").
+families ROC-AUC per seed), the shipped files' evaluations and the interleaved frame comparisons
+(``bench-reference-cpu/frame_compare_*.json``), and plots each model's families ROC-AUC (mean ± sample std over
+seeds) against its (20, 100) frame: the median per-frame ratio to the previous ``default`` (mean of the rounds)
+times that model's 4.96 ms CPU on the quiet host of 2026-12-21 (``docs/benchmarks.md`` "Runtime frame").
 """
 
 from __future__ import annotations
@@ -27,6 +27,10 @@ POINTS = {
     "default-int8": ("bench-reference-cpu/eval_default-int8_ood-families.json", "default-int8"),
     "compact + map context": ("RUNS/ego_map-s", "compact + map context, seed 2 export"),
     "paper widths + map context": ("RUNS/paper_map-s", "paper widths + map context, seed 1 export"),
+    "location-only nodes + map context (narrow)": (
+        "RUNS/loc_map-s",
+        "narrow + map context + location-only nodes, seed 1 export",
+    ),
     "previous default (compact)": ("RUNS/ego-s", "previous default (git 3351f19:runtime/models/graphsim_default.onnx)"),
     "paper (map axes)": ("bench-reference-cpu/eval_paper_ood-families.json", "paper"),
 }
@@ -40,16 +44,16 @@ def _families(source: str, bench: list[dict]) -> list[float]:
 
 def main() -> None:
     bench = json.loads((HERE / "generalisation-map.json").read_text())
-    rounds = json.loads((HERE / "bench-reference-cpu" / "frame_compare_2026-12-24.json").read_text())
-    ratio = {
-        m["model"]: statistics.fmean(
-            r2["ratio_to_first"]["median_of_frame_ratios"]
-            for r in rounds
-            for r2 in r["models"]
-            if r2["model"] == m["model"]
-        )
-        for m in rounds[0]["models"]
-    }
+    rounds = [
+        r
+        for f in sorted((HERE / "bench-reference-cpu").glob("frame_compare_*.json"))
+        for r in json.loads(f.read_text())
+    ]
+    frames: dict[str, list[float]] = {}
+    for r in rounds:  # every file's reference (first model) is the previous default
+        for m in r["models"]:
+            frames.setdefault(m["model"], []).append(m["ratio_to_first"]["median_of_frame_ratios"])
+    ratio = {model: statistics.fmean(values) for model, values in frames.items()}
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for label, (source, model) in POINTS.items():
         auc = _families(source, bench)
