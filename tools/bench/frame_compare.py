@@ -13,20 +13,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.common.timing import percentiles
 from graphsim.runtime.inference.predictor import Predictor
-from graphsim.runtime.inference.state import VehicleState
 from graphsim.tools.bench.machine import machine_info
-from graphsim.tools.bench.preprocess_bench import SCENE_FRAMES
-from graphsim.tools.bench.scenes import grid_lane_map, synthetic_scene
+from graphsim.tools.bench.runtime_bench import interleaved_frames
 
 
 def compare_frames(
@@ -58,37 +54,15 @@ def compare_frames(
     if frames < 1:
         raise GraphsimInputError(f"frame_compare: frames must be >= 1, got {frames}")
     predictors = [Predictor(m) for m in models]
-    window = max(p.metadata.preprocess.window_frames for p in predictors)
-    lane_map = grid_lane_map()
     cpu = np.zeros((len(models), frames))
     prep = np.zeros_like(cpu)
     infer = np.zeros_like(cpu)
-    done, scene = 0, 0
-    with tqdm(total=frames, desc="frames", disable=not show_progress) as bar:
-        while done < frames:
-            states = [VehicleState(p, lane_map) for p in predictors]
-            msgs = [m.SerializeToString() for m in synthetic_scene(targets, objects, SCENE_FRAMES, seed=seed + scene)]
-            for i, data in enumerate(msgs):
-                if done >= frames:
-                    break
-                order = np.roll(np.arange(len(models)), -(i % len(models)))
-                for k in order.tolist():
-                    c0 = time.thread_time()
-                    states[k].update_bytes(data)
-                    cpu[k, done] = (time.thread_time() - c0) * 1e3
-                if i < window - 1:
-                    continue
-                for k, state in enumerate(states):
-                    inputs = state.last_inputs
-                    if inputs is None or inputs.num_targets != targets:
-                        got = 0 if inputs is None else inputs.num_targets
-                        raise GraphsimInputError(f"{models[k]}: frame {i} predicted {got} targets, expected {targets}")
-                    timing = state.last_timing
-                    prep[k, done] = timing.preprocess_ms - state.last_window_ms
-                    infer[k, done] = timing.inference_ms
-                done += 1
-                bar.update(1)
-            scene += 1
+    timed = interleaved_frames(predictors, targets, objects, frames, seed, "frames", show_progress)
+    for done, per_model in enumerate(timed):
+        for k, (state, c_ms) in enumerate(per_model):
+            cpu[k, done] = c_ms
+            prep[k, done] = state.last_timing.preprocess_ms - state.last_window_ms
+            infer[k, done] = state.last_timing.inference_ms
     rows = []
     for k, (name, predictor) in enumerate(zip(models, predictors, strict=True)):
         rows.append(

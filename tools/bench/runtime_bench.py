@@ -83,42 +83,58 @@ def _onnx_cpu_ms(predictor: Predictor, inputs: GraphInputs) -> float:
     return (time.thread_time() - c0) * 1e3
 
 
-def _timed_frames(
-    predictor: Predictor, targets: int, objects: int, frames: int, seed: int, desc: str, show_progress: bool
-) -> Iterator[tuple[VehicleState, float]]:
-    """Run ``frames`` timed frames of one case through fresh per-scene states.
+def interleaved_frames(
+    predictors: Sequence[Predictor], targets: int, objects: int, frames: int, seed: int, desc: str, show_progress: bool
+) -> Iterator[list[tuple[VehicleState, float]]]:
+    """Run ``frames`` timed frames of one case through fresh per-scene states, one per predictor.
+
+    Each serialised frame goes through every predictor's own state in turn, the order rotated every
+    frame, so that on a machine whose speed drifts all predictors' frames are timed in the same moments.
 
     Yields:
-        After each timed frame: its state (``last_timing``, ``last_window_ms``, ``last_inputs``)
-        and the thread CPU time of its ``update_bytes``, ms.
+        After each timed frame, per predictor (in the given order): its state (``last_timing``,
+        ``last_window_ms``, ``last_inputs``) and the thread CPU time of its ``update_bytes``, ms.
 
     Raises:
         GraphsimInputError: A timed frame did not predict all ``targets`` pedestrians.
     """
     lane_map = grid_lane_map()
-    window = predictor.metadata.preprocess.window_frames
+    window = max(p.metadata.preprocess.window_frames for p in predictors)
     done = 0
     scene = 0
     with tqdm(total=frames, desc=desc, disable=not show_progress) as bar:
         while done < frames:
-            state = VehicleState(predictor, lane_map)
+            states = [VehicleState(p, lane_map) for p in predictors]
             msgs = [m.SerializeToString() for m in synthetic_scene(targets, objects, SCENE_FRAMES, seed=seed + scene)]
             for i, data in enumerate(msgs):
-                c0 = time.thread_time()
-                state.update_bytes(data)
-                c_ms = (time.thread_time() - c0) * 1e3
-                if i < window - 1 or done >= frames:
+                if done >= frames:
+                    break
+                c_ms = [0.0] * len(states)
+                for k in np.roll(np.arange(len(states)), -(i % len(states))).tolist():
+                    c0 = time.thread_time()
+                    states[k].update_bytes(data)
+                    c_ms[k] = (time.thread_time() - c0) * 1e3
+                if i < window - 1:
                     continue
-                inputs = state.last_inputs
-                if inputs is None or inputs.num_targets != targets:
-                    raise GraphsimInputError(
-                        f"case ({targets}, {objects}): frame {i} predicted "
-                        f"{0 if inputs is None else inputs.num_targets} targets, expected {targets}"
-                    )
-                yield state, c_ms
+                for predictor, state in zip(predictors, states, strict=True):
+                    inputs = state.last_inputs
+                    if inputs is None or inputs.num_targets != targets:
+                        raise GraphsimInputError(
+                            f"case ({targets}, {objects}), {predictor.model_path}: frame {i} predicted "
+                            f"{0 if inputs is None else inputs.num_targets} targets, expected {targets}"
+                        )
+                yield list(zip(states, c_ms, strict=True))
                 done += 1
                 bar.update(1)
             scene += 1
+
+
+def _timed_frames(
+    predictor: Predictor, targets: int, objects: int, frames: int, seed: int, desc: str, show_progress: bool
+) -> Iterator[tuple[VehicleState, float]]:
+    """:func:`interleaved_frames` of one predictor: its state and ``update_bytes`` CPU ms per timed frame."""
+    for (timed,) in interleaved_frames([predictor], targets, objects, frames, seed, desc, show_progress):
+        yield timed
 
 
 def bench_case(
