@@ -121,10 +121,12 @@ def fit(
         progress: Show the progress bar.
     """
     train = data.get(Split.TRAIN)
-    if train_config.augmentation is Augmentation.ROTATION and (
+    if train_config.augmentation is not Augmentation.NONE and (
         data.preprocess.relative_xy is not RelativeXY.SIGNED or data.preprocess.dynamics_frame is DynamicsFrame.GLOBAL
     ):
-        raise GraphsimInputError("rotation augmentation needs relative_xy 'signed' and target_relative dynamics")
+        raise GraphsimInputError(
+            f"{train_config.augmentation.value} augmentation needs relative_xy 'signed' and target_relative dynamics"
+        )
     if choice is ModelChoice.LOGREG:
         model = fit_logreg(train, data.preprocess, seed=train_config.seed, threshold=train_config.threshold)
         fitted = FittedModel(choice, data.preprocess, model.threshold, logreg=model)

@@ -33,7 +33,7 @@ from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.train.data.windows import WindowSet
 from graphsim.train.eval.metrics import BinaryMetrics, binary_metrics
 from graphsim.train.eval.threshold import ThresholdRule
-from graphsim.train.fit.augment import Augmentation, rotate_windows
+from graphsim.train.fit.augment import Augmentation, mirror_windows, rotate_windows
 from graphsim.train.fit.calibration import Calibration
 
 require_extra("torch", "train")
@@ -62,8 +62,8 @@ class TrainConfig:
         seed: Seeds the weights' initialisation and the batch order.
         num_threads: torch intra-op threads (fixed so results do not depend on the machine).
         threshold: ``crossing = probability >= threshold`` with ``ThresholdRule.FIXED``.
-        augmentation: Training-time augmentation (``graphsim.train.fit.augment``; rotation needs
-            map-axes inputs with ``RelativeXY.SIGNED``).
+        augmentation: Training-time augmentation (``graphsim.train.fit.augment``; rotation and
+            mirror images need ``RelativeXY.SIGNED`` and target-relative dynamics).
         threshold_rule: How the exported threshold is chosen (``graphsim.train.eval.threshold``); a
             validation rule falls back to ``threshold`` when the data has no validation split.
         calibration: Post-hoc map of the logit fitted on the validation split after training
@@ -340,6 +340,8 @@ def _train_seeded(
             batch = train.batch(idx)
             if config.augmentation is Augmentation.ROTATION:
                 batch = rotate_windows(batch, augment_rng.uniform(0.0, 2 * np.pi, len(idx)))
+            elif config.augmentation is Augmentation.MIRROR:
+                batch = mirror_windows(batch, augment_rng.random(len(idx)) < 0.5)
             logits = model.logits(**to_tensors(batch))
             loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, y, weight=weight)
             optimizer.zero_grad()

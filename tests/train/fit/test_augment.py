@@ -1,10 +1,14 @@
-import numpy as np
+import dataclasses
 
-from graphsim.runtime.preprocessing.config import DynamicsFrame, PreprocessConfig
+import numpy as np
+import pytest
+
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.preprocessing.config import DynamicsFrame, FeatureFrame, PreprocessConfig, TargetMapContext
 from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.rigid import RigidMotion, move_lane_map, move_tracks
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
-from graphsim.train.fit.augment import rotate_windows
+from graphsim.train.fit.augment import mirror_windows, rotate_windows
 from tests.export import scene
 
 
@@ -26,3 +30,42 @@ def test_rotation_augmentation_equals_preprocessing_the_rotated_world_where_offs
     assert not np.allclose(augmented.ped_dynamics, original.ped_dynamics, atol=1e-2)
     np.testing.assert_array_equal(augmented.adjacency, original.adjacency)
     assert np.abs(augmented.nodes).max() <= 1.0  # re-clipped to the signed range
+
+
+def _prepared(cfg: PreprocessConfig, motion: RigidMotion | None = None):
+    messages, lane_map = scene.frames(num_frames=5, seed=2), scene.lane_map()
+    if motion is not None:
+        messages, lane_map = [move_tracks(m, motion) for m in messages], move_lane_map(lane_map, motion)
+    return Preprocessor(lane_map, cfg).prepare_frames([frame_from_proto(m) for m in messages])
+
+
+@pytest.mark.parametrize(
+    ("frame", "motion"),
+    [
+        (FeatureFrame.MAP, RigidMotion(angle_rad=0.0, tx_m=30.0, ty_m=5.0, mirror=True)),
+        (FeatureFrame.EGO_HEADING, RigidMotion(angle_rad=1.1, tx_m=-40.0, ty_m=12.0, mirror=True)),
+    ],
+)
+def test_mirror_augmentation_equals_preprocessing_the_mirrored_world(frame, motion):
+    cfg = PreprocessConfig(
+        dynamics_frame=DynamicsFrame.TARGET_RELATIVE,
+        feature_frame=frame,
+        target_map_context=TargetMapContext.KERB_CROSSWALK,
+    )
+    original, mirrored = _prepared(cfg), _prepared(cfg, motion)
+    flip = np.arange(original.num_targets) % 2 == 0
+    augmented = mirror_windows(original, flip)
+    assert augmented.node_track_ids == mirrored.node_track_ids and original.num_targets > 5
+    for name in ("nodes", "ped_dynamics", "ego_dynamics"):
+        got, want, kept = getattr(augmented, name), getattr(mirrored, name), getattr(original, name)
+        np.testing.assert_allclose(got[flip], want[flip], atol=2e-4)
+        np.testing.assert_array_equal(got[~flip], kept[~flip])
+        assert not np.allclose(got[flip], kept[flip], atol=1e-2)  # the lateral inputs did change sign
+    np.testing.assert_array_equal(augmented.adjacency, original.adjacency)
+
+
+def test_mirror_augmentation_rejects_an_unknown_node_layout():
+    inputs = _prepared(PreprocessConfig(dynamics_frame=DynamicsFrame.TARGET_RELATIVE))
+    odd = dataclasses.replace(inputs, nodes=inputs.nodes[..., :30])
+    with pytest.raises(GraphsimInputError, match="mirror augmentation supports .* got 30 features"):
+        mirror_windows(odd, np.ones(inputs.num_targets, dtype=bool))
