@@ -43,7 +43,8 @@ def _xy_columns(inputs: GraphInputs, what: str) -> list[tuple[int, int]]:
     q = inputs.nodes.shape[-1]
     if q not in _XY_COLUMNS:
         raise GraphsimInputError(
-            f"{what} augmentation supports the 35- or 2-value node layouts (with or without map context), got {q} features"
+            f"{what} augmentation supports the 35- or 2-value node layouts (with or without map context), "
+            f"got {q} features"
         )
     return _XY_COLUMNS[q]
 

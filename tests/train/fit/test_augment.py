@@ -67,5 +67,5 @@ def test_mirror_augmentation_equals_preprocessing_the_mirrored_world(frame, moti
 def test_mirror_augmentation_rejects_an_unknown_node_layout():
     inputs = _prepared(PreprocessConfig(dynamics_frame=DynamicsFrame.TARGET_RELATIVE))
     odd = dataclasses.replace(inputs, nodes=inputs.nodes[..., :30])
-    with pytest.raises(GraphsimInputError, match="mirror augmentation supports .* got 30 features"):
+    with pytest.raises(GraphsimInputError, match=r"mirror augmentation supports .* got 30 features"):
         mirror_windows(odd, np.ones(inputs.num_targets, dtype=bool))
