@@ -41,6 +41,20 @@ import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 
+class LrSchedule(enum.Enum):
+    """How the learning rate moves over the run's steps (:func:`lr_factor`)."""
+
+    CONSTANT = "constant"  # ``learning_rate`` throughout (the paper's Adam)
+    COSINE = "cosine"  # half a cosine from ``learning_rate`` down to 0 at the last step
+
+
+def lr_factor(schedule: LrSchedule, step: int, total_steps: int) -> float:
+    """Multiplier on the learning rate at 0-based ``step`` of ``total_steps``."""
+    if schedule is LrSchedule.CONSTANT:
+        return 1.0
+    return 0.5 * (1.0 + math.cos(math.pi * step / total_steps))
+
+
 class BatchOrder(enum.Enum):
     """How an epoch's windows are cut into batches (:func:`epoch_batches`)."""
 
@@ -73,6 +87,8 @@ class TrainConfig:
         batch_order: How each epoch's windows are grouped into batches.
         bucket_batches: With ``BUCKETED``, batches per sorting chunk (more: less padding, less
             mixing of scene sizes within a chunk's batches).
+        lr_schedule: The learning rate over the steps; ``cosine`` (beyond the paper) ends the run
+            at a small step, so the kept last-epoch weights are not one noisy Adam step of many.
     """
 
     learning_rate: float = 2e-6
@@ -90,6 +106,7 @@ class TrainConfig:
     eval_batch_size: int = 256
     batch_order: BatchOrder = BatchOrder.SHUFFLE
     bucket_batches: int = 50
+    lr_schedule: LrSchedule = LrSchedule.CONSTANT
 
     def __post_init__(self) -> None:
         check_above(self, ("learning_rate",), 0, "train config")
@@ -325,6 +342,9 @@ def _train_seeded(
     rng = np.random.default_rng(config.seed)
     augment_rng = np.random.default_rng([config.seed, 1])  # its own stream: the batch order stays the seed's
     n_batches = math.ceil(len(train) / config.batch_size)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda step: lr_factor(config.lr_schedule, step, n_batches * config.epochs)
+    )
     node_counts = train.node_counts
     result = TrainResult(model=model, train_windows=len(train))
     bar = tqdm(total=n_batches * config.epochs, desc="train", unit="batch", disable=not progress)
@@ -349,6 +369,7 @@ def _train_seeded(
             if config.grad_clip_norm > 0:
                 torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
             optimizer.step()
+            scheduler.step()
             loss_sum += float(loss.detach())
             postfix["epoch"] = epoch
             postfix["loss"] = f"{loss_sum / (b + 1):.4f}"

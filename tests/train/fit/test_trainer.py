@@ -1,4 +1,5 @@
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -12,9 +13,11 @@ from graphsim.train.fit.runs import fit
 from graphsim.train.fit.trainer import (
     TRAIN_CONFIGS,
     BatchOrder,
+    LrSchedule,
     TrainConfig,
     class_weights,
     epoch_batches,
+    lr_factor,
     predict,
     resolve_train_config,
     to_tensors,
@@ -35,6 +38,23 @@ def test_paper_config_is_the_papers():
         resolve_train_config("fast")
     with pytest.raises(GraphsimInputError, match=r"^train config 'batch_size' must be >= 1, got 0$"):
         TrainConfig(batch_size=0)
+
+
+def test_cosine_schedule_falls_from_the_learning_rate_to_zero_and_constant_stays():
+    total = 90
+    factors = [lr_factor(LrSchedule.COSINE, step, total) for step in range(total)]
+    assert factors[0] == 1.0 and factors[45] == pytest.approx(0.5) and 0 < factors[-1] < 1e-3
+    assert all(a > b for a, b in itertools.pairwise(factors))
+    assert {lr_factor(LrSchedule.CONSTANT, step, total) for step in range(total)} == {1.0}
+
+
+def test_cosine_schedule_trains_other_weights_than_the_constant_rate(prepared):
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tuned"], epochs=1, batch_size=16)
+    constant = fit(ModelChoice.GRAPHSIM, prepared, cfg, progress=False).torch_model.state_dict()
+    cosine = fit(
+        ModelChoice.GRAPHSIM, prepared, dataclasses.replace(cfg, lr_schedule=LrSchedule.COSINE), progress=False
+    ).torch_model.state_dict()
+    assert any(not torch.equal(constant[k], cosine[k]) for k in constant)
 
 
 def test_class_weights_balance_the_classes():
