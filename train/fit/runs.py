@@ -143,7 +143,12 @@ def fit(
     model_config = dataclasses.replace(ModelConfig(kind=choice.kind), **(model_overrides or {}))
     val, val_name = monitor_split(data)
     factory: Callable[[], Any] = lambda: build_model(model_config, data.preprocess)  # noqa: E731 - seeded inside train_model
-    result = train_model(factory, fit_input_normalization, train, val, train_config, progress, val_name)
+    soft = None
+    if train_config.distill_from:
+        from graphsim.train.fit.distill import teacher_probabilities
+
+        soft = teacher_probabilities(train_config.distill_from, train, data.preprocess, train_config.eval_batch_size)
+    result = train_model(factory, fit_input_normalization, train, val, train_config, progress, val_name, soft)
     model = FittedModel(choice, data.preprocess, train_config.threshold, torch_model=result.model)
     model.model_config, model.result = model_config, result
     return with_chosen_threshold(with_calibration(model, data, train_config), data, train_config)

@@ -89,6 +89,9 @@ class TrainConfig:
             mixing of scene sizes within a chunk's batches).
         lr_schedule: The learning rate over the steps; ``cosine`` (beyond the paper) ends the run
             at a small step, so the kept last-epoch weights are not one noisy Adam step of many.
+        distill_from: Teacher run folders (``graphsim.train.fit.distill``, beyond the paper): the
+            training target becomes ``(1 - distill_weight) · y + distill_weight · p_teachers``.
+        distill_weight: The teachers' share of the target, in [0, 1].
     """
 
     learning_rate: float = 2e-6
@@ -107,6 +110,8 @@ class TrainConfig:
     batch_order: BatchOrder = BatchOrder.SHUFFLE
     bucket_batches: int = 50
     lr_schedule: LrSchedule = LrSchedule.CONSTANT
+    distill_from: tuple[str, ...] = ()
+    distill_weight: float = 0.5
 
     def __post_init__(self) -> None:
         check_above(self, ("learning_rate",), 0, "train config")
@@ -114,6 +119,8 @@ class TrainConfig:
         check_at_least(self, counts, 1, "train config")
         if self.weight_decay < 0 or self.grad_clip_norm < 0:
             raise GraphsimInputError("train config 'weight_decay' and 'grad_clip_norm' must be >= 0")
+        if not 0.0 <= self.distill_weight <= 1.0:
+            raise GraphsimInputError(f"train config 'distill_weight' must lie in [0, 1], got {self.distill_weight}")
         if not 0.0 < self.threshold < 1.0:
             raise GraphsimInputError(f"train config 'threshold' must lie in (0, 1), got {self.threshold}")
 
@@ -284,6 +291,7 @@ def train_model(
     config: TrainConfig,
     progress: bool = True,
     val_name: str = "val",
+    soft_targets: np.ndarray | None = None,
 ) -> TrainResult:
     """Train a model built by ``model_factory`` (called after seeding).
 
@@ -296,6 +304,8 @@ def train_model(
         config: Optimisation settings.
         progress: Show the tqdm bar (loss and validation metrics in its postfix).
         val_name: Label of the validation metrics on the bar.
+        soft_targets: (W,) teacher probabilities of the training windows, mixed into the labels by
+            ``config.distill_weight`` (None: the labels alone).
 
     Returns:
         The model after the last epoch.
@@ -303,7 +313,7 @@ def train_model(
     deterministic, threads = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
     fill = torch.utils.deterministic.fill_uninitialized_memory
     try:
-        return _train_seeded(model_factory, fit_normalization, train, val, config, progress, val_name)
+        return _train_seeded(model_factory, fit_normalization, train, val, config, progress, val_name, soft_targets)
     finally:
         # the process-wide torch settings go back to what the caller had
         torch.use_deterministic_algorithms(deterministic)
@@ -319,9 +329,12 @@ def _train_seeded(
     config: TrainConfig,
     progress: bool,
     val_name: str,
+    soft_targets: np.ndarray | None,
 ) -> TrainResult:
     if len(train) == 0:
         raise GraphsimInputError("no training windows")
+    if soft_targets is not None and soft_targets.shape != (len(train),):
+        raise GraphsimInputError(f"soft_targets must have shape ({len(train)},), got {soft_targets.shape}")
     seed_everything(config.seed, config.num_threads)
     model = model_factory()
     if fit_normalization is not None:
@@ -357,6 +370,8 @@ def _train_seeded(
         for b, idx in enumerate(batches):
             y = torch.from_numpy(train.labels[idx].astype(np.float32))
             weight = torch.where(y > 0.5, torch.tensor(w_pos), torch.tensor(w_neg)).float()
+            if soft_targets is not None:  # BCE is linear in its target: the mixed loss in one term
+                y = (1.0 - config.distill_weight) * y + config.distill_weight * torch.from_numpy(soft_targets[idx])
             batch = train.batch(idx)
             if config.augmentation is Augmentation.ROTATION:
                 batch = rotate_windows(batch, augment_rng.uniform(0.0, 2 * np.pi, len(idx)))
