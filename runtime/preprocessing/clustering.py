@@ -34,6 +34,7 @@ import numpy as np
 from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.common.ragged import repeat_arange
 from graphsim.runtime.preprocessing.config import Clustering, PedOrientationClosure, PreprocessConfig, VehicleSplit
+from graphsim.runtime.preprocessing.motion import is_moving
 from graphsim.runtime.preprocessing.tracks import Category
 
 # plain ints: comparing an array with an IntEnum member goes through slow Python-level conversion
@@ -109,7 +110,7 @@ def cluster_window(
     present_flat, yaw_flat = present.ravel(), yaw_rad.ravel()
     stationary = stationary[col]
     eps_m, eps2_m2, threshold_mps, max_eps_m = _group_tables(config)
-    group = stationary + (speed_mps.ravel()[node] >= threshold_mps[stationary])
+    group = stationary + is_moving(speed_mps.ravel()[node], threshold_mps[stationary])
     a, b, dist2_m2 = _neighbours(frame * _GROUPS + group, z_flat_m[node], group, eps_m, eps2_m2, max_eps_m)
 
     split_peds = config.clustering is Clustering.FULL

@@ -44,6 +44,7 @@ from graphsim.runtime.preprocessing.frames import frame_angles_rad, rotate_into_
 from graphsim.runtime.preprocessing.importance import target_importance
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.runtime.preprocessing.map_context import target_map_context
+from graphsim.runtime.preprocessing.motion import is_moving
 from graphsim.runtime.preprocessing.tracks import Category, Frame, Window, window_from_frames
 from graphsim.runtime.proto import pb
 
@@ -541,7 +542,7 @@ def _object_rows(window: Window, speed: np.ndarray, config: PreprocessConfig) ->
     category = window.category
     thr = config.speed_threshold_mps
     class_thr = np.array([np.inf, thr.pedestrian, thr.vehicle, thr.bicycle, np.inf])[category]
-    moving = speed >= class_thr
+    moving = is_moving(speed, class_thr)
     sc = config.scales
     # the float32 casts happen on assignment, after the float64 arithmetic
     values = np.empty((t_frames, u, FEATURES_PER_SECTION), dtype=np.float32)

@@ -22,6 +22,7 @@ from graphsim.runtime.preprocessing.config import (
     PreprocessConfig,
     VehicleSplit,
 )
+from graphsim.runtime.preprocessing.motion import SPEED_TIE_MPS
 from graphsim.runtime.preprocessing.tracks import Category
 
 PED, VEH, BIC, OTH = Category.PEDESTRIAN, Category.VEHICLE, Category.BICYCLE, Category.OTHER
@@ -96,7 +97,8 @@ def speed_groups(
     groups: dict[tuple[Category, bool], list[int]] = {}
     for col, c in enumerate(clustered_classes(category, config)):
         if c is not None and present_t[col]:
-            groups.setdefault((c, bool(speed_t[col] >= threshold_of(config, c))), []).append(col)
+            moving = speed_t[col] >= threshold_of(config, c) - SPEED_TIE_MPS
+            groups.setdefault((c, bool(moving)), []).append(col)
     return groups
 
 
