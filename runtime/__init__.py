@@ -19,5 +19,6 @@ os.environ.setdefault("ORT_DISABLE_TELEMETRY", "1")
 __version__ = "0.1.0"
 
 # Bumped whenever preprocessing output changes for the same input and config; a model
-# exported with another version is refused by the runtime.
-PREPROCESS_VERSION = 1
+# exported with another version is refused by the runtime. 2: speeds within 1e-6 m/s below a
+# moving threshold count as moving (preprocessing/motion.py).
+PREPROCESS_VERSION = 2
