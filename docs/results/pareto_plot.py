@@ -23,8 +23,8 @@ REFERENCE_FRAME_MS = 4.96  # the previous default's frame CPU median, quiet host
 BUDGET_MS = 5.0
 # label: (generalisation-map run prefix or an eval JSON, frame_compare model name)
 POINTS = {
-    "default (narrow + map context)": ("RUNS/narrow_map-s", "default"),
-    "default-int8": ("bench-reference-cpu/eval_default-int8_ood-families.json", "default-int8"),
+    "default's recipe (narrow + map context)": ("RUNS/narrow_map-s", "default"),
+    "its int8 (u8s8-7bit)": ("bench-reference-cpu/eval_grid-default-int8_families.json", "default-int8"),
     "compact + map context": ("RUNS/ego_map-s", "compact + map context, seed 2 export"),
     "paper widths + map context": ("RUNS/paper_map-s", "paper widths + map context, seed 1 export"),
     "location-only nodes + map context (narrow)": (
@@ -32,7 +32,7 @@ POINTS = {
         "narrow + map context + location-only nodes, seed 1 export",
     ),
     "previous default (compact)": ("RUNS/ego-s", "previous default (git 3351f19:runtime/models/graphsim_default.onnx)"),
-    "paper (map axes)": ("bench-reference-cpu/eval_paper_ood-families.json", "paper"),
+    "paper (map axes)": ("bench-reference-cpu/eval_paper_families.json", "paper"),
 }
 
 
