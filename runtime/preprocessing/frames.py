@@ -11,7 +11,7 @@ zero and its direction is noise, while trackers report a box heading for standin
 too. A reflected world (left- instead of right-hand traffic) is no rigid motion: its heading
 frames are mirrored, every lateral coordinate changes sign, and the model sees the traffic
 coming from the other side — which is what a model trained on right-hand traffic must not be
-told is the same scene.
+told is the same scene, unless it was trained to treat both alike (``augmentation: mirror``).
 """
 
 from __future__ import annotations
