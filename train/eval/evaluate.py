@@ -90,10 +90,10 @@ def _run_scorer(run_dir: Path) -> Scorer:
         )
     from graphsim.train.fit.checkpoint import load_checkpoint
     from graphsim.train.fit.trainer import predict, predict_logits
-    from graphsim.train.models.calibrated import CalibratedModel
+    from graphsim.train.models.calibrated import uncalibrated
 
     net, meta = load_checkpoint(run_dir)  # calibrated when the run is
-    raw = net.network if isinstance(net, CalibratedModel) else net
+    raw = uncalibrated(net)
     return Scorer(
         str(run_dir),
         "torch",

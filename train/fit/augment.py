@@ -29,6 +29,7 @@ from graphsim.runtime.preprocessing.inputs import GraphInputs
 
 _LAYOUT_XY_COLUMNS = {35: [(7 * s + 2, 7 * s + 3) for s in range(5)], 2: [(0, 1)]}
 _XY_COLUMNS = _LAYOUT_XY_COLUMNS | {q + MAP_CONTEXT_COLUMNS: xy for q, xy in _LAYOUT_XY_COLUMNS.items()}
+_DYNAMICS_XY_COLUMNS = ((0, 1), (2, 3))  # [x, y, vx, vy]: the position and the velocity pair
 
 
 class Augmentation(enum.Enum):
@@ -71,7 +72,7 @@ def rotate_windows(inputs: GraphInputs, angle_rad: np.ndarray) -> GraphInputs:
     cd, sd = c[:, None], s[:, None]
     for name in ("ped_dynamics", "ego_dynamics"):
         d = getattr(inputs, name).copy()
-        for cx, cy in ((0, 1), (2, 3)):
+        for cx, cy in _DYNAMICS_XY_COLUMNS:
             d[..., cx], d[..., cy] = _rotate(d[..., cx], d[..., cy], cd, sd)
         dyn[name] = d
     return dataclasses.replace(inputs, nodes=nodes, **dyn)
@@ -94,7 +95,7 @@ def mirror_windows(inputs: GraphInputs, flip: np.ndarray) -> GraphInputs:
     dyn = {}
     for name in ("ped_dynamics", "ego_dynamics"):
         d = getattr(inputs, name).copy()
-        d[..., 1] *= sign[:, None]
-        d[..., 3] *= sign[:, None]
+        for _, cy in _DYNAMICS_XY_COLUMNS:
+            d[..., cy] *= sign[:, None]
         dyn[name] = d
     return dataclasses.replace(inputs, nodes=nodes, **dyn)

@@ -19,9 +19,10 @@ from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.train.data.windows import WindowSet
 
 require_extra("torch", "train")
+from graphsim.train.fit.calibration import sigmoid  # noqa: E402
 from graphsim.train.fit.checkpoint import load_checkpoint  # noqa: E402
 from graphsim.train.fit.trainer import predict_logits  # noqa: E402
-from graphsim.train.models.calibrated import CalibratedModel  # noqa: E402
+from graphsim.train.models.calibrated import uncalibrated  # noqa: E402
 
 
 def teacher_probabilities(
@@ -48,6 +49,5 @@ def teacher_probabilities(
                 f"{Path(run)}: teacher preprocessing differs from the student's (its fitted scales, frame "
                 "or layout): train the teachers on the same data and preprocessing"
             )
-        network = model.network if isinstance(model, CalibratedModel) else model
-        total += predict_logits(network, windows, batch_size)
-    return (1.0 / (1.0 + np.exp(-total / len(teachers)))).astype(np.float32)
+        total += predict_logits(uncalibrated(model), windows, batch_size)
+    return sigmoid(total / len(teachers)).astype(np.float32)

@@ -48,3 +48,8 @@ class CalibratedModel(LogitModel):
     def logits(self, *inputs: torch.Tensor) -> torch.Tensor:
         """(P,) calibrated logits; inputs as in ``LogitModel.forward``."""
         return self.network.logits(*inputs) * self.scale + self.bias
+
+
+def uncalibrated(model: nn.Module) -> nn.Module:
+    """The network inside a :class:`CalibratedModel` (its raw logits), or ``model`` itself."""
+    return model.network if isinstance(model, CalibratedModel) else model
