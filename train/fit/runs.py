@@ -121,6 +121,10 @@ def fit(
         progress: Show the progress bar.
     """
     train = data.get(Split.TRAIN)
+    network_only = train_config.distill_from or train_config.augmentation is not Augmentation.NONE
+    if choice is ModelChoice.LOGREG and network_only:
+        # it fits by one solver pass over the windows as they are: no batches to augment, no target to soften
+        raise GraphsimInputError("train config 'distill_from' and 'augmentation' need a network; logreg takes neither")
     if train_config.augmentation is not Augmentation.NONE and (
         data.preprocess.relative_xy is not RelativeXY.SIGNED or data.preprocess.dynamics_frame is DynamicsFrame.GLOBAL
     ):

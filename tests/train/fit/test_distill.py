@@ -8,6 +8,7 @@ from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import DynamicsFrame, FeatureFrame, PreprocessConfig
 from graphsim.train.data.config import Split
 from graphsim.train.data.windows import prepare_dataset
+from graphsim.train.fit.augment import Augmentation
 from graphsim.train.fit.calibration import Calibration, LogitCalibration
 from graphsim.train.fit.checkpoint import load_checkpoint, save_checkpoint
 from graphsim.train.fit.distill import teacher_probabilities
@@ -73,3 +74,11 @@ def test_a_teacher_with_other_preprocessing_is_refused_by_name(synth_data, teach
         teacher_probabilities((run,), other.get(Split.TRAIN), other.preprocess)
     with pytest.raises(GraphsimInputError, match="at least one teacher"):
         teacher_probabilities((), other.get(Split.TRAIN), other.preprocess)
+
+
+@pytest.mark.parametrize(
+    "change", [{"distill_from": ("RUN",)}, {"augmentation": Augmentation.MIRROR}], ids=["distill", "mirror"]
+)
+def test_the_logistic_regression_refuses_options_it_cannot_take(prepared, change):
+    with pytest.raises(GraphsimInputError, match="'distill_from' and 'augmentation' need a network"):
+        fit(ModelChoice.LOGREG, prepared, dataclasses.replace(CFG, **change), progress=False)
