@@ -4,7 +4,8 @@ The paper (Section V-A) trains with Adam, lr 2e-6, batch 16, 10 epochs, classes 
 the positive / negative ratio: that is the ``paper`` config. ``tuned`` is ours, measured on
 the simulated benchmark (``git show a54f9b9:docs/history/results-2026-12.md``). Class weights are the "balanced" ones,
 w_c = S / (2 · S_c) over the S training windows, so both classes carry equal total weight.
-No early stopping or checkpoint selection: the run keeps the last epoch, and the validation
+No early stopping or checkpoint selection: the run keeps the last epoch (or, with
+``weight_averaging: ema``, the moving average of its weights up to it), and the validation
 metrics on the progress bar are for watching only.
 
 Batches are padded to their largest node count. :class:`BatchOrder` ``BUCKETED`` groups windows
@@ -16,6 +17,7 @@ the uniformly random batches the published numbers were trained with.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import enum
 import math
@@ -34,6 +36,7 @@ from graphsim.train.data.windows import WindowSet
 from graphsim.train.eval.metrics import BinaryMetrics, binary_metrics
 from graphsim.train.eval.threshold import ThresholdRule
 from graphsim.train.fit.augment import Augmentation, mirror_windows, rotate_windows
+from graphsim.train.fit.averaging import WeightAveraging, ema_decay_at, update_average_
 from graphsim.train.fit.calibration import Calibration
 
 require_extra("torch", "train")
@@ -92,6 +95,9 @@ class TrainConfig:
         distill_from: Teacher run folders (``graphsim.train.fit.distill``, beyond the paper): the
             training target becomes ``(1 - distill_weight) · y + distill_weight · p_teachers``.
         distill_weight: The teachers' share of the target, in [0, 1].
+        weight_averaging: Which weights the run keeps (``graphsim.train.fit.averaging``): the last
+            step's, or (beyond the paper) their exponential moving average over the steps.
+        ema_decay: The moving average's decay per step, in [0, 1), after its warm-up.
     """
 
     learning_rate: float = 2e-6
@@ -112,6 +118,8 @@ class TrainConfig:
     lr_schedule: LrSchedule = LrSchedule.CONSTANT
     distill_from: tuple[str, ...] = ()
     distill_weight: float = 0.5
+    weight_averaging: WeightAveraging = WeightAveraging.NONE
+    ema_decay: float = 0.999
 
     def __post_init__(self) -> None:
         check_above(self, ("learning_rate",), 0, "train config")
@@ -121,6 +129,8 @@ class TrainConfig:
             raise GraphsimInputError("train config 'weight_decay' and 'grad_clip_norm' must be >= 0")
         if not 0.0 <= self.distill_weight <= 1.0:
             raise GraphsimInputError(f"train config 'distill_weight' must lie in [0, 1], got {self.distill_weight}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise GraphsimInputError(f"train config 'ema_decay' must lie in [0, 1), got {self.ema_decay}")
         if not 0.0 < self.threshold < 1.0:
             raise GraphsimInputError(f"train config 'threshold' must lie in (0, 1), got {self.threshold}")
 
@@ -265,7 +275,7 @@ class TrainResult:
     """A trained model and how it got there.
 
     Attributes:
-        model: The model after the last epoch, in eval mode.
+        model: The model after the last epoch (with ``WeightAveraging.EMA`` the averaged one), in eval mode.
         history: One record per epoch.
         train_windows: Training windows seen per epoch.
         train_wall_s: Wall time of all optimisation steps (validation excluded), s.
@@ -308,7 +318,7 @@ def train_model(
             ``config.distill_weight`` (None: the labels alone).
 
     Returns:
-        The model after the last epoch.
+        The model after the last epoch, or the average of its weights (``config.weight_averaging``).
     """
     deterministic, threads = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
     fill = torch.utils.deterministic.fill_uninitialized_memory
@@ -345,6 +355,8 @@ def _train_seeded(
             for s in range(0, len(train), step)
         ]
         fit_normalization(model, dynamics)
+    # the network the run keeps: the trained one, or its running average (validated and returned)
+    kept = copy.deepcopy(model) if config.weight_averaging is WeightAveraging.EMA else model
     # fused: Adam's update in one vectorised kernel per parameter (~5x cheaper than the default
     # per-parameter loop on CPU); the same update up to float rounding
     # (git show a54f9b9:docs/history/benchmarks-2026-12.md)
@@ -359,7 +371,8 @@ def _train_seeded(
         optimizer, lambda step: lr_factor(config.lr_schedule, step, n_batches * config.epochs)
     )
     node_counts = train.node_counts
-    result = TrainResult(model=model, train_windows=len(train))
+    result = TrainResult(model=kept, train_windows=len(train))
+    step = 0
     bar = tqdm(total=n_batches * config.epochs, desc="train", unit="batch", disable=not progress)
     postfix: dict[str, Any] = {}
     for epoch in range(1, config.epochs + 1):
@@ -385,6 +398,9 @@ def _train_seeded(
                 torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
             optimizer.step()
             scheduler.step()
+            if kept is not model:
+                update_average_(kept, model, ema_decay_at(config.ema_decay, step))
+            step += 1
             loss_sum += float(loss.detach())
             postfix["epoch"] = epoch
             postfix["loss"] = f"{loss_sum / (b + 1):.4f}"
@@ -393,14 +409,14 @@ def _train_seeded(
         result.train_wall_s += time.perf_counter() - start
         val_metrics = None
         if val is not None and len(val) > 0:
-            val_metrics = binary_metrics(val.labels, predict(model, val, config.eval_batch_size), config.threshold)
+            val_metrics = binary_metrics(val.labels, predict(kept, val, config.eval_batch_size), config.threshold)
             postfix[f"{val_name}_acc"] = f"{val_metrics.accuracy:.3f}"
             postfix[f"{val_name}_auc_thr"] = f"{val_metrics.auc_thresholded:.3f}"
             postfix[f"{val_name}_f1"] = f"{val_metrics.f1:.3f}"
             bar.set_postfix(postfix)
         result.history.append(EpochRecord(epoch, loss_sum / len(batches), val_metrics, time.perf_counter() - start))
     bar.close()
-    model.eval()
+    kept.eval()
     return result
 
 

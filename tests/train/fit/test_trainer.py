@@ -9,6 +9,7 @@ from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.train.data.config import Split
 from graphsim.train.data.windows import prepare_dataset
+from graphsim.train.fit.averaging import WeightAveraging
 from graphsim.train.fit.runs import fit
 from graphsim.train.fit.trainer import (
     TRAIN_CONFIGS,
@@ -55,6 +56,21 @@ def test_cosine_schedule_trains_other_weights_than_the_constant_rate(prepared):
         ModelChoice.GRAPHSIM, prepared, dataclasses.replace(cfg, lr_schedule=LrSchedule.COSINE), progress=False
     ).torch_model.state_dict()
     assert any(not torch.equal(constant[k], cosine[k]) for k in constant)
+
+
+def test_weight_averaging_keeps_an_average_and_at_zero_decay_the_plain_run(prepared):
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tuned"], epochs=1, batch_size=16)
+    plain = fit(ModelChoice.GRAPHSIM, prepared, cfg, progress=False)
+    ema = dataclasses.replace(cfg, weight_averaging=WeightAveraging.EMA)
+    averaged = fit(ModelChoice.GRAPHSIM, prepared, ema, progress=False)
+    zero = fit(ModelChoice.GRAPHSIM, prepared, dataclasses.replace(ema, ema_decay=0.0), progress=False)
+    sp, sa, sz = (r.torch_model.state_dict() for r in (plain, averaged, zero))
+    assert all(torch.equal(sp[k], sz[k]) for k in sp)  # the average of one step is that step
+    assert any(not torch.equal(sp[k], sa[k]) for k in sp)
+    assert not averaged.torch_model.training
+    assert averaged.result.history[0].val is not None  # validated on the kept (averaged) network
+    with pytest.raises(GraphsimInputError, match=r"'ema_decay' must lie in \[0, 1\), got 1.0"):
+        TrainConfig(ema_decay=1.0)
 
 
 def test_class_weights_balance_the_classes():
