@@ -372,7 +372,7 @@ def _train_seeded(
     )
     node_counts = train.node_counts
     result = TrainResult(model=kept, train_windows=len(train))
-    step = 0
+    steps_done = 0
     bar = tqdm(total=n_batches * config.epochs, desc="train", unit="batch", disable=not progress)
     postfix: dict[str, Any] = {}
     for epoch in range(1, config.epochs + 1):
@@ -399,8 +399,8 @@ def _train_seeded(
             optimizer.step()
             scheduler.step()
             if kept is not model:
-                update_average_(kept, model, ema_decay_at(config.ema_decay, step))
-            step += 1
+                update_average_(kept, model, ema_decay_at(config.ema_decay, steps_done))
+            steps_done += 1
             loss_sum += float(loss.detach())
             postfix["epoch"] = epoch
             postfix["loss"] = f"{loss_sum / (b + 1):.4f}"
