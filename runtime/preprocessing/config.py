@@ -123,10 +123,25 @@ class TargetMapContext(enum.Enum):
 
     NONE = "none"  # the paper's node features only
     KERB_CROSSWALK = "kerb_crosswalk"  # + [kerb distance, crosswalk distance, on road] on the target node
+    # + [distance to the ego's lane corridor, arc ahead of the ego along it]: where the target stands
+    # relative to the road ahead of the ego, whatever the layout's curvature
+    KERB_CROSSWALK_EGO_PATH = "kerb_crosswalk_ego_path"
 
 
 # Columns the map context adds after the node layout's own (TargetMapContext.KERB_CROSSWALK).
 MAP_CONTEXT_COLUMNS = 3
+# Columns of TargetMapContext.KERB_CROSSWALK_EGO_PATH: the three above and the ego-path pair.
+EGO_PATH_CONTEXT_COLUMNS = MAP_CONTEXT_COLUMNS + 2
+_CONTEXT_COLUMNS = {
+    TargetMapContext.NONE: 0,
+    TargetMapContext.KERB_CROSSWALK: MAP_CONTEXT_COLUMNS,
+    TargetMapContext.KERB_CROSSWALK_EGO_PATH: EGO_PATH_CONTEXT_COLUMNS,
+}
+
+
+def map_context_columns(context: TargetMapContext) -> int:
+    """Columns ``context`` appends after the node layout's own."""
+    return _CONTEXT_COLUMNS[context]
 
 
 @dataclass(frozen=True)
@@ -250,9 +265,7 @@ class PreprocessConfig:
 
         The model's input width follows from this (``graphsim.train.models.registry.build_model``).
         """
-        return self.num_layout_features + (
-            MAP_CONTEXT_COLUMNS if self.target_map_context is TargetMapContext.KERB_CROSSWALK else 0
-        )
+        return self.num_layout_features + map_context_columns(self.target_map_context)
 
     @property
     def num_layout_features(self) -> int:

@@ -30,6 +30,7 @@ from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.lanes import LaneIndex
 from graphsim.runtime.preprocessing.clustering import cluster_window
 from graphsim.runtime.preprocessing.config import (
+    MAP_CONTEXT_COLUMNS,
     AdjacencyNorm,
     DynamicsFrame,
     EdgeWeights,
@@ -43,7 +44,7 @@ from graphsim.runtime.preprocessing.config import (
 from graphsim.runtime.preprocessing.frames import frame_angles_rad, rotate_into_frame
 from graphsim.runtime.preprocessing.importance import target_importance
 from graphsim.runtime.preprocessing.inputs import GraphInputs
-from graphsim.runtime.preprocessing.map_context import target_map_context
+from graphsim.runtime.preprocessing.map_context import EGO_PATH_REACH_M, ego_path_context, target_map_context
 from graphsim.runtime.preprocessing.motion import is_moving
 from graphsim.runtime.preprocessing.tracks import Category, Frame, Window, window_from_frames
 from graphsim.runtime.proto import pb
@@ -197,6 +198,8 @@ class Preprocessor:
         self.lanes.prepare_lane_search(self.config.lane_search_radius_m)
         if self.config.target_map_context is not TargetMapContext.NONE:
             self.lanes.prepare_map_context(self.config.d_thresh_m)
+        if self.config.target_map_context is TargetMapContext.KERB_CROSSWALK_EGO_PATH:
+            self.lanes.prepare_corridors(EGO_PATH_REACH_M)
 
     def prepare_frames(self, frames: Sequence[Frame], targets: Sequence[str] | None = None) -> GraphInputs:
         """Align ``frames`` (exactly T, in time order) and :meth:`prepare` them."""
@@ -283,9 +286,14 @@ class Preprocessor:
             rel_m = rotate_into_frame(rel_m, angle)
 
         nodes = self._node_features(window, speed, safe, valid, flat, present, rel_m)
-        if cfg.target_map_context is TargetMapContext.KERB_CROSSWALK:
+        if cfg.target_map_context is not TargetMapContext.NONE:
             target_xy_m = window.xy_m.take(tgt, axis=1).transpose(1, 0, 2)  # (P, T, 2), present throughout
-            nodes[:, :, 0, cfg.num_layout_features :] = target_map_context(self.lanes, target_xy_m, cfg.d_thresh_m)
+            q0 = cfg.num_layout_features
+            nodes[:, :, 0, q0 : q0 + MAP_CONTEXT_COLUMNS] = target_map_context(self.lanes, target_xy_m, cfg.d_thresh_m)
+            if cfg.target_map_context is TargetMapContext.KERB_CROSSWALK_EGO_PATH:
+                nodes[:, :, 0, q0 + MAP_CONTEXT_COLUMNS :] = ego_path_context(
+                    self.lanes, window.xy_m[:, 0], target_xy_m, cfg.d_thresh_m, cfg.lane_search_radius_m
+                )
         widths = np.count_nonzero(valid, axis=1) if own_widths else None  # real nodes come first
         if cfg.edge_weights is EdgeWeights.IMPORTANCE:
             labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)

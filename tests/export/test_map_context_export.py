@@ -1,5 +1,6 @@
-"""A model with the target's map context (``target_map_context: kerb_crosswalk``) exports to ONNX,
-runs in the runtime's per-vehicle predictor, and stays invariant under rigid motions of the world."""
+"""A model with the target's full map context (``target_map_context: kerb_crosswalk_ego_path``, a superset of
+the shipped ``kerb_crosswalk``, whose own shipped model the invariance tests run) exports to ONNX, runs in the
+runtime's per-vehicle predictor, and stays invariant under rigid motions of the world."""
 
 import dataclasses
 
@@ -9,7 +10,7 @@ import torch
 
 from graphsim.export.onnx_export import export_run
 from graphsim.runtime.inference.predictor import Predictor
-from graphsim.runtime.preprocessing.config import FeatureFrame, TargetMapContext
+from graphsim.runtime.preprocessing.config import FeatureFrame, TargetMapContext, map_context_columns
 from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
 from graphsim.train.fit.checkpoint import save_checkpoint
@@ -24,21 +25,23 @@ torch.set_num_threads(1)
 
 def test_a_map_context_model_exports_runs_and_is_invariant(demo, tmp_path):  # noqa: F811
     lane_map, messages = demo
-    pre_cfg = dataclasses.replace(_config(FeatureFrame.EGO_HEADING), target_map_context=TargetMapContext.KERB_CROSSWALK)
+    context = TargetMapContext.KERB_CROSSWALK_EGO_PATH
+    pre_cfg = dataclasses.replace(_config(FeatureFrame.EGO_HEADING), target_map_context=context)
+    q = 35 + map_context_columns(context)
     frames = [frame_from_proto(m) for m in messages]
     pre = Preprocessor(lane_map, pre_cfg)
     windows = [
         w for w in (pre.prepare_frames(frames[i : i + 5]) for i in range(0, len(frames) - 4, 2)) if w.num_targets
     ]
-    assert windows[0].nodes.shape[-1] == 38
+    assert windows[0].nodes.shape[-1] == q
     torch.manual_seed(0)
     model_config = ModelConfig(gcn_hidden_channels=16, embedding_dim=32, lstm_hidden_size=16, attention_dim=16)
     model = _trained_like(build_model(model_config, pre_cfg), windows)
     save_checkpoint(tmp_path, model, model_config, pre_cfg, 0.5, "h", "map-context")
     path, metadata = export_run(tmp_path, tmp_path / "model.onnx")
-    assert metadata.preprocess.target_map_context is TargetMapContext.KERB_CROSSWALK
+    assert metadata.preprocess.target_map_context is context
     nodes = next(i for i in onnx.load(str(path)).graph.input if i.name == "nodes")
-    assert [d.dim_param or d.dim_value for d in nodes.type.tensor_type.shape.dim] == ["P", 5, "N", 38]
+    assert [d.dim_param or d.dim_value for d in nodes.type.tensor_type.shape.dim] == ["P", 5, "N", q]
     predictor = Predictor(path)
     assert predictor.metadata.preprocess == pre_cfg
     reference = _predict(predictor, lane_map, messages)

@@ -13,7 +13,8 @@ negates every lateral input — y offsets, y positions and velocities — in map
 heading frames alike, and changes nothing else (speeds, sizes, the map context's distances, the
 graph: all are distances). Trained with it, a model treats left- and right-hand traffic as one, so
 it gives up the side the traffic comes from for twice the street geometries seen per scene.
-Columns after the node layout's (the target's map context) are distances and never change.
+Columns after the node layout's (the target's map context) are distances and arc lengths along
+lanes and never change.
 """
 
 from __future__ import annotations
@@ -24,11 +25,13 @@ import enum
 import numpy as np
 
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.preprocessing.config import MAP_CONTEXT_COLUMNS
+from graphsim.runtime.preprocessing.config import EGO_PATH_CONTEXT_COLUMNS, MAP_CONTEXT_COLUMNS
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 
 _LAYOUT_XY_COLUMNS = {35: [(7 * s + 2, 7 * s + 3) for s in range(5)], 2: [(0, 1)]}
-_XY_COLUMNS = _LAYOUT_XY_COLUMNS | {q + MAP_CONTEXT_COLUMNS: xy for q, xy in _LAYOUT_XY_COLUMNS.items()}
+_XY_COLUMNS = _LAYOUT_XY_COLUMNS | {
+    q + extra: xy for q, xy in _LAYOUT_XY_COLUMNS.items() for extra in (MAP_CONTEXT_COLUMNS, EGO_PATH_CONTEXT_COLUMNS)
+}
 _DYNAMICS_XY_COLUMNS = ((0, 1), (2, 3))  # [x, y, vx, vy]: the position and the velocity pair
 
 

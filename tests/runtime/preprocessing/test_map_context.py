@@ -1,5 +1,5 @@
-"""Map context of the target (``TargetMapContext.KERB_CROSSWALK``): values on hand-built maps,
-degenerate maps, rigid motions, the brute-force reference, and the preprocessor's node rows."""
+"""Map context of the target (``TargetMapContext.KERB_CROSSWALK`` and ``KERB_CROSSWALK_EGO_PATH``): values
+on hand-built maps, degenerate maps, rigid motions, the brute-force reference, and the preprocessor's node rows."""
 
 import dataclasses
 import math
@@ -21,7 +21,13 @@ from graphsim.runtime.preprocessing.config import (
     PreprocessConfig,
     TargetMapContext,
 )
-from graphsim.runtime.preprocessing.map_context import target_map_context, target_map_context_reference
+from graphsim.runtime.preprocessing.map_context import (
+    EGO_PATH_REACH_M,
+    ego_path_context,
+    ego_path_context_reference,
+    target_map_context,
+    target_map_context_reference,
+)
 from graphsim.runtime.preprocessing.preprocessor import SECTION_COLUMNS, Preprocessor
 from graphsim.runtime.preprocessing.rigid import RigidMotion, move_lane_map
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
@@ -205,3 +211,56 @@ def test_points_deep_inside_a_crosswalk_read_zero(half_width_m):
     np.testing.assert_allclose(got, target_map_context_reference(lanes, xy, D), rtol=0, atol=1e-6)
     np.testing.assert_array_equal(got[0, :4, 1], 0.0)
     assert got[0, 4, 1] == pytest.approx(8.0 / D) and got[0, 5, 1] == pytest.approx(0.5 / D)
+
+
+def test_ego_path_values_on_a_hand_built_road():
+    # the ego drives east on the lane y = -1.75 (x from -50 to 20), at x = -45
+    lanes = LaneIndex.from_proto(road_map())
+    ego = np.tile([-45.0, -1.75], (4, 1))
+    xy = np.array([[[-30.0, 5.5], [-30.0, 0.5], [-60.0, -1.75], [10.0, -1.75]]])
+    got = ego_path_context(lanes, ego, xy, D, search_radius_m=30.0)
+    want = [
+        [7.25 / D, 15.0 / EGO_PATH_REACH_M],  # on the sidewalk beside the lane, 15 m ahead
+        [2.25 / D, 15.0 / EGO_PATH_REACH_M],  # on the other lane
+        [10.0 / D, -5.0 / EGO_PATH_REACH_M],  # beyond the lane's start, behind the ego
+        [0.0, 55.0 / EGO_PATH_REACH_M],  # on the lane 55 m ahead: the arc clips at the reach
+    ]
+    np.testing.assert_allclose(got[0], np.minimum(want, [1.0, 1.0]), rtol=0, atol=1e-6)
+    far_ego = np.tile([-45.0, 100.0], (4, 1))  # no lane within the search radius
+    np.testing.assert_array_equal(ego_path_context(lanes, far_ego, xy, D, 30.0)[0], [[1.0, 0.0]] * 4)
+    assert ego_path_context(lanes, ego, np.zeros((0, 4, 2)), D, 30.0).shape == (0, 4, 2)
+
+
+def test_ego_path_equals_its_pair_by_pair_reference_on_a_real_map_and_ignores_rigid_motions():
+    lane_map = _demo_map()
+    lanes = LaneIndex.from_proto(lane_map)
+    ego = _points_near_roads(lane_map, 30, seed=4) * 0.98  # some egos far from any lane
+    xy = _points_near_roads(lane_map, 120, seed=3).reshape(4, 30, 2)
+    got = ego_path_context(lanes, ego, xy, D, 10.0)
+    np.testing.assert_array_equal(got, ego_path_context_reference(lanes, ego, xy, D, 10.0))
+    assert 0 < (got[..., 0] < 1).mean() < 1 and (got[..., 1] > 0).any() and (got[..., 1] < 0).any()
+    motion = RigidMotion(angle_rad=2.2, tx_m=-900.0, ty_m=400.0)
+    moved = LaneIndex.from_proto(move_lane_map(lane_map, motion))
+    moved_got = ego_path_context(moved, motion.points(ego), motion.points(xy.reshape(-1, 2)).reshape(xy.shape), D, 10.0)
+    np.testing.assert_allclose(moved_got, got, rtol=0, atol=1e-6)
+
+
+def test_the_preprocessor_appends_the_ego_path_after_the_kerb_and_crosswalk():
+    base = PreprocessConfig(
+        dynamics_frame=DynamicsFrame.TARGET_RELATIVE,
+        feature_frame=FeatureFrame.EGO_HEADING,
+        target_map_context=TargetMapContext.KERB_CROSSWALK,
+    )
+    on = dataclasses.replace(base, target_map_context=TargetMapContext.KERB_CROSSWALK_EGO_PATH)
+    assert on.num_node_features == base.num_node_features + 2
+    assert on.to_stable_dict()["target_map_context"] == "kerb_crosswalk_ego_path"
+    path = [(-30.0, 5.5), (-30.0, 4.5), (-30.0, 3.0), (-30.0, 1.0), (-30.0, 0.5)]
+    frames = _frames(path)
+    kerb = Preprocessor(road_map(), base).prepare_frames(frames)
+    with_path = Preprocessor(road_map(), on).prepare_frames(frames)
+    q = base.num_node_features
+    np.testing.assert_array_equal(with_path.nodes[..., :q], kerb.nodes)
+    np.testing.assert_array_equal(with_path.nodes[:, :, 1:, q:], 0.0)
+    # the ego stands at x = -45 on the eastbound lane y = -1.75 in every frame
+    expected = [[(y + 1.75) / D, 15.0 / EGO_PATH_REACH_M] for _, y in path]
+    np.testing.assert_allclose(with_path.nodes[0, :, 0, q:], expected, rtol=0, atol=1e-6)

@@ -40,17 +40,28 @@ def _prepared(cfg: PreprocessConfig, motion: RigidMotion | None = None):
 
 
 @pytest.mark.parametrize(
-    ("frame", "motion"),
+    ("frame", "motion", "context"),
     [
-        (FeatureFrame.MAP, RigidMotion(angle_rad=0.0, tx_m=30.0, ty_m=5.0, mirror=True)),
-        (FeatureFrame.EGO_HEADING, RigidMotion(angle_rad=1.1, tx_m=-40.0, ty_m=12.0, mirror=True)),
+        (
+            FeatureFrame.MAP,
+            RigidMotion(angle_rad=0.0, tx_m=30.0, ty_m=5.0, mirror=True),
+            TargetMapContext.KERB_CROSSWALK,
+        ),
+        (
+            FeatureFrame.EGO_HEADING,
+            RigidMotion(angle_rad=1.1, tx_m=-40.0, ty_m=12.0, mirror=True),
+            TargetMapContext.KERB_CROSSWALK,
+        ),
+        (
+            FeatureFrame.EGO_HEADING,
+            RigidMotion(angle_rad=2.3, tx_m=15.0, ty_m=-8.0, mirror=True),
+            TargetMapContext.KERB_CROSSWALK_EGO_PATH,
+        ),
     ],
 )
-def test_mirror_augmentation_equals_preprocessing_the_mirrored_world(frame, motion):
+def test_mirror_augmentation_equals_preprocessing_the_mirrored_world(frame, motion, context):
     cfg = PreprocessConfig(
-        dynamics_frame=DynamicsFrame.TARGET_RELATIVE,
-        feature_frame=frame,
-        target_map_context=TargetMapContext.KERB_CROSSWALK,
+        dynamics_frame=DynamicsFrame.TARGET_RELATIVE, feature_frame=frame, target_map_context=context
     )
     original, mirrored = _prepared(cfg), _prepared(cfg, motion)
     flip = np.arange(original.num_targets) % 2 == 0
