@@ -203,7 +203,7 @@ class PreprocessConfig:
         edge_weights: Graph-SIM's A or the Social-STGCNN 1/d star graph.
         node_features: 35-value Graph-SIM features or 2-value locations.
         target_map_context: Map context columns appended to every node row, filled on the
-            target node only (beyond the paper; ``NONE`` keeps its layout).
+            target node only (beyond the paper; ``NONE`` keeps its layout; ``map_context_columns``).
         node_radius_m: method.md item 11: objects within this distance of the target in any frame
             of the window become nodes.
         max_nodes: method.md item 11: at most this many nodes per target (target and ego
