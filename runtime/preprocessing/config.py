@@ -118,7 +118,9 @@ class TargetMapContext(enum.Enum):
     to the nearest crosswalk (0 inside one), each ``min(d, d_thresh_m) / d_thresh_m`` like eq. 7,
     and an on-road flag (``LaneIndex.is_drivable``). Distances and containment do not change under
     rigid motions of the world, so every heading frame stays invariant
-    (``graphsim.runtime.preprocessing.map_context``).
+    (``graphsim.runtime.preprocessing.map_context``). ``KERB_CROSSWALK_EGO_PATH`` adds two more: the
+    target's distance to the ego's lane corridor and the arc ahead of the ego along it (distances
+    and arcs along lanes, invariant alike).
     """
 
     NONE = "none"  # the paper's node features only
