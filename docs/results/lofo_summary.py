@@ -5,7 +5,8 @@ paired differences, and draw ``lofo_default.png``.
 ``metrics.json`` (``graphsim train``'s), stores it under ``ROW-FOLD-sSEED``, then writes per row and
 fold the mean, sample standard deviation and count of held-out ROC-AUC and PR-AUC (and of the
 validation ROC-AUC and PR-AUC, and the gap validation − held-out ROC-AUC), the differences paired
-by seed against Social-STGCNN-adapted (``sstgcnn``) and the complete model of the same fold, and a
+by seed against Social-STGCNN-adapted (``sstgcnn``), the complete model and the shipped ``default``'s
+recipe (``narrow_map``) of the same fold, and a
 bar per row and fold with every seed as a dot.
 """
 
@@ -27,6 +28,10 @@ ROWS = {
     "narrow_map_wd": "the default's recipe, weight decay 1e-3",
     "narrow_map_cosine": "the default's recipe, cosine learning rate",
     "narrow_map_distilled": "the default's recipe distilled from its 3 seeds",
+    "narrow_map_ema": "the default's recipe, weight averaging (EMA)",
+    "narrow_map_ema_mirror": "the default's recipe, EMA + mirror augmentation",
+    "narrow_map_epochs6": "the default's recipe, 6 epochs",
+    "narrow_map_ego_path": "the default's recipe + the ego-path map context",
     "p99": "p99 scales",
     "complete_rerun": "Graph-SIM complete, rerun",
     "paper_width": "Graph-SIM complete, paper widths",
@@ -91,7 +96,7 @@ def summarise(runs: dict) -> tuple[dict, dict]:
             ),
         }
     paired: dict = {}
-    for against in ("sstgcnn", "complete"):
+    for against in ("sstgcnn", "complete", "narrow_map"):
         for (row, fold), seeds in sorted(by.items()):
             other = by.get((against, fold), {})
             common = sorted(set(seeds) & set(other))
