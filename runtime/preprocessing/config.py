@@ -132,12 +132,10 @@ class TargetMapContext(enum.Enum):
 
 # Columns the map context adds after the node layout's own (TargetMapContext.KERB_CROSSWALK).
 MAP_CONTEXT_COLUMNS = 3
-# Columns of TargetMapContext.KERB_CROSSWALK_EGO_PATH: the three above and the ego-path pair.
-EGO_PATH_CONTEXT_COLUMNS = MAP_CONTEXT_COLUMNS + 2
 _CONTEXT_COLUMNS = {
     TargetMapContext.NONE: 0,
     TargetMapContext.KERB_CROSSWALK: MAP_CONTEXT_COLUMNS,
-    TargetMapContext.KERB_CROSSWALK_EGO_PATH: EGO_PATH_CONTEXT_COLUMNS,
+    TargetMapContext.KERB_CROSSWALK_EGO_PATH: MAP_CONTEXT_COLUMNS + 2,  # + the ego-path pair
 }
 
 

@@ -25,13 +25,12 @@ import enum
 import numpy as np
 
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.preprocessing.config import EGO_PATH_CONTEXT_COLUMNS, MAP_CONTEXT_COLUMNS
+from graphsim.runtime.preprocessing.config import TargetMapContext, map_context_columns
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 
 _LAYOUT_XY_COLUMNS = {35: [(7 * s + 2, 7 * s + 3) for s in range(5)], 2: [(0, 1)]}
-_XY_COLUMNS = _LAYOUT_XY_COLUMNS | {
-    q + extra: xy for q, xy in _LAYOUT_XY_COLUMNS.items() for extra in (MAP_CONTEXT_COLUMNS, EGO_PATH_CONTEXT_COLUMNS)
-}
+# every layout with every map context's columns after it (distances: never changed)
+_XY_COLUMNS = {q + map_context_columns(c): xy for q, xy in _LAYOUT_XY_COLUMNS.items() for c in TargetMapContext}
 _DYNAMICS_XY_COLUMNS = ((0, 1), (2, 3))  # [x, y, vx, vy]: the position and the velocity pair
 
 
