@@ -20,8 +20,10 @@ in the ego's heading frame a straight offset says that only on straight roads):
   ``clip(s_target - s_ego, -d_thresh_m, EGO_PATH_REACH_M) / EGO_PATH_REACH_M``.
 
 An ego with no lane within ``lane_search_radius_m`` gives path distance 1 and arc 0. The ego's lane
-is its nearest centreline: a vehicle drives on its own lane's centre, and a nearest lane of the other
-direction or of a crossing junction connector only shifts the corridor by its branches.
+is its nearest centreline, with no heading check: a vehicle drives on its own lane's centre, and a
+nearest lane of the other direction or of a crossing junction connector only shifts the corridor by its
+branches. It is that rare: the nearest lane runs more than 45° off the ego's yaw in 0.17–0.33 % of the
+default benchmark's ego frames and 1.1–1.3 % of the Berlin networks' (``docs/results/ego_lane_heading.py``).
 
 Why node 0's row and not a separate input: the model's five named inputs (and every consumer of
 them: export, the predictor, the stream) stay as they are, only Q grows by three, and the graph
