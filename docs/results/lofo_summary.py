@@ -5,8 +5,8 @@ paired differences, and draw ``lofo_default.png``.
 ``metrics.json`` (``graphsim train``'s), stores it under ``ROW-FOLD-sSEED``, then writes per row and
 fold the mean, sample standard deviation and count of held-out ROC-AUC and PR-AUC (and of the
 validation ROC-AUC and PR-AUC, and the gap validation − held-out ROC-AUC), the differences paired
-by seed against Social-STGCNN-adapted (``sstgcnn``), the complete model and the shipped ``default``'s
-recipe (``narrow_map``) of the same fold, and a
+by seed against Social-STGCNN-adapted (``sstgcnn``), the complete model, the kerb-only recipe
+(``narrow_map``) and the shipped ``default``'s recipe (``narrow_map_ego_path``) of the same fold, and a
 bar per row and fold with every seed as a dot.
 """
 
@@ -32,6 +32,8 @@ ROWS = {
     "narrow_map_ema_mirror": "kerb-only recipe, EMA + mirror augmentation",
     "narrow_map_epochs6": "kerb-only recipe, 6 epochs",
     "narrow_map_ego_path": "kerb-only recipe + ego path (the default)",
+    "narrow_map_ego_path_ema": "the default's recipe, weight averaging (EMA)",
+    "narrow_map_ego_path_mirror": "the default's recipe + mirror augmentation",
     "p99": "p99 scales",
     "complete_rerun": "Graph-SIM complete, rerun",
     "paper_width": "Graph-SIM complete, paper widths",
@@ -96,7 +98,7 @@ def summarise(runs: dict) -> tuple[dict, dict]:
             ),
         }
     paired: dict = {}
-    for against in ("sstgcnn", "complete", "narrow_map"):
+    for against in ("sstgcnn", "complete", "narrow_map", "narrow_map_ego_path"):
         for (row, fold), seeds in sorted(by.items()):
             other = by.get((against, fold), {})
             common = sorted(set(seeds) & set(other))

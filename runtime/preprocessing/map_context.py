@@ -22,7 +22,7 @@ in the ego's heading frame a straight offset says that only on straight roads):
 An ego with no lane within ``lane_search_radius_m`` gives path distance 1 and arc 0. The ego's lane
 is its nearest centreline, with no heading check: a vehicle drives on its own lane's centre, and a
 nearest lane of the other direction or of a crossing junction connector only shifts the corridor by its
-branches. It is that rare: the nearest lane runs more than 45° off the ego's yaw in 0.17–0.33 % of the
+branches. Such a pick is rare: the nearest lane runs more than 45° off the ego's yaw in 0.17–0.33 % of the
 default benchmark's ego frames and 1.1–1.3 % of the Berlin networks' (``docs/results/ego_lane_heading.py``).
 
 Why node 0's row and not a separate input: the model's five named inputs (and every consumer of
