@@ -23,7 +23,8 @@ REFERENCE_FRAME_MS = 4.96  # the previous default's frame CPU median, quiet host
 BUDGET_MS = 5.0
 # label: (generalisation-map run prefix or an eval JSON, frame_compare model name)
 POINTS = {
-    "default's recipe (narrow + map context with the ego path)": ("RUNS/ego_path-s", "ego-path default"),
+    "default's recipe (narrow + map context with the ego path, EMA)": ("RUNS/ego_path_ema-s", "ego-path + EMA default"),
+    "the same without EMA": ("RUNS/ego_path-s", "ego-path default"),
     "narrow + map context (kerb, crosswalk only)": ("RUNS/narrow_map-s", "default"),
     "kerb-only int8 (u8s8-7bit)": ("bench-reference-cpu/eval_grid-default-int8_families.json", "default-int8"),
     "compact + map context": ("RUNS/ego_map-s", "compact + map context, seed 2 export"),

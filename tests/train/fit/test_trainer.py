@@ -1,5 +1,6 @@
 import dataclasses
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,6 +40,12 @@ def test_paper_config_is_the_papers():
         resolve_train_config("fast")
     with pytest.raises(GraphsimInputError, match=r"^train config 'batch_size' must be >= 1, got 0$"):
         TrainConfig(batch_size=0)
+
+
+def test_the_shipped_defaults_train_config_is_tuned_with_weight_averaging():
+    path = Path(__file__).parents[3] / "train" / "configs" / "default_train.yaml"
+    want = dataclasses.replace(TRAIN_CONFIGS["tuned"], weight_averaging=WeightAveraging.EMA, ema_decay=0.999)
+    assert resolve_train_config(str(path)) == want
 
 
 def test_cosine_schedule_falls_from_the_learning_rate_to_zero_and_constant_stays():
