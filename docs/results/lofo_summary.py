@@ -31,9 +31,10 @@ ROWS = {
     "narrow_map_ema": "kerb-only recipe, weight averaging (EMA)",
     "narrow_map_ema_mirror": "kerb-only recipe, EMA + mirror augmentation",
     "narrow_map_epochs6": "kerb-only recipe, 6 epochs",
-    "narrow_map_ego_path": "kerb-only recipe + ego path (the default)",
-    "narrow_map_ego_path_ema": "the default's recipe, weight averaging (EMA)",
-    "narrow_map_ego_path_mirror": "the default's recipe + mirror augmentation",
+    "narrow_map_ego_path": "kerb-only recipe + ego path",
+    "narrow_map_ego_path_ema": "ego-path recipe + weight averaging (EMA): the default",
+    "narrow_map_ego_path_mirror": "ego-path recipe + mirror augmentation (no EMA)",
+    "narrow_map_ego_path_ema_mirror": "the default's recipe (EMA) + mirror augmentation",
     "p99": "p99 scales",
     "complete_rerun": "Graph-SIM complete, rerun",
     "paper_width": "Graph-SIM complete, paper widths",
@@ -98,7 +99,7 @@ def summarise(runs: dict) -> tuple[dict, dict]:
             ),
         }
     paired: dict = {}
-    for against in ("sstgcnn", "complete", "narrow_map", "narrow_map_ego_path"):
+    for against in ("sstgcnn", "complete", "narrow_map", "narrow_map_ego_path", "narrow_map_ego_path_ema"):
         for (row, fold), seeds in sorted(by.items()):
             other = by.get((against, fold), {})
             common = sorted(set(seeds) & set(other))

@@ -25,6 +25,8 @@ BUDGET_MS = 5.0
 POINTS = {
     "default's recipe (narrow + map context with the ego path, EMA)": ("RUNS/ego_path_ema-s", "ego-path + EMA default"),
     "the same without EMA": ("RUNS/ego_path-s", "ego-path default"),
+    # the same graph as the default, so the default's frame
+    "the default's recipe + mirror augmentation": ("RUNS/ego_path_ema_mirror-s", "ego-path + EMA default"),
     "narrow + map context (kerb, crosswalk only)": ("RUNS/narrow_map-s", "default"),
     "kerb-only int8 (u8s8-7bit)": ("bench-reference-cpu/eval_grid-default-int8_families.json", "default-int8"),
     "compact + map context": ("RUNS/ego_map-s", "compact + map context, seed 2 export"),

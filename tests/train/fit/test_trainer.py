@@ -10,6 +10,7 @@ from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.train.data.config import Split
 from graphsim.train.data.windows import prepare_dataset
+from graphsim.train.fit.augment import Augmentation
 from graphsim.train.fit.averaging import WeightAveraging
 from graphsim.train.fit.runs import fit
 from graphsim.train.fit.trainer import (
@@ -42,10 +43,12 @@ def test_paper_config_is_the_papers():
         TrainConfig(batch_size=0)
 
 
-def test_the_shipped_defaults_train_config_is_tuned_with_weight_averaging():
-    path = Path(__file__).parents[3] / "train" / "configs" / "default_train.yaml"
+def test_the_shipped_defaults_train_config_is_tuned_with_weight_averaging_and_its_mirror_variant_adds_mirror():
+    configs = Path(__file__).parents[3] / "train" / "configs"
     want = dataclasses.replace(TRAIN_CONFIGS["tuned"], weight_averaging=WeightAveraging.EMA, ema_decay=0.999)
-    assert resolve_train_config(str(path)) == want
+    assert resolve_train_config(str(configs / "default_train.yaml")) == want
+    mirror = dataclasses.replace(want, augmentation=Augmentation.MIRROR)
+    assert resolve_train_config(str(configs / "default_train_mirror.yaml")) == mirror
 
 
 def test_cosine_schedule_falls_from_the_learning_rate_to_zero_and_constant_stays():
