@@ -3,7 +3,8 @@
 ``python docs/results/family_gap.py --data DIR --cache-dir CACHE --out JSON [--plot PNG] NAME=RUN,RUN,... ...``
 scores each run folder on the windows of its own validation and test splits (the run's data config:
 the windows ``graphsim train`` validated and tested it on), per scene of a ``graphsim sim``
-benchmark, with its uncalibrated logits (ROC-AUC and PR-AUC need no threshold, nothing is fitted).
+benchmark, with its uncalibrated logits (ROC-AUC and PR-AUC need no threshold, nothing is fitted); a
+scene whose windows are all of one class has no score.
 
 A scene held out of a by-scene fit, whose family the fit saw in its other scenes, and the same
 scene in the leave-one-family-out fold of that family, which never saw the family, carry the same
@@ -30,9 +31,13 @@ from graphsim.train.eval.evaluate import eval_data_config, load_scorer
 
 def scene_of_logs(data_dir: Path) -> dict[str, str]:
     """Log path (relative to ``data_dir``) → ``"<family> scene <n>"`` from the benchmark manifest."""
-    manifest = json.loads((data_dir / "manifest.json").read_text())
+    path = data_dir / "manifest.json"
+    if not path.is_file():
+        raise SystemExit(f"{path}: no benchmark manifest (a `graphsim sim` output folder is needed)")
+    manifest = json.loads(path.read_text())
+    # a benchmark from a network file (``sim --net``) has one layout and no family
     return {
-        entry["file"]: f"{scene['layout']['family']} scene {scene['scene']}"
+        entry["file"]: f"{scene.get('layout', {}).get('family', 'network file')} scene {scene['scene']}"
         for scene in manifest["scenes"]
         for entry in scene["logs"]
     }
