@@ -6,7 +6,8 @@ paired differences, and draw ``lofo_default.png``.
 fold the mean, sample standard deviation and count of held-out ROC-AUC and PR-AUC (and of the
 validation ROC-AUC and PR-AUC, and the gap validation − held-out ROC-AUC), the differences paired
 by seed against Social-STGCNN-adapted (``sstgcnn``), the complete model, the kerb-only recipe
-(``narrow_map``) and the shipped ``default``'s recipe (``narrow_map_ego_path``) of the same fold, and a
+(``narrow_map``), the ego-path recipe (``narrow_map_ego_path``) and the shipped ``default``'s recipe
+(``narrow_map_ego_path_ema``) of the same fold, and a
 bar per row and fold with every seed as a dot.
 """
 
