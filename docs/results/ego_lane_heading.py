@@ -43,10 +43,9 @@ def log_counts(path: Path, radius_m: float) -> np.ndarray:
     return np.array([len(ego), np.sum(off_rad[found] > np.pi / 4), np.sum(off_rad[found] > np.pi / 2), np.sum(~found)])
 
 
-def benchmark_counts(data_dir: Path) -> dict[str, dict[str, float]]:
+def benchmark_counts(data_dir: Path, radius_m: float) -> dict[str, dict[str, float]]:
     """:func:`log_counts` over a benchmark's logs, as shares per layout family."""
     manifest = json.loads((data_dir / "manifest.json").read_text())
-    radius_m = PreprocessConfig().lane_search_radius_m
     counts: dict[str, np.ndarray] = defaultdict(lambda: np.zeros(4, dtype=np.int64))
     for scene in manifest["scenes"]:
         # a benchmark from a network file (``sim --net``) has one layout and no family
@@ -65,10 +64,9 @@ def benchmark_counts(data_dir: Path) -> dict[str, dict[str, float]]:
 
 
 def main(out: Path, data_dirs: list[Path]) -> None:
-    result = {
-        "lane_search_radius_m": PreprocessConfig().lane_search_radius_m,
-        "benchmarks": {d.name: benchmark_counts(d) for d in data_dirs},
-    }
+    radius_m = PreprocessConfig().lane_search_radius_m
+    benchmarks = {d.name: benchmark_counts(d, radius_m) for d in data_dirs}
+    result = {"lane_search_radius_m": radius_m, "benchmarks": benchmarks}
     out.write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result, indent=1))
 

@@ -59,7 +59,8 @@ def run_scores(run: Path, data_dir: Path, cache_dir: Path | None) -> dict[str, d
             continue
         ws = data.get(split)
         logits = scorer.raw_logits(ws, 256)
-        scene = np.array([scenes[ws.pedestrian_keys[p].split("::")[0]] for p in ws.pedestrian])
+        # one lookup per pedestrian ("<log>::<track>"), then per window through its pedestrian index
+        scene = np.array([scenes[key.split("::")[0]] for key in ws.pedestrian_keys], dtype=object)[ws.pedestrian]
         for name in np.unique(scene):
             at = scene == name
             y, z = ws.labels[at], logits[at]
