@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from graphsim.runtime.io.dataset_manifest import MANIFEST_NAME
 from graphsim.runtime.io.mcap_log import iter_tracks, load_map
 from graphsim.runtime.lanes import LaneIndex
 from graphsim.runtime.preprocessing.config import PreprocessConfig
@@ -45,7 +46,10 @@ def log_counts(path: Path, radius_m: float) -> np.ndarray:
 
 def benchmark_counts(data_dir: Path, radius_m: float) -> dict[str, dict[str, float]]:
     """:func:`log_counts` over a benchmark's logs, as shares per layout family."""
-    manifest = json.loads((data_dir / "manifest.json").read_text())
+    path = data_dir / MANIFEST_NAME
+    if not path.is_file():
+        raise SystemExit(f"{path}: no benchmark manifest (a `graphsim sim` output folder is needed)")
+    manifest = json.loads(path.read_text())
     counts: dict[str, np.ndarray] = defaultdict(lambda: np.zeros(4, dtype=np.int64))
     for scene in manifest["scenes"]:
         # a benchmark from a network file (``sim --net``) has one layout and no family

@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 from sklearn.metrics import average_precision_score, roc_auc_score
 
+from graphsim.runtime.common.errors import GraphsimInputError
+from graphsim.runtime.io.dataset_manifest import MANIFEST_NAME
 from graphsim.train.data.config import Split
 from graphsim.train.data.windows import prepare_dataset
 from graphsim.train.eval.evaluate import eval_data_config, load_scorer
@@ -31,7 +33,7 @@ from graphsim.train.eval.evaluate import eval_data_config, load_scorer
 
 def scene_of_logs(data_dir: Path) -> dict[str, str]:
     """Log path (relative to ``data_dir``) → ``"<family> scene <n>"`` from the benchmark manifest."""
-    path = data_dir / "manifest.json"
+    path = data_dir / MANIFEST_NAME
     if not path.is_file():
         raise SystemExit(f"{path}: no benchmark manifest (a `graphsim sim` output folder is needed)")
     manifest = json.loads(path.read_text())
@@ -137,8 +139,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     out = json.loads(args.out.read_text()) if args.out.is_file() else {}
     for spec in args.groups:
-        name, runs = spec.split("=", 1)
-        per_run = {Path(r).name: run_scores(Path(r), args.data, args.cache_dir) for r in runs.split(",")}
+        name, sep, runs = spec.partition("=")
+        if not sep or not name or not runs:
+            parser.error(f"group '{spec}': expected NAME=RUN,RUN,...")
+        try:
+            per_run = {Path(r).name: run_scores(Path(r), args.data, args.cache_dir) for r in runs.split(",")}
+        except GraphsimInputError as exc:
+            raise SystemExit(f"group '{name}': {exc}") from None
         out[name] = {"runs": per_run, "summary": summarise(per_run)}
         for scene, s in out[name]["summary"].items():
             roc = f"{s['roc_auc_mean']:.3f} ± {s['roc_auc_std']:.3f}"
