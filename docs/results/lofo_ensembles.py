@@ -39,6 +39,18 @@ def score(runs: list[Path], data: Path, cache: Path | None) -> dict:
     }
 
 
+def parse_group(spec: str) -> tuple[str, list[Path]]:
+    """``NAME:FOLD=RUN,RUN,...`` as (``NAME:FOLD``, run folders), each holding a ``graphsim train`` run."""
+    key, sep, runs = spec.partition("=")
+    if not sep or key.count(":") != 1 or not all(key.split(":")) or not runs:
+        raise SystemExit(f"{spec}: expected NAME:FOLD=RUN,RUN,...")
+    folders = [Path(r) for r in runs.split(",")]
+    for run in folders:
+        if not (run / "metrics.json").is_file():
+            raise SystemExit(f"{spec}: {run} is not a graphsim train run folder (no metrics.json)")
+    return key, folders
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--data", type=Path, required=True)
@@ -46,10 +58,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("groups", nargs="+", help="NAME:FOLD=RUN,RUN,...")
     args = parser.parse_args(argv)
-    out = json.loads(args.out.read_text()) if args.out.is_file() else {}
-    for spec in args.groups:
-        key, runs = spec.split("=", 1)
-        out[key] = score([Path(r) for r in runs.split(",")], args.data, args.cache_dir)
+    groups = dict(parse_group(spec) for spec in args.groups)
+    try:
+        out = json.loads(args.out.read_text()) if args.out.is_file() else {}
+    except ValueError as err:
+        raise SystemExit(f"{args.out}: not JSON ({err})") from None
+    for key, runs in groups.items():
+        out[key] = score(runs, args.data, args.cache_dir)
         print(key, f"members {np.mean(out[key]['member_roc_auc']):.3f}", f"ensemble {out[key]['ensemble_roc_auc']:.3f}")
     args.out.write_text(json.dumps(out, indent=1, sort_keys=True) + "\n")
     return 0

@@ -18,6 +18,8 @@ import statistics
 import sys
 from pathlib import Path
 
+# The held-out families of the leave-one-family-out split, in table order.
+FOLDS = ("spider", "random", "roundabout")
 ROWS = {
     "complete": "Graph-SIM complete",
     "sstgcnn": "Social-STGCNN-adapted",
@@ -63,22 +65,32 @@ def _stats(values: list[float]) -> list[float]:
 
 def add_run(runs: dict, spec: str) -> None:
     """Store ``ROW:FOLD:SEED=RUN_DIR``'s metrics."""
-    key, run_dir = spec.split("=", 1)
-    row, fold, seed = key.split(":")
+    key, sep, run_dir = spec.partition("=")
+    parts = key.split(":")
+    if not sep or not run_dir or len(parts) != 3 or not parts[2].isdigit():
+        raise SystemExit(f"{spec}: expected ROW:FOLD:SEED=RUN_DIR with an integer SEED")
+    row, fold, seed = parts
     if row not in ROWS:
         raise SystemExit(f"{spec}: unknown row '{row}' (known: {', '.join(ROWS)})")
-    m = json.loads((Path(run_dir) / "metrics.json").read_text())
-    runs[f"{row}-{fold}-s{seed}"] = {
-        "row": row,
-        "fold": fold,
-        "seed": int(seed),
-        "test": m["metrics"]["test"],
-        "val": m["metrics"]["val"],
-        "stats": m["stats"],
-        "prepare_wall_s": m["prepare_wall_s"],
-        "train_wall_s": m["train_wall_s"],
-        "epochs": m["epochs"],
-    }
+    if fold not in FOLDS:
+        raise SystemExit(f"{spec}: unknown fold '{fold}' (known: {', '.join(FOLDS)})")
+    metrics = Path(run_dir) / "metrics.json"
+    try:
+        m = json.loads(metrics.read_text())
+        record = {
+            "row": row,
+            "fold": fold,
+            "seed": int(seed),
+            "test": m["metrics"]["test"],
+            "val": m["metrics"]["val"],
+            "stats": m["stats"],
+            "prepare_wall_s": m["prepare_wall_s"],
+            "train_wall_s": m["train_wall_s"],
+            "epochs": m["epochs"],
+        }
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise SystemExit(f"{metrics}: not a graphsim train metrics.json ({type(err).__name__}: {err})") from None
+    runs[f"{row}-{fold}-s{seed}"] = record
 
 
 def summarise(runs: dict) -> tuple[dict, dict]:
@@ -122,7 +134,7 @@ def plot(runs: dict, summary: dict, png: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    folds = sorted({r["fold"] for r in runs.values()}, key=["spider", "random", "roundabout"].index)
+    folds = sorted({r["fold"] for r in runs.values()}, key=FOLDS.index)
     bars = [(row, fold) for fold in folds for row in ROWS if fold in summary.get(row, {})]
     fig, ax = plt.subplots(figsize=(9, 0.32 * len(bars) + 1.2))
     for k, (row, fold) in enumerate(bars):
@@ -150,7 +162,12 @@ def main(argv: list[str]) -> int:
         print(__doc__, file=sys.stderr)
         return 2
     path, png = Path(argv[0]), Path(argv[1])
-    data = json.loads(path.read_text())
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise SystemExit(f"{path}: cannot read ({type(err).__name__}: {err})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("runs"), dict):
+        raise SystemExit(f"{path}: not a results JSON (no 'runs' object)")
     for spec in argv[2:]:
         add_run(data["runs"], spec)
     summary, paired = summarise(data["runs"])
