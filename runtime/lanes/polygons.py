@@ -23,6 +23,13 @@ from graphsim.runtime.proto import pb
 # At most this many rows (distinct edge end y values) and cells in a polygon index's cell table.
 _MAX_CELL_ROWS = 1 << 10
 _MAX_POLYGON_CELLS = 1 << 16
+# Polygons per parity word of the cell index. An index of more (a real city's drivable area has
+# thousands) is split into spatially compact groups of at most this many, each with its own cells:
+# the fallback of one (points, polygons) count table needed tens of GiB for a city's kerb probes.
+_GROUP_POLYGONS = 64
+# Points per block of a :meth:`PolygonIndex.contains` query: its (candidates, points) planes stay a
+# few MiB however many points are asked at once.
+_CONTAINS_BLOCK_POINTS = 1 << 16
 
 
 class PolygonIndex:
@@ -108,6 +115,30 @@ class PolygonIndex:
         edge, k = repeat_arange(b_hi - b_lo + 1)
         self._row_of_band, self._table, self._row_count = pad_groups(b_lo[edge] + k, edge, self._num_bands, e)
         self._build_cells(p1, p2, poly, band_m)
+        self._build_groups(band_m)
+
+    def _build_groups(self, band_m: float) -> None:
+        """Beyond :data:`_GROUP_POLYGONS` polygons, the sub-indices :meth:`contains` ORs together.
+
+        A point outside a group's bounding box (widened by the crossing slack) is outside each of its
+        polygons: no edge straddles its y, or every edge that does is crossed, an even number per ring,
+        so skipping the group gives the parity the full test gives.
+        """
+        self._groups: tuple[PolygonIndex, ...] = ()
+        self._group_box_m = np.zeros((0, 4))
+        if self.num_polygons <= _GROUP_POLYGONS:
+            return
+        groups = spatial_groups(self.polygons, _GROUP_POLYGONS)
+        self._groups = tuple(
+            PolygonIndex([self.polygons[i] for i in g], [self.ids[i] for i in g], band_m) for g in groups
+        )
+        boxes = []
+        for g in groups:
+            points = np.concatenate([self.polygons[i] for i in g])
+            lo, hi = points.min(axis=0), points.max(axis=0)
+            slack = SLACK_M + 1e-12 * float(np.abs(points).max())
+            boxes.append([lo[0] - slack, lo[1] - slack, hi[0] + slack, hi[1] + slack])
+        self._group_box_m = np.array(boxes)
 
     def _build_cells(self, p1: np.ndarray, p2: np.ndarray, poly: np.ndarray, cell_m: float) -> None:
         """The cell index of :meth:`contains` (<= 64 polygons; ``_cell_row`` None beyond).
@@ -121,7 +152,7 @@ class PolygonIndex:
         are tested per point with :meth:`mask`'s arithmetic, so the parities are bit-identical.
         """
         self._cell_row = None
-        if self.num_polygons > 64:
+        if self.num_polygons > _GROUP_POLYGONS:
             return
         e = poly.size
         bits_dtype = np.dtype(f"uint{max(8, 1 << math.ceil(math.log2(max(self.num_polygons, 1))))}")
@@ -205,12 +236,29 @@ class PolygonIndex:
 
         The crossing test of :meth:`mask`, with the same arithmetic, on the few edges of each point's
         cell that its parity depends on (see :meth:`_build_cells`); per-polygon parities as bits of
-        one integer (up to 64 polygons) rather than a (M, polygons) count table. ``check=False``
+        one integer rather than a (M, polygons) count table. Beyond 64 polygons, the OR of spatially
+        compact groups' answers, each asked only for the points in its bounding box. ``check=False``
         skips validating ``xy_m`` (a float64 (M, 2) array the caller has checked to be finite).
         """
-        if self._cell_row is None:
-            return self.mask(xy_m).any(axis=1)
-        return self._crossing_parity(as_points(xy_m, "xy_m", "(M, 2)") if check else xy_m) != 0
+        q = as_points(xy_m, "xy_m", "(M, 2)") if check else xy_m
+        if q.shape[0] <= _CONTAINS_BLOCK_POINTS:
+            return self._contains(q)
+        step = _CONTAINS_BLOCK_POINTS
+        return np.concatenate([self._contains(q[i : i + step]) for i in range(0, q.shape[0], step)])
+
+    def _contains(self, q: np.ndarray) -> np.ndarray:
+        if self._cell_row is not None:
+            return self._crossing_parity(q) != 0
+        inside = np.zeros(q.shape[0], dtype=bool)
+        if not self._groups:  # no polygon with a sloped edge: nothing can be inside
+            return inside
+        box = self._group_box_m[:, :, None]  # one (groups, M) test: a frame's points meet few groups
+        px, py = q[:, 0], q[:, 1]
+        near = (px >= box[:, 0]) & (px <= box[:, 2]) & (py >= box[:, 1]) & (py <= box[:, 3])
+        for g in np.flatnonzero(near.any(axis=1)):
+            points = np.flatnonzero(near[g])
+            inside[points] |= self._groups[g]._contains(q[points])
+        return inside
 
     def _crossing_parity(self, q: np.ndarray) -> np.ndarray:
         """(M,) even-odd crossing parities of (M, 2) points, polygon j in bit j (<= 64 polygons)."""
@@ -230,6 +278,38 @@ class PolygonIndex:
         parity = np.bitwise_xor.reduce(self._cell_bits.take(row, axis=1) * cross, axis=0)
         parity ^= self._cell_base.take(cell)
         return parity
+
+
+def _interleave_bits(v: np.ndarray) -> np.ndarray:
+    """(K,) uint64 values < 2^16 -> their bits spread to the even bit positions (a Z-order half)."""
+    v = (v | (v << np.uint64(8))) & np.uint64(0x00FF00FF)
+    v = (v | (v << np.uint64(4))) & np.uint64(0x0F0F0F0F)
+    v = (v | (v << np.uint64(2))) & np.uint64(0x33333333)
+    return (v | (v << np.uint64(1))) & np.uint64(0x55555555)
+
+
+def spatial_groups(polygons: Sequence[np.ndarray], size: int) -> list[np.ndarray]:
+    """Polygon indices in ceil(n / size) groups of at most ``size``, consecutive along a Z-order curve
+    of the polygons' bounding-box centres, so that each group covers a compact part of the map.
+
+    Args:
+        polygons: (n_i, 2) vertex arrays, m.
+        size: Most polygons per group (>= 1).
+
+    Returns:
+        int64 index arrays that partition ``range(len(polygons))``.
+    """
+    if size < 1:
+        raise GraphsimInputError(f"size must be >= 1, got {size}")
+    if not polygons:
+        return []
+    centre = np.array([(r.min(axis=0) + r.max(axis=0)) / 2 for r in polygons])
+    lo = centre.min(axis=0)
+    span = np.maximum(centre.max(axis=0) - lo, np.finfo(np.float64).tiny)
+    cell = np.floor((centre - lo) / span * 65535.0).astype(np.uint64)
+    code = _interleave_bits(cell[:, 0]) | (_interleave_bits(cell[:, 1]) << np.uint64(1))
+    order = np.argsort(code, kind="stable").astype(np.int64)
+    return list(np.array_split(order, -(-len(polygons) // size)))
 
 
 def point_in_polygons(xy_m: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:

@@ -726,11 +726,11 @@ def test_unchecked_queries_equal_checked():
 
 
 @pytest.mark.parametrize("rows", ["edge-ends", "bands"])
-@pytest.mark.parametrize("num_polygons", [1, 6, 9, 17, 40, 64, 65])
+@pytest.mark.parametrize("num_polygons", [1, 6, 9, 17, 40, 64, 65, 300])
 def test_contains_equals_mask_any(num_polygons, rows, monkeypatch):
     """contains (parities as bits, in cells whose rows split at every edge end or, with too many
     ends, uniform bands) answers exactly as mask().any, on edges and vertices too, for every bit
-    width; beyond 64 polygons it is mask().any."""
+    width; beyond 64 polygons as the OR of groups of at most 64, each asked for the points in its box."""
     if rows == "bands":
         monkeypatch.setattr(polygons_module, "_MAX_CELL_ROWS", 1)
     rng = np.random.default_rng(num_polygons)
@@ -745,3 +745,43 @@ def test_contains_equals_mask_any(num_polygons, rows, monkeypatch):
     )
     np.testing.assert_array_equal(index.contains(q), index.mask(q).any(axis=1))
     assert index.contains(np.zeros((0, 2))).shape == (0,)
+    assert len(index._groups) == (0 if num_polygons <= 64 else -(-num_polygons // 64))
+
+
+def test_spatial_groups_partition_the_polygons_into_compact_groups():
+    """Groups of at most 64 that together hold every polygon once; on a 40 x 40 grid of unit squares
+    the groups' boxes together cover under 3 maps' areas (a random grouping: about 25, one per group)."""
+    rng = np.random.default_rng(3)
+    square = np.array([(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)])
+    cells = rng.permutation([(i, j) for i in range(40) for j in range(40)])
+    rings = [square + 3.0 * cell for cell in cells]
+    groups = polygons_module.spatial_groups(rings, 64)
+    assert len(groups) == 25 and all(len(g) <= 64 for g in groups)
+    assert sorted(np.concatenate(groups).tolist()) == list(range(1600))
+    spans = [np.ptp(np.concatenate([rings[i] for i in g]), axis=0) for g in groups]
+    assert sum(float(w * h) for w, h in spans) < 3 * 118.0**2
+    assert polygons_module.spatial_groups([], 64) == []
+    with pytest.raises(GraphsimInputError, match="size"):
+        polygons_module.spatial_groups(rings, 0)
+
+
+def test_contains_on_a_city_sized_query_stays_within_tens_of_mib():
+    """A city's drivable area (thousands of polygons) against its kerb probes (a million points) once
+    needed a (points, polygons) table of tens of GiB; the traced peak now stays below 64 MiB."""
+    import tracemalloc
+
+    rng = np.random.default_rng(4)
+    square = np.array([(0.0, 0.0), (8.0, 0.0), (8.0, 8.0), (0.0, 8.0)])
+    rings = [square + np.array([10.0 * i, 10.0 * j]) for i in range(40) for j in range(40)]
+    index = PolygonIndex(rings)
+    q = rng.uniform(-5.0, 405.0, (400_000, 2))
+    tracemalloc.start()
+    try:
+        got = index.contains(q)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    want = ((q % 10.0) < 8.0).all(axis=1) & (q >= 0.0).all(axis=1) & (q < 400.0).all(axis=1)
+    interior = (np.abs((q % 10.0) - 8.0) > 1e-6).all(axis=1) & (np.abs(q % 10.0) > 1e-6).all(axis=1)
+    np.testing.assert_array_equal(got[interior], want[interior])
+    assert peak < 64 * 2**20, f"peak {peak / 2**20:.0f} MiB"

@@ -9,6 +9,7 @@ import json
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("libsumo")
@@ -75,7 +76,19 @@ def test_every_installed_sumo_network_exports_and_indexes(path):
 @pytest.mark.skipif(not CITIES, reason="the real-city networks live in ../shared (absent in this checkout)")
 @pytest.mark.parametrize("path", CITIES, ids=[p.name for p in CITIES])
 def test_real_city_networks_export_and_index(path):
+    """And build the kerb and crosswalk outlines the map-context models read (a city's thousands of
+    drivable-area polygons once exhausted memory there): at least 95 % of the midpoints of the lanes'
+    centreline segments are on the road with a kerb within 30 m, typically more than half a metre away
+    (a centreline's ends lie on its polygon's outline, and junction lanes cut some corners)."""
     _check_network(path)
+    lane_map, _ = export_lane_map_counted(read_net(path))
+    index = LaneIndex.from_proto(lane_map)
+    index.prepare_map_context(30.0)
+    lines = [np.array([(p.x, p.y) for p in lane.centerline]) for lane in lane_map.lanes]
+    mid = np.concatenate([(line[1:] + line[:-1]) / 2 for line in lines])
+    assert index.is_drivable(mid).mean() > 0.95
+    kerb_m = index.kerb_distance_m(mid, 30.0)
+    assert np.isfinite(kerb_m).mean() > 0.95 and np.median(kerb_m[np.isfinite(kerb_m)]) > 0.5
 
 
 def _rewrite_with_raw_map(src: Path, dst: Path, net) -> None:
