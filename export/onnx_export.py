@@ -45,6 +45,9 @@ EXPORT_CHECK_ATOL = 1e-5
 # exporter's per-gate Slice / Concat reordering of the LSTM weights (512 x 512 in the paper
 # model) is computed once at export instead of in every session.
 FOLD_SIZE_LIMIT = 1 << 24
+# Optimiser iterations: three give the graph the exporter's pass (two) followed by this one (two)
+# gave, node for node (the last merges the padding mask's two Unsqueezes).
+FOLD_ITERATIONS = 3
 
 
 def example_inputs(
@@ -91,6 +94,9 @@ def _torch_export(model: nn.Module, metadata: ModelMetadata, opset: int) -> Any:
         dynamic_shapes=_dynamic_shapes(),
         dynamo=True,
         verbose=False,
+        # the exporter's own optimiser pass would fold what :func:`_fold_constants` folds anyway, with
+        # smaller size limits; skipping it saves about a tenth of an export
+        optimize=False,
     )
 
 
@@ -175,7 +181,9 @@ def _fold_constants(proto: onnx.ModelProto) -> onnx.ModelProto:
     """The exported graph with every initializer-only subgraph precomputed (onnxscript optimiser)."""
     from onnxscript import optimizer
 
-    return optimizer.optimize(proto, input_size_limit=FOLD_SIZE_LIMIT, output_size_limit=FOLD_SIZE_LIMIT)
+    return optimizer.optimize(
+        proto, num_iterations=FOLD_ITERATIONS, input_size_limit=FOLD_SIZE_LIMIT, output_size_limit=FOLD_SIZE_LIMIT
+    )
 
 
 def _check_against_torch(model: nn.Module, path: Path, metadata: ModelMetadata) -> None:
