@@ -169,7 +169,8 @@ def build_corridors(
 def project(table: CorridorTable, lane: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Arc length and squared distance of (P, K, 2) points projected onto corridors of (P,) lanes."""
     width = max(int(table.count[lane].max(initial=0)), 1)  # the widest requested corridor
-    ax, ay, ex, ey, inv_len2, len_m, s0_m = np.take(table.planes[:, :, :width], lane, axis=1)  # (P, C) each
+    # the lanes' rows first, then the cut: a take from the cut (strided) table copies all of it first
+    ax, ay, ex, ey, inv_len2, len_m, s0_m = table.planes.take(lane, axis=1)[:, :, :width]  # (P, C) each
     d2c, t = seg_dist2(q[:, :, :1], q[:, :, 1:], ax[:, None], ay[:, None], ex[:, None], ey[:, None], inv_len2[:, None])
     col = np.argmin(d2c, axis=2)  # (P, K)
     # flat gathers: take_along_axis builds index grids, which costs more than the projection here

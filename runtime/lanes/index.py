@@ -413,13 +413,16 @@ class LaneIndex:
         table = self._corridors(reach_m)
         cols = table.by_column
         if cols.shape[1] > PADDED_MIN_WIDTH:  # cut to the widest requested corridor
-            cols = cols[:, : max(int(table.count[lane].max(initial=0)), 1)]
-        if cols.shape[1] > PADDED_MIN_WIDTH:  # one (7, C, M) block, in few calls
-            cols = cols.take(lane, axis=2)
-            d2, t = seg_dist2_xy(q.T[:, None, :], cols[:2], cols[2:4], cols[4])
-            t *= cols[5]
-            t += cols[6]  # s0 + t * len, as _project computes it
-            return at_first_min(d2, t)
+            width = max(int(table.count[lane].max(initial=0)), 1)
+            if width > PADDED_MIN_WIDTH:  # one (7, C, M) block, in few calls
+                # the lanes' rows first, then the cut: a take from the cut (strided) table copies all
+                # of it first, every lane of a city map (several ms a frame)
+                block = table.planes.take(lane, axis=1)[:, :, :width].transpose(0, 2, 1)
+                d2, t = seg_dist2_xy(q.T[:, None, :], block[:2], block[2:4], block[4])
+                t *= block[5]
+                t += block[6]  # s0 + t * len, as _project computes it
+                return at_first_min(d2, t)
+            cols = cols[:, :width]
         return narrow_corridor_arcs(cols, lane, q.T)
 
     def prepare_corridors(self, reach_m: float) -> None:
