@@ -40,6 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="ONNX file or shipped model (default | default-int8 | paper); preprocess: use its preprocessing config "
         "(default: PreprocessConfig()), as the runtime frame does",
     )
+    parser.add_argument(
+        "--log",
+        action="append",
+        default=None,
+        help="preprocess: time this recorded mcap log's windows on its own map instead of the synthetic cases "
+        "(repeatable; --windows per log)",
+    )
     parser.add_argument("--checkpoint", default=None, help="runtime: the model's training run for torch eager")
     parser.add_argument("--no-torch", action="store_true", help="runtime: skip the torch eager comparison")
     parser.add_argument("--no-annotate", action="store_true", help="runtime: skip the annotate throughput")
@@ -63,6 +70,11 @@ def _single_thread() -> Any:
 def _print_table(result: dict[str, Any], benchmark: str) -> None:
     for case in result["cases"]:
         head = f"P={case['targets']:>3} N={case['objects']:>4}"
+        if "log" in case:
+            head = (
+                f"{case['log']} ({case['lanes']} lanes, {case['drivable_polygons']} polygons): "
+                f"P={case['targets']:.1f} N={case['objects']:.1f}"
+            )
         if benchmark == "preprocess":
             pm = case["preprocess_ms"]
             print(f"{head}  preprocess {pm['median']:.3f} ms median, {pm['p99']:.3f} ms p99")
@@ -94,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
     """Run one benchmark; exit 1 if the zenoh run lost frames or the stream did not exit cleanly."""
     if args.windows < 1:
         raise GraphsimInputError(f"--windows must be >= 1, got {args.windows}")
+    if args.log and args.benchmark != "preprocess":
+        raise GraphsimInputError("--log applies to 'graphsim bench preprocess' only")
     with _single_thread():
         if args.benchmark == "preprocess":
             from graphsim.tools.bench.preprocess_bench import bench_preprocess
@@ -104,9 +118,16 @@ def run(args: argparse.Namespace) -> int:
 
                 predictor = Predictor(args.model)
                 config, source = predictor.metadata.preprocess, str(predictor.model_path)
-            result = bench_preprocess(
-                args.cases, args.windows, args.seed, config, show_progress=not args.no_progress, config_source=source
-            )
+            if args.log:
+                from graphsim.tools.bench.preprocess_bench import bench_preprocess_logs
+
+                result = bench_preprocess_logs(
+                    args.log, args.windows, config, show_progress=not args.no_progress, config_source=source
+                )
+            else:
+                result = bench_preprocess(
+                    args.cases, args.windows, args.seed, config, not args.no_progress, config_source=source
+                )
         else:
             from graphsim.tools.bench.runtime_bench import bench_runtime
 

@@ -34,7 +34,10 @@ def _save(plt: Any, fig: Any, path: str | Path) -> Path:
 
 
 def _case_labels(cases: list[dict[str, Any]]) -> list[str]:
-    return [f"P={c['targets']}\nN={c['objects']}" for c in cases]
+    return [
+        f"{Path(c['log']).stem}\nP≈{c['targets']:.0f}" if "log" in c else f"P={c['targets']}\nN={c['objects']}"
+        for c in cases
+    ]
 
 
 def plot_preprocess(result: dict[str, Any], path: str | Path) -> Path:

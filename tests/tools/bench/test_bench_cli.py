@@ -62,6 +62,40 @@ def test_bench_preprocess_with_a_model_runs_its_preprocessing(capsys, monkeypatc
     assert json.loads(capsys.readouterr().out)["config_source"] == "PreprocessConfig()"
 
 
+def test_bench_preprocess_on_recorded_logs_times_each_on_its_own_map(capsys, tmp_path):
+    """--log: windows of real logs on their own maps (not the synthetic grid), one case per log, with the
+    map's size; a log without a target pedestrian, or --log on the runtime bench, is refused by name."""
+    import numpy as np
+
+    from graphsim.tools.bench.scenes import GridSpec, grid_lane_map, synthetic_scene, write_scene_log
+
+    specs = {"big": GridSpec(intersections=4), "small": GridSpec(intersections=2)}
+    big, small = (grid_lane_map(spec) for spec in specs.values())
+    logs = [
+        write_scene_log(tmp_path / f"{name}.mcap", grid_lane_map(spec), synthetic_scene(3, 12, 20, seed=1, spec=spec))
+        for name, spec in specs.items()
+    ]
+    args = ["bench", "preprocess", "--json", "--windows", "4", "--no-progress", "--plot", str(tmp_path / "p.png")]
+    assert main([*args, "--log", str(logs[0]), "--log", str(logs[1])]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert_names_the_machine(result)
+    assert [c["log"] for c in result["cases"]] == [str(p) for p in logs]
+    assert [c["lanes"] for c in result["cases"]] == [len(big.lanes), len(small.lanes)]
+    assert len(big.lanes) > len(small.lanes)
+    for case in result["cases"]:
+        assert case["windows"] == 4 and case["targets"] == 3 and case["objects"] >= 12
+        assert 0 < case["preprocess_ms"]["median"] <= case["preprocess_ms"]["p99"] and case["build_s"] > 0
+        assert np.isclose(case["cpu_ms_per_target"], case["preprocess_cpu_ms"]["median"] / 3)
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    cars = synthetic_scene(0, 12, 20, seed=5, spec=specs["small"])
+    empty = write_scene_log(tmp_path / "cars.mcap", small, cars)
+    capsys.readouterr()
+    assert main([*args, "--log", str(empty)]) == 2
+    assert f"{empty}: no 5-frame window with a target pedestrian (20 frames)" in capsys.readouterr().err
+    assert main(["bench", "runtime", "--log", str(logs[0]), "--no-progress"]) == 2
+    assert "--log applies to 'graphsim bench preprocess' only" in capsys.readouterr().err
+
+
 def test_bench_runtime_json_with_torch_ratio(capsys, tmp_path, graphsim_model_path):
     plot = tmp_path / "rt.png"
     code = main(
