@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from graphsim.export.quantize import Int8Form, Precision
+from graphsim.export.quantize import Int8Form, Int8InputLayer, Precision
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.runtime.preprocessing.inputs import ModelMetadata
 
@@ -34,12 +34,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=Int8Form.U8S8_7BIT.value,
         help="int8: integer types of the products (default u8s8-7bit: exact on every CPU; graphsim.export.quantize)",
     )
+    parser.add_argument(
+        "--int8-input-layer",
+        choices=[f.value for f in Int8InputLayer],
+        default=Int8InputLayer.FP32.value,
+        help="int8: keep the first layer's products (which read the input features) fp32 (default) or quantise them",
+    )
     parser.add_argument("--cache-dir", type=Path, default=None, help="prepared-window cache (default ~/.cache)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Export and print a JSON summary (path, size, model id, threshold)."""
     precision, form = Precision(args.precision), Int8Form(args.int8_form)
+    input_layer = Int8InputLayer(args.int8_input_layer)
     from_onnx = Path(args.run).suffix == ".onnx"
     if from_onnx and precision is not Precision.INT8:
         raise GraphsimInputError(f"{args.run} is already an ONNX model: only --precision int8 quantises one")
@@ -56,12 +63,14 @@ def run(args: argparse.Namespace) -> int:
         if from_onnx:
             from graphsim.export.quantize import quantize_onnx_int8
 
-            path, metadata, max_diff = quantize_onnx_int8(args.run, args.output, args.calibration_data, cache, form)
+            path, metadata, max_diff = quantize_onnx_int8(
+                args.run, args.output, args.calibration_data, cache, form, input_layer
+            )
         else:
             from graphsim.export.onnx_export import export_run_int8
 
             path, metadata, max_diff = export_run_int8(
-                args.run, args.output, args.calibration_data, args.opset, cache, form
+                args.run, args.output, args.calibration_data, args.opset, cache, form, input_layer
             )
         import onnx
 
@@ -70,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         prone = saturation_prone_weights(onnx.load(str(path)))
         extra = {
             "int8_form": form.value,
+            "int8_input_layer": input_layer.value,
             "calibration_max_abs_diff_vs_fp32": max_diff,
             # > 0: wrong on x86 CPUs without VNNI (int16 pair sums saturate), see graphsim.export.saturation
             "saturation_prone_weights": len(prone),

@@ -36,7 +36,7 @@ from graphsim.train.fit.checkpoint import calibration_description, load_checkpoi
 from graphsim.train.models.registry import inference_copy
 
 if TYPE_CHECKING:
-    from graphsim.export.quantize import Int8Form
+    from graphsim.export.quantize import Int8Form, Int8InputLayer
 
 OPSET = 18
 # Agreement required between onnxruntime and torch on the export-time self check.
@@ -212,11 +212,12 @@ def export_run_int8(
     opset: int = OPSET,
     cache_dir: Path | None = None,
     form: Int8Form | None = None,
+    input_layer: Int8InputLayer | None = None,
 ) -> tuple[Path, ModelMetadata, float]:
     """``graphsim export RUN -o OUTPUT --precision int8 --calibration-data DIR``: the fp32 export
     (checked against torch as usual), then :func:`graphsim.export.quantize.quantize_int8`
     calibrated on DIR's validation windows (training windows when DIR has no validation split),
-    in ``form`` (``None``: :func:`~graphsim.export.quantize.quantize_int8`'s default).
+    in ``form`` and ``input_layer`` (``None``: :func:`~graphsim.export.quantize.quantize_int8`'s defaults).
 
     Returns:
         (``output``, the int8 model's metadata, max |Δp| int8 vs fp32 on the calibration windows).
@@ -229,4 +230,5 @@ def export_run_int8(
     feeds = calibration_feeds(calibration_data, metadata, cache_dir=cache_dir)
     with tempfile.TemporaryDirectory() as tmp:
         fp32 = export_onnx(model, metadata, Path(tmp) / "fp32.onnx", opset)
-        return quantize_int8(fp32, output, feeds) if form is None else quantize_int8(fp32, output, feeds, form=form)
+        options = {"form": form, "input_layer": input_layer}
+        return quantize_int8(fp32, output, feeds, **{k: v for k, v in options.items() if v is not None})

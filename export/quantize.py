@@ -5,7 +5,8 @@ Opt-in and a deviation from the trained fp32 function (named as such: the model 
 layers, so probabilities move by up to a few hundredths (docs/benchmarks.md "int8: the form, and the
 saturation invariant" gives the measured |Δp| and the test-split metrics). What is quantised, and how:
 
-- every MatMul and Conv with a constant weight in the st-gcn layers: static QDQ,
+- every MatMul and Conv with a constant weight in the st-gcn layers except the first layer's (those
+  that read the input features: :class:`Int8InputLayer`): static QDQ,
   per-output-channel symmetric **7-bit** weights (int8 in [-64, 64]), uint8 activations with
   min/max ranges calibrated on real windows; the Add of layer 1's temporal and residual
   convolutions too, so the int8 convolutions feed it directly. MatMuls of two activations (the
@@ -85,6 +86,20 @@ class Int8Form(enum.Enum):
         return self is Int8Form.U8S8_7BIT
 
 
+class Int8InputLayer(enum.Enum):
+    """Whether the weighted products that read the model's input features directly (the first st-gcn
+    layer's spatial and residual 1 x 1 convolutions: no weighted MatMul / Conv upstream) are quantised.
+
+    Their input is the 35 node features (positions, speeds, sizes, 0 / 1 flags, map context) under one
+    uint8 scale per tensor, which leaves the small-ranged features a few levels: on the shipped
+    recipe's by-scene fits it was most of the int8 error, and seed-dependent (max |Δp| on the 640
+    validation windows, seeds 0 / 1 / 2: 0.163 / 0.086 / 0.070 quantised, 0.060 / 0.046 / 0.030 kept fp32).
+    """
+
+    FP32 = "fp32"  # kept float (default)
+    INT8 = "int8"  # quantised like the later layers
+
+
 class Precision(enum.Enum):
     """Arithmetic of an exported model."""
 
@@ -133,28 +148,38 @@ def calibration_feeds(
     return [split.batch(picked[i : i + batch_size]).feeds() for i in range(0, len(picked), batch_size)]
 
 
-def _nodes_to_quantize(model: onnx.ModelProto) -> tuple[list[str], list[str]]:
+def _nodes_to_quantize(
+    model: onnx.ModelProto, input_layer: Int8InputLayer = Int8InputLayer.FP32
+) -> tuple[list[str], list[str]]:
     """(nodes to quantise, MatMul / Conv nodes to keep fp32) of a topologically sorted graph.
 
     Quantised: upstream of the LSTMs (the st-gcn layers), MatMul and Conv nodes whose weight
-    (second input) is an initializer, and Adds of two Conv outputs (the residual sum, so the
-    int8 convolutions feed it without dequantising). Kept fp32: MatMuls of two activations and
+    (second input) is an initializer, except, with ``input_layer`` FP32, those with no such node
+    upstream (the first layer's), and Adds of two Conv outputs (the residual sum, so the int8
+    convolutions feed it without dequantising). Kept fp32: MatMuls of two activations and
     everything downstream of an LSTM (the attention's small products would quantise the
     hidden states the classifier reads, for no measurable time).
     """
     initializers = {i.name for i in model.graph.initializer}
     producers = {out: node.op_type for node in model.graph.node for out in node.output}
     downstream: set[str] = set()
+    after_weighted: set[str] = set()
     quantized, kept = [], []
     for node in model.graph.node:
         after_lstm = node.op_type == "LSTM" or any(i in downstream for i in node.input)
         if after_lstm:
             downstream.update(node.output)
+        first_layer = not any(i in after_weighted for i in node.input)
         if node.op_type in ("MatMul", "Conv"):
             weighted = len(node.input) > 1 and node.input[1] in initializers
-            (quantized if weighted and not after_lstm else kept).append(node.name)
+            float_input = first_layer and input_layer is Int8InputLayer.FP32
+            (quantized if weighted and not after_lstm and not float_input else kept).append(node.name)
+            if weighted:
+                after_weighted.update(node.output)
         elif node.op_type == "Add" and not after_lstm and all(producers.get(i) == "Conv" for i in node.input):
             quantized.append(node.name)
+        if not first_layer:
+            after_weighted.update(node.output)
     return quantized, kept
 
 
@@ -237,6 +262,7 @@ def quantize_int8(
     output: str | Path,
     calibration: Iterable[Mapping[str, np.ndarray]],
     form: Int8Form = Int8Form.U8S8_7BIT,
+    input_layer: Int8InputLayer = Int8InputLayer.FP32,
 ) -> tuple[Path, ModelMetadata, float]:
     """Write the int8 version of an fp32 export (see the module docstring for what is quantised).
 
@@ -250,6 +276,7 @@ def quantize_int8(
         calibration: Real input feeds (:func:`calibration_feeds`).
         form: Integer types and weight range (:class:`Int8Form`; the default is the one that is
             exact on every ISA at the best measured accuracy and speed).
+        input_layer: Whether the first layer's products stay fp32 (:class:`Int8InputLayer`).
 
     Returns:
         (``output``, the int8 model's metadata, max |Δp| between the int8 and the fp32 model on
@@ -273,7 +300,7 @@ def quantize_int8(
     with tempfile.TemporaryDirectory() as tmp:
         prepared, static = Path(tmp) / "prepared.onnx", Path(tmp) / "static.onnx"
         quant_pre_process(str(fp32_path), str(prepared))
-        quantized, kept = _nodes_to_quantize(onnx.load(str(prepared)))
+        quantized, kept = _nodes_to_quantize(onnx.load(str(prepared)), input_layer)
         _quantize_static_qdq(prepared, static, feeds, quantized, kept, form)
         _quantize_lstms(static, partial, form)
     try:
@@ -292,6 +319,7 @@ def quantize_onnx_int8(
     calibration_data: str | Path,
     cache_dir: str | Path | None = None,
     form: Int8Form = Int8Form.U8S8_7BIT,
+    input_layer: Int8InputLayer = Int8InputLayer.FP32,
 ) -> tuple[Path, ModelMetadata, float]:
     """``graphsim export MODEL.onnx -o OUTPUT --precision int8 --calibration-data DIR``: quantise an
     already exported fp32 model (e.g. the shipped ``graphsim_default.onnx``, whose training run need
@@ -316,7 +344,7 @@ def quantize_onnx_int8(
     if metadata.model_id.endswith(INT8_SUFFIX) or any(n.op_type == "QuantizeLinear" for n in source.graph.node):
         raise GraphsimInputError(f"{fp32_path}: model '{metadata.model_id}' is already quantised; give the fp32 model")
     feeds = calibration_feeds(calibration_data, metadata, cache_dir=cache_dir)
-    return quantize_int8(fp32_path, output, feeds, form=form)
+    return quantize_int8(fp32_path, output, feeds, form=form, input_layer=input_layer)
 
 
 def _max_diff(fp32_path: Path, int8_path: Path, feeds: list[Mapping[str, np.ndarray]]) -> float:

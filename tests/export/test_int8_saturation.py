@@ -67,14 +67,18 @@ def test_shipped_int8_weights_are_all_within_the_exact_range(shipped_int8):
     assert saturation_prone_weights(broken) == [ProneWeight(node, name, 127)]
 
 
-def test_shipped_first_layer_matches_exact_int32_arithmetic_under_avx2_emulation(shipped_int8):
+def test_shipped_first_int8_layer_matches_exact_int32_arithmetic_under_avx2_emulation(shipped_int8):
+    """The first quantised product (the first layer's, which reads the input features, stays fp32:
+    ``Int8InputLayer``) on real activations in the upper half of the uint8 range: AVX2's pair sums equal
+    exact int32. A full-range int8 weight could saturate them (``test_the_exact_weight_bound_is_the_int16_limit``)."""
     pre = Preprocessor(grid_lane_map(), _fp32_preprocess(shipped_int8))
     feeds = pre.prepare_frames([frame_from_proto(f) for f in synthetic_scene(20, 100, 5, seed=1)]).feeds()
-    (avx2, exact), (avx2_full, exact_full), top = first_layer_avx2_vs_exact(shipped_int8, [feeds])
-    assert top == 255  # real activations reach the top of the uint8 range
+    (avx2, exact), _, top = first_layer_avx2_vs_exact(shipped_int8, [feeds])
+    assert top > 127
     np.testing.assert_array_equal(avx2, exact)
-    # the same layer quantised to the full int8 range saturates on these windows: what the 7-bit form avoids
-    assert (avx2_full != exact_full).mean() > 0.01
+    float_weights = {i.name for i in shipped_int8.graph.initializer if i.data_type == onnx.TensorProto.FLOAT}
+    first_conv = next(n for n in shipped_int8.graph.node if n.op_type in ("Conv", "MatMul"))
+    assert first_conv.input[1] in float_weights  # the layer reading the input features is fp32
 
 
 def _fp32_preprocess(model):

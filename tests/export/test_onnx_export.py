@@ -266,7 +266,9 @@ def test_int8_export_is_quantised_keeps_the_metadata_and_stays_close_to_fp32(win
     # exact on every ISA: no weight can saturate AVX2's int16 pair sums, and emulating them changes nothing
     assert saturation_prone_weights(proto) == []
     (avx2, exact), _, top = first_layer_avx2_vs_exact(proto, [w.feeds() for w in calibration], rows=None)
-    assert top == 255 and np.array_equal(avx2, exact)
+    assert top >= 250 and np.array_equal(
+        avx2, exact
+    )  # activations at the top of the uint8 range, where pairs could saturate
     _, fp32_meta = load_checkpoint(run)
     meta = ModelMetadata.from_props({p.key: p.value for p in proto.metadata_props}, str(out))
     assert meta == int8_metadata == dataclasses.replace(fp32_meta, model_id=fp32_meta.model_id + INT8_SUFFIX)
@@ -297,6 +299,51 @@ def labelled_logs(tmp_path_factory):
     return write_dataset(root / "data", num_logs=2, num_pedestrians=4, seed=0), root / "cache"
 
 
+def _float_weighted_products_before_the_lstms(proto):
+    """Conv / MatMul nodes upstream of the (dynamically quantised) LSTMs whose weight is a float initializer."""
+    floats = {i.name for i in proto.graph.initializer if i.data_type == onnx.TensorProto.FLOAT}
+    after, names = set(), []
+    for node in proto.graph.node:
+        if node.op_type == "DynamicQuantizeLSTM" or any(i in after for i in node.input):
+            after.update(node.output)
+        elif node.op_type in ("Conv", "MatMul") and len(node.input) > 1 and node.input[1] in floats:
+            names.append(node.name)
+    return names
+
+
+def test_int8_keeps_the_products_reading_the_input_features_fp32_unless_asked(exported):
+    """By default the weighted products with no weighted product upstream (the first layer's, which read
+    the 35 input features under one uint8 scale) stay fp32; ``Int8InputLayer.INT8`` quantises them too."""
+    from graphsim.export.quantize import Int8InputLayer, _nodes_to_quantize
+
+    model = onnx.load(str(exported[1]))
+    weights = {i.name for i in model.graph.initializer}
+    producer = {out: node for node in model.graph.node for out in node.output}
+
+    def weighted(node):
+        return node.op_type in ("Conv", "MatMul") and len(node.input) > 1 and node.input[1] in weights
+
+    def has_weighted_ancestor(node):
+        todo, seen = list(node.input), set()
+        while todo:
+            up = producer.get(todo.pop())
+            if up is None or up.name in seen:
+                continue
+            seen.add(up.name)
+            if weighted(up):
+                return True
+            todo.extend(up.input)
+        return False
+
+    kept_fp32, _ = _nodes_to_quantize(model)
+    all_int8, _ = _nodes_to_quantize(model, Int8InputLayer.INT8)
+    by_name = {n.name: n for n in model.graph.node}
+    first = set(all_int8) - set(kept_fp32)
+    assert first and set(kept_fp32) < set(all_int8)
+    assert all(weighted(by_name[n]) and not has_weighted_ancestor(by_name[n]) for n in first)
+    assert all(has_weighted_ancestor(by_name[n]) for n in kept_fp32 if weighted(by_name[n]))
+
+
 def test_cli_int8_export_calibrates_on_labelled_logs(exported, labelled_logs, tmp_path, capsys):
     run, _ = exported
     data, cache = labelled_logs
@@ -307,7 +354,9 @@ def test_cli_int8_export_calibrates_on_labelled_logs(exported, labelled_logs, tm
     assert summary["precision"] == "int8" and summary["model_id"] == "graphsim-test-int8"
     assert 0 < summary["calibration_max_abs_diff_vs_fp32"] < 0.2
     assert summary["int8_form"] == "u8s8-7bit" and summary["saturation_prone_weights"] == 0
+    assert summary["int8_input_layer"] == "fp32"
     assert saturation_prone_weights(onnx.load(str(out))) == []
+    assert _float_weighted_products_before_the_lstms(onnx.load(str(out)))  # the first layer's
     session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     assert [i.name for i in session.get_inputs()] == list(INPUT_NAMES)
     assert not out.with_name(out.name + ".partial").exists()
@@ -318,9 +367,11 @@ def test_cli_quantises_an_exported_fp32_onnx_without_its_training_run(exported, 
     data, cache = labelled_logs
     out = tmp_path / "from-onnx-int8.onnx"
     args = ["export", str(fp32), "-o", str(out), "--precision", "int8", "--calibration-data", str(data)]
-    assert cli.main([*args, "--cache-dir", str(cache)]) == 0
+    assert cli.main([*args, "--cache-dir", str(cache), "--int8-input-layer", "int8"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["model_id"] == "graphsim-test-int8" and summary["saturation_prone_weights"] == 0
+    assert summary["int8_input_layer"] == "int8"
+    assert _float_weighted_products_before_the_lstms(onnx.load(str(out))) == []  # every st-gcn product quantised
     assert 0 < summary["calibration_max_abs_diff_vs_fp32"] < 0.25  # as the checkpoint path's bound above
     meta = ModelMetadata.from_props({p.key: p.value for p in onnx.load(str(out)).metadata_props})
     assert meta.preprocess == load_checkpoint(exported[0])[1].preprocess
