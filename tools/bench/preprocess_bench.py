@@ -54,6 +54,22 @@ def scene_windows(targets: int, objects: int, windows: int, window_frames: int, 
     return out
 
 
+def time_prepare(
+    pre: Preprocessor, windows: Sequence[Window], desc: str, show_progress: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(wall ms, thread CPU ms, targets, mean nodes per target) of ``pre.prepare`` on each window, (W,) each."""
+    times_ms, cpu_ms = np.empty(len(windows)), np.empty(len(windows))
+    targets, nodes = np.empty(len(windows)), np.empty(len(windows))
+    for i, window in enumerate(tqdm(windows, desc=desc, disable=not show_progress)):
+        c0, t0 = time.thread_time(), time.perf_counter()
+        inputs = pre.prepare(window)
+        times_ms[i] = (time.perf_counter() - t0) * 1e3
+        cpu_ms[i] = (time.thread_time() - c0) * 1e3
+        targets[i] = inputs.num_targets
+        nodes[i] = inputs.node_mask.sum(axis=1).mean() if inputs.num_targets else 0.0
+    return times_ms, cpu_ms, targets, nodes
+
+
 def bench_preprocess(
     cases: Sequence[tuple[int, int]] = CASES,
     windows: int = 1000,
@@ -88,17 +104,10 @@ def bench_preprocess(
     results = []
     for p, n in cases:
         wins = scene_windows(p, n, windows, config.window_frames, seed=seed)
-        times_ms = np.empty(len(wins))
-        cpu_ms = np.empty(len(wins))
-        nodes = np.empty(len(wins))
-        for i, window in enumerate(tqdm(wins, desc=f"preprocess P={p} N={n}", disable=not show_progress)):
-            c0, t0 = time.thread_time(), time.perf_counter()
-            inputs = pre.prepare(window)
-            times_ms[i] = (time.perf_counter() - t0) * 1e3
-            cpu_ms[i] = (time.thread_time() - c0) * 1e3
-            if inputs.num_targets != p:
-                raise GraphsimInputError(f"case ({p}, {n}): window {i} gave {inputs.num_targets} targets, expected {p}")
-            nodes[i] = inputs.node_mask.sum(axis=1).mean()
+        times_ms, cpu_ms, targets, nodes = time_prepare(pre, wins, f"preprocess P={p} N={n}", show_progress)
+        if (targets != p).any():
+            i = int(np.flatnonzero(targets != p)[0])
+            raise GraphsimInputError(f"case ({p}, {n}): window {i} gave {int(targets[i])} targets, expected {p}")
         results.append(
             {
                 "targets": p,
@@ -167,15 +176,7 @@ def bench_preprocess_logs(
         pre = Preprocessor(lane_map, config)
         build_s = time.perf_counter() - t0
         wins = log_windows(pre, path, windows)
-        times_ms, cpu_ms = np.empty(len(wins)), np.empty(len(wins))
-        targets, nodes = np.empty(len(wins)), np.empty(len(wins))
-        for i, window in enumerate(tqdm(wins, desc=f"preprocess {Path(path).name}", disable=not show_progress)):
-            c0, t0 = time.thread_time(), time.perf_counter()
-            inputs = pre.prepare(window)
-            times_ms[i] = (time.perf_counter() - t0) * 1e3
-            cpu_ms[i] = (time.thread_time() - c0) * 1e3
-            targets[i] = inputs.num_targets
-            nodes[i] = inputs.node_mask.sum(axis=1).mean()
+        times_ms, cpu_ms, targets, nodes = time_prepare(pre, wins, f"preprocess {Path(path).name}", show_progress)
         cpu = percentiles(cpu_ms)
         results.append(
             {
