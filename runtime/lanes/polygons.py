@@ -250,8 +250,6 @@ class PolygonIndex:
         if self._cell_row is not None:
             return self._crossing_parity(q) != 0
         inside = np.zeros(q.shape[0], dtype=bool)
-        if not self._groups:  # no polygon with a sloped edge: nothing can be inside
-            return inside
         box = self._group_box_m[:, :, None]  # one (groups, M) test: a frame's points meet few groups
         px, py = q[:, 0], q[:, 1]
         near = (px >= box[:, 0]) & (px <= box[:, 2]) & (py >= box[:, 1]) & (py <= box[:, 3])
