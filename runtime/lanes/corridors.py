@@ -45,6 +45,18 @@ class CorridorTable:
         # (7, C, L) copy: a query gathers (7, C, M), whose (C, M) planes reduce over C quickly
         object.__setattr__(self, "by_column", np.ascontiguousarray(self.planes.transpose(0, 2, 1)))
 
+    def widest(self, lane: np.ndarray) -> int:
+        """Columns of the widest corridor among (P,) lanes (>= 1)."""
+        return max(int(self.count[lane].max(initial=0)), 1)
+
+    def rows(self, lane: np.ndarray, width: int) -> np.ndarray:
+        """(7, P, width) planes of (P,) lanes' corridors, cut to their first ``width`` columns.
+
+        The lanes' rows first, then the cut: a take from the cut (strided) table would copy all of it
+        first, every lane of a city map (several ms a frame).
+        """
+        return self.planes.take(lane, axis=1)[:, :, :width]
+
 
 def at_first_min(d2: np.ndarray, values: np.ndarray) -> np.ndarray:
     """(M,) ``values[argmin(d2, axis=0), m]`` of (C, M) arrays (first minimum on ties).
@@ -168,9 +180,8 @@ def build_corridors(
 
 def project(table: CorridorTable, lane: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Arc length and squared distance of (P, K, 2) points projected onto corridors of (P,) lanes."""
-    width = max(int(table.count[lane].max(initial=0)), 1)  # the widest requested corridor
-    # the lanes' rows first, then the cut: a take from the cut (strided) table copies all of it first
-    ax, ay, ex, ey, inv_len2, len_m, s0_m = table.planes.take(lane, axis=1)[:, :, :width]  # (P, C) each
+    width = table.widest(lane)
+    ax, ay, ex, ey, inv_len2, len_m, s0_m = table.rows(lane, width)  # (P, C) each
     d2c, t = seg_dist2(q[:, :, :1], q[:, :, 1:], ax[:, None], ay[:, None], ex[:, None], ey[:, None], inv_len2[:, None])
     col = np.argmin(d2c, axis=2)  # (P, K)
     # flat gathers: take_along_axis builds index grids, which costs more than the projection here

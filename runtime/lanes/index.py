@@ -413,11 +413,9 @@ class LaneIndex:
         table = self._corridors(reach_m)
         cols = table.by_column
         if cols.shape[1] > PADDED_MIN_WIDTH:  # cut to the widest requested corridor
-            width = max(int(table.count[lane].max(initial=0)), 1)
+            width = table.widest(lane)
             if width > PADDED_MIN_WIDTH:  # one (7, C, M) block, in few calls
-                # the lanes' rows first, then the cut: a take from the cut (strided) table copies all
-                # of it first, every lane of a city map (several ms a frame)
-                block = table.planes.take(lane, axis=1)[:, :, :width].transpose(0, 2, 1)
+                block = table.rows(lane, width).transpose(0, 2, 1)
                 d2, t = seg_dist2_xy(q.T[:, None, :], block[:2], block[2:4], block[4])
                 t *= block[5]
                 t += block[6]  # s0 + t * len, as _project computes it
