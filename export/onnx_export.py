@@ -23,20 +23,18 @@ import math
 import os
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import onnx
 import torch
 from torch import nn
 
+from graphsim.export.quantize import Int8Form, Int8InputLayer, calibration_feeds, quantize_int8
 from graphsim.runtime.common.errors import GraphsimInputError, require_extra
 from graphsim.runtime.preprocessing.inputs import DYNAMICS_DIM, INPUT_NAMES, OUTPUT_NAME, ModelMetadata
 from graphsim.train.fit.checkpoint import calibration_description, load_checkpoint
 from graphsim.train.models.registry import inference_copy
-
-if TYPE_CHECKING:
-    from graphsim.export.quantize import Int8Form, Int8InputLayer
 
 OPSET = 18
 # Agreement required between onnxruntime and torch on the export-time self check.
@@ -211,24 +209,21 @@ def export_run_int8(
     calibration_data: str | Path,
     opset: int = OPSET,
     cache_dir: Path | None = None,
-    form: Int8Form | None = None,
-    input_layer: Int8InputLayer | None = None,
+    form: Int8Form = Int8Form.U8S8_7BIT,
+    input_layer: Int8InputLayer = Int8InputLayer.FP32,
 ) -> tuple[Path, ModelMetadata, float]:
     """``graphsim export RUN -o OUTPUT --precision int8 --calibration-data DIR``: the fp32 export
     (checked against torch as usual), then :func:`graphsim.export.quantize.quantize_int8`
     calibrated on DIR's validation windows (training windows when DIR has no validation split),
-    in ``form`` and ``input_layer`` (``None``: :func:`~graphsim.export.quantize.quantize_int8`'s defaults).
+    in ``form`` with ``input_layer`` (:func:`~graphsim.export.quantize.quantize_int8`'s defaults).
 
     Returns:
         (``output``, the int8 model's metadata, max |Δp| int8 vs fp32 on the calibration windows).
     """
     import tempfile
 
-    from graphsim.export.quantize import calibration_feeds, quantize_int8
-
     model, metadata = load_checkpoint(run)
     feeds = calibration_feeds(calibration_data, metadata, cache_dir=cache_dir)
     with tempfile.TemporaryDirectory() as tmp:
         fp32 = export_onnx(model, metadata, Path(tmp) / "fp32.onnx", opset)
-        options = {"form": form, "input_layer": input_layer}
-        return quantize_int8(fp32, output, feeds, **{k: v for k, v in options.items() if v is not None})
+        return quantize_int8(fp32, output, feeds, form=form, input_layer=input_layer)
