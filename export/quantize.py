@@ -170,16 +170,14 @@ def _nodes_to_quantize(
         if after_lstm:
             downstream.update(node.output)
         first_layer = not any(i in after_weighted for i in node.input)
+        weighted = node.op_type in ("MatMul", "Conv") and len(node.input) > 1 and node.input[1] in initializers
+        if weighted or not first_layer:
+            after_weighted.update(node.output)
         if node.op_type in ("MatMul", "Conv"):
-            weighted = len(node.input) > 1 and node.input[1] in initializers
             float_input = first_layer and input_layer is Int8InputLayer.FP32
             (quantized if weighted and not after_lstm and not float_input else kept).append(node.name)
-            if weighted:
-                after_weighted.update(node.output)
         elif node.op_type == "Add" and not after_lstm and all(producers.get(i) == "Conv" for i in node.input):
             quantized.append(node.name)
-        if not first_layer:
-            after_weighted.update(node.output)
     return quantized, kept
 
 
