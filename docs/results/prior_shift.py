@@ -13,10 +13,10 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
+from graphsim.runtime.common.errors import GraphsimInputError
 from graphsim.train.eval.calibration import expected_calibration_error
 from graphsim.train.eval.evaluate import raw_logits
+from graphsim.train.fit.calibration import LogitCalibration, sigmoid
 
 
 def _logit(p: float) -> float:
@@ -34,23 +34,32 @@ def main(argv: list[str]) -> int:
         if not sep or not name or not Path(data).is_dir():
             raise SystemExit(f"{spec}: expected NAME=DATA_DIR with an existing folder")
         sets.append((name, Path(data)))
+    metrics = run / "metrics.json"
     try:
-        calibration = json.loads((run / "metrics.json").read_text())["calibration"]
-        scale, bias, base_rate = (float(calibration[k]) for k in ("scale", "bias", "positive_rate"))
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise SystemExit(f"{run}/metrics.json: no logistic calibration ({type(err).__name__}: {err})") from None
-    report = {"run": run.name, "scale": scale, "bias": bias, "calibration_positive_rate": base_rate, "sets": {}}
+        calibration = LogitCalibration.from_json_dict(json.loads(metrics.read_text())["calibration"], str(metrics))
+    except (OSError, ValueError, KeyError, GraphsimInputError) as err:
+        raise SystemExit(f"{metrics}: no calibration ({type(err).__name__}: {err})") from None
+    base_rate = calibration.positive_rate
+    if not 0.0 < base_rate < 1.0:
+        raise SystemExit(f"{metrics}: calibration '{calibration.method.value}' records no base rate")
+    report = {
+        "run": run.name,
+        "scale": calibration.scale,
+        "bias": calibration.bias,
+        "calibration_positive_rate": base_rate,
+        "sets": {},
+    }
     for name, data in sets:
         labels, logits = raw_logits(run, data, None)
-        calibrated = scale * logits + bias
+        calibrated = calibration.logits(logits)
         rate = float(labels.mean())
         shifted = calibrated + _logit(rate) - _logit(base_rate)
         report["sets"][name] = {
             "windows": int(labels.size),
             "positive": int(labels.sum()),
             "positive_rate": rate,
-            "ece": expected_calibration_error(labels, 1.0 / (1.0 + np.exp(-calibrated))),
-            "ece_prior_shifted": expected_calibration_error(labels, 1.0 / (1.0 + np.exp(-shifted))),
+            "ece": expected_calibration_error(labels, sigmoid(calibrated)),
+            "ece_prior_shifted": expected_calibration_error(labels, sigmoid(shifted)),
         }
     out.write_text(json.dumps(report, indent=1, sort_keys=True) + "\n")
     return 0
