@@ -38,6 +38,7 @@ import hashlib
 import json
 import math
 import os
+import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -327,9 +328,17 @@ def _save_cache(path: Path, data: PreparedData) -> None:
     }
     arrays["meta"] = np.asarray(json.dumps(meta))
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".partial.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    # Fits started together prepare the same entry side by side: each writes its own temporary file
+    # (a shared name would be moved away by the first writer, or written by two at once), and the
+    # last complete one is renamed into place; the entries are equal, so which one wins does not matter.
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".partial.npz")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _load_cache(path: Path) -> PreparedData:

@@ -108,6 +108,42 @@ def test_cache_hit_and_miss(synth_data, tmp_path, monkeypatch):
         prepare_dataset(synth_data, PreprocessConfig(), DataConfig(split_seed=5), cache_dir=cache, progress=False)
 
 
+def test_two_preparations_of_one_entry_at_once_both_finish_and_leave_one_whole_entry(synth_data, tmp_path, monkeypatch):
+    # the second process saves the same entry between the first's write and its rename
+    cache = tmp_path / "cache"
+    real_savez = np.savez
+    nested = []
+
+    def savez_then_another_process(file, **arrays):
+        real_savez(file, **arrays)
+        if not nested:
+            nested.append(None)
+            nested[0] = prepare_dataset(synth_data, PreprocessConfig(), cache_dir=cache, progress=False)
+
+    monkeypatch.setattr(np, "savez", savez_then_another_process)
+    first = prepare_dataset(synth_data, PreprocessConfig(), cache_dir=cache, progress=False)
+    monkeypatch.setattr(np, "savez", real_savez)
+    assert nested and nested[0].cache_key == first.cache_key
+    assert [p.name for p in cache.iterdir()] == [cache_path(cache, first.cache_key).name]  # no temporary left
+    hit = prepare_dataset(synth_data, PreprocessConfig(), cache_dir=cache, progress=False)
+    for split in first.splits:
+        np.testing.assert_array_equal(hit.get(split).nodes, first.get(split).nodes)
+
+
+def test_a_failed_cache_write_leaves_neither_an_entry_nor_a_temporary(synth_data, tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+
+    def disk_full(file, **arrays):
+        if hasattr(file, "write"):  # a partly written temporary
+            file.write(b"PK")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "savez", disk_full)
+    with pytest.raises(OSError, match="No space left"):
+        prepare_dataset(synth_data, PreprocessConfig(), cache_dir=cache, progress=False)
+    assert list(cache.iterdir()) == []
+
+
 def test_cache_misses_when_a_log_changes(synth_data, tmp_path):
     d = tmp_path / "data"
     shutil.copytree(synth_data, d)
