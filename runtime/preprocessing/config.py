@@ -130,6 +130,20 @@ class TargetMapContext(enum.Enum):
     KERB_CROSSWALK_EGO_PATH = "kerb_crosswalk_ego_path"
 
 
+class DrivingSide(enum.Enum):
+    """A driving-side input on the target node (beyond the paper): the side of the road traffic keeps.
+
+    A mirror image of right-hand traffic is left-hand traffic, so a model trained with mirror images
+    (``augmentation: mirror``) and this column sees both sides, told apart: the column is flipped
+    with every mirrored window. ``RIGHT`` writes 0 and ``LEFT`` 1 in the node row's last column on
+    node 0 (zero on every other node); ``NONE`` adds no column.
+    """
+
+    NONE = "none"  # no driving-side input (the paper)
+    RIGHT = "right"  # traffic keeps right (the simulated benchmark, Germany, the US): 0
+    LEFT = "left"  # traffic keeps left (the UK, Japan): 1
+
+
 # Columns the map context adds after the node layout's own (TargetMapContext.KERB_CROSSWALK).
 MAP_CONTEXT_COLUMNS = 3
 _CONTEXT_COLUMNS = {
@@ -210,6 +224,8 @@ class PreprocessConfig:
             included); the nearest (minimum distance over the window) are kept.
         ego_always_node: The ego is a node whatever its distance (its own feature section).
         scales: Feature scales (speed, length, width maxima).
+        driving_side: A driving-side column after the map context's (:class:`DrivingSide`; beyond
+            the paper, ``NONE`` adds none).
     """
 
     window_frames: int = 5
@@ -239,6 +255,7 @@ class PreprocessConfig:
     max_nodes: int = 48
     ego_always_node: bool = True
     scales: FeatureScales = field(default_factory=FeatureScales)
+    driving_side: DrivingSide = DrivingSide.NONE
 
     def __post_init__(self) -> None:
         if self.window_frames < 2:
@@ -261,11 +278,13 @@ class PreprocessConfig:
 
     @property
     def num_node_features(self) -> int:
-        """Q: 35 for Graph-SIM features, 2 for location-only nodes, plus the map context's columns.
+        """Q: 35 for Graph-SIM features, 2 for location-only nodes, plus the map context's columns
+        and the driving-side column.
 
         The model's input width follows from this (``graphsim.train.models.registry.build_model``).
         """
-        return self.num_layout_features + map_context_columns(self.target_map_context)
+        side = 0 if self.driving_side is DrivingSide.NONE else 1
+        return self.num_layout_features + map_context_columns(self.target_map_context) + side
 
     @property
     def num_layout_features(self) -> int:
@@ -290,4 +309,4 @@ class PreprocessConfig:
 
 
 # PreprocessConfig fields added after the shipped models (see PreprocessConfig.to_stable_dict).
-_LATER_FIELDS = ("target_map_context",)
+_LATER_FIELDS = ("target_map_context", "driving_side")

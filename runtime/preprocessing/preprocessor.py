@@ -32,6 +32,7 @@ from graphsim.runtime.preprocessing.clustering import cluster_window
 from graphsim.runtime.preprocessing.config import (
     MAP_CONTEXT_COLUMNS,
     AdjacencyNorm,
+    DrivingSide,
     DynamicsFrame,
     EdgeWeights,
     NodeFeatures,
@@ -40,6 +41,7 @@ from graphsim.runtime.preprocessing.config import (
     SpeedMode,
     TargetEdgeRule,
     TargetMapContext,
+    map_context_columns,
 )
 from graphsim.runtime.preprocessing.frames import frame_angles_rad, rotate_into_frame
 from graphsim.runtime.preprocessing.importance import target_importance
@@ -291,9 +293,13 @@ class Preprocessor:
             q0 = cfg.num_layout_features
             nodes[:, :, 0, q0 : q0 + MAP_CONTEXT_COLUMNS] = target_map_context(self.lanes, target_xy_m, cfg.d_thresh_m)
             if cfg.target_map_context is TargetMapContext.KERB_CROSSWALK_EGO_PATH:
-                nodes[:, :, 0, q0 + MAP_CONTEXT_COLUMNS :] = ego_path_context(
-                    self.lanes, window.xy_m[:, 0], target_xy_m, cfg.d_thresh_m, cfg.lane_search_radius_m
+                nodes[:, :, 0, q0 + MAP_CONTEXT_COLUMNS : q0 + map_context_columns(cfg.target_map_context)] = (
+                    ego_path_context(
+                        self.lanes, window.xy_m[:, 0], target_xy_m, cfg.d_thresh_m, cfg.lane_search_radius_m
+                    )
                 )
+        if cfg.driving_side is DrivingSide.LEFT:
+            nodes[:, :, 0, -1] = 1.0
         widths = np.count_nonzero(valid, axis=1) if own_widths else None  # real nodes come first
         if cfg.edge_weights is EdgeWeights.IMPORTANCE:
             labels = cluster_window(window.category, window.present, window.xy_m, window.yaw_rad, speed, cfg)

@@ -14,7 +14,8 @@ heading frames alike, and changes nothing else (speeds, sizes, the map context's
 graph: all are distances). Trained with it, a model treats left- and right-hand traffic as one, so
 it gives up the side the traffic comes from for twice the street geometries seen per scene.
 Columns after the node layout's (the target's map context) are distances and arc lengths along
-lanes and never change.
+lanes and never change. The driving-side column (``PreprocessConfig.driving_side``), last when
+present, is flipped (0 ↔ 1): the mirror image of right-hand traffic is left-hand traffic.
 """
 
 from __future__ import annotations
@@ -29,8 +30,11 @@ from graphsim.runtime.preprocessing.config import TargetMapContext, map_context_
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 
 _LAYOUT_XY_COLUMNS = {35: [(7 * s + 2, 7 * s + 3) for s in range(5)], 2: [(0, 1)]}
-# every layout with every map context's columns after it (distances: never changed)
+# every layout with every map context's columns after it (distances: never changed), without and with
+# the driving-side column last; the widths are all distinct, so a width names its layout
 _XY_COLUMNS = {q + map_context_columns(c): xy for q, xy in _LAYOUT_XY_COLUMNS.items() for c in TargetMapContext}
+_SIDE_WIDTHS = frozenset(q + 1 for q in _XY_COLUMNS)
+_XY_COLUMNS |= {q + 1: xy for q, xy in _XY_COLUMNS.items()}
 _DYNAMICS_XY_COLUMNS = ((0, 1), (2, 3))  # [x, y, vx, vy]: the position and the velocity pair
 
 
@@ -90,10 +94,13 @@ def mirror_windows(inputs: GraphInputs, flip: np.ndarray) -> GraphInputs:
         GraphsimInputError: A node layout other than the 35-value or 2-value one.
     """
     columns = _xy_columns(inputs, "mirror")
-    sign = np.where(np.asarray(flip, dtype=bool), np.float32(-1.0), np.float32(1.0))
+    flip = np.asarray(flip, dtype=bool)
+    sign = np.where(flip, np.float32(-1.0), np.float32(1.0))
     nodes = inputs.nodes.copy()
     for _, cy in columns:
         nodes[..., cy] *= sign[:, None, None]
+    if nodes.shape[-1] in _SIDE_WIDTHS:  # the driving side, on the target node only
+        nodes[flip, :, 0, -1] = 1.0 - nodes[flip, :, 0, -1]
     dyn = {}
     for name in ("ped_dynamics", "ego_dynamics"):
         d = getattr(inputs, name).copy()

@@ -9,6 +9,10 @@ the averaged network; calibration and the threshold are fitted on it.
 The decay ramps up as in Polyak–Juditsky averaging with a warm-up, ``min(decay, (1 + t) / (10 + t))``
 at 0-based step ``t``: the early averages follow the fast-moving weights, so the random initial
 weights leave no trace (with a flat 0.999 they would still hold 6 % of the 3-epoch average).
+The ramp reaches 0.999 only at step 8,990: a `tuned` run on the many-layout benchmark (3 epochs of
+≈ 930 steps) ends inside it, so there ``ema_decay`` 0.999 and 0.9995 keep the same weights, and the
+average is the ramp's own — step ``t`` weighted ∝ ≈ (10 + t)^8, the last ≈ 630 steps (0.7 epoch) 90 %
+of it. ``ema_decay`` shapes longer runs only.
 Every floating-point entry of the state is averaged — parameters and the batch norms' running
 statistics alike, so each averaged layer sees statistics of the same part of the run; other
 entries (counters) are copied.

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.preprocessing.config import DynamicsFrame, FeatureFrame, PreprocessConfig, TargetMapContext
+from graphsim.runtime.preprocessing.config import (
+    DrivingSide,
+    DynamicsFrame,
+    FeatureFrame,
+    PreprocessConfig,
+    TargetMapContext,
+)
 from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.rigid import RigidMotion, move_lane_map, move_tracks
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
@@ -73,6 +79,30 @@ def test_mirror_augmentation_equals_preprocessing_the_mirrored_world(frame, moti
         np.testing.assert_array_equal(got[~flip], kept[~flip])
         assert not np.allclose(got[flip], kept[flip], atol=1e-2)  # the lateral inputs did change sign
     np.testing.assert_array_equal(augmented.adjacency, original.adjacency)
+
+
+@pytest.mark.parametrize("context", [TargetMapContext.NONE, TargetMapContext.KERB_CROSSWALK_EGO_PATH])
+def test_a_mirrored_right_hand_window_is_the_mirrored_world_prepared_as_left_hand_traffic(context):
+    right = PreprocessConfig(
+        dynamics_frame=DynamicsFrame.TARGET_RELATIVE,
+        feature_frame=FeatureFrame.EGO_HEADING,
+        target_map_context=context,
+        driving_side=DrivingSide.RIGHT,
+    )
+    left = dataclasses.replace(right, driving_side=DrivingSide.LEFT)
+    motion = RigidMotion(angle_rad=0.7, tx_m=-25.0, ty_m=9.0, mirror=True)
+    original, mirrored = _prepared(right), _prepared(left, motion)
+    assert original.nodes.shape[-1] == right.num_node_features == left.num_node_features
+    np.testing.assert_array_equal(original.nodes[:, :, 0, -1], 0.0)  # right-hand traffic: 0 on the target
+    np.testing.assert_array_equal(mirrored.nodes[:, :, 0, -1], 1.0)  # left-hand traffic: 1
+    np.testing.assert_array_equal(original.nodes[:, :, 1:, -1], 0.0)  # never on another node
+    flip = np.arange(original.num_targets) % 2 == 1
+    augmented = mirror_windows(original, flip)
+    np.testing.assert_allclose(augmented.nodes[flip], mirrored.nodes[flip], atol=2e-4)
+    np.testing.assert_array_equal(augmented.nodes[~flip], original.nodes[~flip])
+    # without the column the same config keeps the layout it had, column for column
+    plain = _prepared(dataclasses.replace(right, driving_side=DrivingSide.NONE))
+    np.testing.assert_array_equal(plain.nodes, original.nodes[..., :-1])
 
 
 def test_mirror_augmentation_rejects_an_unknown_node_layout():

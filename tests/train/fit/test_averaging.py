@@ -10,6 +10,9 @@ def test_decay_ramps_up_to_its_ceiling():
     assert ema_decay_at(0.999, 90) == pytest.approx(0.91)
     assert ema_decay_at(0.999, 10_000) == 0.999
     assert ema_decay_at(0.0, 5) == 0.0
+    # the ceiling 0.999 is reached at step 8,990 (docs): a 3-epoch run of ~2,800 steps never leaves the ramp
+    assert ema_decay_at(0.999, 8_989) < 0.999 == ema_decay_at(0.999, 8_990)
+    assert ema_decay_at(0.999, 2_800) == ema_decay_at(0.9995, 2_800)
 
 
 def _reference_average(initial: np.ndarray, steps: list[np.ndarray], decay: float) -> np.ndarray:
