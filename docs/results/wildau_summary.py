@@ -22,6 +22,8 @@ PAIRS = (
     ("scene_path_ema", "scene_path"),
     ("scene_path_ema_mirror", "scene_path_ema"),
     ("grid_path_ema_mirror", "grid_path_ema"),
+    ("scene_path_ema_mirror_side", "scene_path_ema"),
+    ("scene_path_ema_mirror_side", "scene_path_ema_mirror"),
 )
 _NAME = re.compile(r"(?P<row>.+)-s(?P<seed>\d+)\.json")
 
