@@ -5,7 +5,8 @@ paired differences, and draw ``lofo_default.png``.
 ``metrics.json`` (``graphsim train``'s), stores it under ``ROW-FOLD-sSEED``, then writes per row and
 fold the mean, sample standard deviation and count of held-out ROC-AUC and PR-AUC (and of the
 validation ROC-AUC and PR-AUC, and the gap validation − held-out ROC-AUC), the differences paired
-by seed against Social-STGCNN-adapted (``sstgcnn``), the complete model, the kerb-only recipe
+by seed against Social-STGCNN-adapted (``sstgcnn``), the complete model (and its refit under
+``PREPROCESS_VERSION`` 2, ``complete_v2``), the kerb-only recipe
 (``narrow_map``), the ego-path recipe (``narrow_map_ego_path``) and the shipped ``default``'s recipe
 (``narrow_map_ego_path_ema``) of the same fold, and a
 bar per row and fold with every seed as a dot.
@@ -59,7 +60,22 @@ ROWS = {
     "flipped": "importance sign flipped",
     "graph_ped": "Graph+Ped. (no ego stream)",
     "graph_veh": "Graph+Veh. (no pedestrian stream)",
+    # the complete model and its ablations refitted under PREPROCESS_VERSION 2 (spider, roundabout)
+    "complete_v2": "Graph-SIM complete (v2 preprocessing)",
+    "off_target_v2": "target section off (v2)",
+    "off_ego_v2": "ego section off (v2)",
+    "off_pedestrian_v2": "pedestrian section off (v2)",
+    "off_vehicle_v2": "vehicle section off (v2)",
+    "off_bicycle_v2": "bicycle section off (v2)",
+    "graph_veh_v2": "Graph+Veh. (v2)",
+    "noclust_v2": "clustering: none (v2)",
+    "invdist_v2": "edges: inverse distance (v2)",
+    "p99_v2": "p99 scales (v2)",
 }
+
+
+# the rows every other row is compared with, seed by seed
+PAIRED_AGAINST = ("sstgcnn", "complete", "complete_v2", "narrow_map", "narrow_map_ego_path", "narrow_map_ego_path_ema")
 
 
 def _stats(values: list[float]) -> list[float]:
@@ -116,7 +132,7 @@ def summarise(runs: dict) -> tuple[dict, dict]:
             ),
         }
     paired: dict = {}
-    for against in ("sstgcnn", "complete", "narrow_map", "narrow_map_ego_path", "narrow_map_ego_path_ema"):
+    for against in PAIRED_AGAINST:
         for (row, fold), seeds in sorted(by.items()):
             other = by.get((against, fold), {})
             common = sorted(set(seeds) & set(other))
