@@ -16,26 +16,29 @@ it gives up the side the traffic comes from for twice the street geometries seen
 Columns after the node layout's (the target's map context) are distances and arc lengths along
 lanes and never change. The driving-side column (``PreprocessConfig.driving_side``), last when
 present, is flipped (0 ↔ 1): the mirror image of right-hand traffic is left-hand traffic.
+
+Which columns are lateral follows from the windows' ``PreprocessConfig`` (its node layout and
+driving side), never from the width of the arrays, and windows of another width are refused.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import enum
+from collections.abc import Callable
 
 import numpy as np
 
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.preprocessing.config import TargetMapContext, map_context_columns
+from graphsim.runtime.preprocessing.config import DrivingSide, DynamicsFrame, PreprocessConfig, RelativeXY
 from graphsim.runtime.preprocessing.inputs import GraphInputs
 
-_LAYOUT_XY_COLUMNS = {35: [(7 * s + 2, 7 * s + 3) for s in range(5)], 2: [(0, 1)]}
-# every layout with every map context's columns after it (distances: never changed), without and with
-# the driving-side column last; the widths are all distinct, so a width names its layout
-_XY_COLUMNS = {q + map_context_columns(c): xy for q, xy in _LAYOUT_XY_COLUMNS.items() for c in TargetMapContext}
-_SIDE_WIDTHS = frozenset(q + 1 for q in _XY_COLUMNS)
-_XY_COLUMNS |= {q + 1: xy for q, xy in _XY_COLUMNS.items()}
+# (x, y) columns of each node layout, keyed by its width: the five 7-value sections' relative x, y, or
+# the location-only node's two values; the map context's columns after them are distances
+_LAYOUT_XY_COLUMNS = {35: tuple((7 * s + 2, 7 * s + 3) for s in range(5)), 2: ((0, 1),)}
 _DYNAMICS_XY_COLUMNS = ((0, 1), (2, 3))  # [x, y, vx, vy]: the position and the velocity pair
+
+Augment = Callable[[GraphInputs, np.random.Generator], GraphInputs]
 
 
 class Augmentation(enum.Enum):
@@ -46,27 +49,27 @@ class Augmentation(enum.Enum):
     MIRROR = "mirror"  # the world's mirror image for a random half of the windows per step
 
 
-def _xy_columns(inputs: GraphInputs, what: str) -> list[tuple[int, int]]:
+def _xy_columns(inputs: GraphInputs, preprocess: PreprocessConfig, what: str) -> tuple[tuple[int, int], ...]:
     q = inputs.nodes.shape[-1]
-    if q not in _XY_COLUMNS:
+    if q != preprocess.num_node_features:
         raise GraphsimInputError(
-            f"{what} augmentation supports the 35- or 2-value node layouts (with or without map context), "
-            f"got {q} features"
+            f"{what} augmentation: the windows have {q} node features, their preprocessing gives "
+            f"{preprocess.num_node_features}"
         )
-    return _XY_COLUMNS[q]
+    return _LAYOUT_XY_COLUMNS[preprocess.num_layout_features]
 
 
 def _rotate(x: np.ndarray, y: np.ndarray, c: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return c * x - s * y, s * x + c * y
 
 
-def rotate_windows(inputs: GraphInputs, angle_rad: np.ndarray) -> GraphInputs:
-    """``inputs`` (P windows) as seen in a world rotated by ``angle_rad`` (P,).
+def rotate_windows(inputs: GraphInputs, angle_rad: np.ndarray, preprocess: PreprocessConfig) -> GraphInputs:
+    """``inputs`` (P windows, prepared with ``preprocess``) as seen in a world rotated by ``angle_rad`` (P,).
 
     Raises:
-        GraphsimInputError: A node layout other than the 35-value or 2-value one.
+        GraphsimInputError: The windows' node width is not ``preprocess``'s.
     """
-    columns = _xy_columns(inputs, "rotation")
+    columns = _xy_columns(inputs, preprocess, "rotation")
     c = np.cos(angle_rad).astype(np.float32)
     s = np.sin(angle_rad).astype(np.float32)
     nodes = inputs.nodes.copy()
@@ -84,22 +87,23 @@ def rotate_windows(inputs: GraphInputs, angle_rad: np.ndarray) -> GraphInputs:
     return dataclasses.replace(inputs, nodes=nodes, **dyn)
 
 
-def mirror_windows(inputs: GraphInputs, flip: np.ndarray) -> GraphInputs:
-    """``inputs`` (P windows) with the windows where ``flip`` (P,) bool is set seen in the mirrored world.
+def mirror_windows(inputs: GraphInputs, flip: np.ndarray, preprocess: PreprocessConfig) -> GraphInputs:
+    """``inputs`` (P windows, prepared with ``preprocess``) with the windows where ``flip`` (P,) bool is
+    set seen in the mirrored world.
 
     The mirror is about the frame's x axis (y ↦ -y); every other reflection of the world differs
     from it by a rotation, which the heading frames remove.
 
     Raises:
-        GraphsimInputError: A node layout other than the 35-value or 2-value one.
+        GraphsimInputError: The windows' node width is not ``preprocess``'s.
     """
-    columns = _xy_columns(inputs, "mirror")
+    columns = _xy_columns(inputs, preprocess, "mirror")
     flip = np.asarray(flip, dtype=bool)
     sign = np.where(flip, np.float32(-1.0), np.float32(1.0))
     nodes = inputs.nodes.copy()
     for _, cy in columns:
         nodes[..., cy] *= sign[:, None, None]
-    if nodes.shape[-1] in _SIDE_WIDTHS:  # the driving side, on the target node only
+    if preprocess.driving_side is not DrivingSide.NONE:  # the last column, on the target node only
         nodes[flip, :, 0, -1] = 1.0 - nodes[flip, :, 0, -1]
     dyn = {}
     for name in ("ped_dynamics", "ego_dynamics"):
@@ -108,3 +112,22 @@ def mirror_windows(inputs: GraphInputs, flip: np.ndarray) -> GraphInputs:
             d[..., cy] *= sign[:, None]
         dyn[name] = d
     return dataclasses.replace(inputs, nodes=nodes, **dyn)
+
+
+def augmenter(kind: Augmentation, preprocess: PreprocessConfig) -> Augment | None:
+    """The per-batch augmentation ``kind`` of windows prepared with ``preprocess`` (None: none).
+
+    The returned function draws its randomness from the generator it is given: a rotation angle, or
+    a fair coin for the mirror, per window.
+
+    Raises:
+        GraphsimInputError: ``preprocess`` has inputs the augmentation cannot move exactly: relative
+            x, y other than ``signed``, or global dynamics.
+    """
+    if kind is Augmentation.NONE:
+        return None
+    if preprocess.relative_xy is not RelativeXY.SIGNED or preprocess.dynamics_frame is DynamicsFrame.GLOBAL:
+        raise GraphsimInputError(f"{kind.value} augmentation needs relative_xy 'signed' and target_relative dynamics")
+    if kind is Augmentation.ROTATION:
+        return lambda batch, rng: rotate_windows(batch, rng.uniform(0.0, 2 * np.pi, batch.num_targets), preprocess)
+    return lambda batch, rng: mirror_windows(batch, rng.random(batch.num_targets) < 0.5, preprocess)

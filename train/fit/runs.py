@@ -23,12 +23,12 @@ import numpy as np
 
 from graphsim.runtime.common.configio import to_dict
 from graphsim.runtime.common.errors import GraphsimInputError
-from graphsim.runtime.preprocessing.config import DynamicsFrame, PreprocessConfig, RelativeXY
+from graphsim.runtime.preprocessing.config import PreprocessConfig
 from graphsim.train.data.config import DataConfig, Split
 from graphsim.train.data.windows import PreparedData, WindowSet, prepare_dataset
 from graphsim.train.eval.metrics import BinaryMetrics, binary_metrics
 from graphsim.train.eval.threshold import ThresholdRule, choose_threshold
-from graphsim.train.fit.augment import Augmentation
+from graphsim.train.fit.augment import Augmentation, augmenter
 from graphsim.train.fit.calibration import Calibration, LogitCalibration, fit_calibration
 from graphsim.train.fit.trainer import (
     TrainConfig,
@@ -125,12 +125,7 @@ def fit(
     if choice is ModelChoice.LOGREG and network_only:
         # it fits by one solver pass over the windows as they are: no batches to augment, no target to soften
         raise GraphsimInputError("train config 'distill_from' and 'augmentation' need a network; logreg takes neither")
-    if train_config.augmentation is not Augmentation.NONE and (
-        data.preprocess.relative_xy is not RelativeXY.SIGNED or data.preprocess.dynamics_frame is DynamicsFrame.GLOBAL
-    ):
-        raise GraphsimInputError(
-            f"{train_config.augmentation.value} augmentation needs relative_xy 'signed' and target_relative dynamics"
-        )
+    augment = augmenter(train_config.augmentation, data.preprocess)
     if choice is ModelChoice.LOGREG:
         model = fit_logreg(train, data.preprocess, seed=train_config.seed, threshold=train_config.threshold)
         fitted = FittedModel(choice, data.preprocess, model.threshold, logreg=model)
@@ -152,7 +147,7 @@ def fit(
         from graphsim.train.fit.distill import teacher_probabilities
 
         soft = teacher_probabilities(train_config.distill_from, train, data.preprocess, train_config.eval_batch_size)
-    result = train_model(factory, fit_input_normalization, train, val, train_config, progress, val_name, soft)
+    result = train_model(factory, fit_input_normalization, train, val, train_config, progress, val_name, soft, augment)
     model = FittedModel(choice, data.preprocess, train_config.threshold, torch_model=result.model)
     model.model_config, model.result = model_config, result
     return with_chosen_threshold(with_calibration(model, data, train_config), data, train_config)

@@ -35,7 +35,7 @@ from graphsim.runtime.preprocessing.inputs import GraphInputs
 from graphsim.train.data.windows import WindowSet
 from graphsim.train.eval.metrics import BinaryMetrics, binary_metrics
 from graphsim.train.eval.threshold import ThresholdRule
-from graphsim.train.fit.augment import Augmentation, mirror_windows, rotate_windows
+from graphsim.train.fit.augment import Augment, Augmentation
 from graphsim.train.fit.averaging import WeightAveraging, ema_decay_at, update_average_
 from graphsim.train.fit.calibration import Calibration
 
@@ -302,6 +302,7 @@ def train_model(
     progress: bool = True,
     val_name: str = "val",
     soft_targets: np.ndarray | None = None,
+    augment: Augment | None = None,
 ) -> TrainResult:
     """Train a model built by ``model_factory`` (called after seeding).
 
@@ -316,6 +317,8 @@ def train_model(
         val_name: Label of the validation metrics on the bar.
         soft_targets: (W,) teacher probabilities of the training windows, mixed into the labels by
             ``config.distill_weight`` (None: the labels alone).
+        augment: The per-batch augmentation ``config.augmentation`` names, built for the windows'
+            preprocessing (``graphsim.train.fit.augment.augmenter``); None exactly when it is ``none``.
 
     Returns:
         The model after the last epoch, or the average of its weights (``config.weight_averaging``).
@@ -323,7 +326,9 @@ def train_model(
     deterministic, threads = torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()
     fill = torch.utils.deterministic.fill_uninitialized_memory
     try:
-        return _train_seeded(model_factory, fit_normalization, train, val, config, progress, val_name, soft_targets)
+        return _train_seeded(
+            model_factory, fit_normalization, train, val, config, progress, val_name, soft_targets, augment
+        )
     finally:
         # the process-wide torch settings go back to what the caller had
         torch.use_deterministic_algorithms(deterministic)
@@ -340,9 +345,14 @@ def _train_seeded(
     progress: bool,
     val_name: str,
     soft_targets: np.ndarray | None,
+    augment: Augment | None,
 ) -> TrainResult:
     if len(train) == 0:
         raise GraphsimInputError("no training windows")
+    if (augment is None) != (config.augmentation is Augmentation.NONE):
+        raise ValueError(
+            f"train config augmentation '{config.augmentation.value}' needs its augment function, and only it"
+        )
     if soft_targets is not None and soft_targets.shape != (len(train),):
         raise GraphsimInputError(f"soft_targets must have shape ({len(train)},), got {soft_targets.shape}")
     seed_everything(config.seed, config.num_threads)
@@ -386,10 +396,8 @@ def _train_seeded(
             if soft_targets is not None:  # BCE is linear in its target: the mixed loss in one term
                 y = (1.0 - config.distill_weight) * y + config.distill_weight * torch.from_numpy(soft_targets[idx])
             batch = train.batch(idx)
-            if config.augmentation is Augmentation.ROTATION:
-                batch = rotate_windows(batch, augment_rng.uniform(0.0, 2 * np.pi, len(idx)))
-            elif config.augmentation is Augmentation.MIRROR:
-                batch = mirror_windows(batch, augment_rng.random(len(idx)) < 0.5)
+            if augment is not None:
+                batch = augment(batch, augment_rng)
             logits = model.logits(**to_tensors(batch))
             loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, y, weight=weight)
             optimizer.zero_grad()

@@ -9,12 +9,13 @@ from graphsim.runtime.preprocessing.config import (
     DynamicsFrame,
     FeatureFrame,
     PreprocessConfig,
+    RelativeXY,
     TargetMapContext,
 )
 from graphsim.runtime.preprocessing.preprocessor import Preprocessor
 from graphsim.runtime.preprocessing.rigid import RigidMotion, move_lane_map, move_tracks
 from graphsim.runtime.preprocessing.tracks import frame_from_proto
-from graphsim.train.fit.augment import mirror_windows, rotate_windows
+from graphsim.train.fit.augment import Augmentation, augmenter, mirror_windows, rotate_windows
 from tests.export import scene
 
 
@@ -27,7 +28,7 @@ def test_rotation_augmentation_equals_preprocessing_the_rotated_world_where_offs
     moved = Preprocessor(move_lane_map(lane_map, motion), cfg).prepare_frames(
         [frame_from_proto(move_tracks(m, motion)) for m in messages]
     )
-    augmented = rotate_windows(original, np.full(original.num_targets, angle))
+    augmented = rotate_windows(original, np.full(original.num_targets, angle), cfg)
     assert augmented.node_track_ids == moved.node_track_ids and original.num_targets > 5
     for name in ("ped_dynamics", "ego_dynamics"):
         np.testing.assert_allclose(getattr(augmented, name), getattr(moved, name), atol=2e-4)
@@ -71,7 +72,7 @@ def test_mirror_augmentation_equals_preprocessing_the_mirrored_world(frame, moti
     )
     original, mirrored = _prepared(cfg), _prepared(cfg, motion)
     flip = np.arange(original.num_targets) % 2 == 0
-    augmented = mirror_windows(original, flip)
+    augmented = mirror_windows(original, flip, cfg)
     assert augmented.node_track_ids == mirrored.node_track_ids and original.num_targets > 5
     for name in ("nodes", "ped_dynamics", "ego_dynamics"):
         got, want, kept = getattr(augmented, name), getattr(mirrored, name), getattr(original, name)
@@ -97,7 +98,7 @@ def test_a_mirrored_right_hand_window_is_the_mirrored_world_prepared_as_left_han
     np.testing.assert_array_equal(mirrored.nodes[:, :, 0, -1], 1.0)  # left-hand traffic: 1
     np.testing.assert_array_equal(original.nodes[:, :, 1:, -1], 0.0)  # never on another node
     flip = np.arange(original.num_targets) % 2 == 1
-    augmented = mirror_windows(original, flip)
+    augmented = mirror_windows(original, flip, right)
     np.testing.assert_allclose(augmented.nodes[flip], mirrored.nodes[flip], atol=2e-4)
     np.testing.assert_array_equal(augmented.nodes[~flip], original.nodes[~flip])
     # without the column the same config keeps the layout it had, column for column
@@ -105,8 +106,37 @@ def test_a_mirrored_right_hand_window_is_the_mirrored_world_prepared_as_left_han
     np.testing.assert_array_equal(plain.nodes, original.nodes[..., :-1])
 
 
-def test_mirror_augmentation_rejects_an_unknown_node_layout():
-    inputs = _prepared(PreprocessConfig(dynamics_frame=DynamicsFrame.TARGET_RELATIVE))
+def test_augmentation_refuses_windows_of_another_width_than_their_preprocessing():
+    cfg = PreprocessConfig(dynamics_frame=DynamicsFrame.TARGET_RELATIVE)
+    inputs = _prepared(cfg)
     odd = dataclasses.replace(inputs, nodes=inputs.nodes[..., :30])
-    with pytest.raises(GraphsimInputError, match=r"mirror augmentation supports .* got 30 features"):
-        mirror_windows(odd, np.ones(inputs.num_targets, dtype=bool))
+    with pytest.raises(GraphsimInputError, match=r"mirror augmentation: the windows have 30 node features, .* 35"):
+        mirror_windows(odd, np.ones(inputs.num_targets, dtype=bool), cfg)
+    # a right-hand config's windows read as another layout's: refused, not mirrored in the wrong columns
+    side = dataclasses.replace(cfg, driving_side=DrivingSide.RIGHT)
+    with pytest.raises(GraphsimInputError, match=r"rotation augmentation: the windows have 35 .* gives 36"):
+        rotate_windows(inputs, np.zeros(inputs.num_targets), side)
+
+
+def test_the_augmenter_draws_per_window_and_applies_the_named_augmentation():
+    cfg = PreprocessConfig(dynamics_frame=DynamicsFrame.TARGET_RELATIVE, feature_frame=FeatureFrame.EGO_HEADING)
+    inputs = _prepared(cfg)
+    assert augmenter(Augmentation.NONE, cfg) is None
+    mirrored = augmenter(Augmentation.MIRROR, cfg)(inputs, np.random.default_rng(3))
+    flip = np.random.default_rng(3).random(inputs.num_targets) < 0.5
+    assert 0 < flip.sum() < inputs.num_targets
+    want = mirror_windows(inputs, flip, cfg)
+    for name in ("nodes", "ped_dynamics", "ego_dynamics"):
+        np.testing.assert_array_equal(getattr(mirrored, name), getattr(want, name))
+    rotated = augmenter(Augmentation.ROTATION, cfg)(inputs, np.random.default_rng(4))
+    angles = np.random.default_rng(4).uniform(0.0, 2 * np.pi, inputs.num_targets)
+    np.testing.assert_array_equal(rotated.ped_dynamics, rotate_windows(inputs, angles, cfg).ped_dynamics)
+
+
+@pytest.mark.parametrize(
+    "change", [{"relative_xy": RelativeXY.UNIT}, {"dynamics_frame": DynamicsFrame.GLOBAL}], ids=["abs-xy", "global"]
+)
+def test_the_augmenter_refuses_inputs_it_cannot_move_exactly(change):
+    cfg = dataclasses.replace(PreprocessConfig(dynamics_frame=DynamicsFrame.TARGET_RELATIVE), **change)
+    with pytest.raises(GraphsimInputError, match="mirror augmentation needs relative_xy 'signed' and target_relative"):
+        augmenter(Augmentation.MIRROR, cfg)

@@ -24,6 +24,7 @@ from graphsim.train.fit.trainer import (
     predict,
     resolve_train_config,
     to_tensors,
+    train_model,
 )
 from graphsim.train.models.choice import ModelChoice
 
@@ -162,3 +163,12 @@ def test_predict_does_not_depend_on_batching(prepared):
         [model(**to_tensors(test.batch([i]))).detach().double().numpy() for i in range(len(test))]
     )
     assert np.allclose(predict(model, test, batch_size=7), one_by_one, atol=1e-6)
+
+
+def test_train_model_refuses_an_augmentation_without_its_function_and_a_function_without_one(prepared):
+    train = prepared.get(Split.TRAIN)
+    mirror = dataclasses.replace(TRAIN_CONFIGS["tuned"], augmentation=Augmentation.MIRROR)
+    with pytest.raises(ValueError, match="augmentation 'mirror' needs its augment function"):
+        train_model(lambda: None, None, train, None, mirror, progress=False)
+    with pytest.raises(ValueError, match="augmentation 'none' needs its augment function, and only it"):
+        train_model(lambda: None, None, train, None, TRAIN_CONFIGS["tuned"], progress=False, augment=lambda b, r: b)
