@@ -1,12 +1,14 @@
 """Leave-one-family-out results: add run folders to ``lofo-default.json``, recompute its summary and
 paired differences, and draw ``lofo_default.png``.
 
-``python docs/results/lofo_summary.py JSON PNG [ROW:FOLD:SEED=RUN_DIR ...]`` reads each run's
-``metrics.json`` (``graphsim train``'s), stores it under ``ROW-FOLD-sSEED``, then writes per row and
+``python docs/results/lofo_summary.py JSON PNG [ROW:FOLD:SEED=RUN_DIR[+EVAL_JSON] ...]`` reads each run's
+``metrics.json`` (``graphsim train``'s; with ``+EVAL_JSON`` the held-out metrics come from that
+``graphsim eval --test-family FOLD`` report instead: a run trained on a larger benchmark, scored on the
+14-scene benchmark's held-out windows), stores it under ``ROW-FOLD-sSEED``, then writes per row and
 fold the mean, sample standard deviation and count of held-out ROC-AUC and PR-AUC (and of the
 validation ROC-AUC and PR-AUC, and the gap validation − held-out ROC-AUC), the differences paired
-by seed against Social-STGCNN-adapted (``sstgcnn``), the complete model (and its refit under
-``PREPROCESS_VERSION`` 2, ``complete_v2``), the kerb-only recipe
+by seed against Social-STGCNN-adapted (``sstgcnn``; ``sstgcnn_data_x2`` on twice the scenes), the
+complete model (and its refit under ``PREPROCESS_VERSION`` 2, ``complete_v2``), the kerb-only recipe
 (``narrow_map``), the ego-path recipe (``narrow_map_ego_path``) and the shipped ``default``'s recipe
 (``narrow_map_ego_path_ema``) of the same fold, and a
 bar per row and fold with every seed as a dot.
@@ -43,6 +45,9 @@ ROWS = {
     "narrow_map_ego_path_ema_epochs4": "the default's recipe, 4 epochs",
     "narrow_map_ego_path_ema_tiny": "the default's recipe at tiny widths",
     "narrow_map_ego_path_ema_mirror_side": "the default's recipe + mirror + driving-side input",
+    "narrow_map_ego_path_ema_data_x05": "the default's recipe, half the training scenes",
+    "narrow_map_ego_path_ema_data_x2": "the default's recipe, twice the training scenes",
+    "sstgcnn_data_x2": "Social-STGCNN-adapted, twice the training scenes",
     "p99": "p99 scales",
     "complete_rerun": "Graph-SIM complete, rerun",
     "paper_width": "Graph-SIM complete, paper widths",
@@ -75,7 +80,15 @@ ROWS = {
 
 
 # the rows every other row is compared with, seed by seed
-PAIRED_AGAINST = ("sstgcnn", "complete", "complete_v2", "narrow_map", "narrow_map_ego_path", "narrow_map_ego_path_ema")
+PAIRED_AGAINST = (
+    "sstgcnn",
+    "sstgcnn_data_x2",
+    "complete",
+    "complete_v2",
+    "narrow_map",
+    "narrow_map_ego_path",
+    "narrow_map_ego_path_ema",
+)
 
 
 def _stats(values: list[float]) -> list[float]:
@@ -94,14 +107,22 @@ def add_run(runs: dict, spec: str) -> None:
         raise SystemExit(f"{spec}: unknown row '{row}' (known: {', '.join(ROWS)})")
     if fold not in FOLDS:
         raise SystemExit(f"{spec}: unknown fold '{fold}' (known: {', '.join(FOLDS)})")
+    run_dir, _, eval_json = run_dir.partition("+")
     metrics = Path(run_dir) / "metrics.json"
     try:
         m = json.loads(metrics.read_text())
+        test = m["metrics"]["test"]
+        if eval_json:
+            metrics = Path(eval_json)
+            report = json.loads(metrics.read_text())
+            if report["split"] != "test" or Path(report["model"]).name != Path(run_dir).name:
+                raise ValueError(f"not the test split of {run_dir}")
+            test = report["metrics"]
         record = {
             "row": row,
             "fold": fold,
             "seed": int(seed),
-            "test": m["metrics"]["test"],
+            "test": test,
             "val": m["metrics"]["val"],
             "stats": m["stats"],
             "prepare_wall_s": m["prepare_wall_s"],
@@ -109,7 +130,8 @@ def add_run(runs: dict, spec: str) -> None:
             "epochs": m["epochs"],
         }
     except (OSError, ValueError, KeyError, TypeError) as err:
-        raise SystemExit(f"{metrics}: not a graphsim train metrics.json ({type(err).__name__}: {err})") from None
+        what = "graphsim train metrics.json or eval report"
+        raise SystemExit(f"{metrics}: not a {what} ({type(err).__name__}: {err})") from None
     runs[f"{row}-{fold}-s{seed}"] = record
 
 
@@ -169,7 +191,8 @@ def plot(runs: dict, summary: dict, png: Path) -> None:
         if fold in summary.get("complete", {}):
             ax.axvline(summary["complete"][fold]["roc_auc"][0], color=f"C{f}", lw=1, ls=":", label=f"complete ({fold})")
     lowest = min(summary[row][fold]["roc_auc"][0] for row, fold in bars)
-    ax.set_xlim(min(0.80, lowest - 0.01), 0.95)  # a row far below the rest stays on the plot
+    highest = max(max(r["test"]["roc_auc"] for r in runs.values()), 0.94)
+    ax.set_xlim(min(0.80, lowest - 0.01), highest + 0.01)  # every row and seed stays on the plot
     ax.set_xlabel("held-out family ROC-AUC")
     ax.set_title("Leave one layout family out (default benchmark); dots: seeds", fontsize=10)
     ax.legend(loc="center right", fontsize=7)  # the middle rows end below 0.90

@@ -24,6 +24,8 @@ PAIRS = (
     ("grid_path_ema_mirror", "grid_path_ema"),
     ("scene_path_ema_mirror_side", "scene_path_ema"),
     ("scene_path_ema_mirror_side", "scene_path_ema_mirror"),
+    ("scene28_path_ema", "scene_path_ema"),
+    ("scene28_path_ema", "sstgcnn"),
 )
 _NAME = re.compile(r"(?P<row>.+)-s(?P<seed>\d+)\.json")
 
