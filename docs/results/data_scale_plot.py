@@ -1,7 +1,7 @@
 """The leave-one-family-out learning curve: held-out ROC-AUC against the number of training windows.
 
 ``python docs/results/data_scale_plot.py docs/results/lofo-default.json docs/results/lofo_data_scale.png``
-draws, per fold, the shipped recipe on half, the same and twice the benchmark's scenes, and
+draws, per fold, the shipped recipe on half, the same, twice and four times the benchmark's scenes, and
 Social-STGCNN-adapted on the same and twice (mean over seeds, error bars one sample standard
 deviation, x the rows' mean training windows; rows of ``lofo_summary.py``).
 """
@@ -19,6 +19,7 @@ CURVES = {
         "narrow_map_ego_path_ema_data_x05",
         "narrow_map_ego_path_ema",
         "narrow_map_ego_path_ema_data_x2",
+        "narrow_map_ego_path_ema_data_x4",
     ),
     "Social-STGCNN-adapted": ("sstgcnn", "sstgcnn_data_x2"),
 }
@@ -64,7 +65,7 @@ def main(argv: list[str]) -> int:
         ax.set_xlabel("training windows")
     axes[0].set_ylabel("held-out family ROC-AUC")
     axes[0].legend(fontsize=8, loc="lower right")
-    fig.suptitle("More training scenes, the same held-out windows (seeds 0-2, ±1 std)", fontsize=10)
+    fig.suptitle("More training scenes, the same held-out windows (mean over seeds, ±1 std)", fontsize=10)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
     return 0

@@ -47,6 +47,7 @@ ROWS = {
     "narrow_map_ego_path_ema_mirror_side": "the default's recipe + mirror + driving-side input",
     "narrow_map_ego_path_ema_data_x05": "the default's recipe, half the training scenes",
     "narrow_map_ego_path_ema_data_x2": "the default's recipe, twice the training scenes",
+    "narrow_map_ego_path_ema_data_x4": "the default's recipe, four times the training scenes",
     "sstgcnn_data_x2": "Social-STGCNN-adapted, twice the training scenes",
     "p99": "p99 scales",
     "complete_rerun": "Graph-SIM complete, rerun",
