@@ -3,8 +3,9 @@ paired differences, and draw ``lofo_default.png``.
 
 ``python docs/results/lofo_summary.py JSON PNG [ROW:FOLD:SEED=RUN_DIR[+EVAL_JSON] ...]`` reads each run's
 ``metrics.json`` (``graphsim train``'s; with ``+EVAL_JSON`` the held-out metrics come from that
-``graphsim eval --test-family FOLD`` report instead: a run trained on a larger benchmark, scored on the
-14-scene benchmark's held-out windows), stores it under ``ROW-FOLD-sSEED``, then writes per row and
+``graphsim eval --test-family FOLD`` report instead, refused unless its split, run folder name and
+held-out family match: a run trained on a larger benchmark, scored on the 14-scene benchmark's held-out
+windows), stores it under ``ROW-FOLD-sSEED``, then writes per row and
 fold the mean, sample standard deviation and count of held-out ROC-AUC and PR-AUC (and of the
 validation ROC-AUC and PR-AUC, and the gap validation − held-out ROC-AUC), the differences paired
 by seed against Social-STGCNN-adapted (``sstgcnn``; ``sstgcnn_data_x2`` on twice the scenes), the
@@ -118,6 +119,8 @@ def add_run(runs: dict, spec: str) -> None:
             report = json.loads(metrics.read_text())
             if report["split"] != "test" or Path(report["model"]).name != Path(run_dir).name:
                 raise ValueError(f"not the test split of {run_dir}")
+            if report.get("test_family") != fold:
+                raise ValueError(f"held-out family {report.get('test_family')!r}, not {fold!r}")
             test = report["metrics"]
         record = {
             "row": row,

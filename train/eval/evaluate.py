@@ -146,7 +146,8 @@ def evaluate_model(
         and the per-window arrays in storage order.
     """
     scorer = load_scorer(model)
-    data, sets = _windows(scorer, data_dir, split, data_config, cache_dir, progress, test_family)
+    dc = _data_config(scorer, data_config, test_family)
+    data, sets = _windows(scorer, data_dir, split, dc, cache_dir, progress)
     labels = np.concatenate([ws.labels for ws in sets])
     probs = np.concatenate([scorer.predict(ws, batch_size) for ws in sets])
     metrics = binary_metrics(labels, probs, scorer.threshold)
@@ -157,6 +158,7 @@ def evaluate_model(
         "data": str(data_dir),
         "data_hash": data.data_hash,
         "split": "all" if split is None else split.value,
+        "test_family": dc.test_family,
         "threshold": scorer.threshold,
         "metrics": metrics.to_json_dict(),
         "stats": data.stats,
@@ -164,19 +166,21 @@ def evaluate_model(
     return report, labels, probs
 
 
+def _data_config(scorer: Scorer, data_config: DataConfig | None, test_family: str | None) -> DataConfig:
+    """The split settings ``scorer`` is evaluated with; ``test_family`` (not None) replaces theirs."""
+    dc = eval_data_config(scorer, data_config)
+    return dc if test_family is None else dataclasses.replace(dc, test_family=test_family)
+
+
 def _windows(
     scorer: Scorer,
     data_dir: Path,
     split: Split | None,
-    data_config: DataConfig | None,
+    dc: DataConfig,
     cache_dir: Path | None,
     progress: bool,
-    test_family: str | None = None,
 ) -> tuple[PreparedData, list[WindowSet]]:
     """``data_dir`` prepared as ``scorer`` needs it, and the window sets of ``split`` (all: None)."""
-    dc = eval_data_config(scorer, data_config)
-    if test_family is not None:
-        dc = dataclasses.replace(dc, test_family=test_family)
     data = prepare_dataset(data_dir, scorer.preprocess, dc, cache_dir, progress, None if split is None else [split])
     return data, list(data.splits.values()) if split is None else [data.get(split)]
 
@@ -198,7 +202,7 @@ def raw_logits(
     scorer = load_scorer(run)
     if scorer.raw_logits is None:
         raise GraphsimInputError(f"{run}: raw logits need a torch run folder, got a {scorer.kind} model")
-    _, sets = _windows(scorer, data_dir, split, data_config, cache_dir, progress=False)
+    _, sets = _windows(scorer, data_dir, split, _data_config(scorer, data_config, None), cache_dir, progress=False)
     labels = np.concatenate([ws.labels for ws in sets])
     return labels, np.concatenate([scorer.raw_logits(ws, batch_size) for ws in sets])
 

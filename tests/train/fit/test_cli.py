@@ -36,6 +36,7 @@ def test_eval_of_run_equals_eval_of_its_onnx_export(trained_run, synth_data, tmp
     rep_run, y_run, p_run = evaluate_model(run, synth_data, cache_dir=cache, progress=False)
     rep_onnx, y_onnx, p_onnx = evaluate_model(onnx_path, synth_data, cache_dir=cache, progress=False)
     assert rep_run["model_kind"] == "torch" and rep_onnx["model_kind"] == "onnx"
+    assert rep_run["test_family"] == rep_onnx["test_family"] == ""  # a by-pedestrian split holds no family out
     np.testing.assert_array_equal(y_run, y_onnx)
     assert len(p_run) == 36
     np.testing.assert_allclose(p_onnx, p_run, atol=1e-5, rtol=0)
