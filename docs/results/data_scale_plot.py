@@ -2,7 +2,7 @@
 
 ``python docs/results/data_scale_plot.py docs/results/lofo-default.json docs/results/lofo_data_scale.png``
 draws, per fold, the shipped recipe on half, the same, twice and four times the benchmark's scenes, and
-Social-STGCNN-adapted on the same and twice (mean over seeds, error bars one sample standard
+Social-STGCNN-adapted on the same, twice and four times (mean over seeds, error bars one sample standard
 deviation, x the rows' mean training windows; rows of ``lofo_summary.py``).
 """
 
@@ -21,7 +21,7 @@ CURVES = {
         "narrow_map_ego_path_ema_data_x2",
         "narrow_map_ego_path_ema_data_x4",
     ),
-    "Social-STGCNN-adapted": ("sstgcnn", "sstgcnn_data_x2"),
+    "Social-STGCNN-adapted": ("sstgcnn", "sstgcnn_data_x2", "sstgcnn_data_x4"),
 }
 
 

@@ -8,7 +8,7 @@ held-out family match: a run trained on a larger benchmark, scored on the 14-sce
 windows), stores it under ``ROW-FOLD-sSEED``, then writes per row and
 fold the mean, sample standard deviation and count of held-out ROC-AUC and PR-AUC (and of the
 validation ROC-AUC and PR-AUC, and the gap validation − held-out ROC-AUC), the differences paired
-by seed against Social-STGCNN-adapted (``sstgcnn``; ``sstgcnn_data_x2`` on twice the scenes), the
+by seed against Social-STGCNN-adapted (``sstgcnn``; ``sstgcnn_data_x2`` / ``_x4`` on twice / four times the scenes), the
 complete model (and its refit under ``PREPROCESS_VERSION`` 2, ``complete_v2``), the kerb-only recipe
 (``narrow_map``), the ego-path recipe (``narrow_map_ego_path``) and the shipped ``default``'s recipe
 (``narrow_map_ego_path_ema``) of the same fold, and a
@@ -50,6 +50,7 @@ ROWS = {
     "narrow_map_ego_path_ema_data_x2": "the default's recipe, twice the training scenes",
     "narrow_map_ego_path_ema_data_x4": "the default's recipe, four times the training scenes",
     "sstgcnn_data_x2": "Social-STGCNN-adapted, twice the training scenes",
+    "sstgcnn_data_x4": "Social-STGCNN-adapted, four times the training scenes",
     "p99": "p99 scales",
     "complete_rerun": "Graph-SIM complete, rerun",
     "paper_width": "Graph-SIM complete, paper widths",
@@ -85,6 +86,7 @@ ROWS = {
 PAIRED_AGAINST = (
     "sstgcnn",
     "sstgcnn_data_x2",
+    "sstgcnn_data_x4",
     "complete",
     "complete_v2",
     "narrow_map",

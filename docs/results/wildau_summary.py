@@ -26,6 +26,8 @@ PAIRS = (
     ("scene_path_ema_mirror_side", "scene_path_ema_mirror"),
     ("scene28_path_ema", "scene_path_ema"),
     ("scene28_path_ema", "sstgcnn"),
+    ("scene56_path_ema", "scene28_path_ema"),
+    ("scene56_path_ema", "sstgcnn"),
 )
 _NAME = re.compile(r"(?P<row>.+)-s(?P<seed>\d+)\.json")
 
