@@ -161,7 +161,7 @@ def test_shipped_int8_model_agrees_with_fp32(lane_map):
     assert inputs.num_targets == 20
     # The int8 model's integers are exact on every ISA (tests/export/test_int8_saturation.py), so |Δp| is
     # quantisation error only, the same on any CPU up to fp32 rounding; 0.1 is the int8 accuracy goal
-    # (these frames: 0.009; the shipped default-int8's calibration windows: max 0.060, docs/results.md).
+    # (these frames: 0.033; the shipped default-int8's calibration windows: max 0.090, docs/results.md).
     assert np.abs(p32 - p8).max() < 0.1 and not np.array_equal(p32, p8)
 
 
